@@ -1,0 +1,20 @@
+"""Tolerances and default thresholds, in one place (SI units: metres, radians).
+
+Validity thresholds follow the precision-grasp issue: a grasp is valid when FCL
+penetration is at most ``PENETRATION_MAX`` (hand-object and hand-table), every
+used contact lies within ``CONTACT_DISTANCE_MAX`` of the object surface, and the
+pinch is antipodal within the friction cone of coefficient ``FRICTION_MU``.
+"""
+
+from __future__ import annotations
+
+#: Maximum allowed hand-object / hand-table penetration of a valid grasp [m].
+PENETRATION_MAX = 0.5e-3
+#: Maximum distance of a used contact from the object surface [m].
+CONTACT_DISTANCE_MAX = 1.0e-3
+#: Default Coulomb friction coefficient for the antipodal / cone test [-].
+FRICTION_MU = 0.5
+#: Objects wider than this are taken to be in millimetres unless a scale is given [m].
+MAX_OBJECT_EXTENT = 1.0
+#: Numerical zero for geometric computations [m].
+ZERO = 1e-12
