@@ -18,3 +18,11 @@ FRICTION_MU = 0.5
 MAX_OBJECT_EXTENT = 1.0
 #: Numerical zero for geometric computations [m].
 ZERO = 1e-12
+#: Objects whose largest bounding-box side is below this are rejected as badly scaled [m].
+MIN_OBJECT_EXTENT = 1.0e-3
+#: A convex hull with less volume than this is flat: no solid object to grasp [m^3].
+MIN_OBJECT_VOLUME = 1.0e-12
+#: Largest deviation of a pose's rotation block from orthonormal, ``|R^T R - I|_max`` [-].
+POSE_ORTHONORMALITY = 1.0e-6
+#: CoACD concavity threshold used by ``decomposition="coacd"`` [-, relative to the object size].
+COACD_CONCAVITY = 0.05
