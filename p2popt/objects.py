@@ -190,7 +190,10 @@ class GraspObject:
         Returns:
             ``(closest, signed_distance, normals)``: (k, 3) float closest surface points [m];
             (k,) float distances to them [m], positive OUTSIDE the object and negative inside;
-            (k, 3) float unit outward normals of the faces the closest points lie on.
+            (k, 3) float unit outward surface normals at the closest points: the crease-aware
+            interpolated ("Phong") normal, which equals the face normal on flat faces and follows
+            the underlying smooth surface on finely tessellated curved ones (see
+            :meth:`surface_normals`).
 
         Raises:
             BadInputError: ``points`` is not a finite (k, 3) array.
@@ -200,14 +203,34 @@ class GraspObject:
             raise BadInputError(f"closest() needs a finite (k, 3) array of points, got shape {query.shape}")
         if len(query) == 0:
             return np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3))
-        closest, distance, face_id = trimesh.proximity.closest_point(self.mesh, query)
-        normals = np.array(np.asarray(self.mesh.face_normals)[face_id], dtype=float)
+        closest, distance, face_id = trimesh.proximity.closest_point(self._smooth_mesh, query)
+        face_normals = np.array(np.asarray(self._smooth_mesh.face_normals)[face_id], dtype=float)
+        normals = self.surface_normals(closest, face_id)
         if self.watertight:
             inside = np.asarray(self.mesh.contains(query), dtype=bool)
         else:
-            inside = np.einsum("ij,ij->i", query - closest, normals) < 0.0
+            inside = np.einsum("ij,ij->i", query - closest, face_normals) < 0.0
         signed = np.where(inside, -distance, distance)
         return np.asarray(closest, dtype=float), np.asarray(signed, dtype=float), normals
+
+    def surface_normals(self, surface_points: np.ndarray, face_id: np.ndarray) -> np.ndarray:
+        """Crease-aware interpolated outward normals ``(k, 3)`` at points on faces ``face_id``
+        of the smooth-shaded copy of the mesh (same surface, vertices split at creases).
+
+        Vertex normals are averaged only over faces meeting at less than ``tol.CREASE_ANGLE``
+        (trimesh's smooth shading splits sharper edges), then interpolated barycentrically. On a
+        box or a nut this is the face normal; on an icosphere it is the radial direction.
+        """
+        smooth = self._smooth_mesh
+        tri = np.asarray(smooth.triangles)[face_id]
+        bary = trimesh.triangles.points_to_barycentric(tri, surface_points)
+        vn = np.asarray(smooth.vertex_normals)[np.asarray(smooth.faces)[face_id]]
+        n = np.einsum("ij,ijk->ik", bary, vn)
+        return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-15)
+
+    @cached_property
+    def _smooth_mesh(self) -> trimesh.Trimesh:
+        return trimesh.graph.smooth_shade(self.mesh, angle=tol.CREASE_ANGLE)
 
 
 # --------------------------------------------------------------------------------------------------

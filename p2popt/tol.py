@@ -26,3 +26,5 @@ MIN_OBJECT_VOLUME = 1.0e-12
 POSE_ORTHONORMALITY = 1.0e-6
 #: CoACD concavity threshold used by ``decomposition="coacd"`` [-, relative to the object size].
 COACD_CONCAVITY = 0.05
+#: Edges sharper than this are creases: surface normals are not smoothed across them [rad].
+CREASE_ANGLE = 0.5236

@@ -1,0 +1,240 @@
+"""Collision queries with python-fcl: hand links vs object pieces, the table and each other.
+
+Every hand collision shape is convex (box, sphere, cylinder, capsule, convex mesh) and the object
+is a set of convex pieces, so FCL returns *signed* distances with witness points (negative when
+penetrating). The table is the half-space ``z <= 0``, modelled as a large box.
+
+The witness data feed the non-penetration constraints of the NLPs (sequential convexification, as
+in TrajOpt): for a witness with hand point ``p`` (link-fixed), other point ``w`` and separating
+normal ``n`` (unit, from the other body toward the hand), the linearised signed distance is
+``n^T (p(q) - w)``, which equals the FCL distance at the iterate where the witness was taken.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import fcl
+import numpy as np
+
+from p2popt.hands.model import CollisionShape, Hand
+
+TABLE = "table"
+_TABLE_HALF = np.array([1.0, 1.0, 0.1])
+
+
+@dataclass(frozen=True)
+class Witness:
+    """The closest (or deepest) pair of points between a hand shape and another body.
+
+    Attributes:
+        shape: index into ``hand.shapes``.
+        other: ``"object:<i>"`` (convex piece i), ``"table"`` or ``"shape:<j>"`` (another hand shape).
+        distance: signed distance [m], negative when penetrating.
+        p_hand: ``(3,)`` witness point on the hand shape, world frame [m].
+        p_other: ``(3,)`` witness point on the other body, world frame [m].
+        normal: ``(3,)`` unit separating direction from the other body toward the hand.
+    """
+
+    shape: int
+    other: str
+    distance: float
+    p_hand: np.ndarray
+    p_other: np.ndarray
+    normal: np.ndarray
+
+
+def fcl_geometry(shape: CollisionShape) -> fcl.CollisionGeometry:
+    """The python-fcl geometry of a hand collision shape (in its shape frame)."""
+    if shape.kind == "box":
+        return fcl.Box(*shape.size)
+    if shape.kind == "sphere":
+        return fcl.Sphere(float(shape.size[0]))
+    if shape.kind == "cylinder":
+        return fcl.Cylinder(float(shape.size[0]), float(shape.size[1]))
+    if shape.kind == "capsule":
+        return fcl.Capsule(float(shape.size[0]), float(shape.size[1]))
+    return convex_geometry(shape.vertices, shape.faces)
+
+
+def convex_geometry(vertices: np.ndarray, faces: np.ndarray) -> fcl.Convex:
+    """An ``fcl.Convex`` from hull vertices ``(m, 3)`` and triangles ``(f, 3)``."""
+    faces = np.asarray(faces, dtype=np.int64)
+    flat = np.hstack([np.full((len(faces), 1), 3, dtype=np.int64), faces]).ravel()
+    return fcl.Convex(np.asarray(vertices, dtype=float), len(faces), flat)
+
+
+def _transform(T: np.ndarray) -> fcl.Transform:
+    return fcl.Transform(np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]))
+
+
+class CollisionWorld:
+    """FCL scene of a hand, an optional object (convex pieces) and an optional table.
+
+    Args:
+        hand: the hand whose ``shapes`` are checked.
+        pieces: convex object pieces as ``(vertices (m, 3), faces (f, 3))`` in the world frame.
+        table: add the support half-space ``z <= 0``.
+        self_pairs: pairs of shape indices checked against each other.
+    """
+
+    def __init__(
+        self,
+        hand: Hand,
+        pieces: Sequence[tuple[np.ndarray, np.ndarray]] = (),
+        table: bool = False,
+        self_pairs: Sequence[tuple[int, int]] = (),
+    ) -> None:
+        self.hand = hand
+        self._shape_objs = [fcl.CollisionObject(fcl_geometry(s), fcl.Transform()) for s in hand.shapes]
+        self._shape_radius = np.array([np.max(np.linalg.norm(s.vertices, axis=1)) for s in hand.shapes])
+        self._shape_center = np.zeros((len(hand.shapes), 3))
+        self._pieces = [fcl.CollisionObject(convex_geometry(v, f), fcl.Transform()) for v, f in pieces]
+        self._piece_center = np.array([np.mean(v, axis=0) for v, _ in pieces]).reshape(-1, 3)
+        self._piece_radius = np.array(
+            [np.max(np.linalg.norm(v - np.mean(v, axis=0), axis=1)) for v, _ in pieces]
+        )
+        self.table = table
+        self._table_obj = None
+        if table:
+            T = np.eye(4)
+            T[2, 3] = -_TABLE_HALF[2]
+            self._table_obj = fcl.CollisionObject(fcl.Box(*(2 * _TABLE_HALF)), _transform(T))
+        self.self_pairs = tuple((int(a), int(b)) for a, b in self_pairs)
+        self._request = fcl.DistanceRequest(enable_nearest_points=True, enable_signed_distance=True)
+        self._poses: list[np.ndarray] | None = None
+
+    @property
+    def n_pieces(self) -> int:
+        """Number of convex object pieces."""
+        return len(self._pieces)
+
+    def set_configuration(self, world_T_wrist: np.ndarray, q_fingers: np.ndarray) -> None:
+        """Place every hand shape for a wrist pose ``(4, 4)`` and finger joints ``(nq_fingers,)``."""
+        frames = self.hand.frame_poses(world_T_wrist, q_fingers)
+        self.set_frame_poses(frames)
+
+    def set_frame_poses(self, frame_poses: Sequence[np.ndarray]) -> None:
+        """Place every hand shape from world poses ``(4, 4)`` of all model frames."""
+        poses = []
+        for i, s in enumerate(self.hand.shapes):
+            T = frame_poses[s.frame_id] @ s.link_T_shape
+            self._shape_objs[i].setTransform(_transform(T))
+            self._shape_center[i] = T[:3, 3]
+            poses.append(T)
+        self._poses = poses
+
+    def shape_pose(self, i: int) -> np.ndarray:
+        """World pose ``(4, 4)`` of shape ``i`` at the last configuration."""
+        if self._poses is None:
+            raise RuntimeError("set_configuration() must be called before queries")
+        return self._poses[i]
+
+    def _distance(
+        self, a: fcl.CollisionObject, b: fcl.CollisionObject
+    ) -> tuple[float, np.ndarray, np.ndarray]:
+        res = fcl.DistanceResult()
+        d = fcl.distance(a, b, self._request, res)
+        return (
+            float(d),
+            np.array(res.nearest_points[0], dtype=float),
+            np.array(res.nearest_points[1], dtype=float),
+        )
+
+    def _witness(self, i: int, other_obj: fcl.CollisionObject, other: str, fallback: np.ndarray) -> Witness:
+        d, p_other, p_hand = self._distance(other_obj, self._shape_objs[i])
+        diff = p_hand - p_other
+        if abs(d) > 1e-6 and np.linalg.norm(diff) > 1e-7:
+            normal = diff / d
+            normal /= np.linalg.norm(normal)
+        else:
+            normal = fallback / max(np.linalg.norm(fallback), 1e-12)
+        return Witness(i, other, d, p_hand, p_other, normal)
+
+    def witnesses(
+        self,
+        shapes: Sequence[int] | None = None,
+        activation: float = np.inf,
+        object_: bool = True,
+        table: bool = True,
+        self_collision: bool = True,
+    ) -> list[Witness]:
+        """Witnesses of every (shape, body) pair whose distance may be below ``activation`` [m].
+
+        Pairs whose bounding spheres are farther apart than ``activation`` are skipped without
+        an FCL call. ``shapes`` restricts the hand shapes (default: all).
+        """
+        if self._poses is None:
+            raise RuntimeError("set_configuration() must be called before queries")
+        idx = range(len(self._shape_objs)) if shapes is None else shapes
+        out: list[Witness] = []
+        for i in idx:
+            c, r = self._shape_center[i], self._shape_radius[i]
+            if object_:
+                for j, obj in enumerate(self._pieces):
+                    gap = np.linalg.norm(c - self._piece_center[j]) - r - self._piece_radius[j]
+                    if gap <= activation:
+                        out.append(self._witness(i, obj, f"object:{j}", c - self._piece_center[j]))
+            if table and self._table_obj is not None:
+                low = np.min(self._poses[i][:3, :3] @ self.hand.shapes[i].vertices.T, axis=1)[2] + c[2]
+                if low <= activation:
+                    out.append(self._witness(i, self._table_obj, TABLE, np.array([0.0, 0.0, 1.0])))
+        if self_collision:
+            chosen = set(idx)
+            for a, b in self.self_pairs:
+                if a not in chosen and b not in chosen:
+                    continue
+                gap = np.linalg.norm(self._shape_center[a] - self._shape_center[b])
+                if gap - self._shape_radius[a] - self._shape_radius[b] <= activation:
+                    out.append(
+                        self._witness(
+                            a,
+                            self._shape_objs[b],
+                            f"shape:{b}",
+                            self._shape_center[a] - self._shape_center[b],
+                        )
+                    )
+        return out
+
+    def penetration(self) -> dict[str, float]:
+        """Deepest penetration [m, >= 0] of the hand into the object, the table and itself.
+
+        Returns:
+            ``{"object": d_obj, "table": d_table, "self": d_self}`` (0 when not in contact).
+        """
+        ws = self.witnesses(activation=0.0)
+        out = {"object": 0.0, "table": 0.0, "self": 0.0}
+        for w in ws:
+            key = "object" if w.other.startswith("object") else ("table" if w.other == TABLE else "self")
+            out[key] = max(out[key], -w.distance)
+        return out
+
+
+def default_self_pairs(hand: Hand, clearance: float = 1e-3, distal: int = 2) -> list[tuple[int, int]]:
+    """Self-collision pairs worth checking in a thumb-index grasp.
+
+    The ``distal`` most distal shapes of the thumb against those of the index and of the other
+    fingers, and the index's against the other fingers', leaving out pairs already closer than
+    ``clearance`` [m] in the open posture (shapes that overlap by construction). Proximal links
+    rarely meet in a pinch; keeping the list short keeps the NLP small.
+    """
+
+    def tail(fingers: list[str]) -> list[int]:
+        out = []
+        for f in fingers:
+            idx = hand.shapes_of([f])
+            out += idx[-distal:]
+        return out
+
+    thumb = tail(["thumb"])
+    index = tail(["index"])
+    others = tail([f.name for f in hand.others()])
+    candidates = [(a, b) for a in thumb for b in index + others] + [(a, b) for a in index for b in others]
+    world = CollisionWorld(hand, self_pairs=candidates)
+    keep = set(candidates)
+    world.set_configuration(np.eye(4), hand.posture("open"))
+    for w in world.witnesses(activation=clearance, object_=False, table=False):
+        if w.distance < clearance:
+            keep.discard((w.shape, int(w.other.split(":")[1])))
+    return sorted(keep)

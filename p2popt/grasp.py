@@ -1,0 +1,141 @@
+"""Grasp metrics: grasp map, E_precise, wrench residual, antipodality and force closure.
+
+Notation: ``k`` contacts with positions ``x_i`` (world, metres) and **inward** unit object normals
+``c_i`` (pointing into the object, the direction a finger pushes). The grasp map with torques about
+``origin`` is ``G = [I ... I; [x_1 - o]x ... [x_k - o]x]`` of shape ``(6, 3k)``, and the precision
+energy of the paper is ``E_precise = ||G c||_2`` with ``c`` the stacked normals: zero exactly when
+unit normal forces balance in force and torque (e.g. an antipodal pinch).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import nnls
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrix ``[v]x`` ``(3, 3)`` of ``v`` ``(3,)``."""
+    x, y, z = np.asarray(v, dtype=float)
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def grasp_map(points: np.ndarray, origin: np.ndarray | None = None) -> np.ndarray:
+    """Grasp map ``G`` ``(6, 3k)`` of contact points ``(k, 3)`` with torques about ``origin``."""
+    points = np.atleast_2d(np.asarray(points, dtype=float))
+    o = np.zeros(3) if origin is None else np.asarray(origin, dtype=float)
+    blocks = [np.vstack([np.eye(3), skew(p - o)]) for p in points]
+    return np.hstack(blocks)
+
+
+def e_precise(points: np.ndarray, normals_inward: np.ndarray, origin: np.ndarray | None = None) -> float:
+    """``E_precise = ||G c||_2`` [-, mixes force (unitless) and torque (m) rows, as in the paper]."""
+    c = np.asarray(normals_inward, dtype=float).reshape(-1)
+    return float(np.linalg.norm(grasp_map(points, origin) @ c))
+
+
+def wrench_residual(
+    points: np.ndarray, normals_inward: np.ndarray, origin: np.ndarray | None = None
+) -> float:
+    """Smallest net wrench of non-negative normal forces with mean 1.
+
+    ``min_{f >= 0, sum f = k} ||sum_i f_i [c_i; (x_i - o) x c_i]||_2``: zero when pure normal forces
+    can balance each other (no friction needed), as for an antipodal pinch.
+    """
+    points = np.atleast_2d(np.asarray(points, dtype=float))
+    normals = np.atleast_2d(np.asarray(normals_inward, dtype=float))
+    o = np.zeros(3) if origin is None else np.asarray(origin, dtype=float)
+    W = np.stack(
+        [np.concatenate([c, np.cross(p - o, c)]) for p, c in zip(points, normals, strict=True)], axis=1
+    )
+    k = W.shape[1]
+    weight = 1e3  # enforces sum f = k strongly in the NNLS
+    A = np.vstack([W, weight * np.ones((1, k))])
+    b = np.concatenate([np.zeros(6), [weight * k]])
+    f, _ = nnls(A, b)
+    return float(np.linalg.norm(W @ f))
+
+
+def antipodal_angles(
+    p_thumb: np.ndarray, n_thumb_inward: np.ndarray, p_index: np.ndarray, n_index_inward: np.ndarray
+) -> tuple[float, float]:
+    """Angles [rad] between the pinch line and each inward normal.
+
+    Returns ``(angle(n_thumb, x_index - x_thumb), angle(n_index, x_thumb - x_index))``; a pinch is
+    inside the friction cones when both are below ``atan(mu)``.
+    """
+    line = np.asarray(p_index, dtype=float) - np.asarray(p_thumb, dtype=float)
+    n = np.linalg.norm(line)
+    if n < 1e-12:
+        return float(np.pi), float(np.pi)
+    line /= n
+    a_t = np.arccos(np.clip(np.dot(_unit(n_thumb_inward), line), -1.0, 1.0))
+    a_i = np.arccos(np.clip(np.dot(_unit(n_index_inward), -line), -1.0, 1.0))
+    return float(a_t), float(a_i)
+
+
+def normals_angle(n_a: np.ndarray, n_b: np.ndarray) -> float:
+    """Angle [rad] between two normals (pi for an exactly antipodal pair)."""
+    return float(np.arccos(np.clip(np.dot(_unit(n_a), _unit(n_b)), -1.0, 1.0)))
+
+
+def friction_cone_edges(normal_inward: np.ndarray, mu: float, m: int = 8) -> np.ndarray:
+    """``m`` unit edge directions ``(m, 3)`` of a linearised friction cone around a normal."""
+    n = _unit(normal_inward)
+    t1 = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    t1 /= np.linalg.norm(t1)
+    t2 = np.cross(n, t1)
+    ang = 2 * np.pi * np.arange(m) / m
+    edges = n[None, :] + mu * (np.cos(ang)[:, None] * t1 + np.sin(ang)[:, None] * t2)
+    return edges / np.linalg.norm(edges, axis=1, keepdims=True)
+
+
+def primitive_wrenches(
+    points: np.ndarray,
+    normals_inward: np.ndarray,
+    mu: float,
+    origin: np.ndarray | None = None,
+    m: int = 8,
+    torque_scale: float = 1.0,
+) -> np.ndarray:
+    """Primitive contact wrenches ``(6, k m)`` of friction-cone edges (torques / ``torque_scale`` [m])."""
+    o = np.zeros(3) if origin is None else np.asarray(origin, dtype=float)
+    cols = []
+    for p, c in zip(np.atleast_2d(points), np.atleast_2d(normals_inward), strict=True):
+        for e in friction_cone_edges(c, mu, m):
+            cols.append(np.concatenate([e, np.cross(p - o, e) / torque_scale]))
+    return np.array(cols).T
+
+
+def q1_epsilon(
+    points: np.ndarray,
+    normals_inward: np.ndarray,
+    mu: float,
+    origin: np.ndarray | None = None,
+    m: int = 8,
+    torque_scale: float | None = None,
+) -> float:
+    """Ferrari-Canny Q1 (epsilon) metric: radius of the largest origin ball in the wrench hull.
+
+    Positive if and only if the grasp is force-closure (with linearised cones). Torques are divided
+    by ``torque_scale`` (default: the largest contact distance from ``origin``) to be comparable
+    to forces. Returns 0 (not negative) for non-closure grasps and degenerate hulls.
+    """
+    from scipy.spatial import ConvexHull, QhullError
+
+    points = np.atleast_2d(np.asarray(points, dtype=float))
+    o = points.mean(axis=0) if origin is None else np.asarray(origin, dtype=float)
+    if torque_scale is None:
+        torque_scale = max(float(np.max(np.linalg.norm(points - o, axis=1))), 1e-6)
+    W = primitive_wrenches(points, normals_inward, mu, o, m, torque_scale).T
+    try:
+        hull = ConvexHull(W)
+    except (QhullError, ValueError):
+        return 0.0
+    # hull.equations: n^T w + d <= 0 inside; distance of origin to facet = -d
+    d = -hull.equations[:, -1]
+    return float(max(d.min(), 0.0))
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    v = np.asarray(v, dtype=float)
+    return v / max(float(np.linalg.norm(v)), 1e-15)

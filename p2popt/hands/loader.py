@@ -1,0 +1,263 @@
+"""Loading hands: built-ins (xhand, inspire, allegro) and user URDF + YAML configurations.
+
+A hand configuration (YAML) names the wrist link, the fingers (tip link, actuated joints, pad
+candidates in the tip-link frame) and named postures; see ``p2popt/hands/data/xhand/xhand.yaml``.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import trimesh
+import yaml
+
+from p2popt.errors import FrameNotFoundError, HandError
+from p2popt.hands.model import FINGER_ORDER, CollisionShape, Finger, Hand, _is_mimic
+
+DATA_DIR = Path(__file__).resolve().parent / "data"
+BUILTIN_HANDS = {
+    "xhand": DATA_DIR / "xhand" / "xhand.yaml",
+    "inspire": DATA_DIR / "inspire" / "inspire.yaml",
+    "allegro": DATA_DIR / "allegro.yaml",
+}
+_ERD_PREFIX = "example-robot-data:"
+
+
+def builtin_hand_names() -> list[str]:
+    """Names accepted by :func:`load_hand` besides URDF paths."""
+    return list(BUILTIN_HANDS)
+
+
+def load_hand(spec: str | os.PathLike = "xhand", config: str | os.PathLike | None = None) -> Hand:
+    """Load a built-in hand by name or a user URDF with its YAML configuration.
+
+    Args:
+        spec: ``xhand`` (default), ``inspire``, ``allegro`` or a path to a ``.urdf`` file.
+        config: YAML hand configuration; required for a URDF path, optional override otherwise.
+
+    Raises:
+        HandError: unknown name, missing files, or a configuration naming links/joints that the
+            URDF does not have (the message lists the valid names).
+    """
+    spec_s = str(spec)
+    if config is None:
+        if spec_s in BUILTIN_HANDS:
+            config = BUILTIN_HANDS[spec_s]
+        elif spec_s.lower().endswith(".urdf"):
+            raise HandError(
+                f"hand URDF '{spec_s}' needs a hand configuration: pass --hand-config my_hand.yaml naming "
+                "the wrist link, the thumb/index tip links, their joints and pad points "
+                f"(see {BUILTIN_HANDS['xhand']} for the format)"
+            )
+        else:
+            raise HandError(
+                f"unknown hand '{spec_s}'; valid hands are: {', '.join(BUILTIN_HANDS)}, "
+                "or a path to a .urdf file with --hand-config"
+            )
+    config_path = Path(config)
+    if not config_path.is_file():
+        raise HandError(f"hand configuration '{config_path}' does not exist")
+    try:
+        cfg = yaml.safe_load(config_path.read_text())
+    except yaml.YAMLError as exc:
+        raise HandError(f"hand configuration '{config_path}' is not valid YAML: {exc}") from exc
+    if not isinstance(cfg, dict):
+        raise HandError(f"hand configuration '{config_path}' must be a mapping with keys urdf, fingers, ...")
+    if spec_s in BUILTIN_HANDS or not spec_s.lower().endswith(".urdf"):
+        urdf_path, package_dirs = _resolve_urdf(cfg.get("urdf"), config_path.parent)
+        name = cfg.get("name", spec_s)
+    else:
+        urdf_path = Path(spec_s)
+        package_dirs = [urdf_path.resolve().parent]
+        name = cfg.get("name", urdf_path.stem)
+    return build_hand(urdf_path, cfg, name=name, package_dirs=package_dirs, source=spec_s)
+
+
+def _resolve_urdf(entry: object, base: Path) -> tuple[Path, list[Path]]:
+    if not isinstance(entry, str):
+        raise HandError("hand configuration needs 'urdf: <path relative to the YAML file>'")
+    if entry.startswith(_ERD_PREFIX):
+        from p2popt.robots import example_robot_data_share, example_robot_urdf
+
+        path = example_robot_urdf(entry[len(_ERD_PREFIX) :])
+        return path, [example_robot_data_share(), path.parent]
+    path = (base / entry).resolve()
+    if not path.is_file() and (DATA_DIR / entry).is_file():  # built-in configs may name data/-relative paths
+        path = (DATA_DIR / entry).resolve()
+    return path, [path.parent]
+
+
+def build_hand(
+    urdf_path: str | os.PathLike,
+    cfg: dict,
+    *,
+    name: str,
+    package_dirs: list[Path] | None = None,
+    source: str = "",
+) -> Hand:
+    """Build a :class:`Hand` from a URDF and an already-parsed configuration mapping."""
+    urdf_path = Path(urdf_path)
+    if not urdf_path.is_file():
+        raise HandError(f"hand URDF '{urdf_path}' does not exist")
+    package_dirs = [Path(p) for p in (package_dirs or [urdf_path.resolve().parent])]
+    try:
+        model = pin.buildModelFromUrdf(str(urdf_path), pin.JointModelFreeFlyer(), True)
+    except (RuntimeError, ValueError) as exc:
+        raise HandError(f"Pinocchio cannot parse '{urdf_path}': {exc}") from exc
+    link_names = [f.name for f in model.frames if f.type == pin.FrameType.BODY]
+
+    wrist = cfg.get("wrist_frame")
+    if wrist is None:
+        raise HandError("hand configuration needs 'wrist_frame' (the root link of the hand)")
+    if not model.existFrame(wrist):
+        raise FrameNotFoundError(wrist, link_names, "link")
+
+    fingers_cfg = cfg.get("fingers")
+    if not isinstance(fingers_cfg, dict) or "thumb" not in fingers_cfg or "index" not in fingers_cfg:
+        raise HandError("hand configuration needs 'fingers' with at least 'thumb' and 'index' entries")
+    joint_ids = {model.names[j]: j for j in range(2, model.njoints)}
+    actuated = {n: j for n, j in joint_ids.items() if model.nqs[j] > 0 and not _is_mimic(model.joints[j])}
+    fingers: dict[str, Finger] = {}
+    order = [n for n in FINGER_ORDER if n in fingers_cfg] + [n for n in fingers_cfg if n not in FINGER_ORDER]
+    for fname in order:
+        fcfg = fingers_cfg[fname] or {}
+        tip = fcfg.get("tip_link")
+        if tip is None:
+            raise HandError(f"finger '{fname}' needs 'tip_link'")
+        if not model.existFrame(tip):
+            raise FrameNotFoundError(tip, link_names, f"{fname} tip link")
+        joints = tuple(fcfg.get("joints", []))
+        for jn in joints:
+            if jn not in actuated:
+                raise FrameNotFoundError(jn, actuated, f"{fname} joint (actuated)")
+        pads_cfg = fcfg.get("pads") or []
+        if fname in ("thumb", "index") and not pads_cfg:
+            raise HandError(
+                f"finger '{fname}' needs at least one pad: pads: [{{point: [x,y,z], normal: [..]}}]"
+            )
+        pads = np.array([p["point"] for p in pads_cfg], dtype=float).reshape(-1, 3)
+        normals = np.array([p["normal"] for p in pads_cfg], dtype=float).reshape(-1, 3)
+        if len(pads) and (not np.all(np.isfinite(pads)) or not np.all(np.isfinite(normals))):
+            raise HandError(f"finger '{fname}': pad points and normals must be finite numbers")
+        norms = np.linalg.norm(normals, axis=1) if len(normals) else np.ones(0)
+        if np.any(norms < 1e-9):
+            raise HandError(f"finger '{fname}': pad normals must be non-zero vectors")
+        normals = normals / norms[:, None] if len(normals) else normals
+        fingers[fname] = Finger(
+            name=fname,
+            tip_link=tip,
+            tip_frame_id=model.getFrameId(tip),
+            joints=joints,
+            q_indices=np.array([model.idx_qs[actuated[j]] - 7 for j in joints], dtype=int),
+            pads=pads,
+            pad_normals=normals,
+        )
+
+    shapes = _collision_shapes(model, urdf_path, package_dirs, fingers, actuated)
+    if not shapes:
+        raise HandError(f"hand URDF '{urdf_path}' has no collision geometry; p2popt needs it")
+
+    nqf = model.nq - 7
+    postures: dict[str, np.ndarray] = {}
+    lower = model.lowerPositionLimit[7:]
+    upper = model.upperPositionLimit[7:]
+    for pname, values in (cfg.get("postures") or {}).items():
+        q = np.clip(np.zeros(nqf), lower, upper)
+        for jn, v in (values or {}).items():
+            if jn not in actuated:
+                raise FrameNotFoundError(jn, actuated, f"joint in posture '{pname}'")
+            q[model.idx_qs[actuated[jn]] - 7] = float(v)
+        postures[pname] = np.clip(q, lower, upper)
+    postures.setdefault("open", np.clip(np.zeros(nqf), lower, upper))
+    postures.setdefault("pinch", postures["open"].copy())
+    if "tucked" not in postures:
+        postures["tucked"] = postures["open"].copy()
+    else:  # tucked only lists the other fingers; thumb/index take the pinch values
+        tucked = postures["pinch"].copy()
+        idx = [i for f in fingers.values() if f.name not in ("thumb", "index") for i in f.q_indices]
+        tucked[idx] = postures["tucked"][idx]
+        postures["tucked"] = tucked
+
+    return Hand(
+        name=name,
+        urdf_path=urdf_path.resolve(),
+        package_dirs=tuple(package_dirs),
+        model=model,
+        wrist_frame=wrist,
+        fingers=fingers,
+        shapes=tuple(shapes),
+        postures=postures,
+        source=source,
+        extra={"config": cfg},
+    )
+
+
+def _collision_shapes(
+    model: pin.Model, urdf_path: Path, package_dirs: list[Path], fingers: dict[str, Finger], actuated: dict
+) -> list[CollisionShape]:
+    try:
+        geom = pin.buildGeomFromUrdf(
+            model, str(urdf_path), pin.GeometryType.COLLISION, package_dirs=[str(p) for p in package_dirs]
+        )
+    except (RuntimeError, ValueError, OSError) as exc:
+        raise HandError(f"cannot load collision geometry of '{urdf_path}': {exc}") from exc
+    joint_finger = {}
+    for f in fingers.values():
+        for jn in f.joints:
+            joint_finger[actuated[jn]] = f.name
+    shapes = []
+    for go in geom.geometryObjects:
+        jid = go.parentJoint
+        finger = "palm"
+        j = jid
+        while j > 1:
+            if j in joint_finger:
+                finger = joint_finger[j]
+                break
+            j = model.parents[j]
+        frame = model.frames[go.parentFrame]
+        joint_T_link = frame.placement
+        link_T_shape = np.asarray((joint_T_link.inverse() * go.placement).homogeneous)
+        kind, size, verts = _shape_geometry(go)
+        hull = trimesh.Trimesh(verts).convex_hull
+        shapes.append(
+            CollisionShape(
+                name=go.name,
+                link=frame.name,
+                frame_id=int(go.parentFrame),
+                link_T_shape=link_T_shape,
+                kind=kind,
+                size=np.asarray(size, dtype=float),
+                vertices=np.asarray(hull.vertices, dtype=float),
+                faces=np.asarray(hull.faces, dtype=int),
+                finger=finger,
+            )
+        )
+    return shapes
+
+
+def _shape_geometry(go: pin.GeometryObject) -> tuple[str, tuple, np.ndarray]:
+    g = go.geometry
+    tname = type(g).__name__
+    if tname == "Box":
+        size = 2.0 * np.asarray(g.halfSide, dtype=float)
+        return "box", tuple(size), trimesh.creation.box(size).vertices
+    if tname == "Sphere":
+        r = float(g.radius)
+        return "sphere", (r,), trimesh.creation.icosphere(subdivisions=2, radius=r).vertices
+    if tname == "Cylinder":
+        r, h = float(g.radius), 2.0 * float(g.halfLength)
+        return "cylinder", (r, h), trimesh.creation.cylinder(radius=r, height=h, sections=24).vertices
+    if tname == "Capsule":
+        r, h = float(g.radius), 2.0 * float(g.halfLength)
+        return "capsule", (r, h), trimesh.creation.capsule(height=h, radius=r, count=[12, 12]).vertices
+    path = go.meshPath
+    if not path or not Path(path).is_file():
+        raise HandError(f"collision mesh of '{go.name}' not found: '{path}' (type {tname})")
+    mesh = trimesh.load(path, force="mesh", process=True)
+    scale = np.asarray(go.meshScale, dtype=float)
+    verts = np.asarray(mesh.vertices, dtype=float) * scale
+    return "convex", (), verts

@@ -1,0 +1,259 @@
+"""Hand model: a Pinocchio model with a floating wrist, fingers, pads and collision shapes.
+
+Conventions:
+    * ``hand.model`` has a free-flyer root joint (``root_joint``) followed by the finger joints.
+      Its configuration is ``q_model = [t (3), quat xyzw (4), q_fingers (hand.nq_fingers)]``
+      (Pinocchio's order, quaternion **xyzw**). p2popt's public records carry the wrist pose as a
+      position and a **wxyz** quaternion and the finger joints separately.
+    * Mimic joints are kept as mimic joints: ``q_fingers`` holds only the actuated joints.
+    * All lengths are metres, all angles radians.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import trimesh
+
+from p2popt.errors import BadInputError, FrameNotFoundError
+
+FINGER_ORDER = ("thumb", "index", "middle", "ring", "little")
+
+
+@dataclass(frozen=True, eq=False)
+class Finger:
+    """One finger of a hand.
+
+    Attributes:
+        name: ``thumb``, ``index``, ``middle``, ``ring`` or ``little``.
+        tip_link: name of the link (frame) that carries the pad.
+        tip_frame_id: Pinocchio frame index of ``tip_link``.
+        joints: actuated joint names of this finger, base to tip.
+        q_indices: indices of those joints in ``q_fingers``, shape ``(n_joints,)``.
+        pads: contact candidates on the pad, ``(k, 3)`` metres in the ``tip_link`` frame; row 0 is
+            the primary contact (the classic pinch point).
+        pad_normals: outward unit normals of the pad surface at ``pads``, ``(k, 3)``.
+    """
+
+    name: str
+    tip_link: str
+    tip_frame_id: int
+    joints: tuple[str, ...]
+    q_indices: np.ndarray
+    pads: np.ndarray
+    pad_normals: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class CollisionShape:
+    """A convex collision shape rigidly attached to a hand link.
+
+    Attributes:
+        name: geometry name from the URDF.
+        link: name of the frame the shape is attached to.
+        frame_id: Pinocchio frame index of ``link``.
+        link_T_shape: ``(4, 4)`` placement of the shape in the link frame.
+        kind: ``box``, ``sphere``, ``cylinder``, ``capsule`` or ``convex``.
+        size: kind-specific sizes in metres: box full extents ``(3,)``, sphere ``(r,)``,
+            cylinder/capsule ``(r, length)``, convex ``()``.
+        vertices: ``(m, 3)`` vertices of the shape in the **shape** frame (exact for boxes and convex
+            meshes, a fine polyhedral sampling for round shapes); used for visualisation, simulation
+            and support-point queries.
+        faces: ``(f, 3)`` triangles of the convex hull of ``vertices``.
+        finger: finger that moves the shape (``thumb``, ``index``, ...) or ``palm``.
+    """
+
+    name: str
+    link: str
+    frame_id: int
+    link_T_shape: np.ndarray
+    kind: str
+    size: np.ndarray
+    vertices: np.ndarray
+    faces: np.ndarray
+    finger: str
+
+    def trimesh(self, frame: str = "link") -> trimesh.Trimesh:
+        """Convex hull mesh of the shape in the ``link`` (default) or ``shape`` frame."""
+        mesh = trimesh.Trimesh(self.vertices, self.faces, process=False)
+        if frame == "link":
+            mesh.apply_transform(self.link_T_shape)
+        elif frame != "shape":
+            raise BadInputError(f"frame must be 'link' or 'shape', not {frame!r}")
+        return mesh
+
+    def vertices_in_link(self) -> np.ndarray:
+        """Vertices ``(m, 3)`` in the link frame."""
+        return self.vertices @ self.link_T_shape[:3, :3].T + self.link_T_shape[:3, 3]
+
+
+@dataclass(frozen=True, eq=False)
+class Hand:
+    """A multi-fingered hand with a floating wrist.
+
+    Build one with :func:`p2popt.hands.load_hand`. Instances are immutable; the Pinocchio model is
+    shared, so do not modify ``hand.model`` in place.
+
+    Attributes:
+        name: ``xhand``, ``inspire``, ``allegro`` or the stem of a user URDF.
+        urdf_path: the URDF the model was built from.
+        package_dirs: folders used to resolve mesh URIs.
+        model: Pinocchio model, free-flyer root + finger joints (mimic joints collapsed).
+        wrist_frame: name of the wrist (root) link.
+        fingers: fingers by name, thumb and index first.
+        shapes: collision shapes of all links.
+        postures: named finger configurations ``(nq_fingers,)``: ``open``, ``pinch``, ``tucked``.
+    """
+
+    name: str
+    urdf_path: Path
+    package_dirs: tuple[Path, ...]
+    model: pin.Model
+    wrist_frame: str
+    fingers: dict[str, Finger]
+    shapes: tuple[CollisionShape, ...]
+    postures: dict[str, np.ndarray]
+    source: str = ""
+    extra: dict = field(default_factory=dict)
+
+    # ------------------------------------------------------------------ sizes and names
+    @property
+    def nq_fingers(self) -> int:
+        """Number of actuated finger joints (the free-flyer root excluded)."""
+        return self.model.nq - 7
+
+    @cached_property
+    def joint_names(self) -> tuple[str, ...]:
+        """Actuated finger joint names in ``q_fingers`` order (Pinocchio's order)."""
+        names = []
+        for jid in range(2, self.model.njoints):
+            if self.model.nqs[jid] > 0 and not _is_mimic(self.model.joints[jid]):
+                names.append(self.model.names[jid])
+        if len(names) != self.nq_fingers:
+            raise BadInputError(
+                f"hand {self.name}: {len(names)} actuated joints but nq_fingers = {self.nq_fingers}"
+            )
+        return tuple(names)
+
+    @property
+    def lower(self) -> np.ndarray:
+        """Lower joint limits of ``q_fingers`` [rad or m], ``(nq_fingers,)``."""
+        return np.asarray(self.model.lowerPositionLimit[7:], dtype=float).copy()
+
+    @property
+    def upper(self) -> np.ndarray:
+        """Upper joint limits of ``q_fingers`` [rad or m], ``(nq_fingers,)``."""
+        return np.asarray(self.model.upperPositionLimit[7:], dtype=float).copy()
+
+    @property
+    def velocity_limit(self) -> np.ndarray:
+        """Joint velocity limits of ``q_fingers`` [rad/s], ``(nq_fingers,)``."""
+        return np.asarray(self.model.velocityLimit[6:], dtype=float).copy()
+
+    @property
+    def thumb(self) -> Finger:
+        """The thumb."""
+        return self.fingers["thumb"]
+
+    @property
+    def index(self) -> Finger:
+        """The index finger."""
+        return self.fingers["index"]
+
+    def others(self) -> list[Finger]:
+        """Fingers other than thumb and index."""
+        return [f for n, f in self.fingers.items() if n not in ("thumb", "index")]
+
+    def group_indices(self, group: str) -> np.ndarray:
+        """Indices into ``q_fingers`` of a finger group.
+
+        Args:
+            group: ``thumb``, ``index``, ``others`` (all remaining fingers) or a finger name.
+        """
+        if group == "others":
+            idx = [i for f in self.others() for i in f.q_indices]
+            return np.asarray(sorted(idx), dtype=int)
+        if group not in self.fingers:
+            raise BadInputError(f"unknown finger group '{group}'; valid: others, {', '.join(self.fingers)}")
+        return np.asarray(self.fingers[group].q_indices, dtype=int)
+
+    def frame_id(self, name: str) -> int:
+        """Pinocchio frame id of ``name`` (raises :class:`FrameNotFoundError` listing valid names)."""
+        if not self.model.existFrame(name):
+            raise FrameNotFoundError(name, [f.name for f in self.model.frames], "frame")
+        return self.model.getFrameId(name)
+
+    def posture(self, name: str) -> np.ndarray:
+        """A named finger posture ``(nq_fingers,)`` (copy)."""
+        if name not in self.postures:
+            raise BadInputError(f"unknown posture '{name}'; valid: {', '.join(self.postures)}")
+        return self.postures[name].copy()
+
+    def clip(self, q_fingers: np.ndarray) -> np.ndarray:
+        """Clip finger joints into their limits."""
+        return np.clip(np.asarray(q_fingers, dtype=float), self.lower, self.upper)
+
+    # ------------------------------------------------------------------ configurations
+    def q_model(self, world_T_wrist: np.ndarray, q_fingers: np.ndarray) -> np.ndarray:
+        """Pinocchio configuration from a wrist pose and finger joints.
+
+        Args:
+            world_T_wrist: ``(4, 4)`` homogeneous wrist pose in the world.
+            q_fingers: ``(nq_fingers,)`` finger joints.
+
+        Returns:
+            ``(model.nq,)`` configuration ``[t, quat_xyzw, q_fingers]``.
+        """
+        q_fingers = np.asarray(q_fingers, dtype=float).reshape(-1)
+        if q_fingers.shape[0] != self.nq_fingers:
+            raise BadInputError(
+                f"hand {self.name} has {self.nq_fingers} finger joints, got {q_fingers.shape[0]} values"
+            )
+        world_T_wrist = np.asarray(world_T_wrist, dtype=float)
+        quat = pin.Quaternion(world_T_wrist[:3, :3].copy())
+        quat.normalize()
+        return np.concatenate([world_T_wrist[:3, 3], quat.coeffs(), q_fingers])
+
+    def frame_poses(self, world_T_wrist: np.ndarray, q_fingers: np.ndarray) -> list[np.ndarray]:
+        """Numeric world poses ``(4, 4)`` of every model frame (Pinocchio forward kinematics)."""
+        data = self.model.createData()
+        pin.framesForwardKinematics(self.model, data, self.q_model(world_T_wrist, q_fingers))
+        return [np.asarray(d.homogeneous) for d in data.oMf]
+
+    def pad_points_world(
+        self, world_T_wrist: np.ndarray, q_fingers: np.ndarray, finger: str, pads: Sequence[int] | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """World positions ``(k, 3)`` and outward normals ``(k, 3)`` of a finger's pad candidates."""
+        f = self.fingers[finger]
+        poses = self.frame_poses(world_T_wrist, q_fingers)
+        T = poses[f.tip_frame_id]
+        sel = slice(None) if pads is None else list(pads)
+        pts = f.pads[sel] @ T[:3, :3].T + T[:3, 3]
+        nrm = f.pad_normals[sel] @ T[:3, :3].T
+        return pts, nrm
+
+    def shapes_of(self, fingers: Sequence[str]) -> list[int]:
+        """Indices into ``shapes`` of the shapes moved by the given fingers (``palm`` allowed)."""
+        return [i for i, s in enumerate(self.shapes) if s.finger in fingers]
+
+    def describe(self) -> dict:
+        """A JSON-friendly summary (name, source, joints, limits, fingers)."""
+        return {
+            "name": self.name,
+            "source": self.source or str(self.urdf_path),
+            "joint_names": list(self.joint_names),
+            "lower": self.lower.tolist(),
+            "upper": self.upper.tolist(),
+            "fingers": {
+                n: {"tip_link": f.tip_link, "joints": list(f.joints)} for n, f in self.fingers.items()
+            },
+        }
+
+
+def _is_mimic(joint: pin.JointModel) -> bool:
+    return "Mimic" in joint.shortname()
