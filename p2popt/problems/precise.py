@@ -103,6 +103,7 @@ class PreciseSettings:
     trust_rotation: float = 0.1
     trust_joint: float = 0.3
     print_level: int = 0
+    mu_strategy: str = "adaptive"
 
     def check(self) -> None:
         """Raise :class:`BadInputError` on invalid values."""
@@ -327,7 +328,7 @@ class PreciseGraspProblem:
             "ipopt.acceptable_tol": 1e-4,
             "ipopt.acceptable_iter": 3,
             "ipopt.hessian_approximation": s.hessian,
-            "ipopt.mu_strategy": "adaptive",
+            "ipopt.mu_strategy": s.mu_strategy,
         }
         self.solver = ca.nlpsol("precise", "ipopt", {"x": x, "p": p, "f": f, "g": g}, opts)
         self._eval = ca.Function(

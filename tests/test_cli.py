@@ -1,0 +1,150 @@
+"""The CLI: exit codes 0/1/2, one-line errors and no tracebacks."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from p2popt.cli import main
+
+
+def run(args, capsys):
+    code = main(args)
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def test_solve_precise_nut_writes_json(tmp_path, root, capsys):
+    out = tmp_path / "r.json"
+    code, stdout, err = run(
+        [
+            "solve",
+            "precise",
+            "--object",
+            str(root / "examples/objects/nut.obj"),
+            "--starts",
+            "4",
+            "--out",
+            str(out),
+        ],
+        capsys,
+    )
+    assert code == 0, err
+    assert "valid" in stdout and "E_precise" in stdout
+    d = json.loads(out.read_text())
+    assert d["format"] == "p2popt.result/1" and d["hand"] == "xhand"
+    g = d["grasps"][0]
+    assert g["valid"] and len(g["q"]) == len(d["joint_names"]) == 12
+    assert len(g["wrist_quaternion_wxyz"]) == 4 and abs(np.linalg.norm(g["wrist_quaternion_wxyz"]) - 1) < 1e-9
+    assert {c["finger"] for c in g["contacts"]} == {"thumb", "index"}
+    assert all(s["status"] for s in d["grasps"]) and d["version"]
+
+
+BAD_MESHES = {
+    "missing.obj": (None, "does not exist"),
+    "empty.obj": (b"", "empty"),
+    "junk.stl": (b"\x00\x01garbage" * 10, "junk.stl"),
+    "pts.obj": (b"v 0 0 0\nv 0.01 0 0\nv 0 0.01 0\n", "face"),
+    "nan.obj": (b"v 0 0 0\nv nan 0 0\nv 0 0.01 0\nv 0 0 0.01\nf 1 2 3\nf 1 3 4\n", "not finite"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(BAD_MESHES))
+def test_bad_meshes_exit_2(tmp_path, capsys, name):
+    content, message = BAD_MESHES[name]
+    path = tmp_path / name
+    if content is not None:
+        path.write_bytes(content)
+    code, _, err = run(["solve", "precise", "--object", str(path)], capsys)
+    assert code == 2
+    assert message in err
+    assert "Traceback" not in err
+
+
+def test_millimetre_mesh_needs_scale(root, capsys, tmp_path):
+    code, _, err = run(["solve", "precise", "--object", str(root / "examples/objects/nut_mm.obj")], capsys)
+    assert code == 2 and "--scale 0.001" in err
+    code, _, err = run(
+        [
+            "solve",
+            "precise",
+            "--object",
+            str(root / "examples/objects/nut_mm.obj"),
+            "--scale",
+            "0.001",
+            "--starts",
+            "2",
+            "--out",
+            str(tmp_path / "r.json"),
+        ],
+        capsys,
+    )
+    assert code in (0, 1), err
+
+
+def test_unknown_hand_lists_valid(capsys):
+    code, _, err = run(["solve", "precise", "--object", "m4-nut", "--hand", "shadow"], capsys)
+    assert code == 2 and "xhand" in err and "allegro" in err
+
+
+def test_urdf_without_named_tip_lists_links(tmp_path, capsys, root):
+    import yaml
+
+    cfg = yaml.safe_load((root / "p2popt/hands/data/xhand/xhand.yaml").read_text())
+    cfg["fingers"]["index"]["tip_link"] = "no_such_link"
+    cfg_path = tmp_path / "bad.yaml"
+    cfg_path.write_text(yaml.safe_dump(cfg))
+    urdf = root / "p2popt/hands/data/xhand/xhand_right.urdf"
+    code, _, err = run(
+        ["solve", "precise", "--object", "m4-nut", "--hand", str(urdf), "--hand-config", str(cfg_path)],
+        capsys,
+    )
+    assert code == 2
+    assert "no_such_link" in err and "right_hand_index_rota_link2" in err
+    code, _, err = run(["solve", "precise", "--object", "m4-nut", "--hand", str(urdf)], capsys)
+    assert code == 2 and "--hand-config" in err
+
+
+def test_infeasible_exits_1_with_reason(tmp_path, capsys):
+    code, _, err = run(
+        [
+            "solve",
+            "precise",
+            "--object",
+            "box-190x190x190mm",
+            "--hand",
+            "inspire",
+            "--starts",
+            "1",
+            "--rounds",
+            "1",
+            "--out",
+            str(tmp_path / "r.json"),
+        ],
+        capsys,
+    )
+    assert code == 1
+    assert "aperture" in err
+    assert (tmp_path / "r.json").exists()  # the failed starts are still written, with their status
+
+
+def test_bad_option_values_exit_2(capsys):
+    code, _, err = run(["solve", "precise", "--object", "m4-nut", "--starts", "0"], capsys)
+    assert code == 2
+    code, _, err = run(["solve", "precise", "--object", "m4-nut", "--scale", "-1"], capsys)
+    assert code == 2 and "scale" in err
+
+
+def test_console_script_exit_code(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "p2popt.cli", "solve", "precise", "--object", str(tmp_path / "nope.obj")],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr and "does not exist" in proc.stderr

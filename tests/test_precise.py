@@ -1,0 +1,113 @@
+"""Precision-grasp synthesis against analytic and geometric truth."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from p2popt import tol
+from p2popt.collision import CollisionWorld
+from p2popt.objects import load_object
+from p2popt.problems.precise import PreciseGraspProblem, PreciseSettings
+
+
+def _independent_check(hand, obj, grasp, table: bool):
+    """Re-measure a grasp with a fresh FCL world and the real mesh (not the solver's own objects)."""
+    pieces = [(np.asarray(p.vertices), np.asarray(p.faces)) for p in obj.pieces]
+    world = CollisionWorld(hand, pieces, table=table)
+    world.set_configuration(grasp.world_T_wrist, np.array(grasp.q))
+    pen = world.penetration()
+    pts = np.array([c.point for c in grasp.contacts])
+    _, sd, _ = obj.closest(pts)
+    return pen, sd
+
+
+def test_sphere_antipodal_pinch(hands):
+    """A 15 mm-radius sphere: the best pinch is antipodal (> 175 deg) with E_precise < 1e-4."""
+    hand = hands("xhand")
+    obj = load_object("sphere-30mm")
+    result = PreciseGraspProblem(hand, obj).solve(starts=6, seed=0)
+    best = result.best
+    assert best is not None, result.reason
+    assert np.degrees(best.metrics.normals_angle) > 175.0
+    assert best.metrics.e_precise < 1e-4
+    # the contacts are on opposite sides of the centre: their line passes within 1 mm of it
+    p = np.array([c.point for c in best.contacts])
+    line = (p[1] - p[0]) / np.linalg.norm(p[1] - p[0])
+    off = (obj.mesh.centroid - p[0]) - line * ((obj.mesh.centroid - p[0]) @ line)
+    assert np.linalg.norm(off) < 1e-3
+    # and the radial normals (the analytic sphere) are antipodal as well
+    radial = (p - obj.mesh.centroid) / np.linalg.norm(p - obj.mesh.centroid, axis=1, keepdims=True)
+    assert radial[0] @ radial[1] < np.cos(np.radians(175))
+
+
+@pytest.mark.parametrize("hand_name", ["xhand", "inspire", "allegro"])
+def test_nut_valid_grasp_each_hand(hands, root, hand_name):
+    hand = hands(hand_name)
+    obj = load_object(root / "examples" / "objects" / "nut.obj")
+    result = PreciseGraspProblem(hand, obj).solve(starts=8, seed=0)
+    assert result.success, result.reason
+    best = result.best
+    pen, sd = _independent_check(hand, obj, best, table=False)
+    assert pen["object"] <= tol.PENETRATION_MAX
+    assert np.all(np.abs(sd) <= tol.CONTACT_DISTANCE_MAX)
+    cone = np.arctan(0.5)
+    assert best.metrics.antipodal_angle_thumb <= cone and best.metrics.antipodal_angle_index <= cone
+    q = np.array(best.q)
+    assert np.all(q >= hand.lower - 1e-9) and np.all(q <= hand.upper + 1e-9)
+    # records are ordered: valid first, by E_precise
+    es = [g.metrics.e_precise for g in result.valid]
+    assert es == sorted(es)
+
+
+@pytest.mark.parametrize("hand_name", ["xhand", "inspire", "allegro"])
+@pytest.mark.parametrize("obj_name", ["cube-20mm", "sphere-30mm"])
+def test_table_grasps(hands, hand_name, obj_name):
+    hand = hands(hand_name)
+    obj = load_object(obj_name, table=True)
+    result = PreciseGraspProblem(hand, obj).solve(starts=8, seed=0)
+    assert result.success, result.reason
+    pen, sd = _independent_check(hand, obj, result.best, table=True)
+    assert pen["table"] <= tol.PENETRATION_MAX and pen["object"] <= tol.PENETRATION_MAX
+    assert np.all(np.abs(sd) <= tol.CONTACT_DISTANCE_MAX)
+
+
+def test_flat_nut_on_table_names_the_blocker(hands):
+    """The bare rounded XHand tips on a 3.2 mm nut lying flat: valid grasp, or a reason naming the table."""
+    hand = hands("xhand")
+    obj = load_object("m4-nut", table=True)
+    assert obj.mesh.bounds[1, 2] == pytest.approx(3.2e-3, abs=1e-6)
+    result = PreciseGraspProblem(hand, obj).solve(starts=4, seed=0)
+    if not result.success:
+        assert "table" in result.reason and "3.2 mm" in result.reason
+
+
+def test_same_seed_same_result(hands):
+    hand = hands("xhand")
+    obj = load_object("m4-nut")
+    pb = PreciseGraspProblem(hand, obj)
+    a = pb.solve(starts=2, seed=7)
+    b = pb.solve(starts=2, seed=7)
+    c = pb.solve(starts=2, seed=8)
+    assert [g.q for g in a.grasps] == [g.q for g in b.grasps]
+    assert [g.q for g in a.grasps] != [g.q for g in c.grasps]
+
+
+def test_failed_solve_is_a_record(hands):
+    """An object wider than the aperture: every start is a record with valid=False and a reason."""
+    hand = hands("inspire")
+    obj = load_object("box-150x150x150mm")
+    pb = PreciseGraspProblem(hand, obj, PreciseSettings(rounds=1, max_iter=5))
+    result = pb.solve(starts=2, seed=0)
+    assert not result.success
+    assert all(not g.valid and g.reason for g in result.grasps)
+    assert "aperture" in result.reason
+
+
+def test_settings_are_checked(hands):
+    from p2popt.errors import BadInputError
+
+    with pytest.raises(BadInputError, match="hessian"):
+        PreciseGraspProblem(hands("xhand"), load_object("m4-nut"), PreciseSettings(hessian="newton"))
+    with pytest.raises(BadInputError, match="pad candidates"):
+        PreciseGraspProblem(hands("xhand"), load_object("m4-nut"), PreciseSettings(contacts_per_finger=50))
