@@ -6,6 +6,7 @@ stderr, never a traceback (set ``P2POPT_DEBUG=1`` to see one for an internal err
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 import warnings
@@ -78,6 +79,55 @@ def _load(hand: str, hand_config: str | None, object_: str, scale: float | None,
     return h, obj
 
 
+# ---------------------------------------------------------------------- viewer (issue 7: p2popt/viz.py)
+def _view_options(f):
+    f = click.option(
+        "--html", "html_path", default=None, type=click.Path(dir_okay=False),
+        help="Also write a self-contained meshcat page of the best grasp (opens offline).",
+    )(f)
+    f = click.option(
+        "--show", "show_viewer", is_flag=True, help="Serve a meshcat viewer of the best grasp (Ctrl-C to stop)."
+    )(f)
+    return f
+
+
+@contextlib.contextmanager
+def _solved_view(result, hand, obj, show_viewer: bool, html_path: str | None):
+    """Around the report of a solve: draw the best grasp, then write ``--html`` / serve ``--show``."""
+    viewer = None
+    if (show_viewer or html_path) and result.grasps:
+        from p2popt.viz import show_result
+
+        _check_html_path(html_path)
+        viewer = show_result(result, 0, hand=hand, obj=obj)
+    elif show_viewer or html_path:
+        Console(stderr=True, highlight=False).print("[yellow]warning:[/] no grasp to show")
+    try:
+        yield
+    finally:
+        if viewer is not None:
+            with viewer:
+                _publish(viewer, html_path, show_viewer, False, None)
+
+
+def _check_html_path(html_path: str | None) -> None:
+    if html_path and not Path(html_path).resolve().parent.is_dir():
+        raise BadInputError(f"cannot write '{html_path}': folder '{Path(html_path).parent}' does not exist")
+
+
+def _publish(viewer, html_path: str | None, serve: bool, open_browser: bool, seconds: float | None) -> None:
+    if html_path:
+        click.echo(f"wrote {viewer.save_html(html_path)}")
+    if serve:
+        click.echo(f"meshcat viewer: {viewer.url}")
+        click.echo("press Ctrl-C to stop" if seconds is None else f"serving for {seconds:g} s", err=True)
+        if open_browser:
+            import webbrowser
+
+            webbrowser.open(viewer.url, new=2)
+        viewer.serve(seconds)
+
+
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="p2popt")
 def cli() -> None:
@@ -106,7 +156,7 @@ def solve() -> None:
     "--contacts", default=1, show_default=True, type=click.IntRange(1, 64), help="Contacts per finger (n)."
 )
 @click.option(
-    "--rounds", default=4, show_default=True, type=click.IntRange(1, 50), help="Collision-refresh rounds."
+    "--rounds", default=5, show_default=True, type=click.IntRange(1, 50), help="Collision-refresh rounds."
 )
 @click.option(
     "--hessian",
@@ -116,8 +166,10 @@ def solve() -> None:
     help="IPOPT Hessian.",
 )
 @click.option("--quiet", is_flag=True, help="Only print the summary table.")
+@_view_options
 def solve_precise_cmd(
-    object_, table, scale, hand, hand_config, starts, seed, out, mu, contacts, rounds, hessian, quiet
+    object_, table, scale, hand, hand_config, starts, seed, out, mu, contacts, rounds, hessian, quiet,
+    show_viewer=False, html_path=None,
 ):
     """Thumb-index precision grasps minimising E_precise = ||G c||."""
     from p2popt.problems.precise import PreciseGraspProblem, PreciseSettings
@@ -126,7 +178,8 @@ def solve_precise_cmd(
     settings = PreciseSettings(contacts_per_finger=contacts, mu=mu, rounds=rounds, hessian=hessian)
     problem = PreciseGraspProblem(h, obj, settings)
     result = problem.solve(starts=starts, seed=seed)
-    _report(result, out, quiet)
+    with _solved_view(result, h, obj, show_viewer, html_path):
+        _report(result, out, quiet)
 
 
 def _report(result, out: str | None, quiet: bool) -> None:
@@ -182,6 +235,54 @@ def objects_cmd() -> None:
 
     for n in builtin_names():
         click.echo(n)
+
+
+@cli.command("show")
+@click.argument("result_path", metavar="RESULT.json", type=click.Path(dir_okay=False))
+@click.option("--grasp", "grasp_index", default=0, show_default=True, type=int, help="Grasp index (0 = best).")
+@click.option(
+    "--html", "html_path", default=None, type=click.Path(dir_okay=False),
+    help="Write a self-contained static page (opens offline) instead of serving a viewer.",
+)
+@click.option(
+    "--geometry", default="collision", show_default=True, type=click.Choice(["collision", "visual"]),
+    help="Hand geometry: the collision shapes p2popt optimises with, or the URDF's visual meshes.",
+)
+@click.option("--urdf-colors", is_flag=True, help="Colour the hand with its URDF materials.")
+@click.option(
+    "--frame", "frame_what", default="grasp", show_default=True, type=click.Choice(["grasp", "all"]),
+    help="Frame the object and contacts, or everything drawn.",
+)
+@click.option("--no-animate", is_flag=True, help="Do not animate the grasp's trajectory.")
+@click.option(
+    "--hand-config", default=None, type=click.Path(dir_okay=False),
+    help="YAML hand configuration (for results solved with a URDF hand).",
+)
+@click.option("--open", "open_browser", is_flag=True, help="Open the viewer in the default browser.")
+@click.option("--serve-seconds", type=float, default=None, hidden=True, help="Stop serving after this time.")
+def show_cmd(
+    result_path, grasp_index, html_path, geometry, urdf_colors, frame_what, no_animate, hand_config,
+    open_browser, serve_seconds,
+):
+    """Show a grasp of a result in meshcat: serve a viewer and print its URL, or write --html."""
+    from p2popt.results import SolveResult
+    from p2popt.viz import HAND_RGB, select_grasp, show_result
+
+    result = SolveResult.load(result_path)
+    g = select_grasp(result, grasp_index)
+    _check_html_path(html_path)
+    viewer = show_result(
+        result, grasp_index, geometry=geometry, hand_config=hand_config, animate=not no_animate,
+        frame=frame_what, hand_rgb=None if urdf_colors else HAND_RGB,
+    )
+    with viewer:
+        state = "valid" if g.valid else f"invalid ({g.reason})"
+        _console().print(
+            f"{result.hand} on {result.object.get('name', '?')}: grasp {grasp_index} of {len(result.grasps)} "
+            f"(start {g.start}), {state}, E_precise {g.metrics.e_precise:.2e}",
+            soft_wrap=True,
+        )
+        _publish(viewer, html_path, not html_path, open_browser, serve_seconds)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -83,8 +83,8 @@ class PreciseSettings:
 
     contacts_per_finger: int = 1
     mu: float = tol.FRICTION_MU
-    rounds: int = 8
-    max_iter: int = 60
+    rounds: int = 5
+    max_iter: int = 30
     hessian: str = "exact"
     contact_band: tuple[float, float] = (-0.1e-3, 0.3e-3)
     object_margin: float = -0.1e-3
@@ -533,7 +533,7 @@ class PreciseGraspProblem:
             ubx = np.minimum(self.ubx, x0 + radius)
             try:
                 sol = self.solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
-                stats = self.solver.stats()
+                stats = _solver_stats(self.solver)
                 status = str(stats.get("return_status", "unknown"))
                 solver_ok = bool(stats.get("success", False))
                 iters += int(stats.get("iter_count", 0))
@@ -637,6 +637,14 @@ class PreciseGraspProblem:
                 f"{self.hand.name} fingertips cannot reach its side faces without entering the table"
             )
         return msg
+
+
+def _solver_stats(solver: ca.Function) -> dict:
+    """Solver statistics; some CasADi plugins fail to report them, which must not end the start."""
+    try:
+        return dict(solver.stats())
+    except RuntimeError:
+        return {"return_status": "unknown (no stats)", "success": False, "iter_count": 0}
 
 
 def _rank(g: Grasp) -> tuple:
