@@ -118,7 +118,9 @@ def _check_html_path(html_path: str | None) -> None:
 def _publish(viewer, html_path: str | None, serve: bool, open_browser: bool, seconds: float | None) -> None:
     if html_path:
         click.echo(f"wrote {viewer.save_html(html_path)}")
-    if serve:
+    if not serve:
+        return
+    try:  # Ctrl-C is how a user stops the viewer: exit 0
         click.echo(f"meshcat viewer: {viewer.url}")
         click.echo("press Ctrl-C to stop" if seconds is None else f"serving for {seconds:g} s", err=True)
         if open_browser:
@@ -126,6 +128,8 @@ def _publish(viewer, html_path: str | None, serve: bool, open_browser: bool, sec
 
             webbrowser.open(viewer.url, new=2)
         viewer.serve(seconds)
+    except KeyboardInterrupt:
+        pass
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -156,7 +160,7 @@ def solve() -> None:
     "--contacts", default=1, show_default=True, type=click.IntRange(1, 64), help="Contacts per finger (n)."
 )
 @click.option(
-    "--rounds", default=5, show_default=True, type=click.IntRange(1, 50), help="Collision-refresh rounds."
+    "--rounds", default=6, show_default=True, type=click.IntRange(1, 50), help="Collision-refresh rounds."
 )
 @click.option(
     "--hessian",
@@ -258,11 +262,15 @@ def objects_cmd() -> None:
     "--hand-config", default=None, type=click.Path(dir_okay=False),
     help="YAML hand configuration (for results solved with a URDF hand).",
 )
+@click.option(
+    "--object", "object_", default=None,
+    help="Mesh file or built-in to draw instead of the recorded source (e.g. a moved file).",
+)
 @click.option("--open", "open_browser", is_flag=True, help="Open the viewer in the default browser.")
 @click.option("--serve-seconds", type=float, default=None, hidden=True, help="Stop serving after this time.")
 def show_cmd(
     result_path, grasp_index, html_path, geometry, urdf_colors, frame_what, no_animate, hand_config,
-    open_browser, serve_seconds,
+    object_, open_browser, serve_seconds,
 ):
     """Show a grasp of a result in meshcat: serve a viewer and print its URL, or write --html."""
     from p2popt.results import SolveResult
@@ -272,7 +280,7 @@ def show_cmd(
     g = select_grasp(result, grasp_index)
     _check_html_path(html_path)
     viewer = show_result(
-        result, grasp_index, geometry=geometry, hand_config=hand_config, animate=not no_animate,
+        result, grasp_index, geometry=geometry, hand_config=hand_config, obj=object_, animate=not no_animate,
         frame=frame_what, hand_rgb=None if urdf_colors else HAND_RGB,
     )
     with viewer:
@@ -283,6 +291,42 @@ def show_cmd(
             soft_wrap=True,
         )
         _publish(viewer, html_path, not html_path, open_browser, serve_seconds)
+
+
+# ---------------------------------------------------------------------- teleop (issue 6: p2popt/control/)
+@cli.group()
+def teleop() -> None:
+    """Teleoperation: replay operator keypoints through the retarget/pinch controller."""
+
+
+@teleop.command("replay")
+@click.argument("file", type=click.Path(dir_okay=False))
+@_hand_options
+@click.option("--pinch-result", default=None, type=click.Path(dir_okay=False),
+              help="'solve precise' result JSON giving the pinch posture and direction (default: the hand's pinch).")
+@click.option("--measurement", default="keypoints", show_default=True, type=click.Choice(["keypoints", "distance"]),
+              help="Feed 21 keypoints or only the thumb-index distance.")
+@click.option("--out", default=None, type=click.Path(dir_okay=False), help="Write commands and diagnostics (.npz).")
+@click.option("--show", is_flag=True, help="Animate the replay in meshcat (prints the viewer URL).")
+@click.option("--speed", default=1.0, show_default=True, type=click.FloatRange(0.0), help="Playback speed with --show.")
+def teleop_replay_cmd(file, hand, hand_config, pinch_result, measurement, out, show, speed):
+    """Replay a keypoint sequence (.npz, see examples/data/README.md) and print tick figures."""
+    from p2popt.control.replay import replay_file
+
+    replay_file(file, hand, hand_config, pinch_result, show=show, out=out, measurement=measurement, speed=speed,
+                log=click.echo)
+
+
+@teleop.command("synth")
+@click.argument("out", type=click.Path(dir_okay=False))
+@click.option("--rate", default=100.0, show_default=True, type=click.FloatRange(1.0, 10000.0), help="Frames per second.")
+@click.option("--noise", default=0.001, show_default=True, type=click.FloatRange(0.0, 0.1), help="Keypoint jitter [m].")
+@click.option("--seed", default=0, show_default=True, type=int, help="Seed of the jitter.")
+def teleop_synth_cmd(out, rate, noise, seed):
+    """Write the synthetic reach/pinch/release/power sequence as a keypoint .npz."""
+    from p2popt.control.sequence import synthetic_sequence
+
+    click.echo(f"wrote {synthetic_sequence(rate=rate, noise=noise, seed=seed).save(out)}")
 
 
 def main(argv: list[str] | None = None) -> int:

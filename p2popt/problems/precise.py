@@ -10,7 +10,7 @@ smooth signed distance of :mod:`p2popt.surface`, ``n_i`` the pads' outward norma
 object's largest extent, which makes the torque rows of ``G c`` comparable to the force rows)::
 
     w_E (||sum c_i||^2 + ||sum (x_i - o) x c_i||^2 / L^2) + w_align sum_i (1 - n_i^T c_i)
-        + w_reg (||q - q_ref||^2 + ||w||^2)
+        + w_reg (||q - q_ref||^2 + ||w||^2)      (q_ref: the round's starting joints)
 
 Both rows vanish together for a balanced grasp, so the minimisers with ``E_precise = 0`` are the
 same as for ``||G c||^2``. The reported ``E_precise`` is the paper's unscaled ``||G c||_2``.
@@ -76,6 +76,12 @@ class PreciseSettings:
         trust_rotation: per-round bound on the Cayley vector (``tan`` of half the rotation angle).
         trust_joint: per-round trust region of each joint [rad].
         print_level: IPOPT verbosity (0 silent).
+        warm_start: start rounds after the first from the previous primal-dual solution.
+        refine: keep refining a valid grasp until IPOPT reports convergence (lower E_precise,
+            more rounds); by default a start stops at its first valid round.
+        acceptable_tol: IPOPT ``acceptable_tol`` (with the two below, the early-stop rule).
+        acceptable_obj_change_tol: IPOPT's relative objective change counted as stalled.
+        warm_mu_init: IPOPT's initial barrier parameter in warm-started rounds.
         clearance: extra thumb-index aperture over the object's width in the initial guess.
         others_posture: posture name for the fixed fingers.
         ipopt_tol: IPOPT ``tol``.
@@ -83,8 +89,8 @@ class PreciseSettings:
 
     contacts_per_finger: int = 1
     mu: float = tol.FRICTION_MU
-    rounds: int = 5
-    max_iter: int = 30
+    rounds: int = 6
+    max_iter: int = 20
     hessian: str = "exact"
     contact_band: tuple[float, float] = (-0.1e-3, 0.3e-3)
     object_margin: float = -0.1e-3
@@ -103,6 +109,11 @@ class PreciseSettings:
     trust_rotation: float = 0.1
     trust_joint: float = 0.3
     print_level: int = 0
+    warm_start: bool = True
+    refine: bool = False
+    acceptable_tol: float = 1e-2
+    acceptable_obj_change_tol: float = 1e-4
+    warm_mu_init: float = 1e-4
     mu_strategy: str = "adaptive"
 
     def check(self) -> None:
@@ -325,12 +336,27 @@ class PreciseGraspProblem:
             "ipopt.sb": "yes",
             "ipopt.max_iter": s.max_iter,
             "ipopt.tol": s.ipopt_tol,
-            "ipopt.acceptable_tol": 1e-4,
-            "ipopt.acceptable_iter": 3,
+            # stop once the iterate is acceptable and the objective has stalled: the answer is
+            # re-checked with FCL and the mesh anyway, and the next round refreshes the witnesses
+            "ipopt.acceptable_tol": s.acceptable_tol,
+            "ipopt.acceptable_obj_change_tol": s.acceptable_obj_change_tol,
+            "ipopt.acceptable_constr_viol_tol": 1e-4,
+            "ipopt.acceptable_iter": 2,
             "ipopt.hessian_approximation": s.hessian,
             "ipopt.mu_strategy": s.mu_strategy,
         }
-        self.solver = ca.nlpsol("precise", "ipopt", {"x": x, "p": p, "f": f, "g": g}, opts)
+        nlp = {"x": x, "p": p, "f": f, "g": g}
+        self.solver = ca.nlpsol("precise", "ipopt", nlp, opts)
+        # later rounds start from the previous round's primal-dual point with a small barrier
+        warm = {
+            **opts,
+            "ipopt.warm_start_init_point": "yes",
+            "ipopt.mu_init": s.warm_mu_init,
+            "ipopt.warm_start_bound_push": 1e-6,
+            "ipopt.warm_start_mult_bound_push": 1e-6,
+            "ipopt.warm_start_slack_bound_push": 1e-6,
+        }
+        self.solver_warm = ca.nlpsol("precise_warm", "ipopt", nlp, warm) if s.warm_start else self.solver
         self._eval = ca.Function(
             "precise_eval",
             [x, p],
@@ -502,12 +528,12 @@ class PreciseGraspProblem:
         R0 = guess.world_T_wrist[:3, :3].copy()
         tw = guess.world_T_wrist[:3, 3].copy()
         qv = guess.q[self.var_idx].copy()
-        q_ref = qv.copy()
         iters = 0
         status = "not run"
         solver_ok = False
         ev = None
         rounds = 0
+        lam = None
         for r in range(s.rounds):
             rounds = r + 1
             q_full = self.q_base.copy()
@@ -517,6 +543,7 @@ class PreciseGraspProblem:
             frames = self.hand.frame_poses(T, q_full)
             self.world.set_frame_poses(frames)
             slot_values, lbg_slots = self._slots_from_witnesses(frames)
+            q_ref = qv  # proximal regulariser: it vanishes at a converged sequence of rounds
             p = self._params(R0, q_ref, guess, slot_values, frames)
             lo, hi = s.contact_band
             lbg = np.concatenate([np.full(self.n_contacts, lo), lbg_slots]) * G_SCALE
@@ -532,12 +559,18 @@ class PreciseGraspProblem:
             lbx = np.maximum(self.lbx, x0 - radius)
             ubx = np.minimum(self.ubx, x0 + radius)
             try:
-                sol = self.solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
-                stats = _solver_stats(self.solver)
+                if lam is None:
+                    solver = self.solver
+                    sol = solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+                else:
+                    solver = self.solver_warm
+                    sol = solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, lam_x0=lam[0], lam_g0=lam[1])
+                stats = _solver_stats(solver)
                 status = str(stats.get("return_status", "unknown"))
                 solver_ok = bool(stats.get("success", False))
                 iters += int(stats.get("iter_count", 0))
                 xs = np.asarray(sol["x"]).ravel()
+                lam = (np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel()) if s.warm_start else None
             except RuntimeError as exc:  # IPOPT errors (e.g. evaluation failures) end this start
                 status = f"error: {exc}"
                 solver_ok = False
@@ -559,8 +592,8 @@ class PreciseGraspProblem:
             T = np.eye(4)
             T[:3, :3], T[:3, 3] = R0, tw
             ev = evaluate_grasp(self, T, q_full, guess)
-            if ev[0] and solver_ok and not at_trust:  # valid, converged, and not stopped by the trust region
-                break
+            if ev[0] and (solver_ok or not s.refine) and not at_trust:
+                break  # valid (and, with refine, converged), not cut short by the trust region
         q_full = self.q_base.copy()
         q_full[self.var_idx] = qv
         T = np.eye(4)
