@@ -1,0 +1,160 @@
+"""Collision witnesses, grasp metrics and the smooth SDF against analytic truth."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+import trimesh
+
+from p2popt.collision import CollisionWorld, default_self_pairs
+from p2popt.grasp import antipodal_angles, e_precise, grasp_map, q1_epsilon, wrench_residual
+from p2popt.objects import load_object
+from p2popt.surface import SmoothPolytopeSDF, local_sdf_expr, select_planes
+
+
+# ---------------------------------------------------------------------------------- grasp metrics
+def test_grasp_map_shape_and_torque():
+    pts = np.array([[0.01, 0, 0], [-0.01, 0, 0]])
+    G = grasp_map(pts)
+    assert G.shape == (6, 6)
+    f = np.array([0, 1.0, 0])
+    assert np.allclose(G[:, :3] @ f, np.concatenate([f, np.cross(pts[0], f)]))
+
+
+def test_antipodal_pinch_has_zero_energy_and_offset_pinch_does_not():
+    r = 0.015
+    pts = np.array([[r, 0, 0], [-r, 0, 0]])
+    inward = -pts / r
+    assert e_precise(pts, inward) < 1e-15
+    assert wrench_residual(pts, inward) < 1e-9
+    a_t, a_i = antipodal_angles(pts[0], inward[0], pts[1], inward[1])
+    assert a_t < 1e-9 and a_i < 1e-9
+    # rotate one contact 20 degrees around the sphere: forces no longer balance
+    th = np.radians(20)
+    p2 = np.array([-r * np.cos(th), r * np.sin(th), 0])
+    pts2 = np.array([pts[0], p2])
+    inward2 = -pts2 / r
+    e = e_precise(pts2, inward2)
+    assert e == pytest.approx(np.linalg.norm(inward2.sum(axis=0)), rel=1e-9)  # torques vanish on a sphere
+    assert e == pytest.approx(2 * np.sin(th / 2), rel=1e-9)
+    a_t, a_i = antipodal_angles(pts2[0], inward2[0], pts2[1], inward2[1])
+    assert a_t == pytest.approx(th / 2, abs=1e-9) and a_i == pytest.approx(th / 2, abs=1e-9)
+
+
+def test_q1_force_closure():
+    r = 0.02
+    # three contacts 120 degrees apart in a plane with friction: not closure out of plane torques...
+    dirs = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], dtype=float)
+    pts = r * dirs
+    assert q1_epsilon(pts, -dirs, mu=0.5) > 0.0  # six-face box grasp with friction: force closure
+    two = q1_epsilon(pts[:2], -dirs[:2], mu=0.0)
+    assert two == 0.0  # frictionless two-finger pinch cannot resist tangential forces
+
+
+# ---------------------------------------------------------------------------------- FCL witnesses
+def test_witnesses_match_analytic_distances(hands):
+    """A cube object and the xhand: FCL signed distances agree with the linearisation and with trimesh."""
+    hand = hands("xhand")
+    obj = load_object("cube-20mm")
+    pieces = [(np.asarray(p.vertices), np.asarray(p.faces)) for p in obj.pieces]
+    world = CollisionWorld(hand, pieces, table=False)
+    q = hand.posture("open")
+    rng = np.random.default_rng(3)
+    checked = 0
+    for _ in range(60):
+        T = np.eye(4)
+        T[:3, 3] = rng.uniform(-0.12, 0.02, size=3)
+        world.set_configuration(T, q)
+        for w in world.witnesses(activation=0.05, table=False, self_collision=False):
+            # the linearised distance at the iterate equals the FCL distance
+            assert w.normal @ (w.p_hand - w.p_other) == pytest.approx(w.distance, abs=2e-6)
+            if 1e-4 < w.distance < 0.01:
+                # a separated witness point on the hand is outside the cube by the same distance (GJK is
+                # accurate near contact, which is where the NLP uses it)
+                _, sd, _ = obj.closest(w.p_hand[None, :])
+                assert sd[0] == pytest.approx(w.distance, abs=1e-5)
+                checked += 1
+    assert checked > 5
+
+
+def test_table_penetration_is_measured(hands):
+    hand = hands("xhand")
+    world = CollisionWorld(hand, table=True)
+    T = np.eye(4)
+    T[:3, 3] = [0, 0, -0.004]  # wrist flange 4 mm below the table top
+    world.set_configuration(T, hand.posture("open"))
+    pen = world.penetration()
+    lowest = min(
+        (world.shape_pose(i)[:3, :3] @ s.vertices.T).T[:, 2].min() + world.shape_pose(i)[2, 3]
+        for i, s in enumerate(hand.shapes)
+    )
+    assert pen["table"] == pytest.approx(-lowest, abs=2e-5)
+
+
+def test_default_self_pairs_exclude_overlapping_neighbours(hands):
+    hand = hands("xhand")
+    pairs = default_self_pairs(hand)
+    assert pairs
+    world = CollisionWorld(hand, self_pairs=pairs)
+    world.set_configuration(np.eye(4), hand.posture("open"))
+    assert world.penetration()["self"] == 0.0
+
+
+# ---------------------------------------------------------------------------------- smooth SDF
+@pytest.mark.parametrize(("name", "tol_mm"), [("sphere-30mm", 0.15), ("cube-20mm", 0.02), ("cylinder-10x50mm", 0.08)])
+def test_smooth_sdf_near_surface_matches_mesh(name, tol_mm):
+    obj = load_object(name)
+    sdf = SmoothPolytopeSDF(obj.planes())
+    pts, nrm = obj.surface_points(300, seed=0)
+    # stay away from sharp edges, where the smooth maximum rounds the corner by design
+    A, b = obj.planes()[0]
+    d = pts @ A.T - b
+    second = np.sort(d, axis=1)[:, -2]
+    keep = second < -0.5e-3 if name == "cube-20mm" else np.ones(len(pts), bool)
+    for off in (0.0, 0.5e-3, 2e-3):
+        x = pts[keep] + off * nrm[keep]
+        _, true, _ = obj.closest(x)
+        assert np.max(np.abs(sdf.value(x) - true)) < tol_mm * 1e-3
+
+
+def test_local_sdf_expression_matches_numeric_and_its_gradient():
+    obj = load_object("sphere-30mm")
+    planes = obj.planes()
+    sdf = SmoothPolytopeSDF(planes)
+    xs = ca.SX.sym("x", 3)
+    A = ca.SX.sym("A", 32, 3)
+    b = ca.SX.sym("b", 32)
+    phi, c = local_sdf_expr(xs, A, b, sdf.k)
+    f = ca.Function("f", [xs, A, b], [phi, c, ca.gradient(phi, xs)])
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        d = rng.normal(size=3)
+        x = 0.0152 * d / np.linalg.norm(d)
+        As, bs = select_planes(planes, x, 32)
+        val, cv, g = (np.asarray(v).ravel() for v in f(x, As, bs))
+        # the 32 nearest planes carry all but ~1 um of the full 1280-plane smooth maximum
+        assert val == pytest.approx(sdf.value(x[None])[0], abs=2e-6)
+        assert np.allclose(cv, -g / np.linalg.norm(g), atol=1e-9)  # c is the exact inward gradient direction
+        assert cv @ (-x / np.linalg.norm(x)) > np.cos(np.radians(4))  # close to the sphere's inward radial
+
+
+def test_mesh_normals_are_radial_on_sphere_and_flat_on_box():
+    s = load_object("sphere-30mm")
+    pts, nrm = s.surface_points(100, seed=1)
+    c, _, n = s.closest(pts + 1e-4 * nrm)
+    radial = c / np.linalg.norm(c, axis=1, keepdims=True)
+    assert np.min(np.sum(n * radial, axis=1)) > np.cos(np.radians(0.5))
+    box = load_object("cube-20mm")
+    pts, nrm = box.surface_points(100, seed=1)
+    _, _, n = box.closest(pts + 1e-4 * nrm)
+    assert np.allclose(n, nrm, atol=1e-9)
+
+
+def test_trimesh_box_sanity():
+    # guards the convention used everywhere: planes are unit outward normals with inside A x <= b
+    obj = load_object("cube-20mm")
+    A, b = obj.planes()[0]
+    assert np.allclose(np.linalg.norm(A, axis=1), 1.0)
+    assert np.all(obj.mesh.vertices @ A.T <= b + 1e-12)
+    assert isinstance(obj.mesh, trimesh.Trimesh)
