@@ -1,0 +1,109 @@
+"""Hand loading: built-ins, user URDF + YAML, clear errors; result records round-trip."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+import yaml
+
+from p2popt.errors import BadInputError, FrameNotFoundError, HandError
+from p2popt.hands import load_hand
+from p2popt.results import SolveResult, pose_matrix, quat_wxyz_from_matrix
+
+
+@pytest.mark.parametrize(("name", "nq"), [("xhand", 12), ("inspire", 6), ("allegro", 16)])
+def test_builtin_hands(hands, name, nq):
+    h = hands(name)
+    assert h.nq_fingers == nq and len(h.joint_names) == nq
+    assert h.model.joints[1].shortname() == "JointModelFreeFlyer"
+    assert {"thumb", "index"} <= set(h.fingers)
+    for f in h.fingers.values():
+        assert np.all(f.q_indices < nq)
+    assert set(h.thumb.q_indices).isdisjoint(h.index.q_indices)
+    assert np.all(h.lower < h.upper)
+    for p in ("open", "pinch", "tucked"):
+        q = h.posture(p)
+        assert np.all(q >= h.lower) and np.all(q <= h.upper)
+    assert {s.finger for s in h.shapes} >= {"palm", "thumb", "index"}
+
+
+def test_allegro_comes_from_example_robot_data(hands):
+    h = hands("allegro")
+    assert "example-robot-data" in str(h.urdf_path)
+    assert any(s.kind == "sphere" for s in h.shapes) and any(s.kind == "box" for s in h.shapes)
+
+
+def test_q_model_and_pose_conventions(hands):
+    h = hands("xhand")
+    rng = np.random.default_rng(0)
+    R = pin.Quaternion(*rng.normal(size=4)).normalized().toRotationMatrix()
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, [0.1, -0.2, 0.3]
+    q = h.q_model(T, h.posture("open"))
+    data = h.model.createData()
+    pin.framesForwardKinematics(h.model, data, q)
+    wrist = data.oMf[h.frame_id(h.wrist_frame)]
+    assert np.allclose(wrist.homogeneous, T, atol=1e-12)
+    wxyz = quat_wxyz_from_matrix(R)
+    assert np.allclose(pose_matrix(T[:3, 3], wxyz), T, atol=1e-12)
+    assert np.allclose(q[3:7], np.r_[wxyz[1:], wxyz[0]] * np.sign(q[6] * wxyz[0]), atol=1e-12)  # xyzw inside
+
+
+def test_user_urdf_and_config_errors(tmp_path, root):
+    urdf = root / "p2popt/hands/data/xhand/xhand_right.urdf"
+    cfg = yaml.safe_load((root / "p2popt/hands/data/xhand/xhand.yaml").read_text())
+    good = tmp_path / "good.yaml"
+    good.write_text(yaml.safe_dump(cfg))
+    h = load_hand(str(urdf), good)
+    assert h.nq_fingers == 12 and h.name == "xhand"
+
+    def write(mod):
+        c = yaml.safe_load(good.read_text())
+        mod(c)
+        p = tmp_path / "bad.yaml"
+        p.write_text(yaml.safe_dump(c))
+        return p
+
+    with pytest.raises(FrameNotFoundError, match="right_hand_thumb_rota_link2"):
+        load_hand(str(urdf), write(lambda c: c["fingers"]["thumb"].update(tip_link="thumb_tip_typo")))
+    with pytest.raises(FrameNotFoundError, match="right_hand_index_joint1"):
+        load_hand(str(urdf), write(lambda c: c["fingers"]["index"]["joints"].append("index_joint9")))
+    with pytest.raises(HandError, match="wrist_frame"):
+        load_hand(str(urdf), write(lambda c: c.pop("wrist_frame")))
+    with pytest.raises(HandError, match="thumb"):
+        load_hand(str(urdf), write(lambda c: c["fingers"].pop("thumb")))
+    with pytest.raises(HandError, match="pad"):
+        load_hand(str(urdf), write(lambda c: c["fingers"]["index"].update(pads=[])))
+    with pytest.raises(HandError, match="does not exist"):
+        load_hand(str(tmp_path / "nope.urdf"), good)
+    (tmp_path / "broken.yaml").write_text("fingers: [unclosed")
+    with pytest.raises(HandError, match="YAML"):
+        load_hand(str(urdf), tmp_path / "broken.yaml")
+    (tmp_path / "junk.urdf").write_text("<robot><link name='a'/><joint")
+    with pytest.raises(HandError):
+        load_hand(str(tmp_path / "junk.urdf"), good)
+
+
+def test_result_roundtrip_and_malformed(tmp_path, hands):
+    from p2popt.objects import load_object
+    from p2popt.problems.precise import PreciseGraspProblem, PreciseSettings
+
+    res = PreciseGraspProblem(hands("xhand"), load_object("m4-nut"), PreciseSettings(rounds=1)).solve(1, seed=0)
+    path = res.save(tmp_path / "r.json")
+    back = SolveResult.load(path)
+    assert back.grasps[0].q == pytest.approx(res.grasps[0].q)
+    assert back.grasps[0].metrics == res.grasps[0].metrics
+    assert back.joint_names == res.joint_names
+    (tmp_path / "bad.json").write_text("{not json")
+    with pytest.raises(BadInputError, match="not valid JSON"):
+        SolveResult.load(tmp_path / "bad.json")
+    (tmp_path / "other.json").write_text('{"a": 1}')
+    with pytest.raises(BadInputError, match="not a p2popt result"):
+        SolveResult.load(tmp_path / "other.json")
+    d = res.to_dict()
+    d["grasps"][0]["q"][0] = None
+    with pytest.raises(BadInputError, match="malformed"):
+        SolveResult.from_dict(d)
+    with pytest.raises(BadInputError, match="does not exist"):
+        SolveResult.load(tmp_path / "missing.json")
