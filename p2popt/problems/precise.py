@@ -332,6 +332,7 @@ class PreciseGraspProblem:
         self.n_contacts = 2 * n
         opts = {
             "print_time": False,
+            "calc_lam_p": False,  # parameter multipliers are unused and cost a Jacobian over ~1e3 parameters
             "ipopt.print_level": s.print_level,
             "ipopt.sb": "yes",
             "ipopt.max_iter": s.max_iter,
