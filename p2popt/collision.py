@@ -211,25 +211,29 @@ class CollisionWorld:
         return out
 
 
-def default_self_pairs(hand: Hand, clearance: float = 1e-3, distal: int = 2) -> list[tuple[int, int]]:
+def default_self_pairs(
+    hand: Hand, clearance: float = 1e-3, distal: int | None = 2, other_fingers: int | None = 1
+) -> list[tuple[int, int]]:
     """Self-collision pairs worth checking in a thumb-index grasp.
 
-    The ``distal`` most distal shapes of the thumb against those of the index and of the other
-    fingers, and the index's against the other fingers', leaving out pairs already closer than
-    ``clearance`` [m] in the open posture (shapes that overlap by construction). Proximal links
-    rarely meet in a pinch; keeping the list short keeps the NLP small.
+    The ``distal`` most distal shapes of the thumb against those of the index and of the finger
+    next to the index (middle), and the index's against the middle's, leaving out pairs already
+    closer than ``clearance`` [m] in the open posture (shapes that overlap by construction).
+    Proximal links and the outer fingers rarely meet a thumb-index pinch, and a short list keeps
+    the NLP small; ``distal=None, other_fingers=None`` gives every shape of every finger (the list
+    the validity check uses).
     """
 
     def tail(fingers: list[str]) -> list[int]:
         out = []
         for f in fingers:
             idx = hand.shapes_of([f])
-            out += idx[-distal:]
+            out += idx if distal is None else idx[-distal:]
         return out
 
     thumb = tail(["thumb"])
     index = tail(["index"])
-    others = tail([f.name for f in hand.others()])
+    others = tail([f.name for f in hand.others()[:other_fingers]])
     candidates = [(a, b) for a in thumb for b in index + others] + [(a, b) for a in index for b in others]
     world = CollisionWorld(hand, self_pairs=candidates)
     keep = set(candidates)

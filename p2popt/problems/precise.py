@@ -79,6 +79,7 @@ class PreciseSettings:
         warm_start: start rounds after the first from the previous primal-dual solution.
         refine: keep refining a valid grasp until IPOPT reports convergence (lower E_precise,
             more rounds); by default a start stops at its first valid round.
+        abandon_after: rounds after which a start still far from an antipodal pinch is given up.
         acceptable_tol: IPOPT ``acceptable_tol`` (with the two below, the early-stop rule).
         acceptable_obj_change_tol: IPOPT's relative objective change counted as stalled.
         warm_mu_init: IPOPT's initial barrier parameter in warm-started rounds.
@@ -111,6 +112,7 @@ class PreciseSettings:
     print_level: int = 0
     warm_start: bool = True
     refine: bool = False
+    abandon_after: int = 3
     acceptable_tol: float = 1e-2
     acceptable_obj_change_tol: float = 1e-4
     warm_mu_init: float = 1e-4
@@ -195,6 +197,10 @@ class PreciseGraspProblem:
         pieces = [(np.asarray(p.vertices), np.asarray(p.faces)) for p in obj.pieces]
         self.self_pairs = default_self_pairs(hand)
         self.world = CollisionWorld(hand, pieces, table=self.table, self_pairs=self.self_pairs)
+        # the validity check measures every thumb/index link against every other finger
+        self.check_world = CollisionWorld(
+            hand, pieces, table=self.table, self_pairs=default_self_pairs(hand, distal=None, other_fingers=None)
+        )
         self._pinch_geometry()
         self._build()
 
@@ -595,6 +601,8 @@ class PreciseGraspProblem:
             ev = evaluate_grasp(self, T, q_full, guess)
             if ev[0] and (solver_ok or not s.refine) and not at_trust:
                 break  # valid (and, with refine, converged), not cut short by the trust region
+            if rounds >= s.abandon_after and _hopeless(ev[3], s.mu):
+                break  # far from any antipodal pinch after several rounds: spend the time on other starts
         q_full = self.q_base.copy()
         q_full[self.var_idx] = qv
         T = np.eye(4)
@@ -673,6 +681,12 @@ class PreciseGraspProblem:
         return msg
 
 
+def _hopeless(m: GraspMetrics, mu: float) -> bool:
+    """A start whose contacts are > 5 mm off the surface or > 2 friction-cone angles from antipodal."""
+    cone = float(np.arctan(mu))
+    return m.max_contact_distance > 5e-3 or max(m.antipodal_angle_thumb, m.antipodal_angle_index) > 2 * cone
+
+
 def _solver_stats(solver: ca.Function) -> dict:
     """Solver statistics; some CasADi plugins fail to report them, which must not end the start."""
     try:
@@ -711,8 +725,8 @@ def evaluate_grasp(
     line is within ``atan(mu)`` of both (mean) inward normals.
     """
     hand, obj, mu = problem.hand, problem.obj, problem.settings.mu
-    problem.world.set_configuration(world_T_wrist, q)
-    pen = problem.world.penetration()
+    problem.check_world.set_configuration(world_T_wrist, q)
+    pen = problem.check_world.penetration()
     pts_t, _ = hand.pad_points_world(world_T_wrist, q, "thumb", guess.pads_thumb)
     pts_i, _ = hand.pad_points_world(world_T_wrist, q, "index", guess.pads_index)
     pts = np.vstack([pts_t, pts_i])
