@@ -77,8 +77,8 @@ class PreciseSettings:
         trust_joint: per-round trust region of each joint [rad].
         print_level: IPOPT verbosity (0 silent).
         warm_start: start rounds after the first from the previous primal-dual solution.
-        refine: keep refining a valid grasp until IPOPT reports convergence (lower E_precise,
-            more rounds); by default a start stops at its first valid round.
+        e_target: a valid grasp is refined in further rounds until IPOPT converges or its
+            E_precise is at most this.
         abandon_after: rounds after which a start still far from an antipodal pinch is given up.
         acceptable_tol: IPOPT ``acceptable_tol`` (with the two below, the early-stop rule).
         acceptable_obj_change_tol: IPOPT's relative objective change counted as stalled.
@@ -111,7 +111,7 @@ class PreciseSettings:
     trust_joint: float = 0.3
     print_level: int = 0
     warm_start: bool = True
-    refine: bool = False
+    e_target: float = 1e-4
     abandon_after: int = 3
     acceptable_tol: float = 1e-2
     acceptable_obj_change_tol: float = 1e-4
@@ -599,8 +599,8 @@ class PreciseGraspProblem:
             T = np.eye(4)
             T[:3, :3], T[:3, 3] = R0, tw
             ev = evaluate_grasp(self, T, q_full, guess)
-            if ev[0] and (solver_ok or not s.refine) and not at_trust:
-                break  # valid (and, with refine, converged), not cut short by the trust region
+            if ev[0] and (solver_ok or ev[3].e_precise <= s.e_target) and not at_trust:
+                break  # valid, converged or good enough, not cut short by the trust region
             if rounds >= s.abandon_after and _hopeless(ev[3], s.mu):
                 break  # far from any antipodal pinch after several rounds: spend the time on other starts
         q_full = self.q_base.copy()
