@@ -46,9 +46,6 @@ from p2popt.objects import GraspObject
 from p2popt.results import Contact, Grasp, GraspMetrics, SolveResult, quat_wxyz_from_matrix
 from p2popt.surface import DEFAULT_SHARPNESS, SmoothPolytopeSDF, local_sdf_expr, select_planes
 
-#: Constraint rows are scaled to millimetres so IPOPT's tolerances are meaningful.
-G_SCALE = 1.0
-
 
 @dataclass(frozen=True)
 class PreciseSettings:
@@ -184,8 +181,7 @@ class PreciseGraspProblem:
         for f in (hand.thumb, hand.index):
             if len(f.pads) < n:
                 raise BadInputError(
-                    f"hand {hand.name}: {f.name} has {len(f.pads)} pad candidates, fewer than "
-                    f"contacts_per_finger={n}"
+                    f"hand {hand.name}: {f.name} has {len(f.pads)} pad candidates, fewer than contacts_per_finger={n}"
                 )
         self.q_base = hand.posture(self.settings.others_posture) if q_others is None else hand.clip(q_others)
         self.var_idx = np.concatenate([hand.thumb.q_indices, hand.index.q_indices]).astype(int)
@@ -254,9 +250,7 @@ class PreciseGraspProblem:
         q_model = ca.vertcat(ca.DM([0, 0, 0, 0, 0, 0, 1]), qf)
         R = ca.mtimes(P_R0, cayley(w))
 
-        frames = sorted(
-            {hand.thumb.tip_frame_id, hand.index.tip_frame_id} | {sh.frame_id for sh in hand.shapes}
-        )
+        frames = sorted({hand.thumb.tip_frame_id, hand.index.tip_frame_id} | {sh.frame_id for sh in hand.shapes})
         placements = dict(zip(frames, kin.frame_placements(frames, q_model), strict=True))
 
         world = {}
@@ -280,9 +274,7 @@ class PreciseGraspProblem:
             contact_phi.append(phi)
             align += 1.0 - ca.dot(world_dir(fid, P_padn[:, k]), c)
         force = sum(contact_c[1:], contact_c[0])
-        torque = sum(
-            (ca.cross(xk - P_origin, ck) for xk, ck in zip(contact_x, contact_c, strict=True)), ca.SX.zeros(3)
-        )
+        torque = sum((ca.cross(xk - P_origin, ck) for xk, ck in zip(contact_x, contact_c, strict=True)), ca.SX.zeros(3))
         Gc = ca.vertcat(force, torque)
         # torques in units of the object's half size, so both rows of G c weigh alike
         f = (
@@ -334,7 +326,7 @@ class PreciseGraspProblem:
             slot_vec,
         )
         self._n_fixed_params = 9 + nqf + nv + 3 + 12 * n + 2 * n * 4 * K
-        g = ca.vertcat(*contact_phi, *g_slots) * G_SCALE  # constraints in millimetres
+        g = ca.vertcat(*contact_phi, *g_slots)
         self.n_contacts = 2 * n
         opts = {
             "print_time": False,
@@ -521,48 +513,48 @@ class PreciseGraspProblem:
                 b = int(wit.other.split(":")[1])
                 k = self._self_slots[(wit.shape, b)]
                 o = self._slot_offset[k]
-                values[o : o + 9] = np.concatenate(
-                    [local(wit.shape, wit.p_hand), local(b, wit.p_other), wit.normal]
-                )
+                values[o : o + 9] = np.concatenate([local(wit.shape, wit.p_hand), local(b, wit.p_other), wit.normal])
                 lbg[k] = s.self_margin
         return values, lbg
 
+    def _configuration(self, R0: np.ndarray, tw: np.ndarray, qv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Wrist pose ``(4, 4)`` and full finger vector from the NLP's pieces."""
+        q_full = self.q_base.copy()
+        q_full[self.var_idx] = qv
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R0, tw
+        return T, q_full
+
     def solve_start(self, start: int, seed: int = 0, guess: StartGuess | None = None) -> Grasp:
-        """Solve one start (all rounds) and evaluate it; never raises on solver failure."""
+        """Solve one start (all rounds) and evaluate it; never raises on solver failure.
+
+        Each round takes FCL witnesses at the current iterate, solves the NLP inside the trust
+        region and re-checks the result. The start ends at a valid round that converged (or reached
+        ``e_target``), when it is hopeless after ``abandon_after`` rounds, or after ``rounds``; it
+        returns the best checked round (valid first, then lowest ``E_precise``).
+        """
         s = self.settings
         t0 = time.perf_counter()
         guess = guess or self.initial_guess(start, seed)
         R0 = guess.world_T_wrist[:3, :3].copy()
         tw = guess.world_T_wrist[:3, 3].copy()
         qv = guess.q[self.var_idx].copy()
-        iters = 0
-        status = "not run"
-        solver_ok = False
-        ev = None
-        rounds = 0
-        lam = None
+        iters, rounds, status, solver_ok, lam = 0, 0, "not run", False, None
+        best = None  # (rank key, T, q_full, evaluation, status, solver_ok)
+        lo, hi = s.contact_band
+        radius = np.concatenate(
+            [np.full(3, s.trust_translation), np.full(3, s.trust_rotation), np.full(len(qv), s.trust_joint)]
+        )
         for r in range(s.rounds):
             rounds = r + 1
-            q_full = self.q_base.copy()
-            q_full[self.var_idx] = qv
-            T = np.eye(4)
-            T[:3, :3], T[:3, 3] = R0, tw
+            T, q_full = self._configuration(R0, tw, qv)
             frames = self.hand.frame_poses(T, q_full)
             self.world.set_frame_poses(frames)
             slot_values, lbg_slots = self._slots_from_witnesses(frames)
-            q_ref = qv  # proximal regulariser: it vanishes at a converged sequence of rounds
-            p = self._params(R0, q_ref, guess, slot_values, frames)
-            lo, hi = s.contact_band
-            lbg = np.concatenate([np.full(self.n_contacts, lo), lbg_slots]) * G_SCALE
-            ubg = np.concatenate([np.full(self.n_contacts, hi), np.full(self.n_slots, np.inf)]) * G_SCALE
+            p = self._params(R0, qv, guess, slot_values, frames)  # q_ref = round start: proximal term
+            lbg = np.concatenate([np.full(self.n_contacts, lo), lbg_slots])
+            ubg = np.concatenate([np.full(self.n_contacts, hi), np.full(self.n_slots, np.inf)])
             x0 = np.concatenate([tw, np.zeros(3), qv])
-            radius = np.concatenate(
-                [
-                    np.full(3, s.trust_translation),
-                    np.full(3, s.trust_rotation),
-                    np.full(len(qv), s.trust_joint),
-                ]
-            )
             lbx = np.maximum(self.lbx, x0 - radius)
             ubx = np.minimum(self.ubx, x0 + radius)
             try:
@@ -579,47 +571,37 @@ class PreciseGraspProblem:
                 xs = np.asarray(sol["x"]).ravel()
                 lam = (np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel()) if s.warm_start else None
             except RuntimeError as exc:  # IPOPT errors (e.g. evaluation failures) end this start
-                status = f"error: {exc}"
-                solver_ok = False
+                status, solver_ok = f"error: {exc}", False
                 break
             if not np.all(np.isfinite(xs)):
-                status = "non-finite iterate"
-                solver_ok = False
+                status, solver_ok = "non-finite iterate", False
                 break
-            # a trust-region bound (not a joint limit) is active: the round was cut short
+            # a trust-region bound (not a joint or workspace limit) is active: the round was cut short
             at_trust = bool(
-                np.any(
-                    (np.abs(xs - lbx) < 1e-7) & (lbx > self.lbx)
-                    | (np.abs(xs - ubx) < 1e-7) & (ubx < self.ubx)
-                )
+                np.any((np.abs(xs - lbx) < 1e-7) & (lbx > self.lbx) | (np.abs(xs - ubx) < 1e-7) & (ubx < self.ubx))
             )
             tw, R0, qv = xs[0:3], R0 @ cayley_np(xs[3:6]), xs[6:]
-            q_full = self.q_base.copy()
-            q_full[self.var_idx] = qv
-            T = np.eye(4)
-            T[:3, :3], T[:3, 3] = R0, tw
+            T, q_full = self._configuration(R0, tw, qv)
             ev = evaluate_grasp(self, T, q_full, guess)
+            key = (not ev[0], ev[3].e_precise)
+            if best is None or key < best[0]:
+                best = (key, T, q_full, ev, status, solver_ok)
             if ev[0] and (solver_ok or ev[3].e_precise <= s.e_target) and not at_trust:
                 break  # valid, converged or good enough, not cut short by the trust region
             if rounds >= s.abandon_after and _hopeless(ev[3], s.mu):
                 break  # far from any antipodal pinch after several rounds: spend the time on other starts
-        q_full = self.q_base.copy()
-        q_full[self.var_idx] = qv
-        T = np.eye(4)
-        T[:3, :3], T[:3, 3] = R0, tw
-        if ev is None:
-            ev = evaluate_grasp(self, T, q_full, guess)
-        valid, reasons, contacts, metrics = ev
-        if not solver_ok and valid:
-            reasons = []  # a feasible point the solver did not certify is still a checked grasp
+        if best is None:  # the first round already failed: report the initial guess, checked
+            T, q_full = self._configuration(R0, tw, qv)
+            best = (None, T, q_full, evaluate_grasp(self, T, q_full, guess), status, solver_ok)
+        _, T, q_full, (valid, reasons, contacts, metrics), status, solver_ok = best
         return Grasp(
             start=start,
             valid=valid,
             reason="; ".join(reasons),
             solver_success=solver_ok,
             status=status,
-            wrist_position=tuple(float(v) for v in tw),
-            wrist_quaternion_wxyz=tuple(float(v) for v in quat_wxyz_from_matrix(R0)),
+            wrist_position=tuple(float(v) for v in T[:3, 3]),
+            wrist_quaternion_wxyz=tuple(float(v) for v in quat_wxyz_from_matrix(T[:3, :3])),
             q=tuple(float(v) for v in q_full),
             contacts=contacts,
             metrics=metrics,
