@@ -74,6 +74,9 @@ class PreciseSettings:
         trust_joint: per-round trust region of each joint [rad].
         print_level: IPOPT verbosity (0 silent).
         warm_start: start rounds after the first from the previous primal-dual solution.
+        pad_sampling: ``primary`` uses the first ``n`` pad candidates of each finger in every
+            start; ``random`` gives odd starts (n = 1) a random candidate of each pad (more diverse
+            contacts, fewer valid starts: 25% vs 75% on the nut with xhand).
         e_target: a valid grasp is refined in further rounds until IPOPT converges or its
             E_precise is at most this.
         abandon_after: rounds after which a start still far from an antipodal pinch is given up.
@@ -109,6 +112,7 @@ class PreciseSettings:
     print_level: int = 0
     warm_start: bool = True
     e_target: float = 1e-4
+    pad_sampling: str = "primary"
     abandon_after: int = 3
     acceptable_tol: float = 1e-2
     acceptable_obj_change_tol: float = 1e-4
@@ -123,6 +127,8 @@ class PreciseSettings:
             raise BadInputError(f"hessian must be 'exact' or 'limited-memory', not {self.hessian!r}")
         if not (self.mu > 0 and np.isfinite(self.mu)):
             raise BadInputError(f"friction coefficient mu must be positive, got {self.mu}")
+        if self.pad_sampling not in ("primary", "random"):
+            raise BadInputError(f"pad_sampling must be 'primary' or 'random', not {self.pad_sampling!r}")
         if self.rounds < 1 or self.max_iter < 1:
             raise BadInputError("rounds and max_iter must be >= 1")
 
@@ -415,11 +421,9 @@ class PreciseGraspProblem:
         T = np.eye(4)
         T[:3, :3] = R
         T[:3, 3] = centre - R @ m
-        k_t = len(self.hand.thumb.pads)
-        k_i = len(self.hand.index.pads)
-        if n == 1:
-            pads_t = (0,) if start % 2 == 0 or k_t == 1 else (int(rng.integers(k_t)),)
-            pads_i = (0,) if start % 2 == 0 or k_i == 1 else (int(rng.integers(k_i)),)
+        if self.settings.pad_sampling == "random" and n == 1 and start % 2 == 1:
+            pads_t = (int(rng.integers(len(self.hand.thumb.pads))),)
+            pads_i = (int(rng.integers(len(self.hand.index.pads))),)
         else:
             pads_t = tuple(range(n))
             pads_i = tuple(range(n))
