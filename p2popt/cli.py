@@ -91,6 +91,88 @@ def _view_options(f):
     return f
 
 
+# ---------------------------------------------------------------------- physics validation (issue 3: p2popt/sim/)
+def _mass_option(f):
+    return click.option(
+        "--mass",
+        default=0.03,
+        show_default=True,
+        type=click.FloatRange(0.0, min_open=True),
+        help="Object mass in kg for the simulation (DexGraspBench: 0.03, later 0.1).",
+    )(f)
+
+
+def _sim_options(f):
+    f = _mass_option(f)
+    f = click.option(
+        "--validate",
+        is_flag=True,
+        help="Simulate every valid grasp in MuJoCo (table protocol with --table, else free) and keep only "
+        "the ones that hold as valid.",
+    )(f)
+    return f
+
+
+def _simulate(result, hand, obj, protocol: str, mass: float, only_valid: bool, quiet: bool):
+    """Validate a result's grasps in MuJoCo, print the per-direction table, return the updated result."""
+    from p2popt.sim import validate_grasps
+    from p2popt.sim.params import SceneParams
+    from p2popt.sim.validate import with_outcomes
+
+    params = SceneParams()
+    idx = [i for i, g in enumerate(result.grasps) if g.valid or not only_valid]
+    if not idx:
+        return result
+    outs = validate_grasps(hand, obj, [result.grasps[i] for i in idx], protocol, mass, params)
+    outcomes = dict(zip(idx, outs, strict=True))
+    if not quiet or not only_valid:
+        _print_outcomes(result, outcomes, protocol, mass, params)
+    return with_outcomes(result, outcomes, params, keep_only_successes=only_valid)
+
+
+def _print_outcomes(result, outcomes, protocol: str, mass: float, params) -> None:
+    import math
+
+    from p2popt.sim.params import directions
+
+    names = list(directions(protocol))
+    title = f"MuJoCo {protocol} protocol, {mass * 1e3:g} g: {result.hand} on {result.object['name']}"
+    from rich import box
+
+    motions = sorted({o.motion for o in outcomes.values()})
+    caption = "ok: held; red: moved (>= 5 cm) or turned (>= 15°); -: not run"
+    if len(motions) == 1:
+        caption += f"\npre-grasp/squeeze: {motions[0]}"
+    table = Table(title=title, caption=caption, box=box.SIMPLE_HEAD, pad_edge=False)
+    columns = ["#", "start", "valid", "held", *names] + (["motion"] if len(motions) > 1 else [])
+    for col in columns:
+        table.add_column(col, justify="left" if col == "motion" else "right", no_wrap=True)
+    for i, out in outcomes.items():
+        cells = []
+        for d in out.directions:
+            if d.status == "held":
+                cells.append("[green]ok[/]")
+            elif d.status == "failed" and d.displacement >= params.max_displacement:
+                cells.append(f"[red]{d.displacement * 1e3:.0f}mm[/]")
+            elif d.status == "failed":
+                cells.append(f"[red]{math.degrees(d.rotation):.0f}°[/]")
+            else:
+                cells.append("-" if d.status == "not run" else "[red]error[/]")
+        held = "[green]yes[/]" if out.success else "[red]no[/]"
+        valid = "yes" if result.grasps[i].valid else "no"
+        motion = [out.motion] if len(motions) > 1 else []
+        table.add_row(str(i), str(result.grasps[i].start), valid, held, *cells, *motion)
+    con = _console()
+    con.print(table)
+    for i, out in outcomes.items():
+        if not out.success and out.reason:
+            first = out.reason.split("; ")
+            more = f" (+{len(first) - 1} more)" if len(first) > 1 else ""
+            con.print(f"grasp {i} (start {result.grasps[i].start}): {first[0]}{more}", soft_wrap=True)
+    n_ok = sum(o.success for o in outcomes.values())
+    con.print(f"{n_ok}/{len(outcomes)} simulated grasps held")
+
+
 @contextlib.contextmanager
 def _solved_view(result, hand, obj, show_viewer: bool, html_path: str | None):
     """Around the report of a solve: draw the best grasp, then write ``--html`` / serve ``--show``."""
@@ -171,9 +253,10 @@ def solve() -> None:
 )
 @click.option("--quiet", is_flag=True, help="Only print the summary table.")
 @_view_options
+@_sim_options
 def solve_precise_cmd(
     object_, table, scale, hand, hand_config, starts, seed, out, mu, contacts, rounds, hessian, quiet,
-    show_viewer=False, html_path=None,
+    show_viewer=False, html_path=None, validate=False, mass=0.03,
 ):
     """Thumb-index precision grasps minimising E_precise = ||G c||."""
     from p2popt.problems.precise import PreciseGraspProblem, PreciseSettings
@@ -182,6 +265,8 @@ def solve_precise_cmd(
     settings = PreciseSettings(contacts_per_finger=contacts, mu=mu, rounds=rounds, hessian=hessian)
     problem = PreciseGraspProblem(h, obj, settings)
     result = problem.solve(starts=starts, seed=seed)
+    if validate:
+        result = _simulate(result, h, obj, "table" if table else "free", mass, only_valid=True, quiet=quiet)
     with _solved_view(result, h, obj, show_viewer, html_path):
         _report(result, out, quiet)
 
@@ -327,6 +412,37 @@ def teleop_synth_cmd(out, rate, noise, seed):
     from p2popt.control.sequence import synthetic_sequence
 
     click.echo(f"wrote {synthetic_sequence(rate=rate, noise=noise, seed=seed).save(out)}")
+
+
+@cli.command("validate")
+@click.argument("result_path", metavar="RESULT.json", type=click.Path(dir_okay=False))
+@click.option(
+    "--protocol",
+    default="free",
+    show_default=True,
+    type=click.Choice(["free", "table"]),
+    help="free: gravity off, forces along +-x, +-y, +-z; table: gravity on, lift 10 cm, lateral forces.",
+)
+@_mass_option
+@click.option("--hand", default=None, help="Hand to use instead of the result's (built-in name or URDF path).")
+@click.option(
+    "--hand-config", default=None, type=click.Path(dir_okay=False), help="YAML configuration of a URDF hand."
+)
+@click.option(
+    "--out", default=None, type=click.Path(dir_okay=False), help="Write the result here instead of in place."
+)
+def validate_cmd(result_path, protocol, mass, hand, hand_config, out):
+    """Simulate every grasp of a result in MuJoCo and write the outcomes back into it."""
+    from p2popt.results import SolveResult
+    from p2popt.sim.validate import hand_and_object
+
+    result = SolveResult.load(result_path)
+    if not result.grasps:
+        raise BadInputError(f"result '{result_path}' has no grasps to validate")
+    h, obj = hand_and_object(result, hand, hand_config)
+    result = _simulate(result, h, obj, protocol, mass, only_valid=False, quiet=False)
+    path = result.save(out or result_path)
+    _console().print(f"wrote {path}")
 
 
 def main(argv: list[str] | None = None) -> int:

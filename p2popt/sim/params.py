@@ -1,0 +1,207 @@
+"""Scene and protocol parameters of the MuJoCo validation, in one documented dataclass.
+
+The defaults follow the public DexGraspBench MuJoCo evaluation (the BODex benchmark) so that success
+rates compare with published ones: 4 ms ``implicitfast`` steps, elliptic friction cones with
+``impratio = 10`` and two no-slip iterations, ``condim = 4`` contacts with friction ``(0.6, 0.02)``
+(sliding, torsional), stiff hand contacts (``solref = (0.005, 1)``, ``solimp = (0.5, 0.99, 1e-4)``),
+pre-grasp -> grasp -> squeeze each interpolated in 10 x 10 steps, then a force of ``10 m`` newtons on
+the object for 500 steps (2 s), success when the object moved less than 5 cm and turned less than 15
+degrees in every direction, and no more than 1 cm of hand-object penetration at the pre-grasp.
+
+Units are SI: metres, radians, seconds, kilograms, newtons.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from p2popt.errors import BadInputError
+
+#: Protocols :func:`p2popt.sim.validate_grasps` runs.
+PROTOCOLS = ("free", "table")
+
+#: Unit force directions of the free protocol (world frame), in the order they are run.
+FREE_DIRECTIONS: dict[str, tuple[float, float, float]] = {
+    "+x": (1.0, 0.0, 0.0),
+    "-x": (-1.0, 0.0, 0.0),
+    "+y": (0.0, 1.0, 0.0),
+    "-y": (0.0, -1.0, 0.0),
+    "+z": (0.0, 0.0, 1.0),
+    "-z": (0.0, 0.0, -1.0),
+}
+
+#: Lateral force directions of the table protocol (gravity supplies the vertical load).
+TABLE_DIRECTIONS: dict[str, tuple[float, float, float]] = {k: v for k, v in FREE_DIRECTIONS.items() if k[1] in "xy"}
+
+#: Object masses the CLI offers [kg]: DexGraspBench's original 30 g and its later 100 g.
+MASSES = (0.03, 0.1)
+
+
+@dataclass(frozen=True)
+class SceneParams:
+    """Everything that defines the simulated scene and the test protocol.
+
+    Physics (MuJoCo ``<option>`` and contact parameters):
+
+    Attributes:
+        timestep: integration step [s].
+        integrator: MuJoCo integrator name (``implicitfast``, ``implicit``, ``Euler``, ``RK4``).
+        cone: friction cone, ``elliptic`` or ``pyramidal``.
+        impratio: ratio of frictional to normal constraint impedance [-].
+        noslip_iterations: no-slip solver iterations after the main solver [-].
+        condim: contact dimensionality of every geom (4: sliding + torsional friction).
+        friction: ``(sliding, torsional)`` friction coefficients of every geom [-, m].
+        hand_solref: ``(timeconst [s], dampratio [-])`` of the hand geoms' contacts.
+        hand_solimp: ``(dmin, dmax, width [m])`` of the hand geoms' contacts.
+        gravity: gravitational acceleration of the table protocol [m/s^2] (the free protocol has
+            gravity off). Hand bodies are gravity-compensated (``gravcomp = 1``), as a real arm would.
+        self_collision: let hand links collide with each other. Off by default: URDF collision
+            boxes of neighbouring links often overlap at rest, and the grasp optimiser already checks
+            self-penetration with FCL.
+
+    Hand actuation (one position actuator per actuated joint; mimic joints follow through MuJoCo's
+    joint-equality constraints built from the URDF ``<mimic>`` tags):
+
+    Attributes:
+        kp: position gain of revolute joints [N m / rad] (DexGraspBench's later setting, 5).
+        kp_prismatic: position gain of prismatic joints [N / m] (``kp`` at a 0.1 m lever arm).
+        joint_damping: viscous damping of every finger joint [N m s / rad or N s / m].
+        armature: rotor inertia added to every finger joint [kg m^2 or kg]; keeps the stiff position
+            loops stable at 4 ms steps.
+        joint_frictionloss: dry friction of every finger joint [N m or N]. It replaces the URDF's
+            ``<dynamics friction>`` (Allegro's 5-12 N m would stall its position loops).
+        use_effort_limits: clamp actuator torques to the URDF ``effort`` limits when given.
+
+    Protocol:
+
+    Attributes:
+        interp_outer: waypoints per interpolated phase (pre-grasp -> grasp, grasp -> squeeze, lift).
+        interp_inner: simulation steps per waypoint.
+        hold_steps: steps simulated with the external force on (500 x 4 ms = 2 s).
+        check_every: the displacement is checked every this many hold steps; a direction stops early
+            once it has failed (its outcome cannot change back).
+        force_per_kg: external force magnitude per kilogram of object [N/kg] (force = 10 m).
+        max_displacement: largest object translation of a success [m].
+        max_rotation: largest object rotation of a success [rad]; the angle is ``2 acos |q_w|`` of the
+            relative quaternion.
+        max_pregrasp_penetration: deeper hand-object (and, on the table, hand-table) penetration at the
+            pre-grasp fails the grasp before simulating [m].
+        lift_height: how far the table protocol lifts the wrist after the squeeze [m].
+        stop_on_failure: skip the remaining directions once one has failed (faster; the skipped
+            directions are reported as not run).
+
+    Pre-grasp and squeeze derived from a static grasp (used when the result has no trajectory):
+
+    Attributes:
+        pregrasp_opening: total thumb-index opening of a precision grasp's pre-grasp, each pad moving
+            half of it along ``-/+ d`` (``d`` from the thumb to the index contacts) [m].
+        squeeze_depth: how far each pad of a precision grasp is commanded past its contact along
+            ``+/- d`` [m].
+        scale_pregrasp: other grasps: pre-grasp joints ``q_open + s (q - q_open)`` [-].
+        scale_squeeze: other grasps: squeeze joints ``q_open + s (q - q_open)`` [-].
+
+    Object:
+
+    Attributes:
+        primitives: simulate pieces that are boxes or spheres (the ``cube-*``, ``box-*`` and
+            ``sphere-*`` built-ins) as MuJoCo's analytic box / sphere geoms instead of meshes.
+        decomposition: collision pieces of the object: ``auto`` (the object's own pieces when it has
+            several, else its convex hull when the mesh is convex, else a CoACD decomposition),
+            ``pieces`` (always the object's pieces) or ``coacd``.
+    """
+
+    timestep: float = 0.004
+    integrator: str = "implicitfast"
+    cone: str = "elliptic"
+    impratio: float = 10.0
+    noslip_iterations: int = 2
+    condim: int = 4
+    friction: tuple[float, float] = (0.6, 0.02)
+    hand_solref: tuple[float, float] = (0.005, 1.0)
+    hand_solimp: tuple[float, float, float] = (0.5, 0.99, 0.0001)
+    gravity: float = 9.81
+    self_collision: bool = False
+    kp: float = 5.0
+    kp_prismatic: float = 500.0
+    joint_damping: float = 0.1
+    armature: float = 0.001
+    joint_frictionloss: float = 0.0
+    use_effort_limits: bool = True
+    interp_outer: int = 10
+    interp_inner: int = 10
+    hold_steps: int = 500
+    check_every: int = 50
+    force_per_kg: float = 10.0
+    max_displacement: float = 0.05
+    max_rotation: float = math.radians(15.0)
+    max_pregrasp_penetration: float = 0.01
+    lift_height: float = 0.10
+    stop_on_failure: bool = False
+    pregrasp_opening: float = 0.015
+    squeeze_depth: float = 0.003
+    scale_pregrasp: float = 0.9
+    scale_squeeze: float = 1.1
+    primitives: bool = True
+    decomposition: str = "auto"
+
+    def check(self) -> None:
+        """Raise :class:`BadInputError` naming the first invalid value."""
+        positive = (
+            "timestep",
+            "impratio",
+            "kp",
+            "kp_prismatic",
+            "force_per_kg",
+            "max_displacement",
+            "max_rotation",
+            "max_pregrasp_penetration",
+        )
+        for name in positive:
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise BadInputError(f"SceneParams.{name} must be a positive number, got {v!r}")
+        for name in (
+            "joint_damping",
+            "armature",
+            "joint_frictionloss",
+            "gravity",
+            "lift_height",
+            "pregrasp_opening",
+            "squeeze_depth",
+        ):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise BadInputError(f"SceneParams.{name} must be a non-negative number, got {v!r}")
+        for name in ("interp_outer", "interp_inner", "hold_steps", "check_every"):
+            if int(getattr(self, name)) < 1:
+                raise BadInputError(f"SceneParams.{name} must be >= 1, got {getattr(self, name)!r}")
+        if self.cone not in ("elliptic", "pyramidal"):
+            raise BadInputError(f"SceneParams.cone must be 'elliptic' or 'pyramidal', not {self.cone!r}")
+        if self.integrator not in ("implicitfast", "implicit", "Euler", "RK4"):
+            raise BadInputError(
+                f"SceneParams.integrator must be implicitfast, implicit, Euler or RK4, not {self.integrator!r}"
+            )
+        if self.condim not in (1, 3, 4, 6):
+            raise BadInputError(f"SceneParams.condim must be 1, 3, 4 or 6, got {self.condim!r}")
+        if self.decomposition not in ("auto", "pieces", "coacd"):
+            raise BadInputError(f"SceneParams.decomposition must be auto, pieces or coacd, not {self.decomposition!r}")
+
+    def to_dict(self) -> dict:
+        """JSON-ready copy of the parameters."""
+        return asdict(self)
+
+
+def check_protocol(protocol: str, mass: float) -> None:
+    """Raise :class:`BadInputError` for an unknown protocol or a non-positive mass [kg]."""
+    if protocol not in PROTOCOLS:
+        raise BadInputError(f"unknown protocol {protocol!r}; valid protocols are: {', '.join(PROTOCOLS)}")
+    if not (isinstance(mass, (int, float, np.floating)) and np.isfinite(mass) and mass > 0):
+        raise BadInputError(f"object mass must be a positive number of kilograms, got {mass!r}")
+
+
+def directions(protocol: str) -> dict[str, tuple[float, float, float]]:
+    """Force directions of a protocol, by name."""
+    return FREE_DIRECTIONS if protocol == "free" else TABLE_DIRECTIONS
