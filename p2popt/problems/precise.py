@@ -75,8 +75,10 @@ class PreciseSettings:
         print_level: IPOPT verbosity (0 silent).
         warm_start: start rounds after the first from the previous primal-dual solution.
         pad_sampling: ``primary`` uses the first ``n`` pad candidates of each finger in every
-            start; ``random`` gives odd starts (n = 1) a random candidate of each pad (more diverse
-            contacts, fewer valid starts: 25% vs 75% on the nut with xhand).
+            start; ``random`` gives odd starts (n = 1) a random candidate of each pad; ``auto`` is
+            ``primary`` for a free object and ``random`` with a table. Measured with xhand, 12
+            starts: free nut 75% valid with primary pads vs 25% with random ones; 20 mm cube on the
+            table 0% with primary pads only vs 17% alternating (off-centre pads reach lower).
         e_target: a valid grasp is refined in further rounds until IPOPT converges or its
             E_precise is at most this.
         abandon_after: rounds after which a start still far from an antipodal pinch is given up.
@@ -112,7 +114,7 @@ class PreciseSettings:
     print_level: int = 0
     warm_start: bool = True
     e_target: float = 1e-4
-    pad_sampling: str = "primary"
+    pad_sampling: str = "auto"
     abandon_after: int = 3
     acceptable_tol: float = 1e-2
     acceptable_obj_change_tol: float = 1e-4
@@ -127,8 +129,8 @@ class PreciseSettings:
             raise BadInputError(f"hessian must be 'exact' or 'limited-memory', not {self.hessian!r}")
         if not (self.mu > 0 and np.isfinite(self.mu)):
             raise BadInputError(f"friction coefficient mu must be positive, got {self.mu}")
-        if self.pad_sampling not in ("primary", "random"):
-            raise BadInputError(f"pad_sampling must be 'primary' or 'random', not {self.pad_sampling!r}")
+        if self.pad_sampling not in ("primary", "random", "auto"):
+            raise BadInputError(f"pad_sampling must be 'primary', 'random' or 'auto', not {self.pad_sampling!r}")
         if self.rounds < 1 or self.max_iter < 1:
             raise BadInputError("rounds and max_iter must be >= 1")
 
@@ -381,53 +383,80 @@ class PreciseGraspProblem:
     def initial_guess(self, start: int, seed: int) -> StartGuess:
         """Deterministic initial guess of start ``start`` for ``seed``.
 
-        A random pinch axis ``u`` (horizontal-ish with a table) and approach direction ``v``
-        (downward with a table) place the hand so that the pinch midpoint sits at the object's
-        centre along ``u``, with the thumb-index aperture opened to the object's width along
-        ``u`` plus ``clearance``.
+        A pinch axis ``u`` (a hull face normal, near-horizontal with a table) and a roll about it
+        place the hand so that the pinch midpoint sits at the object's centre along ``u``, with the
+        thumb-index aperture opened to the object's width along ``u`` plus ``clearance``.
         """
         rng = np.random.default_rng([int(seed), int(start)])
         n = self.settings.contacts_per_finger
         verts = np.asarray(self.obj.mesh.convex_hull.vertices)
         u = self._sample_axis(rng)
-        if self.table:
-            down = np.array([0.0, 0.0, -1.0]) - u * (-u[2])
-            down /= np.linalg.norm(down)
-            side = np.cross(u, down)
-            ang = rng.uniform(-1.0, 1.0)
-            v = np.cos(ang) * down + np.sin(ang) * side
-        else:
-            tmp = rng.normal(size=3)
-            v = tmp - u * (tmp @ u)
-            v /= np.linalg.norm(v)
         proj = verts @ u
         width = float(proj.max() - proj.min())
-        need = width + self.settings.clearance
-        ok = np.nonzero(self.apertures >= need)[0]
+        ok = np.nonzero(self.apertures >= width + self.settings.clearance)[0]
         li = int(ok[0]) if len(ok) else int(np.argmax(self.apertures))
         q = self._lam_q[li].copy()
-        pt, pi = self._lam_pt[li], self._lam_pi[li]
-        a = (pi - pt) / np.linalg.norm(pi - pt)
-        m = 0.5 * (pt + pi)
-        b = 0.5 * (self._lam_nt[li] - self._lam_ni[li])  # pads face each other across the axis...
-        b = m - a * (m @ a)  # ...and the approach runs from the wrist to the pinch midpoint
-        b /= np.linalg.norm(b)
-        src = np.stack([a, b, np.cross(a, b)], axis=1)
-        dst = np.stack([u, v, np.cross(u, v)], axis=1)
-        R = dst @ src.T
         centre = self.obj.mesh.bounds.mean(axis=0)
         centre = centre + u * (0.5 * (proj.max() + proj.min()) - centre @ u)
         centre = centre + (rng.normal(size=3) * 1e-3) * (1 - np.abs(u))
-        T = np.eye(4)
-        T[:3, :3] = R
-        T[:3, 3] = centre - R @ m
-        if self.settings.pad_sampling == "random" and n == 1 and start % 2 == 1:
+        # roll about the pinch axis: random when free; with a table, one of the three rolls (of 24)
+        # that keep the hand highest above the table, since a wide fingertip or a tucked finger
+        # easily reaches below a low object's mid-height
+        w0 = rng.normal(size=3)
+        w0 -= u * (w0 @ u)
+        w0 /= np.linalg.norm(w0)
+        if self.table:
+            rolls = np.linspace(0.0, 2 * np.pi, 24, endpoint=False)
+            poses = [self._pinch_pose(u, np.cos(t) * w0 + np.sin(t) * np.cross(u, w0), li, centre) for t in rolls]
+            lows = np.array([self._lowest_point(T, q) for T in poses])
+            T = poses[int(rng.choice(np.argsort(-lows)[:3]))]
+            top = float(self.obj.mesh.bounds[1, 2])  # lift out of the table, pads at most to 1 mm below the top
+            m_world = T[:3, :3] @ (0.5 * (self._lam_pt[li] + self._lam_pi[li])) + T[:3, 3]
+            T[2, 3] += min(max(0.0, top - 1e-3 - m_world[2]), max(0.0, 1e-3 - self._lowest_point(T, q)))
+        else:
+            T = self._pinch_pose(u, w0, li, centre)
+        v = T[:3, :3] @ self._approach(li)
+        sampling = self.settings.pad_sampling
+        if sampling == "auto":
+            sampling = "random" if self.table else "primary"
+        if sampling == "random" and n == 1 and start % 2 == 1:
             pads_t = (int(rng.integers(len(self.hand.thumb.pads))),)
             pads_i = (int(rng.integers(len(self.hand.index.pads))),)
         else:
             pads_t = tuple(range(n))
             pads_i = tuple(range(n))
         return StartGuess(T, q, pads_t, pads_i, v)
+
+    def _approach(self, li: int) -> np.ndarray:
+        """Wrist-frame approach direction (wrist -> pinch midpoint, normal to the pinch axis)."""
+        pt, pi = self._lam_pt[li], self._lam_pi[li]
+        a = (pi - pt) / np.linalg.norm(pi - pt)
+        m = 0.5 * (pt + pi)
+        b = m - a * (m @ a)
+        return b / np.linalg.norm(b)
+
+    def _pinch_pose(self, u: np.ndarray, v: np.ndarray, li: int, centre: np.ndarray) -> np.ndarray:
+        """Wrist pose ``(4, 4)`` putting the pinch axis (at interpolation ``li``) along ``u``, the
+        approach along ``v`` (unit, normal to ``u``) and the pinch midpoint at ``centre``.
+        """
+        pt, pi = self._lam_pt[li], self._lam_pi[li]
+        a = (pi - pt) / np.linalg.norm(pi - pt)
+        b = self._approach(li)
+        src = np.stack([a, b, np.cross(a, b)], axis=1)
+        dst = np.stack([u, v, np.cross(u, v)], axis=1)
+        T = np.eye(4)
+        T[:3, :3] = dst @ src.T
+        T[:3, 3] = centre - T[:3, :3] @ (0.5 * (pt + pi))
+        return T
+
+    def _lowest_point(self, world_T_wrist: np.ndarray, q: np.ndarray) -> float:
+        """Lowest z [m] of the hand's collision shapes at a configuration."""
+        frames = self.hand.frame_poses(world_T_wrist, q)
+        low = np.inf
+        for sh in self.hand.shapes:
+            T = frames[sh.frame_id] @ sh.link_T_shape
+            low = min(low, float(np.min(sh.vertices @ T[2, :3] + T[2, 3])))
+        return low
 
     def _sample_axis(self, rng: np.random.Generator) -> np.ndarray:
         """A pinch axis: the normal of a hull face drawn with probability proportional to its area
