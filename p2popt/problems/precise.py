@@ -687,13 +687,41 @@ class PreciseGraspProblem:
         n = len(result.grasps)
         common = ", ".join(f"{k} in {v}/{n} starts" for k, v in counts.most_common(3))
         msg = f"no valid grasp in {n} starts ({common})"
-        if self.table and counts.get("table penetration", 0) + counts.get("contact off surface", 0) >= n / 2:
+        if self.table:
             height = float(self.obj.mesh.bounds[1, 2])
-            msg += (
-                f"; the object is only {height * 1e3:.1f} mm tall on the table: the rounded "
-                f"{self.hand.name} fingertips cannot reach its side faces without entering the table"
-            )
+            reach = {f: pad_clearance(self.hand, f) for f in ("thumb", "index")}
+            finger, below = max(reach.items(), key=lambda kv: kv[1])
+            if below > height:
+                msg += (
+                    f"; the object is {height * 1e3:.1f} mm tall on the table, but with its pad normal "
+                    f"horizontal the {self.hand.name} {finger} fingertip reaches at least {below * 1e3:.1f} mm "
+                    "below its pad: the rounded fingertip cannot touch the side faces without entering the table"
+                )
         return msg
+
+
+def pad_clearance(hand: Hand, finger: str, pad: int = 0, samples: int = 72) -> float:
+    """How far [m] a finger's tip link reaches below its pad when the pad normal is horizontal.
+
+    With the pad touching a vertical face at height ``h`` above a table, the tip link's lowest
+    point sits ``h - c`` above the table, where ``c = min over rotations about the pad normal of
+    max over the tip link's collision vertices of (p - v) . down``. A contact on a face lower than
+    ``c`` is impossible without penetrating the table; this is the geometric blocker a flat
+    fingertip cover removes.
+    """
+    f = hand.fingers[finger]
+    p, n = f.pads[pad], f.pad_normals[pad]
+    verts = np.vstack([s.vertices_in_link() for s in hand.shapes if s.frame_id == f.tip_frame_id])
+    if len(verts) == 0:
+        return 0.0
+    t1 = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    t1 /= np.linalg.norm(t1)
+    t2 = np.cross(n, t1)
+    best = np.inf
+    for a in np.linspace(0.0, 2 * np.pi, samples, endpoint=False):
+        down = np.cos(a) * t1 + np.sin(a) * t2
+        best = min(best, float(np.max((p - verts) @ down)))
+    return max(best, 0.0)
 
 
 def _hopeless(m: GraspMetrics, mu: float) -> bool:
