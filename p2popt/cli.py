@@ -404,7 +404,8 @@ def teleop_replay_cmd(file, hand, hand_config, pinch_result, measurement, out, s
 
 @teleop.command("synth")
 @click.argument("out", type=click.Path(dir_okay=False))
-@click.option("--rate", default=100.0, show_default=True, type=click.FloatRange(1.0, 10000.0), help="Frames per second.")
+@click.option("--rate", default=100.0, show_default=True, type=click.FloatRange(1.0, 10000.0),
+              help="Frames per second.")
 @click.option("--noise", default=0.001, show_default=True, type=click.FloatRange(0.0, 0.1), help="Keypoint jitter [m].")
 @click.option("--seed", default=0, show_default=True, type=int, help="Seed of the jitter.")
 def teleop_synth_cmd(out, rate, noise, seed):

@@ -1,0 +1,179 @@
+"""Tick latency of the teleoperation controller, and the dex-retargeting baselines.
+
+    python benchmarks/controller.py                      # 10,000 ticks per hand (xhand, allegro)
+    python benchmarks/controller.py --dex-frames 1200    # frames given to DexPilot / vector (~7 ms each)
+
+Runs the shipped synthetic sequence (examples/data/teleop_synthetic.npz, cycled) through
+``TeleopController.step`` with the robot following the command exactly, and prints the median and
+99th percentile of the wall time of each tick, split by the mode the tick ran in. If the optional
+``bench`` extra is installed (``pip install -e .[bench]``: dex-retargeting 0.5.0, six, torch), the
+same frames go through dex-retargeting's DexPilot and vector retargeters on the Allegro URDF of
+example-robot-data, with the ratio to p2popt's Allegro tick. A QP-only line compares the warm
+proxsuite solve with ``qpsolvers.solve_qp`` (OSQP and proxqp back ends) on the captured pinch QPs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from p2popt.control import ControllerSettings, Mode, TeleopController, load_sequence, operator_frame
+from p2popt.hands import load_hand
+
+SEQ = Path(__file__).resolve().parents[1] / "examples" / "data" / "teleop_synthetic.npz"
+TIPS = ["link_15.0_tip", "link_3.0_tip", "link_7.0_tip", "link_11.0_tip"]
+
+
+def fmt(us: np.ndarray) -> str:
+    return f"median {np.median(us):.1f} us, p99 {np.percentile(us, 99):.1f} us"
+
+
+def run_controller(hand_name: str, seq, ticks: int, settings: ControllerSettings | None = None):
+    hand = load_hand(hand_name)
+    ctrl = TeleopController(hand, settings=settings)
+    frames = seq.keypoints
+    q = hand.posture("open")
+    cmd = np.zeros(hand.nq_fingers)
+    times = np.zeros(ticks)
+    modes = np.zeros(ticks, dtype=np.int8)
+    faults = 0
+    qps = []
+    clock = time.perf_counter
+    # warm-up pass (not timed): first-call costs of pinocchio/proxsuite/numpy
+    for k in range(200):
+        q = ctrl.step(frames[k], q)
+    ctrl.reset()
+    q = hand.posture("open")
+    gc.disable()
+    try:
+        for k in range(ticks):
+            m = frames[k % len(frames)]
+            t0 = clock()
+            ctrl.step(m, q, out=cmd)
+            times[k] = clock() - t0
+            q[:] = cmd
+            modes[k] = ctrl.mode
+            faults += ctrl.fault != 0
+            if ctrl.mode == Mode.PINCH and len(qps) < 2000:
+                qps.append(ctrl.last_qp(Mode.PINCH))
+    finally:
+        gc.enable()
+    return ctrl, times * 1e6, modes, faults, qps
+
+
+def qp_only(qps: list[dict]) -> list[str]:
+    from p2popt.control.qp import BoxQP
+
+    lines = []
+    n = len(qps[0]["g"])
+    qp = BoxQP(n)
+    x = np.zeros(n)
+    t = []
+    for d in qps:
+        t0 = time.perf_counter()
+        qp.solve(d["H"], d["g"], d["lb"], d["ub"], x)
+        t.append(time.perf_counter() - t0)
+    lines.append(f"pinch QP only ({n} vars, {len(qps)} QPs): proxsuite dense warm-started: {fmt(np.array(t) * 1e6)}")
+    try:
+        import qpsolvers
+    except ImportError:
+        return lines
+    for solver in ("osqp", "proxqp"):
+        if solver not in qpsolvers.available_solvers:
+            continue
+        t, err = [], 0.0
+        for d in qps:
+            t0 = time.perf_counter()
+            xs = qpsolvers.solve_qp(d["H"], d["g"], lb=d["lb"], ub=d["ub"], solver=solver, eps_abs=1e-8, eps_rel=0.0)
+            t.append(time.perf_counter() - t0)
+            if xs is not None:
+                err = max(err, float(np.abs(xs - d["x"]).max()))
+        lines.append(f"  qpsolvers.solve_qp(solver={solver!r}) per call: {fmt(np.array(t) * 1e6)}, "
+                     f"max |x - proxsuite x| {err:.1e}")
+    return lines
+
+
+def dex_baselines(ctrl_allegro: TeleopController, seq, frames: int, ours_us: np.ndarray) -> list[str]:
+    try:
+        from dex_retargeting.retargeting_config import RetargetingConfig
+    except ImportError as exc:
+        return [f"dex-retargeting not importable ({exc}); install the bench extra: pip install -e .[bench]"]
+    from p2popt.robots import example_robot_urdf
+
+    urdf = str(example_robot_urdf("allegro_hand_description/urdf/allegro_right_hand.urdf"))
+    configs = {
+        "DexPilot": dict(type="DexPilot", urdf_path=urdf, wrist_link_name="palm_link", finger_tip_link_names=TIPS,
+                         scaling_factor=1.6, low_pass_alpha=0.2),
+        "vector": dict(type="vector", urdf_path=urdf, target_origin_link_names=["palm_link"] * 4,
+                       target_task_link_names=TIPS, scaling_factor=1.6,
+                       target_link_human_indices=np.array([[0, 0, 0, 0], [4, 8, 12, 16]]), low_pass_alpha=0.2),
+    }
+    # operator keypoints in the Allegro palm frame (the rotation p2popt's controller uses)
+    R_robot = ctrl_allegro.wrist_R_hand
+    lines = []
+    ours = float(np.median(ours_us))
+    for name, cfg in configs.items():
+        retargeting = RetargetingConfig.from_dict(cfg).build()
+        idx = retargeting.optimizer.target_link_human_indices
+        origin, task = (idx[0], idx[1]) if idx.ndim == 2 else (None, idx)
+        t = []
+        for k in range(frames):
+            kp = seq.keypoints[k % len(seq)]
+            joint_pos = (kp - kp[0]) @ operator_frame(kp) @ R_robot.T
+            ref = joint_pos[task] - joint_pos[origin] if origin is not None else joint_pos[task]
+            t0 = time.perf_counter()
+            retargeting.retarget(ref)
+            t.append(time.perf_counter() - t0)
+        us = np.array(t) * 1e6
+        lines.append(f"{name}: {fmt(us)} ({np.median(us) / ours:.0f}x slower than p2popt's Allegro tick, "
+                     f"median {ours:.1f} us; {frames} frames)")
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--ticks", type=int, default=10_000)
+    parser.add_argument("--hands", default="xhand,allegro")
+    parser.add_argument("--dex-frames", type=int, default=1200, help="frames for each dex-retargeting baseline")
+    parser.add_argument("--no-dex", action="store_true")
+    parser.add_argument("--cold", action="store_true",
+                        help="also time proxsuite started from the unconstrained minimiser")
+    args = parser.parse_args(argv)
+    seq = load_sequence(SEQ)
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"# {platform.python_implementation()} {platform.python_version()}, {os.cpu_count()} CPUs, "
+          f"load average {load:.2f}; sequence {SEQ.name}: {len(seq)} frames, cycled")
+    results = {}
+    for name in [h.strip() for h in args.hands.split(",") if h.strip()]:
+        ctrl, us, modes, faults, qps = run_controller(name, seq, args.ticks)
+        results[name] = (ctrl, us)
+        pinch = modes == Mode.PINCH
+        print(f"[{name}] {args.ticks} ticks: {pinch.sum()} pinch, {(~pinch).sum()} retarget, {faults} faulted")
+        print(f"pinch tick: {fmt(us[pinch])}")
+        print(f"retarget tick: {fmt(us[~pinch])}")
+        print(f"all ticks: {fmt(us)}")
+        if args.cold:
+            _, us_c, modes_c, _, _ = run_controller(name, seq, args.ticks, ControllerSettings(qp_warm_start=False))
+            p = modes_c == Mode.PINCH
+            print(f"  (unconstrained initial guess) pinch tick: {fmt(us_c[p])}; retarget tick: {fmt(us_c[~p])}")
+        if qps:
+            for line in qp_only(qps):
+                print(line)
+    if not args.no_dex:
+        if "allegro" not in results:
+            ctrl, us, *_ = run_controller("allegro", seq, args.ticks)
+            results["allegro"] = (ctrl, us)
+        ctrl, us = results["allegro"]
+        for line in dex_baselines(ctrl, seq, args.dex_frames, us):
+            print(line)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

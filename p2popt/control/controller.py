@@ -1,0 +1,730 @@
+"""Real-time teleoperation controller: vector retargeting with a pinch mode (proxsuite QPs).
+
+Every tick, :meth:`TeleopController.step` takes an operator measurement -- 21 keypoints ``(21, 3)``
+[m] (MediaPipe/MANO order, see :mod:`p2popt.control.keypoints`) or a scalar thumb-index distance [m]
+-- and the robot's finger joints, and returns the next finger joint command ``(nq_fingers,)`` [rad].
+
+Modes (hysteresis on the operator thumb-index distance ``D``):
+
+* **retarget** -- vector retargeting: the robot's wrist -> fingertip and thumb -> fingertip vectors
+  match the operator's, scaled and rotated into the robot wrist frame. One Gauss-Newton step per tick::
+
+      min_dq  sum_k ||J_k dq - e_k||^2 + w ||dq - dq_prev||^2 + lambda ||dq||^2
+
+  with ``e_k`` the vector errors and ``J_k`` their Jacobians, all fingers free.
+* **pinch** -- entered when ``D < enter_distance``, left when ``D > exit_distance``. ``D`` maps
+  monotonically to an opening ``s = clip(s_min + gain (D - closed_distance), s_min, s_max)`` and the
+  thumb and index pinch points track the :class:`~p2popt.control.pinch.PinchPath` targets
+  ``p_t*(s)``, ``p_i*(s)`` (which move along ``∓d``)::
+
+      min_dq  ||J_t dq - v_t||^2 + ||J_i dq - v_i||^2 + w ||dq - dq_prev||^2 + w_p ||q + dq - q_path(s)||^2
+
+  over the thumb and index joints only (the other fingers are held), ``v = p* - p`` clamped to
+  ``max_tip_step`` per tick.
+
+Both QPs are box-constrained: ``max(-v_max dt, lower - q) <= dq <= min(v_max dt, upper - q)``. ``dq`` is
+the joint change of this tick [rad]; costs are divided by the mean squared Jacobian column norm so the
+weights are dimensionless. The QPs are proxsuite dense problems of fixed size, built once and warm
+started (:class:`~p2popt.control.qp.BoxQP`). Jacobians come from Pinocchio on a fixed-base copy of the
+hand (wrist at the identity, :class:`~p2popt.control.fingers.FingerKinematics`).
+
+The controller integrates on its own last command (``q_current`` seeds the first tick and is checked
+every tick). Safety: a malformed, non-finite or out-of-range measurement, an implausible
+``q_current`` or a failed QP holds the last command and sets :attr:`TeleopController.fault`; every
+command is clipped into the joint limits and lies within ``v_max dt`` of the previous one, so mode
+switches are smooth too.
+
+The hot path preallocates its arrays; the remaining per-tick allocations are the Jacobian arrays the
+Pinocchio bindings return and small NumPy temporaries in the retarget tick.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from p2popt.control.fingers import FingerKinematics
+from p2popt.control.keypoints import FINGER_TIPS, N_KEYPOINTS, SyntheticHand, operator_frame
+from p2popt.control.pinch import PinchConfig, PinchPath, compute_pinch_path, default_pinch_config
+from p2popt.control.qp import BoxQP
+from p2popt.errors import BadInputError
+from p2popt.hands import Hand
+
+__all__ = ["ControllerSettings", "ControllerStatus", "Fault", "Mode", "TeleopController"]
+
+
+class Mode(enum.IntEnum):
+    """Controller mode."""
+
+    RETARGET = 0
+    PINCH = 1
+
+
+class Fault(enum.IntFlag):
+    """Why the last tick held its command (``Fault.NONE`` when it did not)."""
+
+    NONE = 0
+    #: measurement is not a scalar or a (21, 3) array of numbers
+    MALFORMED_MEASUREMENT = 1
+    #: measurement holds NaN or inf
+    NON_FINITE_MEASUREMENT = 2
+    #: measurement is finite but implausible (coordinates, palm size or distance out of range)
+    OUT_OF_RANGE_MEASUREMENT = 4
+    #: q_current has the wrong shape, is non-finite or far outside the joint limits
+    BAD_STATE = 8
+    #: the QP did not solve (the solver's status is in ``status().qp_status``)
+    QP_FAILED = 16
+
+
+@dataclass(frozen=True)
+class ControllerSettings:
+    """Settings of :class:`TeleopController` (SI units).
+
+    Attributes:
+        dt: tick period [s].
+        velocity_scale: fraction of the hand's joint velocity limits used [-].
+        default_velocity_limit: velocity limit of joints whose model has none (0 or non-finite) [rad/s].
+        enter_distance: operator thumb-index distance below which pinch mode starts [m].
+        exit_distance: distance above which pinch mode ends [m] (> ``enter_distance``).
+        closed_distance: operator distance mapped to the smallest robot opening [m].
+        pinch_gain: robot opening per operator opening [-] (``s = s_min + gain (D - closed)``).
+        min_opening: smallest robot opening used [m] (also clamped to the reachable path).
+        max_opening: largest robot opening used [m] (also clamped to the reachable path).
+        max_tip_step: largest pinch-point error fed to the pinch QP per tick [m].
+        smooth_weight: weight ``w`` of ``||dq - dq_prev||^2`` in retarget mode [-, relative].
+        pinch_smooth_weight: the same in pinch mode, kept small: the term acts like joint-space momentum
+            and bends the pads off ``±d`` when the opening reverses (0.05 gives ~20 deg transients,
+            0.002 keeps them below ~3 deg).
+        posture_weight: weight ``w_p`` of ``||q + dq - q_path(s)||^2`` in pinch mode [-, relative].
+        damping: weight ``lambda`` of ``||dq||^2`` [-, relative].
+        retarget_scale: robot/operator hand size ratio; ``None`` = finger-length ratio of the robot's
+            ``open`` posture to an average adult hand.
+        pair_weight: weight of the thumb -> finger vectors relative to the wrist -> fingertip ones [-].
+        adjust_direction: use the closest direction the pads can follow (see
+            :func:`p2popt.control.pinch.feasible_direction`) instead of the configured ``d``.
+        max_coordinate: largest accepted |keypoint coordinate| [m].
+        palm_length_range: accepted wrist -> middle-MCP distance ``(min, max)`` [m].
+        max_distance: largest accepted scalar thumb-index distance [m].
+        state_tolerance: how far ``q_current`` may lie outside the joint limits [rad].
+        qp_eps_abs: proxsuite absolute tolerance (solutions are clipped into the box anyway).
+        qp_warm_start: warm start each QP from the previous tick's solution (else from the
+            unconstrained minimiser; see :class:`~p2popt.control.qp.BoxQP`).
+        qp_max_iter: proxsuite iteration cap of the warm-started solver (its fallback gets 4x).
+    """
+
+    dt: float = 0.01
+    velocity_scale: float = 1.0
+    default_velocity_limit: float = 3.0
+    enter_distance: float = 0.040
+    exit_distance: float = 0.060
+    closed_distance: float = 0.020
+    pinch_gain: float = 1.0
+    min_opening: float = 0.0
+    max_opening: float = 0.08
+    max_tip_step: float = 0.005
+    smooth_weight: float = 0.05
+    pinch_smooth_weight: float = 0.002
+    posture_weight: float = 0.01
+    damping: float = 1e-3
+    retarget_scale: float | None = None
+    pair_weight: float = 1.0
+    adjust_direction: bool = True
+    max_coordinate: float = 5.0
+    palm_length_range: tuple[float, float] = (0.03, 0.30)
+    max_distance: float = 0.5
+    state_tolerance: float = 0.2
+    qp_eps_abs: float = 1e-10
+    qp_warm_start: bool = True
+    qp_max_iter: int = 50
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, float) and not math.isfinite(v):
+                raise BadInputError(f"controller setting {f.name} must be finite, got {v}")
+        positive = ("dt", "velocity_scale", "default_velocity_limit", "max_tip_step", "pinch_gain",
+                    "max_coordinate", "max_distance", "qp_eps_abs")
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise BadInputError(f"controller setting {name} must be > 0, got {getattr(self, name)}")
+        non_negative = ("smooth_weight", "pinch_smooth_weight", "posture_weight", "damping", "pair_weight",
+                        "state_tolerance")
+        for name in non_negative:
+            if getattr(self, name) < 0:
+                raise BadInputError(f"controller setting {name} must be >= 0, got {getattr(self, name)}")
+        if not 0 <= self.closed_distance < self.enter_distance < self.exit_distance:
+            raise BadInputError(
+                "pinch thresholds must satisfy 0 <= closed_distance < enter_distance < exit_distance, got "
+                f"{self.closed_distance}, {self.enter_distance}, {self.exit_distance} m"
+            )
+        if not 0 <= self.min_opening < self.max_opening:
+            raise BadInputError(f"need 0 <= min_opening < max_opening, got {self.min_opening}, {self.max_opening}")
+        lo, hi = self.palm_length_range
+        if not 0 < lo < hi:
+            raise BadInputError(
+                f"palm_length_range must be (min, max) with 0 < min < max, got {self.palm_length_range}"
+            )
+        if self.retarget_scale is not None and not self.retarget_scale > 0:
+            raise BadInputError(f"retarget_scale must be > 0 or None, got {self.retarget_scale}")
+        if self.qp_max_iter < 1:
+            raise BadInputError(f"qp_max_iter must be >= 1, got {self.qp_max_iter}")
+
+
+@dataclass(frozen=True)
+class ControllerStatus:
+    """Snapshot of the controller after a tick (built on request, not every tick).
+
+    Attributes:
+        tick: ticks run since the last reset.
+        mode: current mode.
+        fault: fault of the last tick (``Fault.NONE`` if it did not hold).
+        fault_ticks: ticks that held because of a fault since the last reset.
+        operator_distance: last valid operator thumb-index distance [m] (NaN before any).
+        target_opening: pinch opening ``s`` of the last pinch tick [m] (NaN in retarget mode).
+        opening_range: usable openings ``(s_min, s_max)`` [m].
+        qp_status: proxsuite status of the last QP solved.
+        qp_iterations: its iteration count.
+        mode_switches: mode changes since the last reset.
+    """
+
+    tick: int
+    mode: Mode
+    fault: Fault
+    fault_ticks: int
+    operator_distance: float
+    target_opening: float
+    opening_range: tuple[float, float]
+    qp_status: str
+    qp_iterations: int
+    mode_switches: int
+
+
+class TeleopController:
+    """Retarget/pinch teleoperation controller for one hand, built once, stepped every tick.
+
+    Args:
+        hand: the robot hand.
+        pinch: pinch configuration; default :func:`~p2popt.control.pinch.default_pinch_config`.
+        settings: controller settings.
+
+    Example:
+        >>> ctrl = TeleopController(load_hand("xhand"))          # doctest: +SKIP
+        >>> q_cmd = ctrl.step(keypoints, q_measured)               # doctest: +SKIP
+        >>> if ctrl.fault: print(ctrl.fault)                       # doctest: +SKIP
+    """
+
+    def __init__(self, hand: Hand, pinch: PinchConfig | None = None, settings: ControllerSettings | None = None):
+        self.hand = hand
+        self.settings = st = settings or ControllerSettings()
+        self.pinch = pinch or default_pinch_config(hand)
+        n = hand.nq_fingers
+        self.n = n
+        self.lower = hand.lower
+        self.upper = hand.upper
+        vmax = hand.velocity_limit * st.velocity_scale
+        bad = ~np.isfinite(vmax) | (vmax <= 0)
+        vmax[bad] = st.default_velocity_limit * st.velocity_scale
+        #: largest joint change per tick ``v_max dt`` [rad], ``(nq_fingers,)``
+        self.velocity_step = vmax * st.dt
+        self._lo_state = self.lower - st.state_tolerance
+        self._hi_state = self.upper + st.state_tolerance
+
+        # ---- pinch path and opening map
+        self.path: PinchPath = compute_pinch_path(
+            hand, self.pinch, st.min_opening, st.max_opening, adjust_direction=st.adjust_direction
+        )
+        self.s_min = max(self.path.s_min, st.min_opening)
+        self.s_max = min(self.path.s_max, st.max_opening)
+
+        # ---- kinematics (fixed base, wrist frame) with the tracked points
+        self.kin = kin = FingerKinematics(hand)
+        self._f_pinch_t = kin.add_point("pinch_thumb", "thumb", self.pinch.thumb_point)
+        self._f_pinch_i = kin.add_point("pinch_index", "index", self.pinch.index_point)
+        self.retarget_fingers = tuple(f for f in hand.fingers if f in FINGER_TIPS)
+        if "thumb" not in self.retarget_fingers or len(self.retarget_fingers) < 2:
+            raise BadInputError(f"hand {hand.name}: retargeting needs a thumb and at least one other finger")
+        self._f_tip = {}
+        for name in self.retarget_fingers:
+            f = hand.fingers[name]
+            pt = f.pads[0] if len(f.pads) else np.zeros(3)
+            self._f_tip[name] = kin.add_point(f"tip_{name}", name, pt)
+
+        # ---- cost normalisation: mean squared Jacobian column norm at the postures
+        self._ip = ip = self.path.indices
+        self._np = npv = len(ip)
+        self._setup_retarget()
+        c_p = 1.0 / math.sqrt(self._mean_jj_pinch(self.pinch.q))
+        c_r = 1.0 / math.sqrt(self._mean_jj_retarget(hand.posture("open")))
+        self._c_p, self._c_r = c_p, c_r
+        self._max_tip_step2 = st.max_tip_step**2
+        sw, pw, dw = math.sqrt(st.smooth_weight), math.sqrt(st.posture_weight), math.sqrt(st.damping)
+        swp = math.sqrt(st.pinch_smooth_weight)
+        self._neg_sw, self._neg_swp, self._pw = -sw, -swp, pw
+
+        # ---- pinch QP over the thumb + index joints, as a stacked least-squares problem
+        #   rows 0-5: c_p [J_t; J_i] dq + c_p (p - p*)      (p - p* clamped to max_tip_step per tip)
+        #   next n_p: sqrt(w)   dq - sqrt(w) dq_prev
+        #   next n_p: sqrt(w_p) dq + sqrt(w_p) (q - q_path(s))
+        #   last n_p: sqrt(lambda) dq
+        #   H = A^T A, g = A^T r   (min 1/2 dq^T H dq + g^T dq)
+        self._qp_pinch = BoxQP(npv, st.qp_eps_abs, st.qp_max_iter, st.qp_warm_start)
+        eye = np.eye(npv)
+        self._A_p = np.vstack([np.zeros((6, npv)), swp * eye, pw * eye, dw * eye])
+        self._r_p = np.zeros(6 + 3 * npv)
+        self._r_tip = self._r_p[:6]
+        self._r_smooth_p = self._r_p[6 : 6 + npv]
+        self._r_post = self._r_p[6 + npv : 6 + 2 * npv]
+        self._H_p = np.zeros((npv, npv))
+        self._g_p = np.zeros(npv)
+        self._lb_p = np.zeros(npv)
+        self._ub_p = np.zeros(npv)
+        self._x_p = np.zeros(npv)
+        self._qcur_p = np.zeros(npv)
+        self._qtar_p = np.zeros(npv)
+        self._tar6 = np.zeros(6)
+        self._lower_p = self.lower[ip].copy()
+        self._upper_p = self.upper[ip].copy()
+        self._vstep_p = self.velocity_step[ip].copy()
+        self._neg_vstep_p = -self._vstep_p
+        P = self.path
+        self._path_q = P.q
+        self._path_dq = np.diff(P.q, axis=0) if len(P.s) > 1 else np.zeros((1, npv))
+        p6 = np.hstack([P.p_thumb, P.p_index])
+        self._path_p6 = p6
+        self._path_dp6 = np.diff(p6, axis=0) if len(P.s) > 1 else np.zeros((1, 6))
+        self._path_s0 = float(P.s[0])
+        self._path_last = max(len(P.s) - 2, 0)
+
+        # ---- retarget QP over all joints, stacked the same way
+        #   rows 0..3K-1: c_r sqrt(w_k) (J_k dq - e_k);  then sqrt(w) (dq - dq_prev);  then sqrt(lambda) dq
+        self._qp_ret = BoxQP(n, st.qp_eps_abs, st.qp_max_iter, st.qp_warm_start)
+        k3 = self._A_vec.shape[0]
+        eye = np.eye(n)
+        self._A_r = np.vstack([np.zeros((k3, n)), sw * eye, dw * eye])
+        self._r_r = np.zeros(k3 + 2 * n)
+        self._r_vec = self._r_r[:k3]
+        self._r_smooth_r = self._r_r[k3 : k3 + n]
+        self._vec_scale = (c_r * self._vec_sqrt_w)[:, None]
+        self._vec_scale_flat = c_r * self._vec_sqrt_w
+        self._H_r = np.zeros((n, n))
+        self._g_r = np.zeros(n)
+        self._lb_r = np.zeros(n)
+        self._ub_r = np.zeros(n)
+        self._x_r = np.zeros(n)
+        self._neg_vstep = -self.velocity_step
+
+        # ---- state
+        self._kp = np.zeros((N_KEYPOINTS, 3))
+        self._R_op = np.zeros((3, 3))
+        self._q = np.zeros(n)
+        self._q_new = np.zeros(n)
+        self._dq = np.zeros(n)
+        self._dq_prev = np.zeros(n)
+        self.reset()
+
+    # ------------------------------------------------------------------ set-up helpers
+    def _setup_retarget(self) -> None:
+        hand, kin, st = self.hand, self.kin, self.settings
+        q_open = hand.posture("open")
+        names = self.retarget_fingers
+        knuckle = {f: kin.joint_origin(hand.fingers[f].joints[0], q_open) for f in names}
+        tips = dict(zip(names, kin.positions(q_open, [self._f_tip[f] for f in names]), strict=True))
+        long_fingers = [f for f in names if f != "thumb"]
+        ref = "middle" if "middle" in names else long_fingers[0]
+        x = tips[ref] - knuckle[ref]
+        finger_length = float(np.linalg.norm(x))
+        x = x / finger_length
+        first = "index" if "index" in names else long_fingers[0]
+        last = long_fingers[-1]
+        y = knuckle[first] - knuckle[last]
+        y = y - (y @ x) * x
+        if np.linalg.norm(y) < 1e-6:
+            raise BadInputError(f"hand {hand.name}: cannot build a palm frame from the finger knuckles")
+        y = y / np.linalg.norm(y)
+        #: rotation of the robot hand frame (same construction as the operator's) in the wrist frame
+        self.wrist_R_hand = np.column_stack([x, y, np.cross(x, y)])
+        human = SyntheticHand()
+        k_open = human.open_keypoints()
+        human_ref = {"index": 5, "middle": 9, "ring": 13, "little": 17}[ref]
+        human_length = float(np.linalg.norm(k_open[human_ref + 3] - k_open[human_ref]))
+        self.retarget_scale = st.retarget_scale or finger_length / human_length
+        #: robot point standing for the operator's wrist keypoint, wrist frame [m]
+        self.virtual_wrist = knuckle[ref] - self.retarget_scale * self.wrist_R_hand @ k_open[human_ref]
+        # vectors: wrist -> every tip, thumb tip -> every other tip
+        a_idx, b_idx, rob_a, rob_b, weights = [], [], [], [], []
+        for f in names:
+            a_idx.append(0)
+            b_idx.append(FINGER_TIPS[f])
+            rob_a.append(None)
+            rob_b.append(f)
+            weights.append(1.0)
+        for f in long_fingers:
+            a_idx.append(FINGER_TIPS["thumb"])
+            b_idx.append(FINGER_TIPS[f])
+            rob_a.append("thumb")
+            rob_b.append(f)
+            weights.append(st.pair_weight)
+        self._vec_a = np.array(a_idx)
+        self._vec_b = np.array(b_idx)
+        self._vec_robot = list(zip(rob_a, rob_b, strict=True))
+        self._vec_sqrt_w = np.sqrt(np.repeat(np.asarray(weights), 3))
+        k = len(a_idx)
+        self._A_vec = np.zeros((3 * k, self.n))
+        self._rob_vec = np.zeros((k, 3))
+        self._M = np.zeros((3, 3))
+
+    def _mean_jj_pinch(self, q: np.ndarray) -> float:
+        self.kin.compute(q)
+        jt = self.kin.jacobian(self._f_pinch_t)[:3, self._ip]
+        A = np.vstack([jt, self.kin.jacobian(self._f_pinch_i)[:3, self._ip]])
+        return max(float(np.mean(np.sum(A * A, axis=0))), 1e-8)
+
+    def _mean_jj_retarget(self, q: np.ndarray) -> float:
+        self._fill_retarget_jacobian(q)
+        A = self._A_vec * self._vec_sqrt_w[:, None]
+        return max(float(np.mean(np.sum(A * A, axis=0))), 1e-8)
+
+    # ------------------------------------------------------------------ state
+    def reset(self, q_current: np.ndarray | None = None) -> None:
+        """Forget the state: mode ``RETARGET``, no previous command (the next step seeds from its
+        ``q_current``, or from ``q_current`` given here).
+        """
+        self._initialised = False
+        self.mode = Mode.RETARGET
+        #: fault of the last tick (``Fault.NONE`` when the tick ran normally)
+        self.fault = Fault.NONE
+        self.fault_ticks = 0
+        self.ticks = 0
+        self.mode_switches = 0
+        #: last valid operator thumb-index distance [m]
+        self.operator_distance = math.nan
+        #: pinch opening of the last pinch tick [m] (NaN in retarget mode)
+        self.target_opening = math.nan
+        self._dq_prev[:] = 0.0
+        if q_current is not None:
+            self._seed(q_current)
+
+    def _seed(self, q_current) -> None:
+        q = np.asarray(q_current, dtype=float).reshape(-1)
+        if q.shape != (self.n,) or not np.all(np.isfinite(q)):
+            raise BadInputError(
+                f"the first q_current must be {self.n} finite joint values of hand {self.hand.name} "
+                f"(order {', '.join(self.hand.joint_names)}); got shape {np.shape(q_current)}"
+            )
+        if np.any(q < self._lo_state) or np.any(q > self._hi_state):
+            worst = int(np.argmax(np.maximum(self.lower - q, q - self.upper)))
+            raise BadInputError(
+                f"q_current[{worst}] ({self.hand.joint_names[worst]}) = {q[worst]:.3f} rad is outside its limits "
+                f"[{self.lower[worst]:.3f}, {self.upper[worst]:.3f}] by more than {self.settings.state_tolerance} rad; "
+                "check the joint order"
+            )
+        np.clip(q, self.lower, self.upper, out=self._q)
+        self._initialised = True
+
+    @property
+    def q_command(self) -> np.ndarray:
+        """The last command ``(nq_fingers,)`` [rad] (copy)."""
+        return self._q.copy()
+
+    @property
+    def opening_range(self) -> tuple[float, float]:
+        """Usable pinch openings ``(s_min, s_max)`` [m]."""
+        return (self.s_min, self.s_max)
+
+    def opening_for(self, distance: float) -> float:
+        """Robot opening ``s`` [m] for an operator thumb-index distance [m] (the pinch map)."""
+        s = self.s_min + self.settings.pinch_gain * (distance - self.settings.closed_distance)
+        return min(max(s, self.s_min), self.s_max)
+
+    def status(self) -> ControllerStatus:
+        """A snapshot record of the controller state."""
+        qp = self._qp_pinch if self.mode == Mode.PINCH else self._qp_ret
+        return ControllerStatus(
+            tick=self.ticks,
+            mode=self.mode,
+            fault=self.fault,
+            fault_ticks=self.fault_ticks,
+            operator_distance=self.operator_distance,
+            target_opening=self.target_opening,
+            opening_range=self.opening_range,
+            qp_status=str(qp.status).rsplit(".", 1)[-1],
+            qp_iterations=int(qp.iterations),
+            mode_switches=self.mode_switches,
+        )
+
+    # ------------------------------------------------------------------ the tick
+    def step(self, measurement, q_current, out: np.ndarray | None = None) -> np.ndarray:
+        """Run one tick.
+
+        Args:
+            measurement: ``(21, 3)`` keypoints [m] (MediaPipe order, tracker frame) or a scalar
+                thumb-index distance [m]. With a scalar, retarget mode holds the command (there is
+                nothing to retarget); pinch mode works as with keypoints.
+            q_current: ``(nq_fingers,)`` measured finger joints [rad], ``hand.joint_names`` order. The
+                first tick after a reset starts from it (it must be finite and within the limits up to
+                ``state_tolerance``); later ticks integrate on the last command and only check it.
+            out: optional ``(nq_fingers,)`` array to write the command into (no allocation).
+
+        Returns:
+            The command ``(nq_fingers,)`` [rad]: within the joint limits and within
+            ``velocity_step`` of the previous command. ``out`` if given, else a new array.
+
+        Raises:
+            BadInputError: only on the first tick after a reset, when ``q_current`` is unusable (there
+                is no safe command to hold yet).
+        """
+        if not self._initialised:
+            self._seed(q_current)
+        self.ticks += 1
+        fault = self._check_state(q_current)
+        distance = math.nan
+        keypoints = False
+        if fault == Fault.NONE:
+            distance, keypoints, fault = self._read(measurement)
+        if fault != Fault.NONE:
+            return self._hold(fault, out)
+        self.operator_distance = distance
+        st = self.settings
+        if self.mode == Mode.RETARGET:
+            if distance < st.enter_distance:
+                self.mode = Mode.PINCH
+                self.mode_switches += 1
+        elif distance > st.exit_distance:
+            self.mode = Mode.RETARGET
+            self.mode_switches += 1
+        if self.mode == Mode.PINCH:
+            fault = self._pinch_tick(distance)
+        else:
+            self.target_opening = math.nan
+            fault = self._retarget_tick() if keypoints else self._zero_tick()
+        if fault != Fault.NONE:
+            return self._hold(fault, out)
+        q_new = self._q_new
+        np.add(self._q, self._dq, out=q_new)
+        np.maximum(q_new, self.lower, out=q_new)  # NaN propagates through maximum/minimum ...
+        np.minimum(q_new, self.upper, out=q_new)
+        if not math.isfinite(np.dot(q_new, q_new)):  # ... and is caught here
+            return self._hold(Fault.QP_FAILED, out)
+        np.subtract(q_new, self._q, out=self._dq_prev)
+        self._q, self._q_new = q_new, self._q
+        self.fault = Fault.NONE
+        if out is None:
+            return q_new.copy()
+        out[:] = q_new
+        return out
+
+    def _hold(self, fault: Fault, out: np.ndarray | None) -> np.ndarray:
+        self.fault = fault
+        self.fault_ticks += 1
+        self._dq_prev.fill(0.0)
+        if out is None:
+            return self._q.copy()
+        out[:] = self._q
+        return out
+
+    def _zero_tick(self) -> Fault:
+        self._dq.fill(0.0)
+        return Fault.NONE
+
+    def _check_state(self, q) -> Fault:
+        if type(q) is not np.ndarray:
+            try:
+                q = np.asarray(q)
+            except (TypeError, ValueError, OverflowError):
+                return Fault.BAD_STATE
+        if q.shape != (self.n,) or q.dtype.kind not in "fiu":
+            return Fault.BAD_STATE
+        if not ((q >= self._lo_state).all() and (q <= self._hi_state).all()):
+            return Fault.BAD_STATE  # also catches NaN
+        return Fault.NONE
+
+    def _read(self, m) -> tuple[float, bool, Fault]:
+        """Validate a measurement; returns (distance, is_keypoints, fault)."""
+        st = self.settings
+        if type(m) is not np.ndarray:
+            if isinstance(m, (float, int, np.floating, np.integer)) and not isinstance(m, bool):
+                try:
+                    return self._read_distance(float(m))
+                except OverflowError:
+                    return math.nan, False, Fault.OUT_OF_RANGE_MEASUREMENT
+            try:
+                m = np.asarray(m)  # no dtype: numeric strings stay strings and are rejected below
+            except (TypeError, ValueError, OverflowError):
+                return math.nan, False, Fault.MALFORMED_MEASUREMENT
+        if m.dtype.kind not in "fiu":
+            return math.nan, False, Fault.MALFORMED_MEASUREMENT
+        if m.shape != (N_KEYPOINTS, 3):
+            if m.size == 1:
+                return self._read_distance(float(m.reshape(())))
+            return math.nan, False, Fault.MALFORMED_MEASUREMENT
+        kp = self._kp
+        np.copyto(kp, m, casting="unsafe")
+        lim = st.max_coordinate
+        hi = kp.max()
+        lo = kp.min()
+        if not (hi <= lim and lo >= -lim):
+            if not (math.isfinite(hi) and math.isfinite(lo)):
+                return math.nan, True, Fault.NON_FINITE_MEASUREMENT
+            return math.nan, True, Fault.OUT_OF_RANGE_MEASUREMENT
+        palm = kp[9] - kp[0]
+        palm_len = math.sqrt(np.dot(palm, palm))
+        lo_p, hi_p = st.palm_length_range
+        if not lo_p <= palm_len <= hi_p:
+            return math.nan, True, Fault.OUT_OF_RANGE_MEASUREMENT
+        gap = kp[4] - kp[8]
+        return math.sqrt(np.dot(gap, gap)), True, Fault.NONE
+
+    def _read_distance(self, d: float) -> tuple[float, bool, Fault]:
+        if not math.isfinite(d):
+            return math.nan, False, Fault.NON_FINITE_MEASUREMENT
+        if not 0.0 <= d <= self.settings.max_distance:
+            return math.nan, False, Fault.OUT_OF_RANGE_MEASUREMENT
+        return d, False, Fault.NONE
+
+    # ------------------------------------------------------------------ pinch tick
+    def _pinch_tick(self, distance: float) -> Fault:
+        st = self.settings
+        s = self.s_min + st.pinch_gain * (distance - st.closed_distance)
+        s = self.s_min if s < self.s_min else (self.s_max if s > self.s_max else s)
+        self.target_opening = s
+        # path interpolation: q_path(s) and the pinch-point targets p*(s)
+        x = (s - self._path_s0) / self.path.ds
+        k = int(x)
+        if k > self._path_last:
+            k = self._path_last
+        f = x - k
+        qtar, tar6 = self._qtar_p, self._tar6
+        np.multiply(self._path_dq[k], f, out=qtar)
+        qtar += self._path_q[k]
+        np.multiply(self._path_dp6[k], f, out=tar6)
+        tar6 += self._path_p6[k]
+        # kinematics at the last command
+        kin, ip, q = self.kin, self._ip, self._q
+        kin.compute(q)
+        A, r = self._A_p, self._r_tip
+        kin.jacobian(self._f_pinch_t)[:3].take(ip, axis=1, out=A[:3], mode="clip")
+        kin.jacobian(self._f_pinch_i)[:3].take(ip, axis=1, out=A[3:6], mode="clip")
+        A[:6] *= self._c_p
+        r[:3] = kin.position(self._f_pinch_t)
+        r[3:] = kin.position(self._f_pinch_i)
+        r -= tar6
+        m2 = self._max_tip_step2
+        for part in (r[:3], r[3:]):
+            n2 = np.dot(part, part)
+            if n2 > m2:
+                part *= math.sqrt(m2 / n2)
+        r *= self._c_p
+        self._dq_prev.take(ip, out=self._r_smooth_p, mode="clip")
+        self._r_smooth_p *= self._neg_swp
+        qcur = self._qcur_p
+        q.take(ip, out=qcur, mode="clip")
+        np.subtract(qcur, qtar, out=self._r_post)
+        self._r_post *= self._pw
+        H, g = self._H_p, self._g_p
+        np.matmul(A.T, A, out=H)
+        np.matmul(A.T, self._r_p, out=g)
+        lb, ub = self._lb_p, self._ub_p
+        np.subtract(self._lower_p, qcur, out=lb)
+        np.maximum(lb, self._neg_vstep_p, out=lb)
+        np.subtract(self._upper_p, qcur, out=ub)
+        np.minimum(ub, self._vstep_p, out=ub)
+        if not self._qp_pinch.solve(H, g, lb, ub, self._x_p):
+            return Fault.QP_FAILED
+        dq = self._dq
+        dq.fill(0.0)
+        dq[ip] = self._x_p
+        return Fault.NONE
+
+    # ------------------------------------------------------------------ retarget tick
+    def _fill_retarget_jacobian(self, q: np.ndarray) -> None:
+        """Fill ``_A_vec`` (vector Jacobians) and ``_rob_vec`` (robot vectors) at ``q``."""
+        kin = self.kin
+        kin.compute(q)
+        J = {}
+        P = {}
+        for name in self.retarget_fingers:
+            fid = self._f_tip[name]
+            J[name] = kin.jacobian(fid)[:3]
+            P[name] = kin.position(fid)
+        A, vec = self._A_vec, self._rob_vec
+        for k, (a, b) in enumerate(self._vec_robot):
+            rows = A[3 * k : 3 * k + 3]
+            if a is None:
+                rows[:] = J[b]
+                np.subtract(P[b], self.virtual_wrist, out=vec[k])
+            else:
+                np.subtract(J[b], J[a], out=rows)
+                np.subtract(P[b], P[a], out=vec[k])
+
+    def _retarget_tick(self) -> Fault:
+        kp, q = self._kp, self._q
+        R = operator_frame(kp, self._R_op)
+        if not math.isfinite(R.sum()):
+            return Fault.OUT_OF_RANGE_MEASUREMENT  # collinear palm keypoints: no hand frame
+        # operator vectors -> robot wrist frame: v_robot = scale * wrist_R_hand @ tracker_R_hand^T @ v_tracker
+        M = self._M
+        np.matmul(self.wrist_R_hand, R.T, out=M)
+        M *= self.retarget_scale
+        v_op = kp[self._vec_b] - kp[self._vec_a]
+        self._fill_retarget_jacobian(q)
+        A, n3 = self._A_r, self._A_vec.shape[0]
+        np.multiply(self._A_vec, self._vec_scale, out=A[:n3])
+        # residual r = c sqrt(w) (robot vector - target vector)
+        r = self._r_vec.reshape(-1, 3)
+        np.matmul(v_op, M.T, out=r)
+        np.subtract(self._rob_vec, r, out=r)
+        self._r_vec *= self._vec_scale_flat
+        np.multiply(self._dq_prev, self._neg_sw, out=self._r_smooth_r)
+        H, g = self._H_r, self._g_r
+        np.matmul(A.T, A, out=H)
+        np.matmul(A.T, self._r_r, out=g)
+        lb, ub = self._lb_r, self._ub_r
+        np.subtract(self.lower, q, out=lb)
+        np.maximum(lb, self._neg_vstep, out=lb)
+        np.subtract(self.upper, q, out=ub)
+        np.minimum(ub, self.velocity_step, out=ub)
+        if not self._qp_ret.solve(H, g, lb, ub, self._x_r):
+            return Fault.QP_FAILED
+        self._dq[:] = self._x_r
+        return Fault.NONE
+
+    # ------------------------------------------------------------------ helpers (not for the hot path)
+    def last_qp(self, mode: Mode) -> dict[str, np.ndarray]:
+        """Copies of the last QP of a mode: ``A``, ``r`` (stacked least squares ``||A dq + r||^2``),
+        ``H = A^T A``, ``g = A^T r``, bounds ``lb``, ``ub``, solution ``x`` and the variables' indices
+        into ``q_fingers`` (for diagnostics, tests and solver comparisons).
+        """
+        if mode == Mode.PINCH:
+            d = dict(A=self._A_p, r=self._r_p, H=self._H_p, g=self._g_p, lb=self._lb_p, ub=self._ub_p, x=self._x_p,
+                     indices=self._ip)
+        else:
+            d = dict(A=self._A_r, r=self._r_r, H=self._H_r, g=self._g_r, lb=self._lb_r, ub=self._ub_r, x=self._x_r,
+                     indices=np.arange(self.n))
+        return {k: np.array(v, copy=True) for k, v in d.items()}
+
+    def pinch_points(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Thumb and index pinch points ``(3,)`` at finger joints ``q`` (wrist frame) [m]."""
+        p = self.kin.positions(q, [self._f_pinch_t, self._f_pinch_i])
+        return p[0], p[1]
+
+    def tip_distance(self, q: np.ndarray) -> float:
+        """Distance between the thumb and index pinch points at ``q`` [m]."""
+        pt, pi = self.pinch_points(q)
+        return float(np.linalg.norm(pi - pt))
+
+    def fingertips(self, q: np.ndarray) -> dict[str, np.ndarray]:
+        """Retargeted fingertip points ``(3,)`` per finger at ``q`` (wrist frame) [m]."""
+        p = self.kin.positions(q, [self._f_tip[f] for f in self.retarget_fingers])
+        return dict(zip(self.retarget_fingers, p, strict=True))
+
+    def operator_in_wrist(self, keypoints: np.ndarray) -> np.ndarray:
+        """Operator keypoints mapped into the robot wrist frame as the retargeting sees them ``(21, 3)`` [m]:
+        the wrist keypoint at :attr:`virtual_wrist`, scaled by :attr:`retarget_scale`.
+        """
+        kp = np.asarray(keypoints, dtype=float)
+        R = operator_frame(kp)
+        M = self.retarget_scale * self.wrist_R_hand @ R.T
+        return (kp - kp[0]) @ M.T + self.virtual_wrist

@@ -1,0 +1,90 @@
+"""Fixed-base numeric finger kinematics for the controller (Pinocchio, built once).
+
+The controller works in the **wrist frame**: the hand's free-flyer root is locked at the identity
+(``pin.buildReducedModel``), so the model's configuration is exactly ``q_fingers`` and every position
+and Jacobian is expressed in the wrist frame. Operational frames are added at the points the controller
+tracks (pad points in tip-link frames), so one ``getFrameJacobian`` call gives each point's Jacobian.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from p2popt.errors import HandError
+from p2popt.hands import Hand
+
+__all__ = ["FingerKinematics"]
+
+_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+
+class FingerKinematics:
+    """A fixed-base copy of a hand model with tracked points.
+
+    Args:
+        hand: the hand; its model is copied, never modified.
+
+    Attributes:
+        model: fixed-base Pinocchio model, ``nq == nv == hand.nq_fingers``.
+        data: its data (the only one used in the controller's hot path).
+    """
+
+    def __init__(self, hand: Hand) -> None:
+        m = hand.model
+        if m.njoints < 2 or m.joints[1].shortname() != "JointModelFreeFlyer":
+            raise HandError(f"hand {hand.name}: expected a free-flyer root joint in hand.model")
+        model = pin.buildReducedModel(m, [1], pin.neutral(m))
+        if model.nq != hand.nq_fingers or model.nv != hand.nq_fingers:
+            raise HandError(
+                f"hand {hand.name}: the controller needs one configuration variable per actuated joint "
+                f"(revolute/prismatic, mimic allowed); got nq={model.nq}, nv={model.nv} for "
+                f"{hand.nq_fingers} finger joints (continuous joints are not supported)"
+            )
+        self.hand = hand
+        self.model = model
+        self.data = model.createData()
+        self._points: dict[str, int] = {}
+
+    def add_point(self, name: str, finger: str, point_in_tip: np.ndarray) -> int:
+        """Add an operational frame at a point of a finger's tip link; returns its frame id.
+
+        Args:
+            name: unique frame name.
+            finger: finger whose ``tip_link`` carries the point.
+            point_in_tip: ``(3,)`` point in the tip-link frame [m].
+        """
+        f = self.hand.fingers[finger]
+        parent_id = self.model.getFrameId(f.tip_link)
+        parent = self.model.frames[parent_id]
+        placement = parent.placement * pin.SE3(np.eye(3), np.asarray(point_in_tip, dtype=float).copy())
+        fid = self.model.addFrame(
+            pin.Frame(f"p2popt_{name}", parent.parentJoint, parent_id, placement, pin.FrameType.OP_FRAME)
+        )
+        self.data = self.model.createData()
+        self._points[name] = fid
+        return fid
+
+    def joint_origin(self, joint_name: str, q: np.ndarray) -> np.ndarray:
+        """Origin ``(3,)`` of a joint in the wrist frame at configuration ``q`` [m]."""
+        pin.forwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
+        return np.array(self.data.oMi[self.model.getJointId(joint_name)].translation)
+
+    def positions(self, q: np.ndarray, frame_ids: list[int]) -> np.ndarray:
+        """Positions ``(len(frame_ids), 3)`` of frames in the wrist frame at ``q`` [m] (not hot path)."""
+        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
+        return np.array([self.data.oMf[i].translation for i in frame_ids])
+
+    def compute(self, q: np.ndarray) -> None:
+        """Forward kinematics and joint Jacobians at ``q`` (hot path, call before :meth:`jacobian`)."""
+        pin.computeJointJacobians(self.model, self.data, q)
+
+    def jacobian(self, frame_id: int) -> np.ndarray:
+        """``(6, nq)`` LOCAL_WORLD_ALIGNED Jacobian of a frame after :meth:`compute`; also updates its
+        placement so :meth:`position` is current. Rows 0-2 are the point velocity [m/rad].
+        """
+        return pin.getFrameJacobian(self.model, self.data, frame_id, _LWA)
+
+    def position(self, frame_id: int) -> np.ndarray:
+        """Position ``(3,)`` of a frame after :meth:`jacobian` on it [m]."""
+        return self.data.oMf[frame_id].translation

@@ -1,0 +1,109 @@
+"""A fixed-size, warm-started, box-constrained dense QP on proxsuite.
+
+``min_x 1/2 x^T H x + g^T x  s.t.  lb <= x <= ub`` with ``x`` of a size fixed at construction.
+The proxsuite solver object is built once; every call only updates ``H``, ``g`` and the bounds and
+re-solves from the previous primal/dual solution.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from proxsuite import proxqp
+
+__all__ = ["BoxQP"]
+
+_SOLVED = proxqp.QPSolverOutput.PROXQP_SOLVED
+
+
+class BoxQP:
+    """Persistent proxsuite dense QP with box constraints only.
+
+    Args:
+        n: number of variables.
+        eps_abs: absolute primal/dual (and duality-gap) tolerance of proxsuite. The solution is clipped
+            into the bounds afterwards, so the box holds exactly whatever the tolerance.
+        max_iter: iteration cap; reaching it counts as a failure.
+        warm_start: start each solve from the previous primal/dual solution
+            (``WARM_START_WITH_PREVIOUS_RESULT``); ``False`` starts from the unconstrained minimiser
+            (``EQUALITY_CONSTRAINED_INITIAL_GUESS``).
+        duality_gap: also require a small duality gap before reporting success.
+
+    Measured on the controller's QPs (XHand, shipped sequence) against an exact bounded least-squares
+    solution: warm-started, ``eps_abs = 1e-8`` without the gap check gave points up to 6e-3 rad off
+    (a stale box multiplier kept a bound "active" that was not); with the check 7e-4 rad; at
+    ``1e-10`` with the check 3e-7 rad, for about the same time (1-3 iterations in pinch mode).
+    """
+
+    def __init__(
+        self, n: int, eps_abs: float = 1e-10, max_iter: int = 200, warm_start: bool = True, duality_gap: bool = True
+    ) -> None:
+        self.n = int(n)
+        self.warm_start = bool(warm_start)
+        guess = proxqp.InitialGuess
+        first = guess.WARM_START_WITH_PREVIOUS_RESULT if warm_start else guess.EQUALITY_CONSTRAINED_INITIAL_GUESS
+        self._qp = self._make(first, eps_abs, max_iter, duality_gap)
+        # A second solver started from the unconstrained minimiser, used only when the first fails
+        # (a warm start from a far-away previous tick can stall at eps 1e-10; ~1 tick in 4000 of random
+        # jumps between frames).
+        self._fallback = self._make(guess.EQUALITY_CONSTRAINED_INITIAL_GUESS, eps_abs, 4 * max_iter, duality_gap)
+        self.status = self._qp.results.info.status
+        self.iterations = 0
+        #: solves the fallback solver rescued; ``failures``: solves neither could do
+        self.fallbacks = 0
+        self.failures = 0
+
+    def _make(self, initial_guess, eps_abs: float, max_iter: int, duality_gap: bool):
+        qp = proxqp.dense.QP(self.n, 0, 0, True)
+        s = qp.settings
+        # proxsuite 0.8.0 crashes or hangs if the initial-guess mode changes after init(): set it first.
+        s.initial_guess = initial_guess
+        s.eps_abs = float(eps_abs)
+        s.eps_rel = 0.0
+        s.max_iter = int(max_iter)
+        s.verbose = False
+        # Without the duality-gap check a warm start can keep a stale box multiplier and report
+        # PROXQP_SOLVED for a point that violates complementarity.
+        s.check_duality_gap = bool(duality_gap)
+        s.eps_duality_gap_abs = float(eps_abs)
+        s.eps_duality_gap_rel = 0.0
+        s.compute_timings = False
+        one = np.ones(self.n)
+        qp.init(np.eye(self.n), np.zeros(self.n), None, None, None, None, None, -one, one)
+        qp.solve()
+        return qp
+
+    def solve(self, H: np.ndarray, g: np.ndarray, lb: np.ndarray, ub: np.ndarray, out: np.ndarray) -> bool:
+        """Solve with new data; write the box-clipped solution into ``out``.
+
+        Args:
+            H: ``(n, n)`` symmetric positive-definite Hessian.
+            g: ``(n,)`` linear term.
+            lb: ``(n,)`` lower bounds (``lb <= ub``).
+            ub: ``(n,)`` upper bounds.
+            out: ``(n,)`` array receiving the solution; left untouched on failure.
+
+        Returns:
+            ``True`` when proxsuite reports ``PROXQP_SOLVED`` (from the warm-started solver or, failing
+            that, from the fallback solver).
+        """
+        qp = self._qp
+        qp.update(H=H, g=g, l_box=lb, u_box=ub)
+        qp.solve()
+        res = qp.results
+        info = res.info
+        self.status = info.status
+        self.iterations = info.iter
+        if self.status != _SOLVED:
+            fb = self._fallback
+            fb.update(H=H, g=g, l_box=lb, u_box=ub)
+            fb.solve()
+            res = fb.results
+            self.status = res.info.status
+            self.iterations += res.info.iter
+            if self.status != _SOLVED:
+                self.failures += 1
+                return False
+            self.fallbacks += 1
+        np.maximum(res.x, lb, out=out)  # clip into the box (NaN passes through; the controller checks)
+        np.minimum(out, ub, out=out)
+        return True
