@@ -225,19 +225,26 @@ def test_same_grasp_same_outcome(gripper, free_sim):
 def test_shared_approach_equals_a_fresh_reset_per_direction(gripper, free_sim):
     """Restoring the state after the approach gives bit-identical results to re-running it."""
     g = pinch(gripper, 0.0003)
-    out = free_sim.validate(g)
-    motion = motion_from_grasp(gripper, g)
-    sc = free_sim.scene
-    for k, d in enumerate(out.directions[:3]):
-        sc.set_state(motion.pregrasp.world_T_wrist, motion.pregrasp.q)
-        reference = sc.object_pose()
-        free_sim._move(motion.pregrasp, motion.grasp)
-        free_sim._move(motion.grasp, motion.squeeze)
-        sc.data.xfrc_applied[sc.object_body, :3] = d.force
-        for _ in range(500 // 50):
-            mujoco.mj_step(sc.model, sc.data, 50)
-        pose = sc.object_pose()
-        assert np.linalg.norm(pose[:3] - reference[:3]) == d.displacement, k
+    shared = free_sim.validate(g)
+    fresh_sim = GraspSimulator(gripper, load_object("cube-20mm"), "free", 0.03, SceneParams(share_approach=False))
+    fresh = fresh_sim.validate(g)
+    assert shared.directions == fresh.directions
+    assert fresh.steps == 6 * (200 + 500) and shared.steps == 200 + 6 * 500
+
+
+def test_settle_exit_ends_held_directions_early_with_the_same_outcomes(gripper):
+    fast = GraspSimulator(gripper, load_object("cube-20mm"), "free", 0.03, SceneParams(settle_exit=True))
+    strict = GraspSimulator(gripper, load_object("cube-20mm"), "free", 0.03)
+    for gap in (0.0, 0.005):
+        a, b = fast.validate(pinch(gripper, gap)), strict.validate(pinch(gripper, gap))
+        assert [d.status for d in a.directions] == [d.status for d in b.directions]
+        for da, db in zip(a.directions, b.directions, strict=True):
+            if da.detail == "settled":
+                assert da.steps < 500 and abs(da.displacement - db.displacement) < 1e-4
+    out = fast.validate(pinch(gripper, 0.0))
+    settled = [d.direction for d in out.directions if d.detail == "settled"]
+    assert settled == ["+x", "-x", "+z", "-z"]  # along the squeeze axis the pads keep yielding slowly
+    assert out.steps < strict.validate(pinch(gripper, 0.0)).steps - 4 * 400
 
 
 def test_simulation_errors_are_failures_not_exceptions(gripper, free_sim, monkeypatch):

@@ -10,8 +10,8 @@ DexGraspBench way from the static grasp:
   pinch direction ``d`` from the thumb contacts' centroid to the index contacts' centroid. At the
   pre-grasp each pad is moved ``pregrasp_opening / 2`` outward (thumb along ``-d``, index along
   ``+d``); at the squeeze each pad is commanded ``squeeze_depth`` past its contact (thumb ``+d``,
-  index ``-d``). Each finger's joints follow by damped least squares on its pad point, in small steps
-  along the line, within joint limits; the wrist stays put.
+  index ``-d``). Each finger's joints follow by damped least squares on its pad point, within joint
+  limits (a limit can cut the motion short); the wrist stays put.
 * any other grasp: **joint-space scaling** about the open posture,
   ``q_pre = q_open + scale_pregrasp (q - q_open)`` and ``q_squeeze = q_open + scale_squeeze (q - q_open)``
   (0.9 x / 1.1 x of ``q`` when the open posture is zero), clipped to the joint limits.
@@ -43,8 +43,8 @@ SOURCE_SCALED = "derived: joint scaling"
 
 #: Damping of the least-squares pad steps [m].
 _DLS_DAMPING = 1e-3
-#: Sub-steps along the line and Gauss-Newton iterations per sub-step.
-_SUBSTEPS, _ITERATIONS = 8, 3
+#: Largest number of Gauss-Newton iterations, and the pad error that ends them [m].
+_ITERATIONS, _IK_TOLERANCE = 10, 1e-5
 
 
 @dataclass(frozen=True)
@@ -73,30 +73,24 @@ class GraspMotion:
     source: str
 
 
-@lru_cache(maxsize=16)
-def _pad_kinematics(hand: Hand) -> ca.Function:
-    """``q_model -> [R_thumb, p_thumb, J_thumb, R_index, p_index, J_index]`` of the two tip frames.
+@lru_cache(maxsize=32)
+def _pad_kinematics(hand: Hand, finger: str) -> ca.Function:
+    """``(q_model (nq,), v (3,)) -> [x (3); vec(J) (3 n)]`` for the point ``v`` of a finger's tip frame.
 
-    ``J`` is the ``(6, nv)`` LOCAL_WORLD_ALIGNED frame Jacobian (linear rows first).
+    ``x = R v + p`` is the point in the world [m] and ``J = J_lin - [R v]x J_ang`` its ``(3, n)``
+    Jacobian w.r.t. the finger's ``n`` joints (columns of the LOCAL_WORLD_ALIGNED frame Jacobian),
+    stacked column by column after ``x``: one output, one conversion per call.
     """
+    f = hand.fingers[finger]
     kin = CasadiKinematics(hand.model)
     q = ca.SX.sym("q", hand.model.nq)
-    outs = []
-    for finger in (hand.thumb, hand.index):
-        R, p = kin.frame_placement(finger.tip_frame_id, q)
-        outs += [R, p, kin.frame_jacobian(finger.tip_frame_id, q)]
-    return ca.Function("pad_kinematics", [q], outs)
-
-
-def _pad_point(hand: Hand, world_T_wrist: np.ndarray, q: np.ndarray, k: int, pads: np.ndarray):
-    """World centroid ``(3,)`` of a finger's pads and its Jacobian ``(3, nq_fingers)`` w.r.t. ``q``."""
-    outs = _pad_kinematics(hand)(hand.q_model(world_T_wrist, q))
-    R, p, J = (np.asarray(o) for o in outs[3 * k : 3 * k + 3])
-    r = R @ pads.mean(axis=0)
-    point = r + p.ravel()
-    skew = np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
-    J_point = J[:3, 6:] - skew @ J[3:, 6:]
-    return point, J_point
+    v = ca.SX.sym("v", 3)
+    R, p = kin.frame_placement(f.tip_frame_id, q)
+    J = kin.frame_jacobian(f.tip_frame_id, q)
+    r = ca.mtimes(R, v)
+    J_point = J[:3, :] - ca.mtimes(ca.skew(r), J[3:, :])
+    cols = [int(6 + i) for i in f.q_indices]
+    return ca.Function(f"pad_{finger}", [q, v], [ca.vertcat(r + p, ca.vec(J_point[:, cols]))])
 
 
 def parallel_offset(
@@ -111,9 +105,10 @@ def parallel_offset(
 ) -> np.ndarray:
     """Finger joints moving the thumb pad by ``s_thumb d`` and the index pad by ``s_index d``.
 
-    Damped least squares on each finger's own joints, in ``_SUBSTEPS`` steps along the straight line
-    (so the pads travel parallel to ``d``), clipped to the joint limits; the wrist and the other
-    fingers do not move.
+    Gauss-Newton with damped least squares on each finger's own joints and joint clamping, until the
+    pad is within ``_IK_TOLERANCE`` of its target or a joint limit stalls it; the wrist and the other
+    fingers do not move. Only the end point matters: the protocol interpolates the joint targets
+    linearly between waypoints.
 
     Args:
         hand: the hand.
@@ -129,16 +124,29 @@ def parallel_offset(
         ``(nq_fingers,)`` finger joints.
     """
     q = hand.clip(q)
+    q_model = hand.q_model(world_T_wrist, q)  # the wrist part stays fixed
     lo, hi = hand.lower, hand.upper
-    for k, (finger, pads, s) in enumerate(((hand.thumb, pads_thumb, s_thumb), (hand.index, pads_index, s_index))):
+    for finger, pads, s in ((hand.thumb, pads_thumb, s_thumb), (hand.index, pads_index, s_index)):
         idx = np.asarray(finger.q_indices, dtype=int)
-        local = finger.pads[list(pads)]
-        start, _ = _pad_point(hand, world_T_wrist, q, k, local)
-        for step in range(1, _SUBSTEPS + 1):
-            goal = start + (step / _SUBSTEPS) * s * d
-            for _ in range(_ITERATIONS):
-                point, J = _pad_point(hand, world_T_wrist, q, k, local)
-                q[idx] = _clamped_dls(q[idx], J[:, idx], goal - point, lo[idx], hi[idx])
+        kin = _pad_kinematics(hand, finger.name)
+        v = finger.pads[list(pads)].mean(axis=0)
+
+        def point(idx=idx, kin=kin, v=v) -> tuple[np.ndarray, np.ndarray]:
+            q_model[7:] = q
+            out = np.asarray(kin(q_model, v)).ravel()
+            return out[:3], out[3:].reshape(len(idx), 3).T
+
+        x, J = point()
+        goal = x + s * d
+        best = np.inf
+        for _ in range(_ITERATIONS):
+            err = goal - x
+            size = float(np.linalg.norm(err))
+            if size < _IK_TOLERANCE or size > 0.99 * best:  # reached, or stalled on a joint limit
+                break
+            best = size
+            q[idx] = _clamped_dls(q[idx], J, err, lo[idx], hi[idx])
+            x, J = point()
     return q
 
 

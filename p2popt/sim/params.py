@@ -92,6 +92,16 @@ class SceneParams:
         lift_height: how far the table protocol lifts the wrist after the squeeze [m].
         stop_on_failure: skip the remaining directions once one has failed (faster; the skipped
             directions are reported as not run).
+        settle_exit: end a direction early, as held, once the object has settled: its speed is below
+            ``settle_speed`` and its spin below ``settle_spin``, and even drifting at that rate for the
+            rest of the hold would keep it inside both limits. Off by default (the published protocol
+            always runs all ``hold_steps``); ``benchmarks/opt_sr.py`` reports how often it agrees.
+        settle_speed: object speed below which it counts as settled [m/s].
+        settle_spin: object angular speed below which it counts as settled [rad/s].
+        share_approach: simulate the approach once per grasp and restore its final state (MuJoCo's
+            full integration state) for every direction. MuJoCo is deterministic, so this gives the
+            same outcome, bit for bit, as DexGraspBench's fresh reset and re-run of the approach per
+            direction (``False``), in a fraction of the steps.
 
     Pre-grasp and squeeze derived from a static grasp (used when the result has no trajectory):
 
@@ -140,6 +150,10 @@ class SceneParams:
     max_pregrasp_penetration: float = 0.01
     lift_height: float = 0.10
     stop_on_failure: bool = False
+    share_approach: bool = True
+    settle_exit: bool = False
+    settle_speed: float = 1e-4
+    settle_spin: float = 1e-2
     pregrasp_opening: float = 0.015
     squeeze_depth: float = 0.003
     scale_pregrasp: float = 0.9

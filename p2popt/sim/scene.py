@@ -92,6 +92,8 @@ class Scene:
         finger_qadr: ``(nq_fingers,)`` qpos addresses of ``hand.joint_names``.
         root_qadr: qpos address of the hand's free joint (position, then quaternion wxyz).
         object_qadr: qpos address of the object's free joint.
+        object_dofadr: qvel address of the object's free joint (linear velocity, world frame, then
+            angular velocity, body frame).
         object_body: body id of the object (its ``xfrc_applied`` row takes the external force).
         mocap: mocap index of the wrist target.
         hand_geom: ``(ngeom,)`` bool, geoms of the hand that collide.
@@ -112,6 +114,7 @@ class Scene:
     finger_qadr: np.ndarray
     root_qadr: int
     object_qadr: int
+    object_dofadr: int
     object_body: int
     mocap: int
     hand_geom: np.ndarray
@@ -430,7 +433,8 @@ def build_scene(
     object_geom = geom_body == object_body
     hand_geom = (geom_body != 0) & ~object_geom & (model.geom_contype != 0)
     table_geom = model.geom(_TABLE).id if table else -1
-    object_qadr = int(model.jnt_qposadr[model.joint(f"{OBJECT_BODY}_free").id])
+    object_joint = model.joint(f"{OBJECT_BODY}_free").id
+    object_qadr = int(model.jnt_qposadr[object_joint])
     return Scene(
         hand=hand,
         obj=obj,
@@ -442,6 +446,7 @@ def build_scene(
         finger_qadr=finger_qadr,
         root_qadr=int(model.jnt_qposadr[model.joint(_ROOT_JOINT).id]),
         object_qadr=object_qadr,
+        object_dofadr=int(model.jnt_dofadr[object_joint]),
         object_body=object_body,
         mocap=int(model.body_mocapid[model.body(WRIST_TARGET).id]),
         hand_geom=hand_geom,

@@ -64,7 +64,7 @@ class DirectionOutcome:
         displacement: object translation from its reference pose when the direction ended [m].
         rotation: object rotation from its reference pose when it ended [rad].
         steps: simulation steps run with the force on in this direction.
-        detail: what went wrong, empty when held.
+        detail: what went wrong; empty when held (``settled`` when ``settle_exit`` ended it early).
     """
 
     direction: str
@@ -109,8 +109,8 @@ class ValidationOutcome:
         directions: per-direction outcomes, in protocol order.
         wall_time: simulation wall time of this grasp [s] (motion derivation included).
         approach_steps: steps of the approach (pre-grasp -> grasp -> squeeze [-> lift]), simulated once
-            and restored for every direction.
-        steps: simulation steps actually run for this grasp (approach once plus every hold).
+            and restored for every direction (``share_approach``) or once per direction.
+        steps: simulation steps actually run for this grasp (approaches plus holds).
     """
 
     success: bool
@@ -257,13 +257,23 @@ class GraspSimulator:
             )
         results: list[DirectionOutcome] = []
         failed = False
-        for name, unit in self._directions.items():
+        simulated = approach_steps
+        for k, (name, unit) in enumerate(self._directions.items()):
             force = tuple(float(v) for v in p.force_per_kg * self.mass * np.asarray(unit))
             if failed and p.stop_on_failure:
                 results.append(DirectionOutcome(name, force, "not run", detail="an earlier direction failed"))
                 continue
-            self._restore(state)
+            if p.share_approach:
+                self._restore(state)
+            elif k > 0:  # DexGraspBench's way: fresh reset and the whole approach again
+                try:
+                    simulated += self._approach(motion)
+                except Exception as exc:  # noqa: BLE001
+                    results.append(DirectionOutcome(name, force, "error", detail=f"{type(exc).__name__}: {exc}"))
+                    failed = True
+                    continue
             res = self._hold(name, force, reference)
+            simulated += res.steps
             failed = failed or not res.success
             results.append(res)
         bad = [r for r in results if r.status in ("failed", "error")]
@@ -275,7 +285,7 @@ class GraspSimulator:
             directions=tuple(results),
             wall_time=time.perf_counter() - t0,
             approach_steps=approach_steps,
-            steps=approach_steps + sum(r.steps for r in results),
+            steps=simulated,
         )
 
     # ------------------------------------------------------------------ internals
@@ -327,6 +337,18 @@ class GraspSimulator:
         mujoco.mj_resetData(m, d)  # clears warnings and derived quantities too
         mujoco.mj_setState(m, d, state, _STATE)
 
+    def _settled(self, dpos: float, ang: float, remaining: float) -> bool:
+        """The object has come to rest so firmly that it cannot leave the limits in ``remaining`` s."""
+        p, sc = self.params, self.scene
+        v = sc.data.qvel[sc.object_dofadr : sc.object_dofadr + 6]
+        speed, spin = float(np.linalg.norm(v[:3])), float(np.linalg.norm(v[3:]))
+        return (
+            speed < p.settle_speed
+            and spin < p.settle_spin
+            and dpos + speed * remaining < p.max_displacement
+            and ang + spin * remaining < p.max_rotation
+        )
+
     def _hold(self, name: str, force: tuple[float, float, float], reference: np.ndarray) -> DirectionOutcome:
         """Apply ``force`` [N] on the object for ``hold_steps`` and judge the final pose."""
         sc, p = self.scene, self.params
@@ -345,6 +367,8 @@ class GraspSimulator:
                 held = dpos < p.max_displacement and ang < p.max_rotation
                 if not held:
                     break
+                if p.settle_exit and self._settled(dpos, ang, (p.hold_steps - done) * m.opt.timestep):
+                    return DirectionOutcome(name, force, "held", dpos, ang, done, "settled")
         except Exception as exc:  # noqa: BLE001 - a raising or diverging simulation is a failure
             return DirectionOutcome(name, force, "error", steps=done, detail=f"{type(exc).__name__}: {exc}")
         if held:

@@ -1,0 +1,393 @@
+"""Optimisation success rate (Opt. SR): the share of optimisation starts whose grasp holds in MuJoCo.
+
+Usage::
+
+    python benchmarks/opt_sr.py --quick                 # 4 starts per object, < 5 min on 2 cores
+    python benchmarks/opt_sr.py                         # 32 starts per object
+    python benchmarks/opt_sr.py --protocol table --mass 0.1 --json rows.json
+
+For every available pipeline (today the precision thumb-index grasp with the hand's original
+fingertips; the all-finger force-closure baseline once ``p2popt.problems.power`` exists; designed
+fingertips and the physics term once issue 5 / the physics term provide their hooks, see
+:data:`PIPELINES`) it runs N starts on each object of a fixed built-in set (the named built-ins plus
+small primitives), validates **every** start in MuJoCo with the DexGraspBench protocol
+(:mod:`p2popt.sim`), and prints a table in the paper's ablation shape:
+
+* **Opt. SR**: starts whose grasp holds in simulation / starts (every start counts, also the ones the
+  optimiser's own validity check rejects and the ones whose simulation raised).
+* **valid (pre-sim)**: starts that pass the optimiser's validity check (FCL penetration, contact
+  distance, antipodal cone) / starts.
+* **sim | valid**: of the valid ones, the share that holds.
+* **grasps/s**: grasps that hold per second of optimisation CPU time (solve only, one core).
+
+Then the simulation throughput on Allegro: full six-direction validations per CPU second, p2popt's
+way (model built once per hand/object pair, the approach simulated once and restored per direction)
+and DexGraspBench's way (model rebuilt for every grasp, fresh reset and approach per direction),
+measured in the same process on the same grasps. Rows go to ``--json`` to compare over time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import os
+import platform
+import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from multiprocessing import get_context
+
+import mujoco
+
+#: The named built-ins (p2popt.objects) plus small primitives.
+OBJECTS = [
+    "m4-nut",
+    "aa-battery",
+    "pen",
+    "asparagus",
+    "toast",
+    "cube-20mm",
+    "sphere-30mm",
+    "cylinder-12x60mm",
+    "box-10x20x40mm",
+]
+THROUGHPUT_OBJECTS = ["cube-20mm", "sphere-30mm", "m4-nut"]
+QUICK_OBJECTS = ["m4-nut", "aa-battery", "pen", "toast", "cube-20mm", "sphere-30mm"]
+
+
+# ---------------------------------------------------------------------------------------------- pipelines
+@dataclass(frozen=True)
+class Pipeline:
+    """A row of the ablation: how to build the optimisation problem for a hand and an object."""
+
+    label: str
+    make: Callable  # (hand, obj) -> problem with .solve_start(start, seed) -> Grasp
+
+
+def _precise(hand, obj):
+    from p2popt.problems.precise import PreciseGraspProblem
+
+    return PreciseGraspProblem(hand, obj)
+
+
+def _power(hand, obj):
+    from p2popt.problems.power import PowerGraspProblem
+
+    return PowerGraspProblem(hand, obj)
+
+
+def _designed(hand, obj):
+    from p2popt.design import designed_hand
+    from p2popt.problems.precise import PreciseGraspProblem
+
+    return PreciseGraspProblem(designed_hand(hand, obj), obj)
+
+
+def _physics(hand, obj):
+    from p2popt.design import designed_hand
+    from p2popt.problems.precise import PreciseGraspProblem, PreciseSettings
+
+    return PreciseGraspProblem(designed_hand(hand, obj), obj, PreciseSettings(physics=True))
+
+
+def _has(module: str, attr: str) -> bool:
+    try:
+        return hasattr(importlib.import_module(module), attr)
+    except ImportError:
+        return False
+
+
+def _has_field(module: str, cls: str, field: str) -> bool:
+    try:
+        return field in getattr(importlib.import_module(module), cls).__dataclass_fields__
+    except (ImportError, AttributeError):
+        return False
+
+
+#: Candidate rows, in the paper's order, with the hook that makes each available.
+PIPELINES: list[tuple[Pipeline, Callable[[], bool]]] = [
+    (
+        Pipeline("all-finger force closure (power, original fingertips)", _power),
+        lambda: _has("p2popt.problems.power", "PowerGraspProblem"),
+    ),
+    (Pipeline("control only (precise thumb-index, original fingertips)", _precise), lambda: True),
+    (
+        Pipeline("control + design (precise, designed fingertips)", _designed),
+        lambda: _has("p2popt.design", "designed_hand"),
+    ),
+    (
+        Pipeline("control + design + physics term", _physics),
+        lambda: (
+            _has("p2popt.design", "designed_hand")
+            and _has_field("p2popt.problems.precise", "PreciseSettings", "physics")
+        ),
+    ),
+]
+
+
+def available_pipelines() -> list[Pipeline]:
+    return [p for p, ok in PIPELINES if ok()]
+
+
+# ---------------------------------------------------------------------------------------------- one task
+def run_task(label: str, hand_name: str, obj_name: str, starts: int, seed: int, protocol: str, mass: float) -> dict:
+    """Solve ``starts`` starts of one pipeline on one object and validate every one of them."""
+    from p2popt.hands import load_hand
+    from p2popt.objects import load_object
+    from p2popt.sim import GraspSimulator
+
+    pipeline = next(p for p in available_pipelines() if p.label == label)
+    hand = load_hand(hand_name)
+    obj = load_object(obj_name, table=protocol == "table")
+    c0 = time.process_time()
+    problem = pipeline.make(hand, obj)
+    build_cpu = time.process_time() - c0
+    grasps, solve_cpu = [], 0.0
+    for k in range(starts):
+        c0 = time.process_time()
+        grasps.append(problem.solve_start(k, seed))
+        solve_cpu += time.process_time() - c0
+    c0 = time.process_time()
+    sim = GraspSimulator(hand, obj, protocol, mass)
+    sim_build_cpu = time.process_time() - c0
+    outcomes, sim_cpu = [], 0.0
+    for g in grasps:
+        c0 = time.process_time()
+        outcomes.append(sim.validate(g))
+        sim_cpu += time.process_time() - c0
+    reasons: dict[str, int] = {}
+    for o in outcomes:
+        if not o.success:
+            key = _failure_kind(o)
+            reasons[key] = reasons.get(key, 0) + 1
+    return {
+        "pipeline": label,
+        "hand": hand_name,
+        "object": obj_name,
+        "protocol": protocol,
+        "mass": mass,
+        "starts": starts,
+        "seed": seed,
+        "valid": sum(g.valid for g in grasps),
+        "held": sum(o.success for o in outcomes),
+        "valid_and_held": sum(g.valid and o.success for g, o in zip(grasps, outcomes, strict=True)),
+        "build_cpu_s": build_cpu,
+        "solve_cpu_s": solve_cpu,
+        "sim_build_cpu_s": sim_build_cpu,
+        "sim_cpu_s": sim_cpu,
+        "sim_steps": sum(o.steps for o in outcomes),
+        "failures": reasons,
+        "decomposition": sim.scene.decomposition,
+    }
+
+
+def _failure_kind(out) -> str:
+    """A short label for why a grasp failed in simulation."""
+    if out.reason.startswith("pre-grasp"):
+        return "pre-grasp penetration"
+    bad = [d for d in out.directions if d.status in ("failed", "error")]
+    if any(d.status == "error" for d in bad):
+        return "simulation error"
+    if all(d.displacement >= 0.05 for d in bad):
+        return "dropped (moved >= 5 cm)"
+    if all(d.displacement < 0.05 for d in bad):
+        return "turned >= 15 deg"
+    return "dropped / turned"
+
+
+# ---------------------------------------------------------------------------------------------- throughput
+def throughput(hand_name: str, objects: list[str], starts: int, seed: int, mass: float) -> dict:
+    """Six-direction validations per CPU second on one core: p2popt's way (strict protocol and with
+    ``settle_exit``) and DexGraspBench's way, on the same grasps."""
+    from p2popt.hands import load_hand
+    from p2popt.objects import load_object
+    from p2popt.problems.precise import PreciseGraspProblem
+    from p2popt.sim import GraspSimulator, SceneParams
+
+    hand = load_hand(hand_name)
+    modes = {
+        "p2popt (model once, shared approach)": SceneParams(),
+        "p2popt + settle_exit": SceneParams(settle_exit=True),
+        "DexGraspBench-style (rebuild, re-approach)": SceneParams(share_approach=False),
+    }
+    stats = {k: {"grasps": 0, "held": 0, "cpu_s": 0.0, "held_cpu_s": 0.0, "steps": 0} for k in modes}
+    agree = {k: 0 for k in modes}
+    build_cpu = 0.0
+    for name in objects:
+        obj = load_object(name)
+        problem = PreciseGraspProblem(hand, obj)
+        grasps = [problem.solve_start(k, seed) for k in range(starts)]
+        sims = {}
+        for k, params in modes.items():
+            if params.share_approach:
+                c0 = time.process_time()
+                sims[k] = GraspSimulator(hand, obj, "free", mass, params)
+                build_cpu += time.process_time() - c0
+        for g in grasps:
+            outs = {}
+            for k, params in modes.items():
+                c0 = time.process_time()
+                sim = sims.get(k) or GraspSimulator(hand, obj, "free", mass, params)  # rebuilt for every grasp
+                outs[k] = out = sim.validate(g)
+                dt = time.process_time() - c0
+                r = stats[k]
+                r["grasps"] += 1
+                r["cpu_s"] += dt
+                r["steps"] += out.steps
+                if out.success:
+                    r["held"] += 1
+                    r["held_cpu_s"] += dt
+            strict = outs[next(iter(modes))]
+            for k, out in outs.items():
+                agree[k] += [d.status for d in out.directions] == [d.status for d in strict.directions]
+    for k, r in stats.items():
+        r["per_s"] = r["grasps"] / r["cpu_s"] if r["cpu_s"] else float("nan")
+        r["held_per_s"] = r["held"] / r["held_cpu_s"] if r["held_cpu_s"] else float("nan")
+        r["steps_per_s"] = r["steps"] / r["cpu_s"] if r["cpu_s"] else float("nan")
+        r["same_outcome_as_strict"] = agree[k]
+    return {"hand": hand_name, "objects": objects, "starts": starts, "build_cpu_s": build_cpu, "modes": stats}
+
+
+# ---------------------------------------------------------------------------------------------- report
+def aggregate(rows: list[dict]) -> list[dict]:
+    out = []
+    for label in dict.fromkeys(r["pipeline"] for r in rows):
+        rs = [r for r in rows if r["pipeline"] == label]
+        n = sum(r["starts"] for r in rs)
+        valid = sum(r["valid"] for r in rs)
+        held = sum(r["held"] for r in rs)
+        solve = sum(r["solve_cpu_s"] for r in rs)
+        failures: dict[str, int] = {}
+        for r in rs:
+            for k, v in r["failures"].items():
+                failures[k] = failures.get(k, 0) + v
+        out.append(
+            {
+                "pipeline": label,
+                "hand": rs[0]["hand"],
+                "protocol": rs[0]["protocol"],
+                "mass": rs[0]["mass"],
+                "objects": len(rs),
+                "starts": n,
+                "opt_sr": held / n,
+                "valid_rate": valid / n,
+                "sim_given_valid": sum(r["valid_and_held"] for r in rs) / valid if valid else float("nan"),
+                "grasps_per_s": held / solve if solve else float("nan"),
+                "starts_per_s": n / solve if solve else float("nan"),
+                "sim_per_s": n / sum(r["sim_cpu_s"] for r in rs),
+                "failures": failures,
+            }
+        )
+    return out
+
+
+def print_table(summary: list[dict], rows: list[dict]) -> None:
+    s0 = summary[0]
+    setting = f"{s0['hand']}, {s0['protocol']} protocol, {s0['mass'] * 1e3:g} g"
+    print(f"\nOpt. SR, {setting}, {rows[0]['starts']} starts x {s0['objects']} objects")
+    head = (
+        f"| {'pipeline':56s} | {'Opt. SR':>7s} | {'valid (pre-sim)':>15s} | {'sim | valid':>11s} | {'grasps/s':>8s} |"
+    )
+    print(head)
+    print("|" + "-" * 58 + "|" + "-" * 9 + "|" + "-" * 17 + "|" + "-" * 13 + "|" + "-" * 10 + "|")
+    for s in summary:
+        print(
+            f"| {s['pipeline']:56s} | {s['opt_sr']:7.1%} | {s['valid_rate']:15.1%} | {s['sim_given_valid']:11.1%} "
+            f"| {s['grasps_per_s']:8.2f} |"
+        )
+    print("\nper object (Opt. SR / valid):")
+    for label in dict.fromkeys(r["pipeline"] for r in rows):
+        cells = [
+            f"{r['object']} {r['held']}/{r['starts']} ({r['valid']} valid)" for r in rows if r["pipeline"] == label
+        ]
+        print(f"  {label}: " + ", ".join(cells))
+    for s in summary:
+        fails = ", ".join(f"{k} {v}" for k, v in sorted(s["failures"].items(), key=lambda kv: -kv[1]))
+        print(f"  failures, {s['pipeline']}: {fails or 'none'}")
+
+
+def print_throughput(t: dict) -> None:
+    print(f"\nsimulation throughput, {t['hand']}, free protocol, {', '.join(t['objects'])}: one core, CPU time")
+    cols = f"{'grasps/s (all)':>14s} | {'grasps/s (held: 6 directions)':>29s} | {'steps/s':>8s} | {'same':>7s}"
+    print(f"| {'':44s} | {cols} |")
+    print("|" + "-" * 46 + "|" + "-" * 16 + "|" + "-" * 31 + "|" + "-" * 10 + "|" + "-" * 9 + "|")
+    for label, r in t["modes"].items():
+        same = f"{r['same_outcome_as_strict']}/{r['grasps']}"
+        print(f"| {label:44s} | {r['per_s']:14.1f} | {r['held_per_s']:29.1f} | {r['steps_per_s']:8.0f} | {same:>7s} |")
+    strict, base = (
+        t["modes"][k] for k in ("p2popt (model once, shared approach)", "DexGraspBench-style (rebuild, re-approach)")
+    )
+    print(
+        f"  {strict['grasps']} grasps ({strict['held']} held); strict protocol {strict['per_s'] / base['per_s']:.2f}x "
+        f"DexGraspBench-style on all grasps, {strict['held_per_s'] / base['held_per_s']:.2f}x on held ones; "
+        f"'same': per-direction outcomes equal to the strict protocol's; scene builds {t['build_cpu_s']:.2f} s CPU "
+        "(target >= 10 full six-direction validations/s/core)"
+    )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="4 starts on 6 objects, 3 throughput starts per object")
+    ap.add_argument("--starts", type=int, default=None, help="starts per object (default 32, quick 4)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--hand", default="xhand")
+    ap.add_argument("--objects", nargs="*", default=None, help="default: 9 objects, quick: 6")
+    ap.add_argument("--protocol", default="free", choices=["free", "table"])
+    ap.add_argument("--mass", type=float, default=0.03)
+    ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
+    ap.add_argument("--throughput-hand", default="allegro")
+    ap.add_argument("--throughput-starts", type=int, default=None, help="starts per object (default 12, quick 4)")
+    ap.add_argument("--no-throughput", action="store_true")
+    ap.add_argument("--json", default=None, help="write the rows and the summary here")
+    args = ap.parse_args()
+    starts = args.starts or (4 if args.quick else 32)
+    t_starts = args.throughput_starts or (3 if args.quick else 12)
+    objects = args.objects or (QUICK_OBJECTS if args.quick else OBJECTS)
+    t0 = time.perf_counter()
+    pipelines = available_pipelines()
+    tasks = [(p.label, args.hand, o, starts, args.seed, args.protocol, args.mass) for p in pipelines for o in objects]
+    print(f"pipelines: {', '.join(p.label for p in pipelines)}; {len(tasks)} tasks on {args.workers} workers")
+    rows = []
+    if args.workers > 1:
+        with ProcessPoolExecutor(args.workers, mp_context=get_context("spawn")) as ex:
+            futures = [ex.submit(run_task, *t) for t in tasks]
+            for f in futures:
+                rows.append(f.result())
+                r = rows[-1]
+                print(
+                    f"  {r['pipeline'][:30]:30s} {r['object']:18s} held {r['held']}/{r['starts']} valid {r['valid']}",
+                    flush=True,
+                )
+    else:
+        for t in tasks:
+            rows.append(run_task(*t))
+    summary = aggregate(rows)
+    print_table(summary, rows)
+    tp = None
+    if not args.no_throughput:
+        tp = throughput(args.throughput_hand, THROUGHPUT_OBJECTS, t_starts, args.seed, args.mass)
+        print_throughput(tp)
+    wall = time.perf_counter() - t0
+    load = os.getloadavg()[0]
+    print(f"\nwall time {wall:.0f} s on {os.cpu_count()} cores (load average {load:.1f}), mujoco {mujoco.__version__}")
+    if args.json:
+        doc = {
+            "benchmark": "opt_sr",
+            "time": time.strftime("%Y-%m-%dT%H:%M:%S"),
+            "machine": platform.machine(),
+            "cores": os.cpu_count(),
+            "mujoco": mujoco.__version__,
+            "wall_s": wall,
+            "summary": summary,
+            "rows": rows,
+            "throughput": tp,
+        }
+        with open(args.json, "w") as fh:
+            json.dump(doc, fh, indent=1, default=float)
+        print(f"wrote {args.json}")
+
+
+if __name__ == "__main__":
+    main()
