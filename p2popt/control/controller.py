@@ -49,7 +49,7 @@ import numpy as np
 from p2popt.control.fingers import FingerKinematics
 from p2popt.control.keypoints import FINGER_TIPS, N_KEYPOINTS, SyntheticHand, operator_frame
 from p2popt.control.pinch import PinchConfig, PinchPath, compute_pinch_path, default_pinch_config
-from p2popt.control.qp import BoxQP
+from p2popt.control.qp import BoxQP, clip_ufunc
 from p2popt.errors import BadInputError
 from p2popt.hands import Hand
 
@@ -231,6 +231,7 @@ class TeleopController:
         self.velocity_step = vmax * st.dt
         self._lo_state = self.lower - st.state_tolerance
         self._hi_state = self.upper + st.state_tolerance
+        self._state_tmp = np.zeros(n)
 
         # ---- pinch path and opening map
         self.path: PinchPath = compute_pinch_path(
@@ -265,36 +266,47 @@ class TeleopController:
         self._neg_sw, self._neg_swp, self._pw = -sw, -swp, pw
 
         # ---- pinch QP over the thumb + index joints, as a stacked least-squares problem
-        #   rows 0-5: c_p [J_t; J_i] dq + c_p (p - p*)      (p - p* clamped to max_tip_step per tip)
-        #   next n_p: sqrt(w)   dq - sqrt(w) dq_prev
-        #   next n_p: sqrt(w_p) dq + sqrt(w_p) (q - q_path(s))
-        #   last n_p: sqrt(lambda) dq
-        #   H = A^T A, g = A^T r   (min 1/2 dq^T H dq + g^T dq)
-        self._qp_pinch = BoxQP(npv, st.qp_eps_abs, st.qp_max_iter, st.qp_warm_start)
-        eye = np.eye(npv)
+        #   rows 0-5: [J_t; J_i] dq + (p - p*)            (p - p* clamped to max_tip_step per tip)
+        #   next n_p: sqrt(w)   / c_p (dq - dq_prev)
+        #   next n_p: sqrt(w_p) / c_p (dq + q - q_path(s))
+        #   last n_p: sqrt(lambda) / c_p dq
+        #   H = A^T A, g = A^T r   (min 1/2 dq^T H dq + g^T dq); the whole cost is the normalised one
+        #   divided by c_p^2, so the tip rows need no scaling per tick
+        self._qp_pinch = BoxQP(npv, st.qp_eps_abs / c_p**2, st.qp_max_iter, st.qp_warm_start)
+        eye = np.eye(npv) / c_p
         self._A_p = np.vstack([np.zeros((6, npv)), swp * eye, pw * eye, dw * eye])
+        self._neg_swp, self._pw_p = -swp / c_p, pw / c_p
+        nv = self.kin.model.nv
+        #: flat indices of rows 0-2, columns ``ip`` of a C-ordered (6, nv) Jacobian
+        self._jac_take = (np.arange(3)[:, None] * nv + ip[None, :]).astype(np.intp)
         self._r_p = np.zeros(6 + 3 * npv)
         self._r_tip = self._r_p[:6]
         self._r_smooth_p = self._r_p[6 : 6 + npv]
         self._r_post = self._r_p[6 + npv : 6 + 2 * npv]
         self._H_p = np.zeros((npv, npv))
         self._g_p = np.zeros(npv)
-        self._lb_p = np.zeros(npv)
-        self._ub_p = np.zeros(npv)
+        self._bounds_p = np.zeros((2, npv))  # rows: lower, upper bound of dq
+        self._lb_p = self._bounds_p[0]
+        self._ub_p = self._bounds_p[1]
+        self._limits_p = np.vstack([self.lower[ip], self.upper[ip]])
         self._x_p = np.zeros(npv)
         self._qcur_p = np.zeros(npv)
-        self._qtar_p = np.zeros(npv)
-        self._tar6 = np.zeros(6)
-        self._lower_p = self.lower[ip].copy()
-        self._upper_p = self.upper[ip].copy()
         self._vstep_p = self.velocity_step[ip].copy()
         self._neg_vstep_p = -self._vstep_p
+        self._tmp_p = np.zeros(npv)
+        self._pos_t = kin.live_position(self._f_pinch_t)  # live views of the pinch points (or None)
+        self._pos_i = kin.live_position(self._f_pinch_i)
+        self._pos_tip = {f: kin.live_position(self._f_tip[f]) for f in self.retarget_fingers}
+        if any(v is None for v in self._pos_tip.values()):
+            self._pos_tip = None
         P = self.path
-        self._path_q = P.q
-        self._path_dq = np.diff(P.q, axis=0) if len(P.s) > 1 else np.zeros((1, npv))
-        p6 = np.hstack([P.p_thumb, P.p_index])
-        self._path_p6 = p6
-        self._path_dp6 = np.diff(p6, axis=0) if len(P.s) > 1 else np.zeros((1, 6))
+        # path nodes as one row per node: [q_path (n_p) | p_thumb* (3) | p_index* (3)], and their steps
+        nodes = np.hstack([P.q, P.p_thumb, P.p_index])
+        self._path_nodes = nodes
+        self._path_steps = np.diff(nodes, axis=0) if len(P.s) > 1 else np.zeros((1, npv + 6))
+        self._path_point = np.zeros(npv + 6)
+        self._qtar_p = self._path_point[:npv]
+        self._tar6 = self._path_point[npv:]
         self._path_s0 = float(P.s[0])
         self._path_last = max(len(P.s) - 2, 0)
 
@@ -317,7 +329,8 @@ class TeleopController:
         self._neg_vstep = -self.velocity_step
 
         # ---- state
-        self._kp = np.zeros((N_KEYPOINTS, 3))
+        self._kp_buf = np.zeros((N_KEYPOINTS, 3))
+        self._kp = self._kp_buf
         self._R_op = np.zeros((3, 3))
         self._q = np.zeros(n)
         self._q_new = np.zeros(n)
@@ -504,8 +517,7 @@ class TeleopController:
             return self._hold(fault, out)
         q_new = self._q_new
         np.add(self._q, self._dq, out=q_new)
-        np.maximum(q_new, self.lower, out=q_new)  # NaN propagates through maximum/minimum ...
-        np.minimum(q_new, self.upper, out=q_new)
+        clip_ufunc(q_new, self.lower, self.upper, out=q_new)  # NaN propagates through clip ...
         if not math.isfinite(np.dot(q_new, q_new)):  # ... and is caught here
             return self._hold(Fault.QP_FAILED, out)
         np.subtract(q_new, self._q, out=self._dq_prev)
@@ -537,8 +549,12 @@ class TeleopController:
                 return Fault.BAD_STATE
         if q.shape != (self.n,) or q.dtype.kind not in "fiu":
             return Fault.BAD_STATE
-        if not ((q >= self._lo_state).all() and (q <= self._hi_state).all()):
-            return Fault.BAD_STATE  # also catches NaN
+        # q - clip(q, lo, hi) is 0 inside the band and NaN/inf/non-zero otherwise
+        tmp = self._state_tmp
+        clip_ufunc(q, self._lo_state, self._hi_state, out=tmp)
+        np.subtract(q, tmp, out=tmp)
+        if np.dot(tmp, tmp) != 0.0:
+            return Fault.BAD_STATE
         return Fault.NONE
 
     def _read(self, m) -> tuple[float, bool, Fault]:
@@ -560,8 +576,12 @@ class TeleopController:
             if m.size == 1:
                 return self._read_distance(float(m.reshape(())))
             return math.nan, False, Fault.MALFORMED_MEASUREMENT
-        kp = self._kp
-        np.copyto(kp, m, casting="unsafe")
+        if m.dtype == np.float64:
+            kp = m  # read only, within this tick
+        else:
+            kp = self._kp_buf
+            np.copyto(kp, m, casting="unsafe")
+        self._kp = kp
         lim = st.max_coordinate
         hi = kp.max()
         lo = kp.min()
@@ -590,48 +610,46 @@ class TeleopController:
         s = self.s_min + st.pinch_gain * (distance - st.closed_distance)
         s = self.s_min if s < self.s_min else (self.s_max if s > self.s_max else s)
         self.target_opening = s
-        # path interpolation: q_path(s) and the pinch-point targets p*(s)
+        # path interpolation: [q_path(s) | p_t*(s) | p_i*(s)] in one go
         x = (s - self._path_s0) / self.path.ds
         k = int(x)
         if k > self._path_last:
             k = self._path_last
-        f = x - k
-        qtar, tar6 = self._qtar_p, self._tar6
-        np.multiply(self._path_dq[k], f, out=qtar)
-        qtar += self._path_q[k]
-        np.multiply(self._path_dp6[k], f, out=tar6)
-        tar6 += self._path_p6[k]
+        point = self._path_point
+        np.multiply(self._path_steps[k], x - k, out=point)
+        point += self._path_nodes[k]
         # kinematics at the last command
         kin, ip, q = self.kin, self._ip, self._q
         kin.compute(q)
         A, r = self._A_p, self._r_tip
-        kin.jacobian(self._f_pinch_t)[:3].take(ip, axis=1, out=A[:3], mode="clip")
-        kin.jacobian(self._f_pinch_i)[:3].take(ip, axis=1, out=A[3:6], mode="clip")
-        A[:6] *= self._c_p
-        r[:3] = kin.position(self._f_pinch_t)
-        r[3:] = kin.position(self._f_pinch_i)
-        r -= tar6
+        kin.jacobian(self._f_pinch_t).take(self._jac_take, out=A[:3], mode="clip")
+        kin.jacobian(self._f_pinch_i).take(self._jac_take, out=A[3:6], mode="clip")
+        if self._pos_t is not None and self._pos_i is not None:
+            r[:3] = self._pos_t
+            r[3:] = self._pos_i
+        else:
+            r[:3] = kin.position(self._f_pinch_t)
+            r[3:] = kin.position(self._f_pinch_i)
+        r -= self._tar6
         m2 = self._max_tip_step2
-        for part in (r[:3], r[3:]):
-            n2 = np.dot(part, part)
-            if n2 > m2:
-                part *= math.sqrt(m2 / n2)
-        r *= self._c_p
-        self._dq_prev.take(ip, out=self._r_smooth_p, mode="clip")
-        self._r_smooth_p *= self._neg_swp
+        if np.dot(r, r) > m2:  # (rarely) one of the tips is more than max_tip_step off: clamp each
+            for part in (r[:3], r[3:]):
+                n2 = np.dot(part, part)
+                if n2 > m2:
+                    part *= math.sqrt(m2 / n2)
+        self._dq_prev.take(ip, out=self._tmp_p, mode="clip")
+        np.multiply(self._tmp_p, self._neg_swp, out=self._r_smooth_p)
         qcur = self._qcur_p
         q.take(ip, out=qcur, mode="clip")
-        np.subtract(qcur, qtar, out=self._r_post)
-        self._r_post *= self._pw
+        np.subtract(qcur, self._qtar_p, out=self._r_post)
+        self._r_post *= self._pw_p
         H, g = self._H_p, self._g_p
         np.matmul(A.T, A, out=H)
         np.matmul(A.T, self._r_p, out=g)
-        lb, ub = self._lb_p, self._ub_p
-        np.subtract(self._lower_p, qcur, out=lb)
-        np.maximum(lb, self._neg_vstep_p, out=lb)
-        np.subtract(self._upper_p, qcur, out=ub)
-        np.minimum(ub, self._vstep_p, out=ub)
-        if not self._qp_pinch.solve(H, g, lb, ub, self._x_p):
+        bounds = self._bounds_p  # [lower - q; upper - q] clipped to [-v_max dt, v_max dt]
+        np.subtract(self._limits_p, qcur, out=bounds)
+        clip_ufunc(bounds, self._neg_vstep_p, self._vstep_p, out=bounds)
+        if not self._qp_pinch.solve(H, g, self._lb_p, self._ub_p, self._x_p):
             return Fault.QP_FAILED
         dq = self._dq
         dq.fill(0.0)
@@ -644,11 +662,13 @@ class TeleopController:
         kin = self.kin
         kin.compute(q)
         J = {}
-        P = {}
+        live = getattr(self, "_pos_tip", None)
+        P = live if live is not None else {}
         for name in self.retarget_fingers:
             fid = self._f_tip[name]
             J[name] = kin.jacobian(fid)[:3]
-            P[name] = kin.position(fid)
+            if live is None:
+                P[name] = kin.position(fid)
         A, vec = self._A_vec, self._rob_vec
         for k, (a, b) in enumerate(self._vec_robot):
             rows = A[3 * k : 3 * k + 3]

@@ -88,3 +88,18 @@ class FingerKinematics:
     def position(self, frame_id: int) -> np.ndarray:
         """Position ``(3,)`` of a frame after :meth:`jacobian` on it [m]."""
         return self.data.oMf[frame_id].translation
+
+    def live_position(self, frame_id: int) -> np.ndarray | None:
+        """A NumPy view ``(3,)`` of the frame position inside ``data`` that :meth:`jacobian` updates in
+        place, or ``None`` if this Pinocchio binding returns copies (checked here at two
+        configurations). Saves the per-tick proxy lookups; invalid after :meth:`add_point`.
+        """
+        view = self.data.oMf[frame_id].translation
+        if view.flags.owndata:
+            return None
+        for q in (self.hand.lower, self.hand.upper):
+            self.compute(np.asarray(q, dtype=float))
+            self.jacobian(frame_id)
+            if not np.array_equal(view, self.data.oMf[frame_id].translation):
+                return None
+        return view

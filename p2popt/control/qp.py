@@ -10,7 +10,12 @@ from __future__ import annotations
 import numpy as np
 from proxsuite import proxqp
 
-__all__ = ["BoxQP"]
+try:  # the clip *ufunc* (np.clip is a Python wrapper costing several times more per call)
+    from numpy._core.umath import clip as clip_ufunc
+except ImportError:  # NumPy < 2
+    from numpy.core.umath import clip as clip_ufunc
+
+__all__ = ["BoxQP", "clip_ufunc"]
 
 _SOLVED = proxqp.QPSolverOutput.PROXQP_SOLVED
 
@@ -104,6 +109,5 @@ class BoxQP:
                 self.failures += 1
                 return False
             self.fallbacks += 1
-        np.maximum(res.x, lb, out=out)  # clip into the box (NaN passes through; the controller checks)
-        np.minimum(out, ub, out=out)
+        clip_ufunc(res.x, lb, ub, out=out)  # into the box exactly (NaN passes through; the caller checks)
         return True
