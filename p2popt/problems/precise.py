@@ -768,10 +768,17 @@ def evaluate_grasp(
     line is within ``atan(mu)`` of both (mean) inward normals.
     """
     hand, obj, mu = problem.hand, problem.obj, problem.settings.mu
-    problem.check_world.set_configuration(world_T_wrist, q)
+    frames = hand.frame_poses(world_T_wrist, q)  # one forward kinematics for all checks
+    problem.check_world.set_frame_poses(frames)
     pen = problem.check_world.penetration()
-    pts_t, _ = hand.pad_points_world(world_T_wrist, q, "thumb", guess.pads_thumb)
-    pts_i, _ = hand.pad_points_world(world_T_wrist, q, "index", guess.pads_index)
+
+    def pads(finger: str, which: tuple[int, ...]) -> np.ndarray:
+        f = hand.fingers[finger]
+        T = frames[f.tip_frame_id]
+        return f.pads[list(which)] @ T[:3, :3].T + T[:3, 3]
+
+    pts_t = pads("thumb", guess.pads_thumb)
+    pts_i = pads("index", guess.pads_index)
     pts = np.vstack([pts_t, pts_i])
     _, sd, n_out = obj.closest(pts)
     n_in = -np.asarray(n_out)
