@@ -67,12 +67,13 @@ def run_controller(hand_name: str, seq, ticks: int, settings: ControllerSettings
     return ctrl, times * 1e6, modes, faults, qps
 
 
-def qp_only(qps: list[dict]) -> list[str]:
+def qp_only(ctrl: TeleopController, qps: list[dict]) -> list[str]:
     from p2popt.control.qp import BoxQP
 
     lines = []
     n = len(qps[0]["g"])
-    qp = BoxQP(n)
+    eps = ctrl.qp_solvers[Mode.PINCH].eps_abs  # the pinch cost is scaled; use the controller's tolerance
+    qp = BoxQP(n, eps)
     x = np.zeros(n)
     t = []
     for d in qps:
@@ -82,6 +83,7 @@ def qp_only(qps: list[dict]) -> list[str]:
     lines.append(f"pinch QP only ({n} vars, {len(qps)} QPs): proxsuite dense warm-started: {fmt(np.array(t) * 1e6)}")
     try:
         import qpsolvers
+        from scipy import sparse
     except ImportError:
         return lines
     for solver in ("osqp", "proxqp"):
@@ -90,11 +92,13 @@ def qp_only(qps: list[dict]) -> list[str]:
         t, err = [], 0.0
         for d in qps:
             t0 = time.perf_counter()
-            xs = qpsolvers.solve_qp(d["H"], d["g"], lb=d["lb"], ub=d["ub"], solver=solver, eps_abs=1e-8, eps_rel=0.0)
+            P = sparse.csc_matrix(d["H"]) if solver == "osqp" else d["H"]
+            xs = qpsolvers.solve_qp(P, d["g"], lb=d["lb"], ub=d["ub"], solver=solver, eps_abs=eps, eps_rel=0.0)
             t.append(time.perf_counter() - t0)
             if xs is not None:
                 err = max(err, float(np.abs(xs - d["x"]).max()))
-        lines.append(f"  qpsolvers.solve_qp(solver={solver!r}) per call: {fmt(np.array(t) * 1e6)}, "
+        lines.append(f"  qpsolvers.solve_qp(solver={solver!r}) per call (same QPs, eps_abs {eps:.0e}): "
+                     f"{fmt(np.array(t) * 1e6)}, "
                      f"max |x - proxsuite x| {err:.1e}")
     return lines
 
@@ -163,7 +167,7 @@ def main(argv: list[str] | None = None) -> int:
             p = modes_c == Mode.PINCH
             print(f"  (unconstrained initial guess) pinch tick: {fmt(us_c[p])}; retarget tick: {fmt(us_c[~p])}")
         if qps:
-            for line in qp_only(qps):
+            for line in qp_only(ctrl, qps):
                 print(line)
     if not args.no_dex:
         if "allegro" not in results:

@@ -564,3 +564,17 @@ def test_example_runs_headless():
     )
     assert proc.returncode == 0, proc.stderr
     assert "pinch tick: median" in proc.stdout
+
+
+def test_show_replay_in_meshcat_headless():
+    pytest.importorskip("meshcat")
+    from p2popt.control.replay import show_replay
+    from p2popt.control.sequence import KeypointSequence
+
+    seq = load_sequence(SHIPPED)
+    short = KeypointSequence(seq.t[:30], seq.keypoints[:30], seq.phase[:30], "short")
+    c = controller("xhand")
+    lines = []
+    vis = show_replay(c, short, replay(c, short), speed=0, log=lines.append)
+    assert lines and lines[0].startswith("meshcat viewer: http")
+    assert len(vis.static_html()) > 100_000  # the scene (hand shapes, keypoints) is in the page

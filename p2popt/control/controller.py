@@ -313,18 +313,25 @@ class TeleopController:
         # ---- retarget QP over all joints, stacked the same way
         #   rows 0..3K-1: c_r sqrt(w_k) (J_k dq - e_k);  then sqrt(w) (dq - dq_prev);  then sqrt(lambda) dq
         self._qp_ret = BoxQP(n, st.qp_eps_abs, st.qp_max_iter, st.qp_warm_start)
-        k3 = self._A_vec.shape[0]
+        k3 = self._vec_S.shape[0]
+        wv = c_r * self._vec_sqrt_w  # per-row weight c_r sqrt(w_k)
+        self._S_w = wv[:, None] * self._vec_S
+        self._offset_w = wv * self._wrist_offset
+        self._w_k3 = wv.reshape(-1, 3)
+        self._T_vec = np.zeros((k3 // 3, 3))
+        self._T_flat = self._T_vec.reshape(-1)
+        self._W_scaled = self.retarget_scale * self.wrist_R_hand
+        self._bounds_r = np.zeros((2, n))
+        self._limits_r = np.vstack([self.lower, self.upper])
         eye = np.eye(n)
         self._A_r = np.vstack([np.zeros((k3, n)), sw * eye, dw * eye])
         self._r_r = np.zeros(k3 + 2 * n)
         self._r_vec = self._r_r[:k3]
         self._r_smooth_r = self._r_r[k3 : k3 + n]
-        self._vec_scale = (c_r * self._vec_sqrt_w)[:, None]
-        self._vec_scale_flat = c_r * self._vec_sqrt_w
         self._H_r = np.zeros((n, n))
         self._g_r = np.zeros(n)
-        self._lb_r = np.zeros(n)
-        self._ub_r = np.zeros(n)
+        self._lb_r = self._bounds_r[0]
+        self._ub_r = self._bounds_r[1]
         self._x_r = np.zeros(n)
         self._neg_vstep = -self.velocity_step
 
@@ -380,13 +387,26 @@ class TeleopController:
             rob_a.append("thumb")
             rob_b.append(f)
             weights.append(st.pair_weight)
-        self._vec_a = np.array(a_idx)
-        self._vec_b = np.array(b_idx)
-        self._vec_robot = list(zip(rob_a, rob_b, strict=True))
+        k, nf = len(a_idx), len(names)
+        col = {f: i for i, f in enumerate(names)}
+        # robot vectors = S @ [p_tip_f ...] (- virtual wrist): S stacks +I / -I blocks, (3k, 3nf)
+        S = np.zeros((3 * k, 3 * nf))
+        wrist_offset = np.zeros(3 * k)
+        for i, (a, b) in enumerate(zip(rob_a, rob_b, strict=True)):
+            S[3 * i : 3 * i + 3, 3 * col[b] : 3 * col[b] + 3] = np.eye(3)
+            if a is None:
+                wrist_offset[3 * i : 3 * i + 3] = self.virtual_wrist
+            else:
+                S[3 * i : 3 * i + 3, 3 * col[a] : 3 * col[a] + 3] -= np.eye(3)
+        # operator vectors = D @ keypoints, (k, 21)
+        D = np.zeros((k, N_KEYPOINTS))
+        D[np.arange(k), b_idx] += 1.0
+        D[np.arange(k), a_idx] -= 1.0
+        self._vec_S, self._vec_D, self._wrist_offset = S, D, wrist_offset
         self._vec_sqrt_w = np.sqrt(np.repeat(np.asarray(weights), 3))
-        k = len(a_idx)
-        self._A_vec = np.zeros((3 * k, self.n))
-        self._rob_vec = np.zeros((k, 3))
+        self._J_tips = np.zeros((3 * nf, self.n))
+        self._P_tips = np.zeros(3 * nf)
+        self._V_op = np.zeros((k, 3))
         self._M = np.zeros((3, 3))
 
     def _mean_jj_pinch(self, q: np.ndarray) -> float:
@@ -397,7 +417,7 @@ class TeleopController:
 
     def _mean_jj_retarget(self, q: np.ndarray) -> float:
         self._fill_retarget_jacobian(q)
-        A = self._A_vec * self._vec_sqrt_w[:, None]
+        A = (self._vec_sqrt_w[:, None] * self._vec_S) @ self._J_tips
         return max(float(np.mean(np.sum(A * A, axis=0))), 1e-8)
 
     # ------------------------------------------------------------------ state
@@ -441,6 +461,11 @@ class TeleopController:
     def q_command(self) -> np.ndarray:
         """The last command ``(nq_fingers,)`` [rad] (copy)."""
         return self._q.copy()
+
+    @property
+    def qp_solvers(self) -> dict[Mode, BoxQP]:
+        """The persistent QP of each mode (counters ``fallbacks``/``failures``, tolerance ``eps_abs``)."""
+        return {Mode.PINCH: self._qp_pinch, Mode.RETARGET: self._qp_ret}
 
     @property
     def opening_range(self) -> tuple[float, float]:
@@ -658,26 +683,15 @@ class TeleopController:
 
     # ------------------------------------------------------------------ retarget tick
     def _fill_retarget_jacobian(self, q: np.ndarray) -> None:
-        """Fill ``_A_vec`` (vector Jacobians) and ``_rob_vec`` (robot vectors) at ``q``."""
+        """Fill ``_J_tips`` (stacked fingertip Jacobians, rows 3f..3f+2) and ``_P_tips`` at ``q``."""
         kin = self.kin
         kin.compute(q)
-        J = {}
+        J, P = self._J_tips, self._P_tips
         live = getattr(self, "_pos_tip", None)
-        P = live if live is not None else {}
-        for name in self.retarget_fingers:
+        for f, name in enumerate(self.retarget_fingers):
             fid = self._f_tip[name]
-            J[name] = kin.jacobian(fid)[:3]
-            if live is None:
-                P[name] = kin.position(fid)
-        A, vec = self._A_vec, self._rob_vec
-        for k, (a, b) in enumerate(self._vec_robot):
-            rows = A[3 * k : 3 * k + 3]
-            if a is None:
-                rows[:] = J[b]
-                np.subtract(P[b], self.virtual_wrist, out=vec[k])
-            else:
-                np.subtract(J[b], J[a], out=rows)
-                np.subtract(P[b], P[a], out=vec[k])
+            J[3 * f : 3 * f + 3] = kin.jacobian(fid)[:3]
+            P[3 * f : 3 * f + 3] = live[name] if live is not None else kin.position(fid)
 
     def _retarget_tick(self) -> Fault:
         kp, q = self._kp, self._q
@@ -686,27 +700,27 @@ class TeleopController:
             return Fault.OUT_OF_RANGE_MEASUREMENT  # collinear palm keypoints: no hand frame
         # operator vectors -> robot wrist frame: v_robot = scale * wrist_R_hand @ tracker_R_hand^T @ v_tracker
         M = self._M
-        np.matmul(self.wrist_R_hand, R.T, out=M)
-        M *= self.retarget_scale
-        v_op = kp[self._vec_b] - kp[self._vec_a]
+        np.matmul(self._W_scaled, R.T, out=M)
+        np.matmul(self._vec_D, kp, out=self._V_op)  # (k, 3) operator vectors, tracker frame
+        T = self._T_vec
+        np.matmul(self._V_op, M.T, out=T)  # targets in the robot wrist frame
+        T *= self._w_k3
         self._fill_retarget_jacobian(q)
-        A, n3 = self._A_r, self._A_vec.shape[0]
-        np.multiply(self._A_vec, self._vec_scale, out=A[:n3])
+        A, k3 = self._A_r, self._S_w.shape[0]
+        np.matmul(self._S_w, self._J_tips, out=A[:k3])
         # residual r = c sqrt(w) (robot vector - target vector)
-        r = self._r_vec.reshape(-1, 3)
-        np.matmul(v_op, M.T, out=r)
-        np.subtract(self._rob_vec, r, out=r)
-        self._r_vec *= self._vec_scale_flat
+        r = self._r_vec
+        np.matmul(self._S_w, self._P_tips, out=r)
+        r -= self._offset_w
+        r -= self._T_flat
         np.multiply(self._dq_prev, self._neg_sw, out=self._r_smooth_r)
         H, g = self._H_r, self._g_r
         np.matmul(A.T, A, out=H)
         np.matmul(A.T, self._r_r, out=g)
-        lb, ub = self._lb_r, self._ub_r
-        np.subtract(self.lower, q, out=lb)
-        np.maximum(lb, self._neg_vstep, out=lb)
-        np.subtract(self.upper, q, out=ub)
-        np.minimum(ub, self.velocity_step, out=ub)
-        if not self._qp_ret.solve(H, g, lb, ub, self._x_r):
+        bounds = self._bounds_r
+        np.subtract(self._limits_r, q, out=bounds)
+        clip_ufunc(bounds, self._neg_vstep, self.velocity_step, out=bounds)
+        if not self._qp_ret.solve(H, g, self._lb_r, self._ub_r, self._x_r):
             return Fault.QP_FAILED
         self._dq[:] = self._x_r
         return Fault.NONE

@@ -43,6 +43,7 @@ class BoxQP:
         self, n: int, eps_abs: float = 1e-10, max_iter: int = 200, warm_start: bool = True, duality_gap: bool = True
     ) -> None:
         self.n = int(n)
+        self.eps_abs = float(eps_abs)
         self.warm_start = bool(warm_start)
         guess = proxqp.InitialGuess
         first = guess.WARM_START_WITH_PREVIOUS_RESULT if warm_start else guess.EQUALITY_CONSTRAINED_INITIAL_GUESS
