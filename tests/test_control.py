@@ -575,6 +575,6 @@ def test_show_replay_in_meshcat_headless():
     short = KeypointSequence(seq.t[:30], seq.keypoints[:30], seq.phase[:30], "short")
     c = controller("xhand")
     lines = []
-    vis = show_replay(c, short, replay(c, short), speed=0, log=lines.append)
-    assert lines and lines[0].startswith("meshcat viewer: http")
-    assert len(vis.static_html()) > 100_000  # the scene (hand shapes, keypoints) is in the page
+    with show_replay(c, short, replay(c, short), speed=0, log=lines.append) as viewer:
+        assert lines and lines[0].startswith("meshcat viewer: http")
+        assert len(viewer.static_html()) > 100_000  # the scene (hand shapes, keypoints) is in the page

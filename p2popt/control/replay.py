@@ -184,11 +184,12 @@ def show_replay(
     result: ReplayResult,
     speed: float = 1.0,
     fps: float = 30.0,
-    zmq_url: str | None = None,
+    viewer=None,
     log=print,
 ):
-    """Animate a replay in meshcat: the hand's collision shapes and the operator keypoints (mapped
-    into the robot wrist frame, drawn 0.2 m beside the hand).
+    """Animate a replay in meshcat (:class:`p2popt.viz.GraspViewer`): the hand's collision shapes at
+    the commanded joints and the operator keypoints as the retargeting sees them (mapped into the robot
+    wrist frame, drawn 0.2 m beside the hand).
 
     Args:
         controller: the controller used for the replay (for the keypoint mapping).
@@ -196,47 +197,51 @@ def show_replay(
         result: the replay.
         speed: playback speed (1 = real time; 0 = as fast as possible).
         fps: frames drawn per second of sequence time.
-        zmq_url: existing meshcat server; default start one (its URL is logged).
+        viewer: a :class:`~p2popt.viz.GraspViewer` to draw into; default start one (its URL is logged).
         log: where to write the viewer URL.
 
     Returns:
-        The ``meshcat.Visualizer``.
+        The viewer (``close()`` stops the server it started).
     """
-    import meshcat
-    import meshcat.geometry as mg
+    import trimesh
+
+    from p2popt.viz import GraspViewer
 
     hand = controller.hand
-    vis = meshcat.Visualizer(zmq_url=zmq_url) if zmq_url else meshcat.Visualizer()
-    log(f"meshcat viewer: {vis.url()}")
-    root = vis["p2popt_teleop"]
-    colors = {"thumb": 0xD95F02, "index": 0x1B9E77, "palm": 0x999999}
-    for i, shape in enumerate(hand.shapes):
-        verts = shape.vertices_in_link()
-        root["hand"][f"{i}"].set_object(
-            mg.TriangularMeshGeometry(verts, shape.faces),
-            mg.MeshLambertMaterial(color=colors.get(shape.finger, 0x7570B3), opacity=0.9),
-        )
-    for j in range(21):
-        root["operator"][f"{j}"].set_object(mg.Sphere(0.004), mg.MeshLambertMaterial(color=0x3366CC))
-    beside = np.array([0.0, 0.2, 0.0])
-    step = max(1, int(round((1.0 / max(sequence.dt, 1e-6)) / fps)))
-    t_start = time.perf_counter()
-    for k in range(0, len(sequence), step):
-        poses = hand.frame_poses(np.eye(4), result.q[k])
-        for i, shape in enumerate(hand.shapes):
-            root["hand"][f"{i}"].set_transform(poses[shape.frame_id])
-        kp = sequence.keypoints[k]
-        if np.all(np.isfinite(kp)):
-            pts = controller.operator_in_wrist(kp) + beside
-            for j in range(21):
-                T = np.eye(4)
-                T[:3, 3] = pts[j]
-                root["operator"][f"{j}"].set_transform(T)
-        if speed > 0:
-            wait = (sequence.t[k] - sequence.t[0]) / speed - (time.perf_counter() - t_start)
-            if wait > 0:
-                time.sleep(wait)
-    return vis
+    own = viewer is None
+    viewer = viewer or GraspViewer()
+    try:
+        log(f"meshcat viewer: {viewer.url}")
+        viewer.add_hand(hand, np.eye(4), result.q[0], name="robot")
+        ball = trimesh.creation.icosphere(subdivisions=1, radius=0.004)
+        for j in range(21):
+            viewer.add_mesh(f"operator/{j}", ball, (0.2, 0.4, 0.8))
+        beside = np.array([0.0, 0.2, 0.0])
+        finite = [k for k in range(len(sequence)) if np.all(np.isfinite(sequence.keypoints[k]))]
+        frame_pts = [np.array(list(controller.fingertips(result.q[0]).values()))]
+        if finite:
+            frame_pts.append(controller.operator_in_wrist(sequence.keypoints[finite[0]]) + beside)
+        viewer.frame(points=np.vstack(frame_pts), margin=1.3)
+        step = max(1, int(round((1.0 / max(sequence.dt, 1e-6)) / fps)))
+        t_start = time.perf_counter()
+        T = np.eye(4)
+        for k in range(0, len(sequence), step):
+            viewer.set_hand(np.eye(4), result.q[k], name="robot")
+            kp = sequence.keypoints[k]
+            if np.all(np.isfinite(kp)):
+                pts = controller.operator_in_wrist(kp) + beside
+                for j in range(21):
+                    T[:3, 3] = pts[j]
+                    viewer.root[f"operator/{j}"].set_transform(T)
+            if speed > 0:
+                wait = (sequence.t[k] - sequence.t[0]) / speed - (time.perf_counter() - t_start)
+                if wait > 0:
+                    time.sleep(wait)
+    except BaseException:
+        if own:
+            viewer.close()
+        raise
+    return viewer
 
 
 def replay_file(
@@ -285,5 +290,6 @@ def replay_file(
     if out:
         log(f"wrote {result.save(out)}")
     if show:
-        show_replay(ctrl, seq, result, speed=speed, log=log)
+        with show_replay(ctrl, seq, result, speed=speed, log=log):
+            log("playback finished; closing the viewer")
     return result
