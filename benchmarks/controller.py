@@ -41,10 +41,11 @@ def run_controller(hand_name: str, seq, ticks: int, settings: ControllerSettings
     q = hand.posture("open")
     cmd = np.zeros(hand.nq_fingers)
     times = np.zeros(ticks)
+    cpu = np.zeros(ticks)
     modes = np.zeros(ticks, dtype=np.int8)
     faults = 0
     qps = []
-    clock = time.perf_counter
+    clock, cpu_clock = time.perf_counter, time.thread_time
     # warm-up pass (not timed): first-call costs of pinocchio/proxsuite/numpy
     for k in range(200):
         q = ctrl.step(frames[k], q)
@@ -54,9 +55,12 @@ def run_controller(hand_name: str, seq, ticks: int, settings: ControllerSettings
     try:
         for k in range(ticks):
             m = frames[k % len(frames)]
+            c0 = cpu_clock()
             t0 = clock()
             ctrl.step(m, q, out=cmd)
-            times[k] = clock() - t0
+            t1 = clock()
+            cpu[k] = cpu_clock() - c0
+            times[k] = t1 - t0
             q[:] = cmd
             modes[k] = ctrl.mode
             faults += ctrl.fault != 0
@@ -64,7 +68,7 @@ def run_controller(hand_name: str, seq, ticks: int, settings: ControllerSettings
                 qps.append(ctrl.last_qp(Mode.PINCH))
     finally:
         gc.enable()
-    return ctrl, times * 1e6, modes, faults, qps
+    return ctrl, times * 1e6, modes, faults, qps, cpu * 1e6
 
 
 def qp_only(ctrl: TeleopController, qps: list[dict]) -> list[str]:
@@ -155,15 +159,15 @@ def main(argv: list[str] | None = None) -> int:
           f"load average {load:.2f}; sequence {SEQ.name}: {len(seq)} frames, cycled")
     results = {}
     for name in [h.strip() for h in args.hands.split(",") if h.strip()]:
-        ctrl, us, modes, faults, qps = run_controller(name, seq, args.ticks)
+        ctrl, us, modes, faults, qps, cpu = run_controller(name, seq, args.ticks)
         results[name] = (ctrl, us)
         pinch = modes == Mode.PINCH
         print(f"[{name}] {args.ticks} ticks: {pinch.sum()} pinch, {(~pinch).sum()} retarget, {faults} faulted")
-        print(f"pinch tick: {fmt(us[pinch])}")
-        print(f"retarget tick: {fmt(us[~pinch])}")
-        print(f"all ticks: {fmt(us)}")
+        print(f"pinch tick: {fmt(us[pinch])}   (thread CPU time: {fmt(cpu[pinch])})")
+        print(f"retarget tick: {fmt(us[~pinch])}   (thread CPU time: {fmt(cpu[~pinch])})")
+        print(f"all ticks: {fmt(us)}   (thread CPU time: {fmt(cpu)})")
         if args.cold:
-            _, us_c, modes_c, _, _ = run_controller(name, seq, args.ticks, ControllerSettings(qp_warm_start=False))
+            _, us_c, modes_c, *_ = run_controller(name, seq, args.ticks, ControllerSettings(qp_warm_start=False))
             p = modes_c == Mode.PINCH
             print(f"  (unconstrained initial guess) pinch tick: {fmt(us_c[p])}; retarget tick: {fmt(us_c[~p])}")
         if qps:
