@@ -150,8 +150,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--hands", default="xhand,allegro")
     parser.add_argument("--dex-frames", type=int, default=1200, help="frames for each dex-retargeting baseline")
     parser.add_argument("--no-dex", action="store_true")
-    parser.add_argument("--cold", action="store_true",
-                        help="also time proxsuite started from the unconstrained minimiser")
+    parser.add_argument("--qp-starts", action="store_true",
+                        help="also time the other initial guesses (pinch from the unconstrained minimiser, "
+                             "retarget warm-started)")
     args = parser.parse_args(argv)
     seq = load_sequence(SEQ)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
@@ -166,10 +167,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"pinch tick: {fmt(us[pinch])}   (thread CPU time: {fmt(cpu[pinch])})")
         print(f"retarget tick: {fmt(us[~pinch])}   (thread CPU time: {fmt(cpu[~pinch])})")
         print(f"all ticks: {fmt(us)}   (thread CPU time: {fmt(cpu)})")
-        if args.cold:
-            _, us_c, modes_c, *_ = run_controller(name, seq, args.ticks, ControllerSettings(qp_warm_start=False))
+        if args.qp_starts:
+            other = ControllerSettings(pinch_warm_start=False, retarget_warm_start=True)
+            _, us_c, modes_c, *_ = run_controller(name, seq, args.ticks, other)
             p = modes_c == Mode.PINCH
-            print(f"  (unconstrained initial guess) pinch tick: {fmt(us_c[p])}; retarget tick: {fmt(us_c[~p])}")
+            print(f"  (pinch QP from the unconstrained minimiser) pinch tick: {fmt(us_c[p])}")
+            print(f"  (retarget QP warm-started) retarget tick: {fmt(us_c[~p])}")
         if qps:
             for line in qp_only(ctrl, qps):
                 print(line)

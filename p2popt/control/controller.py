@@ -110,8 +110,12 @@ class ControllerSettings:
         max_distance: largest accepted scalar thumb-index distance [m].
         state_tolerance: how far ``q_current`` may lie outside the joint limits [rad].
         qp_eps_abs: proxsuite absolute tolerance (solutions are clipped into the box anyway).
-        qp_warm_start: warm start each QP from the previous tick's solution (else from the
-            unconstrained minimiser; see :class:`~p2popt.control.qp.BoxQP`).
+        pinch_warm_start: warm start the pinch QP from the previous tick's solution (else from the
+            unconstrained minimiser; see :class:`~p2popt.control.qp.BoxQP`). 1-3 iterations a tick.
+        retarget_warm_start: the same for the retarget QP. Off by default: measured on the shipped
+            sequence, the unconstrained minimiser is the better start for this 12-16 variable QP
+            (Allegro: 12% faster median, and the warm start stalled at the iteration cap on 2 of 1200
+            ticks, which the fallback solver then had to rescue).
         qp_max_iter: proxsuite iteration cap of the warm-started solver (its fallback gets 4x).
     """
 
@@ -137,7 +141,8 @@ class ControllerSettings:
     max_distance: float = 0.5
     state_tolerance: float = 0.2
     qp_eps_abs: float = 1e-10
-    qp_warm_start: bool = True
+    pinch_warm_start: bool = True
+    retarget_warm_start: bool = False
     qp_max_iter: int = 50
 
     def __post_init__(self) -> None:
@@ -272,7 +277,7 @@ class TeleopController:
         #   last n_p: sqrt(lambda) / c_p dq
         #   H = A^T A, g = A^T r   (min 1/2 dq^T H dq + g^T dq); the whole cost is the normalised one
         #   divided by c_p^2, so the tip rows need no scaling per tick
-        self._qp_pinch = BoxQP(npv, st.qp_eps_abs / c_p**2, st.qp_max_iter, st.qp_warm_start)
+        self._qp_pinch = BoxQP(npv, st.qp_eps_abs / c_p**2, st.qp_max_iter, st.pinch_warm_start)
         eye = np.eye(npv) / c_p
         self._A_p = np.vstack([np.zeros((6, npv)), swp * eye, pw * eye, dw * eye])
         self._neg_swp, self._pw_p = -swp / c_p, pw / c_p
@@ -312,7 +317,7 @@ class TeleopController:
 
         # ---- retarget QP over all joints, stacked the same way
         #   rows 0..3K-1: c_r sqrt(w_k) (J_k dq - e_k);  then sqrt(w) (dq - dq_prev);  then sqrt(lambda) dq
-        self._qp_ret = BoxQP(n, st.qp_eps_abs, st.qp_max_iter, st.qp_warm_start)
+        self._qp_ret = BoxQP(n, st.qp_eps_abs, st.qp_max_iter, st.retarget_warm_start)
         k3 = self._vec_S.shape[0]
         wv = c_r * self._vec_sqrt_w  # per-row weight c_r sqrt(w_k)
         self._S_w = wv[:, None] * self._vec_S
@@ -320,7 +325,8 @@ class TeleopController:
         self._w_k3 = wv.reshape(-1, 3)
         self._T_vec = np.zeros((k3 // 3, 3))
         self._T_flat = self._T_vec.reshape(-1)
-        self._W_scaled = self.retarget_scale * self.wrist_R_hand
+        self._W_scaled_T = np.ascontiguousarray((self.retarget_scale * self.wrist_R_hand).T)
+        self._V_hand = np.zeros((k3 // 3, 3))
         self._bounds_r = np.zeros((2, n))
         self._limits_r = np.vstack([self.lower, self.upper])
         eye = np.eye(n)
@@ -407,7 +413,6 @@ class TeleopController:
         self._J_tips = np.zeros((3 * nf, self.n))
         self._P_tips = np.zeros(3 * nf)
         self._V_op = np.zeros((k, 3))
-        self._M = np.zeros((3, 3))
 
     def _mean_jj_pinch(self, q: np.ndarray) -> float:
         self.kin.compute(q)
@@ -699,11 +704,11 @@ class TeleopController:
         if not math.isfinite(R.sum()):
             return Fault.OUT_OF_RANGE_MEASUREMENT  # collinear palm keypoints: no hand frame
         # operator vectors -> robot wrist frame: v_robot = scale * wrist_R_hand @ tracker_R_hand^T @ v_tracker
-        M = self._M
-        np.matmul(self._W_scaled, R.T, out=M)
-        np.matmul(self._vec_D, kp, out=self._V_op)  # (k, 3) operator vectors, tracker frame
+        V = self._V_op
+        np.matmul(self._vec_D, kp, out=V)  # (k, 3) operator vectors, tracker frame (rows)
+        np.matmul(V, R, out=self._V_hand)  # ... in the operator hand frame
         T = self._T_vec
-        np.matmul(self._V_op, M.T, out=T)  # targets in the robot wrist frame
+        np.matmul(self._V_hand, self._W_scaled_T, out=T)  # targets in the robot wrist frame (rows)
         T *= self._w_k3
         self._fill_retarget_jacobian(q)
         A, k3 = self._A_r, self._S_w.shape[0]

@@ -89,25 +89,30 @@ def operator_frame(keypoints: np.ndarray, out: np.ndarray | None = None) -> np.n
     """
     R = np.empty((3, 3)) if out is None else out
     k = keypoints
-    x = k[9] - k[0]
-    nx = math.sqrt(x @ x)
-    y = k[5] - k[17]
+    # Python floats: ~10x cheaper than the same arithmetic on NumPy scalars for 3-vectors
+    w0, w1, w2 = k[0].tolist()
+    x0, x1, x2 = k[9].tolist()
+    i0, i1, i2 = k[5].tolist()
+    l0, l1, l2 = k[17].tolist()
+    x0, x1, x2 = x0 - w0, x1 - w1, x2 - w2
+    y0, y1, y2 = i0 - l0, i1 - l1, i2 - l2
+    nx = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
     if not nx > 1e-9:
-        R[:] = math.nan
+        R.fill(math.nan)
         return R
-    x /= nx
-    y -= (y @ x) * x
-    ny = math.sqrt(y @ y)
+    x0, x1, x2 = x0 / nx, x1 / nx, x2 / nx
+    p = y0 * x0 + y1 * x1 + y2 * x2
+    y0, y1, y2 = y0 - p * x0, y1 - p * x1, y2 - p * x2
+    ny = math.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
     if not ny > 1e-9:
-        R[:] = math.nan
+        R.fill(math.nan)
         return R
-    y /= ny
-    R[:, 0] = x
-    R[:, 1] = y
-    # z = x × y, written out (np.cross costs ~10 µs of Python overhead per call)
-    R[0, 2] = x[1] * y[2] - x[2] * y[1]
-    R[1, 2] = x[2] * y[0] - x[0] * y[2]
-    R[2, 2] = x[0] * y[1] - x[1] * y[0]
+    y0, y1, y2 = y0 / ny, y1 / ny, y2 / ny
+    R.flat = (
+        x0, y0, x1 * y2 - x2 * y1,
+        x1, y1, x2 * y0 - x0 * y2,
+        x2, y2, x0 * y1 - x1 * y0,
+    )  # columns x, y, z = x × y
     return R
 
 
