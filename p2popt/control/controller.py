@@ -24,9 +24,11 @@ Modes (hysteresis on the operator thumb-index distance ``D``):
 
 Both QPs are box-constrained: ``max(-v_max dt, lower - q) <= dq <= min(v_max dt, upper - q)``. ``dq`` is
 the joint change of this tick [rad]; costs are divided by the mean squared Jacobian column norm so the
-weights are dimensionless. The QPs are proxsuite dense problems of fixed size, built once and warm
-started (:class:`~p2popt.control.qp.BoxQP`). Jacobians come from Pinocchio on a fixed-base copy of the
-hand (wrist at the identity, :class:`~p2popt.control.fingers.FingerKinematics`).
+weights are dimensionless. The QPs are proxsuite dense problems of fixed size, built once
+(:class:`~p2popt.control.qp.BoxQP`); the pinch QP is warm-started from the previous tick, the retarget
+QP by default starts from its unconstrained minimiser (measured faster; ``retarget_warm_start``).
+Jacobians come from Pinocchio on a fixed-base copy of the hand (wrist at the identity,
+:class:`~p2popt.control.fingers.FingerKinematics`).
 
 The controller integrates on its own last command (``q_current`` seeds the first tick and is checked
 every tick). Safety: a malformed, non-finite or out-of-range measurement, an implausible
