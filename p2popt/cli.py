@@ -268,10 +268,89 @@ def solve_precise_cmd(
     settings = PreciseSettings(contacts_per_finger=contacts, mu=mu, rounds=rounds, hessian=hessian)
     problem = PreciseGraspProblem(h, obj, settings)
     result = problem.solve(starts=starts, seed=seed)
+    result = _with_trajectories(result, h, obj, quiet)
     if validate:
         result = _simulate(result, h, obj, "table" if table else "free", mass, only_valid=True, quiet=quiet)
     with _solved_view(result, h, obj, show_viewer, html_path):
         _report(result, out, quiet)
+
+
+#: Valid grasps of a solve that get an approach trajectory (best first).
+TRAJECTORY_GRASPS = 3
+
+
+def _with_trajectories(result, hand, obj, quiet: bool, max_grasps: int = TRAJECTORY_GRASPS):
+    """Attach the approach trajectories (open -> pre-grasp -> grasp -> squeeze) of the best valid grasps."""
+    from p2popt.problems.pregrasp import attach_trajectories
+
+    result = attach_trajectories(result, hand, obj, max_grasps=max_grasps)
+    if not quiet:
+        for start, t in result.extra.get("trajectories", {}).items():
+            state = "ok" if t["success"] else f"no trajectory: {t['reason']}"
+            _console().print(f"start {start}: approach {t['solve_time']:.1f} s, {state}")
+    return result
+
+
+@solve.command("power")
+@_object_options
+@_hand_options
+@click.option(
+    "--starts", default=16, show_default=True, type=click.IntRange(1, 100000), help="Optimisation starts."
+)
+@click.option("--seed", default=0, show_default=True, type=int, help="Seed of the start sampler.")
+@click.option(
+    "--out", default="result.json", show_default=True, type=click.Path(dir_okay=False), help="JSON result."
+)
+@click.option(
+    "--mu", default=0.5, show_default=True, type=float, help="Friction coefficient of the force-closure check."
+)
+@click.option(
+    "--contacts", default=1, show_default=True, type=click.IntRange(1, 64), help="Contacts per finger (n)."
+)
+@click.option(
+    "--rounds", default=12, show_default=True, type=click.IntRange(1, 50), help="Collision-refresh rounds."
+)
+@click.option(
+    "--hessian",
+    default="exact",
+    show_default=True,
+    type=click.Choice(["exact", "limited-memory"]),
+    help="IPOPT Hessian.",
+)
+@click.option("--quiet", is_flag=True, help="Only print the summary table.")
+@_view_options
+def solve_power_cmd(
+    object_, table, scale, hand, hand_config, starts, seed, out, mu, contacts, rounds, hessian, quiet,
+    show_viewer=False, html_path=None,
+):
+    """All-finger power grasps: DFC force-closure energy ||G c|| (Liu et al. 2021), palm included."""
+    from p2popt.problems.power import PowerGraspProblem, PowerSettings
+
+    h, obj = _load(hand, hand_config, object_, scale, table)
+    settings = PowerSettings(contacts_per_finger=contacts, mu=mu, rounds=rounds, hessian=hessian)
+    result = PowerGraspProblem(h, obj, settings).solve(starts=starts, seed=seed)
+    result = _with_trajectories(result, h, obj, quiet)
+    with _solved_view(result, h, obj, show_viewer, html_path):
+        _report(result, out, quiet)
+
+
+@cli.command("classify")
+@_object_options
+@_hand_options
+@click.option("--json", "as_json", is_flag=True, help="Print the figures as JSON.")
+def classify_cmd(object_, table, scale, hand, hand_config, as_json):
+    """Say whether an object takes a precise (thumb-index) or a power (all-finger) grasp."""
+    import json
+
+    from p2popt.classify import classify
+
+    h, obj = _load(hand, hand_config, object_, scale, table)
+    c = classify(obj, h)
+    if as_json:
+        click.echo(json.dumps(c.to_dict()))
+    else:
+        click.echo(c.mode)
+        _console().print(c.reason, soft_wrap=True)
 
 
 def _report(result, out: str | None, quiet: bool) -> None:

@@ -53,6 +53,8 @@ class GraspMetrics:
         antipodal_angle_thumb: angle between thumb->index line and the thumb-side inward normal [rad].
         antipodal_angle_index: angle between index->thumb line and the index-side inward normal [rad].
         normals_angle: angle between the thumb-side and index-side mean inward normals [rad].
+        q1: Ferrari-Canny epsilon of the friction-cone edge wrenches (power grasps; ``None`` else).
+        sigma_min: smallest singular value of the edge wrench matrix (power grasps; ``None`` else).
     """
 
     e_precise: float
@@ -64,6 +66,8 @@ class GraspMetrics:
     antipodal_angle_thumb: float
     antipodal_angle_index: float
     normals_angle: float
+    q1: float | None = None
+    sigma_min: float | None = None
 
 
 @dataclass(frozen=True)

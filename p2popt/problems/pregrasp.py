@@ -1,0 +1,1215 @@
+r"""Approach trajectories: open posture -> pre-grasp -> grasp -> squeeze, as one NLP over knots.
+
+Every tracked finger point (one per moving finger: the centroid of the pads that touch the object)
+moves on a *line* through its grasp position ``a_j`` with unit retreat direction ``u_j`` (pointing
+away from the object). Its along-line coordinate is ``s_j = u_j^T (p_j(q) - a_j)`` and its lateral
+deviation ``||(I - u_j u_j^T)(p_j(q) - a_j)||``.
+
+* **Precision grasps** (thumb and index): ``d = unit(c_index - c_thumb)`` from the thumb contacts'
+  centroid to the index contacts' centroid; the thumb retreats along ``-d`` and the index along
+  ``+d``, each by ``opening / 2`` (``opening`` = 15 mm total by default), and squeezes past the
+  surface by ``squeeze / 2``.
+* **Power grasps** (all fingers): each contact retreats along the outward surface normal (the
+  signed-distance gradient) by ``opening / 2`` and squeezes inward along it.
+
+The initial guess is the damped pseudo-inverse motion with the wrist fixed: for the thumb of a
+precision grasp ``dq_thumb = -a J_thumb^+ d`` and for the index ``dq_index = a J_index^+ d``, in
+general ``dq_j = J_j^+ (delta_s u_j + e_j)`` with ``J_j`` the ``(3, n_j)`` Jacobian of the tracked
+point w.r.t. its finger's joints (``J^+ = J^T (J J^T + lambda^2 I)^-1``), integrated in steps of
+``step`` along the line, with ``e_j`` the drift back to the line (closed-loop inverse kinematics).
+
+The NLP over ``T = 1 + n_transfer + n_approach + n_squeeze`` knots (decision variables: the
+moving joints at every knot; the wrist and the other joints stay at the grasp's values) is::
+
+    min  w_smooth sum_k ||q_{k+1} - q_k||^2 + w_acc sum_k ||q_{k+1} - 2 q_k + q_{k-1}||^2
+         + w_lateral sum ||lateral_jk||^2 [mm^2] + w_open ||q_0 - q_open||^2
+    s.t. |s_j(q_k) - s_jk| <= along_tol                 (knots from the pre-grasp on)
+         ||lateral_j(q_k)|| <= lateral_max              (same knots, ``lateral_hard``)
+         |q_{k+1} - q_k| <= v_max dt_k                   (velocity limits)
+         n^T (p(q_k) - w) >= margin                      (FCL witnesses, object / table / self)
+         q_lower <= q_k <= q_upper,  q_grasp-knot = q_grasp
+
+The collision rows are the witness linearisation of :mod:`p2popt.problems.precise` (refreshed between
+rounds, per-round joint trust region). At the squeeze knots the tip shapes may enter the object by
+``squeeze / 2`` (plus ``squeeze_slack``) by design; with the default 0.8 mm squeeze that is 0.4 mm,
+inside the 0.5 mm validity bound, so *every* knot passes the FCL check. Knot 0 is the open posture
+when that is collision-free at the grasp's wrist pose, otherwise the nearest collision-free
+configuration (the ``w_open`` term).
+
+Phases: knot 0 is ``open``; knots ``1..n_transfer`` are ``pregrasp`` (the last one *is* the
+pre-grasp pose); the next ``n_approach`` are ``grasp`` (the last is the grasp); the rest ``squeeze``.
+Collisions are checked at the knots, not between them.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, replace
+
+import casadi as ca
+import numpy as np
+
+from p2popt import tol
+from p2popt.collision import TABLE, CollisionWorld, default_self_pairs
+from p2popt.errors import BadInputError, HandError
+from p2popt.hands.model import Hand
+from p2popt.kinematics import CasadiKinematics
+from p2popt.objects import GraspObject
+from p2popt.problems.precise import cayley, cayley_np
+from p2popt.results import Grasp, SolveResult, Trajectory, quat_wxyz_from_matrix
+
+#: Constraint rows in millimetres (lengths) and millimetres squared (lateral deviations).
+MM = 1e3
+#: The NLP bounds lateral deviations by this fraction of ``lateral_max``, so that the solver's
+#: constraint tolerance never turns an active bound into a failed check.
+NLP_FRACTION = 0.9
+#: Shortest squeeze, as a fraction of ``squeeze``: keeps the squeeze strictly monotone when the grasp
+#: is already deep.
+SQUEEZE_FLOOR = 0.125
+#: Phase names, in order.
+PHASES = ("open", "pregrasp", "grasp", "squeeze")
+
+
+@dataclass(frozen=True)
+class ApproachSettings:
+    """Settings of the approach trajectory (lengths in metres, times in seconds).
+
+    Attributes:
+        opening: total opening at the pre-grasp: each tracked point retreats ``opening / 2``.
+        squeeze: total squeeze: each tracked point goes ``squeeze / 2`` past the object surface.
+        squeeze_slack: extra penetration allowed for the tip shapes at squeeze knots, in the NLP
+            and the check, over ``squeeze / 2``.
+        lateral_max: largest lateral deviation from the lines (hard constraint and check).
+        lateral_hard: constrain the lateral deviation (precision grasps); otherwise it is only a
+            cost and reported (power grasps, whose two-joint fingers cannot follow any 3-D line).
+        along_tol: tolerance of the along-line coordinate around its schedule.
+        n_transfer: knots from the open posture to the pre-grasp (the last is the pre-grasp).
+        n_approach: knots from the pre-grasp to the grasp (the last is the grasp).
+        n_squeeze: knots of the squeeze.
+        t_transfer: duration of the transfer phase (lengthened when the velocity limits need it).
+        t_approach: duration of the approach phase.
+        t_squeeze: duration of the squeeze.
+        speed_fraction: the initial guess uses at most this fraction of the velocity limits when the
+            phase durations are chosen.
+        step: integration step of the pseudo-inverse motion along the line.
+        damping: ``lambda`` of the damped pseudo-inverse [m].
+        object_margin: lower bound of the linearised hand-object distance.
+        table_margin: same for the table.
+        self_margin: same between hand links.
+        activation: pairs farther apart than this are not constrained in a round.
+        rounds: maximum witness-refresh rounds.
+        max_iter: IPOPT iterations per round.
+        trust_joint: per-round trust region of each joint [rad].
+        trust_translation: per-round trust region of the wrist position [m].
+        trust_rotation: per-round bound on the wrist's Cayley vector change.
+        wrist: ``fixed`` (the wrist stays at the grasp pose), ``free`` (it moves with the fingers,
+            penalised) or ``auto`` (fixed when the fixed-wrist line motion works, else free).
+        wrist_length: wrist translations are divided by this in the smoothness and ``w_wrist``
+            terms, so 1 radian of a joint weighs like ``wrist_length`` of wrist travel [m].
+        w_wrist: weight of the wrist's deviation from the grasp pose (scaled as above).
+        w_smooth: weight of the joint path length term [1/rad^2].
+        w_acc: weight of the joint acceleration (second difference) term.
+        w_lateral: weight of the lateral deviation [1/mm^2].
+        w_open: weight pulling knot 0 to the open posture (when that posture collides).
+        penetration_max: validity bound of every knot's FCL penetration (object, table, self).
+        print_level: IPOPT verbosity.
+    """
+
+    opening: float = 15e-3
+    squeeze: float = 0.8e-3
+    squeeze_slack: float = 0.1e-3
+    lateral_max: float = 0.5e-3
+    lateral_hard: bool = True
+    along_tol: float = 0.02e-3
+    n_transfer: int = 4
+    n_approach: int = 4
+    n_squeeze: int = 3
+    t_transfer: float = 1.0
+    t_approach: float = 0.6
+    t_squeeze: float = 0.3
+    speed_fraction: float = 0.5
+    step: float = 0.25e-3
+    damping: float = 1e-3
+    object_margin: float = 0.0
+    table_margin: float = 0.0
+    self_margin: float = 0.0
+    activation: float = 0.02
+    rounds: int = 6
+    max_iter: int = 150
+    trust_joint: float = 0.3
+    trust_translation: float = 5e-3
+    trust_rotation: float = 0.1
+    wrist: str = "auto"
+    wrist_length: float = 0.05
+    w_wrist: float = 1.0
+    w_smooth: float = 1.0
+    w_acc: float = 1.0
+    w_lateral: float = 1e-2
+    w_open: float = 10.0
+    penetration_max: float = tol.PENETRATION_MAX
+    print_level: int = 0
+
+    def check(self) -> None:
+        """Raise :class:`BadInputError` on invalid values."""
+        if not self.opening > 0 or not self.squeeze > 0:
+            raise BadInputError(
+                f"pre-grasp opening and squeeze depth must be positive, got {self.opening} m and {self.squeeze} m"
+            )
+        if min(self.n_transfer, self.n_approach, self.n_squeeze) < 1:
+            raise BadInputError("n_transfer, n_approach and n_squeeze must be >= 1")
+        if min(self.t_transfer, self.t_approach, self.t_squeeze) <= 0:
+            raise BadInputError("phase durations must be positive")
+        if not 0 < self.speed_fraction <= 1:
+            raise BadInputError(f"speed_fraction must be in (0, 1], got {self.speed_fraction}")
+        if self.wrist not in ("auto", "fixed", "free"):
+            raise BadInputError(f"wrist must be 'auto', 'fixed' or 'free', not {self.wrist!r}")
+        if not self.lateral_max > 0 or not self.step > 0 or self.rounds < 1:
+            raise BadInputError("lateral_max and step must be positive and rounds >= 1")
+
+    @property
+    def n_knots(self) -> int:
+        """Total number of knots ``T``."""
+        return 1 + self.n_transfer + self.n_approach + self.n_squeeze
+
+    @property
+    def grasp_knot(self) -> int:
+        """Index of the grasp knot."""
+        return self.n_transfer + self.n_approach
+
+    def phases(self) -> tuple[str, ...]:
+        """Phase of every knot, ``(T,)``."""
+        return (
+            ("open",) + ("pregrasp",) * self.n_transfer + ("grasp",) * self.n_approach + ("squeeze",) * self.n_squeeze
+        )
+
+
+@dataclass(frozen=True)
+class TrackedPoint:
+    """A finger point that moves along a line through its grasp position.
+
+    Attributes:
+        finger: finger name.
+        point_tip: ``(3,)`` the point in the finger's tip frame [m] (centroid of the used pads).
+        anchor: ``(3,)`` its world position at the grasp [m].
+        direction: ``(3,)`` unit world retreat direction (away from the object).
+        s_pregrasp: along-line coordinate at the pre-grasp [m], > 0.
+        s_squeeze: along-line coordinate at the end of the squeeze [m], < 0.
+    """
+
+    finger: str
+    point_tip: np.ndarray
+    anchor: np.ndarray
+    direction: np.ndarray
+    s_pregrasp: float
+    s_squeeze: float
+
+
+@dataclass(frozen=True)
+class ApproachResult:
+    """An approach trajectory and its checks.
+
+    Attributes:
+        success: every check passed (``reason`` lists the failed ones otherwise).
+        status: IPOPT's status of the last round.
+        reason: failed checks, ``"; "``-separated.
+        trajectory: the trajectory (also when a check failed: it is the solver's last iterate).
+        initial: the pseudo-inverse initial guess as a trajectory.
+        max_lateral: largest lateral deviation over the line knots [m].
+        max_along_error: largest along-line schedule error [m].
+        penetration: deepest FCL penetration over the knots [m] by body: ``object``, ``table``,
+            ``self``, and ``object_squeeze`` (squeeze knots only; ``object`` excludes them).
+        max_speed_ratio: largest ``|dq/dt| / v_max`` over joints and segments.
+        monotone: every tracked point's along-line coordinate decreases strictly from the
+            pre-grasp to the end of the squeeze.
+        max_wrist_shift: largest distance of the wrist from its grasp position [m].
+        wrist: ``fixed`` or ``free``: how the returned trajectory was solved.
+        tracked: the tracked points.
+        solve_time: wall time [s]; ``iterations``: IPOPT iterations; ``rounds``: rounds used.
+    """
+
+    success: bool
+    status: str
+    reason: str
+    trajectory: Trajectory
+    initial: Trajectory
+    max_lateral: float
+    max_along_error: float
+    penetration: dict
+    max_speed_ratio: float
+    monotone: bool
+    max_wrist_shift: float
+    wrist: str
+    tracked: tuple[TrackedPoint, ...]
+    solve_time: float
+    iterations: int
+    rounds: int
+
+    def summary(self) -> dict:
+        """JSON-friendly figures (no arrays)."""
+        return {
+            "success": self.success,
+            "status": self.status,
+            "reason": self.reason,
+            "max_lateral": self.max_lateral,
+            "max_along_error": self.max_along_error,
+            "penetration": dict(self.penetration),
+            "max_speed_ratio": self.max_speed_ratio,
+            "monotone": self.monotone,
+            "max_wrist_shift": self.max_wrist_shift,
+            "wrist": self.wrist,
+            "solve_time": self.solve_time,
+            "iterations": self.iterations,
+            "rounds": self.rounds,
+        }
+
+
+# ---------------------------------------------------------------------------------------------- kinematics
+class PointKinematics:
+    """Numeric world positions and joint Jacobians of finger points, wrist fixed.
+
+    Uses :class:`~p2popt.kinematics.CasadiKinematics` (``LOCAL_WORLD_ALIGNED`` frame Jacobians, equal
+    to Pinocchio's ``computeFrameJacobian``); the Jacobian of a point ``p = p_f + R_f v`` of frame
+    ``f`` is ``J_p = J_lin - [p - p_f]x J_ang``, shape ``(3, nv)``.
+
+    Args:
+        hand: the hand (all finger joints one-degree-of-freedom).
+    """
+
+    def __init__(self, hand: Hand) -> None:
+        if hand.model.nv - 6 != hand.nq_fingers:
+            raise HandError(
+                f"hand {hand.name}: the approach trajectory needs one velocity per finger joint "
+                f"(nv - 6 = {hand.model.nv - 6}, nq_fingers = {hand.nq_fingers})"
+            )
+        self.hand = hand
+        kin = CasadiKinematics(hand.model)
+        self._fids = sorted({f.tip_frame_id for f in hand.fingers.values()})
+        self._fk = kin.functions(self._fids)
+        self._jac = kin.jacobian_function(self._fids)
+
+    def points(
+        self, world_T_wrist: np.ndarray, q: np.ndarray, fingers: Sequence[str], local: Sequence[np.ndarray]
+    ) -> tuple[np.ndarray, list[np.ndarray]]:
+        """World points ``(n, 3)`` and their Jacobians ``(3, nq_fingers)`` w.r.t. the finger joints.
+
+        Args:
+            world_T_wrist: ``(4, 4)`` wrist pose (fixed).
+            q: ``(nq_fingers,)`` finger joints [rad].
+            fingers: finger of each point.
+            local: ``(3,)`` point in that finger's tip frame [m], one per finger.
+        """
+        qm = self.hand.q_model(world_T_wrist, q)
+        fk = self._fk(qm)
+        jac = self._jac(qm)
+        pts, jacs = [], []
+        for name, v in zip(fingers, local, strict=True):
+            k = self._fids.index(self.hand.fingers[name].tip_frame_id)
+            R, pf = np.asarray(fk[2 * k]), np.asarray(fk[2 * k + 1]).ravel()
+            J = np.asarray(jac[k])
+            p = pf + R @ np.asarray(v, dtype=float)
+            r = p - pf
+            skew = np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
+            pts.append(p)
+            jacs.append((J[:3] - skew @ J[3:])[:, 6:])
+        return np.array(pts), jacs
+
+
+def damped_pinv(J: np.ndarray, damping: float) -> np.ndarray:
+    """Damped pseudo-inverse ``J^T (J J^T + lambda^2 I)^-1`` ``(n, m)`` of ``J`` ``(m, n)``."""
+    m = J.shape[0]
+    return J.T @ np.linalg.solve(J @ J.T + damping**2 * np.eye(m), np.eye(m))
+
+
+def parallel_motion(
+    kin: PointKinematics,
+    world_T_wrist: np.ndarray,
+    q_grasp: np.ndarray,
+    tracked: Sequence[TrackedPoint],
+    targets: np.ndarray,
+    step: float = 0.25e-3,
+    damping: float = 1e-3,
+    polish: int = 3,
+) -> np.ndarray:
+    """Integrate the damped pseudo-inverse line motion from the grasp through along-line targets.
+
+    For each tracked point ``j`` (on finger ``f_j``) and each step ``delta_s`` along the schedule,
+    ``dq_f = J_j^+ (delta_s u_j + (a_j + s u_j - p_j(q)))``: the feed-forward ``delta_s J^+ u``
+    (``-a J_thumb^+ d`` for the thumb of a pinch) plus the drift back to the line. Joints are
+    clipped to their limits; the wrist and the untracked fingers do not move.
+
+    Args:
+        kin: point kinematics of the hand.
+        world_T_wrist: ``(4, 4)`` fixed wrist pose.
+        q_grasp: ``(nq_fingers,)`` grasp joints [rad].
+        tracked: the tracked points (one finger each).
+        targets: ``(K, n_tracked)`` along-line coordinates [m] visited in order from the grasp
+            (``s = 0``).
+        step: largest along-line increment per integration step [m].
+        damping: ``lambda`` [m].
+        polish: extra correction iterations at every target.
+
+    Returns:
+        ``(K, nq_fingers)`` configurations at the targets.
+    """
+    hand = kin.hand
+    q = np.asarray(q_grasp, dtype=float).copy()
+    lower, upper = hand.lower, hand.upper
+    fingers = [tp.finger for tp in tracked]
+    local = [tp.point_tip for tp in tracked]
+    idx = [hand.fingers[f].q_indices for f in fingers]
+    s_now = np.zeros(len(tracked))
+    out = []
+    for target in np.atleast_2d(targets):
+        n_sub = max(1, int(np.ceil(np.max(np.abs(target - s_now)) / step)))
+        path = [s_now + (target - s_now) * (m / n_sub) for m in range(1, n_sub + 1)]
+        path += [target] * polish
+        for s in path:
+            pts, jacs = kin.points(world_T_wrist, q, fingers, local)
+            for j, tp in enumerate(tracked):
+                err = tp.anchor + s[j] * tp.direction - pts[j]
+                q[idx[j]] = _clamped_step(q[idx[j]], jacs[j][:, idx[j]], err, damping, lower[idx[j]], upper[idx[j]])
+        s_now = np.asarray(target, dtype=float)
+        out.append(q.copy())
+    return np.array(out)
+
+
+def _clamped_step(
+    q: np.ndarray, J: np.ndarray, err: np.ndarray, damping: float, lower: np.ndarray, upper: np.ndarray
+) -> np.ndarray:
+    """One damped least-squares step ``q + J^+ err`` that drops joints driven past a limit.
+
+    A joint whose step would leave ``[lower, upper]`` is put on that limit and its column removed;
+    the remaining joints re-solve for the rest of ``err`` (joint clamping).
+    """
+    free = np.ones(len(q), dtype=bool)
+    out = q.copy()
+    for _ in range(len(q)):
+        rest = err - J[:, ~free] @ (out[~free] - q[~free])
+        trial = q.copy()
+        trial[~free] = out[~free]
+        if free.any():
+            trial[free] = q[free] + damped_pinv(J[:, free], damping) @ rest
+        over = free & ((trial < lower) | (trial > upper))
+        if not over.any():
+            return trial
+        out[over] = np.clip(trial[over], lower[over], upper[over])
+        free &= ~over
+    return np.clip(out, lower, upper)
+
+
+# ---------------------------------------------------------------------------------------------- tracks
+def _pads_centroid(hand: Hand, grasp: Grasp, finger: str) -> tuple[np.ndarray, list]:
+    contacts = [c for c in grasp.contacts if c.finger == finger]
+    if not contacts:
+        raise BadInputError(f"grasp of start {grasp.start} has no {finger} contact to track")
+    f = hand.fingers[finger]
+    return f.pads[[c.pad for c in contacts]].mean(axis=0), contacts
+
+
+def pinch_tracks(hand: Hand, grasp: Grasp, settings: ApproachSettings) -> tuple[TrackedPoint, ...]:
+    """Thumb and index lines of a precision grasp: ``d = unit(c_index - c_thumb)``.
+
+    The thumb retreats along ``-d``, the index along ``+d``, each by ``opening / 2``; each squeezes to
+    ``squeeze / 2`` past the surface (measured from its contacts' mean signed distance).
+    """
+    T = grasp.world_T_wrist
+    q = np.asarray(grasp.q)
+    out = []
+    cents = {}
+    for name in ("thumb", "index"):
+        v, contacts = _pads_centroid(hand, grasp, name)
+        R, p = _tip_pose(hand, T, q, name)
+        cents[name] = (v, R @ v + p, float(np.mean([c.distance for c in contacts])))
+    d = cents["index"][1] - cents["thumb"][1]
+    if np.linalg.norm(d) < 1e-6:
+        raise BadInputError(f"grasp of start {grasp.start}: thumb and index contacts coincide")
+    d /= np.linalg.norm(d)
+    for name, u in (("thumb", -d), ("index", d)):
+        v, a, phi = cents[name]
+        out.append(TrackedPoint(name, v, a, u, 0.5 * settings.opening, _squeeze_target(phi, settings)))
+    return tuple(out)
+
+
+def normal_tracks(hand: Hand, grasp: Grasp, settings: ApproachSettings) -> tuple[TrackedPoint, ...]:
+    """Lines of a power grasp: every finger's contact centroid along its outward surface normal."""
+    T = grasp.world_T_wrist
+    q = np.asarray(grasp.q)
+    out = []
+    for name in hand.fingers:
+        if not any(c.finger == name for c in grasp.contacts):
+            continue
+        v, contacts = _pads_centroid(hand, grasp, name)
+        R, p = _tip_pose(hand, T, q, name)
+        u = -np.mean([c.normal for c in contacts], axis=0)  # contact normals are inward
+        u /= np.linalg.norm(u)
+        phi = float(np.mean([c.distance for c in contacts]))
+        out.append(TrackedPoint(name, v, R @ v + p, u, 0.5 * settings.opening, _squeeze_target(phi, settings)))
+    return tuple(out)
+
+
+def _squeeze_target(phi: float, s: ApproachSettings) -> float:
+    """Along-line end of the squeeze: ``squeeze / 2`` past the surface, at least ``SQUEEZE_FLOOR *
+    squeeze`` in (re-aimed with FCL by :meth:`ApproachProblem.squeeze_targets`).
+    """
+    return -max(0.5 * s.squeeze + phi, SQUEEZE_FLOOR * s.squeeze)
+
+
+def _tip_pose(hand: Hand, world_T_wrist: np.ndarray, q: np.ndarray, finger: str) -> tuple[np.ndarray, np.ndarray]:
+    T = hand.frame_poses(world_T_wrist, q)[hand.fingers[finger].tip_frame_id]
+    return T[:3, :3], T[:3, 3]
+
+
+# ---------------------------------------------------------------------------------------------- NLP
+class _Params:
+    """Named CasADi parameters packed into one vector (matrices column-major)."""
+
+    def __init__(self) -> None:
+        self._items: list[tuple[str, tuple[int, int], ca.SX]] = []
+
+    def add(self, name: str, rows: int, cols: int = 1) -> ca.SX:
+        sym = ca.SX.sym(name, rows, cols)
+        self._items.append((name, (rows, cols), sym))
+        return sym
+
+    def vector(self) -> ca.SX:
+        return ca.vertcat(*[ca.reshape(s, -1, 1) for _, _, s in self._items])
+
+    def pack(self, values: dict[str, np.ndarray]) -> np.ndarray:
+        parts = []
+        for name, (r, c), _ in self._items:
+            v = np.asarray(values[name], dtype=float).reshape(r, c)
+            parts.append(v.ravel(order="F"))
+        return np.concatenate(parts)
+
+
+class ApproachProblem:
+    """The approach NLP for one hand, object and set of moving / tracked fingers, built once.
+
+    Decision variables per knot ``k``: the wrist position ``t_k`` [m], a Cayley vector ``w_k``
+    (``R_k = R_grasp cay(w_k)``) and the moving joints ``q_k`` [rad]. The wrist is pinned to the
+    grasp pose by bounds unless the fixed-wrist line motion is kinematically impossible (a joint
+    it needs sits at a limit, typically the index abduction of a pinch): then, with ``wrist="auto"``,
+    the wrist moves too, penalised by ``w_wrist``.
+
+    Args:
+        hand: the hand.
+        obj: the object (world frame).
+        tracked_fingers: fingers with a tracked point (one each), in the order of the tracks.
+        moving_fingers: fingers whose joints are decision variables (default: ``tracked_fingers``).
+        settings: :class:`ApproachSettings`.
+        table: whether the table ``z = 0`` is in the collision world (default ``obj.on_table``).
+        self_pairs: checked hand shape pairs (default :func:`~p2popt.collision.default_self_pairs`).
+    """
+
+    def __init__(
+        self,
+        hand: Hand,
+        obj: GraspObject,
+        tracked_fingers: Sequence[str],
+        moving_fingers: Sequence[str] | None = None,
+        settings: ApproachSettings | None = None,
+        table: bool | None = None,
+        self_pairs: Sequence[tuple[int, int]] | None = None,
+    ) -> None:
+        self.hand = hand
+        self.obj = obj
+        self.settings = settings or ApproachSettings()
+        self.settings.check()
+        self.table = obj.on_table if table is None else bool(table)
+        self.tracked_fingers = tuple(tracked_fingers)
+        moving = tuple(moving_fingers) if moving_fingers is not None else self.tracked_fingers
+        for name in (*self.tracked_fingers, *moving):
+            if name not in hand.fingers:
+                raise BadInputError(f"hand {hand.name} has no finger '{name}'; fingers: {', '.join(hand.fingers)}")
+        if not set(self.tracked_fingers) <= set(moving):
+            raise BadInputError("every tracked finger must be a moving finger")
+        self.moving_fingers = moving
+        self.var_idx = np.sort(np.concatenate([hand.fingers[f].q_indices for f in moving])).astype(int)
+        self.moving_shapes = tuple(i for i, sh in enumerate(hand.shapes))  # the wrist may move: all shapes
+        pairs = default_self_pairs(hand) if self_pairs is None else self_pairs
+        moving_joint_shapes = set(hand.shapes_of(list(moving)))
+        self.self_pairs = tuple((a, b) for a, b in pairs if a in moving_joint_shapes or b in moving_joint_shapes)
+        pieces = [(np.asarray(p.vertices), np.asarray(p.faces)) for p in obj.pieces]
+        self.world = CollisionWorld(hand, pieces, table=self.table, self_pairs=self.self_pairs)
+        self.kin = PointKinematics(hand)
+        tip_frames = {hand.fingers[f].tip_frame_id: f for f in self.tracked_fingers}
+        self._tip_shapes = {i for i, sh in enumerate(hand.shapes) if sh.frame_id in tip_frames}
+        vlim = hand.velocity_limit[self.var_idx]
+        self.v_max = np.where(np.isfinite(vlim) & (vlim > 0), vlim, np.inf)
+        self._build()
+
+    @property
+    def squeeze_limit(self) -> float:
+        """Largest allowed tip-object penetration at squeeze knots [m]:
+        ``max(penetration_max, squeeze / 2 + squeeze_slack)``.
+        """
+        s = self.settings
+        return max(s.penetration_max, 0.5 * s.squeeze + s.squeeze_slack)
+
+    # ------------------------------------------------------------------ building
+    def _build(self) -> None:
+        s = self.settings
+        hand = self.hand
+        nv, T, g_knot = len(self.var_idx), s.n_knots, s.grasp_knot
+        nz = 6 + nv
+        n_track = len(self.tracked_fingers)
+        kin = CasadiKinematics(hand.model)
+        P = _Params()
+        P_R = P.add("R_grasp", 3, 3)
+        P_t = P.add("t_grasp", 3)
+        P_qbase = P.add("q_base", hand.nq_fingers)
+        P_qopen = P.add("q_open", nv)
+        P_local = P.add("local", 3, n_track)
+        P_anchor = P.add("anchor", 3, n_track)
+        P_dir = P.add("direction", 3, n_track)
+        P_s = P.add("s", n_track, T)
+        n_plain = len(self.moving_shapes) * (self.world.n_pieces + int(self.table))
+        n_self = len(self.self_pairs)
+        P_slot = [P.add(f"slots{k}", 7, max(n_plain, 1)) for k in range(T)]
+        P_self = [P.add(f"self{k}", 9, max(n_self, 1)) for k in range(T)]
+        self._params = P
+
+        x = ca.SX.sym("x", nz * T)
+        Z = ca.reshape(x, nz, T)
+        frames = sorted(
+            {hand.fingers[f].tip_frame_id for f in self.tracked_fingers} | {sh.frame_id for sh in hand.shapes}
+        )
+        tip_of = [hand.fingers[f].tip_frame_id for f in self.tracked_fingers]
+        self._line_knots = [k for k in range(s.n_transfer, T) if k != g_knot]
+        self._slot_knots = [k for k in range(T) if k != g_knot]
+        # slot order per knot: (shape, piece) and (shape, table) for every shape, then self pairs
+        self._plain_index: dict[tuple[int, str], int] = {}
+        for i in self.moving_shapes:
+            for j in range(self.world.n_pieces):
+                self._plain_index[(i, f"object:{j}")] = len(self._plain_index)
+            if self.table:
+                self._plain_index[(i, TABLE)] = len(self._plain_index)
+        self._self_index = {pair: k for k, pair in enumerate(self.self_pairs)}
+
+        g_along, g_lat, g_slots, lat_cost = [], [], [], 0
+        for k in range(T):
+            t_k, R_k = Z[0:3, k], ca.mtimes(P_R, cayley(Z[3:6, k]))
+            qf = ca.SX(P_qbase)
+            for m, i in enumerate(self.var_idx):
+                qf[int(i)] = Z[6 + m, k]
+            q_model = ca.vertcat(ca.DM([0, 0, 0, 0, 0, 0, 1]), qf)
+            placements = dict(zip(frames, kin.frame_placements(frames, q_model), strict=True))
+
+            def world_point(fid: int, v, placements=placements, R_k=R_k, t_k=t_k):
+                Rf, pf = placements[fid]
+                return ca.mtimes(R_k, ca.mtimes(Rf, v) + pf) + t_k
+
+            if k in self._line_knots:
+                for j in range(n_track):
+                    rel = world_point(tip_of[j], P_local[:, j]) - P_anchor[:, j]
+                    along = ca.dot(P_dir[:, j], rel)
+                    lat = ca.sumsqr(rel - along * P_dir[:, j]) * MM**2
+                    g_along.append((along - P_s[j, k]) * MM)
+                    g_lat.append(lat)
+                    lat_cost += lat
+            if k in self._slot_knots:
+                for (i, _), c in self._plain_index.items():
+                    v, nrm, off = P_slot[k][0:3, c], P_slot[k][3:6, c], P_slot[k][6, c]
+                    g_slots.append((ca.dot(nrm, world_point(hand.shapes[i].frame_id, v)) - off) * MM)
+                for (a, b), c in self._self_index.items():
+                    va, vb, nrm = P_self[k][0:3, c], P_self[k][3:6, c], P_self[k][6:9, c]
+                    pa = world_point(hand.shapes[a].frame_id, va)
+                    pb = world_point(hand.shapes[b].frame_id, vb)
+                    g_slots.append(ca.dot(nrm, pa - pb) * MM)
+        scale = ca.DM([1.0 / s.wrist_length] * 3 + [2.0] * 3 + [1.0] * nv)
+        Zs = Z * ca.repmat(scale, 1, T)  # wrist in units of wrist_length and ~radians, like the joints
+        dZ = Zs[:, 1:] - Zs[:, :-1]
+        ddZ = dZ[:, 1:] - dZ[:, :-1]
+        wrist_dev = ca.sumsqr(Zs[0:3, :] - ca.repmat(P_t / s.wrist_length, 1, T)) + ca.sumsqr(Zs[3:6, :])
+        f = (
+            s.w_smooth * ca.sumsqr(dZ)
+            + s.w_acc * ca.sumsqr(ddZ)
+            + s.w_lateral * lat_cost
+            + s.w_open * ca.sumsqr(Z[6:, 0] - P_qopen)
+            + s.w_wrist * wrist_dev
+        )
+        dQ = Z[6:, 1:] - Z[6:, :-1]
+        self.n_along, self.n_lat, self.n_slot_rows = len(g_along), len(g_lat), len(g_slots)
+        g = ca.vertcat(*g_along, *g_lat, *g_slots, ca.reshape(dQ, -1, 1))
+        opts = {
+            "print_time": False,
+            "ipopt.print_level": s.print_level,
+            "ipopt.sb": "yes",
+            "ipopt.max_iter": s.max_iter,
+            "ipopt.tol": 1e-6,
+            "ipopt.acceptable_tol": 1e-4,
+            "ipopt.acceptable_iter": 5,
+            "ipopt.mu_strategy": "adaptive",
+        }
+        self.solver = ca.nlpsol("approach", "ipopt", {"x": x, "p": P.vector(), "f": f, "g": g}, opts)
+        self.nz, self.nx = nz, nz * T
+        self.n_plain, self.n_self = n_plain, n_self
+
+    # ------------------------------------------------------------------ schedule and guess
+    def schedule(self, tracked: Sequence[TrackedPoint]) -> np.ndarray:
+        """Along-line targets ``(n_tracked, T)`` [m] (zero before the pre-grasp knot)."""
+        s = self.settings
+        out = np.zeros((len(tracked), s.n_knots))
+        g = s.grasp_knot
+        for j, tp in enumerate(tracked):
+            out[j, s.n_transfer] = tp.s_pregrasp
+            for m in range(1, s.n_approach + 1):
+                out[j, s.n_transfer + m] = tp.s_pregrasp * (1 - m / s.n_approach)
+            for m in range(1, s.n_squeeze + 1):
+                out[j, g + m] = tp.s_squeeze * m / s.n_squeeze
+        return out
+
+    def initial_guess(
+        self, world_T_wrist: np.ndarray, q_grasp: np.ndarray, tracked: Sequence[TrackedPoint], q_open: np.ndarray
+    ) -> np.ndarray:
+        """Pseudo-inverse guess ``(T, nq_fingers)`` with the wrist fixed: open -> (joint
+        interpolation) -> pre-grasp -> (line motion) -> grasp -> (line motion) -> squeeze.
+        """
+        s = self.settings
+        sched = self.schedule(tracked)
+        g = s.grasp_knot
+        out = np.repeat(np.asarray(q_grasp, dtype=float)[None, :], s.n_knots, axis=0)
+        back = sched[:, s.n_transfer : g][:, ::-1].T  # from the grasp back to the pre-grasp
+        q_back = parallel_motion(self.kin, world_T_wrist, q_grasp, tracked, back, s.step, s.damping)
+        out[s.n_transfer : g] = q_back[::-1]
+        q_sq = parallel_motion(self.kin, world_T_wrist, q_grasp, tracked, sched[:, g + 1 :].T, s.step, s.damping)
+        out[g + 1 :] = q_sq
+        out[: s.n_transfer] = self._transfer_guess(world_T_wrist, q_open, out[s.n_transfer])
+        return out
+
+    def _transfer_guess(self, world_T_wrist: np.ndarray, q_open: np.ndarray, q_pre: np.ndarray) -> np.ndarray:
+        """Knots ``0..n_transfer-1`` ``(n_transfer, nq_fingers)`` from the open posture toward the
+        pre-grasp: joint interpolation with all fingers together, the thumb first or the thumb last,
+        whichever penetrates least (FCL, summed over the knots).
+        """
+        s = self.settings
+        n = s.n_transfer
+        lam = np.arange(n) / n
+        thumb = np.isin(self.var_idx, self.hand.thumb.q_indices) if "thumb" in self.moving_fingers else None
+        warps = [(lam, lam)]
+        if thumb is not None and thumb.any() and not thumb.all():
+            early, late = np.minimum(2 * lam, 1.0), np.maximum(2 * lam - 1.0, 0.0)
+            warps += [(early, late), (late, early)]  # (thumb, others)
+        best, best_pen = None, np.inf
+        for lt, lo in warps:
+            Q = np.repeat(q_open[None, :], n, axis=0)
+            for m in range(n):
+                w = np.where(thumb, lt[m], lo[m]) if thumb is not None else lo[m]
+                Q[m, self.var_idx] = q_open[self.var_idx] + w * (q_pre - q_open)[self.var_idx]
+            pen = 0.0
+            for q in Q[1:]:
+                self.world.set_configuration(world_T_wrist, q)
+                pen += sum(self.world.penetration().values())
+            if pen < best_pen - 1e-9:
+                best, best_pen = Q, pen
+        return best
+
+    def squeeze_targets(
+        self, world_T_wrist: np.ndarray, q_grasp: np.ndarray, tracked: Sequence[TrackedPoint]
+    ) -> tuple[TrackedPoint, ...]:
+        """Re-aim each squeeze so that the finger's tip shapes end ``squeeze / 2`` inside the object.
+
+        With the FCL witness of the deepest tip shape at the grasp (distance ``d0`` [m], unit normal
+        ``n`` from the object to the hand), moving the point by ``delta`` along ``-u`` changes the
+        distance by ``-delta u^T n`` to first order, so ``s_squeeze = -(d0 + squeeze / 2) / u^T n``
+        (``u^T n`` clamped to >= 0.5; at least ``SQUEEZE_FLOOR * squeeze`` in).
+        """
+        s = self.settings
+        out = []
+        for tp in tracked:
+            w = self._tip_witness(world_T_wrist, q_grasp, tp.finger)
+            if w is None:
+                out.append(tp)
+                continue
+            rate = max(float(tp.direction @ w.normal), 0.5)
+            delta = max((w.distance + 0.5 * s.squeeze) / rate, SQUEEZE_FLOOR * s.squeeze)
+            out.append(replace(tp, s_squeeze=-delta))
+        return tuple(out)
+
+    def _squeeze_room(self, T_g: np.ndarray, q_grasp: np.ndarray, tracked: Sequence[TrackedPoint]) -> str:
+        """Empty when every tip can squeeze ``SQUEEZE_FLOOR * squeeze`` deeper than at the grasp
+        within ``NLP_FRACTION * squeeze_limit`` (first order); else why not.
+        """
+        s = self.settings
+        for tp in tracked:
+            w = self._tip_witness(T_g, q_grasp, tp.finger)
+            if w is None:
+                continue
+            rate = max(float(tp.direction @ w.normal), 0.0)
+            if -w.distance + rate * SQUEEZE_FLOOR * s.squeeze > NLP_FRACTION * self.squeeze_limit:
+                return (
+                    f"no room to squeeze: the {tp.finger} tip is already {-w.distance * 1e3:.2f} mm inside "
+                    f"the object at the grasp (limit {self.squeeze_limit * 1e3:.2f} mm)"
+                )
+        return ""
+
+    def _tip_witness(self, world_T_wrist: np.ndarray, q: np.ndarray, finger: str):
+        """The deepest (or closest) FCL witness of a finger's tip shapes against the object."""
+        fid = self.hand.fingers[finger].tip_frame_id
+        shapes = [i for i in self._tip_shapes if self.hand.shapes[i].frame_id == fid]
+        self.world.set_configuration(world_T_wrist, q)
+        ws = self.world.witnesses(shapes=shapes, table=False, self_collision=False)
+        return min(ws, key=lambda w: w.distance) if ws else None
+
+    def _reaim(
+        self, tracked: Sequence[TrackedPoint], d_grasp: list, pose_end: np.ndarray, q_end: np.ndarray
+    ) -> tuple[TrackedPoint, ...]:
+        """Secant correction of the squeeze ends from the tip depths reached at the last knot.
+
+        With ``d0`` the tip distance at the grasp and ``d1`` the one reached at ``|s_squeeze|``, the
+        depth grows at ``(d0 - d1) / |s_squeeze|`` per metre; aim again for ``-squeeze / 2``.
+        """
+        s = self.settings
+        out = []
+        for tp, d0 in zip(tracked, d_grasp, strict=True):
+            w = self._tip_witness(pose_end, q_end, tp.finger)
+            if w is None or d0 is None or abs(w.distance + 0.5 * s.squeeze) < 0.05 * s.squeeze:
+                out.append(tp)
+                continue
+            rate = max((d0 - w.distance) / abs(tp.s_squeeze), 0.25)
+            delta = max((d0 + 0.5 * s.squeeze) / rate, SQUEEZE_FLOOR * s.squeeze)
+            out.append(replace(tp, s_squeeze=-delta))
+        return tuple(out)
+
+    def times(self, Q: np.ndarray) -> np.ndarray:
+        """Knot times ``(T,)`` [s]: phase durations from the settings, lengthened so that the path
+        ``Q`` ``(T, nq_fingers)`` needs at most ``speed_fraction`` of the velocity limits.
+        """
+        s = self.settings
+        spans = [(0, s.n_transfer, s.t_transfer), (s.n_transfer, s.grasp_knot, s.t_approach)]
+        spans.append((s.grasp_knot, s.n_knots - 1, s.t_squeeze))
+        t = [0.0]
+        for a, b, dur in spans:
+            dq = np.abs(np.diff(Q[a : b + 1, self.var_idx], axis=0))
+            need = np.max(dq / (s.speed_fraction * self.v_max)) if dq.size else 0.0
+            dt = max(dur / (b - a), float(need))
+            t += [t[-1] + dt * (m + 1) for m in range(b - a)]
+        return np.array(t)
+
+    # ------------------------------------------------------------------ solving
+    def _slot_values(
+        self, k: int, frames: list[np.ndarray], at_grasp: dict[tuple[int, str], float]
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Witness parameters and lower bounds of knot ``k`` (the world must be at that knot).
+
+        A pair already closer than its margin at the (validated) grasp, ``at_grasp[(shape, other)]``
+        [m], may stay that close: no knot is asked to be cleaner than the grasp it leads to.
+        """
+        s = self.settings
+        plain = np.zeros((7, max(self.n_plain, 1)))
+        selfv = np.zeros((9, max(self.n_self, 1)))
+        lb_plain = np.full(self.n_plain, -np.inf)
+        lb_self = np.full(self.n_self, -np.inf)
+        squeeze = k > s.grasp_knot
+        hand = self.hand
+
+        def local(shape: int, p: np.ndarray) -> np.ndarray:
+            Tf = frames[hand.shapes[shape].frame_id]
+            return Tf[:3, :3].T @ (p - Tf[:3, 3])
+
+        for w in self.world.witnesses(activation=s.activation):
+            if w.other.startswith("shape:"):
+                b = int(w.other.split(":")[1])
+                c = self._self_index[(w.shape, b)]
+                selfv[:, c] = np.concatenate([local(w.shape, w.p_hand), local(b, w.p_other), w.normal])
+                lb_self[c] = min(s.self_margin, at_grasp.get((w.shape, w.other), np.inf) - 1e-6)
+                continue
+            c = self._plain_index[(w.shape, w.other)]
+            if w.other == TABLE:
+                plain[:, c] = np.concatenate([local(w.shape, w.p_hand), [0.0, 0.0, 1.0], [0.0]])
+                lb_plain[c] = s.table_margin
+            else:
+                plain[:, c] = np.concatenate([local(w.shape, w.p_hand), w.normal, [w.normal @ w.p_other]])
+                lb_plain[c] = s.object_margin
+                if squeeze and w.shape in self._tip_shapes:
+                    lb_plain[c] = -NLP_FRACTION * self.squeeze_limit
+            lb_plain[c] = min(lb_plain[c], at_grasp.get((w.shape, w.other), np.inf) - 1e-6)
+        return plain, selfv, np.concatenate([lb_plain, lb_self])
+
+    def solve(
+        self,
+        world_T_wrist: np.ndarray,
+        q_grasp: np.ndarray,
+        tracked: Sequence[TrackedPoint],
+        q_open: np.ndarray | None = None,
+    ) -> ApproachResult:
+        """Solve the approach of one grasp; never raises on solver failure.
+
+        With ``settings.wrist == "auto"`` the wrist stays at the grasp pose when the fixed-wrist
+        pseudo-inverse guess stays on the lines (within ``lateral_max``) and that solve passes its
+        checks; otherwise the NLP is solved again with the wrist free.
+
+        Args:
+            world_T_wrist: ``(4, 4)`` grasp wrist pose.
+            q_grasp: ``(nq_fingers,)`` grasp joints [rad].
+            tracked: one :class:`TrackedPoint` per ``tracked_fingers``, same order.
+            q_open: ``(nq_fingers,)`` open posture (default ``hand.posture("open")``; only the
+                moving joints are used).
+        """
+        s = self.settings
+        t0 = time.perf_counter()
+        hand = self.hand
+        if [tp.finger for tp in tracked] != list(self.tracked_fingers):
+            raise BadInputError(
+                f"tracked points must be for {', '.join(self.tracked_fingers)} in this order, "
+                f"got {', '.join(tp.finger for tp in tracked)}"
+            )
+        T_g = np.asarray(world_T_wrist, dtype=float)
+        q_grasp = hand.clip(q_grasp)
+        tracked = self.squeeze_targets(T_g, q_grasp, tracked)
+        q_open_full = q_grasp.copy()
+        q_open_full[self.var_idx] = hand.clip(hand.posture("open") if q_open is None else q_open)[self.var_idx]
+        Q0 = self.initial_guess(T_g, q_grasp, tracked, q_open_full)
+        t_knots = self.times(Q0)
+        Z0 = np.zeros((s.n_knots, self.nz))
+        Z0[:, 0:3] = T_g[:3, 3]
+        Z0[:, 6:] = Q0[:, self.var_idx]
+        initial = self.trajectory(T_g, Z0, q_grasp, t_knots)
+        room = self._squeeze_room(T_g, q_grasp, tracked)
+        if room:
+            figures = self.evaluate([T_g] * s.n_knots, Q0, t_knots, tracked)[2]
+            return ApproachResult(
+                success=False,
+                status="not run",
+                reason=room,
+                trajectory=initial,
+                initial=initial,
+                tracked=tuple(tracked),
+                wrist="fixed",
+                solve_time=time.perf_counter() - t0,
+                iterations=0,
+                rounds=0,
+                **figures,
+            )
+        if s.wrist == "auto":
+            _, _, lateral = self.line_coordinates([T_g] * s.n_knots, Q0, tracked)
+            fits = not s.lateral_hard or lateral[self._line_knots].max() <= s.lateral_max
+            modes = ("fixed", "free") if fits else ("free",)
+        else:
+            modes = (s.wrist,)
+        total_iters, total_rounds = 0, 0
+        for mode in modes:
+            Z, status, iters, rounds, ev, used = self._solve_mode(mode, T_g, q_grasp, q_open_full, tracked, Z0, t_knots)
+            total_iters += iters
+            total_rounds += rounds
+            if ev[0]:
+                break
+        ok, reasons, figures = ev
+        return ApproachResult(
+            success=ok,
+            status=status,
+            reason="; ".join(reasons),
+            trajectory=self.trajectory(T_g, Z, q_grasp, t_knots),
+            initial=initial,
+            tracked=used,
+            wrist=mode,
+            solve_time=time.perf_counter() - t0,
+            iterations=total_iters,
+            rounds=total_rounds,
+            **figures,
+        )
+
+    def _solve_mode(
+        self,
+        mode: str,
+        T_g: np.ndarray,
+        q_grasp: np.ndarray,
+        q_open_full: np.ndarray,
+        tracked: Sequence[TrackedPoint],
+        Z0: np.ndarray,
+        t_knots: np.ndarray,
+    ) -> tuple[np.ndarray, str, int, int, tuple, tuple[TrackedPoint, ...]]:
+        """Witness-refresh rounds with the wrist ``fixed`` or ``free``; returns ``(Z, status,
+        iterations, rounds, evaluation, tracked points with the squeeze ends used)``.
+        """
+        s, hand = self.settings, self.hand
+        T, nz, nv, g = s.n_knots, self.nz, len(self.var_idx), s.grasp_knot
+        lower, upper = hand.lower[self.var_idx], hand.upper[self.var_idx]
+        reach = np.concatenate([np.full(3, 0.1), np.full(3, 1.0)])  # wrist within 10 cm / ~90 deg
+        if mode == "fixed":
+            reach = np.zeros(6)
+        z_g = np.concatenate([T_g[:3, 3], np.zeros(3), q_grasp[self.var_idx]])
+        lb_knot = np.concatenate([z_g[:6] - reach, lower])
+        ub_knot = np.concatenate([z_g[:6] + reach, upper])
+        base_lbx, base_ubx = np.tile(lb_knot, (T, 1)), np.tile(ub_knot, (T, 1))
+        base_lbx[g], base_ubx[g] = z_g, z_g
+        self.world.set_configuration(T_g, q_open_full)
+        if max(self.world.penetration().values()) <= 0.0:  # the open posture is free: knot 0 is it
+            base_lbx[0, 6:] = base_ubx[0, 6:] = q_open_full[self.var_idx]
+        base_lbx, base_ubx = base_lbx.ravel(), base_ubx.ravel()
+        vel_bound = (self.v_max[:, None] * np.diff(t_knots)[None, :]).T.ravel()
+        fixed = {
+            "R_grasp": T_g[:3, :3],
+            "t_grasp": T_g[:3, 3],
+            "q_base": q_grasp,
+            "q_open": q_open_full[self.var_idx],
+            "local": np.array([tp.point_tip for tp in tracked]).T,
+            "anchor": np.array([tp.anchor for tp in tracked]).T,
+            "direction": np.array([tp.direction for tp in tracked]).T,
+            "s": self.schedule(tracked),
+        }
+        lb_along = np.full(self.n_along, -s.along_tol * MM)
+        ub_lat = np.full(self.n_lat, (NLP_FRACTION * s.lateral_max * MM) ** 2 if s.lateral_hard else np.inf)
+        trust = np.concatenate(
+            [np.full(3, s.trust_translation), np.full(3, s.trust_rotation), np.full(nv, s.trust_joint)]
+        )
+        trust = np.tile(trust, T)
+        d_grasp = [getattr(self._tip_witness(T_g, q_grasp, tp.finger), "distance", None) for tp in tracked]
+        self.world.set_configuration(T_g, q_grasp)
+        at_grasp = {(w.shape, w.other): w.distance for w in self.world.witnesses(activation=0.0)}
+        X = np.clip(Z0.ravel(), base_lbx, base_ubx)
+        status, iters, rounds, ev = "not run", 0, 0, None
+        for r in range(s.rounds):
+            rounds = r + 1
+            poses, Q = self._unpack(X, T_g, q_grasp)
+            values = dict(fixed)
+            lb_slots = []
+            for k in range(T):
+                frames = hand.frame_poses(poses[k], Q[k])
+                self.world.set_frame_poses(frames)
+                values[f"slots{k}"], values[f"self{k}"], lb = self._slot_values(k, frames, at_grasp)
+                if k in self._slot_knots:
+                    lb_slots.append(lb)
+            lbg = np.concatenate([lb_along, np.zeros(self.n_lat), np.concatenate(lb_slots) * MM, -vel_bound])
+            ubg = np.concatenate([-lb_along, ub_lat, np.full(self.n_slot_rows, np.inf), vel_bound])
+            lbx = np.minimum(np.maximum(base_lbx, X - trust), base_ubx)
+            ubx = np.maximum(np.minimum(base_ubx, X + trust), base_lbx)
+            try:
+                sol = self.solver(x0=X, p=self._params.pack(values), lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+                stats = self.solver.stats()
+                status = str(stats.get("return_status", "unknown"))
+                solver_ok = bool(stats.get("success", False))
+                iters += int(stats.get("iter_count", 0))
+                xs = np.asarray(sol["x"]).ravel()
+            except RuntimeError as exc:
+                status = f"error: {exc}"
+                break
+            if not np.all(np.isfinite(xs)):
+                status = "non-finite iterate"
+                break
+            at_trust = bool(
+                np.any(((np.abs(xs - lbx) < 1e-7) & (lbx > base_lbx)) | ((np.abs(xs - ubx) < 1e-7) & (ubx < base_ubx)))
+            )
+            X = np.clip(xs, base_lbx, base_ubx)  # IPOPT relaxes bounds by ~1e-8
+            poses, Q = self._unpack(X, T_g, q_grasp)
+            ev = self.evaluate(poses, Q, t_knots, tracked)
+            if ev[0] and solver_ok and not at_trust:
+                break
+            tracked = self._reaim(tracked, d_grasp, poses[-1], Q[-1])
+            fixed["s"] = self.schedule(tracked)
+        if ev is None:
+            poses, Q = self._unpack(X, T_g, q_grasp)
+            ev = self.evaluate(poses, Q, t_knots, tracked)
+        return X.reshape(T, nz), status, iters, rounds, ev, tuple(tracked)
+
+    def _unpack(self, X: np.ndarray, T_g: np.ndarray, q_grasp: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
+        """Wrist poses ``(4, 4)`` and full joint vectors ``(T, nq_fingers)`` of a decision vector."""
+        Z = np.asarray(X).reshape(self.settings.n_knots, self.nz)
+        poses = []
+        for z in Z:
+            P = np.eye(4)
+            P[:3, :3], P[:3, 3] = T_g[:3, :3] @ cayley_np(z[3:6]), z[0:3]
+            poses.append(P)
+        Q = np.repeat(np.asarray(q_grasp, dtype=float)[None, :], len(Z), axis=0)
+        Q[:, self.var_idx] = Z[:, 6:]
+        return poses, Q
+
+    # ------------------------------------------------------------------ checks
+    def line_coordinates(
+        self, poses: Sequence[np.ndarray], Q: np.ndarray, tracked: Sequence[TrackedPoint]
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Tracked points ``(T, n, 3)`` [m], their along-line coordinates ``(T, n)`` and lateral
+        deviations ``(T, n)`` [m] for wrist poses ``(T,)`` of ``(4, 4)`` and joints ``(T, nq_fingers)``.
+        """
+        fingers = [tp.finger for tp in tracked]
+        local = [tp.point_tip for tp in tracked]
+        pts = np.array([self.kin.points(P, q, fingers, local)[0] for P, q in zip(poses, Q, strict=True)])
+        a = np.array([tp.anchor for tp in tracked])
+        u = np.array([tp.direction for tp in tracked])
+        rel = pts - a[None]
+        along = np.einsum("knj,nj->kn", rel, u)
+        lateral = np.linalg.norm(rel - along[..., None] * u[None], axis=2)
+        return pts, along, lateral
+
+    def evaluate(
+        self, poses: Sequence[np.ndarray], Q: np.ndarray, t: np.ndarray, tracked: Sequence[TrackedPoint]
+    ) -> tuple[bool, list[str], dict]:
+        """Check a trajectory (wrist poses ``(T,)`` of ``(4, 4)``, joints ``(T, nq_fingers)``, times
+        ``(T,)``) with FCL and the kinematics.
+
+        Returns:
+            ``(valid, reasons, figures)`` with the :class:`ApproachResult` figure fields.
+        """
+        s, hand = self.settings, self.hand
+        g = s.grasp_knot
+        _, along, lateral = self.line_coordinates(poses, Q, tracked)
+        sched = self.schedule(tracked)
+        lk = self._line_knots
+        max_lat = float(lateral[lk].max())
+        max_along = float(np.abs(along[lk] - sched.T[lk]).max())
+        pen = {"object": 0.0, "table": 0.0, "self": 0.0, "object_squeeze": 0.0}
+        for k, (P, q) in enumerate(zip(poses, Q, strict=True)):
+            if k == g:
+                continue
+            self.world.set_configuration(P, q)
+            pk = self.world.penetration()
+            key = "object_squeeze" if k > g else "object"
+            pen[key] = max(pen[key], pk["object"])
+            pen["table"] = max(pen["table"], pk["table"])
+            pen["self"] = max(pen["self"], pk["self"])
+        speed = np.abs(np.diff(Q, axis=0)) / np.diff(t)[:, None]
+        vlim = hand.velocity_limit
+        vlim = np.where(np.isfinite(vlim) & (vlim > 0), vlim, np.inf)
+        speed_ratio = float(np.max(speed / vlim[None, :]))
+        monotone = bool(np.all(np.diff(along[s.n_transfer :], axis=0) < 0))
+        wrist_shift = float(max(np.linalg.norm(P[:3, 3] - poses[g][:3, 3]) for P in poses))
+        reasons = []
+        if s.lateral_hard and max_lat > s.lateral_max:
+            reasons.append(f"off the line ({max_lat * 1e3:.2f} mm > {s.lateral_max * 1e3:.2f} mm)")
+        if max_along > s.along_tol + 1e-5:
+            reasons.append(f"along-line schedule missed by {max_along * 1e3:.2f} mm")
+        lim, lim_sq = s.penetration_max, self.squeeze_limit
+        for key, bound in (("object", lim), ("table", lim), ("self", lim), ("object_squeeze", lim_sq)):
+            if pen[key] > bound:
+                reasons.append(f"{key.replace('_', ' ')} penetration ({pen[key] * 1e3:.2f} mm)")
+        if np.any(Q < hand.lower) or np.any(Q > hand.upper):
+            reasons.append("joint limits violated")
+        if speed_ratio > 1.0:
+            reasons.append(f"velocity limits exceeded ({speed_ratio:.2f} x)")
+        if not monotone:
+            reasons.append("approach/squeeze not monotone")
+        figures = {
+            "max_lateral": max_lat,
+            "max_along_error": max_along,
+            "penetration": pen,
+            "max_speed_ratio": speed_ratio,
+            "monotone": monotone,
+            "max_wrist_shift": wrist_shift,
+        }
+        return not reasons, reasons, figures
+
+    def trajectory(self, T_g: np.ndarray, Z: np.ndarray, q_grasp: np.ndarray, t: np.ndarray) -> Trajectory:
+        """A :class:`~p2popt.results.Trajectory` from knot values ``Z`` ``(T, 6 + n_moving)``
+        (quaternions **wxyz**).
+        """
+        poses, Q = self._unpack(Z, T_g, q_grasp)
+        return Trajectory(
+            t=tuple(float(v) for v in t),
+            q=tuple(tuple(float(v) for v in row) for row in Q),
+            wrist_position=tuple(tuple(float(v) for v in P[:3, 3]) for P in poses),
+            wrist_quaternion_wxyz=tuple(tuple(float(v) for v in quat_wxyz_from_matrix(P[:3, :3])) for P in poses),
+            phase=self.settings.phases(),
+        )
+
+
+# ---------------------------------------------------------------------------------------------- results
+def approach_problem_for(
+    problem: str,
+    hand: Hand,
+    obj: GraspObject,
+    settings: ApproachSettings | None = None,
+    table: bool | None = None,
+    tracked_fingers: Sequence[str] | None = None,
+) -> ApproachProblem:
+    """The approach NLP for grasps of ``problem``.
+
+    ``precise``: thumb and index move, on lines along ``-d`` / ``+d``. ``power``: every finger moves;
+    ``tracked_fingers`` (default all; those with a contact) follow their contact normals, with the
+    lateral deviation as a cost and the 1 mm power penetration bound (unless ``settings`` is given).
+    """
+    if problem == "precise":
+        return ApproachProblem(hand, obj, ("thumb", "index"), settings=settings, table=table)
+    if problem == "power":
+        from p2popt.problems.power import power_self_pairs
+
+        if settings is None:
+            settings = ApproachSettings(lateral_hard=False, penetration_max=POWER_PENETRATION_MAX)
+        tracked = tuple(tracked_fingers) if tracked_fingers is not None else tuple(hand.fingers)
+        return ApproachProblem(
+            hand, obj, tracked, tuple(hand.fingers), settings=settings, table=table, self_pairs=power_self_pairs(hand)
+        )
+    raise BadInputError(f"no approach trajectory for problem '{problem}'; valid: precise, power")
+
+
+#: Validity bound of a power grasp's (and its trajectory's) penetration [m] (the issue's 1 mm).
+POWER_PENETRATION_MAX = 1.0e-3
+
+
+def tracks_for(problem: str, hand: Hand, grasp: Grasp, settings: ApproachSettings) -> tuple[TrackedPoint, ...]:
+    """Tracked points of a grasp of ``problem`` (``precise`` or ``power``)."""
+    return pinch_tracks(hand, grasp, settings) if problem == "precise" else normal_tracks(hand, grasp, settings)
+
+
+def attach_trajectories(
+    result: SolveResult,
+    hand: Hand,
+    obj: GraspObject,
+    settings: ApproachSettings | None = None,
+    max_grasps: int | None = None,
+    progress: Callable[[Grasp, ApproachResult], None] | None = None,
+) -> SolveResult:
+    """Compute the approach trajectory of the valid grasps of a solve and return the new result.
+
+    A grasp gets ``trajectory`` only when its approach passed every check; the figures of every
+    attempt (also failed ones, with the reason) go to ``result.extra["trajectories"]`` keyed by the
+    start index, with the settings in ``result.extra["trajectory_settings"]``.
+
+    Args:
+        result: a ``precise`` or ``power`` solve.
+        hand: the hand of the solve.
+        obj: the object of the solve.
+        settings: approach settings (default: :class:`ApproachSettings`, and for power grasps
+            lateral deviation as a cost and a 1 mm penetration bound).
+        max_grasps: only the best ``max_grasps`` valid grasps (default all).
+        progress: called after each grasp.
+    """
+    valid = [g for g in result.grasps if g.valid]
+    if max_grasps is not None:
+        valid = valid[: max(int(max_grasps), 0)]
+    if not valid:
+        return result
+    table = bool(result.settings.get("table", obj.on_table))
+    problems: dict[tuple[str, ...], ApproachProblem] = {}  # one NLP per set of tracked fingers
+    done: dict[int, ApproachResult] = {}
+    for g in valid:
+        fingers = tuple(f for f in hand.fingers if any(c.finger == f for c in g.contacts))
+        if result.problem == "precise":
+            fingers = ("thumb", "index")
+        if fingers not in problems:
+            problems[fingers] = approach_problem_for(result.problem, hand, obj, settings, table, fingers)
+        problem = problems[fingers]
+        tracked = tracks_for(result.problem, hand, g, problem.settings)
+        res = problem.solve(g.world_T_wrist, np.asarray(g.q), tracked)
+        done[g.start] = res
+        if progress is not None:
+            progress(g, res)
+    grasps = tuple(
+        replace(g, trajectory=done[g.start].trajectory) if g.start in done and done[g.start].success else g
+        for g in result.grasps
+    )
+    extra = {
+        **result.extra,
+        "trajectories": {str(k): v.summary() for k, v in done.items()},
+        "trajectory_settings": asdict(problem.settings),
+    }
+    return replace(result, grasps=grasps, extra=extra)
+
+
+__all__: Sequence[str] = [
+    "MM",
+    "PHASES",
+    "POWER_PENETRATION_MAX",
+    "ApproachProblem",
+    "ApproachResult",
+    "ApproachSettings",
+    "PointKinematics",
+    "TrackedPoint",
+    "approach_problem_for",
+    "attach_trajectories",
+    "damped_pinv",
+    "normal_tracks",
+    "parallel_motion",
+    "pinch_tracks",
+    "tracks_for",
+]
