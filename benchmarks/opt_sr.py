@@ -18,6 +18,7 @@ small primitives), validates **every** start in MuJoCo with the DexGraspBench pr
 * **valid (pre-sim)**: starts that pass the optimiser's validity check (FCL penetration, contact
   distance, antipodal cone) / starts.
 * **sim | valid**: of the valid ones, the share that holds.
+* **valid & held**: starts that pass both (what ``solve precise --validate`` keeps) / starts.
 * **grasps/s**: grasps that hold per second of optimisation CPU time (solve only, one core).
 
 Then the simulation throughput on Allegro: full six-direction validations per CPU second, p2popt's
@@ -274,6 +275,7 @@ def aggregate(rows: list[dict]) -> list[dict]:
                 "opt_sr": held / n,
                 "valid_rate": valid / n,
                 "sim_given_valid": sum(r["valid_and_held"] for r in rs) / valid if valid else float("nan"),
+                "valid_and_held": sum(r["valid_and_held"] for r in rs) / n,
                 "grasps_per_s": held / solve if solve else float("nan"),
                 "starts_per_s": n / solve if solve else float("nan"),
                 "sim_per_s": n / sum(r["sim_cpu_s"] for r in rs),
@@ -287,15 +289,16 @@ def print_table(summary: list[dict], rows: list[dict]) -> None:
     s0 = summary[0]
     setting = f"{s0['hand']}, {s0['protocol']} protocol, {s0['mass'] * 1e3:g} g"
     print(f"\nOpt. SR, {setting}, {rows[0]['starts']} starts x {s0['objects']} objects")
-    head = (
-        f"| {'pipeline':56s} | {'Opt. SR':>7s} | {'valid (pre-sim)':>15s} | {'sim | valid':>11s} | {'grasps/s':>8s} |"
+    cols = " | ".join(
+        f"{c:>{w}s}" for c, w in (("Opt. SR", 7), ("valid (pre-sim)", 15), ("sim | valid", 11), ("valid & held", 12))
     )
-    print(head)
-    print("|" + "-" * 58 + "|" + "-" * 9 + "|" + "-" * 17 + "|" + "-" * 13 + "|" + "-" * 10 + "|")
+    cols += f" | {'grasps/s':>8s}"
+    print(f"| {'pipeline':56s} | {cols} |")
+    print("|" + "-" * 58 + "|" + "-" * 9 + "|" + "-" * 17 + "|" + "-" * 13 + "|" + "-" * 14 + "|" + "-" * 10 + "|")
     for s in summary:
         print(
             f"| {s['pipeline']:56s} | {s['opt_sr']:7.1%} | {s['valid_rate']:15.1%} | {s['sim_given_valid']:11.1%} "
-            f"| {s['grasps_per_s']:8.2f} |"
+            f"| {s['valid_and_held']:12.1%} | {s['grasps_per_s']:8.2f} |"
         )
     print("\nper object (Opt. SR / valid):")
     for label in dict.fromkeys(r["pipeline"] for r in rows):
@@ -340,13 +343,14 @@ def main() -> None:
     ap.add_argument("--throughput-hand", default="allegro")
     ap.add_argument("--throughput-starts", type=int, default=None, help="starts per object (default 12, quick 4)")
     ap.add_argument("--no-throughput", action="store_true")
+    ap.add_argument("--pipelines", nargs="*", default=None, help="only rows whose label contains one of these")
     ap.add_argument("--json", default=None, help="write the rows and the summary here")
     args = ap.parse_args()
     starts = args.starts or (4 if args.quick else 32)
     t_starts = args.throughput_starts or (3 if args.quick else 12)
     objects = args.objects or (QUICK_OBJECTS if args.quick else OBJECTS)
     t0 = time.perf_counter()
-    pipelines = available_pipelines()
+    pipelines = [p for p in available_pipelines() if not args.pipelines or any(k in p.label for k in args.pipelines)]
     tasks = [(p.label, args.hand, o, starts, args.seed, args.protocol, args.mass) for p in pipelines for o in objects]
     print(f"pipelines: {', '.join(p.label for p in pipelines)}; {len(tasks)} tasks on {args.workers} workers")
     rows = []
