@@ -1,0 +1,105 @@
+"""Power grasps (DFC force closure, all fingers and the palm) and their approach trajectories."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from p2popt.collision import CollisionWorld
+from p2popt.grasp import q1_epsilon
+from p2popt.objects import load_object
+from p2popt.problems.power import POWER_PENETRATION_MAX, PowerGraspProblem, force_closure, power_self_pairs
+from p2popt.problems.pregrasp import attach_trajectories
+from p2popt.results import SolveResult
+
+MU = 0.5
+# first valid start of seed 0 is within these many starts (measured: xhand sphere 10/10 valid, xhand box
+# 3/10, allegro sphere 4/10, allegro box 5/10 over starts 0-9)
+MAX_STARTS = 6
+
+
+def _first_valid(problem, seed=0):
+    tried = []
+    for k in range(MAX_STARTS):
+        g = problem.solve_start(k, seed)
+        tried.append(g)
+        if g.valid:
+            return g, tried
+    return None, tried
+
+
+@pytest.fixture(scope="module")
+def power_grasps(hands):
+    out = {}
+    for hand_name in ("xhand", "allegro"):
+        for obj_name in ("sphere-60mm", "box-50x50x120mm"):
+            hand, obj = hands(hand_name), load_object(obj_name)
+            problem = PowerGraspProblem(hand, obj)
+            out[(hand_name, obj_name)] = (hand, obj, problem, *_first_valid(problem))
+    return out
+
+
+@pytest.mark.parametrize("hand_name", ["xhand", "allegro"])
+@pytest.mark.parametrize("obj_name", ["sphere-60mm", "box-50x50x120mm"])
+def test_power_grasp_is_force_closure(power_grasps, hand_name, obj_name):
+    """Q1 of the friction-cone edges > 0 (recomputed from the recorded contacts), the edge wrench
+    matrix has full rank, and a fresh FCL world measures <= 1 mm penetration."""
+    hand, obj, problem, g, tried = power_grasps[(hand_name, obj_name)]
+    assert g is not None, [t.reason for t in tried]
+    pts = np.array([c.point for c in g.contacts])
+    n_in = np.array([c.normal for c in g.contacts])
+    fingers = {c.finger for c in g.contacts} - {"palm"}
+    assert "thumb" in fingers and len(fingers) >= 3
+    assert q1_epsilon(pts, n_in, MU, problem.origin) > 0.0
+    fc = force_closure(pts, n_in, MU, problem.origin)
+    assert fc["sigma_min"] > 1e-3 and fc["q1"] == pytest.approx(g.metrics.q1)
+    assert np.all(np.abs([c.distance for c in g.contacts]) <= 1e-3)
+    pieces = [(np.asarray(p.vertices), np.asarray(p.faces)) for p in obj.pieces]
+    world = CollisionWorld(hand, pieces, table=False, self_pairs=power_self_pairs(hand))
+    world.set_configuration(g.world_T_wrist, np.array(g.q))
+    pen = world.penetration()
+    assert max(pen.values()) <= POWER_PENETRATION_MAX, pen
+    q = np.array(g.q)
+    assert np.all(q >= hand.lower) and np.all(q <= hand.upper)
+
+
+def test_force_closure_known_answers():
+    """Two antipodal point contacts cannot resist a torque about their line (Q1 = 0); four contacts at
+    the vertices of a regular tetrahedron on a unit sphere, pushing to the centre, are force closure."""
+    p2 = np.array([[1.0, 0, 0], [-1.0, 0, 0]])
+    assert force_closure(p2, -p2, MU, np.zeros(3))["q1"] == 0.0
+    tet = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], dtype=float) / np.sqrt(3)
+    fc = force_closure(tet, -tet, MU, np.zeros(3))
+    assert fc["q1"] > 0.05 and fc["sigma_min"] > 0.1
+    # frictionless, pure normal forces through the centre resist no torque at all
+    assert force_closure(tet, -tet, 1e-9, np.zeros(3))["q1"] < 1e-6
+
+
+def test_power_self_pairs_skip_overlaps_in_open_posture(hands):
+    hand = hands("allegro")
+    pairs = power_self_pairs(hand)
+    world = CollisionWorld(hand, self_pairs=pairs)
+    world.set_configuration(np.eye(4), hand.posture("open"))
+    assert pairs and all(w.distance >= 1e-3 for w in world.witnesses(object_=False, table=False))
+    assert all(hand.shapes[a].finger != hand.shapes[b].finger for a, b in pairs)
+
+
+def test_power_result_has_trajectory_and_round_trips(power_grasps, tmp_path):
+    """A solve's best valid power grasp gets its approach trajectory (open -> pre-grasp -> grasp ->
+    squeeze, every finger with a contact backing off along its normal) and survives JSON."""
+    hand, obj, problem, g, _ = power_grasps[("xhand", "sphere-60mm")]
+    result = problem.solve(starts=1, seed=0)
+    assert result.success, result.reason
+    result = attach_trajectories(result, hand, obj, max_grasps=1)
+    traj = result.best.trajectory
+    assert traj is not None, result.extra["trajectories"]
+    assert list(dict.fromkeys(traj.phase)) == ["open", "pregrasp", "grasp", "squeeze"]
+    Q = np.array(traj.q)
+    assert Q.shape == (len(traj.t), hand.nq_fingers)
+    assert np.all(Q >= hand.lower) and np.all(Q <= hand.upper)
+    k_grasp = max(k for k, p in enumerate(traj.phase) if p == "grasp")
+    np.testing.assert_allclose(Q[k_grasp], result.best.q, atol=1e-9)
+    back = SolveResult.load(result.save(tmp_path / "power.json"))
+    assert back.problem == "power"
+    assert back.best.metrics.q1 == pytest.approx(result.best.metrics.q1)
+    np.testing.assert_allclose(np.array(back.best.trajectory.q), Q)
