@@ -171,3 +171,13 @@ def test_nut_on_table_with_covers_and_three_contacts_per_finger(xhand, design, t
     assert g.metrics.penetration_table <= 0.5e-3 and g.metrics.max_contact_distance <= 1e-3
     bare = PreciseGraspProblem(xhand, nut, settings).solve(starts=4, seed=0)
     record_property("bare_valid", f"{len(bare.valid)}/{len(bare.grasps)}")  # reported, not asserted
+
+
+def test_designed_hand_is_cached_per_hand(xhand, tmp_path):
+    from p2popt.design import designed_hand
+
+    first = designed_hand(xhand, None, inits=3, cache_dir=tmp_path)
+    again = designed_hand(xhand, None, inits=3, cache_dir=tmp_path)
+    assert again.urdf_path == first.urdf_path and first.name == "xhand_covers"
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []  # no half-written folders
+    assert len(first.thumb.pads) > 1

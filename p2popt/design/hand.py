@@ -2,9 +2,13 @@
 
 :func:`hand_with_design` turns a hand and a design file into a new hand whose thumb and index tip
 links carry the cover mesh as collision and visual geometry, whose pad candidates are spread over
-the flat faces (:func:`~p2popt.design.covers.face_candidates`, all with the face normal) and whose
-``pinch`` posture is the design posture (flat faces together). It writes, next to the cover STLs
-(or into ``out_dir``)::
+the flat faces (all with the face normal) and whose ``pinch`` posture is the design posture (flat
+faces together); the other fingers' ``tucked`` posture is the one the plane was designed with. The
+candidates (:func:`~p2popt.design.covers.shared_face_candidates`) sit near the edge of the faces'
+overlap beyond which the rest of the hand reaches least: the first three form a 1 mm triangle
+there, so ``--contacts 3`` pinches a flat object on a table with the faces' lower edges. When the
+faces do not overlap, :func:`~p2popt.design.covers.face_candidates` spreads them per face. It
+writes, next to the cover STLs (or into ``out_dir``)::
 
     <hand>_covers.urdf   the original URDF with the tip links' geometry replaced (mesh paths absolute)
     <hand>_covers.yaml   the hand configuration for it
