@@ -275,6 +275,8 @@ def test_with_outcomes_keeps_only_simulated_successes(gripper, free_sim):
     assert [g.start for g in kept.valid] == [0]
     assert len(kept.grasps) == 2 and kept.grasps[1].reason.startswith("failed simulation (free, 30 g)")
     assert kept.extra["validation"]["held"] == 1 and kept.grasps[0].validation["success"]
+    none = with_outcomes(replace(result, grasps=(bad,)), {0: outs[0]}, free_sim.params, keep_only_successes=True)
+    assert not none.success and none.reason.startswith("none of the 1 valid grasps held in MuJoCo")
 
 
 # ---------------------------------------------------------------------------------------------- CLI

@@ -503,4 +503,10 @@ def with_outcomes(
             "params": params.to_dict(),
             "mujoco": mujoco.__version__,
         }
-    return replace(result, grasps=tuple(grasps), extra=extra)
+    reason = result.reason
+    if keep_only_successes and outcomes and not any(g.valid for g in grasps):
+        reason = (
+            f"none of the {len(outcomes)} valid grasps held in MuJoCo ({protocol} protocol, {mass * 1e3:g} g); "
+            "see each grasp's reason"
+        )
+    return replace(result, grasps=tuple(grasps), extra=extra, reason=reason)
