@@ -19,18 +19,27 @@ designed). Middle links are taken bare.
 
 Energies (SI units; each weighted and reported separately, plain and as optimised)::
 
-    E_att  = sum_i |phi(x_i)|                                  [m]  candidate pads of thumb and index
-    E_rep  = sum_{v in S(F)} [c(v) < 0] (-c(v))                 [m]  surface samples, distal + middle
-    E_mani = -(||J_thumb^T n||_2 + ||J_index^T n||_2)           [m/rad]
-    E_k    = extra terms (E_phys = -f(P, q, o), a later learned surrogate), see PlaneTerm
-    E      = w_att E_att + w_rep E_rep + w_mani E_mani + sum_k w_k E_k
+    E_att   = sum_i |phi(x_i)|                                 [m]  candidate pads of thumb and index
+    E_rep   = sum_{v in S(F)} [c(v) < 0] (-c(v))                [m]  surface samples, distal + middle
+    E_mani  = -(||J_thumb^T n||_2 + ||J_index^T n||_2)          [m/rad]
+    E_pinch = ||(I - n n^T)(c_thumb - c_index)||_2              [m]  pad centroids face each other
+    E_k     = extra terms (E_phys = -f(P, q, o), a later learned surrogate), see PlaneTerm
+    E       = w_att E_att + w_rep E_rep + w_mani E_mani + w_pinch E_pinch + sum_k w_k E_k
 
 ``J_F`` is the ``(3, n_joints_F)`` linear Jacobian of finger ``F``'s primary pad point (wrist
 axes) with respect to its own joints, so ``||J_F^T n||`` is the pad's speed along ``n`` per unit
-joint speed: how well the finger can push along the plane normal. IPOPT minimises the same sum
-with ``|z|`` replaced by ``sqrt(z^2 + a^2) - a`` and ``[z > 0] z`` by the softplus hinge
-``h(z) = max(z, 0) + w log(1 + exp(-|z| / w))`` (``a = abs_width``, ``w = hinge_width``), which
-have exact first and second derivatives; the reported ``E_rep`` is the true indicator sum.
+joint speed: how well the finger can push along the plane normal. ``E_pinch`` is not in the
+issue's list: without it the XHand optimum had both pads on ``P`` but 73 mm apart along it
+(``w_pinch = 0`` restores the three-term energy).
+
+Formulation (``_build``): each sampled rigid chunk gets lifted variables ``(R^T n, n^T (p_k - m) - s)``
+so that every sample's plane distance is linear in them, and ``|phi|`` and ``[z > 0] z`` are written
+exactly with slack variables (``formulation="epigraph"``, default; IPOPT treats the many sample
+terms like an LP). ``formulation="hinge"`` minimises ``E_rep`` through a C1 quadratic hinge of
+width ``hinge_width`` instead (the issue's smooth hinge; slower). The reported ``E_rep`` is the true
+indicator sum; ``max_crossing`` is checked on every hull vertex, and the kept designs are polished
+with the deepest vertices as witness points. ``self_penetration`` (FCL, the other fingers) ranks
+penetrating designs last.
 
 The NLP is built once (CasADi SX, IPOPT); each start only changes ``x0`` and the parameters
 (weights, fixed fingers, extra-term parameters). :meth:`ContactPlaneProblem.solve` runs the
@@ -97,8 +106,9 @@ class PlaneSettings:
         w_rep: weight of ``E_rep`` [1/m].
         w_mani: weight of ``E_mani`` [rad/m].
         w_pinch: weight of ``E_pinch`` [1/m] (0 gives the bare three-term energy).
-        hinge_width: softplus width ``w`` of the ``E_rep`` hinge.
-        abs_width: smoothing ``a`` of ``|.|`` in ``E_att``.
+        hinge_width: width ``w`` of the quadratic ``E_rep`` hinge (``formulation="hinge"``, and the
+            reported ``energies_smooth``).
+        abs_width: smoothing ``a`` of ``|.|`` in the reported ``energies_smooth["att"]``.
         others_posture: posture of the fingers other than thumb and index (the one ``solve precise``
             uses, ``tucked``).
         others_side: ``index`` or ``thumb``: the other fingers' distal bodies must lie on that finger's
