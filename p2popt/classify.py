@@ -68,7 +68,8 @@ class Classification:
 
 def thumb_index_aperture(hand: Hand, samples: int = 41) -> float:
     """Largest distance [m] between the thumb's and the index's primary pads along the straight
-    joint-space path from the ``pinch`` to the ``open`` posture (``samples`` points)."""
+    joint-space path from the ``pinch`` to the ``open`` posture (``samples`` points).
+    """
     q_pinch, q_open = hand.posture("pinch"), hand.posture("open")
     best = 0.0
     for lam in np.linspace(0.0, 1.0, samples):

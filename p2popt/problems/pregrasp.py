@@ -18,23 +18,31 @@ general ``dq_j = J_j^+ (delta_s u_j + e_j)`` with ``J_j`` the ``(3, n_j)`` Jacob
 point w.r.t. its finger's joints (``J^+ = J^T (J J^T + lambda^2 I)^-1``), integrated in steps of
 ``step`` along the line, with ``e_j`` the drift back to the line (closed-loop inverse kinematics).
 
-The NLP over ``T = 1 + n_transfer + n_approach + n_squeeze`` knots (decision variables: the
-moving joints at every knot; the wrist and the other joints stay at the grasp's values) is::
+The NLP over ``T = 1 + n_transfer + n_approach + n_squeeze`` knots has, per knot, the wrist pose
+(position ``t_k`` and Cayley vector ``w_k``, ``R_k = R_grasp cay(w_k)``) and the moving joints
+``q_k``; the other joints stay at the grasp's values::
 
-    min  w_smooth sum_k ||q_{k+1} - q_k||^2 + w_acc sum_k ||q_{k+1} - 2 q_k + q_{k-1}||^2
-         + w_lateral sum ||lateral_jk||^2 [mm^2] + w_open ||q_0 - q_open||^2
+    min  w_smooth sum_k ||z_{k+1} - z_k||^2 + w_acc sum_k ||z_{k+1} - 2 z_k + z_{k-1}||^2
+         + w_lateral sum ||lateral_jk||^2 [mm^2] + w_open ||q_0 - q_open||^2 + w_wrist ||z_wrist - z_grasp||^2
     s.t. |s_j(q_k) - s_jk| <= along_tol                 (knots from the pre-grasp on)
-         ||lateral_j(q_k)|| <= lateral_max              (same knots, ``lateral_hard``)
+         ||lateral_j(q_k)|| <= 0.9 lateral_max          (same knots, ``lateral_hard``)
          |q_{k+1} - q_k| <= v_max dt_k                   (velocity limits)
          n^T (p(q_k) - w) >= margin                      (FCL witnesses, object / table / self)
-         q_lower <= q_k <= q_upper,  q_grasp-knot = q_grasp
+         q_lower <= q_k <= q_upper,  knot of the grasp = the grasp
+
+with ``z = [t / wrist_length, 2 w, q]``. The wrist is pinned to the grasp pose (``wrist="fixed"``)
+whenever the fixed-wrist line motion is kinematically possible; when it is not -- typically the
+pinch holds the index abduction at its limit, so the index cannot follow ``+d`` -- ``wrist="auto"``
+lets the wrist move as well, penalised (the ``wrist`` field of the result says which).
 
 The collision rows are the witness linearisation of :mod:`p2popt.problems.precise` (refreshed between
-rounds, per-round joint trust region). At the squeeze knots the tip shapes may enter the object by
-``squeeze / 2`` (plus ``squeeze_slack``) by design; with the default 0.8 mm squeeze that is 0.4 mm,
-inside the 0.5 mm validity bound, so *every* knot passes the FCL check. Knot 0 is the open posture
-when that is collision-free at the grasp's wrist pose, otherwise the nearest collision-free
-configuration (the ``w_open`` term).
+rounds, per-round trust region); no pair is asked to be cleaner than at the validated grasp. The
+squeeze is aimed with FCL so that the tip shapes end ``squeeze / 2`` inside the object (default
+0.8 mm total: 0.4 mm per finger, inside the 0.5 mm validity bound, so *every* knot passes the FCL
+check) and re-aimed between rounds; a grasp whose tips are already too deep for any squeeze within
+the bound is reported as such (``success=False``, "no room to squeeze") without solving. Knot 0 is
+the open posture when that is collision-free at the grasp's wrist pose, otherwise the nearest
+collision-free configuration (the ``w_open`` term).
 
 Phases: knot 0 is ``open``; knots ``1..n_transfer`` are ``pregrasp`` (the last one *is* the
 pre-grasp pose); the next ``n_approach`` are ``grasp`` (the last is the grasp); the rest ``squeeze``.
@@ -526,7 +534,7 @@ class ApproachProblem:
             raise BadInputError("every tracked finger must be a moving finger")
         self.moving_fingers = moving
         self.var_idx = np.sort(np.concatenate([hand.fingers[f].q_indices for f in moving])).astype(int)
-        self.moving_shapes = tuple(i for i, sh in enumerate(hand.shapes))  # the wrist may move: all shapes
+        self.moving_shapes = tuple(range(len(hand.shapes)))  # the wrist may move: every shape is checked
         pairs = default_self_pairs(hand) if self_pairs is None else self_pairs
         moving_joint_shapes = set(hand.shapes_of(list(moving)))
         self.self_pairs = tuple((a, b) for a, b in pairs if a in moving_joint_shapes or b in moving_joint_shapes)
