@@ -107,3 +107,14 @@ def test_result_roundtrip_and_malformed(tmp_path, hands):
         SolveResult.from_dict(d)
     with pytest.raises(BadInputError, match="does not exist"):
         SolveResult.load(tmp_path / "missing.json")
+
+
+def test_urdf_finds_its_sibling_yaml(tmp_path, root):
+    """A URDF with a same-named YAML beside it (as `design plane` writes for covers) needs no --hand-config."""
+    src = root / "p2popt/hands/data/xhand"
+    (tmp_path / "myhand.urdf").symlink_to(src / "xhand_right.urdf")
+    (tmp_path / "meshes").symlink_to(src / "meshes")
+    with pytest.raises(HandError, match="--hand-config"):
+        load_hand(str(tmp_path / "myhand.urdf"))
+    (tmp_path / "myhand.yaml").write_text((src / "xhand.yaml").read_text())
+    assert load_hand(str(tmp_path / "myhand.urdf")).nq_fingers == 12

@@ -36,7 +36,9 @@ def load_hand(spec: str | os.PathLike = "xhand", config: str | os.PathLike | Non
 
     Args:
         spec: ``xhand`` (default), ``inspire``, ``allegro`` or a path to a ``.urdf`` file.
-        config: YAML hand configuration; required for a URDF path, optional override otherwise.
+        config: YAML hand configuration; for a URDF path it defaults to a ``.yaml`` file of the same
+            name next to the URDF (as ``p2popt design plane`` writes for a covered hand), and is
+            required otherwise; an optional override for built-ins.
 
     Raises:
         HandError: unknown name, missing files, or a configuration naming links/joints that the
@@ -46,6 +48,8 @@ def load_hand(spec: str | os.PathLike = "xhand", config: str | os.PathLike | Non
     if config is None:
         if spec_s in BUILTIN_HANDS:
             config = BUILTIN_HANDS[spec_s]
+        elif spec_s.lower().endswith(".urdf") and Path(spec_s).with_suffix(".yaml").is_file():
+            config = Path(spec_s).with_suffix(".yaml")  # a configuration saved next to the URDF
         elif spec_s.lower().endswith(".urdf"):
             raise HandError(
                 f"hand URDF '{spec_s}' needs a hand configuration: pass --hand-config my_hand.yaml naming "
