@@ -10,8 +10,9 @@ DexGraspBench way from the static grasp:
   pinch direction ``d`` from the thumb contacts' centroid to the index contacts' centroid. At the
   pre-grasp each pad is moved ``pregrasp_opening / 2`` outward (thumb along ``-d``, index along
   ``+d``); at the squeeze each pad is commanded ``squeeze_depth`` past its contact (thumb ``+d``,
-  index ``-d``). Each finger's joints follow by damped least squares on its pad point, within joint
-  limits (a limit can cut the motion short); the wrist stays put.
+  index ``-d``). Each finger's joints follow by the approach module's damped pseudo-inverse line
+  motion (:func:`p2popt.problems.pregrasp.parallel_motion`), within joint limits (a limit can cut the
+  motion short); the wrist stays put.
 * any other grasp: **joint-space scaling** about the open posture,
   ``q_pre = q_open + scale_pregrasp (q - q_open)`` and ``q_squeeze = q_open + scale_squeeze (q - q_open)``
   (0.9 x / 1.1 x of ``q`` when the open posture is zero), clipped to the joint limits.
@@ -21,19 +22,19 @@ The record says which was used (:attr:`GraspMotion.source`).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 
-import casadi as ca
 import numpy as np
 
 from p2popt.errors import BadInputError
 from p2popt.hands.model import Hand
-from p2popt.kinematics import CasadiKinematics
+from p2popt.problems.pregrasp import ApproachSettings, PointKinematics, parallel_motion, pinch_tracks
 from p2popt.results import Grasp, pose_matrix
 from p2popt.sim.params import SceneParams
 
-__all__ = ["GraspMotion", "Waypoint", "motion_from_grasp", "parallel_offset"]
+__all__ = ["GraspMotion", "Waypoint", "motion_from_grasp", "parallel_offsets"]
 
 #: Motion sources recorded in outcomes.
 SOURCE_TRAJECTORY = "trajectory"
@@ -41,10 +42,8 @@ SOURCE_TRAJECTORY_SQUEEZE = "trajectory (squeeze derived: parallel)"
 SOURCE_PARALLEL = "derived: parallel opening along d"
 SOURCE_SCALED = "derived: joint scaling"
 
-#: Damping of the least-squares pad steps [m].
-_DLS_DAMPING = 1e-3
-#: Largest number of Gauss-Newton iterations, and the pad error that ends them [m].
-_ITERATIONS, _IK_TOLERANCE = 10, 1e-5
+#: Gauss-Newton polish iterations at each end point of the pad motion.
+_POLISH = 3
 
 
 @dataclass(frozen=True)
@@ -73,109 +72,35 @@ class GraspMotion:
     source: str
 
 
-@lru_cache(maxsize=32)
-def _pad_kinematics(hand: Hand, finger: str) -> ca.Function:
-    """``(q_model (nq,), v (3,)) -> [x (3); vec(J) (3 n)]`` for the point ``v`` of a finger's tip frame.
-
-    ``x = R v + p`` is the point in the world [m] and ``J = J_lin - [R v]x J_ang`` its ``(3, n)``
-    Jacobian w.r.t. the finger's ``n`` joints (columns of the LOCAL_WORLD_ALIGNED frame Jacobian),
-    stacked column by column after ``x``: one output, one conversion per call.
-    """
-    f = hand.fingers[finger]
-    kin = CasadiKinematics(hand.model)
-    q = ca.SX.sym("q", hand.model.nq)
-    v = ca.SX.sym("v", 3)
-    R, p = kin.frame_placement(f.tip_frame_id, q)
-    J = kin.frame_jacobian(f.tip_frame_id, q)
-    r = ca.mtimes(R, v)
-    J_point = J[:3, :] - ca.mtimes(ca.skew(r), J[3:, :])
-    cols = [int(6 + i) for i in f.q_indices]
-    return ca.Function(f"pad_{finger}", [q, v], [ca.vertcat(r + p, ca.vec(J_point[:, cols]))])
+@lru_cache(maxsize=16)
+def _point_kinematics(hand: Hand) -> PointKinematics:
+    return PointKinematics(hand)
 
 
-def parallel_offset(
-    hand: Hand,
-    world_T_wrist: np.ndarray,
-    q: np.ndarray,
-    d: np.ndarray,
-    s_thumb: float,
-    s_index: float,
-    pads_thumb: tuple[int, ...] = (0,),
-    pads_index: tuple[int, ...] = (0,),
-) -> np.ndarray:
-    """Finger joints moving the thumb pad by ``s_thumb d`` and the index pad by ``s_index d``.
+def parallel_offsets(hand: Hand, grasp: Grasp, offsets: Sequence[float]) -> list[np.ndarray]:
+    """Finger joints moving the thumb and index pads of a pinch along ``d``, one set per offset.
 
-    Gauss-Newton with damped least squares on each finger's own joints and joint clamping, until the
-    pad is within ``_IK_TOLERANCE`` of its target or a joint limit stalls it; the wrist and the other
-    fingers do not move. Only the end point matters: the protocol interpolates the joint targets
-    linearly between waypoints.
+    Uses the approach module's damped pseudo-inverse line motion
+    (:func:`p2popt.problems.pregrasp.parallel_motion`, joint clamping, wrist and other fingers fixed):
+    an offset ``s > 0`` retreats each pad by ``s`` (thumb along ``-d``, index along ``+d``), ``s < 0``
+    pushes it ``|s|`` past its contact. Joint limits can cut the motion short. Only the end points
+    matter here: the protocol interpolates the joint targets linearly between waypoints.
 
     Args:
         hand: the hand.
-        world_T_wrist: ``(4, 4)`` wrist pose.
-        q: ``(nq_fingers,)`` starting finger joints.
-        d: ``(3,)`` unit direction in the world.
-        s_thumb: signed thumb-pad displacement along ``d`` [m].
-        s_index: signed index-pad displacement along ``d`` [m].
-        pads_thumb: thumb pad candidates whose centroid is moved.
-        pads_index: index pad candidates whose centroid is moved.
+        grasp: a thumb-index grasp.
+        offsets: along-line offsets [m], each from the grasp.
 
     Returns:
-        ``(nq_fingers,)`` finger joints.
+        ``(nq_fingers,)`` joints for each offset.
     """
-    q = hand.clip(q)
-    q_model = hand.q_model(world_T_wrist, q)  # the wrist part stays fixed
-    lo, hi = hand.lower, hand.upper
-    for finger, pads, s in ((hand.thumb, pads_thumb, s_thumb), (hand.index, pads_index, s_index)):
-        idx = np.asarray(finger.q_indices, dtype=int)
-        kin = _pad_kinematics(hand, finger.name)
-        v = finger.pads[list(pads)].mean(axis=0)
-
-        def point(idx=idx, kin=kin, v=v) -> tuple[np.ndarray, np.ndarray]:
-            q_model[7:] = q
-            out = np.asarray(kin(q_model, v)).ravel()
-            return out[:3], out[3:].reshape(len(idx), 3).T
-
-        x, J = point()
-        goal = x + s * d
-        best = np.inf
-        for _ in range(_ITERATIONS):
-            err = goal - x
-            size = float(np.linalg.norm(err))
-            if size < _IK_TOLERANCE or size > 0.99 * best:  # reached, or stalled on a joint limit
-                break
-            best = size
-            q[idx] = _clamped_dls(q[idx], J, err, lo[idx], hi[idx])
-            x, J = point()
-    return q
-
-
-def _clamped_dls(q: np.ndarray, J: np.ndarray, err: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """``q + J^+ err`` (damped least squares) with joint clamping: a joint the step would drive past a
-    limit is held at that limit and the others re-solve for the remaining error.
-
-    Args:
-        q: ``(n,)`` joints [rad or m].
-        J: ``(3, n)`` Jacobian of the point w.r.t. ``q``.
-        err: ``(3,)`` point error [m].
-        lo: ``(n,)`` lower joint limits.
-        hi: ``(n,)`` upper joint limits.
-    """
-    out = q.copy()
-    free = np.ones(len(q), dtype=bool)
-    for _ in range(len(q)):
-        rest = err - J[:, ~free] @ (out[~free] - q[~free])
-        Jf = J[:, free]
-        trial = out.copy()
-        trial[free] = q[free] + Jf.T @ np.linalg.solve(Jf @ Jf.T + _DLS_DAMPING**2 * np.eye(3), rest)
-        over = free & ((trial < lo) | (trial > hi))
-        if not over.any():
-            return trial
-        out[over] = np.clip(trial[over], lo[over], hi[over])
-        free &= ~over
-        if not free.any():
-            break
-    return np.clip(out, lo, hi)
+    tracks = pinch_tracks(hand, grasp, ApproachSettings())
+    T, q = grasp.world_T_wrist, np.asarray(grasp.q, dtype=float)
+    out = []
+    kin = _point_kinematics(hand)
+    for s in offsets:  # one straight step to the end point, then Gauss-Newton polish
+        out.append(parallel_motion(kin, T, q, tracks, np.array([[s, s]]), step=max(abs(s), 1e-6), polish=_POLISH)[0])
+    return out
 
 
 def _trajectory_knot(grasp: Grasp, phase: str) -> Waypoint | None:
@@ -188,20 +113,13 @@ def _trajectory_knot(grasp: Grasp, phase: str) -> Waypoint | None:
     return Waypoint(T, np.asarray(traj.q[i], dtype=float))
 
 
-def _pinch(grasp: Grasp) -> tuple[np.ndarray, tuple[int, ...], tuple[int, ...]] | None:
-    """``(d, thumb pads, index pads)`` of a thumb-index grasp, else ``None``."""
-    fingers = {c.finger for c in grasp.contacts}
-    if fingers != {"thumb", "index"}:
-        return None
+def _is_pinch(grasp: Grasp) -> bool:
+    """Contacts on the thumb and the index only, at distinct points."""
+    if {c.finger for c in grasp.contacts} != {"thumb", "index"}:
+        return False
     pt = np.mean([c.point for c in grasp.contacts if c.finger == "thumb"], axis=0)
     pi = np.mean([c.point for c in grasp.contacts if c.finger == "index"], axis=0)
-    d = pi - pt
-    n = float(np.linalg.norm(d))
-    if not n > 1e-9:
-        return None
-    pads_t = tuple(sorted({c.pad for c in grasp.contacts if c.finger == "thumb"}))
-    pads_i = tuple(sorted({c.pad for c in grasp.contacts if c.finger == "index"}))
-    return d / n, pads_t, pads_i
+    return bool(np.linalg.norm(pi - pt) > 1e-6)
 
 
 def _check_grasp(hand: Hand, grasp: Grasp) -> None:
@@ -224,24 +142,19 @@ def motion_from_grasp(hand: Hand, grasp: Grasp, params: SceneParams | None = Non
     _check_grasp(hand, grasp)
     T = grasp.world_T_wrist
     q = np.asarray(grasp.q, dtype=float)
-    pinch = _pinch(grasp)
+    pinch = _is_pinch(grasp)
     if grasp.trajectory is not None:
         pre = _trajectory_knot(grasp, "pregrasp")
         g = _trajectory_knot(grasp, "grasp") or Waypoint(T, q)
         sq = _trajectory_knot(grasp, "squeeze")
         if pre is not None and sq is not None:
             return GraspMotion(pre, g, sq, SOURCE_TRAJECTORY)
-        if pre is not None and pinch is not None:
-            d, pads_t, pads_i = pinch
-            s = params.squeeze_depth
-            q_sq = parallel_offset(hand, g.world_T_wrist, g.q, d, s, -s, pads_t, pads_i)
-            return GraspMotion(pre, g, Waypoint(g.world_T_wrist, q_sq), SOURCE_TRAJECTORY_SQUEEZE)
+        if pre is not None and pinch:
+            (q_sq,) = parallel_offsets(hand, grasp, [-params.squeeze_depth])
+            return GraspMotion(pre, g, Waypoint(T, q_sq), SOURCE_TRAJECTORY_SQUEEZE)
     grasp_wp = Waypoint(T, q)
-    if pinch is not None:
-        d, pads_t, pads_i = pinch
-        a, s = 0.5 * params.pregrasp_opening, params.squeeze_depth
-        q_pre = parallel_offset(hand, T, q, d, -a, a, pads_t, pads_i)
-        q_sq = parallel_offset(hand, T, q, d, s, -s, pads_t, pads_i)
+    if pinch:
+        q_pre, q_sq = parallel_offsets(hand, grasp, [0.5 * params.pregrasp_opening, -params.squeeze_depth])
         return GraspMotion(Waypoint(T, q_pre), grasp_wp, Waypoint(T, q_sq), SOURCE_PARALLEL)
     q_open = hand.posture("open")
     q_pre = hand.clip(q_open + params.scale_pregrasp * (q - q_open))
