@@ -44,7 +44,7 @@ import casadi as ca
 import numpy as np
 
 from p2popt import __version__, tol
-from p2popt.collision import TABLE, CollisionWorld
+from p2popt.collision import CollisionWorld
 from p2popt.errors import BadInputError
 from p2popt.grasp import e_precise, primitive_wrenches, q1_epsilon, wrench_residual
 from p2popt.hands.model import Hand
@@ -52,11 +52,10 @@ from p2popt.kinematics import CasadiKinematics
 from p2popt.objects import GraspObject
 from p2popt.problems.precise import cayley, cayley_np, object_record
 from p2popt.problems.pregrasp import POWER_PENETRATION_MAX, _Params
+from p2popt.problems.witness import MM, WitnessRows, margin_bound
 from p2popt.results import Contact, Grasp, GraspMetrics, SolveResult, quat_wxyz_from_matrix
 from p2popt.surface import DEFAULT_SHARPNESS, SmoothPolytopeSDF, local_sdf_expr, select_planes
 
-#: Constraint rows are in millimetres.
-MM = 1e3
 #: Default lower bound of a force-closure grasp's Q1 (torques scaled by the largest contact radius).
 Q1_MIN = 1e-3
 
@@ -309,10 +308,8 @@ class PowerGraspProblem:
         self.n_planes = K
         P_A = [P.add(f"A{k}", K, 3) for k in range(n_c)]
         P_b = [P.add(f"b{k}", K) for k in range(n_c)]
-        n_plain = len(hand.shapes) * (self.world.n_pieces + int(self.table))
-        n_self = len(self.self_pairs)
-        P_slot = P.add("slots", 7, max(n_plain, 1))
-        P_self = P.add("self", 9, max(n_self, 1))
+        self.witness_rows = WitnessRows(hand, self.world, range(len(hand.shapes)))
+        P_wit = self.witness_rows.parameters(P.add)
         self._params = P
 
         R = ca.mtimes(P_R0, cayley(w))
@@ -341,23 +338,8 @@ class PowerGraspProblem:
             + s.w_reg * (ca.sumsqr(q - P_qref) + ca.sumsqr(w))
             + s.w_slack * ca.sum1(slack)
         )
-        self._plain_index: dict[tuple[int, str], int] = {}
-        for i in range(len(hand.shapes)):
-            for j in range(self.world.n_pieces):
-                self._plain_index[(i, f"object:{j}")] = len(self._plain_index)
-            if self.table:
-                self._plain_index[(i, TABLE)] = len(self._plain_index)
-        self._self_index = {pair: k for k, pair in enumerate(self.self_pairs)}
-        g_slots = []
-        for (i, _), c in self._plain_index.items():
-            v, nrm, off = P_slot[0:3, c], P_slot[3:6, c], P_slot[6, c]
-            g_slots.append((ca.dot(nrm, world_point(hand.shapes[i].frame_id, v)) - off) * MM)
-        for (a, b), c in self._self_index.items():
-            va, vb, nrm = P_self[0:3, c], P_self[3:6, c], P_self[6:9, c]
-            pa = world_point(hand.shapes[a].frame_id, va)
-            pb = world_point(hand.shapes[b].frame_id, vb)
-            g_slots.append(ca.dot(nrm, pa - pb) * MM)
-        self.n_plain, self.n_self, self.n_contacts = n_plain, n_self, n_c
+        g_slots = self.witness_rows.rows(*P_wit, world_point)
+        self.n_contacts = n_c
         # elastic contact rows: phi [mm] - slack <= upper band, slack >= 0 costs w_slack per mm (an
         # exact L1 penalty): every round is feasible even when a pad starts centimetres away
         g = ca.vertcat(*[p * MM for p in phis], *[p * MM - slack[k] for k, p in enumerate(phis)], *g_slots)
@@ -476,37 +458,15 @@ class PowerGraspProblem:
 
     def _values(self, R0: np.ndarray, q_ref: np.ndarray, frames: list[np.ndarray]) -> tuple[dict, np.ndarray]:
         """Parameter values and witness lower bounds [m] at the current configuration."""
-        hand, s = self.hand, self.settings
+        s = self.settings
         values = {"R0": R0, "q_ref": q_ref, "origin": self.origin}
         for k, (_, _, fid, point, _) in enumerate(self.specs):
             Tf = frames[fid]
             A, b = select_planes(self.planes, Tf[:3, :3] @ point + Tf[:3, 3], self.n_planes)
             values[f"A{k}"], values[f"b{k}"] = A, b
-        plain = np.zeros((7, max(self.n_plain, 1)))
-        selfv = np.zeros((9, max(self.n_self, 1)))
-        lb_plain = np.full(self.n_plain, -np.inf)
-        lb_self = np.full(self.n_self, -np.inf)
-
-        def local(shape: int, p: np.ndarray) -> np.ndarray:
-            Tf = frames[hand.shapes[shape].frame_id]
-            return Tf[:3, :3].T @ (p - Tf[:3, 3])
-
-        for wt in self.world.witnesses(activation=s.activation):
-            if wt.other.startswith("shape:"):
-                b = int(wt.other.split(":")[1])
-                c = self._self_index[(wt.shape, b)]
-                selfv[:, c] = np.concatenate([local(wt.shape, wt.p_hand), local(b, wt.p_other), wt.normal])
-                lb_self[c] = s.self_margin
-                continue
-            c = self._plain_index[(wt.shape, wt.other)]
-            if wt.other == TABLE:
-                plain[:, c] = np.concatenate([local(wt.shape, wt.p_hand), [0.0, 0.0, 1.0], [0.0]])
-                lb_plain[c] = s.table_margin
-            else:
-                plain[:, c] = np.concatenate([local(wt.shape, wt.p_hand), wt.normal, [wt.normal @ wt.p_other]])
-                lb_plain[c] = s.object_margin
-        values["slots"], values["self"] = plain, selfv
-        return values, np.concatenate([lb_plain, lb_self])
+        bound = margin_bound(s.object_margin, s.table_margin, s.self_margin)
+        values["slots"], values["self"], lb = self.witness_rows.fill(frames, s.activation, bound)
+        return values, lb
 
     def _phi(self, values: dict, x: np.ndarray) -> np.ndarray:
         """Smooth signed distances ``(n_contacts,)`` [m] of the contacts at ``x`` (no slacks)."""

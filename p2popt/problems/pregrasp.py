@@ -59,16 +59,15 @@ import casadi as ca
 import numpy as np
 
 from p2popt import tol
-from p2popt.collision import TABLE, CollisionWorld, default_self_pairs
+from p2popt.collision import CollisionWorld, default_self_pairs
 from p2popt.errors import BadInputError, HandError
 from p2popt.hands.model import Hand
 from p2popt.kinematics import CasadiKinematics
 from p2popt.objects import GraspObject
 from p2popt.problems.precise import cayley, cayley_np
+from p2popt.problems.witness import MM, WitnessRows, margin_bound
 from p2popt.results import Grasp, SolveResult, Trajectory, quat_wxyz_from_matrix
 
-#: Constraint rows in millimetres (lengths) and millimetres squared (lateral deviations).
-MM = 1e3
 #: The NLP bounds lateral deviations by this fraction of ``lateral_max``, so that the solver's
 #: constraint tolerance never turns an active bound into a failed check.
 NLP_FRACTION = 0.9
@@ -572,10 +571,8 @@ class ApproachProblem:
         P_anchor = P.add("anchor", 3, n_track)
         P_dir = P.add("direction", 3, n_track)
         P_s = P.add("s", n_track, T)
-        n_plain = len(self.moving_shapes) * (self.world.n_pieces + int(self.table))
-        n_self = len(self.self_pairs)
-        P_slot = [P.add(f"slots{k}", 7, max(n_plain, 1)) for k in range(T)]
-        P_self = [P.add(f"self{k}", 9, max(n_self, 1)) for k in range(T)]
+        self.witness_rows = WitnessRows(hand, self.world, self.moving_shapes)
+        P_wit = [self.witness_rows.parameters(P.add, str(k)) for k in range(T)]
         self._params = P
 
         x = ca.SX.sym("x", nz * T)
@@ -586,14 +583,6 @@ class ApproachProblem:
         tip_of = [hand.fingers[f].tip_frame_id for f in self.tracked_fingers]
         self._line_knots = [k for k in range(s.n_transfer, T) if k != g_knot]
         self._slot_knots = [k for k in range(T) if k != g_knot]
-        # slot order per knot: (shape, piece) and (shape, table) for every shape, then self pairs
-        self._plain_index: dict[tuple[int, str], int] = {}
-        for i in self.moving_shapes:
-            for j in range(self.world.n_pieces):
-                self._plain_index[(i, f"object:{j}")] = len(self._plain_index)
-            if self.table:
-                self._plain_index[(i, TABLE)] = len(self._plain_index)
-        self._self_index = {pair: k for k, pair in enumerate(self.self_pairs)}
 
         g_along, g_lat, g_slots, lat_cost = [], [], [], 0
         for k in range(T):
@@ -617,14 +606,7 @@ class ApproachProblem:
                     g_lat.append(lat)
                     lat_cost += lat
             if k in self._slot_knots:
-                for (i, _), c in self._plain_index.items():
-                    v, nrm, off = P_slot[k][0:3, c], P_slot[k][3:6, c], P_slot[k][6, c]
-                    g_slots.append((ca.dot(nrm, world_point(hand.shapes[i].frame_id, v)) - off) * MM)
-                for (a, b), c in self._self_index.items():
-                    va, vb, nrm = P_self[k][0:3, c], P_self[k][3:6, c], P_self[k][6:9, c]
-                    pa = world_point(hand.shapes[a].frame_id, va)
-                    pb = world_point(hand.shapes[b].frame_id, vb)
-                    g_slots.append(ca.dot(nrm, pa - pb) * MM)
+                g_slots += self.witness_rows.rows(*P_wit[k], world_point)
         scale = ca.DM([1.0 / s.wrist_length] * 3 + [2.0] * 3 + [1.0] * nv)
         Zs = Z * ca.repmat(scale, 1, T)  # wrist in units of wrist_length and ~radians, like the joints
         dZ = Zs[:, 1:] - Zs[:, :-1]
@@ -652,7 +634,6 @@ class ApproachProblem:
         }
         self.solver = ca.nlpsol("approach", "ipopt", {"x": x, "p": P.vector(), "f": f, "g": g}, opts)
         self.nz, self.nx = nz, nz * T
-        self.n_plain, self.n_self = n_plain, n_self
 
     # ------------------------------------------------------------------ schedule and guess
     def schedule(self, tracked: Sequence[TrackedPoint]) -> np.ndarray:
@@ -799,41 +780,23 @@ class ApproachProblem:
     def _slot_values(
         self, k: int, frames: list[np.ndarray], at_grasp: dict[tuple[int, str], float]
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Witness parameters and lower bounds of knot ``k`` (the world must be at that knot).
+        """Witness parameters and lower bounds [m] of knot ``k`` (the world must be at that knot).
 
-        A pair already closer than its margin at the (validated) grasp, ``at_grasp[(shape, other)]``
-        [m], may stay that close: no knot is asked to be cleaner than the grasp it leads to.
+        Margins from the settings; the tracked tips may enter the object by ``NLP_FRACTION *
+        squeeze_limit`` at squeeze knots; and a pair already closer than that at the (validated) grasp,
+        ``at_grasp[(shape, other)]`` [m], may stay as close: no knot must be cleaner than its grasp.
         """
         s = self.settings
-        plain = np.zeros((7, max(self.n_plain, 1)))
-        selfv = np.zeros((9, max(self.n_self, 1)))
-        lb_plain = np.full(self.n_plain, -np.inf)
-        lb_self = np.full(self.n_self, -np.inf)
+        plain = margin_bound(s.object_margin, s.table_margin, s.self_margin)
         squeeze = k > s.grasp_knot
-        hand = self.hand
 
-        def local(shape: int, p: np.ndarray) -> np.ndarray:
-            Tf = frames[hand.shapes[shape].frame_id]
-            return Tf[:3, :3].T @ (p - Tf[:3, 3])
+        def bound(w) -> float:
+            b = plain(w)
+            if squeeze and w.shape in self._tip_shapes and w.other.startswith("object"):
+                b = -NLP_FRACTION * self.squeeze_limit
+            return min(b, at_grasp.get((w.shape, w.other), np.inf) - 1e-6)
 
-        for w in self.world.witnesses(activation=s.activation):
-            if w.other.startswith("shape:"):
-                b = int(w.other.split(":")[1])
-                c = self._self_index[(w.shape, b)]
-                selfv[:, c] = np.concatenate([local(w.shape, w.p_hand), local(b, w.p_other), w.normal])
-                lb_self[c] = min(s.self_margin, at_grasp.get((w.shape, w.other), np.inf) - 1e-6)
-                continue
-            c = self._plain_index[(w.shape, w.other)]
-            if w.other == TABLE:
-                plain[:, c] = np.concatenate([local(w.shape, w.p_hand), [0.0, 0.0, 1.0], [0.0]])
-                lb_plain[c] = s.table_margin
-            else:
-                plain[:, c] = np.concatenate([local(w.shape, w.p_hand), w.normal, [w.normal @ w.p_other]])
-                lb_plain[c] = s.object_margin
-                if squeeze and w.shape in self._tip_shapes:
-                    lb_plain[c] = -NLP_FRACTION * self.squeeze_limit
-            lb_plain[c] = min(lb_plain[c], at_grasp.get((w.shape, w.other), np.inf) - 1e-6)
-        return plain, selfv, np.concatenate([lb_plain, lb_self])
+        return self.witness_rows.fill(frames, s.activation, bound)
 
     def solve(
         self,
@@ -1205,7 +1168,6 @@ def attach_trajectories(
 
 
 __all__: Sequence[str] = [
-    "MM",
     "PHASES",
     "POWER_PENETRATION_MAX",
     "ApproachProblem",
