@@ -130,6 +130,14 @@ def _simulate(result, hand, obj, protocol: str, mass: float, only_valid: bool, q
     return with_outcomes(result, outcomes, params, keep_only_successes=only_valid)
 
 
+_MOTION_LABELS = {
+    "trajectory": "traj",
+    "trajectory, squeeze derived": "traj+sq",
+    "derived: parallel opening along d": "parallel",
+    "derived: joint scaling": "scaled",
+}
+
+
 def _print_outcomes(result, outcomes, protocol: str, mass: float, params) -> None:
     import math
 
@@ -160,7 +168,7 @@ def _print_outcomes(result, outcomes, protocol: str, mass: float, params) -> Non
                 cells.append("-" if d.status == "not run" else "[red]error[/]")
         held = "[green]yes[/]" if out.success else "[red]no[/]"
         valid = "yes" if result.grasps[i].valid else "no"
-        motion = [out.motion] if len(motions) > 1 else []
+        motion = [_MOTION_LABELS.get(out.motion, out.motion)] if len(motions) > 1 else []
         table.add_row(str(i), str(result.grasps[i].start), valid, held, *cells, *motion)
     con = _console()
     con.print(table)

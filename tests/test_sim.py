@@ -163,6 +163,9 @@ def test_trajectory_is_used_when_present_and_scaling_otherwise(gripper):
     m = motion_from_grasp(gripper, replace(g, trajectory=traj))
     assert m.source == SOURCE_TRAJECTORY
     assert np.allclose(m.pregrasp.q, knots[1]) and np.allclose(m.squeeze.q, knots[3])
+    m = motion_from_grasp(gripper, replace(g, trajectory=traj), SceneParams(trajectory_squeeze=False))
+    assert m.source == "trajectory, squeeze derived"
+    assert np.allclose(m.pregrasp.q, knots[1]) and np.allclose(m.squeeze.q, [TOUCH + 0.003] * 2, atol=1e-6)
     power = replace(g, contacts=g.contacts[:1])  # not a thumb-index pinch
     m = motion_from_grasp(gripper, power)
     assert m.source == SOURCE_SCALED

@@ -3,8 +3,9 @@
 A result's grasp is static. The simulation needs where the hand starts (pre-grasp, open enough not to
 touch) and how hard it closes (squeeze, commanded past the contact so the position actuators press).
 :func:`motion_from_grasp` takes them from the grasp's trajectory when the solve computed one (the last
-knot of each of its ``pregrasp``, ``grasp`` and ``squeeze`` phases) and otherwise derives them the
-DexGraspBench way from the static grasp:
+knot of each of its ``pregrasp``, ``grasp`` and ``squeeze`` phases; a missing squeeze, or
+``SceneParams(trajectory_squeeze=False)``, derives the squeeze as below and keeps the trajectory's
+pre-grasp) and otherwise derives them the DexGraspBench way from the static grasp:
 
 * a precision grasp (contacts on the thumb and the index only): **parallel opening** along the unit
   pinch direction ``d`` from the thumb contacts' centroid to the index contacts' centroid. At the
@@ -38,7 +39,7 @@ __all__ = ["GraspMotion", "Waypoint", "motion_from_grasp", "parallel_offsets"]
 
 #: Motion sources recorded in outcomes.
 SOURCE_TRAJECTORY = "trajectory"
-SOURCE_TRAJECTORY_SQUEEZE = "trajectory (squeeze derived: parallel)"
+SOURCE_TRAJECTORY_SQUEEZE = "trajectory, squeeze derived"
 SOURCE_PARALLEL = "derived: parallel opening along d"
 SOURCE_SCALED = "derived: joint scaling"
 
@@ -62,7 +63,7 @@ class GraspMotion:
         pregrasp: start of every trial (the hand is reset here).
         grasp: the static grasp.
         squeeze: the final, tightened command.
-        source: ``trajectory``, ``trajectory (squeeze derived: parallel)``,
+        source: ``trajectory``, ``trajectory, squeeze derived``,
             ``derived: parallel opening along d`` or ``derived: joint scaling``.
     """
 
@@ -147,7 +148,7 @@ def motion_from_grasp(hand: Hand, grasp: Grasp, params: SceneParams | None = Non
         pre = _trajectory_knot(grasp, "pregrasp")
         g = _trajectory_knot(grasp, "grasp") or Waypoint(T, q)
         sq = _trajectory_knot(grasp, "squeeze")
-        if pre is not None and sq is not None:
+        if pre is not None and sq is not None and params.trajectory_squeeze:
             return GraspMotion(pre, g, sq, SOURCE_TRAJECTORY)
         if pre is not None and pinch:
             (q_sq,) = parallel_offsets(hand, grasp, [-params.squeeze_depth])

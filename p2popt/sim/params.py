@@ -110,6 +110,8 @@ class SceneParams:
             half of it along ``-/+ d`` (``d`` from the thumb to the index contacts) [m].
         squeeze_depth: how far each pad of a precision grasp is commanded past its contact along
             ``+/- d`` [m].
+        trajectory_squeeze: use the squeeze knot of a result's trajectory as given; ``False`` keeps its
+            pre-grasp and grasp but derives the squeeze (``squeeze_depth`` per pad) instead.
         scale_pregrasp: other grasps: pre-grasp joints ``q_open + s (q - q_open)`` [-].
         scale_squeeze: other grasps: squeeze joints ``q_open + s (q - q_open)`` [-].
 
@@ -156,6 +158,7 @@ class SceneParams:
     settle_spin: float = 1e-2
     pregrasp_opening: float = 0.015
     squeeze_depth: float = 0.003
+    trajectory_squeeze: bool = True
     scale_pregrasp: float = 0.9
     scale_squeeze: float = 1.1
     primitives: bool = True
