@@ -151,7 +151,7 @@ def _print_outcomes(result, outcomes, protocol: str, mass: float, params) -> Non
     caption = "ok: held; red: moved (>= 5 cm) or turned (>= 15°); -: not run"
     if len(motions) == 1:
         caption += f"\npre-grasp/squeeze: {motions[0]}"
-    table = Table(title=title, caption=caption, box=box.SIMPLE_HEAD, pad_edge=False)
+    table = Table(title=title, caption=caption, box=box.SIMPLE_HEAD, pad_edge=False, collapse_padding=True)
     columns = ["#", "start", "valid", "held", *names] + (["motion"] if len(motions) > 1 else [])
     for col in columns:
         table.add_column(col, justify="left" if col == "motion" else "right", no_wrap=True)
