@@ -90,7 +90,8 @@ class ApproachSettings:
         lateral_max: largest lateral deviation from the lines (hard constraint and check).
         lateral_hard: constrain the lateral deviation (precision grasps); otherwise it is only a
             cost and reported (power grasps, whose two-joint fingers cannot follow any 3-D line).
-        along_tol: tolerance of the along-line coordinate around its schedule.
+        along_tol: tolerance of the along-line coordinate around its schedule (at most a quarter of
+            the schedule's step between neighbouring knots).
         n_transfer: knots from the open posture to the pre-grasp (the last is the pre-grasp).
         n_approach: knots from the pre-grasp to the grasp (the last is the grasp).
         n_squeeze: knots of the squeeze.
@@ -920,7 +921,6 @@ class ApproachProblem:
             "direction": np.array([tp.direction for tp in tracked]).T,
             "s": self.schedule(tracked),
         }
-        lb_along = np.full(self.n_along, -s.along_tol * MM)
         ub_lat = np.full(self.n_lat, (NLP_FRACTION * s.lateral_max * MM) ** 2 if s.lateral_hard else np.inf)
         trust = np.concatenate(
             [np.full(3, s.trust_translation), np.full(3, s.trust_rotation), np.full(nv, s.trust_joint)]
@@ -942,8 +942,9 @@ class ApproachProblem:
                 values[f"slots{k}"], values[f"self{k}"], lb = self._slot_values(k, frames, at_grasp)
                 if k in self._slot_knots:
                     lb_slots.append(lb)
-            lbg = np.concatenate([lb_along, np.zeros(self.n_lat), np.concatenate(lb_slots) * MM, -vel_bound])
-            ubg = np.concatenate([-lb_along, ub_lat, np.full(self.n_slot_rows, np.inf), vel_bound])
+            tol_along = self._along_tolerance(fixed["s"]) * MM
+            lbg = np.concatenate([-tol_along, np.zeros(self.n_lat), np.concatenate(lb_slots) * MM, -vel_bound])
+            ubg = np.concatenate([tol_along, ub_lat, np.full(self.n_slot_rows, np.inf), vel_bound])
             lbx = np.minimum(np.maximum(base_lbx, X - trust), base_ubx)
             ubx = np.maximum(np.minimum(base_ubx, X + trust), base_lbx)
             try:
@@ -973,6 +974,19 @@ class ApproachProblem:
             poses, Q = self._unpack(X, T_g, q_grasp)
             ev = self.evaluate(poses, Q, t_knots, tracked)
         return X.reshape(T, nz), status, iters, rounds, ev, tuple(tracked)
+
+    def _along_tolerance(self, sched: np.ndarray) -> np.ndarray:
+        """Tolerance [m] of every along-line row (line knots in order, tracked points inside):
+        ``along_tol``, but at most a quarter of the schedule's step to the neighbouring knots, so
+        that staying inside the bands keeps the approach and the squeeze strictly monotone.
+        """
+        s = self.settings
+        out = []
+        for k in self._line_knots:
+            for j in range(sched.shape[0]):
+                steps = [abs(sched[j, k] - sched[j, m]) for m in (k - 1, k + 1) if s.n_transfer <= m < s.n_knots]
+                out.append(min([s.along_tol] + [0.25 * d for d in steps]))
+        return np.array(out)
 
     def _unpack(self, X: np.ndarray, T_g: np.ndarray, q_grasp: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
         """Wrist poses ``(4, 4)`` and full joint vectors ``(T, nq_fingers)`` of a decision vector."""
