@@ -151,7 +151,7 @@ def run_task(label: str, hand_name: str, obj_name: str, starts: int, seed: int, 
         grasps.append(problem.solve_start(k, seed))
         solve_cpu += time.process_time() - c0
     c0 = time.process_time()
-    sim = GraspSimulator(hand, obj, protocol, mass)
+    sim = GraspSimulator(problem.hand, obj, protocol, mass)  # the pipeline's hand (covers included)
     sim_build_cpu = time.process_time() - c0
     outcomes, sim_cpu = [], 0.0
     for g in grasps:
