@@ -74,6 +74,8 @@ NLP_FRACTION = 0.9
 #: Shortest squeeze, as a fraction of ``squeeze``: keeps the squeeze strictly monotone when the grasp
 #: is already deep.
 SQUEEZE_FLOOR = 0.125
+#: A mode still this many tolerances off its lines after ``hopeless_after`` rounds is given up.
+HOPELESS = 4.0
 #: Phase names, in order.
 PHASES = ("open", "pregrasp", "grasp", "squeeze")
 
@@ -107,6 +109,7 @@ class ApproachSettings:
         self_margin: same between hand links.
         activation: pairs farther apart than this are not constrained in a round.
         rounds: maximum witness-refresh rounds.
+        hopeless_after: rounds after which a mode still ``HOPELESS`` tolerances off its lines stops.
         max_iter: IPOPT iterations per round.
         trust_joint: per-round trust region of each joint [rad].
         trust_translation: per-round trust region of the wrist position [m].
@@ -144,6 +147,7 @@ class ApproachSettings:
     self_margin: float = 0.0
     activation: float = 0.02
     rounds: int = 6
+    hopeless_after: int = 3
     max_iter: int = 150
     trust_joint: float = 0.3
     trust_translation: float = 5e-3
@@ -967,6 +971,11 @@ class ApproachProblem:
             poses, Q = self._unpack(X, T_g, q_grasp)
             ev = self.evaluate(poses, Q, t_knots, tracked)
             if ev[0] and solver_ok and not at_trust:
+                break
+            far = ev[2]["max_along_error"] > HOPELESS * s.along_tol + 1e-4 or (
+                s.lateral_hard and ev[2]["max_lateral"] > HOPELESS * s.lateral_max
+            )
+            if rounds >= s.hopeless_after and far:  # still far from the lines: give up this mode
                 break
             tracked = self._reaim(tracked, d_grasp, poses[-1], Q[-1])
             fixed["s"] = self.schedule(tracked)
