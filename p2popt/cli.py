@@ -228,6 +228,46 @@ def cli() -> None:
     """p2popt: precision and power grasps, pre-grasp motion, fingertip design and pinch control."""
 
 
+def _solve_options(mu_check: str, rounds: int):
+    """Options shared by the ``solve`` commands (starts, seed, output, friction, contacts, rounds, Hessian)."""
+
+    def wrap(f):
+        for opt in reversed(
+            [
+                click.option(
+                    "--starts", default=16, show_default=True, type=click.IntRange(1, 100000),
+                    help="Optimisation starts.",
+                ),
+                click.option("--seed", default=0, show_default=True, type=int, help="Seed of the start sampler."),
+                click.option(
+                    "--out", default="result.json", show_default=True, type=click.Path(dir_okay=False),
+                    help="JSON result.",
+                ),
+                click.option(
+                    "--mu", default=0.5, show_default=True, type=float,
+                    help=f"Friction coefficient of the {mu_check} check.",
+                ),
+                click.option(
+                    "--contacts", default=1, show_default=True, type=click.IntRange(1, 64),
+                    help="Contacts per finger (n).",
+                ),
+                click.option(
+                    "--rounds", default=rounds, show_default=True, type=click.IntRange(1, 50),
+                    help="Collision-refresh rounds.",
+                ),
+                click.option(
+                    "--hessian", default="exact", show_default=True, type=click.Choice(["exact", "limited-memory"]),
+                    help="IPOPT Hessian.",
+                ),
+                click.option("--quiet", is_flag=True, help="Only print the summary table."),
+            ]
+        ):
+            f = opt(f)
+        return f
+
+    return wrap
+
+
 @cli.group()
 def solve() -> None:
     """Synthesise grasps."""
@@ -236,30 +276,7 @@ def solve() -> None:
 @solve.command("precise")
 @_object_options
 @_hand_options
-@click.option(
-    "--starts", default=16, show_default=True, type=click.IntRange(1, 100000), help="Optimisation starts."
-)
-@click.option("--seed", default=0, show_default=True, type=int, help="Seed of the start sampler.")
-@click.option(
-    "--out", default="result.json", show_default=True, type=click.Path(dir_okay=False), help="JSON result."
-)
-@click.option(
-    "--mu", default=0.5, show_default=True, type=float, help="Friction coefficient of the antipodal check."
-)
-@click.option(
-    "--contacts", default=1, show_default=True, type=click.IntRange(1, 64), help="Contacts per finger (n)."
-)
-@click.option(
-    "--rounds", default=6, show_default=True, type=click.IntRange(1, 50), help="Collision-refresh rounds."
-)
-@click.option(
-    "--hessian",
-    default="exact",
-    show_default=True,
-    type=click.Choice(["exact", "limited-memory"]),
-    help="IPOPT Hessian.",
-)
-@click.option("--quiet", is_flag=True, help="Only print the summary table.")
+@_solve_options(mu_check="antipodal", rounds=6)
 @click.option(
     "--design", default=None, type=click.Path(dir_okay=False), help="Wear the covers of a design.json."
 )
@@ -302,30 +319,7 @@ def _with_trajectories(result, hand, obj, quiet: bool, max_grasps: int = TRAJECT
 @solve.command("power")
 @_object_options
 @_hand_options
-@click.option(
-    "--starts", default=16, show_default=True, type=click.IntRange(1, 100000), help="Optimisation starts."
-)
-@click.option("--seed", default=0, show_default=True, type=int, help="Seed of the start sampler.")
-@click.option(
-    "--out", default="result.json", show_default=True, type=click.Path(dir_okay=False), help="JSON result."
-)
-@click.option(
-    "--mu", default=0.5, show_default=True, type=float, help="Friction coefficient of the force-closure check."
-)
-@click.option(
-    "--contacts", default=1, show_default=True, type=click.IntRange(1, 64), help="Contacts per finger (n)."
-)
-@click.option(
-    "--rounds", default=12, show_default=True, type=click.IntRange(1, 50), help="Collision-refresh rounds."
-)
-@click.option(
-    "--hessian",
-    default="exact",
-    show_default=True,
-    type=click.Choice(["exact", "limited-memory"]),
-    help="IPOPT Hessian.",
-)
-@click.option("--quiet", is_flag=True, help="Only print the summary table.")
+@_solve_options(mu_check="force-closure", rounds=12)
 @_view_options
 def solve_power_cmd(
     object_, table, scale, hand, hand_config, starts, seed, out, mu, contacts, rounds, hessian, quiet,
