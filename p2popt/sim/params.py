@@ -36,9 +36,6 @@ FREE_DIRECTIONS: dict[str, tuple[float, float, float]] = {
 #: Lateral force directions of the table protocol (gravity supplies the vertical load).
 TABLE_DIRECTIONS: dict[str, tuple[float, float, float]] = {k: v for k, v in FREE_DIRECTIONS.items() if k[1] in "xy"}
 
-#: Object masses the CLI offers [kg]: DexGraspBench's original 30 g and its later 100 g.
-MASSES = (0.03, 0.1)
-
 
 @dataclass(frozen=True)
 class SceneParams:
