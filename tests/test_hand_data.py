@@ -426,6 +426,21 @@ def test_mujoco_compiles_allegro():
 # ------------------------------------------------------------------------------------- reproducible
 
 
+_NUMBER = re.compile(r"[-+]?(?:\d+\.\d*|\.\d+|\d+)(?:[eE][-+]?\d+)?")
+
+
+def assert_same_numbers_text(have: str, want: str, path) -> None:
+    """Same text up to the last printed digit of its numbers (mass properties computed by trimesh
+    differ in the 7th significant digit between library versions)."""
+    msg = f"{path} is stale: run python tools/make_hand_models.py"
+    assert _NUMBER.split(have) == _NUMBER.split(want), msg
+    a = np.array([float(x) for x in _NUMBER.findall(have)])
+    b = np.array([float(x) for x in _NUMBER.findall(want)])
+    assert a.shape == b.shape, msg
+    bad = ~np.isclose(a, b, rtol=1e-5, atol=1e-12)
+    assert not bad.any(), f"{msg} (first differing number: {a[bad][0]} vs {b[bad][0]})"
+
+
 def test_generated_files_are_up_to_date():
     spec = importlib.util.spec_from_file_location("make_hand_models", ROOT / "tools" / "make_hand_models.py")
     gen = importlib.util.module_from_spec(spec)
@@ -438,4 +453,4 @@ def test_generated_files_are_up_to_date():
             assert len(a.vertices) == len(b.vertices), path
             assert np.abs(np.sort(a.vertices, axis=0) - np.sort(b.vertices, axis=0)).max() < 1e-6, path
         else:
-            assert path.read_text() == text, f"{path} is stale: run python tools/make_hand_models.py"
+            assert_same_numbers_text(path.read_text(), text, path)

@@ -246,7 +246,10 @@ class Urdf:
         out = [f'  <link name="{name}">']
         if inertial is not None:
             m, com, inertia = inertial
-            inertia = np.asarray(inertia, float)
+            inertia = np.array(inertia, float)
+            # products of inertia at round-off level (1e-24 for a symmetric mesh) differ between
+            # platforms and library versions; write them as exact zeros
+            inertia[np.abs(inertia) < 1e-9 * np.abs(np.diag(inertia)).max()] = 0.0
             out += [
                 "    <inertial>",
                 f'      <origin xyz="{_v(com)}" rpy="0 0 0"/>',

@@ -144,7 +144,7 @@
     <inertial>
       <origin xyz="0.0084331733 0.0033645278 -0.006" rpy="0 0 0"/>
       <mass value="0.01"/>
-      <inertia ixx="4.841045e-07" ixy="-2.400652e-07" ixz="8.132017e-24" iyy="6.039786e-07" iyz="3.887149e-24" izz="7.709033e-07"/>
+      <inertia ixx="4.841045e-07" ixy="-2.400652e-07" ixz="0.000000e+00" iyy="6.039786e-07" iyz="0.000000e+00" izz="7.709033e-07"/>
     </inertial>
     <visual>
       <origin xyz="0 0 0" rpy="0 0 0"/>
@@ -213,7 +213,7 @@
     <inertial>
       <origin xyz="0.0028207058 0.018154964 -0.005" rpy="0 0 0"/>
       <mass value="0.02"/>
-      <inertia ixx="3.861291e-06" ixy="8.940106e-08" ixz="8.058968e-24" iyy="5.527905e-07" iyz="-1.466063e-23" izz="4.001416e-06"/>
+      <inertia ixx="3.861291e-06" ixy="8.940106e-08" ixz="0.000000e+00" iyy="5.527905e-07" iyz="0.000000e+00" izz="4.001416e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 0 0" rpy="0 0 0"/>
@@ -267,7 +267,7 @@
     <inertial>
       <origin xyz="0.0027214957 0.019863879 -0.005" rpy="0 0 0"/>
       <mass value="0.02"/>
-      <inertia ixx="4.363460e-06" ixy="9.305059e-08" ixz="-3.442553e-24" iyy="5.626958e-07" iyz="-7.344113e-24" izz="4.513490e-06"/>
+      <inertia ixx="4.363460e-06" ixy="9.305059e-08" ixz="0.000000e+00" iyy="5.626958e-07" iyz="0.000000e+00" izz="4.513490e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 0 0" rpy="0 0 0"/>
@@ -321,7 +321,7 @@
     <inertial>
       <origin xyz="0.0028207058 0.018154964 -0.005" rpy="0 0 0"/>
       <mass value="0.02"/>
-      <inertia ixx="3.861291e-06" ixy="8.940106e-08" ixz="8.058968e-24" iyy="5.527905e-07" iyz="-1.466063e-23" izz="4.001416e-06"/>
+      <inertia ixx="3.861291e-06" ixy="8.940106e-08" ixz="0.000000e+00" iyy="5.527905e-07" iyz="0.000000e+00" izz="4.001416e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 0 0" rpy="0 0 0"/>
@@ -375,7 +375,7 @@
     <inertial>
       <origin xyz="0.003395045 0.014263048 -0.005" rpy="0 0 0"/>
       <mass value="0.02"/>
-      <inertia ixx="2.821036e-06" ixy="8.878695e-08" ixz="-6.446024e-25" iyy="4.926755e-07" iyz="-1.289205e-24" izz="2.894470e-06"/>
+      <inertia ixx="2.821036e-06" ixy="8.878695e-08" ixz="0.000000e+00" iyy="4.926755e-07" iyz="0.000000e+00" izz="2.894470e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 0 0" rpy="0 0 0"/>

@@ -58,7 +58,7 @@
     <inertial>
       <origin xyz="-8.6736174e-19 0.019473071 -0.0022653999" rpy="0 0 0"/>
       <mass value="0.035"/>
-      <inertia ixx="8.941447e-06" ixy="-0.000000e+00" ixz="2.365798e-23" iyy="4.226229e-06" iyz="9.970628e-08" izz="1.015972e-05"/>
+      <inertia ixx="8.941447e-06" ixy="0.000000e+00" ixz="0.000000e+00" iyy="4.226229e-06" iyz="9.970628e-08" izz="1.015972e-05"/>
     </inertial>
     <visual>
       <origin xyz="0 0 0" rpy="0 0 0"/>
@@ -134,7 +134,7 @@
     <inertial>
       <origin xyz="-0.00051364398 -0.0001 0.015665546" rpy="0 0 0"/>
       <mass value="0.025"/>
-      <inertia ixx="4.341733e-06" ixy="3.266989e-24" ixz="6.118274e-09" iyy="4.721756e-06" iyz="5.778050e-23" izz="1.179787e-06"/>
+      <inertia ixx="4.341733e-06" ixy="0.000000e+00" ixz="6.118274e-09" iyy="4.721756e-06" iyz="0.000000e+00" izz="1.179787e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 0 0" rpy="0 0 0"/>
@@ -194,7 +194,7 @@
     <inertial>
       <origin xyz="-0.00051364398 -0.0001 0.015665546" rpy="0 0 0"/>
       <mass value="0.025"/>
-      <inertia ixx="4.341733e-06" ixy="3.266989e-24" ixz="6.118274e-09" iyy="4.721756e-06" iyz="5.778050e-23" izz="1.179787e-06"/>
+      <inertia ixx="4.341733e-06" ixy="0.000000e+00" ixz="6.118274e-09" iyy="4.721756e-06" iyz="0.000000e+00" izz="1.179787e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 0 0" rpy="0 0 0"/>
@@ -247,7 +247,7 @@
     <inertial>
       <origin xyz="-0.00051364398 -0.0001 0.015665546" rpy="0 0 0"/>
       <mass value="0.025"/>
-      <inertia ixx="4.341733e-06" ixy="3.266989e-24" ixz="6.118274e-09" iyy="4.721756e-06" iyz="5.778050e-23" izz="1.179787e-06"/>
+      <inertia ixx="4.341733e-06" ixy="0.000000e+00" ixz="6.118274e-09" iyy="4.721756e-06" iyz="0.000000e+00" izz="1.179787e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 0 0" rpy="0 0 0"/>
@@ -300,7 +300,7 @@
     <inertial>
       <origin xyz="-0.00051364398 -0.0001 0.015665546" rpy="0 0 0"/>
       <mass value="0.025"/>
-      <inertia ixx="4.341733e-06" ixy="3.266989e-24" ixz="6.118274e-09" iyy="4.721756e-06" iyz="5.778050e-23" izz="1.179787e-06"/>
+      <inertia ixx="4.341733e-06" ixy="0.000000e+00" ixz="6.118274e-09" iyy="4.721756e-06" iyz="0.000000e+00" izz="1.179787e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 0 0" rpy="0 0 0"/>
