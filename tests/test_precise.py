@@ -65,7 +65,10 @@ def test_nut_valid_grasp_each_hand(hands, root, hand_name):
 def test_table_grasps(hands, hand_name, obj_name):
     hand = hands(hand_name)
     obj = load_object(obj_name, table=True)
-    result = PreciseGraspProblem(hand, obj).solve(starts=8, seed=0)
+    # 32 starts: the rate of valid starts on the table is low for some pairs (xhand on cube-20mm: 5/32
+    # with seed 0 on trimesh 5.2 / NumPy 2.4, where 8 starts found none); the suite wants a grasp, not
+    # a rate (benchmarks/precise.py reports rates)
+    result = PreciseGraspProblem(hand, obj).solve(starts=32, seed=0)
     assert result.success, result.reason
     pen, sd = _independent_check(hand, obj, result.best, table=True)
     assert pen["table"] <= tol.PENETRATION_MAX and pen["object"] <= tol.PENETRATION_MAX
