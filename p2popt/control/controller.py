@@ -25,8 +25,9 @@ Modes (hysteresis on the operator thumb-index distance ``D``):
 Both QPs are box-constrained: ``max(-v_max dt, lower - q) <= dq <= min(v_max dt, upper - q)``. ``dq`` is
 the joint change of this tick [rad]; costs are divided by the mean squared Jacobian column norm so the
 weights are dimensionless. The QPs are proxsuite dense problems of fixed size, built once
-(:class:`~p2popt.control.qp.BoxQP`); the pinch QP is warm-started from the previous tick, the retarget
-QP by default starts from its unconstrained minimiser (measured faster; ``retarget_warm_start``).
+(:class:`~p2popt.control.qp.BoxQP`); by default both start from their unconstrained minimiser with a
+tiny proximal parameter (``qp_rho``), measured faster than warm starts from the previous tick
+(``pinch_warm_start``, ``retarget_warm_start``).
 Jacobians come from Pinocchio on a fixed-base copy of the hand (wrist at the identity,
 :class:`~p2popt.control.fingers.FingerKinematics`).
 
@@ -36,8 +37,10 @@ every tick). Safety: a malformed, non-finite or out-of-range measurement, an imp
 command is clipped into the joint limits and lies within ``v_max dt`` of the previous one, so mode
 switches are smooth too.
 
-The hot path preallocates its arrays; the remaining per-tick allocations are the Jacobian arrays the
-Pinocchio bindings return and small NumPy temporaries in the retarget tick.
+The hot path preallocates its arrays and does its arithmetic in compiled kernels
+(:mod:`p2popt.control.kernels`): a tick is one validation kernel, the Pinocchio Jacobian calls, one
+kernel building the QP, the proxsuite solve and one integration kernel. The remaining per-tick
+allocations are the Jacobian arrays the Pinocchio bindings return.
 """
 
 from __future__ import annotations
@@ -48,10 +51,11 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from p2popt.control import kernels
 from p2popt.control.fingers import FingerKinematics
 from p2popt.control.keypoints import FINGER_TIPS, N_KEYPOINTS, SyntheticHand, operator_frame
 from p2popt.control.pinch import PinchConfig, PinchPath, compute_pinch_path, default_pinch_config
-from p2popt.control.qp import BoxQP, clip_ufunc
+from p2popt.control.qp import BoxQP
 from p2popt.errors import BadInputError
 from p2popt.hands import Hand
 
@@ -112,13 +116,16 @@ class ControllerSettings:
         max_distance: largest accepted scalar thumb-index distance [m].
         state_tolerance: how far ``q_current`` may lie outside the joint limits [rad].
         qp_eps_abs: proxsuite absolute tolerance (solutions are clipped into the box anyway).
-        pinch_warm_start: warm start the pinch QP from the previous tick's solution (else from the
-            unconstrained minimiser; see :class:`~p2popt.control.qp.BoxQP`). 1-3 iterations a tick.
+        pinch_warm_start: warm start the pinch QP from the previous tick's solution instead of the
+            unconstrained minimiser (see :class:`~p2popt.control.qp.BoxQP`). Off: with ``qp_rho`` the
+            unconstrained start takes 0.2 iterations a tick on average, the warm start 3.6.
         retarget_warm_start: the same for the retarget QP. Off by default: measured on the shipped
             sequence, the unconstrained minimiser is the better start for this 12-16 variable QP
             (Allegro: 12% faster median, and the warm start stalled at the iteration cap on 2 of 1200
             ticks, which the fallback solver then had to rescue).
         qp_max_iter: proxsuite iteration cap of the warm-started solver (its fallback gets 4x).
+        qp_rho: proxsuite proximal parameter of the QPs started from the unconstrained minimiser (warm
+            started ones keep proxsuite's default 1e-6, which they need to stay accurate).
     """
 
     dt: float = 0.01
@@ -143,9 +150,10 @@ class ControllerSettings:
     max_distance: float = 0.5
     state_tolerance: float = 0.2
     qp_eps_abs: float = 1e-10
-    pinch_warm_start: bool = True
+    pinch_warm_start: bool = False
     retarget_warm_start: bool = False
     qp_max_iter: int = 50
+    qp_rho: float = 1e-12
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -153,7 +161,7 @@ class ControllerSettings:
             if isinstance(v, float) and not math.isfinite(v):
                 raise BadInputError(f"controller setting {f.name} must be finite, got {v}")
         positive = ("dt", "velocity_scale", "default_velocity_limit", "max_tip_step", "pinch_gain",
-                    "max_coordinate", "max_distance", "qp_eps_abs")
+                    "max_coordinate", "max_distance", "qp_eps_abs", "qp_rho")
         for name in positive:
             if not getattr(self, name) > 0:
                 raise BadInputError(f"controller setting {name} must be > 0, got {getattr(self, name)}")
@@ -239,6 +247,7 @@ class TeleopController:
         self._lo_state = self.lower - st.state_tolerance
         self._hi_state = self.upper + st.state_tolerance
         self._state_tmp = np.zeros(n)
+        self._palm_lo, self._palm_hi = (float(v) for v in st.palm_length_range)
 
         # ---- pinch path and opening map
         self.path: PinchPath = compute_pinch_path(
@@ -259,6 +268,7 @@ class TeleopController:
             f = hand.fingers[name]
             pt = f.pads[0] if len(f.pads) else np.zeros(3)
             self._f_tip[name] = kin.add_point(f"tip_{name}", name, pt)
+        self._tip_fids = tuple(self._f_tip[f] for f in self.retarget_fingers)
 
         # ---- cost normalisation: mean squared Jacobian column norm at the postures
         self._ip = ip = self.path.indices
@@ -279,7 +289,7 @@ class TeleopController:
         #   last n_p: sqrt(lambda) / c_p dq
         #   H = A^T A, g = A^T r   (min 1/2 dq^T H dq + g^T dq); the whole cost is the normalised one
         #   divided by c_p^2, so the tip rows need no scaling per tick
-        self._qp_pinch = BoxQP(npv, st.qp_eps_abs / c_p**2, st.qp_max_iter, st.pinch_warm_start)
+        self._qp_pinch = BoxQP(npv, st.qp_eps_abs / c_p**2, st.qp_max_iter, st.pinch_warm_start, rho=st.qp_rho)
         eye = np.eye(npv) / c_p
         self._A_p = np.vstack([np.zeros((6, npv)), swp * eye, pw * eye, dw * eye])
         self._neg_swp, self._pw_p = -swp / c_p, pw / c_p
@@ -306,12 +316,17 @@ class TeleopController:
         self._pos_tip = {f: kin.live_position(self._f_tip[f]) for f in self.retarget_fingers}
         if any(v is None for v in self._pos_tip.values()):
             self._pos_tip = None
+        self._tip_views = None if self._pos_tip is None else tuple(self._pos_tip[f] for f in self.retarget_fingers)
+        #: constant Gram matrix of the pinch rows below the tip rows, and the pinch coefficients
+        self._H_low_p = np.ascontiguousarray(self._A_p[6:].T @ self._A_p[6:])
+        self._coef_p = np.array([self._neg_swp, self._pw_p, 0.0, st.max_tip_step])
         P = self.path
         # path nodes as one row per node: [q_path (n_p) | p_thumb* (3) | p_index* (3)], and their steps
         nodes = np.hstack([P.q, P.p_thumb, P.p_index])
         self._path_nodes = nodes
         self._path_steps = np.diff(nodes, axis=0) if len(P.s) > 1 else np.zeros((1, npv + 6))
         self._path_point = np.zeros(npv + 6)
+        self._path_ds = float(P.ds)
         self._qtar_p = self._path_point[:npv]
         self._tar6 = self._path_point[npv:]
         self._path_s0 = float(P.s[0])
@@ -319,7 +334,7 @@ class TeleopController:
 
         # ---- retarget QP over all joints, stacked the same way
         #   rows 0..3K-1: c_r sqrt(w_k) (J_k dq - e_k);  then sqrt(w) (dq - dq_prev);  then sqrt(lambda) dq
-        self._qp_ret = BoxQP(n, st.qp_eps_abs, st.qp_max_iter, st.retarget_warm_start)
+        self._qp_ret = BoxQP(n, st.qp_eps_abs, st.qp_max_iter, st.retarget_warm_start, rho=st.qp_rho)
         k3 = self._vec_S.shape[0]
         wv = c_r * self._vec_sqrt_w  # per-row weight c_r sqrt(w_k)
         self._S_w = wv[:, None] * self._vec_S
@@ -341,7 +356,9 @@ class TeleopController:
         self._lb_r = self._bounds_r[0]
         self._ub_r = self._bounds_r[1]
         self._x_r = np.zeros(n)
-        self._neg_vstep = -self.velocity_step
+        self._H_low_r = np.ascontiguousarray(self._A_r[k3:].T @ self._A_r[k3:])
+        self._all_idx = np.arange(n, dtype=np.intp)
+        self._x_zero = np.zeros(n)
 
         # ---- state
         self._kp_buf = np.zeros((N_KEYPOINTS, 3))
@@ -349,8 +366,9 @@ class TeleopController:
         self._R_op = np.zeros((3, 3))
         self._q = np.zeros(n)
         self._q_new = np.zeros(n)
-        self._dq = np.zeros(n)
         self._dq_prev = np.zeros(n)
+        # the tick's QP solution and the joints it moves (set by the mode's tick, read by step)
+        self._x_tick, self._idx_tick = self._x_zero, self._all_idx
         self.reset()
 
     # ------------------------------------------------------------------ set-up helpers
@@ -548,11 +566,9 @@ class TeleopController:
         if fault != Fault.NONE:
             return self._hold(fault, out)
         q_new = self._q_new
-        np.add(self._q, self._dq, out=q_new)
-        clip_ufunc(q_new, self.lower, self.upper, out=q_new)  # NaN propagates through clip ...
-        if not math.isfinite(np.dot(q_new, q_new)):  # ... and is caught here
+        # q_new = clip(q + dq), dq_prev = q_new - q; a NaN/inf solution writes nothing
+        if not kernels.integrate(self._q, self._x_tick, self._idx_tick, self.lower, self.upper, self._dq_prev, q_new):
             return self._hold(Fault.QP_FAILED, out)
-        np.subtract(q_new, self._q, out=self._dq_prev)
         self._q, self._q_new = q_new, self._q
         self.fault = Fault.NONE
         if out is None:
@@ -570,10 +586,11 @@ class TeleopController:
         return out
 
     def _zero_tick(self) -> Fault:
-        self._dq.fill(0.0)
+        self._x_tick, self._idx_tick = self._x_zero, self._all_idx
         return Fault.NONE
 
     def _check_state(self, q) -> Fault:
+        q_in = q
         if type(q) is not np.ndarray:
             try:
                 q = np.asarray(q)
@@ -581,11 +598,10 @@ class TeleopController:
                 return Fault.BAD_STATE
         if q.shape != (self.n,) or q.dtype.kind not in "fiu":
             return Fault.BAD_STATE
-        # q - clip(q, lo, hi) is 0 inside the band and NaN/inf/non-zero otherwise
-        tmp = self._state_tmp
-        clip_ufunc(q, self._lo_state, self._hi_state, out=tmp)
-        np.subtract(q, tmp, out=tmp)
-        if np.dot(tmp, tmp) != 0.0:
+        if q.dtype != np.float64:
+            q = self._state_tmp
+            np.copyto(q, q_in, casting="unsafe")
+        if not kernels.state_within(q, self._lo_state, self._hi_state):  # NaN fails too
             return Fault.BAD_STATE
         return Fault.NONE
 
@@ -614,20 +630,12 @@ class TeleopController:
             kp = self._kp_buf
             np.copyto(kp, m, casting="unsafe")
         self._kp = kp
-        lim = st.max_coordinate
-        hi = kp.max()
-        lo = kp.min()
-        if not (hi <= lim and lo >= -lim):
-            if not (math.isfinite(hi) and math.isfinite(lo)):
-                return math.nan, True, Fault.NON_FINITE_MEASUREMENT
-            return math.nan, True, Fault.OUT_OF_RANGE_MEASUREMENT
-        palm = kp[9] - kp[0]
-        palm_len = math.sqrt(np.dot(palm, palm))
-        lo_p, hi_p = st.palm_length_range
-        if not lo_p <= palm_len <= hi_p:
-            return math.nan, True, Fault.OUT_OF_RANGE_MEASUREMENT
-        gap = kp[4] - kp[8]
-        return math.sqrt(np.dot(gap, gap)), True, Fault.NONE
+        code, distance = kernels.keypoint_distance(kp, st.max_coordinate, self._palm_lo, self._palm_hi)
+        if code == kernels.KP_OK:
+            return distance, True, Fault.NONE
+        if code == kernels.KP_NON_FINITE:
+            return math.nan, True, Fault.NON_FINITE_MEASUREMENT
+        return math.nan, True, Fault.OUT_OF_RANGE_MEASUREMENT
 
     def _read_distance(self, d: float) -> tuple[float, bool, Fault]:
         if not math.isfinite(d):
@@ -642,94 +650,53 @@ class TeleopController:
         s = self.s_min + st.pinch_gain * (distance - st.closed_distance)
         s = self.s_min if s < self.s_min else (self.s_max if s > self.s_max else s)
         self.target_opening = s
-        # path interpolation: [q_path(s) | p_t*(s) | p_i*(s)] in one go
-        x = (s - self._path_s0) / self.path.ds
-        k = int(x)
-        if k > self._path_last:
-            k = self._path_last
-        point = self._path_point
-        np.multiply(self._path_steps[k], x - k, out=point)
-        point += self._path_nodes[k]
-        # kinematics at the last command
-        kin, ip, q = self.kin, self._ip, self._q
-        kin.compute(q)
-        A, r = self._A_p, self._r_tip
-        kin.jacobian(self._f_pinch_t).take(self._jac_take, out=A[:3], mode="clip")
-        kin.jacobian(self._f_pinch_i).take(self._jac_take, out=A[3:6], mode="clip")
+        kin = self.kin
+        kin.compute(self._q)  # kinematics at the last command
+        Jt = kin.jacobian(self._f_pinch_t)
+        Ji = kin.jacobian(self._f_pinch_i)
         if self._pos_t is not None and self._pos_i is not None:
-            r[:3] = self._pos_t
-            r[3:] = self._pos_i
+            pt, pi = self._pos_t, self._pos_i
         else:
-            r[:3] = kin.position(self._f_pinch_t)
-            r[3:] = kin.position(self._f_pinch_i)
-        r -= self._tar6
-        m2 = self._max_tip_step2
-        if np.dot(r, r) > m2:  # (rarely) one of the tips is more than max_tip_step off: clamp each
-            for part in (r[:3], r[3:]):
-                n2 = np.dot(part, part)
-                if n2 > m2:
-                    part *= math.sqrt(m2 / n2)
-        self._dq_prev.take(ip, out=self._tmp_p, mode="clip")
-        np.multiply(self._tmp_p, self._neg_swp, out=self._r_smooth_p)
-        qcur = self._qcur_p
-        q.take(ip, out=qcur, mode="clip")
-        np.subtract(qcur, self._qtar_p, out=self._r_post)
-        self._r_post *= self._pw_p
-        H, g = self._H_p, self._g_p
-        np.matmul(A.T, A, out=H)
-        np.matmul(A.T, self._r_p, out=g)
-        bounds = self._bounds_p  # [lower - q; upper - q] clipped to [-v_max dt, v_max dt]
-        np.subtract(self._limits_p, qcur, out=bounds)
-        clip_ufunc(bounds, self._neg_vstep_p, self._vstep_p, out=bounds)
-        if not self._qp_pinch.solve(H, g, self._lb_p, self._ub_p, self._x_p):
+            pt, pi = kin.position(self._f_pinch_t).copy(), kin.position(self._f_pinch_i).copy()
+        kernels.pinch_qp(
+            s, Jt, Ji, pt, pi, self._q, self._dq_prev, self._ip, self._path_nodes, self._path_steps,
+            self._path_s0, self._path_ds, self._coef_p, self._limits_p, self._vstep_p,
+            self._A_p, self._r_p, self._H_low_p, self._H_p, self._g_p, self._lb_p, self._ub_p, self._path_point,
+        )
+        if not self._qp_pinch.solve(self._H_p, self._g_p, self._lb_p, self._ub_p, self._x_p):
             return Fault.QP_FAILED
-        dq = self._dq
-        dq.fill(0.0)
-        dq[ip] = self._x_p
+        self._x_tick, self._idx_tick = self._x_p, self._ip
         return Fault.NONE
 
     # ------------------------------------------------------------------ retarget tick
     def _fill_retarget_jacobian(self, q: np.ndarray) -> None:
-        """Fill ``_J_tips`` (stacked fingertip Jacobians, rows 3f..3f+2) and ``_P_tips`` at ``q``."""
+        """Fill ``_J_tips`` (stacked fingertip Jacobians, rows 3f..3f+2) and ``_P_tips`` at ``q`` (set-up only)."""
         kin = self.kin
         kin.compute(q)
         J, P = self._J_tips, self._P_tips
-        live = getattr(self, "_pos_tip", None)
-        for f, name in enumerate(self.retarget_fingers):
-            fid = self._f_tip[name]
+        for f, fid in enumerate(self._tip_fids):
             J[3 * f : 3 * f + 3] = kin.jacobian(fid)[:3]
-            P[3 * f : 3 * f + 3] = live[name] if live is not None else kin.position(fid)
+            P[3 * f : 3 * f + 3] = kin.position(fid)
 
     def _retarget_tick(self) -> Fault:
-        kp, q = self._kp, self._q
-        R = operator_frame(kp, self._R_op)
-        if not math.isfinite(R.sum()):
+        kin = self.kin
+        kin.compute(self._q)
+        jac = kin.jacobian
+        jacobians = tuple([jac(fid) for fid in self._tip_fids])
+        positions = self._tip_views
+        if positions is None:
+            positions = tuple([kin.position(fid).copy() for fid in self._tip_fids])
+        ok = kernels.retarget_qp(
+            self._kp, jacobians, positions, self._q, self._dq_prev, self._vec_D, self._S_w, self._offset_w,
+            self._W_scaled_T, self._w_k3, self._neg_sw, self._all_idx, self._limits_r, self.velocity_step,
+            self._R_op, self._T_vec, self._J_tips, self._P_tips, self._A_r, self._r_r, self._H_low_r,
+            self._H_r, self._g_r, self._lb_r, self._ub_r,
+        )
+        if not ok:
             return Fault.OUT_OF_RANGE_MEASUREMENT  # collinear palm keypoints: no hand frame
-        # operator vectors -> robot wrist frame: v_robot = scale * wrist_R_hand @ tracker_R_hand^T @ v_tracker
-        V = self._V_op
-        np.matmul(self._vec_D, kp, out=V)  # (k, 3) operator vectors, tracker frame (rows)
-        np.matmul(V, R, out=self._V_hand)  # ... in the operator hand frame
-        T = self._T_vec
-        np.matmul(self._V_hand, self._W_scaled_T, out=T)  # targets in the robot wrist frame (rows)
-        T *= self._w_k3
-        self._fill_retarget_jacobian(q)
-        A, k3 = self._A_r, self._S_w.shape[0]
-        np.matmul(self._S_w, self._J_tips, out=A[:k3])
-        # residual r = c sqrt(w) (robot vector - target vector)
-        r = self._r_vec
-        np.matmul(self._S_w, self._P_tips, out=r)
-        r -= self._offset_w
-        r -= self._T_flat
-        np.multiply(self._dq_prev, self._neg_sw, out=self._r_smooth_r)
-        H, g = self._H_r, self._g_r
-        np.matmul(A.T, A, out=H)
-        np.matmul(A.T, self._r_r, out=g)
-        bounds = self._bounds_r
-        np.subtract(self._limits_r, q, out=bounds)
-        clip_ufunc(bounds, self._neg_vstep, self.velocity_step, out=bounds)
-        if not self._qp_ret.solve(H, g, self._lb_r, self._ub_r, self._x_r):
+        if not self._qp_ret.solve(self._H_r, self._g_r, self._lb_r, self._ub_r, self._x_r):
             return Fault.QP_FAILED
-        self._dq[:] = self._x_r
+        self._x_tick, self._idx_tick = self._x_r, self._all_idx
         return Fault.NONE
 
     # ------------------------------------------------------------------ helpers (not for the hot path)

@@ -21,11 +21,11 @@ way from the robot's knuckles, so vectors map with one rotation.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from p2popt.control.kernels import operator_frame_into
 from p2popt.errors import BadInputError
 
 __all__ = [
@@ -88,31 +88,7 @@ def operator_frame(keypoints: np.ndarray, out: np.ndarray | None = None) -> np.n
         Degenerate palms (coincident or collinear palm keypoints) give NaN entries; callers check.
     """
     R = np.empty((3, 3)) if out is None else out
-    k = keypoints
-    # Python floats: ~10x cheaper than the same arithmetic on NumPy scalars for 3-vectors
-    w0, w1, w2 = k[0].tolist()
-    x0, x1, x2 = k[9].tolist()
-    i0, i1, i2 = k[5].tolist()
-    l0, l1, l2 = k[17].tolist()
-    x0, x1, x2 = x0 - w0, x1 - w1, x2 - w2
-    y0, y1, y2 = i0 - l0, i1 - l1, i2 - l2
-    nx = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
-    if not nx > 1e-9:
-        R.fill(math.nan)
-        return R
-    x0, x1, x2 = x0 / nx, x1 / nx, x2 / nx
-    p = y0 * x0 + y1 * x1 + y2 * x2
-    y0, y1, y2 = y0 - p * x0, y1 - p * x1, y2 - p * x2
-    ny = math.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
-    if not ny > 1e-9:
-        R.fill(math.nan)
-        return R
-    y0, y1, y2 = y0 / ny, y1 / ny, y2 / ny
-    R.flat = (
-        x0, y0, x1 * y2 - x2 * y1,
-        x1, y1, x2 * y0 - x0 * y2,
-        x2, y2, x0 * y1 - x1 * y0,
-    )  # columns x, y, z = x × y
+    operator_frame_into(np.asarray(keypoints, dtype=float), R)
     return R
 
 

@@ -32,33 +32,50 @@ class BoxQP:
             (``WARM_START_WITH_PREVIOUS_RESULT``); ``False`` starts from the unconstrained minimiser
             (``EQUALITY_CONSTRAINED_INITIAL_GUESS``).
         duality_gap: also require a small duality gap before reporting success.
+        rho: proximal parameter of proxsuite (``default_rho``) for the solver started from the
+            unconstrained minimiser (and the fallback); ``None`` keeps proxsuite's 1e-6. A
+            warm-started solver always keeps the default (see below).
 
     Measured on the controller's QPs (XHand, shipped sequence) against an exact bounded least-squares
     solution: warm-started, ``eps_abs = 1e-8`` without the gap check gave points up to 6e-3 rad off
     (a stale box multiplier kept a bound "active" that was not); with the check 7e-4 rad; at
     ``1e-10`` with the check 3e-7 rad, for about the same time (1-3 iterations in pinch mode).
+
+    The proximal parameter matters more than the start for these strongly convex QPs: started from
+    the unconstrained minimiser with ``rho = 1e-12``, the Allegro pinch QPs of the shipped sequence take
+    0.2 iterations on average (18 µs median, 4e-9 rad from the exact solution) instead of 3.6 warm
+    started with the default ``rho`` (49 µs). Warm started with ``rho = 1e-12`` proxsuite reported
+    points up to 1e-3 rad off (the retarget QP: 0.14 rad), hence the rule above.
     """
 
     def __init__(
-        self, n: int, eps_abs: float = 1e-10, max_iter: int = 200, warm_start: bool = True, duality_gap: bool = True
+        self,
+        n: int,
+        eps_abs: float = 1e-10,
+        max_iter: int = 200,
+        warm_start: bool = True,
+        duality_gap: bool = True,
+        rho: float | None = None,
     ) -> None:
         self.n = int(n)
         self.eps_abs = float(eps_abs)
         self.warm_start = bool(warm_start)
+        self.rho = None if rho is None else float(rho)
         guess = proxqp.InitialGuess
         first = guess.WARM_START_WITH_PREVIOUS_RESULT if warm_start else guess.EQUALITY_CONSTRAINED_INITIAL_GUESS
-        self._qp = self._make(first, eps_abs, max_iter, duality_gap)
+        self._qp = self._make(first, eps_abs, max_iter, duality_gap, None if warm_start else self.rho)
         # A second solver started from the unconstrained minimiser, used only when the first fails
         # (a warm start from a far-away previous tick can stall at eps 1e-10; ~1 tick in 4000 of random
         # jumps between frames).
-        self._fallback = self._make(guess.EQUALITY_CONSTRAINED_INITIAL_GUESS, eps_abs, 4 * max_iter, duality_gap)
+        eqc = guess.EQUALITY_CONSTRAINED_INITIAL_GUESS
+        self._fallback = self._make(eqc, eps_abs, 4 * max_iter, duality_gap, self.rho)
         self.status = self._qp.results.info.status
         self.iterations = 0
         #: solves the fallback solver rescued; ``failures``: solves neither could do
         self.fallbacks = 0
         self.failures = 0
 
-    def _make(self, initial_guess, eps_abs: float, max_iter: int, duality_gap: bool):
+    def _make(self, initial_guess, eps_abs: float, max_iter: int, duality_gap: bool, rho: float | None):
         qp = proxqp.dense.QP(self.n, 0, 0, True)
         s = qp.settings
         # proxsuite 0.8.0 crashes or hangs if the initial-guess mode changes after init(): set it first.
@@ -73,6 +90,8 @@ class BoxQP:
         s.eps_duality_gap_abs = float(eps_abs)
         s.eps_duality_gap_rel = 0.0
         s.compute_timings = False
+        if rho is not None:
+            s.default_rho = rho
         one = np.ones(self.n)
         qp.init(np.eye(self.n), np.zeros(self.n), None, None, None, None, None, -one, one)
         qp.solve()

@@ -1,0 +1,323 @@
+"""Compiled (numba) kernels of the controller's hot path.
+
+Each tick of :class:`~p2popt.control.controller.TeleopController` is a handful of Pinocchio and
+proxsuite calls with small-array arithmetic in between. On the 2-core machines this project is
+measured on, every NumPy call on a 3-16 element array costs 1-2 µs of interpreter and dispatch
+overhead, which made the ~40 such calls of a tick cost more than the QP. These kernels do that glue in
+one compiled call each (validation, path interpolation, least-squares stacking, ``H = A^T A``,
+``g = A^T r``, bounds, integration), so a tick is: validate -> Pinocchio Jacobians -> build QP ->
+proxsuite -> integrate.
+
+Every kernel is a plain Python function compiled with ``numba.njit``; its uncompiled version is
+``kernel.py_func`` (the tests compare the two). Arrays are float64; shapes are given per kernel. The
+compiled code is cached on disk (``cache=True``), so only the first import on a machine compiles
+(a few seconds).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+__all__ = [
+    "integrate",
+    "keypoint_distance",
+    "operator_frame_into",
+    "pinch_qp",
+    "retarget_qp",
+    "state_within",
+]
+
+_jit = numba.njit(cache=True, nogil=True, boundscheck=False)
+
+#: :func:`keypoint_distance` result codes
+KP_OK, KP_NON_FINITE, KP_OUT_OF_RANGE = 0, 1, 2
+
+
+@_jit
+def state_within(q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> bool:
+    """``True`` when every ``lo[i] <= q[i] <= hi[i]`` (NaN compares false). Shapes ``(n,)``."""
+    for i in range(q.shape[0]):
+        v = q[i]
+        if not (lo[i] <= v <= hi[i]):
+            return False
+    return True
+
+
+@_jit
+def keypoint_distance(kp: np.ndarray, lim: float, palm_lo: float, palm_hi: float) -> tuple[int, float]:
+    """Validate ``(21, 3)`` keypoints [m]; returns ``(code, thumb-index tip distance)``.
+
+    ``code`` is ``KP_NON_FINITE`` if any coordinate is NaN/inf, else ``KP_OUT_OF_RANGE`` if any
+    ``|coordinate| > lim`` or the palm length ``|kp[9] - kp[0]|`` is outside ``[palm_lo, palm_hi]``,
+    else ``KP_OK`` with the distance ``|kp[4] - kp[8]|``.
+    """
+    out = False
+    for i in range(kp.shape[0]):
+        for j in range(3):
+            v = kp[i, j]
+            if not (-lim <= v <= lim):
+                if not math.isfinite(v):
+                    return KP_NON_FINITE, math.nan
+                out = True
+    if out:
+        return KP_OUT_OF_RANGE, math.nan
+    a0, a1, a2 = kp[9, 0] - kp[0, 0], kp[9, 1] - kp[0, 1], kp[9, 2] - kp[0, 2]
+    palm = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+    if not (palm_lo <= palm <= palm_hi):
+        return KP_OUT_OF_RANGE, math.nan
+    b0, b1, b2 = kp[4, 0] - kp[8, 0], kp[4, 1] - kp[8, 1], kp[4, 2] - kp[8, 2]
+    return KP_OK, math.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
+
+
+@_jit
+def operator_frame_into(kp: np.ndarray, R: np.ndarray) -> bool:
+    """Operator hand frame ``tracker_R_hand`` ``(3, 3)`` of ``(21, 3)`` keypoints, written into ``R``.
+
+    Columns: ``x`` = unit(middle MCP - wrist), ``y`` = unit(index MCP - little MCP) orthogonalised
+    against ``x``, ``z = x × y``. Returns ``False`` (and fills ``R`` with NaN) for a degenerate palm.
+    """
+    x0, x1, x2 = kp[9, 0] - kp[0, 0], kp[9, 1] - kp[0, 1], kp[9, 2] - kp[0, 2]
+    y0, y1, y2 = kp[5, 0] - kp[17, 0], kp[5, 1] - kp[17, 1], kp[5, 2] - kp[17, 2]
+    nx = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+    if not nx > 1e-9:
+        R[:, :] = math.nan
+        return False
+    x0, x1, x2 = x0 / nx, x1 / nx, x2 / nx
+    p = y0 * x0 + y1 * x1 + y2 * x2
+    y0, y1, y2 = y0 - p * x0, y1 - p * x1, y2 - p * x2
+    ny = math.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
+    if not ny > 1e-9:
+        R[:, :] = math.nan
+        return False
+    y0, y1, y2 = y0 / ny, y1 / ny, y2 / ny
+    R[0, 0], R[0, 1], R[0, 2] = x0, y0, x1 * y2 - x2 * y1
+    R[1, 0], R[1, 1], R[1, 2] = x1, y1, x2 * y0 - x0 * y2
+    R[2, 0], R[2, 1], R[2, 2] = x2, y2, x0 * y1 - x1 * y0
+    return True
+
+
+@_jit
+def _normal_equations(A: np.ndarray, r: np.ndarray, m_top: int, H_low: np.ndarray, H: np.ndarray, g: np.ndarray):
+    """``H = A[:m_top]^T A[:m_top] + H_low`` and ``g = A^T r``; ``H_low = A[m_top:]^T A[m_top:]`` is
+    constant (the rows below ``m_top`` never change).
+    """
+    m, n = A.shape
+    for i in range(n):
+        for j in range(i, n):
+            s = H_low[i, j]
+            for k in range(m_top):
+                s += A[k, i] * A[k, j]
+            H[i, j] = s
+            H[j, i] = s
+        s = 0.0
+        for k in range(m):
+            s += A[k, i] * r[k]
+        g[i] = s
+
+
+@_jit
+def _box(limits: np.ndarray, q: np.ndarray, idx: np.ndarray, step: np.ndarray, lb: np.ndarray, ub: np.ndarray):
+    """``lb = clip(lower - q[idx], -step, step)``, ``ub = clip(upper - q[idx], -step, step)``."""
+    for j in range(idx.shape[0]):
+        qj = q[idx[j]]
+        lo = limits[0, j] - qj
+        hi = limits[1, j] - qj
+        s = step[j]
+        lb[j] = -s if lo < -s else (s if lo > s else lo)
+        ub[j] = -s if hi < -s else (s if hi > s else hi)
+
+
+@_jit
+def pinch_qp(
+    s: float,
+    Jt: np.ndarray,
+    Ji: np.ndarray,
+    pt: np.ndarray,
+    pi: np.ndarray,
+    q: np.ndarray,
+    dq_prev: np.ndarray,
+    ip: np.ndarray,
+    path: np.ndarray,
+    steps: np.ndarray,
+    path_s0: float,
+    path_ds: float,
+    coef: np.ndarray,
+    limits: np.ndarray,
+    vstep: np.ndarray,
+    A: np.ndarray,
+    r: np.ndarray,
+    H_low: np.ndarray,
+    H: np.ndarray,
+    g: np.ndarray,
+    lb: np.ndarray,
+    ub: np.ndarray,
+    point: np.ndarray,
+) -> None:
+    """Build the pinch QP of a tick (see :class:`~p2popt.control.controller.TeleopController`).
+
+    Path: ``point = [q_path(s) | p_t*(s) | p_i*(s)]`` (``(n_p + 6,)``) interpolated linearly in the node
+    table ``path`` ``(K, n_p + 6)`` with ``steps = diff(path)`` ``(max(K-1, 1), n_p + 6)``, spacing
+    ``path_ds`` from ``path_s0``. Least squares ``||A dq + r||^2`` over the thumb/index joints ``ip``
+    ``(n_p,)``: rows 0-2 ``Jt[:3, ip]``, rows 3-5 ``Ji[:3, ip]`` (Jacobians ``(6, nv)``, LOCAL_WORLD_ALIGNED)
+    with ``r[:6] = [pt; pi] - [p_t*; p_i*]`` (each tip's error clamped to ``coef[3]`` [m] when the pair
+    exceeds it); ``r[6:6+n_p] = coef[0] dq_prev[ip]``, ``r[6+n_p:6+2n_p] = coef[1] (q[ip] - q_path)``, the
+    last ``n_p`` residuals zero (rows of ``A`` below 6 are constant, ``H_low`` their Gram matrix).
+    ``coef = [-sqrt(w_smooth)/c, sqrt(w_post)/c, unused, max_tip_step]``. Bounds as :func:`_box`.
+    """
+    npv = ip.shape[0]
+    # path interpolation (s is already clamped to the path's range)
+    x = (s - path_s0) / path_ds
+    k = int(x)
+    last = steps.shape[0] - 1
+    if k > last:
+        k = last
+    if k < 0:
+        k = 0
+    f = x - k
+    if path.shape[0] == 1:
+        f = 0.0
+    for j in range(point.shape[0]):
+        point[j] = path[k, j] + f * steps[k, j]
+    # tip rows
+    for j in range(npv):
+        c = ip[j]
+        for a in range(3):
+            A[a, j] = Jt[a, c]
+            A[3 + a, j] = Ji[a, c]
+    e2t = 0.0
+    e2i = 0.0
+    for a in range(3):
+        rt = pt[a] - point[npv + a]
+        ri = pi[a] - point[npv + 3 + a]
+        r[a] = rt
+        r[3 + a] = ri
+        e2t += rt * rt
+        e2i += ri * ri
+    m2 = coef[3] * coef[3]
+    if e2t + e2i > m2:  # one of the tips is more than max_tip_step off: clamp each
+        if e2t > m2:
+            sc = math.sqrt(m2 / e2t)
+            for a in range(3):
+                r[a] *= sc
+        if e2i > m2:
+            sc = math.sqrt(m2 / e2i)
+            for a in range(3):
+                r[3 + a] *= sc
+    for j in range(npv):
+        c = ip[j]
+        r[6 + j] = coef[0] * dq_prev[c]
+        r[6 + npv + j] = coef[1] * (q[c] - point[j])
+        r[6 + 2 * npv + j] = 0.0
+    _normal_equations(A, r, 6, H_low, H, g)
+    _box(limits, q, ip, vstep, lb, ub)
+
+
+@_jit
+def retarget_qp(
+    kp: np.ndarray,
+    jacobians: tuple,
+    positions: tuple,
+    q: np.ndarray,
+    dq_prev: np.ndarray,
+    D: np.ndarray,
+    S_w: np.ndarray,
+    offset_w: np.ndarray,
+    W_T: np.ndarray,
+    w_k3: np.ndarray,
+    neg_sw: float,
+    all_idx: np.ndarray,
+    limits: np.ndarray,
+    vstep: np.ndarray,
+    R: np.ndarray,
+    T: np.ndarray,
+    J_tips: np.ndarray,
+    P_tips: np.ndarray,
+    A: np.ndarray,
+    r: np.ndarray,
+    H_low: np.ndarray,
+    H: np.ndarray,
+    g: np.ndarray,
+    lb: np.ndarray,
+    ub: np.ndarray,
+) -> bool:
+    """Build the vector-retargeting QP of a tick; ``False`` when the operator palm is degenerate.
+
+    Operator vectors ``V = D kp`` ``(k, 3)`` (tracker frame) become robot-frame targets
+    ``T = w ∘ (V R W_T)`` with ``R = operator_frame(kp)`` and ``W_T = (scale wrist_R_hand)^T``. Robot
+    fingertip Jacobians (``jacobians[f][:3]``, ``(6, n)`` each) and positions (``positions[f]``, ``(3,)``)
+    stack into ``J_tips`` ``(3 n_f, n)`` and ``P_tips`` ``(3 n_f,)``; ``A[:3k] = S_w J_tips``,
+    ``r[:3k] = S_w P_tips - offset_w - vec(T)``, ``r[3k:3k+n] = neg_sw dq_prev``, the rest zero. Then the
+    normal equations (:func:`_normal_equations`) and the bounds (:func:`_box`).
+    """
+    if not operator_frame_into(kp, R):
+        return False
+    nk = D.shape[0]
+    n = q.shape[0]
+    for v in range(nk):
+        # V_v (tracker) -> hand frame (V_v R) -> robot wrist frame (... W_T), weighted
+        t0 = 0.0
+        t1 = 0.0
+        t2 = 0.0
+        for i in range(kp.shape[0]):
+            d = D[v, i]
+            if d != 0.0:
+                t0 += d * kp[i, 0]
+                t1 += d * kp[i, 1]
+                t2 += d * kp[i, 2]
+        h0 = t0 * R[0, 0] + t1 * R[1, 0] + t2 * R[2, 0]
+        h1 = t0 * R[0, 1] + t1 * R[1, 1] + t2 * R[2, 1]
+        h2 = t0 * R[0, 2] + t1 * R[1, 2] + t2 * R[2, 2]
+        for a in range(3):
+            T[v, a] = w_k3[v, a] * (h0 * W_T[0, a] + h1 * W_T[1, a] + h2 * W_T[2, a])
+    nf = len(jacobians)
+    for f in range(nf):
+        J = jacobians[f]
+        p = positions[f]
+        for a in range(3):
+            P_tips[3 * f + a] = p[a]
+            for c in range(n):
+                J_tips[3 * f + a, c] = J[a, c]
+    k3 = S_w.shape[0]
+    for i in range(k3):
+        s = -offset_w[i] - T[i // 3, i % 3]
+        for c in range(n):
+            A[i, c] = 0.0
+        for j in range(S_w.shape[1]):
+            w = S_w[i, j]
+            if w != 0.0:
+                s += w * P_tips[j]
+                for c in range(n):
+                    A[i, c] += w * J_tips[j, c]
+        r[i] = s
+    for c in range(n):
+        r[k3 + c] = neg_sw * dq_prev[c]
+    for i in range(k3 + n, r.shape[0]):
+        r[i] = 0.0
+    _normal_equations(A, r, k3, H_low, H, g)
+    _box(limits, q, all_idx, vstep, lb, ub)
+    return True
+
+
+@_jit
+def integrate(
+    q: np.ndarray, x: np.ndarray, idx: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+    dq_prev: np.ndarray, q_new: np.ndarray,
+) -> bool:
+    """``q_new = clip(q + dq, lower, upper)`` with ``dq[idx] = x`` and zero elsewhere; then
+    ``dq_prev = q_new - q``. Returns ``False`` (writing nothing into ``dq_prev``) if ``x`` holds NaN/inf.
+    """
+    for j in range(x.shape[0]):
+        if not math.isfinite(x[j]):
+            return False
+    for i in range(q.shape[0]):
+        q_new[i] = q[i]
+    for j in range(idx.shape[0]):
+        c = idx[j]
+        v = q[c] + x[j]
+        q_new[c] = lower[c] if v < lower[c] else (upper[c] if v > upper[c] else v)
+    for i in range(q.shape[0]):
+        dq_prev[i] = q_new[i] - q[i]
+    return True

@@ -1,0 +1,140 @@
+"""The controller's compiled kernels against their uncompiled Python and against NumPy references."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from p2popt.control import Mode, SyntheticHand, TeleopController, load_sequence
+from p2popt.control import kernels as K
+from p2popt.hands import load_hand
+
+SHIPPED = Path(__file__).resolve().parents[1] / "examples" / "data" / "teleop_synthetic.npz"
+
+
+def _np_keypoint_distance(kp, lim, lo, hi):
+    """The reference semantics (the NumPy code the kernel replaced)."""
+    if not (kp.max() <= lim and kp.min() >= -lim):
+        if not (math.isfinite(kp.max()) and math.isfinite(kp.min())):
+            return K.KP_NON_FINITE, math.nan
+        return K.KP_OUT_OF_RANGE, math.nan
+    palm = float(np.linalg.norm(kp[9] - kp[0]))
+    if not lo <= palm <= hi:
+        return K.KP_OUT_OF_RANGE, math.nan
+    return K.KP_OK, float(np.linalg.norm(kp[4] - kp[8]))
+
+
+def _keypoint_cases():
+    rng = np.random.default_rng(3)
+    base = SyntheticHand().open_keypoints()
+    cases = [base, base + 4.0, base * 0.5, base * 20.0]
+    for special in (math.nan, math.inf, -math.inf, 6.0, -5.5, 1e300):
+        for _ in range(3):
+            kp = base.copy()
+            kp[rng.integers(0, 21), rng.integers(0, 3)] = special
+            cases.append(kp)
+    bad = base.copy()
+    bad[3, 1] = 7.0  # out of range first ...
+    bad[15, 2] = math.nan  # ... then NaN: NaN wins
+    cases.append(bad)
+    collapsed = base.copy()
+    collapsed[9] = collapsed[0]
+    cases.append(collapsed)
+    cases += [base + rng.normal(0.0, 0.02, base.shape) for _ in range(20)]
+    return cases
+
+
+@pytest.mark.parametrize("impl", ["compiled", "python"])
+def test_keypoint_distance_matches_numpy_reference(impl):
+    fn = K.keypoint_distance if impl == "compiled" else K.keypoint_distance.py_func
+    for kp in _keypoint_cases():
+        code, dist = fn(kp, 5.0, 0.03, 0.30)
+        ref_code, ref_dist = _np_keypoint_distance(kp, 5.0, 0.03, 0.30)
+        assert code == ref_code
+        assert (math.isnan(dist) and math.isnan(ref_dist)) or dist == pytest.approx(ref_dist, rel=1e-14)
+
+
+def test_state_within_handles_nan_and_bounds():
+    lo, hi = np.zeros(4), np.ones(4)
+    for q, want in [([0, 0.5, 1, 1], True), ([0, 0.5, 1.0000001, 1], False), ([np.nan, 0, 0, 0], False),
+                    ([-np.inf, 0, 0, 0], False), ([0, 0, 0, -1e-12], False)]:
+        q = np.asarray(q, dtype=float)
+        assert K.state_within(q, lo, hi) is want
+        assert K.state_within.py_func(q, lo, hi) is want
+
+
+def test_operator_frame_kernel_is_a_rotation_and_flags_degenerate_palms():
+    kp = SyntheticHand().open_keypoints()
+    R = np.zeros((3, 3))
+    assert K.operator_frame_into(kp, R)
+    assert np.allclose(R @ R.T, np.eye(3), atol=1e-12) and np.linalg.det(R) == pytest.approx(1.0)
+    R2 = np.zeros((3, 3))
+    K.operator_frame_into.py_func(kp, R2)
+    assert np.allclose(R, R2, atol=1e-15)
+    kp[17] = kp[5]
+    assert not K.operator_frame_into(kp, R) and np.isnan(R).all()
+
+
+def test_integrate_clips_and_refuses_non_finite_steps():
+    q = np.array([0.0, 0.5, 1.0])
+    lower, upper = np.zeros(3), np.ones(3)
+    dq_prev, q_new = np.full(3, 7.0), np.zeros(3)
+    idx = np.array([0, 2])
+    assert K.integrate(q, np.array([-0.2, 0.3]), idx, lower, upper, dq_prev, q_new)
+    assert np.array_equal(q_new, [0.0, 0.5, 1.0]) and np.array_equal(dq_prev, [0.0, 0.0, 0.0])
+    assert K.integrate(q, np.array([0.1, -0.25]), idx, lower, upper, dq_prev, q_new)
+    assert np.allclose(q_new, [0.1, 0.5, 0.75]) and np.allclose(dq_prev, [0.1, 0.0, -0.25])
+    dq_prev[:] = 7.0
+    assert not K.integrate(q, np.array([np.nan, 0.0]), idx, lower, upper, dq_prev, q_new)
+    assert np.all(dq_prev == 7.0)  # nothing written
+
+
+@pytest.mark.parametrize("name", ["xhand", "allegro"])
+def test_qp_builders_compiled_equal_python_and_normal_equations(name):
+    """Run the shipped sequence, then rebuild the last QP of each mode with the uncompiled kernels."""
+    c = TeleopController(load_hand(name))
+    seq = load_sequence(SHIPPED)
+    q = c.hand.posture("open")
+    seen = set()
+    for k in range(0, 1200, 3):
+        q = c.step(seq.keypoints[k], q)
+        if c.fault or c.mode in seen:
+            continue
+        seen.add(c.mode)
+        c.kin.compute(c._q)
+        if c.mode == Mode.PINCH:
+            Jt, Ji = c.kin.jacobian(c._f_pinch_t), c.kin.jacobian(c._f_pinch_i)
+            bufs = [np.zeros_like(a) for a in (c._A_p, c._r_p, c._H_p, c._g_p, c._lb_p, c._ub_p, c._path_point)]
+            outs = []
+            for fn in (K.pinch_qp, K.pinch_qp.py_func):
+                o = [b.copy() for b in bufs]
+                o[0][6:] = c._A_p[6:]
+                fn(c.target_opening, Jt, Ji, c._pos_t.copy(), c._pos_i.copy(), c._q, c._dq_prev, c._ip, c._path_nodes,
+                   c._path_steps, c._path_s0, c._path_ds, c._coef_p, c._limits_p, c._vstep_p, o[0], o[1], c._H_low_p,
+                   o[2], o[3], o[4], o[5], o[6])
+                outs.append(o)
+            A, r, H, g = outs[0][:4]
+            # the path point: q_path(s) and the tip targets interpolated between nodes
+            assert np.allclose(outs[0][6][: len(c._ip)], c.path.q_at(c.target_opening), atol=1e-12)
+            assert np.allclose(outs[0][6][len(c._ip):], np.concatenate(c.path.targets(c.target_opening)), atol=1e-12)
+        else:
+            jac = tuple(c.kin.jacobian(f) for f in c._tip_fids)
+            pos = tuple(c.kin.position(f).copy() for f in c._tip_fids)
+            outs = []
+            for fn in (K.retarget_qp, K.retarget_qp.py_func):
+                o = [np.zeros_like(a) for a in (c._R_op, c._T_vec, c._J_tips, c._P_tips, c._A_r, c._r_r, c._H_r,
+                                                c._g_r, c._lb_r, c._ub_r)]
+                o[4][:] = c._A_r
+                assert fn(c._kp, jac, pos, c._q, c._dq_prev, c._vec_D, c._S_w, c._offset_w, c._W_scaled_T, c._w_k3,
+                          c._neg_sw, c._all_idx, c._limits_r, c.velocity_step, *o[:6], c._H_low_r, *o[6:])
+                outs.append(o)
+            A, r, H, g = outs[0][4:8]
+        for a, b in zip(*outs, strict=True):
+            assert np.allclose(a, b, rtol=1e-12, atol=1e-15)
+        assert np.allclose(H, A.T @ A, rtol=1e-12, atol=1e-14) and np.allclose(g, A.T @ r, rtol=1e-12, atol=1e-14)
+        if len(seen) == 2:
+            break
+    assert seen == {Mode.PINCH, Mode.RETARGET}
