@@ -83,13 +83,16 @@ def test_integrate_clips_and_refuses_non_finite_steps():
     lower, upper = np.zeros(3), np.ones(3)
     dq_prev, q_new = np.full(3, 7.0), np.zeros(3)
     idx = np.array([0, 2])
-    assert K.integrate(q, np.array([-0.2, 0.3]), idx, lower, upper, dq_prev, q_new)
+    assert K.integrate(q, np.array([-0.2, 0.3]), idx, lower, upper, dq_prev, q_new, q_new)
     assert np.array_equal(q_new, [0.0, 0.5, 1.0]) and np.array_equal(dq_prev, [0.0, 0.0, 0.0])
-    assert K.integrate(q, np.array([0.1, -0.25]), idx, lower, upper, dq_prev, q_new)
+    assert K.integrate(q, np.array([0.1, -0.25]), idx, lower, upper, dq_prev, q_new, q_new)
     assert np.allclose(q_new, [0.1, 0.5, 0.75]) and np.allclose(dq_prev, [0.1, 0.0, -0.25])
     dq_prev[:] = 7.0
-    assert not K.integrate(q, np.array([np.nan, 0.0]), idx, lower, upper, dq_prev, q_new)
-    assert np.all(dq_prev == 7.0)  # nothing written
+    out = np.full(3, 9.0)
+    assert not K.integrate(q, np.array([np.nan, 0.0]), idx, lower, upper, dq_prev, q_new, out)
+    assert np.all(dq_prev == 7.0) and np.all(out == 9.0)  # nothing written
+    assert K.integrate(q, np.array([0.1, -0.25]), idx, lower, upper, dq_prev, q_new, out)
+    assert np.array_equal(out, q_new)
 
 
 @pytest.mark.parametrize("name", ["xhand", "allegro"])

@@ -566,11 +566,15 @@ class TeleopController:
         if fault != Fault.NONE:
             return self._hold(fault, out)
         q_new = self._q_new
-        # q_new = clip(q + dq), dq_prev = q_new - q; a NaN/inf solution writes nothing
-        if not kernels.integrate(self._q, self._x_tick, self._idx_tick, self.lower, self.upper, self._dq_prev, q_new):
+        direct = type(out) is np.ndarray and out.dtype == np.float64 and out.shape == q_new.shape
+        # q_new = clip(q + dq) (also into out), dq_prev = q_new - q; a NaN/inf solution writes nothing
+        if not kernels.integrate(self._q, self._x_tick, self._idx_tick, self.lower, self.upper, self._dq_prev, q_new,
+                                 out if direct else q_new):
             return self._hold(Fault.QP_FAILED, out)
         self._q, self._q_new = q_new, self._q
         self.fault = Fault.NONE
+        if direct:
+            return out
         if out is None:
             return q_new.copy()
         out[:] = q_new

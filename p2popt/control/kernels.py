@@ -304,10 +304,11 @@ def retarget_qp(
 @_jit
 def integrate(
     q: np.ndarray, x: np.ndarray, idx: np.ndarray, lower: np.ndarray, upper: np.ndarray,
-    dq_prev: np.ndarray, q_new: np.ndarray,
+    dq_prev: np.ndarray, q_new: np.ndarray, out: np.ndarray,
 ) -> bool:
-    """``q_new = clip(q + dq, lower, upper)`` with ``dq[idx] = x`` and zero elsewhere; then
-    ``dq_prev = q_new - q``. Returns ``False`` (writing nothing into ``dq_prev``) if ``x`` holds NaN/inf.
+    """``q_new = clip(q + dq, lower, upper)`` with ``dq[idx] = x`` and zero elsewhere, copied into ``out``
+    (which may be ``q_new``); then ``dq_prev = q_new - q``. Returns ``False`` (writing nothing) if ``x``
+    holds NaN/inf.
     """
     for j in range(x.shape[0]):
         if not math.isfinite(x[j]):
@@ -320,4 +321,5 @@ def integrate(
         q_new[c] = lower[c] if v < lower[c] else (upper[c] if v > upper[c] else v)
     for i in range(q.shape[0]):
         dq_prev[i] = q_new[i] - q[i]
+        out[i] = q_new[i]
     return True

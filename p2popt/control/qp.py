@@ -69,7 +69,10 @@ class BoxQP:
         # jumps between frames).
         eqc = guess.EQUALITY_CONSTRAINED_INITIAL_GUESS
         self._fallback = self._make(eqc, eps_abs, 4 * max_iter, duality_gap, self.rho)
-        self.status = self._qp.results.info.status
+        # persistent views of the solvers' results (proxsuite keeps them in place; checked in _live)
+        self._x, self._info = self._live(self._qp)
+        self._x_fb, self._info_fb = self._live(self._fallback)
+        self.status = self._info.status
         self.iterations = 0
         #: solves the fallback solver rescued; ``failures``: solves neither could do
         self.fallbacks = 0
@@ -97,6 +100,19 @@ class BoxQP:
         qp.solve()
         return qp
 
+    @staticmethod
+    def _live(qp):
+        """``(x view, info)`` of a solver's results if they update in place, else ``(None, None)``."""
+        x, info = qp.results.x, qp.results.info
+        if x.flags.owndata:
+            return None, None
+        before = x.copy()
+        n = x.shape[0]
+        qp.update(g=np.full(n, 0.25))
+        qp.solve()
+        ok = not np.array_equal(x, before) and np.array_equal(x, qp.results.x) and info.iter == qp.results.info.iter
+        return (x, info) if ok else (None, None)
+
     def solve(self, H: np.ndarray, g: np.ndarray, lb: np.ndarray, ub: np.ndarray, out: np.ndarray) -> bool:
         """Solve with new data; write the box-clipped solution into ``out``.
 
@@ -114,20 +130,23 @@ class BoxQP:
         qp = self._qp
         qp.update(H=H, g=g, l_box=lb, u_box=ub)
         qp.solve()
-        res = qp.results
-        info = res.info
+        info, x = self._info, self._x
+        if info is None:
+            info, x = qp.results.info, qp.results.x
         self.status = info.status
         self.iterations = info.iter
         if self.status != _SOLVED:
             fb = self._fallback
             fb.update(H=H, g=g, l_box=lb, u_box=ub)
             fb.solve()
-            res = fb.results
-            self.status = res.info.status
-            self.iterations += res.info.iter
+            info, x = self._info_fb, self._x_fb
+            if info is None:
+                info, x = fb.results.info, fb.results.x
+            self.status = info.status
+            self.iterations += info.iter
             if self.status != _SOLVED:
                 self.failures += 1
                 return False
             self.fallbacks += 1
-        clip_ufunc(res.x, lb, ub, out=out)  # into the box exactly (NaN passes through; the caller checks)
+        clip_ufunc(x, lb, ub, out=out)  # into the box exactly (NaN passes through; the caller checks)
         return True
