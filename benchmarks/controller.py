@@ -43,6 +43,8 @@ def run_controller(hand_name: str, seq, ticks: int, settings: ControllerSettings
     times = np.zeros(ticks)
     cpu = np.zeros(ticks)
     modes = np.zeros(ticks, dtype=np.int8)
+    iters = np.zeros(ticks, dtype=np.int32)
+    qp_of = ctrl.qp_solvers
     faults = 0
     qps = []
     clock, cpu_clock = time.perf_counter, time.thread_time
@@ -63,12 +65,13 @@ def run_controller(hand_name: str, seq, ticks: int, settings: ControllerSettings
             times[k] = t1 - t0
             q[:] = cmd
             modes[k] = ctrl.mode
+            iters[k] = qp_of[ctrl.mode].iterations
             faults += ctrl.fault != 0
             if ctrl.mode == Mode.PINCH and len(qps) < 2000:
                 qps.append(ctrl.last_qp(Mode.PINCH))
     finally:
         gc.enable()
-    return ctrl, times * 1e6, modes, faults, qps, cpu * 1e6
+    return ctrl, times * 1e6, modes, faults, qps, cpu * 1e6, iters
 
 
 def qp_only(ctrl: TeleopController, qps: list[dict]) -> list[str]:
@@ -76,15 +79,21 @@ def qp_only(ctrl: TeleopController, qps: list[dict]) -> list[str]:
 
     lines = []
     n = len(qps[0]["g"])
-    eps = ctrl.qp_solvers[Mode.PINCH].eps_abs  # the pinch cost is scaled; use the controller's tolerance
-    qp = BoxQP(n, eps)
-    x = np.zeros(n)
-    t = []
-    for d in qps:
-        t0 = time.perf_counter()
-        qp.solve(d["H"], d["g"], d["lb"], d["ub"], x)
-        t.append(time.perf_counter() - t0)
-    lines.append(f"pinch QP only ({n} vars, {len(qps)} QPs): proxsuite dense warm-started: {fmt(np.array(t) * 1e6)}")
+    own = ctrl.qp_solvers[Mode.PINCH]
+    eps = own.eps_abs  # the pinch cost is scaled; use the controller's tolerance
+    for label, qp in (
+        (f"as the controller (unconstrained start, rho {own.rho:.0e})", BoxQP(n, eps, rho=own.rho, warm_start=False)),
+        ("warm-started, proxsuite's default rho", BoxQP(n, eps, warm_start=True)),
+    ):
+        x = np.zeros(n)
+        t, err = [], 0.0
+        for d in qps:
+            t0 = time.perf_counter()
+            qp.solve(d["H"], d["g"], d["lb"], d["ub"], x)
+            t.append(time.perf_counter() - t0)
+            err = max(err, float(np.abs(x - d["x"]).max()))
+        lines.append(f"pinch QP only ({n} vars, {len(qps)} QPs), proxsuite dense {label}: {fmt(np.array(t) * 1e6)}, "
+                     f"max |x - controller x| {err:.1e}")
     try:
         import qpsolvers
         from scipy import sparse
@@ -107,7 +116,8 @@ def qp_only(ctrl: TeleopController, qps: list[dict]) -> list[str]:
     return lines
 
 
-def dex_baselines(ctrl_allegro: TeleopController, seq, frames: int, ours_us: np.ndarray) -> list[str]:
+def dex_baselines(ctrl_allegro: TeleopController, seq, frames: int, ours_us: np.ndarray,
+                  modes: np.ndarray) -> list[str]:
     try:
         from dex_retargeting.retargeting_config import RetargetingConfig
     except ImportError as exc:
@@ -125,7 +135,10 @@ def dex_baselines(ctrl_allegro: TeleopController, seq, frames: int, ours_us: np.
     # operator keypoints in the Allegro palm frame (the rotation p2popt's controller uses)
     R_robot = ctrl_allegro.wrist_R_hand
     lines = []
-    ours = float(np.median(ours_us))
+    pinch = modes == Mode.PINCH
+    ours = float(np.median(ours_us[pinch]))
+    ours_ret = float(np.median(ours_us[~pinch]))
+    ours_all = float(np.median(ours_us))
     for name, cfg in configs.items():
         retargeting = RetargetingConfig.from_dict(cfg).build()
         idx = retargeting.optimizer.target_link_human_indices
@@ -139,9 +152,30 @@ def dex_baselines(ctrl_allegro: TeleopController, seq, frames: int, ours_us: np.
             retargeting.retarget(ref)
             t.append(time.perf_counter() - t0)
         us = np.array(t) * 1e6
-        lines.append(f"{name}: {fmt(us)} ({np.median(us) / ours:.0f}x slower than p2popt's Allegro tick, "
-                     f"median {ours:.1f} us; {frames} frames)")
+        med = float(np.median(us))
+        lines.append(f"{name}: {fmt(us)} ({med / ours:.0f}x slower than p2popt's Allegro pinch tick, median "
+                     f"{ours:.1f} us; {med / ours_ret:.0f}x its retarget tick, {ours_ret:.1f} us; "
+                     f"{med / ours_all:.0f}x all ticks, {ours_all:.1f} us; {frames} frames)")
     return lines
+
+
+def stall_probe(seconds: float = 1.0) -> str:
+    """How often this process is descheduled: gaps > 5 us in a busy loop reading the clock."""
+    clock = time.perf_counter_ns
+    gaps = []
+    last = t_end = clock()
+    t_end += int(seconds * 1e9)
+    while last < t_end:
+        now = clock()
+        if now - last > 5000:
+            gaps.append(now - last)
+        last = now
+    g = np.array(gaps, dtype=float) / 1e3
+    if not len(g):
+        return "machine: no stalls > 5 us in a 1 s busy loop"
+    return (f"machine: this process stalls {len(g) / seconds:.0f} times/s for > 5 us (median {np.median(g):.0f} us, "
+            f"p90 {np.percentile(g, 90):.0f} us; {g.sum() / 1e4 / seconds:.1f}% of the time) in a busy loop; a tick of "
+            f"T us is hit with probability ~T x {len(g) / seconds / 1e6:.4f}, which sets the p99")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -151,37 +185,39 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--dex-frames", type=int, default=1200, help="frames for each dex-retargeting baseline")
     parser.add_argument("--no-dex", action="store_true")
     parser.add_argument("--qp-starts", action="store_true",
-                        help="also time the other initial guesses (pinch from the unconstrained minimiser, "
-                             "retarget warm-started)")
+                        help="also time both QPs warm-started from the previous tick (proxsuite's default rho)")
     args = parser.parse_args(argv)
     seq = load_sequence(SEQ)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"# {platform.python_implementation()} {platform.python_version()}, {os.cpu_count()} CPUs, "
           f"load average {load:.2f}; sequence {SEQ.name}: {len(seq)} frames, cycled")
+    print(stall_probe())
     results = {}
     for name in [h.strip() for h in args.hands.split(",") if h.strip()]:
-        ctrl, us, modes, faults, qps, cpu = run_controller(name, seq, args.ticks)
-        results[name] = (ctrl, us)
+        ctrl, us, modes, faults, qps, cpu, iters = run_controller(name, seq, args.ticks)
+        results[name] = (ctrl, us, modes)
         pinch = modes == Mode.PINCH
         print(f"[{name}] {args.ticks} ticks: {pinch.sum()} pinch, {(~pinch).sum()} retarget, {faults} faulted")
         print(f"pinch tick: {fmt(us[pinch])}   (thread CPU time: {fmt(cpu[pinch])})")
+        free = pinch & (iters == 0)
+        print(f"  pinch ticks whose QP needed 0 proxsuite iterations ({free.sum()}): {fmt(us[free])}; "
+              f"the others ({(pinch & ~free).sum()}): {fmt(us[pinch & ~free])}")
         print(f"retarget tick: {fmt(us[~pinch])}   (thread CPU time: {fmt(cpu[~pinch])})")
         print(f"all ticks: {fmt(us)}   (thread CPU time: {fmt(cpu)})")
         if args.qp_starts:
-            other = ControllerSettings(pinch_warm_start=False, retarget_warm_start=True)
+            other = ControllerSettings(pinch_warm_start=True, retarget_warm_start=True)
             _, us_c, modes_c, *_ = run_controller(name, seq, args.ticks, other)
             p = modes_c == Mode.PINCH
-            print(f"  (pinch QP from the unconstrained minimiser) pinch tick: {fmt(us_c[p])}")
-            print(f"  (retarget QP warm-started) retarget tick: {fmt(us_c[~p])}")
+            print(f"  (QPs warm-started) pinch tick: {fmt(us_c[p])}; retarget tick: {fmt(us_c[~p])}")
         if qps:
             for line in qp_only(ctrl, qps):
                 print(line)
     if not args.no_dex:
         if "allegro" not in results:
-            ctrl, us, *_ = run_controller("allegro", seq, args.ticks)
-            results["allegro"] = (ctrl, us)
-        ctrl, us = results["allegro"]
-        for line in dex_baselines(ctrl, seq, args.dex_frames, us):
+            ctrl, us, modes, *_ = run_controller("allegro", seq, args.ticks)
+            results["allegro"] = (ctrl, us, modes)
+        ctrl, us, modes = results["allegro"]
+        for line in dex_baselines(ctrl, seq, args.dex_frames, us, modes):
             print(line)
     return 0
 

@@ -85,6 +85,23 @@ class Fault(enum.IntFlag):
     QP_FAILED = 16
 
 
+# hot-path aliases: module globals are cheaper to look up than enum members and module attributes
+_NONE = Fault.NONE
+_BAD_STATE = Fault.BAD_STATE
+_QP_FAILED = Fault.QP_FAILED
+_MALFORMED = Fault.MALFORMED_MEASUREMENT
+_NON_FINITE = Fault.NON_FINITE_MEASUREMENT
+_OUT_OF_RANGE = Fault.OUT_OF_RANGE_MEASUREMENT
+_PINCH, _RETARGET = Mode.PINCH, Mode.RETARGET
+_F64 = np.dtype(np.float64)
+_KP_SHAPE = (N_KEYPOINTS, 3)
+_state_within = kernels.state_within
+_keypoint_distance = kernels.keypoint_distance
+_integrate = kernels.integrate
+_pinch_qp = kernels.pinch_qp
+_retarget_qp = kernels.retarget_qp
+
+
 @dataclass(frozen=True)
 class ControllerSettings:
     """Settings of :class:`TeleopController` (SI units).
@@ -248,6 +265,11 @@ class TeleopController:
         self._hi_state = self.upper + st.state_tolerance
         self._state_tmp = np.zeros(n)
         self._palm_lo, self._palm_hi = (float(v) for v in st.palm_length_range)
+        self._max_coordinate = float(st.max_coordinate)
+        self._max_distance = float(st.max_distance)
+        self._enter, self._exit = float(st.enter_distance), float(st.exit_distance)
+        self._gain, self._closed = float(st.pinch_gain), float(st.closed_distance)
+        self._shape_n = (n,)
 
         # ---- pinch path and opening map
         self.path: PinchPath = compute_pinch_path(
@@ -543,36 +565,35 @@ class TeleopController:
             self._seed(q_current)
         self.ticks += 1
         fault = self._check_state(q_current)
-        distance = math.nan
-        keypoints = False
-        if fault == Fault.NONE:
-            distance, keypoints, fault = self._read(measurement)
-        if fault != Fault.NONE:
+        if fault is not _NONE:
+            return self._hold(fault, out)
+        distance, keypoints, fault = self._read(measurement)
+        if fault is not _NONE:
             return self._hold(fault, out)
         self.operator_distance = distance
-        st = self.settings
-        if self.mode == Mode.RETARGET:
-            if distance < st.enter_distance:
-                self.mode = Mode.PINCH
+        mode = self.mode
+        if mode is _RETARGET:
+            if distance < self._enter:
+                self.mode = mode = _PINCH
                 self.mode_switches += 1
-        elif distance > st.exit_distance:
-            self.mode = Mode.RETARGET
+        elif distance > self._exit:
+            self.mode = mode = _RETARGET
             self.mode_switches += 1
-        if self.mode == Mode.PINCH:
+        if mode is _PINCH:
             fault = self._pinch_tick(distance)
         else:
             self.target_opening = math.nan
             fault = self._retarget_tick() if keypoints else self._zero_tick()
-        if fault != Fault.NONE:
+        if fault is not _NONE:
             return self._hold(fault, out)
         q_new = self._q_new
-        direct = type(out) is np.ndarray and out.dtype == np.float64 and out.shape == q_new.shape
+        direct = type(out) is np.ndarray and out.dtype is _F64 and out.shape == self._shape_n
         # q_new = clip(q + dq) (also into out), dq_prev = q_new - q; a NaN/inf solution writes nothing
-        if not kernels.integrate(self._q, self._x_tick, self._idx_tick, self.lower, self.upper, self._dq_prev, q_new,
-                                 out if direct else q_new):
-            return self._hold(Fault.QP_FAILED, out)
+        if not _integrate(self._q, self._x_tick, self._idx_tick, self.lower, self.upper, self._dq_prev, q_new,
+                          out if direct else q_new):
+            return self._hold(_QP_FAILED, out)
         self._q, self._q_new = q_new, self._q
-        self.fault = Fault.NONE
+        self.fault = _NONE
         if direct:
             return out
         if out is None:
@@ -591,28 +612,30 @@ class TeleopController:
 
     def _zero_tick(self) -> Fault:
         self._x_tick, self._idx_tick = self._x_zero, self._all_idx
-        return Fault.NONE
+        return _NONE
 
     def _check_state(self, q) -> Fault:
-        q_in = q
-        if type(q) is not np.ndarray:
+        if type(q) is not np.ndarray or q.dtype is not _F64:
             try:
                 q = np.asarray(q)
             except (TypeError, ValueError, OverflowError):
-                return Fault.BAD_STATE
-        if q.shape != (self.n,) or q.dtype.kind not in "fiu":
-            return Fault.BAD_STATE
-        if q.dtype != np.float64:
-            q = self._state_tmp
+                return _BAD_STATE
+            if q.dtype.kind not in "fiu" or q.shape != self._shape_n:
+                return _BAD_STATE
+            q_in, q = q, self._state_tmp
             np.copyto(q, q_in, casting="unsafe")
-        if not kernels.state_within(q, self._lo_state, self._hi_state):  # NaN fails too
-            return Fault.BAD_STATE
-        return Fault.NONE
+        elif q.shape != self._shape_n:
+            return _BAD_STATE
+        if not _state_within(q, self._lo_state, self._hi_state):  # NaN fails too
+            return _BAD_STATE
+        return _NONE
 
     def _read(self, m) -> tuple[float, bool, Fault]:
         """Validate a measurement; returns (distance, is_keypoints, fault)."""
-        st = self.settings
-        if type(m) is not np.ndarray:
+        tm = type(m)
+        if tm is float:
+            return self._read_distance(m)
+        if tm is not np.ndarray:
             if isinstance(m, (float, int, np.floating, np.integer)) and not isinstance(m, bool):
                 try:
                     return self._read_distance(float(m))
@@ -624,53 +647,54 @@ class TeleopController:
                 return math.nan, False, Fault.MALFORMED_MEASUREMENT
         if m.dtype.kind not in "fiu":
             return math.nan, False, Fault.MALFORMED_MEASUREMENT
-        if m.shape != (N_KEYPOINTS, 3):
+        if m.shape != _KP_SHAPE:
             if m.size == 1:
                 return self._read_distance(float(m.reshape(())))
             return math.nan, False, Fault.MALFORMED_MEASUREMENT
-        if m.dtype == np.float64:
+        if m.dtype is _F64:
             kp = m  # read only, within this tick
         else:
             kp = self._kp_buf
             np.copyto(kp, m, casting="unsafe")
         self._kp = kp
-        code, distance = kernels.keypoint_distance(kp, st.max_coordinate, self._palm_lo, self._palm_hi)
-        if code == kernels.KP_OK:
-            return distance, True, Fault.NONE
+        code, distance = _keypoint_distance(kp, self._max_coordinate, self._palm_lo, self._palm_hi)
+        if code == 0:  # kernels.KP_OK
+            return distance, True, _NONE
         if code == kernels.KP_NON_FINITE:
-            return math.nan, True, Fault.NON_FINITE_MEASUREMENT
-        return math.nan, True, Fault.OUT_OF_RANGE_MEASUREMENT
+            return math.nan, True, _NON_FINITE
+        return math.nan, True, _OUT_OF_RANGE
 
     def _read_distance(self, d: float) -> tuple[float, bool, Fault]:
+        if 0.0 <= d <= self._max_distance:  # NaN fails
+            return d, False, _NONE
         if not math.isfinite(d):
-            return math.nan, False, Fault.NON_FINITE_MEASUREMENT
-        if not 0.0 <= d <= self.settings.max_distance:
-            return math.nan, False, Fault.OUT_OF_RANGE_MEASUREMENT
-        return d, False, Fault.NONE
+            return math.nan, False, _NON_FINITE
+        return math.nan, False, _OUT_OF_RANGE
 
     # ------------------------------------------------------------------ pinch tick
     def _pinch_tick(self, distance: float) -> Fault:
-        st = self.settings
-        s = self.s_min + st.pinch_gain * (distance - st.closed_distance)
-        s = self.s_min if s < self.s_min else (self.s_max if s > self.s_max else s)
+        s_min, s_max = self.s_min, self.s_max
+        s = s_min + self._gain * (distance - self._closed)
+        s = s_min if s < s_min else (s_max if s > s_max else s)
         self.target_opening = s
         kin = self.kin
-        kin.compute(self._q)  # kinematics at the last command
+        q = self._q
+        kin.compute(q)  # kinematics at the last command
         Jt = kin.jacobian(self._f_pinch_t)
         Ji = kin.jacobian(self._f_pinch_i)
-        if self._pos_t is not None and self._pos_i is not None:
-            pt, pi = self._pos_t, self._pos_i
-        else:
+        pt, pi = self._pos_t, self._pos_i
+        if pt is None or pi is None:
             pt, pi = kin.position(self._f_pinch_t).copy(), kin.position(self._f_pinch_i).copy()
-        kernels.pinch_qp(
-            s, Jt, Ji, pt, pi, self._q, self._dq_prev, self._ip, self._path_nodes, self._path_steps,
+        H, g, lb, ub = self._H_p, self._g_p, self._lb_p, self._ub_p
+        _pinch_qp(
+            s, Jt, Ji, pt, pi, q, self._dq_prev, self._ip, self._path_nodes, self._path_steps,
             self._path_s0, self._path_ds, self._coef_p, self._limits_p, self._vstep_p,
-            self._A_p, self._r_p, self._H_low_p, self._H_p, self._g_p, self._lb_p, self._ub_p, self._path_point,
+            self._A_p, self._r_p, self._H_low_p, H, g, lb, ub, self._path_point,
         )
-        if not self._qp_pinch.solve(self._H_p, self._g_p, self._lb_p, self._ub_p, self._x_p):
-            return Fault.QP_FAILED
+        if not self._qp_pinch.solve(H, g, lb, ub, self._x_p):
+            return _QP_FAILED
         self._x_tick, self._idx_tick = self._x_p, self._ip
-        return Fault.NONE
+        return _NONE
 
     # ------------------------------------------------------------------ retarget tick
     def _fill_retarget_jacobian(self, q: np.ndarray) -> None:
@@ -690,18 +714,18 @@ class TeleopController:
         positions = self._tip_views
         if positions is None:
             positions = tuple([kin.position(fid).copy() for fid in self._tip_fids])
-        ok = kernels.retarget_qp(
+        ok = _retarget_qp(
             self._kp, jacobians, positions, self._q, self._dq_prev, self._vec_D, self._S_w, self._offset_w,
             self._W_scaled_T, self._w_k3, self._neg_sw, self._all_idx, self._limits_r, self.velocity_step,
             self._R_op, self._T_vec, self._J_tips, self._P_tips, self._A_r, self._r_r, self._H_low_r,
             self._H_r, self._g_r, self._lb_r, self._ub_r,
         )
         if not ok:
-            return Fault.OUT_OF_RANGE_MEASUREMENT  # collinear palm keypoints: no hand frame
+            return _OUT_OF_RANGE  # collinear palm keypoints: no hand frame
         if not self._qp_ret.solve(self._H_r, self._g_r, self._lb_r, self._ub_r, self._x_r):
-            return Fault.QP_FAILED
+            return _QP_FAILED
         self._x_tick, self._idx_tick = self._x_r, self._all_idx
-        return Fault.NONE
+        return _NONE
 
     # ------------------------------------------------------------------ helpers (not for the hot path)
     def last_qp(self, mode: Mode) -> dict[str, np.ndarray]:
