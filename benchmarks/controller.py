@@ -178,6 +178,36 @@ def stall_probe(seconds: float = 1.0) -> str:
             f"T us is hit with probability ~T x {len(g) / seconds / 1e6:.4f}, which sets the p99")
 
 
+def fixed_job(target_us: float, runs: int = 5000) -> str:
+    """Median and p99 of a fixed pure-Python job calibrated to ``target_us``: the p99 this machine gives
+    any job of that length (the job's work never varies, so its spread is the machine's).
+    """
+    def job(n: int) -> float:
+        s = 0.0
+        for i in range(n):
+            s += i
+        return s
+
+    n, clock = 100, time.perf_counter
+    for _ in range(20):  # calibrate: median of a few runs ~ target_us
+        t = []
+        for _ in range(50):
+            t0 = clock()
+            job(n)
+            t.append(clock() - t0)
+        n = max(1, int(n * target_us / (np.median(t) * 1e6)))
+    t = np.zeros(runs)
+    gc.disable()
+    try:
+        for k in range(runs):
+            t0 = clock()
+            job(n)
+            t[k] = clock() - t0
+    finally:
+        gc.enable()
+    return f"machine: a fixed {target_us:.0f} us job (pure-Python loop, {runs} runs): {fmt(t * 1e6)}"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--ticks", type=int, default=10_000)
@@ -199,6 +229,7 @@ def main(argv: list[str] | None = None) -> int:
         pinch = modes == Mode.PINCH
         print(f"[{name}] {args.ticks} ticks: {pinch.sum()} pinch, {(~pinch).sum()} retarget, {faults} faulted")
         print(f"pinch tick: {fmt(us[pinch])}   (thread CPU time: {fmt(cpu[pinch])})")
+        print("  " + fixed_job(float(np.median(us[pinch]))))
         free = pinch & (iters == 0)
         print(f"  pinch ticks whose QP needed 0 proxsuite iterations ({free.sum()}): {fmt(us[free])}; "
               f"the others ({(pinch & ~free).sum()}): {fmt(us[pinch & ~free])}")
