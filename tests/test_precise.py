@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import warnings
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from p2popt import tol
 from p2popt.collision import CollisionWorld
+from p2popt.hands import load_hand
 from p2popt.objects import load_object
 from p2popt.problems.precise import PreciseGraspProblem, PreciseSettings
 
@@ -114,3 +118,17 @@ def test_settings_are_checked(hands):
         PreciseGraspProblem(hands("xhand"), load_object("m4-nut"), PreciseSettings(hessian="newton"))
     with pytest.raises(BadInputError, match="pad candidates"):
         PreciseGraspProblem(hands("xhand"), load_object("m4-nut"), PreciseSettings(contacts_per_finger=50))
+
+
+def test_gripper_with_pads_across_the_wrist_origin():
+    """The two-pad test gripper: its pinch midpoint sits on the pinch axis through the wrist origin,
+    so the approach direction comes from the hand's bulk (the palm above the pads), not the wrist."""
+    root = Path(__file__).resolve().parent / "data" / "pinch_gripper"
+    hand = load_hand(root / "pinch_gripper.urdf", root / "pinch_gripper.yaml")
+    problem = PreciseGraspProblem(hand, load_object("cube-20mm"))
+    assert np.allclose(problem._approach(0), [0.0, 0.0, -1.0], atol=1e-9)  # palm at z = +40 mm
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        result = problem.solve(starts=2, seed=0)
+    assert result.success, result.reason
+    assert result.best.metrics.e_precise < 1e-6  # flat pads on opposite faces

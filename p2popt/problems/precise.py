@@ -428,11 +428,27 @@ class PreciseGraspProblem:
         return StartGuess(T, q, pads_t, pads_i, v)
 
     def _approach(self, li: int) -> np.ndarray:
-        """Wrist-frame approach direction (wrist -> pinch midpoint, normal to the pinch axis)."""
+        """Wrist-frame approach direction (wrist -> pinch midpoint, normal to the pinch axis).
+
+        When the midpoint lies on the pinch axis through the wrist origin (a gripper whose pads face
+        each other across the wrist frame's origin) the wrist gives no direction; then it is the
+        hand's bulk (centroid of its collision-shape vertices) -> midpoint, and failing that any
+        unit vector normal to the axis.
+        """
         pt, pi = self._lam_pt[li], self._lam_pi[li]
         a = (pi - pt) / np.linalg.norm(pi - pt)
         m = 0.5 * (pt + pi)
-        b = m - a * (m @ a)
+        for origin in (np.zeros(3), None):
+            if origin is None:
+                frames = self.hand.frame_poses(np.eye(4), self._lam_q[li])
+                pts = [sh.vertices @ (frames[sh.frame_id] @ sh.link_T_shape)[:3, :3].T
+                       + (frames[sh.frame_id] @ sh.link_T_shape)[:3, 3] for sh in self.hand.shapes]
+                origin = np.mean(np.concatenate(pts), axis=0) if pts else np.zeros(3)
+            b = (m - origin) - a * ((m - origin) @ a)
+            nb = float(np.linalg.norm(b))
+            if nb > 1e-6:
+                return b / nb
+        b = np.cross(a, np.eye(3)[int(np.argmin(np.abs(a)))])
         return b / np.linalg.norm(b)
 
     def _pinch_pose(self, u: np.ndarray, v: np.ndarray, li: int, centre: np.ndarray) -> np.ndarray:
