@@ -66,6 +66,7 @@ from p2popt.design.geometry import distal_shapes, inflate_convex, tip_hull, tip_
 from p2popt.errors import BadInputError
 from p2popt.hands.model import Hand
 from p2popt.kinematics import CasadiKinematics
+from p2popt.problems.ipopt import call_ipopt
 
 __all__ = [
     "ContactPlaneProblem",
@@ -865,17 +866,10 @@ class ContactPlaneProblem:
         return np.array(core[0:3], dtype=float), float(core[3]) * S_SCALE, q
 
     def _ipopt(self, x_init: np.ndarray, p: np.ndarray) -> tuple[bool, str, int, np.ndarray]:
-        try:
-            sol = self.solver(x0=x_init, p=p, lbx=self.lbx, ubx=self.ubx, lbg=self._lbg, ubg=self._ubg)
-        except RuntimeError as exc:  # IPOPT evaluation errors end this start
-            return False, f"error: {exc}", 0, x_init
-        stats = self.solver.stats()
-        status = str(stats.get("return_status", "unknown"))
-        success = bool(stats.get("success", False)) or status == "Solved_To_Acceptable_Level"
-        xs = np.asarray(sol["x"]).ravel()
-        if not np.all(np.isfinite(xs)):
-            return False, "non-finite iterate", int(stats.get("iter_count", 0)), x_init
-        return success, status, int(stats.get("iter_count", 0)), xs
+        call = call_ipopt(self.solver, x0=x_init, p=p, lbx=self.lbx, ubx=self.ubx, lbg=self._lbg, ubg=self._ubg)
+        if not call.usable:  # IPOPT evaluation errors and non-finite iterates end this start
+            return False, call.status, call.iterations, x_init
+        return call.success or call.status == "Solved_To_Acceptable_Level", call.status, call.iterations, call.x
 
     def solve_start(
         self,

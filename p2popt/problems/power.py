@@ -50,6 +50,7 @@ from p2popt.grasp import e_precise, primitive_wrenches, q1_epsilon, wrench_resid
 from p2popt.hands.model import Hand
 from p2popt.kinematics import CasadiKinematics
 from p2popt.objects import GraspObject
+from p2popt.problems.ipopt import call_ipopt
 from p2popt.problems.precise import cayley, cayley_np, object_record
 from p2popt.problems.pregrasp import POWER_PENETRATION_MAX, _Params
 from p2popt.problems.witness import MM, WitnessRows, margin_bound
@@ -516,20 +517,12 @@ class PowerGraspProblem:
             radius = radius0 * np.where(np.isfinite(radius0), shrink, 1.0)
             lbx = np.maximum(self.lbx, x0 - radius)
             ubx = np.minimum(self.ubx, x0 + radius)
-            try:
-                sol = self.solver(x0=x0, p=self._params.pack(values), lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
-                stats = self.solver.stats()
-                status = str(stats.get("return_status", "unknown"))
-                solver_ok = bool(stats.get("success", False))
-                iters += int(stats.get("iter_count", 0))
-                xs = np.asarray(sol["x"]).ravel()
-            except RuntimeError as exc:
-                status, solver_ok = f"error: {exc}", False
+            call = call_ipopt(self.solver, x0=x0, p=self._params.pack(values), lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+            status, solver_ok = call.status, call.success
+            iters += call.iterations
+            if not call.usable:
                 break
-            if not np.all(np.isfinite(xs)):
-                status, solver_ok = "non-finite iterate", False
-                break
-            xs = np.clip(xs, self.lbx, self.ubx)
+            xs = np.clip(call.x, self.lbx, self.ubx)
             R1, t1, q1 = R0 @ cayley_np(xs[3:6]), xs[0:3], xs[6 : 6 + nq]
             ev1 = self.evaluate(_pose(R1, t1), q1)
             pen1 = _worst(ev1[3])

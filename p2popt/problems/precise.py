@@ -43,6 +43,7 @@ from p2popt.grasp import antipodal_angles, e_precise, normals_angle, wrench_resi
 from p2popt.hands.model import Hand
 from p2popt.kinematics import CasadiKinematics
 from p2popt.objects import GraspObject
+from p2popt.problems.ipopt import call_ipopt
 from p2popt.results import Contact, Grasp, GraspMetrics, SolveResult, quat_wxyz_from_matrix
 from p2popt.surface import DEFAULT_SHARPNESS, SmoothPolytopeSDF, local_sdf_expr, select_planes
 
@@ -606,25 +607,17 @@ class PreciseGraspProblem:
             x0 = np.concatenate([tw, np.zeros(3), qv])
             lbx = np.maximum(self.lbx, x0 - radius)
             ubx = np.minimum(self.ubx, x0 + radius)
-            try:
-                if lam is None:
-                    solver = self.solver
-                    sol = solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
-                else:
-                    solver = self.solver_warm
-                    sol = solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, lam_x0=lam[0], lam_g0=lam[1])
-                stats = _solver_stats(solver)
-                status = str(stats.get("return_status", "unknown"))
-                solver_ok = bool(stats.get("success", False))
-                iters += int(stats.get("iter_count", 0))
-                xs = np.asarray(sol["x"]).ravel()
-                lam = (np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel()) if s.warm_start else None
-            except RuntimeError as exc:  # IPOPT errors (e.g. evaluation failures) end this start
-                status, solver_ok = f"error: {exc}", False
+            bounds = dict(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+            if lam is None:
+                call = call_ipopt(self.solver, s.warm_start, **bounds)
+            else:
+                call = call_ipopt(self.solver_warm, s.warm_start, lam_x0=lam[0], lam_g0=lam[1], **bounds)
+            status, solver_ok = call.status, call.success
+            iters += call.iterations
+            if not call.usable:  # IPOPT errors (e.g. evaluation failures) and non-finite iterates end this start
                 break
-            if not np.all(np.isfinite(xs)):
-                status, solver_ok = "non-finite iterate", False
-                break
+            xs = call.x
+            lam = (call.lam_x, call.lam_g) if s.warm_start else None
             # a trust-region bound (not a joint or workspace limit) is active: the round was cut short
             at_trust = bool(
                 np.any((np.abs(xs - lbx) < 1e-7) & (lbx > self.lbx) | (np.abs(xs - ubx) < 1e-7) & (ubx < self.ubx))
@@ -744,14 +737,6 @@ def _hopeless(m: GraspMetrics, mu: float) -> bool:
     """A start whose contacts are > 5 mm off the surface or > 2 friction-cone angles from antipodal."""
     cone = float(np.arctan(mu))
     return m.max_contact_distance > 5e-3 or max(m.antipodal_angle_thumb, m.antipodal_angle_index) > 2 * cone
-
-
-def _solver_stats(solver: ca.Function) -> dict:
-    """Solver statistics; some CasADi plugins fail to report them, which must not end the start."""
-    try:
-        return dict(solver.stats())
-    except RuntimeError:
-        return {"return_status": "unknown (no stats)", "success": False, "iter_count": 0}
 
 
 def _rank(g: Grasp) -> tuple:

@@ -64,6 +64,7 @@ from p2popt.errors import BadInputError, HandError
 from p2popt.hands.model import Hand
 from p2popt.kinematics import CasadiKinematics
 from p2popt.objects import GraspObject
+from p2popt.problems.ipopt import call_ipopt
 from p2popt.problems.precise import cayley, cayley_np
 from p2popt.problems.witness import MM, WitnessRows, margin_bound
 from p2popt.results import Grasp, SolveResult, Trajectory, quat_wxyz_from_matrix
@@ -951,19 +952,13 @@ class ApproachProblem:
             ubg = np.concatenate([tol_along, ub_lat, np.full(self.n_slot_rows, np.inf), vel_bound])
             lbx = np.minimum(np.maximum(base_lbx, X - trust), base_ubx)
             ubx = np.maximum(np.minimum(base_ubx, X + trust), base_lbx)
-            try:
-                sol = self.solver(x0=X, p=self._params.pack(values), lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
-                stats = self.solver.stats()
-                status = str(stats.get("return_status", "unknown"))
-                solver_ok = bool(stats.get("success", False))
-                iters += int(stats.get("iter_count", 0))
-                xs = np.asarray(sol["x"]).ravel()
-            except RuntimeError as exc:
-                status = f"error: {exc}"
+            call = call_ipopt(self.solver, x0=X, p=self._params.pack(values), lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+            status = call.status
+            iters += call.iterations
+            if not call.usable:
                 break
-            if not np.all(np.isfinite(xs)):
-                status = "non-finite iterate"
-                break
+            solver_ok = call.success
+            xs = call.x
             at_trust = bool(
                 np.any(((np.abs(xs - lbx) < 1e-7) & (lbx > base_lbx)) | ((np.abs(xs - ubx) < 1e-7) & (ubx < base_ubx)))
             )
