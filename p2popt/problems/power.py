@@ -36,14 +36,13 @@ opposition) until it first touches the object (FCL).
 from __future__ import annotations
 
 import time
-from collections import Counter
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass, replace
 
 import casadi as ca
 import numpy as np
 
-from p2popt import __version__, tol
+from p2popt import tol
 from p2popt.collision import CollisionWorld
 from p2popt.errors import BadInputError
 from p2popt.grasp import e_precise, primitive_wrenches, q1_epsilon, wrench_residual
@@ -51,8 +50,9 @@ from p2popt.hands.model import Hand
 from p2popt.kinematics import CasadiKinematics
 from p2popt.objects import GraspObject
 from p2popt.problems.ipopt import call_ipopt
-from p2popt.problems.precise import cayley, cayley_np, object_record
+from p2popt.problems.precise import cayley, cayley_np
 from p2popt.problems.pregrasp import POWER_PENETRATION_MAX, _Params
+from p2popt.problems.starts import failure_summary, solve_starts
 from p2popt.problems.witness import MM, WitnessRows, margin_bound
 from p2popt.results import Contact, Grasp, GraspMetrics, SolveResult, quat_wxyz_from_matrix
 from p2popt.surface import DEFAULT_SHARPNESS, SmoothPolytopeSDF, local_sdf_expr, select_planes
@@ -618,33 +618,9 @@ class PowerGraspProblem:
         self, starts: int = 8, seed: int = 0, progress: Callable[[int, Grasp], None] | None = None
     ) -> SolveResult:
         """Solve ``starts`` starts; every start's record, valid grasps first by increasing energy."""
-        if starts < 1:
-            raise BadInputError(f"starts must be >= 1, got {starts}")
-        grasps = []
-        for k in range(starts):
-            g = self.solve_start(k, seed)
-            grasps.append(g)
-            if progress is not None:
-                progress(k, g)
-        grasps.sort(key=lambda g: (not g.valid, g.metrics.e_precise, g.start))
-        result = SolveResult(
-            problem=self.name,
-            hand=self.hand.name,
-            hand_source=self.hand.source or str(self.hand.urdf_path),
-            joint_names=self.hand.joint_names,
-            object=object_record(self.obj),
-            seed=int(seed),
-            settings={**asdict(self.settings), "table": self.table, "starts": starts},
-            grasps=tuple(grasps),
-            version=__version__,
-        )
+        result = solve_starts(self, starts, seed, lambda g: (not g.valid, g.metrics.e_precise, g.start), progress)
         if not result.success:
-            counts: Counter[str] = Counter()
-            for g in result.grasps:
-                for r in g.reason.split("; "):
-                    if r:
-                        counts[r.split(" (")[0]] += 1
-            common = ", ".join(f"{k} in {v}/{starts} starts" for k, v in counts.most_common(3))
+            common = failure_summary(result.grasps, starts)
             result = replace(result, reason=f"no valid power grasp in {starts} starts ({common})")
         return result
 

@@ -29,14 +29,13 @@ The final grasp is re-checked with FCL and the real mesh (:func:`evaluate_grasp`
 from __future__ import annotations
 
 import time
-from collections import Counter
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass, replace
 
 import casadi as ca
 import numpy as np
 
-from p2popt import __version__, tol
+from p2popt import tol
 from p2popt.collision import TABLE, CollisionWorld, default_self_pairs
 from p2popt.errors import BadInputError
 from p2popt.grasp import antipodal_angles, e_precise, normals_angle, wrench_residual
@@ -44,6 +43,7 @@ from p2popt.hands.model import Hand
 from p2popt.kinematics import CasadiKinematics
 from p2popt.objects import GraspObject
 from p2popt.problems.ipopt import call_ipopt
+from p2popt.problems.starts import failure_summary, object_record, solve_starts
 from p2popt.results import Contact, Grasp, GraspMetrics, SolveResult, quat_wxyz_from_matrix
 from p2popt.surface import DEFAULT_SHARPNESS, SmoothPolytopeSDF, local_sdf_expr, select_planes
 
@@ -656,26 +656,7 @@ class PreciseGraspProblem:
         self, starts: int = 16, seed: int = 0, progress: Callable[[int, Grasp], None] | None = None
     ) -> SolveResult:
         """Solve ``starts`` starts and return every start's record, best valid grasps first."""
-        if starts < 1:
-            raise BadInputError(f"starts must be >= 1, got {starts}")
-        grasps = []
-        for k in range(starts):
-            g = self.solve_start(k, seed)
-            grasps.append(g)
-            if progress is not None:
-                progress(k, g)
-        grasps.sort(key=_rank)
-        result = SolveResult(
-            problem=self.name,
-            hand=self.hand.name,
-            hand_source=self.hand.source or str(self.hand.urdf_path),
-            joint_names=self.hand.joint_names,
-            object=object_record(self.obj),
-            seed=int(seed),
-            settings={**asdict(self.settings), "table": self.table, "starts": starts},
-            grasps=tuple(grasps),
-            version=__version__,
-        )
+        result = solve_starts(self, starts, seed, _rank, progress)
         if not result.success:
             result = replace(result, reason=self.diagnose(result))
         return result
@@ -688,14 +669,8 @@ class PreciseGraspProblem:
                 f"object is {width * 1e3:.1f} mm wide at its narrowest but the {self.hand.name} "
                 f"thumb-index aperture is at most {self.max_aperture * 1e3:.1f} mm"
             )
-        counts: Counter[str] = Counter()
-        for g in result.grasps:
-            for r in g.reason.split("; "):
-                if r:
-                    counts[r.split(" (")[0]] += 1
         n = len(result.grasps)
-        common = ", ".join(f"{k} in {v}/{n} starts" for k, v in counts.most_common(3))
-        msg = f"no valid grasp in {n} starts ({common})"
+        msg = f"no valid grasp in {n} starts ({failure_summary(result.grasps, n)})"
         if self.table:
             height = float(self.obj.mesh.bounds[1, 2])
             reach = {f: pad_clearance(self.hand, f) for f in ("thumb", "index")}
@@ -742,18 +717,6 @@ def _hopeless(m: GraspMetrics, mu: float) -> bool:
 def _rank(g: Grasp) -> tuple:
     m = g.metrics
     return (not g.valid, m.e_precise if np.isfinite(m.e_precise) else np.inf, g.start)
-
-
-def object_record(obj: GraspObject) -> dict:
-    """JSON description of an object (enough to reload it)."""
-    return {
-        "name": obj.name,
-        "source": obj.source,
-        "scale": float(obj.scale),
-        "on_table": bool(obj.on_table),
-        "world_T_source": np.asarray(obj.world_T_source).tolist(),
-        "extent": np.asarray(obj.extent).tolist(),
-    }
 
 
 def evaluate_grasp(

@@ -1,0 +1,91 @@
+"""The multi-start driver shared by the grasp problems (precise, power).
+
+A problem is built once; :func:`solve_starts` runs its ``solve_start(k, seed)`` for ``k = 0 ..
+starts - 1``, orders the records (valid first) and wraps them in a :class:`~p2popt.results.SolveResult`
+that names the hand, the object and every setting, so a result file says how it was made.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Callable, Iterable
+from dataclasses import asdict
+from typing import TYPE_CHECKING, Any, Protocol
+
+import numpy as np
+
+from p2popt import __version__
+from p2popt.errors import BadInputError
+from p2popt.results import Grasp, SolveResult
+
+if TYPE_CHECKING:
+    from p2popt.objects import GraspObject
+
+__all__ = ["failure_summary", "object_record", "solve_starts"]
+
+
+class _Problem(Protocol):
+    name: str
+    hand: Any
+    obj: Any
+    settings: Any
+    table: bool
+
+    def solve_start(self, start: int, seed: int = 0) -> Grasp: ...
+
+
+def solve_starts(
+    problem: _Problem,
+    starts: int,
+    seed: int,
+    rank: Callable[[Grasp], Any],
+    progress: Callable[[int, Grasp], None] | None = None,
+) -> SolveResult:
+    """Solve ``starts`` starts of ``problem`` and return every start's record sorted by ``rank``.
+
+    Raises:
+        BadInputError: ``starts < 1``.
+    """
+    if starts < 1:
+        raise BadInputError(f"starts must be >= 1, got {starts}")
+    grasps = []
+    for k in range(starts):
+        g = problem.solve_start(k, seed)
+        grasps.append(g)
+        if progress is not None:
+            progress(k, g)
+    grasps.sort(key=rank)
+    hand = problem.hand
+    return SolveResult(
+        problem=problem.name,
+        hand=hand.name,
+        hand_source=hand.source or str(hand.urdf_path),
+        joint_names=hand.joint_names,
+        object=object_record(problem.obj),
+        seed=int(seed),
+        settings={**asdict(problem.settings), "table": problem.table, "starts": starts},
+        grasps=tuple(grasps),
+        version=__version__,
+    )
+
+
+def object_record(obj: GraspObject) -> dict:
+    """JSON description of a :class:`~p2popt.objects.GraspObject` (enough to reload it)."""
+    return {
+        "name": obj.name,
+        "source": obj.source,
+        "scale": float(obj.scale),
+        "on_table": bool(obj.on_table),
+        "world_T_source": np.asarray(obj.world_T_source).tolist(),
+        "extent": np.asarray(obj.extent).tolist(),
+    }
+
+
+def failure_summary(grasps: Iterable[Grasp], n: int) -> str:
+    """The three most common rejection reasons, ``"<reason> in <count>/<n> starts, ..."``."""
+    counts: Counter[str] = Counter()
+    for g in grasps:
+        for r in g.reason.split("; "):
+            if r:
+                counts[r.split(" (")[0]] += 1
+    return ", ".join(f"{k} in {v}/{n} starts" for k, v in counts.most_common(3))
