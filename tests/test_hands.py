@@ -118,3 +118,21 @@ def test_urdf_finds_its_sibling_yaml(tmp_path, root):
         load_hand(str(tmp_path / "myhand.urdf"))
     (tmp_path / "myhand.yaml").write_text((src / "xhand.yaml").read_text())
     assert load_hand(str(tmp_path / "myhand.urdf")).nq_fingers == 12
+
+
+def test_resolve_mesh_uri_forms(tmp_path):
+    from p2popt.hands import resolve_mesh_uri
+
+    (tmp_path / "pkg" / "meshes").mkdir(parents=True)
+    mesh = tmp_path / "pkg" / "meshes" / "a.stl"
+    mesh.write_text("solid a\nendsolid a\n")
+    urdf_dir = tmp_path / "pkg" / "urdf"
+    urdf_dir.mkdir()
+    assert resolve_mesh_uri("package://pkg/meshes/a.stl", urdf_dir, (tmp_path,)) == mesh.resolve()
+    # package folder given as the package itself: the package name is dropped
+    assert resolve_mesh_uri("package://pkg/meshes/a.stl", urdf_dir, (tmp_path / "pkg",)) == mesh.resolve()
+    assert resolve_mesh_uri(f"file://{mesh}", urdf_dir) == mesh.resolve()
+    assert resolve_mesh_uri(str(mesh), urdf_dir) == mesh.resolve()
+    assert resolve_mesh_uri("../meshes/a.stl", urdf_dir) == mesh.resolve()
+    assert resolve_mesh_uri("package://pkg/meshes/missing.stl", urdf_dir, (tmp_path,)) is None
+    assert resolve_mesh_uri("missing.stl", urdf_dir) is None

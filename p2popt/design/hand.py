@@ -37,7 +37,7 @@ from p2popt.design.covers import (
 )
 from p2popt.design.record import load_design
 from p2popt.errors import BadInputError
-from p2popt.hands.loader import build_hand
+from p2popt.hands.loader import build_hand, resolve_mesh_uri
 from p2popt.hands.model import Hand
 
 __all__ = ["COVER_RGBA", "covers_of", "hand_with_design", "write_covered_urdf"]
@@ -66,8 +66,9 @@ def write_covered_urdf(hand: Hand, meshes_m: dict[str, Path], path: str | os.Pat
         meshes_m: per finger, the cover STL in metres (tip-link frame).
         path: the URDF to write.
 
-    Relative mesh file names of the original URDF become absolute; ``package://`` URIs stay (the
-    returned hand keeps the original package folders).
+    Mesh file names of the original URDF that resolve (:func:`~p2popt.hands.resolve_mesh_uri`) become
+    absolute paths; ``package://`` URIs that do not stay (the returned hand keeps the original
+    package folders).
     """
     try:
         tree = ET.parse(hand.urdf_path)
@@ -76,14 +77,9 @@ def write_covered_urdf(hand: Hand, meshes_m: dict[str, Path], path: str | os.Pat
     root = tree.getroot()
     base = Path(hand.urdf_path).resolve().parent
     for mesh in root.iter("mesh"):
-        fn = mesh.get("filename", "")
-        if fn.startswith("package://"):  # resolve with the hand's package folders when possible
-            rel = fn[len("package://") :]
-            hits = [Path(d) / rel for d in hand.package_dirs if (Path(d) / rel).is_file()]
-            if hits:
-                mesh.set("filename", str(hits[0].resolve()))
-        elif fn and "://" not in fn and not os.path.isabs(fn):
-            mesh.set("filename", str((base / fn).resolve()))
+        found_path = resolve_mesh_uri(mesh.get("filename", ""), base, hand.package_dirs)
+        if found_path is not None:
+            mesh.set("filename", str(found_path))
     links = {hand.fingers[f].tip_link: f for f in meshes_m}
     found = set()
     for link in root.findall("link"):

@@ -265,3 +265,29 @@ def _shape_geometry(go: pin.GeometryObject) -> tuple[str, tuple, np.ndarray]:
     scale = np.asarray(go.meshScale, dtype=float)
     verts = np.asarray(mesh.vertices, dtype=float) * scale
     return "convex", (), verts
+
+
+def resolve_mesh_uri(filename: str, urdf_dir: Path, package_dirs: tuple[Path | str, ...] = ()) -> Path | None:
+    """Absolute path of a URDF mesh URI, or ``None`` when no such file exists.
+
+    Args:
+        filename: the ``<mesh filename=...>`` value: ``package://<pkg>/<path>`` (looked up as
+            ``<dir>/<pkg>/<path>`` and ``<dir>/<path>`` in each package folder), ``file://<path>``,
+            an absolute path or a path relative to the URDF.
+        urdf_dir: folder of the URDF.
+        package_dirs: package folders, searched in order.
+    """
+    if filename.startswith("package://"):
+        rest = filename[len("package://") :]
+        tail = rest.split("/", 1)[1] if "/" in rest else rest
+        for base in package_dirs:
+            for cand in (Path(base) / rest, Path(base) / tail):
+                if cand.is_file():
+                    return cand.resolve()
+        return None
+    if filename.startswith("file://"):
+        filename = filename[len("file://") :]
+    path = Path(filename)
+    if not path.is_absolute():
+        path = urdf_dir / path
+    return path.resolve() if path.is_file() else None

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
-from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -31,6 +30,7 @@ import trimesh
 
 from p2popt import tol
 from p2popt.errors import BadInputError, HandError, MeshError
+from p2popt.hands.loader import resolve_mesh_uri
 from p2popt.hands.model import Hand
 from p2popt.objects import GraspObject, _content_hash
 from p2popt.results import quat_wxyz_from_matrix
@@ -177,24 +177,6 @@ class Scene:
 
 
 # ---------------------------------------------------------------------------------------------- URDF
-def _resolve_mesh(filename: str, urdf_dir: Path, package_dirs: tuple[Path, ...]) -> Path | None:
-    """Absolute path of a URDF mesh URI (``package://``, ``file://``, absolute or URDF-relative)."""
-    if filename.startswith("package://"):
-        rest = filename[len("package://") :]
-        tail = rest.split("/", 1)[1] if "/" in rest else rest
-        for base in package_dirs:
-            for cand in (Path(base) / rest, Path(base) / tail):
-                if cand.is_file():
-                    return cand.resolve()
-        return None
-    if filename.startswith("file://"):
-        filename = filename[len("file://") :]
-    path = Path(filename)
-    if not path.is_absolute():
-        path = urdf_dir / path
-    return path.resolve() if path.is_file() else None
-
-
 def _hand_urdf_for_mujoco(hand: Hand) -> tuple[str, str]:
     """The hand URDF rewritten for MuJoCo, and the name of its root link.
 
@@ -214,7 +196,7 @@ def _hand_urdf_for_mujoco(hand: Hand) -> tuple[str, str]:
     urdf_dir = hand.urdf_path.parent
     for mesh in robot.iter("mesh"):
         fn = mesh.get("filename", "")
-        path = _resolve_mesh(fn, urdf_dir, hand.package_dirs)
+        path = resolve_mesh_uri(fn, urdf_dir, hand.package_dirs)
         if path is None:
             raise HandError(
                 f"collision mesh '{fn}' of hand URDF '{hand.urdf_path}' not found (looked next to the URDF "
