@@ -57,7 +57,8 @@ _NUT_BORE_SEGMENTS = 48
 _SPHERE_SUBDIVISIONS = 3
 #: Seed of CoACD's internal random search (fixed, so decompositions are reproducible).
 _COACD_SEED = 0
-#: Decompositions already computed in this process, keyed by :func:`_content_hash` of the mesh.
+#: Decompositions already computed in this process, keyed by mesh content and CoACD settings (a pure,
+#: content-addressed memo: the same mesh and settings always give the same parts).
 _COACD_CACHE: dict[str, tuple[tuple[np.ndarray, np.ndarray], ...]] = {}
 
 
@@ -550,23 +551,37 @@ def _content_hash(mesh: trimesh.Trimesh) -> str:
     return digest.hexdigest()
 
 
-def _coacd_parts(mesh: trimesh.Trimesh) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
-    """CoACD convex parts ``(vertices, faces)`` of ``mesh``, cached per content hash."""
-    key = f"{_content_hash(mesh)}:{tol.COACD_CONCAVITY}:{_COACD_SEED}"
+def coacd_parts(
+    mesh: trimesh.Trimesh, hint: str = "use decomposition='hull' instead", **search
+) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+    """CoACD convex parts ``(vertices (k, 3) [m], faces (m, 3))`` of ``mesh``, memoised per mesh content
+    and settings.
+
+    Args:
+        mesh: the mesh to decompose.
+        hint: what the error message tells the user to do instead.
+        **search: ``coacd.run_coacd`` settings; default ``threshold=tol.COACD_CONCAVITY, seed=0``
+            (the objects' full search; the simulator passes a faster one).
+
+    Raises:
+        MeshError: CoACD failed or returned no parts.
+    """
+    search = {"threshold": tol.COACD_CONCAVITY, "seed": _COACD_SEED, **search}
+    key = f"{_content_hash(mesh)}:{sorted(search.items())}"
     if key not in _COACD_CACHE:
         import coacd
 
         coacd.set_log_level("error")
+        name = mesh.metadata.get("name", "this mesh")
         try:
             parts = coacd.run_coacd(
                 coacd.Mesh(np.asarray(mesh.vertices, dtype=float), np.asarray(mesh.faces, dtype=np.int64)),
-                threshold=tol.COACD_CONCAVITY,
-                seed=_COACD_SEED,
+                **search,
             )
         except Exception as exc:  # CoACD's C++ errors surface as assorted Python exceptions
-            raise MeshError(f"CoACD failed on this mesh ({exc}); use decomposition='hull' instead") from exc
+            raise MeshError(f"CoACD failed on {name} ({exc}); {hint}") from exc
         if not parts:
-            raise MeshError("CoACD returned no convex parts for this mesh; use decomposition='hull' instead")
+            raise MeshError(f"CoACD returned no convex parts for {name}; {hint}")
         _COACD_CACHE[key] = tuple((np.array(v, dtype=float), np.array(f, dtype=np.int64)) for v, f in parts)
     return _COACD_CACHE[key]
 
@@ -735,7 +750,7 @@ def load_object(
     if decomposition == "hull":
         source_pieces = [hull]
     else:
-        source_pieces = [trimesh.Trimesh(v, f, process=True).convex_hull for v, f in _coacd_parts(mesh)]
+        source_pieces = [trimesh.Trimesh(v, f, process=True).convex_hull for v, f in coacd_parts(mesh)]
 
     world_mesh = mesh.copy()
     world_mesh.apply_transform(world_T_source)

@@ -29,10 +29,10 @@ import numpy as np
 import trimesh
 
 from p2popt import tol
-from p2popt.errors import BadInputError, HandError, MeshError
+from p2popt.errors import BadInputError, HandError
 from p2popt.hands.loader import resolve_mesh_uri
 from p2popt.hands.model import Hand
-from p2popt.objects import GraspObject, _content_hash
+from p2popt.objects import GraspObject, coacd_parts
 from p2popt.results import quat_wxyz_from_matrix
 from p2popt.sim.params import SceneParams, check_protocol
 
@@ -57,7 +57,6 @@ _COACD_SEARCH = {
     "seed": 0,
 }
 #: Simulation pieces already computed in this process, keyed by mesh content.
-_PIECES_CACHE: dict[str, tuple[trimesh.Trimesh, ...]] = {}
 
 _INTEGRATORS = {
     "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST,
@@ -247,26 +246,12 @@ def object_pieces(obj: GraspObject, decomposition: str = "auto") -> tuple[list[t
 
 
 def _coacd_pieces(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, ...]:
-    """CoACD convex pieces of ``mesh`` with the fast search settings, cached per mesh content."""
-    key = _content_hash(mesh)
-    if key not in _PIECES_CACHE:
-        import coacd
-
-        coacd.set_log_level("error")
-        try:
-            parts = coacd.run_coacd(
-                coacd.Mesh(np.asarray(mesh.vertices, dtype=float), np.asarray(mesh.faces, dtype=np.int64)),
-                **_COACD_SEARCH,
-            )
-        except Exception as exc:  # CoACD's C++ errors surface as assorted Python exceptions
-            raise MeshError(
-                f"CoACD failed on '{mesh.metadata.get('name', 'the object')}' ({exc}); "
-                "simulate with SceneParams(decomposition='pieces') instead"
-            ) from exc
-        if not parts:
-            raise MeshError("CoACD returned no convex parts; simulate with SceneParams(decomposition='pieces')")
-        _PIECES_CACHE[key] = tuple(trimesh.Trimesh(v, f, process=True).convex_hull for v, f in parts)
-    return _PIECES_CACHE[key]
+    """CoACD convex pieces of ``mesh`` with the simulator's fast search settings (memoised by
+    :func:`p2popt.objects.coacd_parts`).
+    """
+    hint = "simulate with SceneParams(decomposition='pieces') instead"
+    parts = coacd_parts(mesh, hint, **_COACD_SEARCH)
+    return tuple(trimesh.Trimesh(v, f, process=True).convex_hull for v, f in parts)
 
 
 # -------------------------------------------------------------------------------------------- build
