@@ -84,9 +84,17 @@ def test_fixed_base_jacobians_match_finite_differences(name):
         assert np.allclose(pts[0], p0, atol=1e-12)
 
 
+@pytest.mark.parametrize("warm", [False, True], ids=["unconstrained-start", "warm-start"])
 @pytest.mark.parametrize("name", ["xhand", "allegro"])
-def test_qp_solutions_match_bounded_least_squares_reference(name):
-    c = controller(name)
+def test_qp_solutions_match_bounded_least_squares_reference(name, warm):
+    """Both QP starts: the default (unconstrained minimiser, rho 1e-12) and the warm start from the
+    previous tick (proxsuite's default rho)."""
+    if warm:
+        c = TeleopController(load_hand(name), settings=ControllerSettings(pinch_warm_start=True,
+                                                                          retarget_warm_start=True))
+        assert c.qp_solvers[Mode.PINCH].warm_start and c.qp_solvers[Mode.RETARGET].warm_start
+    else:
+        c = controller(name)
     seq = load_sequence(SHIPPED)
     q = c.hand.posture("open")
     checked = {Mode.PINCH: 0, Mode.RETARGET: 0}
@@ -510,6 +518,7 @@ def test_retarget_is_invariant_to_the_tracker_pose():
         (dict(min_opening=0.05, max_opening=0.01), "min_opening"),
         (dict(smooth_weight=-1.0), "smooth_weight"),
         (dict(retarget_scale=0.0), "retarget_scale"),
+        (dict(qp_rho=0.0), "qp_rho"),
     ],
 )
 def test_settings_are_validated(kwargs, match):
