@@ -40,8 +40,11 @@ __all__ = [
     "GraspObject",
     "MeshWarning",
     "builtin_names",
+    "coacd_parts",
     "load_object",
+    "load_object_record",
     "make_builtin",
+    "object_record",
 ]
 
 #: Mesh file extensions :func:`load_object` reads (lower case, with the dot).
@@ -776,3 +779,46 @@ def load_object(
 def _transformed(points: np.ndarray, matrix: np.ndarray) -> np.ndarray:
     """Apply a (4, 4) transform to (n, 3) points."""
     return np.asarray(points, dtype=float) @ matrix[:3, :3].T + matrix[:3, 3]
+
+
+def object_record(obj: GraspObject) -> dict:
+    """JSON description of an object, as results store it (enough to reload it in the same pose)."""
+    return {
+        "name": obj.name,
+        "source": obj.source,
+        "scale": float(obj.scale),
+        "on_table": bool(obj.on_table),
+        "world_T_source": np.asarray(obj.world_T_source).tolist(),
+        "extent": np.asarray(obj.extent).tolist(),
+    }
+
+
+def load_object_record(record, source: str | os.PathLike | None = None) -> tuple[GraspObject, np.ndarray]:
+    """Reload the object of an :func:`object_record` (a result's ``object`` field).
+
+    Args:
+        record: the record (``source``, ``scale``, ``on_table``, ``world_T_source``).
+        source: load this mesh file or built-in instead of the recorded source (a moved file).
+
+    Returns:
+        ``(obj, stored)``: the object as :func:`load_object` gives it now, and the stored
+        ``world_T_source`` ``(4, 4)`` it was solved in. They differ when the file changed (or the
+        resting-pose rule did); the caller decides whether to re-pose or refuse.
+
+    Raises:
+        BadInputError: a malformed record, or the object cannot be reloaded (the message names it).
+    """
+    try:
+        src = str(record["source"] if source is None else source)
+        scale = float(record.get("scale", 1.0))
+        on_table = bool(record.get("on_table", False))
+        stored = np.asarray(record["world_T_source"], dtype=float).reshape(4, 4)
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise BadInputError(f"the result's object record is malformed: missing or invalid {exc}") from exc
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # mesh warnings were shown when the problem was solved
+            obj = load_object(src.removeprefix("builtin:"), scale=scale, table=on_table)
+    except BadInputError as exc:
+        raise BadInputError(f"cannot reload the result's object '{src}': {exc}") from exc
+    return obj, stored

@@ -866,27 +866,18 @@ def reload_object(record: Mapping[str, Any], source: str | os.PathLike | None = 
     Raises:
         BadInputError: the record misses fields; MeshError: the mesh cannot be reloaded.
     """
-    from p2popt.objects import load_object
+    from p2popt.objects import load_object_record
 
-    try:
-        source = str(record["source"] if source is None else source)
-        scale = float(record.get("scale", 1.0))
-        on_table = bool(record.get("on_table", False))
-        stored = np.asarray(record["world_T_source"], dtype=float).reshape(4, 4)
-    except (KeyError, TypeError, ValueError) as exc:
-        raise BadInputError(f"result's object record is malformed: missing or invalid {exc}") from exc
-    spec = source.removeprefix("builtin:")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # mesh warnings were reported when the problem was solved
-        obj = load_object(spec, scale=scale, table=on_table)
+    obj, stored = load_object_record(record, source)
     mesh = obj.mesh.copy()
     if not np.allclose(obj.world_T_source, stored, atol=1e-7):
         warnings.warn(
-            f"object '{source}' reloads in a different pose than it was solved in; drawing it in the stored pose",
+            f"object '{obj.source}' reloads in a different pose than it was solved in; drawing it in the "
+            "stored pose",
             stacklevel=2,
         )
         mesh.apply_transform(stored @ np.linalg.inv(obj.world_T_source))
-    return mesh, on_table
+    return mesh, bool(obj.on_table)
 
 
 def show_result(

@@ -576,3 +576,21 @@ def test_coacd_l_shape(tmp_path):
         np.testing.assert_allclose(
             transform(np.asarray(p1.vertices), again.world_T_source @ back), p2.vertices, atol=1e-12
         )
+
+
+def test_object_record_reloads_in_the_solved_pose(tmp_path):
+    from p2popt.objects import load_object_record, object_record
+
+    obj = load_object("m4-nut", table=True)
+    rec = object_record(obj)
+    again, stored = load_object_record(rec)
+    assert np.allclose(again.world_T_source, stored, atol=1e-12) and again.on_table
+    assert np.allclose(again.mesh.vertices, obj.mesh.vertices)
+    moved = dict(rec, world_T_source=np.asarray(rec["world_T_source"]).tolist())
+    moved["world_T_source"][0][3] += 0.01  # as if the file had changed since the solve
+    _, stored = load_object_record(moved)
+    assert not np.allclose(again.world_T_source, stored, atol=1e-7)
+    with pytest.raises(BadInputError, match="malformed"):
+        load_object_record({"source": "builtin:m4-nut"})
+    with pytest.raises(BadInputError, match="cannot reload the result's object"):
+        load_object_record(dict(rec, source=str(tmp_path / "gone.obj")))

@@ -41,9 +41,12 @@ from p2popt.errors import BadInputError
 from p2popt.grasp import antipodal_angles, e_precise, normals_angle, wrench_residual
 from p2popt.hands.model import Hand
 from p2popt.kinematics import CasadiKinematics
-from p2popt.objects import GraspObject
+from p2popt.objects import (
+    GraspObject,
+    object_record,  # re-exported: results record objects this way
+)
 from p2popt.problems.ipopt import call_ipopt
-from p2popt.problems.starts import failure_summary, object_record, solve_starts
+from p2popt.problems.starts import failure_summary, solve_starts
 from p2popt.results import Contact, Grasp, GraspMetrics, SolveResult, quat_wxyz_from_matrix
 from p2popt.surface import DEFAULT_SHARPNESS, SmoothPolytopeSDF, local_sdf_expr, select_planes
 

@@ -10,18 +10,14 @@ from __future__ import annotations
 from collections import Counter
 from collections.abc import Callable, Iterable
 from dataclasses import asdict
-from typing import TYPE_CHECKING, Any, Protocol
-
-import numpy as np
+from typing import Any, Protocol
 
 from p2popt import __version__
 from p2popt.errors import BadInputError
+from p2popt.objects import object_record
 from p2popt.results import Grasp, SolveResult
 
-if TYPE_CHECKING:
-    from p2popt.objects import GraspObject
-
-__all__ = ["failure_summary", "object_record", "solve_starts"]
+__all__ = ["failure_summary", "solve_starts"]
 
 
 class _Problem(Protocol):
@@ -67,18 +63,6 @@ def solve_starts(
         grasps=tuple(grasps),
         version=__version__,
     )
-
-
-def object_record(obj: GraspObject) -> dict:
-    """JSON description of a :class:`~p2popt.objects.GraspObject` (enough to reload it)."""
-    return {
-        "name": obj.name,
-        "source": obj.source,
-        "scale": float(obj.scale),
-        "on_table": bool(obj.on_table),
-        "world_T_source": np.asarray(obj.world_T_source).tolist(),
-        "extent": np.asarray(obj.extent).tolist(),
-    }
 
 
 def failure_summary(grasps: Iterable[Grasp], n: int) -> str:

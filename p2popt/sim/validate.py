@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import math
 import time
-import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 
@@ -434,7 +433,7 @@ def hand_and_object(
             that is missing or reloads in a different pose than it was solved in.
     """
     from p2popt.hands import load_hand
-    from p2popt.objects import load_object
+    from p2popt.objects import load_object_record
 
     h = load_hand(hand or result.hand_source, hand_config)
     if tuple(h.joint_names) != tuple(result.joint_names):
@@ -442,24 +441,10 @@ def hand_and_object(
             f"the result is from hand '{result.hand}' (joints {', '.join(result.joint_names)}) but hand "
             f"'{h.name}' has joints {', '.join(h.joint_names)}; validate with the hand used for the solve"
         )
-    rec = result.object
-    try:
-        source = str(rec["source"])
-        scale = float(rec.get("scale", 1.0))
-        on_table = bool(rec.get("on_table", False))
-        stored = np.asarray(rec["world_T_source"], dtype=float).reshape(4, 4)
-    except (KeyError, TypeError, ValueError) as exc:
-        raise BadInputError(f"the result's object record is malformed: missing or invalid {exc}") from exc
-    spec = source.removeprefix("builtin:")
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # mesh warnings were shown when the problem was solved
-            obj = load_object(spec, scale=scale, table=on_table)
-    except BadInputError as exc:
-        raise BadInputError(f"cannot reload the result's object '{source}': {exc}") from exc
+    obj, stored = load_object_record(result.object)
     if not np.allclose(obj.world_T_source, stored, atol=1e-7):
         raise BadInputError(
-            f"object '{source}' reloads in a different pose than it was solved in (was the file changed?); "
+            f"object '{obj.source}' reloads in a different pose than it was solved in (was the file changed?); "
             "solve again before validating"
         )
     return h, obj
