@@ -391,6 +391,7 @@ class TeleopController:
         self._dq_prev = np.zeros(n)
         # the tick's QP solution and the joints it moves (set by the mode's tick, read by step)
         self._x_tick, self._idx_tick = self._x_zero, self._all_idx
+        self._warm_up()
         self.reset()
 
     # ------------------------------------------------------------------ set-up helpers
@@ -468,6 +469,18 @@ class TeleopController:
         return max(float(np.mean(np.sum(A * A, axis=0))), 1e-8)
 
     # ------------------------------------------------------------------ state
+    def _warm_up(self) -> None:
+        """Run one retarget and one pinch tick on a synthetic hand so the compiled kernels are loaded
+        (or compiled, the first time on a machine) here and not inside the first real ticks (~10 ms).
+        """
+        kp = SyntheticHand().open_keypoints()
+        q = self.hand.posture("open")
+        self.reset(q)
+        q = self.step(kp, q)
+        self.step(0.5 * (self.settings.closed_distance + self.settings.enter_distance), q)
+        for qp in (self._qp_pinch, self._qp_ret):
+            qp.fallbacks = qp.failures = 0
+
     def reset(self, q_current: np.ndarray | None = None) -> None:
         """Forget the state: mode ``RETARGET``, no previous command (the next step seeds from its
         ``q_current``, or from ``q_current`` given here).
@@ -615,7 +628,7 @@ class TeleopController:
         return _NONE
 
     def _check_state(self, q) -> Fault:
-        if type(q) is not np.ndarray or q.dtype is not _F64:
+        if type(q) is not np.ndarray or q.dtype is not _F64 or not q.flags.carray:
             try:
                 q = np.asarray(q)
             except (TypeError, ValueError, OverflowError):
@@ -651,9 +664,9 @@ class TeleopController:
             if m.size == 1:
                 return self._read_distance(float(m.reshape(())))
             return math.nan, False, Fault.MALFORMED_MEASUREMENT
-        if m.dtype is _F64:
+        if m.dtype is _F64 and m.flags.carray:
             kp = m  # read only, within this tick
-        else:
+        else:  # other dtypes and layouts are copied (the kernels are compiled for one array type)
             kp = self._kp_buf
             np.copyto(kp, m, casting="unsafe")
         self._kp = kp
