@@ -587,3 +587,33 @@ def test_show_replay_in_meshcat_headless():
     with show_replay(c, short, replay(c, short), speed=0, log=lines.append) as viewer:
         assert lines and lines[0].startswith("meshcat viewer: http")
         assert len(viewer.static_html()) > 100_000  # the scene (hand shapes, keypoints) is in the page
+
+
+def test_a_fist_with_the_thumb_near_the_index_tip_is_not_a_pinch():
+    """Keypoints of a fist whose thumb tip comes within the enter distance of the index tip stay in
+    retarget mode (a power grasp); the same thumb-index distance with open fingers enters pinch."""
+    from p2popt.control import kernels
+
+    hand_model = SyntheticHand()
+    fist_flex = np.tile([1.35, 1.45, 0.9], (4, 1))
+    index_tip = hand_model.keypoints(fist_flex, hand_model.rest_thumb_tip())[8]
+    fist = hand_model.keypoints(fist_flex, index_tip + np.array([0.0, 0.0, 0.025]))
+    open_flex = np.full((4, 3), 0.08)
+    open_flex[0] = fist_flex[0]  # the same index finger, the others open
+    pinch = hand_model.keypoints(open_flex, index_tip + np.array([0.0, 0.0, 0.025]))
+    for kp in (fist, pinch):
+        assert np.linalg.norm(kp[4] - kp[8]) < ControllerSettings().enter_distance
+    assert kernels.finger_extension(fist) < 1.3 < kernels.finger_extension(pinch)
+    assert kernels.finger_extension(fist) == pytest.approx(kernels.finger_extension.py_func(fist))
+    c = controller("xhand")
+    q = c.hand.posture("open")
+    for _ in range(20):
+        q = c.step(fist, q)
+        assert c.fault == Fault.NONE and c.mode == Mode.RETARGET
+    for _ in range(3):
+        q = c.step(pinch, q)
+    assert c.mode == Mode.PINCH
+    # the guard only applies to keypoints (a distance carries no finger information) and can be switched off
+    off = TeleopController(c.hand, settings=ControllerSettings(fist_extension=0.0))
+    off.step(fist, c.hand.posture("open"))
+    assert off.mode == Mode.PINCH

@@ -12,7 +12,8 @@ Modes (hysteresis on the operator thumb-index distance ``D``):
       min_dq  sum_k ||J_k dq - e_k||^2 + w ||dq - dq_prev||^2 + lambda ||dq||^2
 
   with ``e_k`` the vector errors and ``J_k`` their Jacobians, all fingers free.
-* **pinch** -- entered when ``D < enter_distance``, left when ``D > exit_distance``. ``D`` maps
+* **pinch** -- entered when ``D < enter_distance`` (and, with keypoints, the other three fingers are
+  not curled into a fist: ``fist_extension``), left when ``D > exit_distance``. ``D`` maps
   monotonically to an opening ``s = clip(s_min + gain (D - closed_distance), s_min, s_max)`` and the
   thumb and index pinch points track the :class:`~p2popt.control.pinch.PinchPath` targets
   ``p_t*(s)``, ``p_i*(s)`` (which move along ``∓d``)::
@@ -98,6 +99,7 @@ _KP_SHAPE = (N_KEYPOINTS, 3)
 _state_within = kernels.state_within
 _keypoint_distance = kernels.keypoint_distance
 _integrate = kernels.integrate
+_finger_extension = kernels.finger_extension
 _pinch_qp = kernels.pinch_qp
 _retarget_qp = kernels.retarget_qp
 
@@ -112,6 +114,10 @@ class ControllerSettings:
         default_velocity_limit: velocity limit of joints whose model has none (0 or non-finite) [rad/s].
         enter_distance: operator thumb-index distance below which pinch mode starts [m].
         exit_distance: distance above which pinch mode ends [m] (> ``enter_distance``).
+        fist_extension: with keypoint measurements, pinch mode is not entered while the operator's
+            middle, ring and little fingers are curled: mean ``|tip - wrist| / |MCP - wrist|`` of the
+            three below this (open hand ~1.9, the shipped power close ~0.8; 0 disables). A fist whose
+            thumb tip lands near the index tip is a power grasp, not a pinch.
         closed_distance: operator distance mapped to the smallest robot opening [m].
         pinch_gain: robot opening per operator opening [-] (``s = s_min + gain (D - closed)``).
         min_opening: smallest robot opening used [m] (also clamped to the reachable path).
@@ -150,6 +156,7 @@ class ControllerSettings:
     default_velocity_limit: float = 3.0
     enter_distance: float = 0.040
     exit_distance: float = 0.060
+    fist_extension: float = 1.3
     closed_distance: float = 0.020
     pinch_gain: float = 1.0
     min_opening: float = 0.0
@@ -182,8 +189,8 @@ class ControllerSettings:
         for name in positive:
             if not getattr(self, name) > 0:
                 raise BadInputError(f"controller setting {name} must be > 0, got {getattr(self, name)}")
-        non_negative = ("smooth_weight", "pinch_smooth_weight", "posture_weight", "damping", "pair_weight",
-                        "state_tolerance")
+        non_negative = ("fist_extension", "smooth_weight", "pinch_smooth_weight", "posture_weight", "damping",
+                        "pair_weight", "state_tolerance")
         for name in non_negative:
             if getattr(self, name) < 0:
                 raise BadInputError(f"controller setting {name} must be >= 0, got {getattr(self, name)}")
@@ -269,6 +276,7 @@ class TeleopController:
         self._max_distance = float(st.max_distance)
         self._enter, self._exit = float(st.enter_distance), float(st.exit_distance)
         self._gain, self._closed = float(st.pinch_gain), float(st.closed_distance)
+        self._fist = float(st.fist_extension)
         self._shape_n = (n,)
 
         # ---- pinch path and opening map
@@ -586,7 +594,7 @@ class TeleopController:
         self.operator_distance = distance
         mode = self.mode
         if mode is _RETARGET:
-            if distance < self._enter:
+            if distance < self._enter and (not keypoints or _finger_extension(self._kp) >= self._fist):
                 self.mode = mode = _PINCH
                 self.mode_switches += 1
         elif distance > self._exit:

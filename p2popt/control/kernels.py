@@ -22,6 +22,7 @@ import numba
 import numpy as np
 
 __all__ = [
+    "finger_extension",
     "integrate",
     "keypoint_distance",
     "operator_frame_into",
@@ -70,6 +71,19 @@ def keypoint_distance(kp: np.ndarray, lim: float, palm_lo: float, palm_hi: float
         return KP_OUT_OF_RANGE, math.nan
     b0, b1, b2 = kp[4, 0] - kp[8, 0], kp[4, 1] - kp[8, 1], kp[4, 2] - kp[8, 2]
     return KP_OK, math.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
+
+
+@_jit
+def finger_extension(kp: np.ndarray) -> float:
+    """Mean of ``|tip - wrist| / |MCP - wrist|`` over the middle, ring and little fingers of ``(21, 3)``
+    keypoints: ~1.9 for an open hand, ~0.8 for a fist (NaN for a degenerate palm).
+    """
+    total = 0.0
+    for mcp in (9, 13, 17):
+        t0, t1, t2 = kp[mcp + 3, 0] - kp[0, 0], kp[mcp + 3, 1] - kp[0, 1], kp[mcp + 3, 2] - kp[0, 2]
+        m0, m1, m2 = kp[mcp, 0] - kp[0, 0], kp[mcp, 1] - kp[0, 1], kp[mcp, 2] - kp[0, 2]
+        total += math.sqrt(t0 * t0 + t1 * t1 + t2 * t2) / math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
+    return total / 3.0
 
 
 @_jit
