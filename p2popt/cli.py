@@ -321,9 +321,10 @@ def _with_trajectories(result, hand, obj, quiet: bool, max_grasps: int = TRAJECT
 @_hand_options
 @_solve_options(mu_check="force-closure", rounds=12)
 @_view_options
+@_sim_options
 def solve_power_cmd(
     object_, table, scale, hand, hand_config, starts, seed, out, mu, contacts, rounds, hessian, quiet,
-    show_viewer=False, html_path=None,
+    show_viewer=False, html_path=None, validate=False, mass=0.03,
 ):
     """All-finger power grasps: DFC force-closure energy ||G c|| (Liu et al. 2021), palm included."""
     from p2popt.problems.power import PowerGraspProblem, PowerSettings
@@ -332,6 +333,8 @@ def solve_power_cmd(
     settings = PowerSettings(contacts_per_finger=contacts, mu=mu, rounds=rounds, hessian=hessian)
     result = PowerGraspProblem(h, obj, settings).solve(starts=starts, seed=seed)
     result = _with_trajectories(result, h, obj, quiet)
+    if validate:
+        result = _simulate(result, h, obj, "table" if table else "free", mass, only_valid=True, quiet=quiet)
     with _solved_view(result, h, obj, show_viewer, html_path):
         _report(result, out, quiet)
 
@@ -365,7 +368,7 @@ def _report(result, out: str | None, quiet: bool) -> None:
     for col in (
         "starts",
         "valid",
-        "best E_precise",
+        "best E_precise" if result.problem == "precise" else "best ||G c||",
         "max contact dist",
         "max penetration",
         "solve time median",
@@ -456,7 +459,8 @@ def show_cmd(
         state = "valid" if g.valid else f"invalid ({g.reason})"
         _console().print(
             f"{result.hand} on {result.object.get('name', '?')}: grasp {grasp_index} of {len(result.grasps)} "
-            f"(start {g.start}), {state}, E_precise {g.metrics.e_precise:.2e}",
+            f"(start {g.start}), {state}, {'E_precise' if result.problem == 'precise' else '||G c||'} "
+            f"{g.metrics.e_precise:.2e}",
             soft_wrap=True,
         )
         _publish(viewer, html_path, not html_path, open_browser, serve_seconds)

@@ -339,3 +339,17 @@ def test_validate_cli_bad_inputs_exit_2(nut_result, tmp_path, capsys, edit, args
     bad.write_text(json.dumps(d))
     assert main(["validate", str(bad), *args]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_solve_power_validate_on_a_sphere(tmp_path, capsys):
+    """`solve power --validate` simulates the valid power grasps (joint-scaling squeeze) and keeps the
+    ones that hold; a 60 mm sphere in the xhand's fist holds in every direction."""
+    path = tmp_path / "power.json"
+    code = main(["solve", "power", "--object", "sphere-60mm", "--starts", "2", "--validate", "--out", str(path)])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    assert "MuJoCo free protocol" in out and "best ||G c||" in out
+    result = SolveResult.load(path)
+    held = [g for g in result.grasps if g.valid]
+    assert held and all(g.validation["success"] for g in held)
+    assert result.extra["validation"]["held"] == len(held)
