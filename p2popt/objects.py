@@ -667,8 +667,9 @@ def load_object(
       that its lowest point is at ``z = 0``.
 
     Args:
-        spec: A built-in name (see :func:`builtin_names`) or the path of a mesh file. A string
-            equal to a built-in name is the built-in, even if a file of that name exists.
+        spec: A built-in name (see :func:`builtin_names`, also accepted as ``builtin:NAME``, the
+            form results record) or the path of a mesh file. A string equal to a built-in name is
+            the built-in, even if a file of that name exists.
         scale: Factor from the file's units to metres (0.001 for millimetres). Without it, meshes
             over ``tol.MAX_OBJECT_EXTENT`` (1 m) are rejected as probably in millimetres.
         table: Rest the object on the table plane ``z = 0``.
@@ -695,6 +696,10 @@ def load_object(
             f"unknown decomposition {decomposition!r}; valid decompositions are: {', '.join(DECOMPOSITIONS)}"
         )
 
+    if isinstance(spec, str) and spec.startswith("builtin:"):
+        spec = spec.removeprefix("builtin:")
+        if _builtin_builder(spec) is None:
+            raise MeshError(f"unknown built-in object 'builtin:{spec}'; built-ins are: {', '.join(builtin_names())}")
     build = _builtin_builder(spec) if isinstance(spec, str) else None
     if build is not None:
         name, source = str(spec), f"builtin:{spec}"

@@ -182,9 +182,17 @@ class SolveResult:
         return _jsonable(d)
 
     def save(self, path: str | os.PathLike) -> Path:
-        """Write the result as JSON; returns the path."""
+        """Write the result as JSON; returns the path. The file is written next to ``path`` and renamed
+        into place, so an interrupted save never leaves a truncated result behind.
+        """
         path = Path(path)
-        path.write_text(json.dumps(self.to_dict(), indent=1, allow_nan=False))
+        text = json.dumps(self.to_dict(), indent=1, allow_nan=False)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        try:
+            tmp.write_text(text)
+            os.replace(tmp, path)
+        finally:
+            tmp.unlink(missing_ok=True)
         return path
 
     @staticmethod

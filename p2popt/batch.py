@@ -1,0 +1,326 @@
+"""Batch dataset generation: many ``(hand, object, seed)`` grasp solves, resumable, on local processes
+or a dask cluster.
+
+A batch is a list of :class:`BatchJob` (:func:`plan` builds the product of hands x objects x seeds).
+:func:`run_batch` solves each job with the same code as ``p2popt solve precise|power`` and writes one
+result file per job, ``OUT/<problem>/<hand>/<object>/seed<k>.json``, atomically (a temporary file
+renamed into place), and appends one line per finished job to ``OUT/manifest.jsonl``. Interrupting a
+batch loses only the jobs that were running: finished files are complete by construction, and running
+the same batch again skips every job whose result file already loads, so it resumes where it stopped.
+
+A job that cannot run (bad input, a solver crash) is recorded with its error message and the batch goes
+on; a job whose solve finds no valid grasp is a normal outcome (its result file says why).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import time
+import warnings
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+from p2popt.errors import BadInputError, P2POptError
+
+__all__ = ["PROBLEMS", "BatchJob", "BatchSummary", "JobOutcome", "check_inputs", "plan", "run_batch", "run_job"]
+
+#: Problems a batch can solve.
+PROBLEMS = ("precise", "power")
+#: Name of the per-batch log of finished jobs (one JSON object per line).
+MANIFEST = "manifest.jsonl"
+
+
+def _slug(spec: str) -> str:
+    """File-system name of a hand or object spec (``builtin:m4-nut`` -> ``m4-nut``, a path -> its stem)."""
+    s = str(spec).removeprefix("builtin:")
+    if "/" in s or os.sep in s or s.lower().endswith((".obj", ".stl", ".ply", ".off", ".glb", ".gltf", ".urdf")):
+        s = Path(s).stem
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", s) or "unnamed"
+
+
+@dataclass(frozen=True)
+class BatchJob:
+    """One solve of a batch.
+
+    Attributes:
+        problem: ``precise`` or ``power``.
+        hand: built-in hand name or URDF path (its YAML is found next to it).
+        object: mesh path or built-in object name.
+        seed: seed of the starts.
+        starts: number of starts.
+        table: put the object on a table in its most stable pose.
+        scale: mesh unit scale (``None``: the object must already be in metres).
+        trajectories: attach approach trajectories to the best valid grasps (as the CLI does).
+        validate: simulate the valid grasps in MuJoCo and keep the ones that hold.
+        mass: object mass for the simulation [kg].
+    """
+
+    problem: str
+    hand: str
+    object: str
+    seed: int = 0
+    starts: int = 16
+    table: bool = False
+    scale: float | None = None
+    trajectories: bool = True
+    validate: bool = False
+    mass: float = 0.03
+
+    @property
+    def key(self) -> str:
+        """Relative result path without suffix, unique within a batch."""
+        table = "-table" if self.table else ""
+        return f"{self.problem}/{_slug(self.hand)}/{_slug(self.object)}{table}/seed{self.seed}"
+
+    def path(self, out_dir: str | os.PathLike) -> Path:
+        """The job's result file under ``out_dir``."""
+        return Path(out_dir) / f"{self.key}.json"
+
+
+@dataclass(frozen=True)
+class JobOutcome:
+    """What one job produced.
+
+    Attributes:
+        job: the job.
+        status: ``solved`` (a valid grasp), ``no-solution`` (result written, no valid grasp),
+            ``error`` (the job could not run; ``message`` says why) or ``skipped`` (a complete result
+            file was already there).
+        path: the result file (``None`` for errors).
+        valid: valid grasps in the result.
+        seconds: wall time of the job [s].
+        message: the result's reason or the error.
+    """
+
+    job: BatchJob
+    status: str
+    path: str | None
+    valid: int = 0
+    seconds: float = 0.0
+    message: str = ""
+
+    def record(self) -> dict:
+        """One manifest line."""
+        return {"key": self.job.key, **asdict(self), "job": asdict(self.job), "time": time.time()}
+
+
+@dataclass(frozen=True)
+class BatchSummary:
+    """Outcome of :func:`run_batch`.
+
+    Attributes:
+        outcomes: per job, in completion order (skipped jobs first).
+        interrupted: the batch was stopped before every job ran (rerun it to resume).
+        seconds: wall time [s].
+    """
+
+    outcomes: tuple[JobOutcome, ...]
+    interrupted: bool = False
+    seconds: float = 0.0
+
+    def count(self, status: str) -> int:
+        """Number of outcomes with this status."""
+        return sum(o.status == status for o in self.outcomes)
+
+
+def plan(
+    problem: str,
+    hands: Sequence[str],
+    objects: Sequence[str],
+    seeds: Iterable[int] = (0,),
+    **options,
+) -> list[BatchJob]:
+    """The jobs of every ``(hand, object, seed)`` combination (``options`` are :class:`BatchJob` fields).
+
+    Raises:
+        BadInputError: unknown problem, no hands/objects/seeds, or two specs with the same file name
+            (their results would collide).
+    """
+    if problem not in PROBLEMS:
+        raise BadInputError(f"batch problem must be one of {', '.join(PROBLEMS)}, not {problem!r}")
+    seeds = [int(s) for s in seeds]
+    if not hands or not objects or not seeds:
+        raise BadInputError("a batch needs at least one hand, one object and one seed")
+    for kind, specs in (("hand", hands), ("object", objects)):
+        slugs: dict[str, str] = {}
+        for spec in specs:
+            other = slugs.setdefault(_slug(spec), spec)
+            if other != spec:
+                raise BadInputError(f"{kind}s '{other}' and '{spec}' would write to the same result folder; rename one")
+    return [BatchJob(problem, h, o, s, **options) for h in hands for o in objects for s in seeds]
+
+
+def check_inputs(jobs: Sequence[BatchJob]) -> None:
+    """Load every hand and object of a batch once, so bad input fails before any solve (raises
+    :class:`~p2popt.errors.BadInputError` / :class:`~p2popt.errors.P2POptError` naming the spec).
+    """
+    from p2popt.hands import load_hand
+    from p2popt.objects import load_object
+
+    for spec in dict.fromkeys(j.hand for j in jobs):
+        load_hand(spec)
+    for spec, scale, table in dict.fromkeys((j.object, j.scale, j.table) for j in jobs):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            load_object(spec, scale=scale, table=table)
+
+
+def _complete(path: Path) -> int | None:
+    """Valid-grasp count of a result file that loads, else ``None``."""
+    from p2popt.results import SolveResult
+
+    try:
+        return len(SolveResult.load(path).valid)
+    except (P2POptError, OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def run_job(job: BatchJob, out_dir: str | os.PathLike) -> JobOutcome:
+    """Solve one job and write its result atomically; never raises for bad input or solver trouble
+    (the outcome says what happened). Runs in worker processes.
+    """
+    t0 = time.perf_counter()
+    path = job.path(out_dir)
+    try:
+        from p2popt.hands import load_hand
+        from p2popt.objects import load_object
+
+        hand = load_hand(job.hand)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # reported once by check_inputs
+            obj = load_object(job.object, scale=job.scale, table=job.table)
+        if job.problem == "precise":
+            from p2popt.problems.precise import PreciseGraspProblem
+
+            result = PreciseGraspProblem(hand, obj).solve(starts=job.starts, seed=job.seed)
+        else:
+            from p2popt.problems.power import PowerGraspProblem
+
+            result = PowerGraspProblem(hand, obj).solve(starts=job.starts, seed=job.seed)
+        if job.trajectories:
+            from p2popt.problems.pregrasp import attach_trajectories
+
+            result = attach_trajectories(result, hand, obj)
+        if job.validate and result.valid:
+            from p2popt.sim import validate_grasps
+            from p2popt.sim.params import SceneParams
+            from p2popt.sim.validate import with_outcomes
+
+            params = SceneParams()
+            idx = [i for i, g in enumerate(result.grasps) if g.valid]
+            protocol = "table" if job.table else "free"
+            outs = validate_grasps(hand, obj, [result.grasps[i] for i in idx], protocol, job.mass, params)
+            result = with_outcomes(result, dict(zip(idx, outs, strict=True)), params, keep_only_successes=True)
+        result = replace(result, extra={**result.extra, "batch": {"key": job.key, "job": asdict(job)}})
+        path.parent.mkdir(parents=True, exist_ok=True)
+        result.save(path)
+    except (P2POptError, OSError, ValueError, RuntimeError) as exc:
+        return JobOutcome(job, "error", None, 0, time.perf_counter() - t0, f"{type(exc).__name__}: {exc}")
+    status = "solved" if result.success else "no-solution"
+    return JobOutcome(job, status, str(path), len(result.valid), time.perf_counter() - t0, result.reason)
+
+
+def _append(manifest: Path, outcome: JobOutcome) -> None:
+    with manifest.open("a") as fh:
+        fh.write(json.dumps(outcome.record()) + "\n")
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def run_batch(
+    jobs: Sequence[BatchJob],
+    out_dir: str | os.PathLike,
+    workers: int = 1,
+    backend: str = "processes",
+    scheduler: str | None = None,
+    progress: Callable[[JobOutcome], None] | None = None,
+) -> BatchSummary:
+    """Run a batch, skipping jobs whose result file is already complete.
+
+    Args:
+        jobs: the jobs (:func:`plan`).
+        out_dir: output folder (created).
+        workers: parallel jobs: worker processes, or the workers of a local dask cluster.
+        backend: ``processes`` (``concurrent.futures``; ``workers=1`` runs in this process) or
+            ``dask`` (``dask.distributed``; a local cluster, or ``scheduler``).
+        scheduler: address of a running dask scheduler (``tcp://host:8786``) to grow to a cluster.
+        progress: called with every outcome as it arrives.
+
+    Returns:
+        The summary; ``interrupted`` when a ``KeyboardInterrupt`` stopped it (finished jobs are kept).
+
+    Raises:
+        BadInputError: bad ``workers``/``backend``, or dask missing for ``backend="dask"``.
+    """
+    if workers < 1:
+        raise BadInputError(f"workers must be >= 1, got {workers}")
+    if backend not in ("processes", "dask"):
+        raise BadInputError(f"backend must be 'processes' or 'dask', not {backend!r}")
+    t0 = time.perf_counter()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    manifest = out / MANIFEST
+    outcomes: list[JobOutcome] = []
+
+    def done(o: JobOutcome) -> None:
+        outcomes.append(o)
+        if o.status != "skipped":
+            _append(manifest, o)
+        if progress is not None:
+            progress(o)
+
+    todo = []
+    for job in dict.fromkeys(jobs):
+        valid = _complete(job.path(out))
+        if valid is None:
+            todo.append(job)
+        else:
+            done(JobOutcome(job, "skipped", str(job.path(out)), valid, 0.0, "result already complete"))
+    interrupted = False
+    try:
+        if backend == "dask":
+            _run_dask(todo, out, workers, scheduler, done)
+        elif workers == 1 or len(todo) <= 1:
+            for job in todo:
+                done(run_job(job, out))
+        else:
+            with ProcessPoolExecutor(max_workers=min(workers, len(todo))) as pool:
+                pending = {pool.submit(run_job, job, out) for job in todo}
+                try:
+                    while pending:
+                        finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                        for f in finished:
+                            done(f.result())
+                except KeyboardInterrupt:
+                    for f in pending:
+                        f.cancel()
+                    raise
+    except KeyboardInterrupt:
+        interrupted = True
+    return BatchSummary(tuple(outcomes), interrupted, time.perf_counter() - t0)
+
+
+def _run_dask(todo, out: Path, workers: int, scheduler: str | None, done) -> None:
+    try:
+        from distributed import Client, LocalCluster, as_completed
+    except ImportError as exc:  # pragma: no cover - optional dependency
+        raise BadInputError("backend 'dask' needs dask[distributed]: pip install 'p2popt[dist]'") from exc
+    if not todo:
+        return
+    if scheduler:
+        client, cluster = Client(scheduler), None
+    else:
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+        client = Client(cluster)
+    try:
+        futures = [client.submit(run_job, job, out, pure=False) for job in todo]
+        for f in as_completed(futures):
+            done(f.result())
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()

@@ -1,0 +1,110 @@
+"""Batch dataset generation: files per job, resume after an interruption, errors recorded, exit codes."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import p2popt.batch as batch
+from p2popt.batch import BatchJob, plan, run_batch
+from p2popt.cli import main
+from p2popt.errors import BadInputError
+from p2popt.results import SolveResult
+
+OBJECTS = ["builtin:sphere-30mm", "cube-20mm"]
+
+
+def _jobs(**kw):
+    return plan("precise", ["xhand"], OBJECTS, [0], starts=2, trajectories=False, **kw)
+
+
+def test_plan_is_the_product_with_unique_keys():
+    jobs = plan("power", ["xhand", "allegro"], OBJECTS, [0, 1, 2], starts=3)
+    assert len(jobs) == 12 and len({j.key for j in jobs}) == 12
+    assert jobs[0].key == "power/xhand/sphere-30mm/seed0" and all(j.starts == 3 for j in jobs)
+    assert plan("precise", ["xhand"], ["m4-nut"], [0], table=True)[0].key == "precise/xhand/m4-nut-table/seed0"
+    with pytest.raises(BadInputError, match="same result folder"):
+        plan("precise", ["xhand"], ["a/nut.obj", "b/nut.obj"], [0])
+    with pytest.raises(BadInputError, match="precise, power"):
+        plan("grasp", ["xhand"], OBJECTS, [0])
+    with pytest.raises(BadInputError, match="at least one"):
+        plan("precise", ["xhand"], [], [0])
+
+
+def test_batch_writes_a_result_per_job_and_resumes_after_an_interruption(tmp_path, monkeypatch):
+    jobs = _jobs()
+    real = batch.run_job
+    calls = []
+
+    def interrupted_second(job, out):
+        calls.append(job.key)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(job, out)
+
+    monkeypatch.setattr(batch, "run_job", interrupted_second)
+    first = run_batch(jobs, tmp_path, workers=1)
+    assert first.interrupted and [o.status for o in first.outcomes] == ["solved"]
+    done = SolveResult.load(jobs[0].path(tmp_path))  # the finished job is complete
+    assert done.success and done.extra["batch"]["key"] == jobs[0].key
+    assert not jobs[1].path(tmp_path).exists()
+    assert not list(tmp_path.rglob("*.tmp"))
+
+    monkeypatch.setattr(batch, "run_job", lambda job, out: (calls.append(job.key), real(job, out))[1])
+    calls.clear()
+    second = run_batch(jobs, tmp_path, workers=1)
+    assert not second.interrupted and calls == [jobs[1].key]  # only the missing job ran
+    assert sorted(o.status for o in second.outcomes) == ["skipped", "solved"]
+    lines = [json.loads(x) for x in (tmp_path / "manifest.jsonl").read_text().splitlines()]
+    assert [x["key"] for x in lines] == [jobs[0].key, jobs[1].key]
+    assert all(x["status"] == "solved" and x["valid"] >= 1 for x in lines)
+
+
+def test_truncated_result_is_redone_and_a_failing_job_is_recorded(tmp_path):
+    jobs = _jobs() + [BatchJob("precise", "xhand", str(tmp_path / "missing.obj"), 0, 2, trajectories=False)]
+    path = jobs[0].path(tmp_path)
+    path.parent.mkdir(parents=True)
+    path.write_text('{"format": "p2popt.result/1", "grasps": [')  # as if cut off mid-write
+    summary = run_batch(jobs, tmp_path, workers=1)
+    status = {o.job.key: o.status for o in summary.outcomes}
+    assert status[jobs[0].key] == "solved" and SolveResult.load(path).success
+    err = [o for o in summary.outcomes if o.status == "error"]
+    assert len(err) == 1 and "missing.obj" in err[0].message and err[0].path is None
+
+
+def test_worker_processes_give_the_same_results_as_one_process(tmp_path):
+    jobs = _jobs()
+    one = run_batch(jobs, tmp_path / "one", workers=1)
+    two = run_batch(jobs, tmp_path / "two", workers=2)
+    assert one.count("solved") == two.count("solved") == 2
+    for job in jobs:
+        a, b = SolveResult.load(job.path(tmp_path / "one")), SolveResult.load(job.path(tmp_path / "two"))
+        assert [g.start for g in a.grasps] == [g.start for g in b.grasps]
+        assert np.allclose(a.best.q, b.best.q, atol=1e-12) and a.best.metrics.e_precise == b.best.metrics.e_precise
+
+
+def test_batch_cli_exit_codes(tmp_path, capsys):
+    out = tmp_path / "out"
+    args = ["batch", "precise", "--objects", ",".join(OBJECTS), "--starts", "2", "--no-trajectories",
+            "--workers", "1", "--out", str(out)]
+    assert main(args) == 0
+    assert "2 solved" in capsys.readouterr().out
+    assert main(args) == 0 and "2 skipped" in capsys.readouterr().out
+    assert main(["batch", "precise", "--objects", "cube-20mm", "--hands", "nohand", "--out", str(out)]) == 2
+    assert "nohand" in capsys.readouterr().err
+    assert main(["batch", "precise", "--out", str(out)]) == 2
+    assert "--objects" in capsys.readouterr().err
+    assert main(["batch", "precise", "--objects", "cube-20mm", "--seeds", "3-1", "--out", str(out)]) == 2
+    (tmp_path / "meshes").mkdir()
+    assert main(["batch", "precise", "--objects-dir", str(tmp_path / "meshes"), "--out", str(out)]) == 2
+    assert "no mesh files" in capsys.readouterr().err
+
+
+def test_save_is_atomic(tmp_path):
+    result = run_batch(_jobs()[:1], tmp_path, workers=1).outcomes[0]
+    loaded = SolveResult.load(result.path)
+    loaded.save(tmp_path / "again.json")
+    assert SolveResult.load(tmp_path / "again.json").to_dict() == loaded.to_dict()
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
