@@ -108,3 +108,16 @@ def test_save_is_atomic(tmp_path):
     loaded.save(tmp_path / "again.json")
     assert SolveResult.load(tmp_path / "again.json").to_dict() == loaded.to_dict()
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
+
+
+def test_dask_backend_on_a_running_scheduler(tmp_path):
+    """The jobs go to a running dask scheduler (as on a cluster) and give the same files."""
+    distributed = pytest.importorskip("distributed", reason="dask[distributed] is in the test extra")
+    jobs = _jobs()
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as c:
+        summary = run_batch(jobs, tmp_path / "dask", backend="dask", scheduler=c.scheduler_address)
+    assert summary.count("solved") == 2 and not summary.interrupted
+    local = run_batch(jobs[:1], tmp_path / "local", workers=1)
+    a = SolveResult.load(jobs[0].path(tmp_path / "dask"))
+    b = SolveResult.load(local.outcomes[0].path)
+    assert np.allclose(a.best.q, b.best.q, atol=1e-12)
