@@ -14,9 +14,11 @@ on; a job whose solve finds no valid grasp is a normal outcome (its result file 
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import re
+import signal
 import time
 import warnings
 from collections.abc import Callable, Iterable, Sequence
@@ -251,7 +253,9 @@ def run_batch(
         progress: called with every outcome as it arrives.
 
     Returns:
-        The summary; ``interrupted`` when a ``KeyboardInterrupt`` stopped it (finished jobs are kept).
+        The summary; ``interrupted`` when a ``KeyboardInterrupt`` stopped it. Finished jobs are kept;
+        with worker processes the jobs already running finish and are recorded, the queued ones are
+        dropped (a rerun does them).
 
     Raises:
         BadInputError: bad ``workers``/``backend``, or dask missing for ``backend="dask"``.
@@ -288,20 +292,52 @@ def run_batch(
             for job in todo:
                 done(run_job(job, out))
         else:
-            with ProcessPoolExecutor(max_workers=min(workers, len(todo))) as pool:
-                pending = {pool.submit(run_job, job, out) for job in todo}
-                try:
-                    while pending:
-                        finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                        for f in finished:
-                            done(f.result())
-                except KeyboardInterrupt:
-                    for f in pending:
-                        f.cancel()
-                    raise
+            interrupted = _run_processes(todo, out, workers, done)
     except KeyboardInterrupt:
         interrupted = True
     return BatchSummary(tuple(outcomes), interrupted, time.perf_counter() - t0)
+
+
+def _ignore_sigint() -> None:
+    """Worker initializer: Ctrl-C stops the batch in the parent, which lets running jobs finish."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _run_processes(todo, out: Path, workers: int, done) -> bool:
+    """Run the jobs on worker processes, at most ``workers`` submitted at a time (so a batch of any
+    size holds a handful of futures). On Ctrl-C no further job is started; the running ones finish and
+    are recorded; returns ``True`` (interrupted). Every finished job is recorded exactly once, wherever
+    the interrupt lands.
+    """
+    interrupted = False
+    recorded: set = set()
+    queue = iter(todo)
+    submitted: list = []
+
+    def submit(n: int) -> set:
+        new = [pool.submit(run_job, job, out) for job in itertools.islice(queue, n)]
+        submitted.extend(new)
+        return set(new)
+
+    def record(f) -> None:
+        if f.done() and not f.cancelled() and f not in recorded:
+            recorded.add(f)
+            done(f.result())
+
+    with ProcessPoolExecutor(max_workers=min(workers, len(todo)), initializer=_ignore_sigint) as pool:
+        running = submit(workers)
+        while running:
+            try:
+                finished, running = wait(running, return_when=FIRST_COMPLETED)
+                for f in finished:
+                    record(f)
+                    if not interrupted:
+                        running |= submit(1)
+            except KeyboardInterrupt:
+                interrupted = True
+        for f in submitted:  # finished futures an interrupt skipped over
+            record(f)
+    return interrupted
 
 
 def _run_dask(todo, out: Path, workers: int, scheduler: str | None, done) -> None:

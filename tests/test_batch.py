@@ -121,3 +121,24 @@ def test_dask_backend_on_a_running_scheduler(tmp_path):
     a = SolveResult.load(jobs[0].path(tmp_path / "dask"))
     b = SolveResult.load(local.outcomes[0].path)
     assert np.allclose(a.best.q, b.best.q, atol=1e-12)
+
+
+def test_ctrl_c_with_worker_processes_records_every_finished_job(tmp_path):
+    """Ctrl-C (here: raised as the first outcome arrives) stops a process batch: queued jobs are
+    dropped, running ones finish, and every result file on disk is in the manifest; a rerun does the rest."""
+    jobs = plan("precise", ["xhand"], OBJECTS + ["sphere-20mm"], [0, 1], starts=2, trajectories=False)
+    seen = []
+
+    def ctrl_c_once(outcome):
+        seen.append(outcome)
+        if len(seen) == 1:
+            raise KeyboardInterrupt
+
+    first = run_batch(jobs, tmp_path, workers=2, progress=ctrl_c_once)
+    assert first.interrupted and 1 <= len(first.outcomes) < len(jobs)
+    files = sorted(str(p) for p in tmp_path.rglob("seed*.json"))
+    manifest = [json.loads(x) for x in (tmp_path / "manifest.jsonl").read_text().splitlines()]
+    assert sorted(x["path"] for x in manifest) == files
+    second = run_batch(jobs, tmp_path, workers=2)
+    assert not second.interrupted and second.count("skipped") == len(files)
+    assert second.count("solved") + second.count("no-solution") == len(jobs) - len(files)
