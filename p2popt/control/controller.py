@@ -144,9 +144,9 @@ class ControllerSettings:
             unconstrained start takes 0.2 iterations a tick on average, the warm start 3.6.
         retarget_warm_start: the same for the retarget QP. Off by default: measured on the shipped
             sequence, the unconstrained minimiser is the better start for this 12-16 variable QP
-            (Allegro: 12% faster median, and the warm start stalled at the iteration cap on 2 of 1200
-            ticks, which the fallback solver then had to rescue).
-        qp_max_iter: proxsuite iteration cap of the warm-started solver (its fallback gets 4x).
+            (Allegro retarget tick median 181 µs vs 297 µs warm-started, and the warm start stalled
+            at the iteration cap on 2 of 1200 ticks, which the fallback solver then had to rescue).
+        qp_max_iter: proxsuite iteration cap of each QP's solver (its fallback gets 4x).
         qp_rho: proxsuite proximal parameter of the QPs started from the unconstrained minimiser (warm
             started ones keep proxsuite's default 1e-6, which they need to stay accurate).
     """
