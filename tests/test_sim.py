@@ -160,10 +160,10 @@ def test_trajectory_is_used_when_present_and_scaling_otherwise(gripper):
         wrist_quaternion_wxyz=((1.0, 0.0, 0.0, 0.0),) * 4,
         phase=("open", "pregrasp", "grasp", "squeeze"),
     )
-    m = motion_from_grasp(gripper, replace(g, trajectory=traj))
+    m = motion_from_grasp(gripper, replace(g, trajectory=traj), SceneParams(trajectory_squeeze=True))
     assert m.source == SOURCE_TRAJECTORY
     assert np.allclose(m.pregrasp.q, knots[1]) and np.allclose(m.squeeze.q, knots[3])
-    m = motion_from_grasp(gripper, replace(g, trajectory=traj), SceneParams(trajectory_squeeze=False))
+    m = motion_from_grasp(gripper, replace(g, trajectory=traj))  # default: the squeeze is a grip command
     assert m.source == "trajectory, squeeze derived"
     assert np.allclose(m.pregrasp.q, knots[1]) and np.allclose(m.squeeze.q, [TOUCH + 0.003] * 2, atol=1e-6)
     power = replace(g, contacts=g.contacts[:1])  # not a thumb-index pinch

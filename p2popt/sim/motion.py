@@ -3,9 +3,10 @@
 A result's grasp is static. The simulation needs where the hand starts (pre-grasp, open enough not to
 touch) and how hard it closes (squeeze, commanded past the contact so the position actuators press).
 :func:`motion_from_grasp` takes them from the grasp's trajectory when the solve computed one (the last
-knot of each of its ``pregrasp``, ``grasp`` and ``squeeze`` phases; a missing squeeze, or
-``SceneParams(trajectory_squeeze=False)``, derives the squeeze as below and keeps the trajectory's
-pre-grasp) and otherwise derives them the DexGraspBench way from the static grasp:
+knot of each of its ``pregrasp``, ``grasp`` and ``squeeze`` phases; for a precision grasp the squeeze
+is by default derived as below, deep enough to grip, keeping the trajectory's pre-grasp and grasp --
+``SceneParams(trajectory_squeeze=True)`` uses the trajectory's shallow squeeze pose as the command)
+and otherwise derives them the DexGraspBench way from the static grasp:
 
 * a precision grasp (contacts on the thumb and the index only): **parallel opening** along the unit
   pinch direction ``d`` from the thumb contacts' centroid to the index contacts' centroid. At the
@@ -148,7 +149,7 @@ def motion_from_grasp(hand: Hand, grasp: Grasp, params: SceneParams | None = Non
         pre = _trajectory_knot(grasp, "pregrasp")
         g = _trajectory_knot(grasp, "grasp") or Waypoint(T, q)
         sq = _trajectory_knot(grasp, "squeeze")
-        if pre is not None and sq is not None and params.trajectory_squeeze:
+        if pre is not None and sq is not None and (params.trajectory_squeeze or not pinch):
             return GraspMotion(pre, g, sq, SOURCE_TRAJECTORY)
         if pre is not None and pinch:
             (q_sq,) = parallel_offsets(hand, grasp, [-params.squeeze_depth])

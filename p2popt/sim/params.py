@@ -107,8 +107,13 @@ class SceneParams:
             half of it along ``-/+ d`` (``d`` from the thumb to the index contacts) [m].
         squeeze_depth: how far each pad of a precision grasp is commanded past its contact along
             ``+/- d`` [m].
-        trajectory_squeeze: use the squeeze knot of a result's trajectory as given; ``False`` keeps its
-            pre-grasp and grasp but derives the squeeze (``squeeze_depth`` per pad) instead.
+        trajectory_squeeze: use a precision grasp's trajectory squeeze knot as given. ``False``
+            (default) keeps the trajectory's pre-grasp and grasp and commands the squeeze
+            ``squeeze_depth`` per pad past the contact instead: the approach NLP's squeeze (0.4 mm per
+            pad, kept within its penetration check) is a pose, too shallow a command for position
+            actuators (measured: ``p2popt solve precise --object examples/objects/nut.obj --starts 6
+            --validate`` kept 0 of its 2 grasps with trajectories with ``True``, both hold with
+            ``False``). Power grasps always use their trajectory's squeeze.
         scale_pregrasp: other grasps: pre-grasp joints ``q_open + s (q - q_open)`` [-].
         scale_squeeze: other grasps: squeeze joints ``q_open + s (q - q_open)`` [-].
 
@@ -155,7 +160,7 @@ class SceneParams:
     settle_spin: float = 1e-2
     pregrasp_opening: float = 0.015
     squeeze_depth: float = 0.003
-    trajectory_squeeze: bool = True
+    trajectory_squeeze: bool = False
     scale_pregrasp: float = 0.9
     scale_squeeze: float = 1.1
     primitives: bool = True
