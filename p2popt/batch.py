@@ -171,14 +171,27 @@ def check_inputs(jobs: Sequence[BatchJob]) -> None:
             load_object(spec, scale=scale, table=table)
 
 
-def _complete(path: Path) -> int | None:
-    """Valid-grasp count of a result file that loads, else ``None``."""
+def _complete(job: BatchJob, path: Path) -> int | None:
+    """Valid-grasp count of the job's result file if it loads, else ``None``.
+
+    Raises:
+        BadInputError: the file was made by a job with other settings (resuming would mix them).
+    """
     from p2popt.results import SolveResult
 
     try:
-        return len(SolveResult.load(path).valid)
+        result = SolveResult.load(path)
     except (P2POptError, OSError, ValueError, KeyError, TypeError):
         return None
+    made_by = result.extra.get("batch", {}).get("job")
+    if made_by != asdict(job):
+        theirs = made_by or {}
+        diff = ", ".join(f"{k} {theirs.get(k)!r} (now {v!r})" for k, v in asdict(job).items() if theirs.get(k) != v)
+        raise BadInputError(
+            f"'{path}' was made with other settings ({diff or 'not by a batch'}); resuming would mix "
+            "them: use another --out folder or delete the old results"
+        )
+    return len(result.valid)
 
 
 def run_job(job: BatchJob, out_dir: str | os.PathLike) -> JobOutcome:
@@ -258,7 +271,8 @@ def run_batch(
         dropped (a rerun does them).
 
     Raises:
-        BadInputError: bad ``workers``/``backend``, or dask missing for ``backend="dask"``.
+        BadInputError: bad ``workers``/``backend``, dask missing for ``backend="dask"``, or a result
+            file in ``out_dir`` made by a job with other settings (nothing is run then).
     """
     if workers < 1:
         raise BadInputError(f"workers must be >= 1, got {workers}")
@@ -277,13 +291,15 @@ def run_batch(
         if progress is not None:
             progress(o)
 
-    todo = []
-    for job in dict.fromkeys(jobs):
-        valid = _complete(job.path(out))
+    todo, skipped = [], []
+    for job in dict.fromkeys(jobs):  # checks every existing file before anything runs
+        valid = _complete(job, job.path(out))
         if valid is None:
             todo.append(job)
         else:
-            done(JobOutcome(job, "skipped", str(job.path(out)), valid, 0.0, "result already complete"))
+            skipped.append(JobOutcome(job, "skipped", str(job.path(out)), valid, 0.0, "result already complete"))
+    for o in skipped:
+        done(o)
     interrupted = False
     try:
         if backend == "dask":

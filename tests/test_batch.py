@@ -142,3 +142,11 @@ def test_ctrl_c_with_worker_processes_records_every_finished_job(tmp_path):
     second = run_batch(jobs, tmp_path, workers=2)
     assert not second.interrupted and second.count("skipped") == len(files)
     assert second.count("solved") + second.count("no-solution") == len(jobs) - len(files)
+
+
+def test_resuming_with_other_settings_is_refused(tmp_path):
+    run_batch(_jobs()[:1], tmp_path, workers=1)
+    other = plan("precise", ["xhand"], OBJECTS[:1], [0], starts=3, trajectories=False)
+    with pytest.raises(BadInputError, match=r"other settings \(starts 2 \(now 3\)\)"):
+        run_batch(other, tmp_path, workers=1)
+    assert len((tmp_path / "manifest.jsonl").read_text().splitlines()) == 1  # nothing ran
