@@ -195,8 +195,9 @@ def _complete(job: BatchJob, path: Path) -> int | None:
 
 
 def run_job(job: BatchJob, out_dir: str | os.PathLike) -> JobOutcome:
-    """Solve one job and write its result atomically; never raises for bad input or solver trouble
-    (the outcome says what happened). Runs in worker processes.
+    """Solve one job and write its result atomically. Never raises (except ``KeyboardInterrupt``): bad
+    input, solver trouble and unexpected errors become an ``error`` outcome naming the exception, so one
+    job cannot end a long batch. Runs in worker processes.
     """
     t0 = time.perf_counter()
     path = job.path(out_dir)
@@ -233,7 +234,7 @@ def run_job(job: BatchJob, out_dir: str | os.PathLike) -> JobOutcome:
         result = replace(result, extra={**result.extra, "batch": {"key": job.key, "job": asdict(job)}})
         path.parent.mkdir(parents=True, exist_ok=True)
         result.save(path)
-    except (P2POptError, OSError, ValueError, RuntimeError) as exc:
+    except Exception as exc:  # noqa: BLE001 - one job's failure (even a bug) must not end a long batch
         return JobOutcome(job, "error", None, 0, time.perf_counter() - t0, f"{type(exc).__name__}: {exc}")
     status = "solved" if result.success else "no-solution"
     return JobOutcome(job, status, str(path), len(result.valid), time.perf_counter() - t0, result.reason)
