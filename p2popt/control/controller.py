@@ -306,11 +306,9 @@ class TeleopController:
         self._setup_retarget()
         c_p = 1.0 / math.sqrt(self._mean_jj_pinch(self.pinch.q))
         c_r = 1.0 / math.sqrt(self._mean_jj_retarget(hand.posture("open")))
-        self._c_p, self._c_r = c_p, c_r
-        self._max_tip_step2 = st.max_tip_step**2
         sw, pw, dw = math.sqrt(st.smooth_weight), math.sqrt(st.posture_weight), math.sqrt(st.damping)
         swp = math.sqrt(st.pinch_smooth_weight)
-        self._neg_sw, self._neg_swp, self._pw = -sw, -swp, pw
+        self._neg_sw = -sw
 
         # ---- pinch QP over the thumb + index joints, as a stacked least-squares problem
         #   rows 0-5: [J_t; J_i] dq + (p - p*)            (p - p* clamped to max_tip_step per tip)
@@ -322,14 +320,7 @@ class TeleopController:
         self._qp_pinch = BoxQP(npv, st.qp_eps_abs / c_p**2, st.qp_max_iter, st.pinch_warm_start, rho=st.qp_rho)
         eye = np.eye(npv) / c_p
         self._A_p = np.vstack([np.zeros((6, npv)), swp * eye, pw * eye, dw * eye])
-        self._neg_swp, self._pw_p = -swp / c_p, pw / c_p
-        nv = self.kin.model.nv
-        #: flat indices of rows 0-2, columns ``ip`` of a C-ordered (6, nv) Jacobian
-        self._jac_take = (np.arange(3)[:, None] * nv + ip[None, :]).astype(np.intp)
         self._r_p = np.zeros(6 + 3 * npv)
-        self._r_tip = self._r_p[:6]
-        self._r_smooth_p = self._r_p[6 : 6 + npv]
-        self._r_post = self._r_p[6 + npv : 6 + 2 * npv]
         self._H_p = np.zeros((npv, npv))
         self._g_p = np.zeros(npv)
         self._bounds_p = np.zeros((2, npv))  # rows: lower, upper bound of dq
@@ -337,10 +328,7 @@ class TeleopController:
         self._ub_p = self._bounds_p[1]
         self._limits_p = np.vstack([self.lower[ip], self.upper[ip]])
         self._x_p = np.zeros(npv)
-        self._qcur_p = np.zeros(npv)
         self._vstep_p = self.velocity_step[ip].copy()
-        self._neg_vstep_p = -self._vstep_p
-        self._tmp_p = np.zeros(npv)
         self._pos_t = kin.live_position(self._f_pinch_t)  # live views of the pinch points (or None)
         self._pos_i = kin.live_position(self._f_pinch_i)
         self._pos_tip = {f: kin.live_position(self._f_tip[f]) for f in self.retarget_fingers}
@@ -349,7 +337,7 @@ class TeleopController:
         self._tip_views = None if self._pos_tip is None else tuple(self._pos_tip[f] for f in self.retarget_fingers)
         #: constant Gram matrix of the pinch rows below the tip rows, and the pinch coefficients
         self._H_low_p = np.ascontiguousarray(self._A_p[6:].T @ self._A_p[6:])
-        self._coef_p = np.array([self._neg_swp, self._pw_p, 0.0, st.max_tip_step])
+        self._coef_p = np.array([-swp / c_p, pw / c_p, 0.0, st.max_tip_step])
         P = self.path
         # path nodes as one row per node: [q_path (n_p) | p_thumb* (3) | p_index* (3)], and their steps
         nodes = np.hstack([P.q, P.p_thumb, P.p_index])
@@ -357,10 +345,7 @@ class TeleopController:
         self._path_steps = np.diff(nodes, axis=0) if len(P.s) > 1 else np.zeros((1, npv + 6))
         self._path_point = np.zeros(npv + 6)
         self._path_ds = float(P.ds)
-        self._qtar_p = self._path_point[:npv]
-        self._tar6 = self._path_point[npv:]
         self._path_s0 = float(P.s[0])
-        self._path_last = max(len(P.s) - 2, 0)
 
         # ---- retarget QP over all joints, stacked the same way
         #   rows 0..3K-1: c_r sqrt(w_k) (J_k dq - e_k);  then sqrt(w) (dq - dq_prev);  then sqrt(lambda) dq
@@ -371,9 +356,7 @@ class TeleopController:
         self._offset_w = wv * self._wrist_offset
         self._w_k3 = wv.reshape(-1, 3)
         self._T_vec = np.zeros((k3 // 3, 3))
-        self._T_flat = self._T_vec.reshape(-1)
         self._W_scaled_T = np.ascontiguousarray((self.retarget_scale * self.wrist_R_hand).T)
-        self._V_hand = np.zeros((k3 // 3, 3))
         self._bounds_r = np.zeros((2, n))
         self._limits_r = np.vstack([self.lower, self.upper])
         eye = np.eye(n)
@@ -463,7 +446,6 @@ class TeleopController:
         self._vec_sqrt_w = np.sqrt(np.repeat(np.asarray(weights), 3))
         self._J_tips = np.zeros((3 * nf, self.n))
         self._P_tips = np.zeros(3 * nf)
-        self._V_op = np.zeros((k, 3))
 
     def _mean_jj_pinch(self, q: np.ndarray) -> float:
         self.kin.compute(q)
