@@ -150,3 +150,17 @@ def test_resuming_with_other_settings_is_refused(tmp_path):
     with pytest.raises(BadInputError, match=r"other settings \(starts 2 \(now 3\)\)"):
         run_batch(other, tmp_path, workers=1)
     assert len((tmp_path / "manifest.jsonl").read_text().splitlines()) == 1  # nothing ran
+
+
+def test_example_runs_and_resumes(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    example = Path(__file__).resolve().parents[1] / "examples" / "batch_dataset.py"
+    args = [sys.executable, str(example), "--out", str(tmp_path), "--starts", "2", "--seeds", "1", "--workers", "1"]
+    first = subprocess.run(args, capture_output=True, text=True, timeout=300, cwd="/")
+    assert first.returncode == 0, first.stderr
+    assert "0 already done, 0 failed" in first.stdout and len(list(tmp_path.rglob("seed0.json"))) == 2
+    second = subprocess.run(args, capture_output=True, text=True, timeout=300, cwd="/")
+    assert second.returncode == 0 and "2 already done" in second.stdout
