@@ -106,8 +106,9 @@ class JobOutcome:
     message: str = ""
 
     def record(self) -> dict:
-        """One manifest line."""
-        return {"key": self.job.key, **asdict(self), "job": asdict(self.job), "time": time.time()}
+        """One manifest line (with the result file's size, which a resume checks)."""
+        size = os.path.getsize(self.path) if self.path and os.path.isfile(self.path) else None
+        return {"key": self.job.key, **asdict(self), "job": asdict(self.job), "bytes": size, "time": time.time()}
 
 
 @dataclass(frozen=True)
@@ -240,6 +241,35 @@ def run_job(job: BatchJob, out_dir: str | os.PathLike) -> JobOutcome:
     return JobOutcome(job, status, str(path), len(result.valid), time.perf_counter() - t0, result.reason)
 
 
+def _manifest_entries(manifest: Path) -> dict[str, dict]:
+    """Last manifest line per job key with a written result (a torn last line is ignored)."""
+    entries: dict[str, dict] = {}
+    if not manifest.is_file():
+        return entries
+    for line in manifest.read_text().splitlines():
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(rec, dict) and rec.get("status") in ("solved", "no-solution") and "key" in rec:
+            entries[rec["key"]] = rec
+    return entries
+
+
+def _already_done(job: BatchJob, path: Path, entries: dict[str, dict]) -> int | None:
+    """Valid-grasp count of the job's finished result, else ``None`` (the job must run).
+
+    The manifest answers without opening the file when it recorded this job with these settings and
+    the file still has the recorded size; otherwise the file itself is loaded (:func:`_complete`).
+    """
+    if not path.is_file():
+        return None
+    rec = entries.get(job.key)
+    if rec is not None and rec.get("job") == asdict(job) and rec.get("bytes") == path.stat().st_size:
+        return int(rec.get("valid", 0))
+    return _complete(job, path)
+
+
 def _append(manifest: Path, outcome: JobOutcome) -> None:
     with manifest.open("a") as fh:
         fh.write(json.dumps(outcome.record()) + "\n")
@@ -293,8 +323,9 @@ def run_batch(
             progress(o)
 
     todo, skipped = [], []
+    entries = _manifest_entries(manifest)
     for job in dict.fromkeys(jobs):  # checks every existing file before anything runs
-        valid = _complete(job, job.path(out))
+        valid = _already_done(job, job.path(out), entries)
         if valid is None:
             todo.append(job)
         else:

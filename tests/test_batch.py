@@ -164,3 +164,22 @@ def test_example_runs_and_resumes(tmp_path):
     assert "0 already done, 0 failed" in first.stdout and len(list(tmp_path.rglob("seed0.json"))) == 2
     second = subprocess.run(args, capture_output=True, text=True, timeout=300, cwd="/")
     assert second.returncode == 0 and "2 already done" in second.stdout
+
+
+def test_resume_trusts_the_manifest_only_for_untouched_files(tmp_path, monkeypatch):
+    """A resume reads the manifest, not every result file (datasets grow large); a file whose size no
+    longer matches its manifest line is loaded and checked, and redone when it does not load."""
+    jobs = _jobs()
+    run_batch(jobs, tmp_path, workers=1)
+
+    def no_loading(path):
+        raise AssertionError(f"loaded {path}")
+
+    monkeypatch.setattr(SolveResult, "load", staticmethod(no_loading))
+    assert run_batch(jobs, tmp_path, workers=1).count("skipped") == 2
+    monkeypatch.undo()
+    damaged = jobs[1].path(tmp_path)
+    damaged.write_text(damaged.read_text()[:-40])  # cut off after the batch wrote it
+    summary = run_batch(jobs, tmp_path, workers=1)
+    assert {o.job.key: o.status for o in summary.outcomes} == {jobs[0].key: "skipped", jobs[1].key: "solved"}
+    assert SolveResult.load(damaged).success
