@@ -222,16 +222,10 @@ def run_job(job: BatchJob, out_dir: str | os.PathLike) -> JobOutcome:
             from p2popt.problems.pregrasp import attach_trajectories
 
             result = attach_trajectories(result, hand, obj)
-        if job.validate and result.valid:
-            from p2popt.sim import validate_grasps
-            from p2popt.sim.params import SceneParams
-            from p2popt.sim.validate import with_outcomes
+        if job.validate:
+            from p2popt.sim.validate import validate_result
 
-            params = SceneParams()
-            idx = [i for i, g in enumerate(result.grasps) if g.valid]
-            protocol = "table" if job.table else "free"
-            outs = validate_grasps(hand, obj, [result.grasps[i] for i in idx], protocol, job.mass, params)
-            result = with_outcomes(result, dict(zip(idx, outs, strict=True)), params, keep_only_successes=True)
+            result, _ = validate_result(result, hand, obj, "table" if job.table else "free", job.mass)
         result = replace(result, extra={**result.extra, "batch": {"key": job.key, "job": asdict(job)}})
         path.parent.mkdir(parents=True, exist_ok=True)
         result.save(path)

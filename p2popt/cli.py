@@ -116,19 +116,14 @@ def _sim_options(f):
 
 def _simulate(result, hand, obj, protocol: str, mass: float, only_valid: bool, quiet: bool):
     """Validate a result's grasps in MuJoCo, print the per-direction table, return the updated result."""
-    from p2popt.sim import validate_grasps
     from p2popt.sim.params import SceneParams
-    from p2popt.sim.validate import with_outcomes
+    from p2popt.sim.validate import validate_result
 
     params = SceneParams()
-    idx = [i for i, g in enumerate(result.grasps) if g.valid or not only_valid]
-    if not idx:
-        return result
-    outs = validate_grasps(hand, obj, [result.grasps[i] for i in idx], protocol, mass, params)
-    outcomes = dict(zip(idx, outs, strict=True))
-    if not quiet or not only_valid:
+    simulated, outcomes = validate_result(result, hand, obj, protocol, mass, params, only_valid)
+    if outcomes and (not quiet or not only_valid):
         _print_outcomes(result, outcomes, protocol, mass, params)
-    return with_outcomes(result, outcomes, params, keep_only_successes=only_valid)
+    return simulated
 
 
 _MOTION_LABELS = {

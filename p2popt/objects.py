@@ -823,7 +823,7 @@ def load_object_record(record, source: str | os.PathLike | None = None) -> tuple
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # mesh warnings were shown when the problem was solved
-            obj = load_object(src.removeprefix("builtin:"), scale=scale, table=on_table)
+            obj = load_object(src, scale=scale, table=on_table)
     except BadInputError as exc:
         raise BadInputError(f"cannot reload the result's object '{src}': {exc}") from exc
     return obj, stored

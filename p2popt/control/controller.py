@@ -94,6 +94,7 @@ _MALFORMED = Fault.MALFORMED_MEASUREMENT
 _NON_FINITE = Fault.NON_FINITE_MEASUREMENT
 _OUT_OF_RANGE = Fault.OUT_OF_RANGE_MEASUREMENT
 _PINCH, _RETARGET = Mode.PINCH, Mode.RETARGET
+_KP_OK, _KP_NON_FINITE = kernels.KP_OK, kernels.KP_NON_FINITE
 _F64 = np.dtype(np.float64)
 _KP_SHAPE = (N_KEYPOINTS, 3)
 _state_within = kernels.state_within
@@ -331,10 +332,8 @@ class TeleopController:
         self._vstep_p = self.velocity_step[ip].copy()
         self._pos_t = kin.live_position(self._f_pinch_t)  # live views of the pinch points (or None)
         self._pos_i = kin.live_position(self._f_pinch_i)
-        self._pos_tip = {f: kin.live_position(self._f_tip[f]) for f in self.retarget_fingers}
-        if any(v is None for v in self._pos_tip.values()):
-            self._pos_tip = None
-        self._tip_views = None if self._pos_tip is None else tuple(self._pos_tip[f] for f in self.retarget_fingers)
+        views = tuple(kin.live_position(fid) for fid in self._tip_fids)
+        self._tip_views = None if any(v is None for v in views) else views  # live fingertip positions
         #: constant Gram matrix of the pinch rows below the tip rows, and the pinch coefficients
         self._H_low_p = np.ascontiguousarray(self._A_p[6:].T @ self._A_p[6:])
         self._coef_p = np.array([-swp / c_p, pw / c_p, 0.0, st.max_tip_step])
@@ -643,17 +642,17 @@ class TeleopController:
                 try:
                     return self._read_distance(float(m))
                 except OverflowError:
-                    return math.nan, False, Fault.OUT_OF_RANGE_MEASUREMENT
+                    return math.nan, False, _OUT_OF_RANGE
             try:
                 m = np.asarray(m)  # no dtype: numeric strings stay strings and are rejected below
             except (TypeError, ValueError, OverflowError):
-                return math.nan, False, Fault.MALFORMED_MEASUREMENT
+                return math.nan, False, _MALFORMED
         if m.dtype.kind not in "fiu":
-            return math.nan, False, Fault.MALFORMED_MEASUREMENT
+            return math.nan, False, _MALFORMED
         if m.shape != _KP_SHAPE:
             if m.size == 1:
                 return self._read_distance(float(m.reshape(())))
-            return math.nan, False, Fault.MALFORMED_MEASUREMENT
+            return math.nan, False, _MALFORMED
         if m.dtype is _F64 and m.flags.carray:
             kp = m  # read only, within this tick
         else:  # other dtypes and layouts are copied (the kernels are compiled for one array type)
@@ -661,9 +660,9 @@ class TeleopController:
             np.copyto(kp, m, casting="unsafe")
         self._kp = kp
         code, distance = _keypoint_distance(kp, self._max_coordinate, self._palm_lo, self._palm_hi)
-        if code == 0:  # kernels.KP_OK
+        if code == _KP_OK:
             return distance, True, _NONE
-        if code == kernels.KP_NON_FINITE:
+        if code == _KP_NON_FINITE:
             return math.nan, True, _NON_FINITE
         return math.nan, True, _OUT_OF_RANGE
 

@@ -445,8 +445,8 @@ class PreciseGraspProblem:
         for origin in (np.zeros(3), None):
             if origin is None:
                 frames = self.hand.frame_poses(np.eye(4), self._lam_q[li])
-                pts = [sh.vertices @ (frames[sh.frame_id] @ sh.link_T_shape)[:3, :3].T
-                       + (frames[sh.frame_id] @ sh.link_T_shape)[:3, 3] for sh in self.hand.shapes]
+                pts = [sh.vertices_in_link() @ frames[sh.frame_id][:3, :3].T + frames[sh.frame_id][:3, 3]
+                       for sh in self.hand.shapes]
                 origin = np.mean(np.concatenate(pts), axis=0) if pts else np.zeros(3)
             b = (m - origin) - a * ((m - origin) @ a)
             nb = float(np.linalg.norm(b))

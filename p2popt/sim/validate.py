@@ -47,6 +47,7 @@ __all__ = [
     "hand_and_object",
     "rotation_angle",
     "validate_grasps",
+    "validate_result",
     "with_outcomes",
 ]
 
@@ -448,6 +449,33 @@ def hand_and_object(
             "solve again before validating"
         )
     return h, obj
+
+
+def validate_result(
+    result: SolveResult,
+    hand: Hand,
+    obj: GraspObject,
+    protocol: str = "free",
+    mass: float = 0.03,
+    params: SceneParams | None = None,
+    only_valid: bool = True,
+) -> tuple[SolveResult, dict[int, ValidationOutcome]]:
+    """Simulate a result's grasps (the valid ones, or all) and return the result with their outcomes.
+
+    With ``only_valid`` the valid grasps that do not hold are marked invalid (see
+    :func:`with_outcomes`), as ``solve --validate`` and ``p2popt batch --validate`` do.
+
+    Returns:
+        ``(result, outcomes)``: the updated result (unchanged when nothing was simulated) and the
+        outcome by index into ``result.grasps``.
+    """
+    params = params or SceneParams()
+    idx = [i for i, g in enumerate(result.grasps) if g.valid or not only_valid]
+    if not idx:
+        return result, {}
+    outs = validate_grasps(hand, obj, [result.grasps[i] for i in idx], protocol, mass, params)
+    outcomes = dict(zip(idx, outs, strict=True))
+    return with_outcomes(result, outcomes, params, keep_only_successes=only_valid), outcomes
 
 
 def with_outcomes(
