@@ -5,7 +5,7 @@ Layers, lowest first (a module may import its own layer and the ones below):
 0. foundation: errors, tolerances, result records, grasp metrics, surface model, robots, parallel,
    progress reporting;
 1. ``p2popt.hands``;
-2. kinematics, collision, objects;
+2. kinematics, collision, objects, ``p2popt.arms`` (a hand mounted on an arm);
 3. ``p2popt.problems``, ``p2popt.forces`` (grip forces of a solved grasp);
 4. ``p2popt.sim``, ``p2popt.design``, ``p2popt.control``, classify, viz;
 5. ``p2popt.cli``, ``p2popt.batch``, ``p2popt.learn`` (its datasets are batches of simulated grasps).
@@ -37,6 +37,7 @@ LAYERS: dict[str, int] = {
     "p2popt.kinematics": 2,
     "p2popt.collision": 2,
     "p2popt.objects": 2,
+    "p2popt.arms": 2,
     "p2popt.problems": 3,
     "p2popt.forces": 3,
     "p2popt.sim": 4,

@@ -172,6 +172,7 @@ class Hand:
     extra: dict = field(default_factory=dict)
     actuators: Actuators | None = None
     mjcf_path: Path | None = None
+    arm_q_indices: tuple[int, ...] = ()
 
     # ------------------------------------------------------------------ sizes and names
     @property
