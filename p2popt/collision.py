@@ -245,6 +245,7 @@ def default_self_pairs(
     index = tail(["index"])
     others = tail([f.name for f in hand.others()[:other_fingers]])
     candidates = [(a, b) for a in thumb for b in index + others] + [(a, b) for a in index for b in others]
+    candidates += arm_pairs(hand)
     world = CollisionWorld(hand, self_pairs=candidates)
     keep = set(candidates)
     world.set_configuration(np.eye(4), hand.posture("open"))
@@ -267,6 +268,7 @@ def power_self_pairs(hand: Hand, clearance: float = 1e-3, distal: int = 2) -> li
         for b in names[a_i + 1 :]:
             candidates |= {(min(x, y), max(x, y)) for x in tails[a] for y in tails[b]}
         candidates |= {(min(x, y), max(x, y)) for x in tails[a] for y in palm}
+    candidates |= set(arm_pairs(hand))
     world = CollisionWorld(hand, self_pairs=sorted(candidates))
     world.set_configuration(np.eye(4), hand.posture("open"))
     keep = set(candidates)
@@ -274,6 +276,19 @@ def power_self_pairs(hand: Hand, clearance: float = 1e-3, distal: int = 2) -> li
         if w.distance < clearance:
             keep.discard((w.shape, int(w.other.split(":")[1])))
     return sorted(keep)
+
+
+def arm_pairs(hand: Hand) -> list[tuple[int, int]]:
+    """Arm-hand shape pairs of a hand mounted on an arm (``hand.arm_q_indices`` non-empty): every arm
+    shape (``finger == "arm"``) against every hand shape; the callers leave out, as for finger pairs, those
+    already in contact in the ``open`` posture (the flange and the wrist link overlap by construction).
+    Empty for a free hand.
+    """
+    if not hand.arm_q_indices:
+        return []
+    arm = hand.shapes_of(["arm"])
+    rest = [i for i, s in enumerate(hand.shapes) if s.finger != "arm"]
+    return [(min(a, b), max(a, b)) for a in arm for b in rest]
 
 
 def _face_planes(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -111,6 +111,10 @@ class Grasp:
         validation: physics-validation outcome when run.
         squeeze: force-aware squeeze when computed (:meth:`p2popt.forces.SqueezeForces.to_dict`: grip
             forces, joint torques, the squeeze command and the margin against the test wrenches).
+        arm: for a hand on an arm (``solve --arm``): ``q`` the arm joints [rad] (``SolveResult.extra["arm"]
+            ["joint_names"]`` order; the wrist pose above is their forward kinematics), the arm's own FCL
+            penetrations [m] (``penetration_table``, ``penetration_object``, ``penetration_hand``), and,
+            when computed, ``trajectory`` (the 19-joint motion, :mod:`p2popt.problems.arm_motion`).
     """
 
     start: int
@@ -129,6 +133,7 @@ class Grasp:
     trajectory: Trajectory | None = None
     validation: dict | None = None
     squeeze: dict | None = None
+    arm: dict | None = None
 
     @property
     def world_T_wrist(self) -> np.ndarray:
@@ -288,6 +293,7 @@ def _grasp_from(g: dict) -> Grasp:
         trajectory=traj,
         validation=g.get("validation"),
         squeeze=g.get("squeeze"),
+        arm=g.get("arm"),
     )
 
 

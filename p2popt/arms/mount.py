@@ -286,7 +286,7 @@ def mount_hand(
         urdf_path=hand.urdf_path,
         package_dirs=hand.package_dirs,
         model=ff,
-        wrist_frame=arm.base_link,
+        wrist_frame=hand.wrist_frame,
         fingers=fingers,
         shapes=tuple(shapes),
         postures=postures,

@@ -31,6 +31,54 @@ def hand_options(f):
     return f
 
 
+def arm_options(f):
+    """Add ``--arm``, ``--base`` and ``--mount`` (a hand on an arm; the table is implied)."""
+    f = click.option(
+        "--mount",
+        default=None,
+        metavar="X,Y,Z,ROLL,PITCH,YAW",
+        help="flange_T_wrist of the hand [m, rad] (default: the arm YAML's mount; xarm7: the wrist on the flange).",
+    )(f)
+    f = click.option(
+        "--base",
+        default="-0.45,0,0",
+        show_default=True,
+        metavar="X,Y,Z[,YAW]",
+        help="World position [m] (and yaw [rad]) of the arm base; the object stands at the origin.",
+    )(f)
+    f = click.option(
+        "--arm",
+        default=None,
+        help="Mount the hand on an arm: xarm7 or an arm YAML; the arm joints become decision variables.",
+    )(f)
+    return f
+
+
+def parse_numbers(text: str, counts: tuple[int, ...], option: str) -> list[float]:
+    """Comma-separated finite numbers, as many as one of ``counts`` (raises :class:`BadInputError`)."""
+    import math
+
+    try:
+        values = [float(v) for v in str(text).split(",")]
+    except ValueError:
+        values = []
+    if len(values) not in counts or not all(math.isfinite(v) for v in values):
+        raise BadInputError(f"{option} needs {' or '.join(map(str, counts))} comma-separated numbers, got {text!r}")
+    return values
+
+
+def load_arm_hand(arm: str, base: str, mount: str | None, hand):
+    """The :class:`~p2popt.arms.ArmHand` of ``--arm/--base/--mount`` for a loaded hand."""
+    from p2popt.arms import base_pose, load_arm, mount_hand, pose_from_xyz_rpy
+
+    b = parse_numbers(base, (3, 4), "--base")
+    flange_T_wrist = None
+    if mount is not None:
+        m = parse_numbers(mount, (6,), "--mount")
+        flange_T_wrist = pose_from_xyz_rpy(m[:3], m[3:])
+    return mount_hand(load_arm(arm), hand, base_pose(*b), flange_T_wrist)
+
+
 def object_options(f):
     """Add ``--object``, ``--table`` and ``--scale``."""
     f = click.option(

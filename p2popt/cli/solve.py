@@ -7,7 +7,9 @@ from rich.table import Table
 
 from p2popt.cli.base import cli
 from p2popt.cli.options import (
+    arm_options,
     hand_options,
+    load_arm_hand,
     load_inputs,
     object_options,
     sim_options,
@@ -35,52 +37,81 @@ def solve() -> None:
 @click.option(
     "--design", default=None, type=click.Path(dir_okay=False), help="Wear the covers of a design.json."
 )
+@arm_options
 @view_options
 @sim_options
 @report_options(json=True)
 def solve_precise_cmd(
     object_, table, scale, hand, hand_config, starts, seed, out, mu, contacts, rounds, hessian, solver, rep,
-    show_viewer=False, html_path=None, validate=False, mass=0.1, design=None,
+    show_viewer=False, html_path=None, validate=False, mass=0.1, design=None, arm=None, base="-0.45,0,0",
+    mount=None,
 ):
     """Thumb-index precision grasps minimising E_precise = ||G c||."""
+    table = table or arm is not None
     h, obj = load_inputs(hand, hand_config, object_, scale, table, design=design, rep=rep)
+    ah = arm_hand_or_none(arm, base, mount, h, obj)
     with rep.task("build precise problem") as t:
-        problem = build_grasp_problem("precise", h, obj, contacts_per_finger=contacts, mu=mu, rounds=rounds,
-                                      hessian=hessian, solver=solver)
+        problem = build_grasp_problem("precise", h, obj, arm_hand=ah, contacts_per_finger=contacts, mu=mu,
+                                      rounds=rounds, hessian=hessian, solver=solver)
     run_solve(rep, "precise", problem, h, obj, starts, seed, out, table, validate, mass, show_viewer, html_path,
-              t.elapsed)
+              t.elapsed, arm_hand=ah)
 
 
 @solve.command("power")
 @object_options
 @hand_options
 @solve_options(mu_check="force-closure", rounds=12, starts=get_problem("power").default_starts)
+@arm_options
 @view_options
 @sim_options
 @report_options(json=True)
 def solve_power_cmd(
     object_, table, scale, hand, hand_config, starts, seed, out, mu, contacts, rounds, hessian, solver, rep,
-    show_viewer=False, html_path=None, validate=False, mass=0.1,
+    show_viewer=False, html_path=None, validate=False, mass=0.1, arm=None, base="-0.45,0,0", mount=None,
 ):
     """All-finger power grasps: DFC force-closure energy ||G c|| (Liu et al. 2021), palm included."""
+    table = table or arm is not None
     h, obj = load_inputs(hand, hand_config, object_, scale, table, rep=rep)
+    ah = arm_hand_or_none(arm, base, mount, h, obj)
     with rep.task("build power problem") as t:
-        problem = build_grasp_problem("power", h, obj, contacts_per_finger=contacts, mu=mu, rounds=rounds,
-                                      hessian=hessian, solver=solver)
+        problem = build_grasp_problem("power", h, obj, arm_hand=ah, contacts_per_finger=contacts, mu=mu,
+                                      rounds=rounds, hessian=hessian, solver=solver)
     run_solve(rep, "power", problem, h, obj, starts, seed, out, table, validate, mass, show_viewer, html_path,
-              t.elapsed)
+              t.elapsed, arm_hand=ah)
 
 
-def build_grasp_problem(name: str, hand, obj, **options):
+def arm_hand_or_none(arm, base, mount, hand, obj):
+    """The hand mounted on ``--arm`` at ``--base`` (``None`` without ``--arm``); an object out of the arm's
+    reach is exit 1 with the distances.
+    """
+    import numpy as np
+
+    if arm is None:
+        return None
+    ah = load_arm_hand(arm, base, mount, hand)
+    far = ah.unreachable(np.asarray(obj.mesh.vertices))
+    if far:
+        raise NoSolutionError(far)
+    return ah
+
+
+def build_grasp_problem(name: str, hand, obj, arm_hand=None, **options):
     """The registered grasp problem ``name`` with its default settings changed by ``options``
-    (:func:`~p2popt.problems.settings.with_options` names: ``rounds``, ``hessian``, ``solver``...).
+    (:func:`~p2popt.problems.settings.with_options` names: ``rounds``, ``hessian``, ``solver``...); with
+    ``arm_hand`` (:func:`p2popt.arms.mount_hand`) the problem of that hand on its arm
+    (:class:`~p2popt.problems.arm.ArmGraspProblem`).
     """
     spec = get_problem(name, kind="grasp")
-    return spec.build(hand, obj, settings=with_options(spec.settings_class()(), **options))
+    settings = with_options(spec.settings_class()(), **options)
+    if arm_hand is not None:
+        from p2popt.problems.arm import ArmGraspProblem
+
+        return ArmGraspProblem(name, arm_hand, obj, settings=settings)
+    return spec.build(hand, obj, settings=settings)
 
 
 def run_solve(rep, name, problem, hand, obj, starts, seed, out, table, validate, mass, show_viewer, html_path,
-              build_s: float = 0.0):
+              build_s: float = 0.0, arm_hand=None):
     """Solve (progress: starts done, valid so far), attach trajectories, validate when asked, report."""
     timings = {"build_s": build_s}
     with rep.task(f"solve {name}", total=starts, unit="starts") as t:

@@ -149,7 +149,7 @@ class Hand:
         urdf_path: the URDF the model was built from.
         package_dirs: folders used to resolve mesh URIs.
         model: Pinocchio model, free-flyer root + finger joints (mimic joints collapsed).
-        wrist_frame: name of the wrist (root) link.
+        wrist_frame: name of the wrist (root) link (on an arm: the hand's wrist link; the root is the base).
         fingers: fingers by name, thumb and index first.
         shapes: collision shapes of all links.
         postures: named finger configurations ``(nq_fingers,)``: ``open``, ``pinch``, ``tucked``.

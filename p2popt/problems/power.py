@@ -270,6 +270,8 @@ class PowerGraspProblem(PowerStarts):
         reach = 0.5
         self.lbx = np.concatenate([self.origin - reach, -np.full(3, 2.0), lower, np.zeros(n_c)])
         self.ubx = np.concatenate([self.origin + reach, np.full(3, 2.0), upper, np.full(n_c, np.inf)])
+        if hand.arm_q_indices:
+            self.lbx[:3], self.ubx[:3] = -np.inf, np.inf
 
     # ------------------------------------------------------------------ solving
     def contact_points(self, world_T_wrist: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -318,6 +320,8 @@ class PowerGraspProblem(PowerStarts):
                 np.full(nc, np.inf),
             ]
         )
+        if self.hand.arm_q_indices:  # the root is the arm base: fixed, the wrist is the arm's FK
+            radius[:6] = 0.0
         q_ref = guess.q.copy()
 
         class Hooks:

@@ -41,7 +41,7 @@ class PowerStarts:
         """
         hand = self.hand
         q = hand.posture("open")
-        frames = hand.frame_poses(np.eye(4), q)
+        frames = hand.frame_poses(self._root_at_wrist(), q)
         others = [f for f in hand.fingers.values() if f.name != "thumb"]
         normals = np.array([frames[f.tip_frame_id][:3, :3] @ f.pad_normals[0] for f in others])
         n_est = normals.mean(axis=0)
@@ -79,6 +79,14 @@ class PowerStarts:
         self.finger_span = float(lat.max() - lat.min())
         self.q_closed = self._closed_posture(q, n_palm)
 
+    def _root_at_wrist(self) -> np.ndarray:
+        """Root pose ``(4, 4)`` putting the wrist frame at the origin in the ``open`` posture: the identity
+        for a free hand (its wrist is its root), the inverse base-to-wrist transform for a hand on an arm.
+        """
+        hand = self.hand
+        frames = hand.frame_poses(np.eye(4), hand.posture("open"))
+        return np.linalg.inv(frames[hand.frame_id(hand.wrist_frame)])
+
     def _closed_posture(self, q_open: np.ndarray, n_palm: np.ndarray, reach: float = 0.85) -> np.ndarray:
         """A fist: every non-thumb joint that moves its pad toward the palm side (flexion) goes
         ``reach`` of the way to that limit, the others (abduction) stay open; the thumb takes the
@@ -89,14 +97,15 @@ class PowerStarts:
         pinch = hand.posture("pinch")
         q[hand.thumb.q_indices] = pinch[hand.thumb.q_indices]
         h = 1e-4
+        root = self._root_at_wrist()
         for f in hand.fingers.values():
             if f.name == "thumb":
                 continue
-            p0 = hand.pad_points_world(np.eye(4), q_open, f.name, [0])[0][0]
+            p0 = hand.pad_points_world(root, q_open, f.name, [0])[0][0]
             for j in f.q_indices:
                 dq = q_open.copy()
                 dq[j] += h
-                rate = (hand.pad_points_world(np.eye(4), dq, f.name, [0])[0][0] - p0) @ n_palm / h
+                rate = (hand.pad_points_world(root, dq, f.name, [0])[0][0] - p0) @ n_palm / h
                 if abs(rate) > 0.02:  # > 2 cm/rad toward or away from the palm side: flexion
                     limit = hand.upper[j] if rate > 0 else hand.lower[j]
                     q[j] = q_open[j] + reach * (limit - q_open[j])

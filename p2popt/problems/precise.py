@@ -190,7 +190,10 @@ class PreciseGraspProblem:
                     f"hand {hand.name}: {f.name} has {len(f.pads)} pad candidates, fewer than contacts_per_finger={n}"
                 )
         self.q_base = hand.posture(self.settings.others_posture) if q_others is None else hand.clip(q_others)
-        self.var_idx = np.concatenate([hand.thumb.q_indices, hand.index.q_indices]).astype(int)
+        # a hand on an arm: the arm joints are decision variables too, its root (the arm base) stays put
+        self.var_idx = np.concatenate(
+            [np.asarray(hand.arm_q_indices, dtype=int), hand.thumb.q_indices, hand.index.q_indices]
+        ).astype(int)
         self.planes = obj.planes()
         self.sdf = SmoothPolytopeSDF(self.planes, self.settings.surface.sharpness)
         self.origin = np.asarray(obj.mesh.centroid, dtype=float)
@@ -289,6 +292,9 @@ class PreciseGraspProblem:
         self.radius = np.concatenate(
             [np.full(3, s.trust.translation), np.full(3, s.trust.rotation), np.full(nv, s.trust.joint)]
         )
+        if hand.arm_q_indices:  # the root is the arm base: fixed (trust radius 0), the wrist is the arm's FK
+            self.radius[:6] = 0.0
+            self.lbx[:3], self.ubx[:3] = -np.inf, np.inf
 
     # ------------------------------------------------------------------ starts
     def initial_guess(self, start: int, seed: int) -> StartGuess:
