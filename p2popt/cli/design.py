@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import click
 from rich.table import Table
 
 from p2popt.cli.base import cli
-from p2popt.cli.options import hand_options
+from p2popt.cli.options import hand_options, mass_option
 from p2popt.cli.output import report_options
 
 
@@ -107,3 +108,96 @@ def cover_line(finger: str, entry: dict) -> str:
         else f"no printable part ({entry.get('print_error') or 'the mesh boolean failed'})"
     )
     return f"{finger} cover, mm; also {entry['stl_m']} (m), {printed}"
+
+
+@design_group.command("dataset")
+@click.option("--hand", default="xhand", show_default=True, help="Built-in hand or URDF path (the bare hand).")
+@click.option("--planes", "n_planes", default=12, show_default=True, type=click.IntRange(1, 100000),
+              help="Planes: the optimised one plus N-1 sampled around it.")
+@click.option("--objects", "objects", required=True, metavar="A,B,...",
+              help="Training objects (built-in names or mesh paths in metres), comma-separated.")
+@click.option("--starts", default=8, show_default=True, type=click.IntRange(1, 100000),
+              help="Precise starts per (plane, object): one record each.")
+@click.option("--tilt-deg", default=25.0, show_default=True, type=click.FloatRange(0.0, 90.0),
+              help="Largest tilt of a sampled plane's normal from the optimised one [deg].")
+@click.option("--offset-mm", default=3.0, show_default=True, type=click.FloatRange(0.0, 50.0),
+              help="Largest shift of a sampled plane along its normal [mm].")
+@click.option("--plane-seed", default=0, show_default=True, type=int, help="Seed of the plane sampling.")
+@click.option("--inits", default=50, show_default=True, type=click.IntRange(1, 1000000),
+              help="Starts of the plane NLP for the optimised plane.")
+@mass_option
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Dataset folder.")
+@click.option("--workers", default=1, show_default=True, type=click.IntRange(1, 4096), help="Parallel jobs.")
+@click.option("--backend", default="processes", show_default=True, type=click.Choice(["processes", "dask"]),
+              help="Batch engine backend.")
+@click.option("--scheduler", default=None, metavar="ADDRESS",
+              help="With --backend dask: a running scheduler (tcp://host:8786) instead of a local cluster.")
+@report_options()
+def design_dataset_cmd(hand, n_planes, objects, starts, tilt_deg, offset_mm, plane_seed, inits, mass, out_dir,
+                       workers, backend, scheduler, rep):
+    """Simulate precision grasps on many contact-plane designs: the data of the physics surrogate.
+
+    Plane 0 is the optimised design, the others are sampled around it (normal tilted up to --tilt-deg,
+    shifted up to --offset-mm along it); each gets covers and a covered hand, and every (plane, object)
+    pair is a batch job of --starts precise table-protocol starts validated in MuJoCo at --mass. Rerun
+    the same command to resume. Writes OUT/phys.json and OUT/records.jsonl (one record per plane,
+    object and start); 'p2popt learn phys OUT' trains the surrogate on it.
+    """
+    import numpy as np
+
+    from p2popt.batch import BatchJob, check_inputs, run_batch
+    from p2popt.errors import NoSolutionError
+    from p2popt.learn.phys_data import (
+        describe_phys,
+        phys_jobs,
+        prepare_planes,
+        read_records,
+        write_phys_description,
+    )
+
+    objs = [o.strip() for o in objects.split(",") if o.strip()]
+    if not objs:
+        raise click.BadParameter("give at least one object", param_hint="--objects")
+    if len(set(objs)) != len(objs):
+        raise click.BadParameter("an object is listed twice", param_hint="--objects")
+    settings = {"planes": n_planes, "starts": starts, "tilt_deg": tilt_deg, "offset_mm": offset_mm,
+                "plane_seed": plane_seed, "inits": inits, "mass": mass, "protocol": "table"}
+    base = describe_phys(hand, [], objs, settings)
+    write_phys_description(out_dir, base)  # refuses a folder holding another dataset before any work
+    check_inputs([BatchJob("precise", hand, o, 0, starts=starts, table=True, mass=mass) for o in objs])
+    with rep.task("planes", total=n_planes, unit="planes") as t:
+        planes = prepare_planes(hand, out_dir, n_planes, np.radians(tilt_deg), offset_mm * 1e-3, plane_seed, inits,
+                                progress=lambda m: (rep.log("  " + m), t.advance(1 if m.startswith("plane ") else 0)))
+    write_phys_description(out_dir, describe_phys(hand, planes, objs, settings))
+    jobs = phys_jobs(planes, objs, starts, mass)
+    n_cov = sum(bool(p.get("hand")) for p in planes)
+    rep.log(f"design dataset: {n_cov}/{len(planes)} planes with covers x {len(objs)} objects = {len(jobs)} jobs of "
+            f"{starts} starts (table, {mass * 1e3:g} g), into {out_dir}")
+    with rep.task("design dataset", total=len(jobs), unit="jobs") as t:
+
+        def report(o) -> None:
+            if o.status == "skipped":
+                t.update(total=t.total - 1)
+                t.advance(0, skipped=1)
+            else:
+                t.advance(1, **{o.status: 1}, held=o.valid)
+            if rep.verbose or o.status == "error":
+                msg = f": {o.message}" if o.status == "error" else ""
+                rep.log(f"  {o.job.key}: {o.status}, {o.valid} held ({o.seconds:.1f} s){msg}")
+
+        summary = run_batch(jobs, out_dir, workers=workers, backend=backend, scheduler=scheduler, progress=report)
+    records = read_records(out_dir, write=True)
+    held = sum(r["held"] for r in records)
+    rep.echo(f"{len(records)} records ({len(planes)} planes, {n_cov} with covers; {len(objs)} objects; "
+             f"{starts} starts): "
+             f"{held} held ({held / max(len(records), 1):.1%}) in {summary.seconds:.0f} s")
+    per_plane = {}
+    for r in records:
+        per_plane.setdefault(r["plane"], []).append(r["held"])
+    rep.echo("held rate per plane: " + ", ".join(f"p{k}: {np.mean(v):.2f}" for k, v in sorted(per_plane.items())))
+    rep.wrote(Path(out_dir) / "records.jsonl", f"{len(records)} records")
+    rep.next(f"p2popt learn phys {out_dir} --out phys.npz")
+    if summary.interrupted:
+        raise NoSolutionError("interrupted; run the same command again to resume")
+    if summary.count("error"):
+        raise NoSolutionError(f"{summary.count('error')} jobs failed (see above); run the same command again")

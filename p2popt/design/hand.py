@@ -117,6 +117,7 @@ def hand_with_design(
     out_dir: str | os.PathLike | None = None,
     candidates: int = 13,
     spacing: float = 1.0e-3,
+    name: str | None = None,
 ) -> Hand:
     """The hand wearing the covers of a design (see the module docstring).
 
@@ -129,6 +130,7 @@ def hand_with_design(
             temporary folder.
         candidates: pad candidates per flat face (``n > 1``; ``--contacts n`` uses the first ``n``).
         spacing: ring spacing of the candidates [m].
+        name: name of the covered hand and stem of its URDF/YAML (default ``<hand>_covers``).
 
     Returns:
         The covered hand; ``hand.extra["design"]`` holds the design path, rank and cover meshes.
@@ -172,7 +174,7 @@ def hand_with_design(
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise BadInputError(f"cannot create '{out_dir}': {exc}") from exc
-    name = f"{hand.name}_covers"
+    name = name or f"{hand.name}_covers"
     urdf = write_covered_urdf(hand, meshes, out_dir / f"{name}.urdf")
 
     cfg = copy.deepcopy(hand.extra.get("config", {}))

@@ -15,7 +15,7 @@ from p2popt.hands.model import Hand
 if TYPE_CHECKING:  # pragma: no cover - the plane NLP (casadi) loads only when a design runs
     from p2popt.problems.plane import PlaneResult, PlaneSettings, PlaneTerm
 
-__all__ = ["designed_hand", "run_plane_design"]
+__all__ = ["designed_hand", "export_design", "run_plane_design"]
 
 
 def run_plane_design(
@@ -49,6 +49,32 @@ def run_plane_design(
     problem = ContactPlaneProblem(hand, settings, terms)
     result = problem.solve(inits, seed, top_k=top_k, workers=workers, backend=backend, progress=progress)
     result.best  # noqa: B018 - raises NoSolutionError with advice when nothing converged
+    content, path = export_design(hand, result, out, stl_dir)
+    return result, content, path
+
+
+def export_design(
+    hand: Hand,
+    result: PlaneResult,
+    out: str | os.PathLike = "design.json",
+    stl_dir: str | os.PathLike = "covers",
+    name: str | None = None,
+) -> tuple[dict, Path]:
+    """Write the design file of ``result`` (best design first), its covers' STLs and the covered hand.
+
+    Args:
+        hand: the bare hand.
+        result: a plane design result (its first design is the one the covers are built from).
+        out: the design file to write.
+        stl_dir: folder of the STLs and of the covered hand's URDF/YAML.
+        name: the covered hand's name (default ``<hand>_covers``).
+
+    Returns:
+        ``(content, path)``: the design file content and its path.
+
+    Raises:
+        BadInputError: unwritable paths or unbuildable covers (:class:`~p2popt.design.covers.CoverError`).
+    """
     content = design_dict(result, hand)
     entries = {}
     for f, cover in covers_of_entry(hand, content["designs"][0], content["wall_thickness"]).items():
@@ -65,7 +91,7 @@ def run_plane_design(
         }
     content["covers"] = entries
     path = save_design(out, content)
-    covered = hand_with_design(hand, path, out_dir=stl_dir)
+    covered = hand_with_design(hand, path, out_dir=stl_dir, name=name)
     content["covered_hand"] = {
         "urdf": str(Path(covered.urdf_path).resolve()),
         "yaml": str(Path(covered.extra["design"]["yaml"]).resolve()),
@@ -73,7 +99,7 @@ def run_plane_design(
     for f, e in entries.items():
         e["candidates"] = covered.fingers[f].pads.tolist()
     path = save_design(out, content)
-    return result, content, path
+    return content, path
 
 
 def _cache_root() -> Path:
