@@ -103,6 +103,10 @@ class CollisionWorld:
             T[2, 3] = -_TABLE_HALF[2]
             self._table_obj = fcl.CollisionObject(fcl.Box(*(2 * _TABLE_HALF)), _transform(T))
         self.self_pairs = tuple((int(a), int(b)) for a, b in self_pairs)
+        self._pair_index = (
+            np.array([a for a, _ in self.self_pairs], dtype=int),
+            np.array([b for _, b in self.self_pairs], dtype=int),
+        )
         self._request = fcl.DistanceRequest(enable_nearest_points=True, enable_signed_distance=True)
         self._poses: list[np.ndarray] | None = None
 
@@ -181,22 +185,27 @@ class CollisionWorld:
         out: list[Witness] = []
         for i in idx:
             c, r = self._shape_center[i], self._shape_radius[i]
-            if object_:
+            if object_ and self._pieces:
+                gaps = np.linalg.norm(c - self._piece_center, axis=1) - r - self._piece_radius
                 for j, obj in enumerate(self._pieces):
-                    gap = np.linalg.norm(c - self._piece_center[j]) - r - self._piece_radius[j]
-                    if gap <= activation:
+                    if gaps[j] <= activation:
                         out.append(self._witness(i, obj, f"object:{j}", c - self._piece_center[j], piece=j))
             if table and self._table_obj is not None:
                 low = np.min(self._poses[i][:3, :3] @ self.hand.shapes[i].vertices.T, axis=1)[2] + c[2]
                 if low <= activation:
                     out.append(self._witness(i, self._table_obj, TABLE, np.array([0.0, 0.0, 1.0])))
-        if self_collision:
+        if self_collision and self.self_pairs:
             chosen = set(idx)
-            for a, b in self.self_pairs:
+            pa, pb = self._pair_index
+            gaps = (
+                np.linalg.norm(self._shape_center[pa] - self._shape_center[pb], axis=1)
+                - self._shape_radius[pa]
+                - self._shape_radius[pb]
+            )
+            for (a, b), gap in zip(self.self_pairs, gaps, strict=True):
                 if a not in chosen and b not in chosen:
                     continue
-                gap = np.linalg.norm(self._shape_center[a] - self._shape_center[b])
-                if gap - self._shape_radius[a] - self._shape_radius[b] <= activation:
+                if gap <= activation:
                     out.append(
                         self._witness(
                             a,

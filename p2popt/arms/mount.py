@@ -133,13 +133,15 @@ class ArmHand:
         iters: int = 200,
         tol: float = 1e-9,
         seeds: int = 6,
+        local: bool = False,
     ) -> tuple[np.ndarray, float, float]:
         """Arm joints placing the wrist at ``world_T_wrist`` (damped least squares, within the limits).
 
         Each seed (``q0``, the home posture, then home with joint 1 turned toward the target and
         ``seeds - 2`` deterministic perturbations) runs Gauss-Newton steps on the flange's SE(3) log
         error with a pull toward the home posture in the null space; the seed with the smallest error
-        (then the one nearest to home) wins.
+        (then the one nearest to home) wins. ``local=True`` (a continuation along a path) starts from
+        ``q0`` only and pulls toward ``q0`` in the null space, so consecutive poses get nearby joints.
 
         Returns:
             ``(q_arm (n,), position error [m], rotation error [rad])``.
@@ -152,6 +154,7 @@ class ArmHand:
         lo, hi = arm.lower, arm.upper
         yaw = float(np.arctan2(target[1, 3], target[0, 3]))
         starts = [] if q0 is None else [arm.check_q(q0)]
+        rest = arm.home if not (local and q0 is not None) else starts[0]
         h = arm.home.copy()
         starts.append(h)
         h1 = h.copy()
@@ -160,6 +163,8 @@ class ArmHand:
         rng = np.random.default_rng(0)
         while len(starts) < seeds + (q0 is not None):
             starts.append(np.clip(h1 + rng.normal(0.0, 0.6, arm.nq), lo, hi))
+        if local and q0 is not None:
+            starts = starts[:1]
         best = None
         for q in starts:
             q = np.clip(q.copy(), lo, hi)
@@ -173,12 +178,12 @@ class ArmHand:
                 JJt = J @ J.T + lam * np.eye(6)
                 dq = J.T @ np.linalg.solve(JJt, err)
                 N = np.eye(arm.nq) - J.T @ np.linalg.solve(JJt, J)
-                dq += N @ (0.05 * (arm.home - q))
+                dq += N @ (0.05 * (rest - q))
                 q = np.clip(q + dq, lo, hi)
             pin.framesForwardKinematics(model, data, q)
             M = data.oMf[fid].actInv(oMdes)
             pe, re = float(np.linalg.norm(M.translation)), float(np.linalg.norm(pin.log3(M.rotation)))
-            key = (round(pe + 0.1 * re, 6), float(np.linalg.norm(q - arm.home)))
+            key = (round(pe + 0.1 * re, 6), float(np.linalg.norm(q - rest)))
             if best is None or key < best[0]:
                 best = (key, q, pe, re)
         return best[1], best[2], best[3]

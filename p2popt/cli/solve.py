@@ -123,6 +123,10 @@ def run_solve(rep, name, problem, hand, obj, starts, seed, out, table, validate,
     t0 = rep.elapsed
     result = with_squeeze(with_trajectories(result, hand, obj, rep), hand, obj, mass)
     timings["trajectories_s"] = rep.elapsed - t0
+    if arm_hand is not None:
+        t0 = rep.elapsed
+        result = with_arm_motions(result, arm_hand, obj, rep)
+        timings["arm_motion_s"] = rep.elapsed - t0
     if validate:
         t0 = rep.elapsed
         result, _ = simulate(result, hand, obj, "table" if table else "free", mass, only_valid=True, rep=rep)
@@ -159,6 +163,23 @@ def with_trajectories(result, hand, obj, rep, max_grasps: int = TRAJECTORY_GRASP
         result = attach_trajectories(
             result, hand, obj, max_grasps=max_grasps, progress=lambda g, res: t.advance(ok=int(res.success))
         )
+    return result
+
+
+def with_arm_motions(result, arm_hand, obj, rep):
+    """The 19-joint motions (home -> pre-grasp -> closing -> squeeze -> lift) of the valid grasps with a
+    hand trajectory (:func:`p2popt.problems.arm_motion.attach_arm_motions`), with a progress line.
+    """
+    from p2popt.problems.arm_motion import attach_arm_motions
+
+    n = sum(1 for g in result.valid if g.trajectory is not None)
+    if n == 0:
+        return result
+    with rep.task("arm motions", total=n, unit="grasps") as t:
+        result = attach_arm_motions(result, arm_hand, obj)
+        for g in result.valid:
+            if g.arm and "trajectory" in g.arm:
+                t.advance(ok=int(g.arm["trajectory"]["success"]))
     return result
 
 
