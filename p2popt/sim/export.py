@@ -30,7 +30,7 @@ import json
 import math
 import os
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -40,7 +40,7 @@ from p2popt.errors import BadInputError
 from p2popt.hands.model import Hand
 from p2popt.objects import GraspObject
 from p2popt.results import Grasp, SolveResult, quat_wxyz_from_matrix
-from p2popt.sim.motion import Waypoint, motion_from_grasp
+from p2popt.sim.motion import GraspMotion, Waypoint, motion_from_grasp
 from p2popt.sim.params import DEFAULT_MASS, SceneParams
 
 __all__ = [
@@ -275,11 +275,14 @@ def grasp_record(
     params: SceneParams | None = None,
     mass: float | None = None,
     com: np.ndarray | None = None,
+    motion: GraspMotion | None = None,
 ) -> dict:
-    """DexGraspBench's grasp dict for one grasp: the motion p2popt validates (its force-aware squeeze for
-    an object of ``mass`` [kg] with centre of mass ``com (3,)`` [m] when both are given), mapped to its hand.
+    """DexGraspBench's grasp dict for one grasp: ``motion`` when given, else the motion p2popt derives (its
+    force-aware squeeze for an object of ``mass`` [kg] with centre of mass ``com (3,)`` [m] when both are
+    given), mapped to its hand.
     """
-    motion = motion_from_grasp(hand, grasp, params, mass=mass, protocol="free", com=com)
+    if motion is None:
+        motion = motion_from_grasp(hand, grasp, params, mass=mass, protocol="free", com=com)
 
     def qpos(w: Waypoint) -> np.ndarray:
         return dexgraspbench_qpos(hand, w.world_T_wrist, w.q)
@@ -352,11 +355,13 @@ def export_dexgraspbench(
     sub.mkdir(parents=True, exist_ok=True)
     for old in sub.glob("*.npy"):
         old.unlink()
-    com = GraspSimulator(hand, obj, "free", mass, params).object_com  # where the simulator's squeeze aims
+    # the motion p2popt's simulator runs, fitted to the evaluator's own hand geometry (power grasps)
+    sim = GraspSimulator(hand, obj, "free", mass, replace(params, hand_model="dexgraspbench"))
+    com = sim.object_com  # where the simulator's squeeze aims
     files, starts, skipped, manifest = [], [], [], []
     for g in grasps:
         try:
-            rec = grasp_record(hand, g, str(obj_path), obj_scale, obj_pose, params, mass, com)
+            rec = grasp_record(hand, g, str(obj_path), obj_scale, obj_pose, params, mass, com, sim.motion(g))
         except BadInputError as exc:
             skipped.append((g.start, str(exc)))
             continue

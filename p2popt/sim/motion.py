@@ -45,7 +45,9 @@ from p2popt.problems.lines import PointKinematics, parallel_motion, pinch_tracks
 from p2popt.results import Grasp, pose_matrix
 from p2popt.sim.params import SceneParams
 
-__all__ = ["GraspMotion", "Waypoint", "force_settings", "force_squeeze", "motion_from_grasp", "parallel_offsets"]
+__all__ = [
+    "GraspMotion", "Waypoint", "force_settings", "force_squeeze", "is_pinch", "motion_from_grasp", "parallel_offsets",
+]
 
 #: Motion sources recorded in outcomes.
 SOURCE_TRAJECTORY = "trajectory"
@@ -129,7 +131,7 @@ def _trajectory_knot(grasp: Grasp, phase: str) -> Waypoint | None:
     return Waypoint(T, np.asarray(traj.q[i], dtype=float))
 
 
-def _is_pinch(grasp: Grasp) -> bool:
+def is_pinch(grasp: Grasp) -> bool:
     """Contacts on the thumb and the index only, at distinct points."""
     if {c.finger for c in grasp.contacts} != {"thumb", "index"}:
         return False
@@ -224,7 +226,7 @@ def _geometric_motion(hand: Hand, grasp: Grasp, params: SceneParams) -> GraspMot
     _check_grasp(hand, grasp)
     T = grasp.world_T_wrist
     q = np.asarray(grasp.q, dtype=float)
-    pinch = _is_pinch(grasp)
+    pinch = is_pinch(grasp)
     if grasp.trajectory is not None:
         pre = _trajectory_knot(grasp, "pregrasp")
         g = _trajectory_knot(grasp, "grasp") or Waypoint(T, q)

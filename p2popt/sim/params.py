@@ -132,6 +132,16 @@ class SceneParams:
         scale_pregrasp: other grasps: pre-grasp joints ``q_open + s (q - q_open)`` [-].
         scale_squeeze: other grasps: squeeze joints ``q_open + s (q - q_open)`` [-].
 
+    Power grasps in the simulated hand's geometry (:mod:`p2popt.sim.fit`):
+
+    Attributes:
+        fit_contacts: fit every grasp that is not a thumb-index pinch to the simulated hand: its
+            contacts touch at ``d = 0`` at the grasp (wrist along the palm normal, fingers along their
+            contact normals), the pre-grasp opens them along their normals, the squeeze keeps its
+            command relative to the grasp.
+        pregrasp_palm_gap: pre-grasp retraction of the wrist along the palm's contact normal [m].
+        pregrasp_finger_gap: pre-grasp distance of each contact finger along its normal [m].
+
     Object:
 
     Attributes:
@@ -184,6 +194,9 @@ class SceneParams:
     scale_squeeze: float = 1.1
     primitives: bool = True
     decomposition: str = "auto"
+    fit_contacts: bool = True
+    pregrasp_palm_gap: float = 0.005
+    pregrasp_finger_gap: float = 0.008
 
     def check(self) -> None:
         """Raise :class:`BadInputError` naming the first invalid value."""
@@ -212,6 +225,8 @@ class SceneParams:
             "lift_height",
             "pregrasp_opening",
             "squeeze_depth",
+            "pregrasp_palm_gap",
+            "pregrasp_finger_gap",
         ):
             v = getattr(self, name)
             if v is None and name in _FROM_HAND:

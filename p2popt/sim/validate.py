@@ -206,6 +206,27 @@ class GraspSimulator:
         self.scene: Scene = build_scene(hand, obj, protocol, mass, self.params)
         self.hand, self.obj, self.protocol, self.mass = hand, obj, protocol, float(mass)
         self._directions = directions(protocol)
+        self._fitter = None
+
+    def motion(self, grasp: Grasp) -> GraspMotion:
+        """The motion this simulator runs for a grasp: :func:`~p2popt.sim.motion.motion_from_grasp` (the
+        force-aware squeeze for this scene's mass and protocol), fitted to the simulated hand's geometry
+        (:mod:`p2popt.sim.fit`) unless it is a thumb-index pinch or ``params.fit_contacts`` is off.
+
+        Raises:
+            BadInputError: the grasp does not fit the hand or is not finite.
+        """
+        from p2popt.sim.fit import ContactFitter
+        from p2popt.sim.motion import is_pinch
+
+        p = self.params
+        motion = motion_from_grasp(self.hand, grasp, p, mass=self.mass, protocol=self.protocol, com=self.object_com)
+        if not p.fit_contacts or not grasp.contacts or is_pinch(grasp):
+            return motion
+        if self._fitter is None:
+            self._fitter = ContactFitter(self.scene, palm_gap=p.pregrasp_palm_gap, finger_gap=p.pregrasp_finger_gap)
+        fitted, _ = self._fitter.fit(grasp, motion)
+        return fitted
 
     # ------------------------------------------------------------------ public
     def validate(self, grasp: Grasp) -> ValidationOutcome:
@@ -215,9 +236,7 @@ class GraspSimulator:
             BadInputError: the grasp does not fit the hand or is not finite.
         """
         t0 = time.perf_counter()
-        motion = motion_from_grasp(
-            self.hand, grasp, self.params, mass=self.mass, protocol=self.protocol, com=self.object_com
-        )
+        motion = self.motion(grasp)
         out = self.run(motion)
         squeeze = motion.forces.to_dict() if motion.forces is not None else None
         return replace(out, wall_time=time.perf_counter() - t0, squeeze=squeeze)
