@@ -691,6 +691,57 @@ class GraspViewer:
         self.vis.set_animation(anim, play=play, repetitions=1)
         return len(times)
 
+    def add_joint_trajectory(
+        self,
+        t: Sequence[float],
+        q: np.ndarray,
+        phase: Sequence[str],
+        world_T_root: np.ndarray,
+        name: str = "robot",
+        fps: int = 30,
+        play: bool = True,
+        carry_object: bool = True,
+        wrist_frame: str | None = None,
+    ) -> int:
+        """Animate a drawn hand (or a hand on an arm) along joint samples with a fixed root pose.
+
+        ``q`` ``(T, nq_fingers)`` is interpolated linearly in time (for an arm + hand: the 19-joint motion of
+        :mod:`p2popt.problems.arm_motion`); during ``lift`` samples the object and the contact markers move
+        rigidly with ``wrist_frame`` from the first lift sample on, when ``carry_object``.
+
+        Returns:
+            The number of animation frames.
+        """
+        import meshcat.animation
+
+        if name not in self._hands:
+            raise BadInputError(f"no hand named '{name}' is drawn; call add_hand first")
+        hand, _, links = self._hands[name]
+        t = np.asarray(t, dtype=float)
+        q = np.asarray(q, dtype=float).reshape(len(t), -1)
+        if len(t) < 2 or not np.all(np.diff(t) > 0):
+            raise BadInputError("trajectory needs >= 2 samples with increasing times")
+        phase = list(phase)
+        lift = [i for i, p in enumerate(phase) if p == "lift"]
+        wf = hand.frame_id(wrist_frame or hand.wrist_frame)
+        grip = None
+        if carry_object and lift and lift[0] > 0:
+            grip = hand.frame_poses(world_T_root, q[lift[0] - 1])[wf]
+        times = np.arange(t[0], t[-1] + 0.5 / fps, 1.0 / fps)
+        anim = meshcat.animation.Animation(default_framerate=fps)
+        for f, tf in enumerate(times):
+            qf = np.array([np.interp(tf, t, q[:, j]) for j in range(q.shape[1])])
+            poses = hand.frame_poses(world_T_root, qf)
+            with anim.at_frame(self.root, f) as frame:
+                for link in links:
+                    frame[f"{name}/{link}"].set_transform(poses[hand.frame_id(link)])
+                if grip is not None:
+                    moved = poses[wf] @ np.linalg.inv(grip) if tf >= t[lift[0] - 1] else np.eye(4)
+                    for p in ("object", "contacts"):
+                        frame[p].set_transform(moved)
+        self.vis.set_animation(anim, play=play, repetitions=1)
+        return len(times)
+
     # ------------------------------------------------------------------ camera
     def _focus_size(self, extra_points: np.ndarray | None = None) -> float:
         pts = [*self._focus] + ([extra_points] if extra_points is not None else [])
@@ -908,7 +959,9 @@ def show_result(
         obj: the object, or the path / built-in name to reload it from (default: the recorded
             source; see :func:`reload_object`).
         extras: extra meshes (contact plane, covers); link-attached ones move with the hand.
-        animate: add the grasp's trajectory, when it has one, as an animation.
+        animate: add the grasp's trajectory, when it has one, as an animation (for a result of
+            ``solve --arm``: the arm and the hand are drawn on the arm's base and the 19-joint motion,
+            home to lift, is animated).
         frame: ``grasp`` (object and contacts) or ``all`` (everything drawn).
         hand_rgb: hand colour; ``None`` uses the URDF materials (visual geometry).
 
@@ -933,12 +986,24 @@ def show_result(
     extras = dict(extras or {})
     attached = {k: (e if isinstance(e, ExtraMesh) else ExtraMesh(e)) for k, e in extras.items()}
     attached = {k: e for k, e in attached.items() if e.link}
+    arm_hand = None
+    if result.extra.get("arm") and g.arm and "q" in g.arm:
+        from p2popt.arms import arm_hand_from_record
+
+        arm_hand = arm_hand_from_record(result.extra["arm"], hand)
     viewer = viewer or GraspViewer()
     try:
         viewer.add_object(mesh)
-        viewer.add_hand(
-            hand, g.world_T_wrist, np.asarray(g.q), geometry=geometry, rgb=hand_rgb, attached=attached
-        )
+        if arm_hand is not None:  # the arm and the hand as one robot on its base
+            q_all = np.concatenate([np.asarray(g.arm["q"], dtype=float), np.asarray(g.q)])
+            viewer.add_hand(
+                arm_hand.robot, arm_hand.world_T_base, q_all, geometry="collision", rgb=hand_rgb or HAND_RGB,
+                attached=attached, name="robot",
+            )
+        else:
+            viewer.add_hand(
+                hand, g.world_T_wrist, np.asarray(g.q), geometry=geometry, rgb=hand_rgb, attached=attached
+            )
         viewer.add_contacts(g.contacts)
         for k, e in extras.items():
             if k not in attached:
@@ -946,7 +1011,13 @@ def show_result(
         if on_table:
             viewer.add_table()
         viewer.frame(what=frame)
-        if animate and g.trajectory is not None:
+        motion = (g.arm or {}).get("trajectory") if arm_hand is not None else None
+        if animate and motion is not None:
+            viewer.add_joint_trajectory(
+                motion["t"], np.asarray(motion["q"]), motion["phase"], arm_hand.world_T_base, name="robot",
+                wrist_frame=hand.wrist_frame,
+            )
+        elif animate and g.trajectory is not None and arm_hand is None:
             viewer.add_trajectory(g.trajectory)
     except BaseException:
         viewer.close()

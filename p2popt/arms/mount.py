@@ -305,4 +305,23 @@ def mount_hand(
     return ArmHand(arm=arm, hand=hand, mount=mount, world_T_base=base, model=model, robot=robot)
 
 
-__all__ = ["ArmHand", "mount_hand"]
+def arm_hand_from_record(record: dict | None, hand: Hand) -> ArmHand:
+    """Rebuild a mounted hand from a result's ``extra["arm"]`` block (:meth:`ArmHand.describe`).
+
+    Raises:
+        BadInputError: no or a malformed arm block.
+    """
+    from p2popt.arms.loader import load_arm
+
+    if not record:
+        raise BadInputError("the result has no arm (solve with --arm)")
+    try:
+        src = record.get("source") or record["name"]
+        base = np.asarray(record["world_T_base"], dtype=float)
+        mount = np.asarray(record["flange_T_wrist"], dtype=float)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise BadInputError(f"the result's arm record is malformed: {exc}") from exc
+    return mount_hand(load_arm(src), hand, base, mount)
+
+
+__all__ = ["ArmHand", "arm_hand_from_record", "mount_hand"]

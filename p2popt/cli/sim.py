@@ -14,14 +14,36 @@ from p2popt.cli.summary import validation_key
 from p2popt.errors import BadInputError
 
 
-def simulate(result, hand, obj, protocol: str, mass: float, only_valid: bool, rep, profile: str = "p2popt"):
+def simulate(result, hand, obj, protocol: str, mass: float, only_valid: bool, rep, profile: str = "p2popt",
+             arm_hand=None):
     """Validate a result's grasps in MuJoCo with a progress line (grasps x directions), print the
-    per-direction table, return ``(updated result, outcomes)``.
+    per-direction table, return ``(updated result, outcomes)``. With ``arm_hand`` (a result of
+    ``solve --arm``) the arm executes each grasp's arm motion (:mod:`p2popt.sim.arm`, table protocol).
     """
     from p2popt.sim.params import directions, profile_params
     from p2popt.sim.validate import validate_result
 
     params = profile_params(profile)
+    if arm_hand is not None:
+        from p2popt.sim.arm import validate_arm_result
+
+        if protocol != "table":
+            raise BadInputError("a result of 'solve --arm' is validated with the table protocol (--protocol table)")
+        n = sum(1 for g in result.grasps if (g.valid or not only_valid) and g.arm and "trajectory" in g.arm)
+        if n == 0:
+            return result, {}
+        n_dir = len(directions(protocol))
+        with rep.task(f"validate with the {arm_hand.arm.name} ({mass * 1e3:g} g)", total=n * n_dir,
+                      unit="grasp-directions") as t:
+
+            def arm_step(i, out) -> None:
+                t.note(grasps=f"{t.completed // n_dir + 1}/{n}")
+                t.advance(n_dir, held=int(out.success))
+
+            simulated, outcomes = validate_arm_result(result, arm_hand, obj, mass, params, only_valid, arm_step)
+        if outcomes:
+            print_outcomes(result, outcomes, protocol, mass, params, rep)
+        return simulated, outcomes
     n = sum(1 for g in result.grasps if g.valid or not only_valid)
     n_dir = len(directions(protocol))
     if n == 0:
@@ -106,10 +128,10 @@ def print_outcomes(result, outcomes, protocol: str, mass: float, params, rep) ->
 @click.argument("result_path", metavar="RESULT.json", type=click.Path(dir_okay=False))
 @click.option(
     "--protocol",
-    default="free",
-    show_default=True,
+    default=None,
     type=click.Choice(["free", "table"]),
-    help="free: gravity off, forces along +-x, +-y, +-z; table: gravity on, lift 10 cm, lateral forces.",
+    help="free: gravity off, forces along +-x, +-y, +-z; table: gravity on, lift 10 cm, lateral forces "
+    "(default: free; table for a result of 'solve --arm', whose lift the arm does).",
 )
 @mass_option
 @click.option(
@@ -140,8 +162,15 @@ def validate_cmd(result_path, protocol, mass, profile, hand, hand_config, out, r
     if not result.grasps:
         raise BadInputError(f"result '{result_path}' has no grasps to validate")
     h, obj = hand_and_object(result, hand, hand_config)
+    arm_hand = None
+    if result.extra.get("arm"):
+        from p2popt.sim.arm import arm_hand_for
+
+        arm_hand = arm_hand_for(result, h)
+    protocol = protocol or ("table" if arm_hand is not None else "free")
     t0 = rep.elapsed
-    result, outcomes = simulate(result, h, obj, protocol, mass, only_valid=False, rep=rep, profile=profile)
+    result, outcomes = simulate(result, h, obj, protocol, mass, only_valid=False, rep=rep, profile=profile,
+                                arm_hand=arm_hand)
     sim_s = rep.elapsed - t0
     path = result.save(out or result_path)
     n_ok = sum(o.success for o in outcomes.values())

@@ -121,7 +121,9 @@ def run_solve(rep, name, problem, hand, obj, starts, seed, out, table, validate,
     result = with_squeeze(result, hand, obj, mass)
     timings["squeeze_s"] = rep.elapsed - t0
     t0 = rep.elapsed
-    result = with_squeeze(with_trajectories(result, hand, obj, rep), hand, obj, mass)
+    # on an arm every valid grasp gets its motion (the arm executes it); a free hand: the best three
+    n_traj = len(result.valid) if arm_hand is not None else TRAJECTORY_GRASPS
+    result = with_squeeze(with_trajectories(result, hand, obj, rep, max_grasps=n_traj), hand, obj, mass)
     timings["trajectories_s"] = rep.elapsed - t0
     if arm_hand is not None:
         t0 = rep.elapsed
@@ -129,7 +131,8 @@ def run_solve(rep, name, problem, hand, obj, starts, seed, out, table, validate,
         timings["arm_motion_s"] = rep.elapsed - t0
     if validate:
         t0 = rep.elapsed
-        result, _ = simulate(result, hand, obj, "table" if table else "free", mass, only_valid=True, rep=rep)
+        result, _ = simulate(result, hand, obj, "table" if table else "free", mass, only_valid=True, rep=rep,
+                             arm_hand=arm_hand)
         timings["validation_s"] = rep.elapsed - t0
     with solved_view(result, hand, obj, show_viewer, html_path):
         report_result(result, out, rep, timings, html_path)

@@ -4,31 +4,34 @@ For a solved grasp with its hand approach trajectory (:mod:`p2popt.problems.traj
 ``open``, ``pregrasp``, ``grasp``, ``squeeze`` with the wrist pose and the hand joints at each), the
 19-joint motion ``q(t) = [q_arm(t), q_hand(t)]`` is, in order of its phases:
 
-* ``approach``: from the arm's home posture (hand at the trajectory's first knot, open) to a
-  *hover* pose, the first knot's wrist pose backed off by ``h`` along
-  ``u = unit(wrist - pinch centre + 0.5 e_z)`` (away from the object and up), linear in joint space;
-* ``descend``: the wrist on the straight line from the hover pose to the first knot (inverse
+* ``approach``: from the arm's home posture (hand open, the trajectory's first knot) to a *hover*
+  pose, the pre-grasp knot's wrist pose backed off by ``h`` along ``u = unit(wrist - pinch centre +
+  0.5 |wrist - pinch centre| e_z)`` (away from the object and up), linear in joint space;
+* ``pregrasp``: at the hover pose the hand takes its pre-grasp shape (the last ``pregrasp`` knot of the
+  hand trajectory, 7.5 mm off each contact), away from the table and the object;
+* ``descend``: the wrist on the straight line from the hover pose to the pre-grasp knot (inverse
   kinematics at ``descend_steps`` points, each continued from the previous one);
-* ``pregrasp``/``grasp``/``squeeze``: the hand trajectory's knots, the arm joints from inverse
+* ``grasp``/``squeeze``: the hand trajectory's knots from the pre-grasp on, the arm joints from inverse
   kinematics of each knot's wrist pose (to 1e-9 m), so that in the world the pads follow the hand
-  trajectory: ``pregrasp`` from the open hand to the pre-grasp 7.5 mm off each contact, ``grasp`` the
-  parallel closing (for a pinch the thumb along ``+d`` and the index along ``-d`` onto the contacts),
-  ``squeeze`` toward the squeeze command (a sample is labelled by the knot it moves toward); the pads
-  move at most ``pad_speed`` (at full speed);
+  trajectory: ``grasp`` the parallel closing (for a pinch the thumb along ``+d`` and the index along
+  ``-d`` onto the contacts), ``squeeze`` toward the squeeze command (a sample is labelled by the knot it
+  moves toward); the pads move at most ``pad_speed`` (at full speed);
 * ``lift``: the wrist straight up by ``lift`` (0.10 m) at ``lift_steps`` points, the hand holding the
   squeeze command.
 
-Time: each phase group (approach, descend, closing, lift) is a piecewise-linear path in joint space
+Time: each phase group (approach with the pre-shaping, descend, closing, lift) is a piecewise-linear path in joint space
 through its knots, traversed with a minimum-jerk profile that starts and ends at rest. With
 ``tau_k = max(max_j |dq_kj| / v_j, pad travel / pad_speed)`` the duration of piece ``k`` at the full joint
 speed limits ``v``,
 ``sigma`` the path parameter in those units and ``S = sum tau_k``, ``sigma(t) = S m(t / T)`` with
 ``m(s) = 10 s^3 - 15 s^4 + 6 s^5`` whose peak rate is ``1.875 S / T``; ``T = 1.875 S / speed_fraction``
-keeps every joint within ``speed_fraction`` of its limit at every instant. Sampled every ``dt``.
+keeps every joint within ``speed_fraction`` of its limit at every instant (and the wrist within
+``speed_fraction * wrist_speed`` on the descent and the lift). Sampled every ``dt``.
 
 Collisions: FCL at every sample (arm capsules and hand shapes against the table and the object,
 arm against hand): approach and descend must stay clear (penetration at most 0.5 mm); while the hand
-closes, squeezes and lifts only the arm (and the hand against the table) is checked. A hover distance
+opens and closes the arm and the hand against the table are checked; during the squeeze and the lift
+(whose hand joints are servo targets past the contacts, not poses the fingers reach) only the arm. A hover distance
 whose approach collides is replaced by the next of ``hover``; when none is clear the motion says so.
 """
 
@@ -62,6 +65,8 @@ class ArmMotionSettings:
         lift_steps: inverse-kinematics points of the lift.
         pad_speed: largest thumb/index pad speed at full speed while the hand moves [m/s] (the peak is
             ``speed_fraction`` of it): the closing is a slow, controlled motion, not the fingers' top speed.
+        wrist_speed: largest wrist speed at full speed on the straight descent and lift [m/s] (the peak is
+            ``speed_fraction`` of it; a lift at the arm's joint limits would accelerate the object at > 1 g).
     """
 
     speed_fraction: float = 0.5
@@ -71,6 +76,7 @@ class ArmMotionSettings:
     lift: float = 0.10
     lift_steps: int = 16
     pad_speed: float = 0.05
+    wrist_speed: float = 0.1
 
     def __post_init__(self) -> None:
         o = "ArmMotionSettings"
@@ -84,6 +90,7 @@ class ArmMotionSettings:
         check_number(o, "lift", self.lift, 0.0, 1.0, unit="m")
         check_int(o, "lift_steps", self.lift_steps, 1)
         check_number(o, "pad_speed", self.pad_speed, 0.0, 10.0, low_open=True, unit="m/s")
+        check_number(o, "wrist_speed", self.wrist_speed, 0.0, 10.0, low_open=True, unit="m/s")
 
 
 @dataclass(frozen=True, eq=False)
@@ -230,7 +237,14 @@ def plan_arm_motion(
         arm_knots[k] = ik(W[k], arm_knots[k + 1])
     for k in range(k_grasp + 1, len(W)):
         arm_knots[k] = ik(W[k], arm_knots[k - 1])
-    close = np.hstack([np.array(arm_knots), qh])
+    close_all = np.hstack([np.array(arm_knots), qh])
+    # the hand takes its pre-grasp shape at the hover pose, above everything, and descends with it: between
+    # the hand trajectory's open and pre-grasp knots the fingers sweep (that motion is checked at its knots
+    # only, and near the table it dips into it), so the executed closing starts at the last pre-grasp knot
+    pre = [i for i, p in enumerate(tr.phase) if p == "pregrasp"]
+    k_pre = pre[-1] if pre else 0
+    close = close_all[k_pre:]
+    phase_knots = list(tr.phase[k_pre:])
     # lift: straight up, the hand holding the squeeze command
     lift = [close[-1]]
     for j in range(1, s.lift_steps + 1):
@@ -242,40 +256,48 @@ def plan_arm_motion(
     check = _Checker(ah, obj)
     contacts = np.array([c.point for c in grasp.contacts]).reshape(-1, 3)
     centre = contacts.mean(axis=0) if len(contacts) else np.asarray(obj.mesh.centroid)
-    u = W[0][:3, 3] - centre + np.array([0.0, 0.0, 0.5]) * np.linalg.norm(W[0][:3, 3] - centre)
+    W0 = W[k_pre]
+    u = W0[:3, 3] - centre + np.array([0.0, 0.0, 0.5]) * np.linalg.norm(W0[:3, 3] - centre)
     u /= max(np.linalg.norm(u), 1e-12)
     home = np.concatenate([ah.arm.home, qh[0]])
     best = None
     for h in s.hover:
-        # IK continued outward from the first knot keeps the descent on one branch
-        down = np.array(list(reversed(_continued(ah, ik, W[0], u, h, s.descend_steps, arm_knots[0], qh[0]))))
-        t_a, q_a, _ = min_jerk_timing(np.array([home, down[0]]), v, s.speed_fraction, s.dt)
-        t_d, q_d, _ = min_jerk_timing(down, v, s.speed_fraction, s.dt)
+        # IK continued outward from the pre-grasp knot keeps the descent on one branch
+        down = np.array(list(reversed(_continued(ah, ik, W0, u, h, s.descend_steps, arm_knots[k_pre], qh[k_pre]))))
+        hover_open = np.concatenate([down[0][: ah.n_arm], qh[0]])
+        pads = np.array([_pad_points(ah, q) for q in (hover_open, down[0])])
+        tau = np.array([0.0, float(np.max(np.linalg.norm(pads[1] - pads[0], axis=1))) / s.pad_speed])
+        t_a, q_a, piece_a = min_jerk_timing(np.array([home, hover_open, down[0]]), v, s.speed_fraction, s.dt, tau)
+        t_d, q_d, _ = min_jerk_timing(down, v, s.speed_fraction, s.dt, _wrist_tau(ah, down, s.wrist_speed))
         checks = [check(q) for q in np.vstack([q_a, q_d])]
         pen = _worst(checks, ("arm_table", "arm_object", "arm_hand", "hand_table", "hand_object"))
-        cand = (pen, h, (t_a, q_a), (t_d, q_d))
+        cand = (pen, h, (t_a, q_a, piece_a), (t_d, q_d))
         if best is None or pen < best[0]:
             best = cand
         if pen <= tol.PENETRATION_MAX:
             break
-    pen_approach, hover, (t_a, q_a), (t_d, q_d) = best
+    pen_approach, hover, (t_a, q_a, piece_a), (t_d, q_d) = best
+    phase_a = ["approach" if p == 0 else "pregrasp" for p in piece_a]
     pads = np.array([_pad_points(ah, q) for q in close])  # (K, n_pads, 3)
     tau_pads = np.max(np.linalg.norm(np.diff(pads, axis=0), axis=2), axis=1) / s.pad_speed
     t_c, q_c, piece = min_jerk_timing(close, v, s.speed_fraction, s.dt, tau_pads)
-    phase_c = [tr.phase[min(int(p) + 1, len(tr.phase) - 1)] for p in piece]
-    phase_c[0] = tr.phase[0]
-    t_l, q_l, _ = min_jerk_timing(lift, v, s.speed_fraction, s.dt)
+    phase_c = [phase_knots[min(int(p) + 1, len(phase_knots) - 1)] for p in piece]
+    t_l, q_l, _ = min_jerk_timing(lift, v, s.speed_fraction, s.dt, _wrist_tau(ah, lift, s.wrist_speed))
     checks_c = [check(q, hand_object=False) for q in q_c]
     checks_l = [check(q, hand_object=False) for q in q_l]
-    pen_close = _worst(checks_c, ("arm_table", "arm_object", "arm_hand", "hand_table"))
-    pen_lift = _worst(checks_l, ("arm_table", "arm_hand", "hand_table"))
-    t_parts, q_parts, phases = [], [], []
-    t0 = 0.0
-    for name, (tt, qq) in (("approach", (t_a, q_a)), ("descend", (t_d, q_d))):
-        t_parts.append(tt[1:] + t0 if t_parts else tt + t0)
-        q_parts.append(qq[1:] if len(q_parts) else qq)
-        phases += [name] * len(t_parts[-1])
-        t0 = float(t_parts[-1][-1])
+    # the squeeze knots (and the lift, which holds them) are servo targets past the contacts, not poses the
+    # fingers reach: there only the arm is checked; the hand against the table where it gets (open, closing)
+    reached = [c for c, ph in zip(checks_c, phase_c, strict=True) if ph != "squeeze"]
+    pen_close = max(
+        _worst(checks_c, ("arm_table", "arm_object", "arm_hand")), _worst(reached, ("hand_table",))
+    )
+    pen_lift = _worst(checks_l, ("arm_table", "arm_hand"))
+    t_parts, q_parts, phases = [t_a], [q_a], list(phase_a)
+    t0 = float(t_a[-1])
+    t_parts.append(t_d[1:] + t0)
+    q_parts.append(q_d[1:])
+    phases += ["descend"] * len(t_d[1:])
+    t0 = float(t_parts[-1][-1]) if len(t_d) > 1 else t0
     t_parts.append(t_c[1:] + t0)
     q_parts.append(q_c[1:])
     phases += phase_c[1:]
@@ -314,6 +336,12 @@ def plan_arm_motion(
         "lift": s.lift,
     }
     return ArmMotion(not reasons, "; ".join(reasons), t, q, tuple(phases), figures)
+
+
+def _wrist_tau(ah: ArmHand, knots: np.ndarray, speed: float) -> np.ndarray:
+    """Full-speed durations [s] of the pieces of a joint path whose wrist moves at most ``speed`` [m/s]."""
+    p = np.array([ah.wrist_pose(q[: ah.n_arm])[:3, 3] for q in knots])
+    return np.linalg.norm(np.diff(p, axis=0), axis=1) / speed
 
 
 def _pad_points(ah: ArmHand, q: np.ndarray) -> np.ndarray:

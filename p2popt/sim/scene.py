@@ -36,7 +36,7 @@ from p2popt.objects import GraspObject, coacd_parts
 from p2popt.results import quat_wxyz_from_matrix
 from p2popt.sim.params import DEFAULT_MASS, SceneParams, check_protocol, effective_actuation
 
-__all__ = ["OBJECT_BODY", "WRIST_TARGET", "Scene", "build_scene", "object_pieces"]
+__all__ = ["OBJECT_BODY", "WRIST_TARGET", "Scene", "add_object_and_table", "build_scene", "object_pieces"]
 
 #: Name of the mocap body that drives the wrist.
 WRIST_TARGET = "p2popt_wrist_target"
@@ -433,46 +433,7 @@ def build_scene(
     weld_data[0:10] = [0, 0, 0, 0, 0, 0, 1, 0, 0, 0]  # the root sits exactly on the target
     weld.data = weld_data
 
-    pieces, method = object_pieces(obj, params.decomposition)
-    shapes = [(_primitive(piece) if params.primitives else None, piece) for piece in pieces]
-    volume = float(sum(_volume(prim, piece) for prim, piece in shapes))
-    if not volume > 0:
-        raise BadInputError(f"object '{obj.name}' has no volume to simulate")
-    centre = np.asarray(obj.centroid, dtype=float)
-    body = spec.worldbody.add_body(name=OBJECT_BODY, pos=centre.tolist(), quat=[1, 0, 0, 0])
-    body.add_freejoint(name=f"{OBJECT_BODY}_free")
-    for k, (primitive, piece) in enumerate(shapes):
-        name = f"{OBJECT_BODY}_piece{k}"
-        geom = {"name": name, "density": mass / volume, "contype": 1, "conaffinity": 1}
-        geom.update(condim=params.condim, friction=friction)
-        if primitive is not None:
-            kind, size, world_T_geom = primitive
-            centre_T_geom = world_T_geom.copy()
-            centre_T_geom[:3, 3] -= centre
-            body.add_geom(
-                type=kind,
-                size=size,
-                pos=centre_T_geom[:3, 3].tolist(),
-                quat=quat_wxyz_from_matrix(centre_T_geom[:3, :3]).tolist(),
-                **geom,
-            )
-            continue
-        spec.add_mesh(
-            name=name,
-            uservert=(np.asarray(piece.vertices) - centre).ravel().tolist(),
-            userface=np.asarray(piece.faces).ravel().tolist(),
-        )
-        body.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name, **geom)
-    if table:
-        spec.worldbody.add_geom(
-            name=_TABLE,
-            type=mujoco.mjtGeom.mjGEOM_PLANE,
-            size=[0, 0, 1],
-            contype=1,
-            conaffinity=1,
-            condim=params.condim,
-            friction=friction,
-        )
+    pieces, method, centre = add_object_and_table(spec, obj, mass, params, table)
 
     try:
         model = spec.compile()
@@ -520,6 +481,60 @@ def build_scene(
         decomposition=method,
         mimics=tuple(_sorted_mimics(mimics)),
     )
+
+
+def add_object_and_table(
+    spec: mujoco.MjSpec, obj: GraspObject, mass: float, params: SceneParams, table: bool
+) -> tuple[list, str, np.ndarray]:
+    """Add the object (free body :data:`OBJECT_BODY` at its centroid, convex pieces of uniform density
+    giving ``mass`` [kg]) and, with ``table``, the plane ``z = 0`` to a scene spec.
+
+    Returns:
+        ``(pieces, decomposition method, centre (3,) [m])``.
+    """
+    friction = [params.friction[0], params.friction[1], 0.0001]
+    pieces, method = object_pieces(obj, params.decomposition)
+    shapes = [(_primitive(piece) if params.primitives else None, piece) for piece in pieces]
+    volume = float(sum(_volume(prim, piece) for prim, piece in shapes))
+    if not volume > 0:
+        raise BadInputError(f"object '{obj.name}' has no volume to simulate")
+    centre = np.asarray(obj.centroid, dtype=float)
+    body = spec.worldbody.add_body(name=OBJECT_BODY, pos=centre.tolist(), quat=[1, 0, 0, 0])
+    body.add_freejoint(name=f"{OBJECT_BODY}_free")
+    for k, (primitive, piece) in enumerate(shapes):
+        name = f"{OBJECT_BODY}_piece{k}"
+        geom = {"name": name, "density": mass / volume, "contype": 1, "conaffinity": 1}
+        geom.update(condim=params.condim, friction=friction)
+        if primitive is not None:
+            kind, size, world_T_geom = primitive
+            centre_T_geom = world_T_geom.copy()
+            centre_T_geom[:3, 3] -= centre
+            body.add_geom(
+                type=kind,
+                size=size,
+                pos=centre_T_geom[:3, 3].tolist(),
+                quat=quat_wxyz_from_matrix(centre_T_geom[:3, :3]).tolist(),
+                **geom,
+            )
+            continue
+        spec.add_mesh(
+            name=name,
+            uservert=(np.asarray(piece.vertices) - centre).ravel().tolist(),
+            userface=np.asarray(piece.faces).ravel().tolist(),
+        )
+        body.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name, **geom)
+    if table:
+        spec.worldbody.add_geom(
+            name=_TABLE,
+            type=mujoco.mjtGeom.mjGEOM_PLANE,
+            size=[0, 0, 1],
+            contype=1,
+            conaffinity=1,
+            condim=params.condim,
+            friction=friction,
+        )
+
+    return pieces, method, centre
 
 
 def _primitive(piece: trimesh.Trimesh) -> tuple[int, list[float], np.ndarray] | None:
