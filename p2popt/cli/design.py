@@ -33,20 +33,50 @@ def design_group() -> None:
               type=click.IntRange(1, 256), help="Worker processes.")
 @click.option("--backend", default="processes", show_default=True, type=click.Choice(["processes", "dask"]),
               help="Fan-out of the starts.")
+@click.option("--phys", default=None, metavar="PATH|builtin",
+              help="Add E_phys = -f(P, q, o) of a physics surrogate ('p2popt learn phys') over --objects.")
+@click.option("--objects", "phys_objects", default=None, metavar="A,B,...",
+              help="With --phys: the objects of the batch (shared plane, one thumb/index posture each).")
+@click.option("--phys-weight", default=0.01, show_default=True, type=click.FloatRange(0.0),
+              help="Weight of E_phys (dimensionless; E_att is in metres with weight 1).")
 @report_options(json=True)
-def design_plane_cmd(hand, hand_config, inits, seed, out, stl_dir, top_k, wall, workers, backend, rep):
-    """Optimise the thumb-index contact plane with a pinch posture and export printable covers."""
+def design_plane_cmd(hand, hand_config, inits, seed, out, stl_dir, top_k, wall, workers, backend, phys, phys_objects,
+                     phys_weight, rep):
+    """Optimise the thumb-index contact plane with a pinch posture and export printable covers.
+
+    With --phys, E_phys (the surrogate's simulated hold probability, negated, averaged over --objects with one
+    posture variable per object) joins the energy; IPOPT then uses a limited-memory Hessian.
+    """
+    from dataclasses import replace
+
     import numpy as np
 
     from p2popt.design.run import run_plane_design
     from p2popt.hands import load_hand
-    from p2popt.problems.plane import PlaneSettings
+    from p2popt.problems.plane import PLANE_SOLVER, PlaneSettings
 
     h = load_hand(hand, hand_config)
+    settings = PlaneSettings(wall_thickness=wall * 1e-3)
+    terms, objs, sur = (), [], None
+    if phys_objects and not phys:
+        raise click.BadParameter("--objects needs --phys", param_hint="--objects")
+    if phys:
+        from p2popt.learn.phys import load_phys, plane_phys_term
+        from p2popt.objects import load_object
+
+        names = [o.strip() for o in (phys_objects or "").split(",") if o.strip()]
+        if not names:
+            raise click.BadParameter("--phys needs --objects A,B,... (the batch E_phys is averaged over)",
+                                     param_hint="--objects")
+        sur = load_phys(phys, h.name)
+        objs = [load_object(o, table=True) for o in names]
+        with rep.task("build E_phys"):
+            terms = (plane_phys_term(sur, h, objs, weight=phys_weight),)
+        settings = replace(settings, solver=replace(PLANE_SOLVER, hessian="limited-memory", max_iter=300))
     with rep.task("design plane", total=inits, unit="inits") as t:
         result, content, path = run_plane_design(
             h, inits=inits, seed=seed, out=out, stl_dir=stl_dir, top_k=top_k, workers=workers, backend=backend,
-            settings=PlaneSettings(wall_thickness=wall * 1e-3), progress=lambda done, total: t.update(done, total),
+            settings=settings, terms=terms, progress=lambda done, total: t.update(done, total),
         )
     table = Table(title=f"contact-plane designs: {result.hand} ({result.n_success}/{result.inits} converged, "
                   f"{result.wall_time:.1f} s, {result.workers} worker(s))")
@@ -66,6 +96,13 @@ def design_plane_cmd(hand, hand_config, inits, seed, out, stl_dir, top_k, wall, 
              + ", ".join(f"{v * 1e3:+.2f}" for v in best.point) + "] mm")
     spread = float(np.degrees(result.normals_spread(10)))
     rep.echo(f"spread of the top-10 normals: {spread:.2f} deg")
+    if sur is not None:
+        k = sur.n_joints
+        d = float(np.dot(best.normal, best.point))
+        qs = np.asarray(best.term_vars["phys"]).reshape(len(objs), k)
+        fs = [float(sur.probability(sur.encode(o), best.normal, d, q)[0]) for o, q in zip(objs, qs, strict=True)]
+        rep.echo(f"E_phys = {best.energies['phys']:+.4f} (weight {phys_weight:g}, {sur.source}); f per object: "
+                 + ", ".join(f"{o.name}: {f:.3f}" for o, f in zip(objs, fs, strict=True)))
     n_failed = result.inits - result.n_success
     if n_failed:
         rep.failures([("", "IPOPT did not converge", n_failed)], f"failures: {n_failed}/{result.inits} starts",

@@ -206,3 +206,64 @@ def evaluate_cmd(dataset, hand, learned, json_out, rep):
              f"{ev['learned']['oracle_rate']:.3f}")
     for name, e in ev.items():
         rep.echo("  " + _fmt_eval(name, e))
+
+
+@learn.command("phys")
+@click.argument("dataset", type=click.Path(file_okay=False))
+@click.option("--out", "out", required=True, type=click.Path(dir_okay=False), help="Surrogate .npz to write.")
+@click.option("--epochs", default=150, show_default=True, type=click.IntRange(1, 100000))
+@click.option("--lr", default=1e-3, show_default=True, type=click.FloatRange(0.0, min_open=True))
+@click.option("--test-fraction", default=0.25, show_default=True, type=click.FloatRange(0.0, 1.0, max_open=True),
+              help="Share of the objects held out (split by object).")
+@click.option("--test-objects", default=None, metavar="A,B,...", help="Hold out exactly these objects instead.")
+@click.option("--split-seed", default=0, show_default=True, type=int, help="Seed of the object split.")
+@click.option("--seed", default=0, show_default=True, type=int, help="Seed of initialisation and augmentation.")
+@click.option("--points", default=256, show_default=True, type=click.IntRange(16, 100000),
+              help="Points per cloud (training and inference).")
+@click.option("--report", "report_path", default=None, type=click.Path(dir_okay=False),
+              help="Also write the full report (split, loss curves, scores, calibration) as JSON.")
+@click.option("--json", "json_out", is_flag=True, help="Print the report as JSON.")
+@report_options()
+def phys_cmd(dataset, out, epochs, lr, test_fraction, test_objects, split_seed, seed, points, report_path, json_out,
+             rep):
+    """Train the physics surrogate f(P, q, o) (PointNet + MLP (256, 128)) on a design dataset; print the loss
+    curves, ROC-AUC and calibration on held-out objects (and a constant predictor's figures to beat).
+    """
+    from p2popt.learn.phys import fit_phys
+
+    if not Path(out).resolve().parent.is_dir():
+        raise BadInputError(f"cannot write '{out}': its folder does not exist")
+    from p2popt.learn.train import TrainSettings  # a one-line error when torch is missing
+    from p2popt.progress import epoch_callback
+
+    settings = TrainSettings(epochs=epochs, lr=lr, seed=seed, activation="silu", batch=64)
+    held = [o.strip() for o in test_objects.split(",") if o.strip()] if test_objects else None
+    with rep.task("train phys", total=epochs, unit="epochs") as t:
+        sur, report = fit_phys(dataset, test_fraction, split_seed, settings, points, progress=rep.log,
+                               epoch_progress=epoch_callback(t), test_objects=held)
+    sur.save(out)
+    if report_path:
+        Path(report_path).write_text(json.dumps(report, indent=1) + "\n")
+    if json_out:
+        click.echo(json.dumps(report))
+        return
+    curve, val = report["loss_curve"], report["val_loss_curve"]
+    marks = sorted({0, len(curve) // 4, len(curve) // 2, 3 * len(curve) // 4, len(curve) - 1})
+    rep.echo("loss curve (epoch: train / held-out cross-entropy): " + ", ".join(
+        f"{e + 1}: {curve[e]:.3f}" + (f" / {val[e]:.3f}" if val else "") for e in marks))
+    for part in ("test", "train"):
+        sc = report.get(part)
+        if sc is None:
+            continue
+        what = (f"held-out objects ({', '.join(report['test_objects'])})" if part == "test"
+                else f"training objects ({len(report['train_objects'])})")
+        c = sc["constant"]
+        rep.echo(f"{what}: {sc['records']} records, {sc['positives']} held; ROC-AUC {sc['roc_auc']:.3f}, "
+                 f"log loss {sc['log_loss']:.3f} (constant {c['p']:.2f}: {c['log_loss']:.3f}), "
+                 f"Brier {sc['brier']:.3f} (constant {c['brier']:.3f}), accuracy {sc['accuracy']:.3f}")
+        if part == "test":
+            rep.echo("  calibration (predicted -> observed, records): " + ", ".join(
+                f"[{b['bin'][0]:.1f}, {b['bin'][1]:.1f}): {b['predicted']:.2f} -> {b['observed']:.2f} ({b['count']})"
+                for b in sc["calibration"] if b["count"]))
+    rep.wrote(out, f"the physics surrogate ({report['records']} records)")
+    rep.next(f"p2popt design plane --phys {out} --objects OBJECT,OBJECT")

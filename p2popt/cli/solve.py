@@ -35,18 +35,40 @@ def solve() -> None:
 @click.option(
     "--design", default=None, type=click.Path(dir_okay=False), help="Wear the covers of a design.json."
 )
+@click.option("--phys", default=None, metavar="PATH|builtin",
+              help="Add E_phys = -f(P, q, o) of a physics surrogate to the objective (needs --design: P is its plane).")
+@click.option("--phys-weight", default=1e-4, show_default=True, type=click.FloatRange(0.0),
+              help="Weight of E_phys in the precise objective.")
 @view_options
 @sim_options
 @report_options(json=True)
 def solve_precise_cmd(
     object_, table, scale, hand, hand_config, starts, seed, out, mu, contacts, rounds, hessian, solver, rep,
-    show_viewer=False, html_path=None, validate=False, mass=0.1, design=None,
+    show_viewer=False, html_path=None, validate=False, mass=0.1, design=None, phys=None, phys_weight=1e-4,
 ):
-    """Thumb-index precision grasps minimising E_precise = ||G c||."""
+    """Thumb-index precision grasps minimising E_precise = ||G c|| (plus w E_phys with --phys)."""
+    if phys and not design:
+        raise click.BadParameter("--phys needs --design (E_phys is evaluated on the design's plane)",
+                                 param_hint="--phys")
     h, obj = load_inputs(hand, hand_config, object_, scale, table, design=design, rep=rep)
     with rep.task("build precise problem") as t:
-        problem = build_grasp_problem("precise", h, obj, contacts_per_finger=contacts, mu=mu, rounds=rounds,
-                                      hessian=hessian, solver=solver)
+        options = dict(contacts_per_finger=contacts, mu=mu, rounds=rounds, hessian=hessian, solver=solver)
+        if phys:
+            import numpy as np
+
+            from p2popt.design import load_design
+            from p2popt.learn.phys import load_phys, precise_phys_term
+            from p2popt.problems.precise import PreciseGraspProblem
+
+            plane = load_design(design)["designs"][0]["plane_wrist"]
+            sur = load_phys(phys, h.extra.get("bare_hand", h.name))
+            term = precise_phys_term(sur, h, obj, plane["normal"], float(np.dot(plane["normal"], plane["point"])),
+                                     weight=phys_weight)
+            settings = with_options(get_problem("precise").settings_class()(), **options)
+            problem = PreciseGraspProblem(h, obj, settings, terms=[term])
+            rep.log(f"E_phys term: {sur.source}, weight {phys_weight:g}, plane of {design}")
+        else:
+            problem = build_grasp_problem("precise", h, obj, **options)
     run_solve(rep, "precise", problem, h, obj, starts, seed, out, table, validate, mass, show_viewer, html_path,
               t.elapsed)
 

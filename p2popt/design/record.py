@@ -91,6 +91,7 @@ def _design_entry(hand: Hand, d: PlaneDesign, rank: int) -> dict:
         "polish_rounds": d.polish_rounds,
         "solve_time": d.solve_time,
         "q": list(d.q),
+        **({"term_vars": {k: list(v) for k, v in d.term_vars.items()}} if d.term_vars else {}),
         "plane_wrist": {"point": list(d.point), "normal": list(d.normal)},
         "plane_tips": plane_in_tips(hand, d),
     }

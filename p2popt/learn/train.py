@@ -158,6 +158,8 @@ def train_binary(
     epoch_progress: Callable[[int, dict[str, float]], None] | None = None,
     extra: np.ndarray | None = None,
     cloud_index: np.ndarray | None = None,
+    validation: tuple | None = None,
+    history: dict | None = None,
 ) -> tuple[PointNetMLP, list[float]]:
     """Train a one-logit PointNet + MLP classifier with weighted binary cross-entropy.
 
@@ -172,6 +174,10 @@ def train_binary(
         extra: (s, k) extra inputs per sample (e.g. a plane and a posture); standardised with their
             mean and standard deviation, which the exported model stores.
         cloud_index: (s,) object of each sample (index into ``clouds``); default: sample i is object i.
+        validation: ``(clouds, targets, extra, cloud_index)`` of held-out samples (as above; their
+            first resampling, no flips): their mean unweighted cross-entropy is computed after every
+            epoch and passed to ``epoch_progress`` as ``val_loss``.
+        history: if given, ``history["loss"]`` and ``history["val_loss"]`` receive the per-epoch values.
 
     Returns:
         ``(model, losses)``: the exported NumPy model and the mean training loss of every epoch.
@@ -211,6 +217,12 @@ def train_binary(
     xt, yt, wt = torch.from_numpy(clouds), torch.from_numpy(y), torch.from_numpy(w)
     it = torch.from_numpy(idx_obj)
     n_s, r = len(y), clouds.shape[1]
+    val = None
+    if validation is not None:
+        vc, vy, ve, vi = validation
+        vx = torch.from_numpy(np.asarray(vc, dtype=np.float32)[np.asarray(vi, dtype=np.int64), 0])
+        vu = None if ve is None else torch.from_numpy(((np.asarray(ve, dtype=float) - mean) / std).astype(np.float32))
+        val = (vx, vu, torch.from_numpy(np.asarray(vy, dtype=np.float32)))
     losses: list[float] = []
     net.train()
     for epoch in range(int(s.epochs)):
@@ -230,7 +242,16 @@ def train_binary(
             opt.step()
             total += float(loss.detach()) * len(idx)
         losses.append(total / n_s)
+        values = {"loss": losses[-1]}
+        if val is not None:
+            net.eval()
+            with torch.no_grad():
+                values["val_loss"] = float(loss_fn(net(val[0], val[1])[:, 0], val[2]).mean())
+            net.train()
+        if history is not None:
+            for key, v in values.items():
+                history.setdefault(key, []).append(v)
         if epoch_progress is not None:
-            epoch_progress(epoch, {"loss": losses[-1]})
+            epoch_progress(epoch, values)
     net.eval()
     return to_numpy(net, mean, std, meta=meta), losses

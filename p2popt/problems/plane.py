@@ -119,6 +119,8 @@ class ContactPlaneProblem(PlaneGeometry, PlaneMultiStart):
         for t in self.terms:
             if len(t.default_params) != t.n_params:
                 raise BadInputError(f"term '{t.name}': default_params needs {t.n_params} values")
+            if not len(t.lower) == len(t.upper) == len(t.start) == t.n_vars:
+                raise BadInputError(f"term '{t.name}': lower, upper and start need n_vars = {t.n_vars} values each")
         self.q_base = hand.posture(self.settings.others_posture)
         self.var_idx = np.concatenate([hand.thumb.q_indices, hand.index.q_indices]).astype(int)
         self.n_thumb = len(hand.thumb.q_indices)
@@ -150,6 +152,9 @@ class ContactPlaneProblem(PlaneGeometry, PlaneMultiStart):
         P_w = ca.SX.sym("w", len(BASE_ENERGIES) + len(self.terms))
         P_qbase = ca.SX.sym("q_base", nqf)
         P_terms = [ca.SX.sym(f"o_{t.name}", t.n_params) for t in self.terms]
+        V_terms = [ca.SX.sym(f"v_{t.name}", t.n_vars) for t in self.terms]
+        V_all = ca.vertcat(*V_terms) if V_terms else ca.SX(0, 1)
+        self.n_term_vars = int(V_all.shape[0])
         W = s.witnesses
         n_chunks = sum(len(self.surface[f]) for f in FINGERS)
         P_wit = ca.SX.sym("witness", 3 * W * n_chunks)
@@ -217,7 +222,8 @@ class ContactPlaneProblem(PlaneGeometry, PlaneMultiStart):
             mani.append(ca.sqrt(ca.sumsqr(ca.mtimes(J_pad.T, n)) + 1e-16))
         e_mani = -(mani[0] + mani[1])
 
-        sym = PlaneSymbols(n, point, qf, pads, tips, hand, kin, q_model)
+        sym = PlaneSymbols(n, point, qf, pads, tips, hand, kin, q_model,
+                           {t.name: v for t, v in zip(self.terms, V_terms, strict=True) if t.n_vars})
         extras = []
         for t, P_t in zip(self.terms, P_terms, strict=True):
             e = t.build(sym, P_t)
@@ -240,13 +246,13 @@ class ContactPlaneProblem(PlaneGeometry, PlaneMultiStart):
         if s.formulation == "epigraph":
             t_att = ca.SX.sym("t", self.n_pads)
             r_rep = ca.SX.sym("r", self.n_surface + W * n_chunks)
-            x = ca.vertcat(core, y, t_att, r_rep)
+            x = ca.vertcat(core, y, t_att, r_rep, V_all)
             att_opt, rep_opt = ca.sum1(t_att), ca.sum1(r_rep)
             g = ca.vertcat(g_eq, t_att - c_y, t_att + c_y, r_rep - ca.vertcat(z_y, zw_y))
             n_ineq = 2 * self.n_pads + self.n_surface + W * n_chunks
         else:  # "hinge"
             t_att = ca.SX.sym("t", self.n_pads)
-            x = ca.vertcat(core, y, t_att)
+            x = ca.vertcat(core, y, t_att, V_all)
             att_opt = ca.sum1(t_att)
             rep_opt = ca.sum1(hinge(ca.vertcat(z_y, zw_y), s.hinge_width))
             g = ca.vertcat(g_eq, t_att - c_y, t_att + c_y)
@@ -264,7 +270,7 @@ class ContactPlaneProblem(PlaneGeometry, PlaneMultiStart):
         total = P_w[0] * att_t + P_w[1] * rep_t + P_w[2] * e_mani + P_w[3] * e_pinch + e_extra
         self._eval = ca.Function(
             "plane_eval",
-            [core, p_all],
+            [core, p_all, V_all],
             [
                 att_t,
                 rep_t,
@@ -282,7 +288,7 @@ class ContactPlaneProblem(PlaneGeometry, PlaneMultiStart):
                 z_true,
                 witness_terms(lift),
             ],
-            ["core", "p"],
+            ["core", "p", "v"],
             [
                 "att",
                 "rep",
@@ -318,12 +324,15 @@ class ContactPlaneProblem(PlaneGeometry, PlaneMultiStart):
         )
         self.nx, self.np = int(x.shape[0]), int(p_all.shape[0])
         lo, hi = hand.lower[self.var_idx], hand.upper[self.var_idx]
-        n_slack = self.nx - n_core - 4 * n_chunks
+        n_slack = self.nx - n_core - 4 * n_chunks - self.n_term_vars
+        t_lo = np.concatenate([np.asarray(t.lower, dtype=float) for t in self.terms] or [np.zeros(0)])
+        t_hi = np.concatenate([np.asarray(t.upper, dtype=float) for t in self.terms] or [np.zeros(0)])
+        self._v_start = np.concatenate([np.asarray(t.start, dtype=float) for t in self.terms] or [np.zeros(0)])
         self.lbx = np.concatenate(
-            [np.full(3, -1.5), [-0.1 / S_SCALE], lo, np.full(4 * n_chunks, -np.inf), np.zeros(n_slack)]
+            [np.full(3, -1.5), [-0.1 / S_SCALE], lo, np.full(4 * n_chunks, -np.inf), np.zeros(n_slack), t_lo]
         )
         self.ubx = np.concatenate(
-            [np.full(3, 1.5), [0.1 / S_SCALE], hi, np.full(4 * n_chunks, np.inf), np.full(n_slack, np.inf)]
+            [np.full(3, 1.5), [0.1 / S_SCALE], hi, np.full(4 * n_chunks, np.inf), np.full(n_slack, np.inf), t_hi]
         )
 
     def _v_index(self, joint: str) -> int:
@@ -409,15 +418,21 @@ class ContactPlaneProblem(PlaneGeometry, PlaneMultiStart):
         s = float(n @ (np.asarray(point, dtype=float) - 0.5 * (xt + xi)))
         return np.concatenate([n, [s / S_SCALE], qv])
 
-    def full_x(self, core: np.ndarray, p: np.ndarray | None = None, margin: float = 1e-4) -> np.ndarray:
-        """The NLP variables ``(nx,)`` for given core variables: lifted values, slacks ``margin`` inside."""
-        out = self._eval(core=core, p=self.params() if p is None else p)
+    def full_x(
+        self, core: np.ndarray, p: np.ndarray | None = None, margin: float = 1e-4, v: np.ndarray | None = None
+    ) -> np.ndarray:
+        """The NLP variables ``(nx,)`` for given core variables: lifted values, slacks ``margin`` inside,
+        then the extra terms' variables ``v`` (default: their ``start`` values).
+        """
+        v = self._v_start if v is None else np.asarray(v, dtype=float)
+        out = self._eval(core=core, p=self.params() if p is None else p, v=v)
         parts = [np.asarray(core, dtype=float), np.asarray(out["lift"]).ravel()]
         if self.settings.formulation in ("epigraph", "hinge"):
             parts.append(np.abs(np.asarray(out["c"]).ravel()) + margin)
         if self.settings.formulation == "epigraph":
             z = np.concatenate([np.asarray(out["z"]).ravel(), np.asarray(out["z_witness"]).ravel()])
             parts.append(np.maximum(z, 0.0) + margin)
+        parts.append(v)
         return np.concatenate(parts)
 
     def initial_guess(self, start: int, seed: int = 0) -> np.ndarray:
@@ -457,14 +472,16 @@ class ContactPlaneProblem(PlaneGeometry, PlaneMultiStart):
         return core
 
     # ------------------------------------------------------------------ solving
-    def evaluate(self, core: np.ndarray, p: np.ndarray | None = None) -> Evaluation:
+    def evaluate(self, core: np.ndarray, p: np.ndarray | None = None, v: np.ndarray | None = None) -> Evaluation:
         """Energies and checks of core variables ``(4 + nv,)``: valid when every energy is finite and no
         watched hull vertex crosses the plane by more than ``tol.PENETRATION_MAX``; the figures are
         ``energies``, ``energies_smooth``, ``clearance``, ``pad_distance``, ``crossing`` (exact, hull
-        vertices), ``crossing_samples`` and ``point`` (see :class:`PlaneDesign`).
+        vertices), ``crossing_samples`` and ``point`` (see :class:`PlaneDesign`); ``v`` are the extra
+        terms' variables (default: their ``start`` values).
         """
         p = self.params() if p is None else p
-        out = self._eval(core=np.asarray(core, dtype=float)[: self.n_core], p=p)
+        v = self._v_start if v is None else np.asarray(v, dtype=float)
+        out = self._eval(core=np.asarray(core, dtype=float)[: self.n_core], p=p, v=v)
         extra = np.asarray(out["extra"]).ravel()
         c, kt = np.asarray(out["c"]).ravel(), len(self.pad_points["thumb"])
         energies = {
@@ -509,6 +526,7 @@ class ContactPlaneProblem(PlaneGeometry, PlaneMultiStart):
         x0: np.ndarray | None = None,
         p: np.ndarray | None = None,
         polish: bool = False,
+        v0: np.ndarray | None = None,
     ) -> PlaneDesign:
         """Solve one start; never raises on solver failure (the record says what happened).
 
@@ -518,32 +536,36 @@ class ContactPlaneProblem(PlaneGeometry, PlaneMultiStart):
             x0: core initial guess ``(4 + nv,)`` (default :meth:`initial_guess`).
             p: NLP parameters (default :meth:`params`).
             polish: run the polish rounds (see :class:`PlaneSettings`) after the solve.
+            v0: initial values of the extra terms' variables (default: their ``start`` values).
         """
         t0 = time.perf_counter()
         s = self.settings
         core0 = self.initial_guess(start, seed) if x0 is None else np.asarray(x0, dtype=float)[: self.n_core]
         p = self.params() if p is None else np.asarray(p, dtype=float)
+        v0 = self._v_start.copy() if v0 is None else np.asarray(v0, dtype=float)
         problem = self
+        nv_all = self.n_term_vars
         radius = np.full(self.nx, np.inf)  # no trust region: the plane NLP is solved globally each round
 
         class Hooks:
             """Round 0 is the solve; polish rounds re-solve with the deepest hull vertices as witnesses."""
 
             def linearise(self, st):
-                core, p_now = st
+                core, p_now, v = st
                 # the vertices nearest to crossing at the current core are watched exactly
                 self.p = problem._witnesses_at(core, p_now)
                 return RoundInput(
-                    problem.full_x(core, self.p), self.p, problem.lbx, problem.ubx, problem._lbg, problem._ubg, radius
+                    problem.full_x(core, self.p, v=v), self.p, problem.lbx, problem.ubx, problem._lbg, problem._ubg,
+                    radius,
                 )
 
             def advance(self, st, x):
-                return (x[: problem.n_core].copy(), self.p)
+                return (x[: problem.n_core].copy(), self.p, x[len(x) - nv_all :].copy() if nv_all else st[2])
 
             def evaluate(self, st):
                 if not polish:
                     return Evaluation(True)
-                crossing = max(float(z.max()) for z in problem.exact_crossings(*st))
+                crossing = max(float(z.max()) for z in problem.exact_crossings(st[0], st[1]))
                 return Evaluation(crossing <= s.polish_tol, figures={"crossing": crossing})
 
             def stop(self, index, ev, call, at_trust):
@@ -553,20 +575,25 @@ class ContactPlaneProblem(PlaneGeometry, PlaneMultiStart):
         out = run_rounds(
             self.solver,
             Hooks(),
-            (core0, p),
+            (core0, p, v0),
             1 + s.polish_rounds if polish else 1,
             accept=lambda current, candidate, call: current is None or call.success,
             stop_on_reject=True,
         )
-        core, p = out.state[0].copy(), out.state[1]
+        core, p, v = out.state[0].copy(), out.state[1], np.asarray(out.state[2], dtype=float)
         success = bool(out.log) and all(r.success for r in out.log)
         status = out.log[-1].status if out.log else out.status
         iters, rounds = out.iterations, max(out.rounds - 1, 0)
         nrm = float(np.linalg.norm(core[0:3]))
         if nrm > 1e-9:
             core[0:3] /= nrm
-        ev = self.evaluate(core, p).figures
+        ev = self.evaluate(core, p, v).figures
         n, _, q = self.split(core)
+        term_vars, k = {}, 0
+        for t in self.terms:
+            if t.n_vars:
+                term_vars[t.name] = tuple(float(x) for x in v[k : k + t.n_vars])
+                k += t.n_vars
         return PlaneDesign(
             start=int(start),
             success=success and all(math.isfinite(v) for v in ev["energies"].values()),
@@ -583,6 +610,7 @@ class ContactPlaneProblem(PlaneGeometry, PlaneMultiStart):
             iterations=iters,
             solve_time=time.perf_counter() - t0,
             polish_rounds=rounds,
+            term_vars=term_vars,
         )
 
 def solve_plane(

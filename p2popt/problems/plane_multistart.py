@@ -33,7 +33,9 @@ class PlaneMultiStart:
         if not design.success:
             return design
         core = self.core_of(design.normal, design.point, design.q)
-        out = self.solve_start(design.start, x0=core, p=p, polish=True)
+        v0 = np.concatenate([np.asarray(design.term_vars[t.name], dtype=float) for t in self.terms if t.n_vars]
+                            or [np.zeros(0)])
+        out = self.solve_start(design.start, x0=core, p=p, polish=True, v0=v0 if len(v0) else None)
         return replace(
             out, iterations=out.iterations + design.iterations, solve_time=out.solve_time + design.solve_time
         )

@@ -157,6 +157,7 @@ class PlaneSymbols:
         hand: the hand; ``kinematics``: its :class:`~p2popt.kinematics.CasadiKinematics`, for
             further frames (call it with ``q_model``).
         q_model: ``(nq, 1)`` Pinocchio configuration ``[0, 0, 0, 0, 0, 0, 1, q_fingers]``.
+        term_vars: per extra term with ``n_vars > 0``, its ``(n_vars, 1)`` decision variables.
     """
 
     normal: ca.SX
@@ -167,6 +168,7 @@ class PlaneSymbols:
     hand: Hand
     kinematics: CasadiKinematics
     q_model: ca.SX
+    term_vars: dict[str, ca.SX] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -191,6 +193,9 @@ class PlaneTerm:
         weight: default weight.
         n_params: size of the term's parameter vector.
         default_params: its default value, ``n_params`` floats.
+        n_vars: decision variables the term adds to the NLP (``symbols.term_vars[name]``, e.g. one posture
+            per object of a batch); their values are reported in :attr:`PlaneDesign.term_vars`.
+        lower: ``n_vars`` lower bounds; upper: ``n_vars`` upper bounds; start: ``n_vars`` initial values.
     """
 
     name: str
@@ -198,6 +203,10 @@ class PlaneTerm:
     weight: float = 1.0
     n_params: int = 0
     default_params: tuple[float, ...] = ()
+    n_vars: int = 0
+    lower: tuple[float, ...] = ()
+    upper: tuple[float, ...] = ()
+    start: tuple[float, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -226,6 +235,7 @@ class PlaneDesign:
         self_penetration: deepest FCL penetration [m] at ``q`` between the thumb/index shapes (tips
             grown by the wall) and the other fingers, and between thumb and index; designs beyond
             ``tol.PENETRATION_MAX`` rank after the others (the plane only separates thumb from index).
+        term_vars: values of the extra terms' decision variables (:attr:`PlaneTerm.n_vars`), by term.
     """
 
     start: int
@@ -243,6 +253,7 @@ class PlaneDesign:
     solve_time: float
     polish_rounds: int = 0
     self_penetration: float = 0.0
+    term_vars: dict[str, tuple[float, ...]] = field(default_factory=dict)
 
     @property
     def total(self) -> float:

@@ -149,6 +149,24 @@ class PreciseSettings:
         self.__post_init__()
 
 
+@dataclass(frozen=True)
+class GraspTerm:
+    """An extra objective term of the precision grasp, e.g. a learned ``E_phys = -f(P, q, o)``.
+
+    ``weight * build(q_ti)`` is added to the NLP objective, ``q_ti`` the ``(nv, 1)`` SX thumb then index
+    joints [rad]; ``build`` must return a scalar SX expression (smooth, so IPOPT gets exact derivatives).
+
+    Attributes:
+        name: the term's name.
+        build: ``(q_ti SX) -> scalar SX``.
+        weight: its weight in the objective.
+    """
+
+    name: str
+    build: Callable[[ca.SX], ca.SX]
+    weight: float = 1.0
+
+
 @dataclass(frozen=True, eq=False)
 class _State:
     """A round's state: nominal wrist rotation, wrist position and thumb/index joints."""
@@ -167,6 +185,7 @@ class PreciseGraspProblem:
         settings: :class:`PreciseSettings`.
         table: override whether the support plane ``z = 0`` is in the collision world.
         q_others: finger posture ``(nq_fingers,)`` whose non-thumb/index entries stay fixed.
+        terms: extra objective terms (:class:`GraspTerm`).
     """
 
     name = "precise"
@@ -178,8 +197,10 @@ class PreciseGraspProblem:
         settings: PreciseSettings | None = None,
         table: bool | None = None,
         q_others: np.ndarray | None = None,
+        terms: Sequence[GraspTerm] = (),
     ) -> None:
         self.hand = hand
+        self.terms = tuple(terms)
         self.obj = obj
         self.settings = settings or PreciseSettings()
         self.table = obj.on_table if table is None else bool(table)
@@ -273,6 +294,13 @@ class PreciseGraspProblem:
             + s.w_align * align
             + s.w_reg * (ca.sumsqr(qv - P_qref) + ca.sumsqr(w))
         )
+        for term in self.terms:
+            e = term.build(qv)
+            if not isinstance(e, ca.SX) or e.numel() != 1:
+                raise BadInputError(f"grasp term '{term.name}' must return a scalar casadi SX expression")
+            f = f + term.weight * e
+        self._terms_f = ca.Function("precise_terms", [qv], [ca.vertcat(*[t.build(qv) for t in self.terms])
+                                                            if self.terms else ca.SX(0, 1)])
         g_slots = self.witness_rows.rows(*P_wit, world_point)
         self.n_slots = len(g_slots)
         self.n_contacts = 2 * n
@@ -521,6 +549,7 @@ def solve_precise(
 
 __all__: Sequence[str] = [
     "PRECISE_SOLVER",
+    "GraspTerm",
     "PreciseGraspProblem",
     "PreciseSettings",
     "StartGuess",
