@@ -92,10 +92,21 @@ def _designed(hand, obj):
 
 
 def _physics(hand, obj):
-    from p2popt.design import designed_hand
-    from p2popt.problems.precise import PreciseGraspProblem, PreciseSettings
+    from p2popt.learn.phys import phys_designed_hand
+    from p2popt.problems.precise import PreciseGraspProblem
 
-    return PreciseGraspProblem(designed_hand(hand, obj), obj, PreciseSettings(physics=True))
+    # covers of the plane co-designed with E_phys over the surrogate's training objects (never the benchmark's)
+    return PreciseGraspProblem(phys_designed_hand(hand), obj)
+
+
+def _has_phys(hand: str) -> bool:
+    try:
+        from p2popt.learn.phys import builtin_phys_path
+
+        builtin_phys_path(hand)
+        return True
+    except Exception:  # noqa: BLE001 - no shipped surrogate: the row is not available
+        return False
 
 
 def _has(module: str, attr: str) -> bool:
@@ -124,11 +135,8 @@ PIPELINES: list[tuple[Pipeline, Callable[[], bool]]] = [
         lambda: _has("p2popt.design", "designed_hand"),
     ),
     (
-        Pipeline("control + design + physics term", _physics),
-        lambda: (
-            _has("p2popt.design", "designed_hand")
-            and _has_field("p2popt.problems.precise", "PreciseSettings", "physics")
-        ),
+        Pipeline("control + design + E_phys (co-designed plane)", _physics),
+        lambda: _has("p2popt.design", "designed_hand") and _has_phys("xhand"),
     ),
 ]
 
@@ -276,6 +284,17 @@ def throughput(hand_name: str, objects: list[str], starts: int, seed: int, mass:
 
 
 # ---------------------------------------------------------------------------------------------- report
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score 95 % interval of a rate ``k / n``."""
+    if n == 0:
+        return float("nan"), float("nan")
+    p = k / n
+    den = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / den
+    h = z * ((p * (1 - p) / n + z * z / (4 * n * n)) ** 0.5) / den
+    return max(0.0, c - h), min(1.0, c + h)
+
+
 def settings(rows: list[dict]) -> list[tuple[float, str]]:
     """The (mass, profile) pairs of the rows, in run order."""
     return list(dict.fromkeys((r["mass"], r.get("profile", "p2popt")) for r in rows))
@@ -304,6 +323,8 @@ def aggregate(rows: list[dict]) -> list[dict]:
                 "objects": len(rs),
                 "starts": n,
                 "opt_sr": held / n,
+                "held": held,
+                "opt_sr_ci95": wilson(held, n),
                 "valid_rate": valid / n,
                 "sim_given_valid": sum(r["valid_and_held"] for r in rs) / valid if valid else float("nan"),
                 "valid_and_held": sum(r["valid_and_held"] for r in rs) / n,
@@ -332,13 +353,17 @@ def print_table(summary: list[dict], rows: list[dict]) -> None:
     cols = " | ".join(
         f"{c:>{w}s}" for c, w in (("Opt. SR", 7), ("valid (pre-sim)", 15), ("sim | valid", 11), ("valid & held", 12))
     )
-    cols += f" | {'grasps/s':>8s}"
+    cols += f" | {'grasps/s':>8s} | {'Opt. SR 95 % CI':>15s} | {'held / grasps':>13s}"
     print(f"| {'pipeline':56s} | {cols} |")
-    print("|" + "-" * 58 + "|" + "-" * 9 + "|" + "-" * 17 + "|" + "-" * 13 + "|" + "-" * 14 + "|" + "-" * 10 + "|")
+    print("|" + "-" * 58 + "|" + "-" * 9 + "|" + "-" * 17 + "|" + "-" * 13 + "|" + "-" * 14 + "|" + "-" * 10 + "|"
+          + "-" * 17 + "|" + "-" * 15 + "|")
     for s in summary:
+        lo, hi = s["opt_sr_ci95"]
+        ci = f"{lo:.1%}-{hi:.1%}"
         print(
             f"| {s['pipeline']:56s} | {s['opt_sr']:7.1%} | {s['valid_rate']:15.1%} | {s['sim_given_valid']:11.1%} "
-            f"| {s['valid_and_held']:12.1%} | {s['grasps_per_s']:8.2f} |"
+            f"| {s['valid_and_held']:12.1%} | {s['grasps_per_s']:8.2f} | {ci:>15s} "
+            f"| {s['held']:>5d} / {s['starts']:<5d} |"
         )
     print("\nper object (Opt. SR / valid):")
     for label in dict.fromkeys(r["pipeline"] for r in rows):
@@ -402,6 +427,11 @@ def main() -> None:
         (p.label, args.hand, o, starts, args.seed, args.protocol, masses, profiles) for p in pipelines for o in objects
     ]
     print(f"pipelines: {', '.join(p.label for p in pipelines)}; {len(tasks)} tasks on {args.workers} workers")
+    if any("E_phys" in p.label for p in pipelines):
+        from p2popt.learn.phys import load_phys
+
+        seen = set(load_phys("builtin", args.hand).model.meta["dataset"]["objects"]) & set(objects)
+        print("objects the surrogate was trained or tested on: " + (", ".join(sorted(seen)) if seen else "none"))
     rows = []
     if args.workers > 1:
         with ProcessPoolExecutor(args.workers, mp_context=get_context("spawn")) as ex:

@@ -45,6 +45,7 @@ __all__ = [
     "fit_phys",
     "load_phys",
     "load_records",
+    "phys_designed_hand",
     "plane_phys_term",
     "precise_phys_term",
     "roc_auc",
@@ -411,3 +412,63 @@ def precise_phys_term(surrogate: PhysSurrogate, hand, obj, normal, offset, weigh
         return surrogate.casadi_energy(z, n, float(offset), qv)
 
     return GraspTerm("phys", build, weight)
+
+
+def phys_designed_hand(
+    hand,
+    surrogate: str | os.PathLike = "builtin",
+    objects: Sequence[str] | None = None,
+    weight: float = 0.01,
+    inits: int = 20,
+    seed: int = 0,
+    cache_dir: str | os.PathLike | None = None,
+):
+    """``hand`` wearing the covers of its co-designed plane (geometric energies + ``E_phys`` over ``objects``),
+    designed once and cached on disk like :func:`p2popt.design.designed_hand`.
+
+    Args:
+        hand: the bare hand.
+        surrogate: a surrogate file or ``builtin``.
+        objects: the batch of the co-design (default: the surrogate's training objects, so that the
+            objects a benchmark grasps are never the ones the plane was designed on).
+        weight: weight of ``E_phys``.
+        inits: starts of the plane NLP (limited-memory Hessian).
+        seed: seed of the starts.
+        cache_dir: design cache folder (default ``$P2POPT_CACHE/designs`` or ``~/.cache/p2popt/designs``).
+    """
+    import hashlib
+    import json
+    import shutil
+    import tempfile
+    from dataclasses import replace
+
+    from p2popt import __version__
+    from p2popt.design import hand_with_design
+    from p2popt.design.run import _cache_root, run_plane_design
+    from p2popt.objects import load_object
+    from p2popt.problems.plane import PLANE_SOLVER, PlaneSettings
+
+    sur = load_phys(surrogate, hand.name)
+    names = list(objects) if objects is not None else list(sur.model.meta["dataset"]["train_objects"])
+    h = hashlib.sha256()
+    h.update(Path(hand.urdf_path).read_bytes())
+    h.update(Path(sur.source).read_bytes())
+    h.update(json.dumps([names, weight, inits, seed, __version__]).encode())
+    root = Path(cache_dir) if cache_dir is not None else _cache_root() / "designs"
+    final = root / f"{hand.name}-phys-{h.hexdigest()[:16]}"
+    if not (final / "design.json").is_file():
+        root.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{hand.name}-phys-", dir=root))
+        try:
+            objs = [load_object(o, table=True) for o in names]
+            settings = PlaneSettings(solver=replace(PLANE_SOLVER, hessian="limited-memory", max_iter=300))
+            run_plane_design(hand, inits, seed, tmp / "design.json", tmp, settings=settings,
+                             terms=[plane_phys_term(sur, hand, objs, weight)])
+            try:
+                tmp.rename(final)
+            except OSError:
+                pass
+        finally:
+            if tmp.exists():
+                shutil.rmtree(tmp, ignore_errors=True)
+    return hand_with_design(hand, final / "design.json", out_dir=final)
