@@ -198,3 +198,36 @@ def test_precise_objective_gains_the_ephys_term(hands):
         assert np.isclose(diff, -0.5 * sur.probability(z, n, 0.032, x[6:])[0], atol=1e-9)
     g = with_term.solve_start(0)
     assert g.solve_time > 0 and len(g.q) == hand.nq_fingers
+
+
+@pytest.mark.slow
+def test_training_on_a_tiny_dataset_beats_a_constant_predictor_on_held_out_objects(root):
+    """120 records of ``p2popt design dataset`` (3 planes x 10 objects x 4 starts); two objects are held
+    out (a sphere that always held and a thin rod that mostly failed): the surrogate never saw them.
+    """
+    from p2popt.learn.phys import fit_phys
+    from p2popt.learn.train import TrainSettings
+
+    pytest.importorskip("torch")
+    s = TrainSettings(epochs=40, activation="silu", batch=64, encoder_sizes=(32, 64))
+    sur, rep = fit_phys(root / "tests/data/phys_tiny", settings=s, n_points=64, train_clouds=2,
+                        test_objects=["sphere-25mm", "cylinder-8x70mm"])
+    t = rep["test"]
+    assert rep["test_records"] == 24 and rep["train_records"] == 96
+    assert t["log_loss"] < t["constant"]["log_loss"] and t["brier"] < t["constant"]["brier"]
+    assert t["roc_auc"] > 0.6
+    assert len(rep["loss_curve"]) == len(rep["val_loss_curve"]) == 40 and rep["loss_curve"][-1] < rep["loss_curve"][0]
+    assert sur.model.meta["dataset"]["test_objects"] == ["sphere-25mm", "cylinder-8x70mm"]
+    assert sum(b["count"] for b in t["calibration"]) == 24
+
+
+def test_roc_auc_and_calibration_on_known_cases():
+    from p2popt.learn.phys import calibration, roc_auc
+
+    assert roc_auc([0, 0, 1, 1], [0.1, 0.2, 0.8, 0.9]) == 1.0
+    assert roc_auc([0, 0, 1, 1], [0.9, 0.8, 0.2, 0.1]) == 0.0
+    assert roc_auc([0, 1, 0, 1], [0.5, 0.5, 0.5, 0.5]) == 0.5
+    assert roc_auc([0, 1, 1], [0.2, 0.1, 0.3]) == 0.5
+    assert np.isnan(roc_auc([1, 1], [0.2, 0.3]))
+    cal = calibration([0, 1, 1, 0], [0.05, 0.95, 1.0, 0.5], bins=2)
+    assert [b["count"] for b in cal] == [1, 3] and cal[1]["observed"] == pytest.approx(2 / 3)

@@ -222,10 +222,12 @@ def evaluate_cmd(dataset, hand, learned, json_out, rep):
               help="Points per cloud (training and inference).")
 @click.option("--report", "report_path", default=None, type=click.Path(dir_okay=False),
               help="Also write the full report (split, loss curves, scores, calibration) as JSON.")
+@click.option("--manifest", "manifest_path", default=None, type=click.Path(dir_okay=False),
+              help="Also write the data manifest (the dataset's phys.json and every record) as JSON.")
 @click.option("--json", "json_out", is_flag=True, help="Print the report as JSON.")
 @report_options()
-def phys_cmd(dataset, out, epochs, lr, test_fraction, test_objects, split_seed, seed, points, report_path, json_out,
-             rep):
+def phys_cmd(dataset, out, epochs, lr, test_fraction, test_objects, split_seed, seed, points, report_path,
+             manifest_path, json_out, rep):
     """Train the physics surrogate f(P, q, o) (PointNet + MLP (256, 128)) on a design dataset; print the loss
     curves, ROC-AUC and calibration on held-out objects (and a constant predictor's figures to beat).
     """
@@ -244,6 +246,13 @@ def phys_cmd(dataset, out, epochs, lr, test_fraction, test_objects, split_seed, 
     sur.save(out)
     if report_path:
         Path(report_path).write_text(json.dumps(report, indent=1) + "\n")
+    if manifest_path:
+        from p2popt.learn.phys import load_records
+
+        records, desc = load_records(dataset)
+        keep = ("plane", "object", "start", "normal", "offset", "q_ti", "valid_pre_sim", "held")
+        rows = [{k: r[k] for k in keep} for r in records]
+        Path(manifest_path).write_text(json.dumps({"description": desc, "records": rows}) + "\n")
     if json_out:
         click.echo(json.dumps(report))
         return
