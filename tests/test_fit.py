@@ -59,7 +59,8 @@ def _motion(hand, grasp) -> GraspMotion:
     q = np.asarray(grasp.q, dtype=float)
     dq = np.zeros_like(q)
     dq[hand.fingers["index"].q_indices] = 0.05
-    return GraspMotion(Waypoint(T, hand.clip(q - dq)), Waypoint(T, q), Waypoint(T, hand.clip(q + dq)), "test")
+    # the motion's pre-grasp opens every finger (as an approach trajectory does); its squeeze only the index
+    return GraspMotion(Waypoint(T, hand.clip(q - 0.3)), Waypoint(T, q), Waypoint(T, hand.clip(q + dq)), "test")
 
 
 @pytest.mark.parametrize("profile", ["p2popt", "dexgraspbench"])
@@ -79,6 +80,8 @@ def test_fit_brings_a_pressing_finger_to_touch_and_opens_it_along_its_normal(set
     idx = hand.fingers["index"].q_indices
     others = np.setdiff1d(np.arange(hand.nq_fingers), idx)
     np.testing.assert_allclose(np.asarray(fitted.grasp.q)[others], q[others])  # untouched fingers keep theirs
+    # ... and hold them through the closing instead of sweeping from the motion's open pre-grasp
+    np.testing.assert_allclose(np.asarray(fitted.pregrasp.q)[others], q[others])
     # the squeeze command keeps its offset from the grasp
     np.testing.assert_allclose(
         np.asarray(fitted.squeeze.q) - np.asarray(fitted.grasp.q), np.asarray(motion.squeeze.q) - q, atol=1e-12

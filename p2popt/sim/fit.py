@@ -18,8 +18,11 @@ penetrating, with witness points):
 * **pre-grasp**: the fitted grasp with the wrist retracted ``palm_gap`` along the palm's normal (when the
   palm is a contact) and every contact finger opened along its contact normal to ``finger_gap``
   (steps of at most ``step_max``), so that the linear joint interpolation of the protocol closes each pad
-  onto the object along the normal and all contacts arrive together; the other fingers keep the motion's
-  pre-grasp.
+  onto the object along the normal and all contacts arrive together; the other fingers keep their grasp
+  joints (measured: an idle index sweeping 1.5 rad while the others close swings the light, softly welded
+  hand and knocks the object); one that would then touch (a wrapping finger that the palm's retraction pulls
+  into the object's far side) is opened along its normal like the contact fingers, or takes the motion's
+  pre-grasp if it still penetrates.
 * **squeeze**: the fitted grasp plus the motion's squeeze command relative to the grasp (the force-aware
   ``K_p^-1 J^T f``), within the joint limits.
 """
@@ -229,12 +232,19 @@ class ContactFitter:
         T_pre[:3, :3] = pre.world_T_wrist[:3, :3] @ motion.grasp.world_T_wrist[:3, :3].T @ T[:3, :3]
         if n_palm is not None:
             T_pre[:3, 3] -= n_palm * self.palm_gap
-        q_pre = np.clip(np.asarray(pre.q, dtype=float) + dq, self.lower, self.upper)
         open_f = [f for f in fingers if f in parts]
-        if open_f:
-            q_open = self._fingers_to(T_pre, q, {f: self.finger_gap for f in open_f}, normals, only_closer=set(open_f))
-            for f in open_f:
-                q_pre[self._qidx[f]] = q_open[self._qidx[f]]
+        q_pre = self._fingers_to(T_pre, q, {f: self.finger_gap for f in open_f}, normals, only_closer=set(open_f))
+        # fingers without contact hold their grasp joints (a finger sweeping through a large angle while the
+        # others close swings the hand and knocks the object), unless they would touch at the pre-grasp
+        pre_dist = self.distances(T_pre, q_pre)
+        near = [f for f in fingers if f not in open_f and f in pre_dist and pre_dist[f][0] < self.band]
+        if near:  # e.g. a wrapping finger pulled into the object's far side by the palm's retraction
+            q_pre = self._fingers_to(T_pre, q_pre, {f: self.finger_gap for f in near}, normals, only_closer=set(near))
+            pre_dist = self.distances(T_pre, q_pre)
+            q_motion = np.clip(np.asarray(pre.q, dtype=float) + dq, self.lower, self.upper)
+            for f in near:
+                if pre_dist[f][0] < 0.0:
+                    q_pre[self._qidx[f]] = q_motion[self._qidx[f]]
         sq = motion.squeeze
         q_sq = np.clip(q + (np.asarray(sq.q, dtype=float) - q0), self.lower, self.upper)
         T_sq = T.copy()
