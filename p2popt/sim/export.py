@@ -275,11 +275,17 @@ def grasp_record(
     params: SceneParams | None = None,
     mass: float | None = None,
     com: np.ndarray | None = None,
+    simulator=None,
 ) -> dict:
     """DexGraspBench's grasp dict for one grasp: the motion p2popt validates (its force-aware squeeze for
     an object of ``mass`` [kg] with centre of mass ``com (3,)`` [m] when both are given), mapped to its hand.
+    With a free-protocol ``simulator`` (:class:`p2popt.sim.validate.GraspSimulator`) it is exactly that
+    simulator's motion (a pinch seated on its fingertips, :meth:`GraspSimulator.motion`).
     """
-    motion = motion_from_grasp(hand, grasp, params, mass=mass, protocol="free", com=com)
+    if simulator is not None:
+        motion = simulator.motion(grasp)
+    else:
+        motion = motion_from_grasp(hand, grasp, params, mass=mass, protocol="free", com=com)
 
     def qpos(w: Waypoint) -> np.ndarray:
         return dexgraspbench_qpos(hand, w.world_T_wrist, w.q)
@@ -352,11 +358,12 @@ def export_dexgraspbench(
     sub.mkdir(parents=True, exist_ok=True)
     for old in sub.glob("*.npy"):
         old.unlink()
-    com = GraspSimulator(hand, obj, "free", mass, params).object_com  # where the simulator's squeeze aims
+    sim = GraspSimulator(hand, obj, "free", mass, params)  # the motion p2popt validate runs
+    com = sim.object_com
     files, starts, skipped, manifest = [], [], [], []
     for g in grasps:
         try:
-            rec = grasp_record(hand, g, str(obj_path), obj_scale, obj_pose, params, mass, com)
+            rec = grasp_record(hand, g, str(obj_path), obj_scale, obj_pose, params, mass, com, sim)
         except BadInputError as exc:
             skipped.append((g.start, str(exc)))
             continue

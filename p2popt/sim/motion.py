@@ -45,7 +45,16 @@ from p2popt.problems.lines import PointKinematics, parallel_motion, pinch_tracks
 from p2popt.results import Grasp, pose_matrix
 from p2popt.sim.params import SceneParams
 
-__all__ = ["GraspMotion", "Waypoint", "force_settings", "force_squeeze", "motion_from_grasp", "parallel_offsets"]
+__all__ = [
+    "GraspMotion",
+    "Waypoint",
+    "force_settings",
+    "force_squeeze",
+    "is_pinch",
+    "motion_from_grasp",
+    "parallel_offsets",
+    "seated_motion",
+]
 
 #: Motion sources recorded in outcomes.
 SOURCE_TRAJECTORY = "trajectory"
@@ -79,6 +88,8 @@ class GraspMotion:
             ``derived: parallel opening along d`` or ``derived: joint scaling`` (where the pre-grasp
             came from), followed by ``, force squeeze`` when the squeeze is the force-aware command.
         forces: the force-aware squeeze (grip forces, margin) when it made the squeeze command.
+        seating: how a pinch's pads were seated on the simulated fingertips
+            (:class:`p2popt.sim.seat.Seating`), when they were.
     """
 
     pregrasp: Waypoint
@@ -86,6 +97,7 @@ class GraspMotion:
     squeeze: Waypoint
     source: str
     forces: SqueezeForces | None = None
+    seating: object | None = None
 
 
 @lru_cache(maxsize=16)
@@ -129,7 +141,7 @@ def _trajectory_knot(grasp: Grasp, phase: str) -> Waypoint | None:
     return Waypoint(T, np.asarray(traj.q[i], dtype=float))
 
 
-def _is_pinch(grasp: Grasp) -> bool:
+def is_pinch(grasp: Grasp) -> bool:
     """Contacts on the thumb and the index only, at distinct points."""
     if {c.finger for c in grasp.contacts} != {"thumb", "index"}:
         return False
@@ -224,7 +236,7 @@ def _geometric_motion(hand: Hand, grasp: Grasp, params: SceneParams) -> GraspMot
     _check_grasp(hand, grasp)
     T = grasp.world_T_wrist
     q = np.asarray(grasp.q, dtype=float)
-    pinch = _is_pinch(grasp)
+    pinch = is_pinch(grasp)
     if grasp.trajectory is not None:
         pre = _trajectory_knot(grasp, "pregrasp")
         g = _trajectory_knot(grasp, "grasp") or Waypoint(T, q)
@@ -242,3 +254,31 @@ def _geometric_motion(hand: Hand, grasp: Grasp, params: SceneParams) -> GraspMot
     q_pre = hand.clip(q_open + params.scale_pregrasp * (q - q_open))
     q_sq = hand.clip(q_open + params.scale_squeeze * (q - q_open))
     return GraspMotion(Waypoint(T, q_pre), grasp_wp, Waypoint(T, q_sq), SOURCE_SCALED)
+
+
+#: Motion source of a pinch seated on the simulated fingertips.
+SOURCE_SEATED = "seated: parallel opening along d"
+
+
+def seated_motion(
+    hand: Hand, grasp: Grasp, seating, params: SceneParams, mass: float, protocol: str, com: np.ndarray | None
+) -> GraspMotion:
+    """Pre-grasp, grasp and squeeze of a pinch seated on the simulated fingertips (:mod:`p2popt.sim.seat`).
+
+    Grasp: the seated joints ``seating.q``. Pre-grasp: both pads ``seat_opening / 2`` further out along
+    the pinch line (parallel motion). Squeeze: the force-aware squeeze designed at the seated joints
+    (``squeeze = "force"`` with ``mass`` and ``com``), else each pad ``squeeze_depth`` past the seat.
+    """
+    from p2popt.sim.seat import seated_grasp
+
+    g = seated_grasp(grasp, seating)
+    T = g.world_T_wrist
+    q = np.asarray(g.q, dtype=float)
+    if params.squeeze == "force" and com is not None and mass is not None and g.contacts:
+        (q_pre,) = parallel_offsets(hand, g, [0.5 * params.seat_opening])
+        sq = force_squeeze(hand, g, params, mass, protocol, np.asarray(com, dtype=float))
+        return GraspMotion(
+            Waypoint(T, q_pre), Waypoint(T, q), Waypoint(T, sq.q_squeeze), SOURCE_SEATED + FORCE_SQUEEZE, sq, seating
+        )
+    q_pre, q_sq = parallel_offsets(hand, g, [0.5 * params.seat_opening, -params.squeeze_depth])
+    return GraspMotion(Waypoint(T, q_pre), Waypoint(T, q), Waypoint(T, q_sq), SOURCE_SEATED, None, seating)

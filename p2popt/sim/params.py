@@ -129,6 +129,20 @@ class SceneParams:
             grasp with contacts; ``depth`` the older geometric rule (precision grasps ``squeeze_depth``
             past the contacts, power grasps their trajectory's squeeze or joint scaling).
         squeeze_safety: safety factor of the force-aware squeeze on the test wrenches [-].
+        seat: seat a precision grasp's thumb and index pads on the simulated hand's own fingertips
+            before simulating (:mod:`p2popt.sim.seat`): each pad moved along the pinch line until it
+            stands ``seat_gap`` from the object in the simulated model, the pre-grasp the parallel
+            opening from there (both pads arrive together) and the squeeze designed at the seated joints.
+        seat_gap: gap of both seated pads [m] (0: touching; negative: a pre-load of that depth).
+        seat_opening: total thumb-index opening of a seated pinch's pre-grasp, each pad ``seat_opening / 2``
+            out along the line [m]. Smaller than ``pregrasp_opening``: the pads close at a quarter of the
+            speed, so the position loops' tracking lag (which differs between thumb and index) cannot
+            let one pad strike and spin a light free object before the other arrives (DexGraspBench,
+            Allegro pinches on the pen and the 20 mm cube: 9/31 held at 4 mm, 8/31 at 15 mm).
+        seat_max: largest seating move of a pad [m]. Seating corrects the difference between two models
+            of the same fingertips (2.3 mm for DexGraspBench's Allegro), not a grasp whose pads miss the
+            object: a pinch needing more (or whose pads cannot reach the gap within 0.5 mm) is
+            simulated unseated.
         scale_pregrasp: other grasps: pre-grasp joints ``q_open + s (q - q_open)`` [-].
         scale_squeeze: other grasps: squeeze joints ``q_open + s (q - q_open)`` [-].
 
@@ -180,6 +194,10 @@ class SceneParams:
     trajectory_squeeze: bool = False
     squeeze: str = "force"
     squeeze_safety: float = 2.0
+    seat: bool = True
+    seat_gap: float = 0.0
+    seat_opening: float = 0.004
+    seat_max: float = 0.003
     scale_pregrasp: float = 0.9
     scale_squeeze: float = 1.1
     primitives: bool = True
@@ -212,6 +230,8 @@ class SceneParams:
             "lift_height",
             "pregrasp_opening",
             "squeeze_depth",
+            "seat_opening",
+            "seat_max",
         ):
             v = getattr(self, name)
             if v is None and name in _FROM_HAND:
@@ -221,6 +241,8 @@ class SceneParams:
         for name in ("interp_outer", "interp_inner", "hold_steps", "check_every"):
             if int(getattr(self, name)) < 1:
                 raise BadInputError(f"SceneParams.{name} must be >= 1, got {getattr(self, name)!r}")
+        if not (isinstance(self.seat_gap, (int, float, np.floating)) and np.isfinite(self.seat_gap)):
+            raise BadInputError(f"SceneParams.seat_gap must be a finite number of metres, got {self.seat_gap!r}")
         if self.cone not in ("elliptic", "pyramidal"):
             raise BadInputError(f"SceneParams.cone must be 'elliptic' or 'pyramidal', not {self.cone!r}")
         if self.integrator not in ("implicitfast", "implicit", "Euler", "RK4"):

@@ -36,7 +36,7 @@ from p2popt.errors import BadInputError
 from p2popt.hands.model import Hand
 from p2popt.objects import GraspObject
 from p2popt.results import Grasp, SolveResult, quat_wxyz_from_matrix
-from p2popt.sim.motion import GraspMotion, Waypoint, motion_from_grasp
+from p2popt.sim.motion import GraspMotion, Waypoint, is_pinch, motion_from_grasp, seated_motion
 from p2popt.sim.params import DEFAULT_MASS, SceneParams, directions
 from p2popt.sim.scene import Scene, build_scene
 
@@ -180,6 +180,10 @@ class _Diverged(RuntimeError):
     """MuJoCo flagged an unstable simulation (bad accelerations) or produced non-finite state."""
 
 
+#: Largest gap error of a seated pinch's pads [m]; a pinch that cannot be seated closer is run unseated.
+SEAT_TOLERANCE = 5e-4
+
+
 class GraspSimulator:
     """Runs a validation protocol on grasps of one hand and one object, on one compiled model.
 
@@ -215,12 +219,33 @@ class GraspSimulator:
             BadInputError: the grasp does not fit the hand or is not finite.
         """
         t0 = time.perf_counter()
-        motion = motion_from_grasp(
-            self.hand, grasp, self.params, mass=self.mass, protocol=self.protocol, com=self.object_com
-        )
+        motion = self.motion(grasp)
         out = self.run(motion)
         squeeze = motion.forces.to_dict() if motion.forces is not None else None
         return replace(out, wall_time=time.perf_counter() - t0, squeeze=squeeze)
+
+    def motion(self, grasp: Grasp) -> GraspMotion:
+        """The motion this simulator runs for a grasp record: :func:`~p2popt.sim.motion.motion_from_grasp`,
+        and for a pinch with ``params.seat`` its pads seated on this scene's fingertips
+        (:mod:`p2popt.sim.seat`): pre-grasp, grasp and force-aware squeeze re-made at the seated joints
+        (unless a pad would move more than ``params.seat_max`` or cannot get within
+        :data:`SEAT_TOLERANCE` of the gap).
+
+        Raises:
+            BadInputError: the grasp does not fit the hand or is not finite.
+        """
+        motion = motion_from_grasp(
+            self.hand, grasp, self.params, mass=self.mass, protocol=self.protocol, com=self.object_com
+        )
+        if not self.params.seat or not is_pinch(grasp):
+            return motion
+        from p2popt.sim.seat import pad_gaps, seat_pinch
+
+        T = grasp.world_T_wrist
+        seating = seat_pinch(self.hand, grasp, lambda q: pad_gaps(self.scene, T, q), self.params.seat_gap)
+        if np.max(np.abs(seating.offsets)) > self.params.seat_max or seating.residual > SEAT_TOLERANCE:
+            return motion  # the pads miss the object (or cannot reach it): not a model difference
+        return seated_motion(self.hand, grasp, seating, self.params, self.mass, self.protocol, self.object_com)
 
     @property
     def object_com(self) -> np.ndarray:
