@@ -118,6 +118,7 @@ def _result(hand, obj, grasps) -> SolveResult:
 def test_export_writes_dexgraspbench_files_and_an_object_of_the_benchmark_mass(hands, tmp_path):
     from p2popt.sim import GraspSimulator
     from p2popt.sim.motion import motion_from_grasp
+    from p2popt.sim.params import profile_params
 
     hand = hands("allegro")
     obj = load_object("cylinder-30x80mm")
@@ -127,7 +128,8 @@ def test_export_writes_dexgraspbench_files_and_an_object_of_the_benchmark_mass(h
     assert summary.starts == (0, 1)  # only the valid ones
     rec = np.load(summary.files[1], allow_pickle=True).item()
     assert set(rec) == {"obj_path", "obj_scale", "obj_pose", "pregrasp_qpos", "grasp_qpos", "squeeze_qpos"}
-    sim = GraspSimulator(hand, obj, "free", 0.1)  # the motion p2popt validate simulates at 100 g
+    # the motion p2popt validate --profile dexgraspbench simulates at 100 g (the export's default profile)
+    sim = GraspSimulator(hand, obj, "free", 0.1, profile_params("dexgraspbench"))
     motion = motion_from_grasp(hand, grasps[1], sim.params, mass=0.1, protocol="free", com=sim.object_com)
     for key, wp in (("pregrasp_qpos", motion.pregrasp), ("grasp_qpos", motion.grasp), ("squeeze_qpos", motion.squeeze)):
         assert rec[key].shape == (23,)

@@ -125,6 +125,28 @@ def test_allegro_pinch_is_seated_on_dexgraspbench_fingertips(hands):
     assert np.max(np.abs(after)) < 5e-5
 
 
+def test_export_of_a_pinch_is_the_seated_motion(hands, tmp_path):
+    """``p2popt export dexgraspbench`` writes the motion ``validate --profile dexgraspbench`` runs: seated."""
+    from p2popt.objects import object_record
+    from p2popt.results import SolveResult
+    from p2popt.sim.export import dexgraspbench_qpos, export_dexgraspbench
+
+    hand = hands("allegro")
+    obj = load_object("cube-20mm")
+    g = _allegro_cube_pinch(hand, obj)
+    result = SolveResult(
+        problem="precise", hand=hand.name, hand_source=hand.name, joint_names=hand.joint_names,
+        object=object_record(obj), seed=0, settings={}, grasps=(g,), version="test",
+    )  # fmt: skip
+    summary = export_dexgraspbench(result, hand, obj, tmp_path)
+    rec = np.load(summary.files[0], allow_pickle=True).item()
+    m = GraspSimulator(hand, obj, "free", 0.1, profile_params("dexgraspbench")).motion(g)
+    assert m.source.startswith(SOURCE_SEATED)
+    for key, wp in (("pregrasp_qpos", m.pregrasp), ("grasp_qpos", m.grasp), ("squeeze_qpos", m.squeeze)):
+        assert np.allclose(rec[key], dexgraspbench_qpos(hand, wp.world_T_wrist, wp.q), atol=1e-12)
+    assert not np.allclose(rec["grasp_qpos"], dexgraspbench_qpos(hand, g.world_T_wrist, np.asarray(g.q)), atol=1e-5)
+
+
 def _allegro_cube_pinch(hand, obj) -> Grasp:
     """The Allegro's pinch posture closed along its thumb-index line until the URDF tip spheres are 20 mm
     apart, with the wrist placed so that they touch two opposite faces of the cube (turned to that line).

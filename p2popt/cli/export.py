@@ -19,10 +19,11 @@ def export_group() -> None:
 @click.option("--all", "all_grasps", is_flag=True, help="Export every start, not only the valid grasps.")
 @click.option(
     "--profile",
-    default="p2popt",
+    default="dexgraspbench",
     show_default=True,
     type=click.Choice(["p2popt", "dexgraspbench"]),
-    help="Scene parameters deciding the derived pre-grasp/squeeze (as for 'p2popt validate').",
+    help="Scene parameters deciding the motion, as for 'p2popt validate --profile': the default seats pinches "
+    "on the evaluator's own fingertips and designs the squeeze for its gains.",
 )
 @click.option(
     "--mass",

@@ -322,7 +322,9 @@ def export_dexgraspbench(
         hand: its hand (a hand DexGraspBench models, :data:`DEXGRASPBENCH_HANDS`).
         obj: its object, as reloaded for the result.
         out_dir: export folder (created).
-        params: scene parameters deciding the derived pre-grasp/squeeze (as for ``p2popt validate``).
+        params: scene parameters deciding the motion (as for ``p2popt validate``); default: the
+            ``dexgraspbench`` profile (:func:`p2popt.sim.params.profile_params`), so that a pinch is seated
+            on the evaluator's own fingertips and the squeeze is designed for its gains.
         only_valid: export only the grasps p2popt calls valid.
         name: sub-folder name for this result's grasps.
         mass: object mass [kg] the squeeze is made for (DexGraspBench's ``task.obj_mass``, 100 g standard);
@@ -331,13 +333,13 @@ def export_dexgraspbench(
     Raises:
         BadInputError: a hand DexGraspBench does not model, or nothing to export.
     """
-    from p2popt.sim.params import check_protocol
+    from p2popt.sim.params import check_protocol, profile_params
     from p2popt.sim.scene import object_pieces
     from p2popt.sim.validate import GraspSimulator
 
     _mapping(hand)
     check_protocol("free", mass)
-    params = params or SceneParams()
+    params = params or profile_params("dexgraspbench")
     out = Path(out_dir).resolve()
     grasps = [g for g in result.grasps if g.valid or not only_valid]
     if not grasps:
