@@ -32,7 +32,7 @@ The record says which was used (:attr:`GraspMotion.source`).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import numpy as np
@@ -269,9 +269,7 @@ def seated_motion(
     the pinch line (parallel motion). Squeeze: the force-aware squeeze designed at the seated joints
     (``squeeze = "force"`` with ``mass`` and ``com``), else each pad ``squeeze_depth`` past the seat.
     """
-    from p2popt.sim.seat import seated_grasp
-
-    g = seated_grasp(grasp, seating)
+    g = replace(grasp, q=tuple(float(v) for v in seating.q))
     T = g.world_T_wrist
     q = np.asarray(g.q, dtype=float)
     if params.squeeze == "force" and com is not None and mass is not None and g.contacts:

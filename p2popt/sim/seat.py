@@ -36,6 +36,7 @@ from p2popt.hands.model import Hand
 from p2popt.problems.approach_settings import ApproachSettings
 from p2popt.problems.lines import parallel_motion, pinch_tracks
 from p2popt.results import Grasp
+from p2popt.sim.motion import _point_kinematics
 
 __all__ = ["PINCH_FINGERS", "Seating", "pad_gaps", "seat_pinch"]
 
@@ -133,8 +134,6 @@ def seat_pinch(
         iterations: fixed-point iterations.
         tol: stop when both gaps are within this of ``gap`` [m].
     """
-    from p2popt.sim.motion import _point_kinematics
-
     kin = _point_kinematics(hand)
     tracks = pinch_tracks(hand, grasp, ApproachSettings())
     T, q0 = grasp.world_T_wrist, np.asarray(grasp.q, dtype=float)
