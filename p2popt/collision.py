@@ -103,6 +103,10 @@ class CollisionWorld:
             T[2, 3] = -_TABLE_HALF[2]
             self._table_obj = fcl.CollisionObject(fcl.Box(*(2 * _TABLE_HALF)), _transform(T))
         self.self_pairs = tuple((int(a), int(b)) for a, b in self_pairs)
+        self._pair_index = (
+            np.array([a for a, _ in self.self_pairs], dtype=int),
+            np.array([b for _, b in self.self_pairs], dtype=int),
+        )
         self._request = fcl.DistanceRequest(enable_nearest_points=True, enable_signed_distance=True)
         self._poses: list[np.ndarray] | None = None
 
@@ -181,22 +185,27 @@ class CollisionWorld:
         out: list[Witness] = []
         for i in idx:
             c, r = self._shape_center[i], self._shape_radius[i]
-            if object_:
+            if object_ and self._pieces:
+                gaps = np.linalg.norm(c - self._piece_center, axis=1) - r - self._piece_radius
                 for j, obj in enumerate(self._pieces):
-                    gap = np.linalg.norm(c - self._piece_center[j]) - r - self._piece_radius[j]
-                    if gap <= activation:
+                    if gaps[j] <= activation:
                         out.append(self._witness(i, obj, f"object:{j}", c - self._piece_center[j], piece=j))
             if table and self._table_obj is not None:
                 low = np.min(self._poses[i][:3, :3] @ self.hand.shapes[i].vertices.T, axis=1)[2] + c[2]
                 if low <= activation:
                     out.append(self._witness(i, self._table_obj, TABLE, np.array([0.0, 0.0, 1.0])))
-        if self_collision:
+        if self_collision and self.self_pairs:
             chosen = set(idx)
-            for a, b in self.self_pairs:
+            pa, pb = self._pair_index
+            gaps = (
+                np.linalg.norm(self._shape_center[pa] - self._shape_center[pb], axis=1)
+                - self._shape_radius[pa]
+                - self._shape_radius[pb]
+            )
+            for (a, b), gap in zip(self.self_pairs, gaps, strict=True):
                 if a not in chosen and b not in chosen:
                     continue
-                gap = np.linalg.norm(self._shape_center[a] - self._shape_center[b])
-                if gap - self._shape_radius[a] - self._shape_radius[b] <= activation:
+                if gap <= activation:
                     out.append(
                         self._witness(
                             a,
@@ -245,6 +254,7 @@ def default_self_pairs(
     index = tail(["index"])
     others = tail([f.name for f in hand.others()[:other_fingers]])
     candidates = [(a, b) for a in thumb for b in index + others] + [(a, b) for a in index for b in others]
+    candidates += arm_pairs(hand)
     world = CollisionWorld(hand, self_pairs=candidates)
     keep = set(candidates)
     world.set_configuration(np.eye(4), hand.posture("open"))
@@ -267,6 +277,7 @@ def power_self_pairs(hand: Hand, clearance: float = 1e-3, distal: int = 2) -> li
         for b in names[a_i + 1 :]:
             candidates |= {(min(x, y), max(x, y)) for x in tails[a] for y in tails[b]}
         candidates |= {(min(x, y), max(x, y)) for x in tails[a] for y in palm}
+    candidates |= set(arm_pairs(hand))
     world = CollisionWorld(hand, self_pairs=sorted(candidates))
     world.set_configuration(np.eye(4), hand.posture("open"))
     keep = set(candidates)
@@ -274,6 +285,19 @@ def power_self_pairs(hand: Hand, clearance: float = 1e-3, distal: int = 2) -> li
         if w.distance < clearance:
             keep.discard((w.shape, int(w.other.split(":")[1])))
     return sorted(keep)
+
+
+def arm_pairs(hand: Hand) -> list[tuple[int, int]]:
+    """Arm-hand shape pairs of a hand mounted on an arm (``hand.arm_q_indices`` non-empty): every arm
+    shape (``finger == "arm"``) against every hand shape; the callers leave out, as for finger pairs, those
+    already in contact in the ``open`` posture (the flange and the wrist link overlap by construction).
+    Empty for a free hand.
+    """
+    if not hand.arm_q_indices:
+        return []
+    arm = hand.shapes_of(["arm"])
+    rest = [i for i, s in enumerate(hand.shapes) if s.finger != "arm"]
+    return [(min(a, b), max(a, b)) for a in arm for b in rest]
 
 
 def _face_planes(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

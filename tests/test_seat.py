@@ -126,7 +126,8 @@ def test_allegro_pinch_is_seated_on_dexgraspbench_fingertips(hands):
 
 
 def test_export_of_a_pinch_is_the_seated_motion(hands, tmp_path):
-    """``p2popt export dexgraspbench`` writes the motion ``validate --profile dexgraspbench`` runs: seated."""
+    """``p2popt export dexgraspbench`` writes the motion p2popt's simulator runs on the evaluator's hand:
+    the pinch seated on its capsule fingertips."""
     from p2popt.objects import object_record
     from p2popt.results import SolveResult
     from p2popt.sim.export import dexgraspbench_qpos, export_dexgraspbench
@@ -140,7 +141,8 @@ def test_export_of_a_pinch_is_the_seated_motion(hands, tmp_path):
     )  # fmt: skip
     summary = export_dexgraspbench(result, hand, obj, tmp_path)
     rec = np.load(summary.files[0], allow_pickle=True).item()
-    m = GraspSimulator(hand, obj, "free", 0.1, profile_params("dexgraspbench")).motion(g)
+    # the export runs p2popt's simulator on the evaluator's Allegro model
+    m = GraspSimulator(hand, obj, "free", 0.1, SceneParams(hand_model="dexgraspbench")).motion(g)
     assert m.source.startswith(SOURCE_SEATED)
     for key, wp in (("pregrasp_qpos", m.pregrasp), ("grasp_qpos", m.grasp), ("squeeze_qpos", m.squeeze)):
         assert np.allclose(rec[key], dexgraspbench_qpos(hand, wp.world_T_wrist, wp.q), atol=1e-12)

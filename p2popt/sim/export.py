@@ -30,7 +30,7 @@ import json
 import math
 import os
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -40,7 +40,7 @@ from p2popt.errors import BadInputError
 from p2popt.hands.model import Hand
 from p2popt.objects import GraspObject
 from p2popt.results import Grasp, SolveResult, quat_wxyz_from_matrix
-from p2popt.sim.motion import Waypoint, motion_from_grasp
+from p2popt.sim.motion import GraspMotion, Waypoint, motion_from_grasp
 from p2popt.sim.params import DEFAULT_MASS, SceneParams
 
 __all__ = [
@@ -275,16 +275,13 @@ def grasp_record(
     params: SceneParams | None = None,
     mass: float | None = None,
     com: np.ndarray | None = None,
-    simulator=None,
+    motion: GraspMotion | None = None,
 ) -> dict:
-    """DexGraspBench's grasp dict for one grasp: the motion p2popt validates (its force-aware squeeze for
-    an object of ``mass`` [kg] with centre of mass ``com (3,)`` [m] when both are given), mapped to its hand.
-    With a free-protocol ``simulator`` (:class:`p2popt.sim.validate.GraspSimulator`) it is exactly that
-    simulator's motion (a pinch seated on its fingertips, :meth:`GraspSimulator.motion`).
+    """DexGraspBench's grasp dict for one grasp: ``motion`` when given, else the motion p2popt derives (its
+    force-aware squeeze for an object of ``mass`` [kg] with centre of mass ``com (3,)`` [m] when both are
+    given), mapped to its hand.
     """
-    if simulator is not None:
-        motion = simulator.motion(grasp)
-    else:
+    if motion is None:
         motion = motion_from_grasp(hand, grasp, params, mass=mass, protocol="free", com=com)
 
     def qpos(w: Waypoint) -> np.ndarray:
@@ -322,9 +319,7 @@ def export_dexgraspbench(
         hand: its hand (a hand DexGraspBench models, :data:`DEXGRASPBENCH_HANDS`).
         obj: its object, as reloaded for the result.
         out_dir: export folder (created).
-        params: scene parameters deciding the motion (as for ``p2popt validate``); default: the
-            ``dexgraspbench`` profile (:func:`p2popt.sim.params.profile_params`), so that a pinch is seated
-            on the evaluator's own fingertips and the squeeze is designed for its gains.
+        params: scene parameters deciding the derived pre-grasp/squeeze (as for ``p2popt validate``).
         only_valid: export only the grasps p2popt calls valid.
         name: sub-folder name for this result's grasps.
         mass: object mass [kg] the squeeze is made for (DexGraspBench's ``task.obj_mass``, 100 g standard);
@@ -333,13 +328,13 @@ def export_dexgraspbench(
     Raises:
         BadInputError: a hand DexGraspBench does not model, or nothing to export.
     """
-    from p2popt.sim.params import check_protocol, profile_params
+    from p2popt.sim.params import check_protocol
     from p2popt.sim.scene import object_pieces
     from p2popt.sim.validate import GraspSimulator
 
     _mapping(hand)
     check_protocol("free", mass)
-    params = params or profile_params("dexgraspbench")
+    params = params or SceneParams()
     out = Path(out_dir).resolve()
     grasps = [g for g in result.grasps if g.valid or not only_valid]
     if not grasps:
@@ -360,12 +355,13 @@ def export_dexgraspbench(
     sub.mkdir(parents=True, exist_ok=True)
     for old in sub.glob("*.npy"):
         old.unlink()
-    sim = GraspSimulator(hand, obj, "free", mass, params)  # the motion p2popt validate runs
-    com = sim.object_com
+    # the motion p2popt's simulator runs, fitted to the evaluator's own hand geometry (power grasps)
+    sim = GraspSimulator(hand, obj, "free", mass, replace(params, hand_model="dexgraspbench"))
+    com = sim.object_com  # where the simulator's squeeze aims
     files, starts, skipped, manifest = [], [], [], []
     for g in grasps:
         try:
-            rec = grasp_record(hand, g, str(obj_path), obj_scale, obj_pose, params, mass, com, sim)
+            rec = grasp_record(hand, g, str(obj_path), obj_scale, obj_pose, params, mass, com, sim.motion(g))
         except BadInputError as exc:
             skipped.append((g.start, str(exc)))
             continue

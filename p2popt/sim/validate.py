@@ -210,6 +210,7 @@ class GraspSimulator:
         self.scene: Scene = build_scene(hand, obj, protocol, mass, self.params)
         self.hand, self.obj, self.protocol, self.mass = hand, obj, protocol, float(mass)
         self._directions = directions(protocol)
+        self._fitter = None
 
     # ------------------------------------------------------------------ public
     def validate(self, grasp: Grasp) -> ValidationOutcome:
@@ -225,27 +226,38 @@ class GraspSimulator:
         return replace(out, wall_time=time.perf_counter() - t0, squeeze=squeeze)
 
     def motion(self, grasp: Grasp) -> GraspMotion:
-        """The motion this simulator runs for a grasp record: :func:`~p2popt.sim.motion.motion_from_grasp`,
-        and for a pinch with ``params.seat`` its pads seated on this scene's fingertips
-        (:mod:`p2popt.sim.seat`): pre-grasp, grasp and force-aware squeeze re-made at the seated joints
-        (unless a pad would move more than ``params.seat_max`` or cannot get within
-        :data:`SEAT_TOLERANCE` of the gap).
+        """The motion this simulator runs for a grasp: :func:`~p2popt.sim.motion.motion_from_grasp` (the
+        force-aware squeeze for this scene's mass and protocol), then made for the simulated hand's own
+        geometry: a thumb-index pinch seated on its fingertips with ``params.seat`` (:mod:`p2popt.sim.seat`:
+        pre-grasp, grasp and squeeze re-made at the seated joints, unless a pad would move more than
+        ``params.seat_max`` or cannot get within :data:`SEAT_TOLERANCE` of the gap), any other grasp
+        fitted with ``params.fit_contacts`` (:mod:`p2popt.sim.fit`).
 
         Raises:
             BadInputError: the grasp does not fit the hand or is not finite.
         """
-        motion = motion_from_grasp(
-            self.hand, grasp, self.params, mass=self.mass, protocol=self.protocol, com=self.object_com
-        )
-        if not self.params.seat or not is_pinch(grasp):
+        p = self.params
+        motion = motion_from_grasp(self.hand, grasp, p, mass=self.mass, protocol=self.protocol, com=self.object_com)
+        if not grasp.contacts:
             return motion
-        from p2popt.sim.seat import pad_gaps, seat_pinch
+        if is_pinch(grasp):
+            if not p.seat:
+                return motion
+            from p2popt.sim.seat import pad_gaps, seat_pinch
 
-        T = grasp.world_T_wrist
-        seating = seat_pinch(self.hand, grasp, lambda q: pad_gaps(self.scene, T, q), self.params.seat_gap)
-        if np.max(np.abs(seating.offsets)) > self.params.seat_max or seating.residual > SEAT_TOLERANCE:
-            return motion  # the pads miss the object (or cannot reach it): not a model difference
-        return seated_motion(self.hand, grasp, seating, self.params, self.mass, self.protocol, self.object_com)
+            T = grasp.world_T_wrist
+            seating = seat_pinch(self.hand, grasp, lambda q: pad_gaps(self.scene, T, q), p.seat_gap)
+            if np.max(np.abs(seating.offsets)) > p.seat_max or seating.residual > SEAT_TOLERANCE:
+                return motion  # the pads miss the object (or cannot reach it): not a model difference
+            return seated_motion(self.hand, grasp, seating, p, self.mass, self.protocol, self.object_com)
+        if not p.fit_contacts:
+            return motion
+        from p2popt.sim.fit import ContactFitter
+
+        if self._fitter is None:
+            self._fitter = ContactFitter(self.scene, palm_gap=p.pregrasp_palm_gap, finger_gap=p.pregrasp_finger_gap)
+        fitted, _ = self._fitter.fit(grasp, motion)
+        return fitted
 
     @property
     def object_com(self) -> np.ndarray:
