@@ -152,3 +152,12 @@ def test_dexgraspbench_export_writes_the_motion_fitted_to_the_evaluators_hand(se
     np.testing.assert_allclose(rec["pregrasp_qpos"], dexgraspbench_qpos(hand, m.pregrasp.world_T_wrist, m.pregrasp.q))
     unfitted = grasp_record(hand, grasp, "x", 1.0, np.zeros(7), profile_params("p2popt"))
     assert not np.allclose(rec["grasp_qpos"], unfitted["grasp_qpos"])  # the index was lifted off the cube
+
+
+def test_a_light_objects_squeeze_is_made_for_the_floor_force(setup):
+    """At 30 g the test force is 0.3 N; the squeeze of a power grasp is designed for at least 1 N."""
+    hand, q, obj, grasp = setup
+    for mass, floor, safety in ((0.1, 1.0, 2.0), (0.03, 1.0, 2.0 / 0.3), (0.03, 0.1, 2.0)):
+        params = profile_params("p2popt", squeeze_min_force=floor)
+        forces = GraspSimulator(hand, obj, "free", mass, params).motion(grasp).forces
+        assert forces.settings["safety"] == pytest.approx(safety) and forces.settings["mass"] == mass

@@ -155,6 +155,11 @@ class SceneParams:
             command relative to the grasp.
         pregrasp_palm_gap: pre-grasp retraction of the wrist along the palm's contact normal [m].
         pregrasp_finger_gap: pre-grasp distance of each contact finger along its normal [m].
+        squeeze_min_force: the force-aware squeeze of such a grasp resists test forces of at least this
+            magnitude [N] (its safety factor times ``squeeze_min_force / (force_per_kg m)`` when that is
+            above 1): grip forces of a few tenths of a newton drown in the position loops' errors
+            (measured on the public evaluator, Allegro power grasps at 30 g: 11/16 hold with the 0.3 N
+            test force's own squeeze, see docs/validation.md).
 
     Object:
 
@@ -215,6 +220,7 @@ class SceneParams:
     fit_contacts: bool = True
     pregrasp_palm_gap: float = 0.005
     pregrasp_finger_gap: float = 0.008
+    squeeze_min_force: float = 1.0
 
     def check(self) -> None:
         """Raise :class:`BadInputError` naming the first invalid value."""
@@ -247,6 +253,7 @@ class SceneParams:
             "seat_max",
             "pregrasp_palm_gap",
             "pregrasp_finger_gap",
+            "squeeze_min_force",
         ):
             v = getattr(self, name)
             if v is None and name in _FROM_HAND:

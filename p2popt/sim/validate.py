@@ -231,7 +231,8 @@ class GraspSimulator:
         geometry: a thumb-index pinch seated on its fingertips with ``params.seat`` (:mod:`p2popt.sim.seat`:
         pre-grasp, grasp and squeeze re-made at the seated joints, unless a pad would move more than
         ``params.seat_max`` or cannot get within :data:`SEAT_TOLERANCE` of the gap), any other grasp
-        fitted with ``params.fit_contacts`` (:mod:`p2popt.sim.fit`).
+        fitted with ``params.fit_contacts`` (:mod:`p2popt.sim.fit`); the squeeze of such a grasp resists test
+        forces of at least ``params.squeeze_min_force`` newtons (its safety factor scaled up for light objects).
 
         Raises:
             BadInputError: the grasp does not fit the hand or is not finite.
@@ -250,6 +251,12 @@ class GraspSimulator:
             if np.max(np.abs(seating.offsets)) > p.seat_max or seating.residual > SEAT_TOLERANCE:
                 return motion  # the pads miss the object (or cannot reach it): not a model difference
             return seated_motion(self.hand, grasp, seating, p, self.mass, self.protocol, self.object_com)
+        boost = p.squeeze_min_force / (p.force_per_kg * self.mass)
+        if boost > 1.0 and motion.forces is not None:  # a light object: grip as for the floor force
+            strong = replace(p, squeeze_safety=p.squeeze_safety * boost)
+            motion = motion_from_grasp(
+                self.hand, grasp, strong, mass=self.mass, protocol=self.protocol, com=self.object_com
+            )
         if not p.fit_contacts:
             return motion
         from p2popt.sim.fit import ContactFitter
