@@ -59,7 +59,8 @@ def _motion(hand, grasp) -> GraspMotion:
     q = np.asarray(grasp.q, dtype=float)
     dq = np.zeros_like(q)
     dq[hand.fingers["index"].q_indices] = 0.05
-    return GraspMotion(Waypoint(T, hand.clip(q - dq)), Waypoint(T, q), Waypoint(T, hand.clip(q + dq)), "test")
+    # the motion's pre-grasp opens every finger (as an approach trajectory does); its squeeze only the index
+    return GraspMotion(Waypoint(T, hand.clip(q - 0.3)), Waypoint(T, q), Waypoint(T, hand.clip(q + dq)), "test")
 
 
 @pytest.mark.parametrize("profile", ["p2popt", "dexgraspbench"])
@@ -79,6 +80,8 @@ def test_fit_brings_a_pressing_finger_to_touch_and_opens_it_along_its_normal(set
     idx = hand.fingers["index"].q_indices
     others = np.setdiff1d(np.arange(hand.nq_fingers), idx)
     np.testing.assert_allclose(np.asarray(fitted.grasp.q)[others], q[others])  # untouched fingers keep theirs
+    # ... and hold them through the closing instead of sweeping from the motion's open pre-grasp
+    np.testing.assert_allclose(np.asarray(fitted.pregrasp.q)[others], q[others])
     # the squeeze command keeps its offset from the grasp
     np.testing.assert_allclose(
         np.asarray(fitted.squeeze.q) - np.asarray(fitted.grasp.q), np.asarray(motion.squeeze.q) - q, atol=1e-12
@@ -149,3 +152,12 @@ def test_dexgraspbench_export_writes_the_motion_fitted_to_the_evaluators_hand(se
     np.testing.assert_allclose(rec["pregrasp_qpos"], dexgraspbench_qpos(hand, m.pregrasp.world_T_wrist, m.pregrasp.q))
     unfitted = grasp_record(hand, grasp, "x", 1.0, np.zeros(7), profile_params("p2popt"))
     assert not np.allclose(rec["grasp_qpos"], unfitted["grasp_qpos"])  # the index was lifted off the cube
+
+
+def test_a_light_objects_squeeze_is_made_for_the_floor_force(setup):
+    """At 30 g the test force is 0.3 N; the squeeze of a power grasp is designed for at least 1 N."""
+    hand, q, obj, grasp = setup
+    for mass, floor, safety in ((0.1, 1.0, 2.0), (0.03, 1.0, 2.0 / 0.3), (0.03, 0.1, 2.0)):
+        params = profile_params("p2popt", squeeze_min_force=floor)
+        forces = GraspSimulator(hand, obj, "free", mass, params).motion(grasp).forces
+        assert forces.settings["safety"] == pytest.approx(safety) and forces.settings["mass"] == mass
