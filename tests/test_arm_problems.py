@@ -89,3 +89,14 @@ def test_bad_arm_options_are_exit_2(capsys):
     assert "--base needs 3 or 4" in capsys.readouterr().err
     assert main(["solve", "power", "--object", "cube-20mm", "--arm", "ur5"]) == 2
     assert "valid: xarm7" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_a_base_sunk_under_the_table_is_reachable_only_through_it():
+    ah = mount_hand(load_arm("xarm7"), load_hand("xhand"), base_pose(-0.45, 0.0, -0.3))
+    problem = ArmGraspProblem("precise", ah, load_object("cube-20mm", table=True))
+    result = problem.solve(starts=2, seed=0)
+    assert not result.success
+    assert "reachable only through the table" in result.reason
+    carried = [g for g in result.grasps if g.arm.get("stage") == "arm"]
+    assert carried and all(g.arm["penetration_table"] > tol.PENETRATION_MAX for g in carried)

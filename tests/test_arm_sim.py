@@ -75,3 +75,31 @@ def test_servos_hold_the_home_posture_under_gravity(scene):
     assert m.opt.gravity[2] < 0
     # the object rests on the table, untouched
     np.testing.assert_allclose(scene.object_pose()[:3], scene.object_pose0[:3], atol=1e-3)
+
+
+@pytest.mark.slow
+def test_the_arm_lifts_and_holds_a_stored_nut_pinch(tmp_path):
+    """A stored xArm7 + covered-XHand pinch of the M4 nut: its 19-joint motion is planned again and the arm
+    executes it in MuJoCo (servos, gravity, the 10 cm lift by the arm, four lateral forces at 100 g)."""
+    from pathlib import Path
+
+    from p2popt.arms import arm_hand_from_record
+    from p2popt.design import hand_with_design
+    from p2popt.objects import load_object_record
+    from p2popt.problems.arm_motion import attach_arm_motions
+    from p2popt.results import SolveResult
+    from p2popt.sim.arm import validate_arm_result
+
+    data = Path(__file__).parent / "data"
+    result = SolveResult.load(data / "xarm7_nut_covers_result.json")
+    hand = hand_with_design(load_hand("xhand"), data / "xhand_design.json", out_dir=tmp_path)
+    ah = arm_hand_from_record(result.extra["arm"], hand)
+    obj, _ = load_object_record(result.object)
+    result = attach_arm_motions(result, ah, obj)
+    assert result.grasps[0].arm["trajectory"]["success"]
+    simulated, outcomes = validate_arm_result(result, ah, obj, mass=0.1)
+    out = outcomes[0]
+    assert out.success, out.reason
+    assert [d.direction for d in out.directions] == ["+x", "-x", "+y", "-y"]
+    assert all(d.displacement < 0.05 for d in out.directions)
+    assert simulated.grasps[0].validation["protocol"] == "table"
