@@ -8,7 +8,9 @@ For a solved grasp with its hand approach trajectory (:mod:`p2popt.problems.traj
   pose, the pre-grasp knot's wrist pose backed off by ``h`` along ``u = unit(wrist - pinch centre +
   0.5 |wrist - pinch centre| e_z)`` (away from the object and up), linear in joint space;
 * ``pregrasp``: at the hover pose the hand takes its pre-grasp shape (the last ``pregrasp`` knot of the
-  hand trajectory, 7.5 mm off each contact), away from the table and the object;
+  hand trajectory, 7.5 mm off each contact), away from the table and the object; when the descent with
+  that shape collides (a power pre-shape wrapping the object), the hand descends open to the trajectory's
+  first knot instead and the ``pregrasp`` motion follows the descent;
 * ``descend``: the wrist on the straight line from the hover pose to the pre-grasp knot (inverse
   kinematics at ``descend_steps`` points, each continued from the previous one);
 * ``grasp``/``squeeze``: the hand trajectory's knots from the pre-grasp on, the arm joints from inverse
@@ -238,15 +240,8 @@ def plan_arm_motion(
     for k in range(k_grasp + 1, len(W)):
         arm_knots[k] = ik(W[k], arm_knots[k - 1])
     close_all = np.hstack([np.array(arm_knots), qh])
-    # the hand takes its pre-grasp shape at the hover pose, above everything, and descends with it: between
-    # the hand trajectory's open and pre-grasp knots the fingers sweep (that motion is checked at its knots
-    # only, and near the table it dips into it), so the executed closing starts at the last pre-grasp knot
-    pre = [i for i, p in enumerate(tr.phase) if p == "pregrasp"]
-    k_pre = pre[-1] if pre else 0
-    close = close_all[k_pre:]
-    phase_knots = list(tr.phase[k_pre:])
     # lift: straight up, the hand holding the squeeze command
-    lift = [close[-1]]
+    lift = [close_all[-1]]
     for j in range(1, s.lift_steps + 1):
         T = W[-1].copy()
         T[2, 3] += s.lift * j / s.lift_steps
@@ -256,27 +251,35 @@ def plan_arm_motion(
     check = _Checker(ah, obj)
     contacts = np.array([c.point for c in grasp.contacts]).reshape(-1, 3)
     centre = contacts.mean(axis=0) if len(contacts) else np.asarray(obj.mesh.centroid)
-    W0 = W[k_pre]
-    u = W0[:3, 3] - centre + np.array([0.0, 0.0, 0.5]) * np.linalg.norm(W0[:3, 3] - centre)
-    u /= max(np.linalg.norm(u), 1e-12)
     home = np.concatenate([ah.arm.home, qh[0]])
+    # first choice: the hand takes its pre-grasp shape at the hover pose, above everything, and descends with
+    # it (between the hand trajectory's open and pre-grasp knots the fingers sweep, a motion checked at its
+    # knots only, which near the table can dip into it); when that descent collides (a wrapping power
+    # pre-shape), the hand descends open to the trajectory's first knot and closes from there
+    pre = [i for i, p in enumerate(tr.phase) if p == "pregrasp"]
     best = None
-    for h in s.hover:
-        # IK continued outward from the pre-grasp knot keeps the descent on one branch
-        down = np.array(list(reversed(_continued(ah, ik, W0, u, h, s.descend_steps, arm_knots[k_pre], qh[k_pre]))))
+    outward = -np.sum([c.normal for c in grasp.contacts], axis=0) if grasp.contacts else np.zeros(3)
+    for k_start, u, h in _candidates(W, pre[-1] if pre else 0, centre, outward, s.hover):
+        W0 = W[k_start]
+        # IK continued outward from the knot keeps the descent on one branch
+        down = np.array(list(reversed(_continued(ah, ik, W0, u, h, s.descend_steps, arm_knots[k_start],
+                                                 qh[k_start]))))
         hover_open = np.concatenate([down[0][: ah.n_arm], qh[0]])
         pads = np.array([_pad_points(ah, q) for q in (hover_open, down[0])])
         tau = np.array([0.0, float(np.max(np.linalg.norm(pads[1] - pads[0], axis=1))) / s.pad_speed])
-        t_a, q_a, piece_a = min_jerk_timing(np.array([home, hover_open, down[0]]), v, s.speed_fraction, s.dt, tau)
+        knots_a = np.array([home, hover_open, down[0]])
+        t_a, q_a, piece_a = min_jerk_timing(knots_a, v, s.speed_fraction, s.dt, tau)
         t_d, q_d, _ = min_jerk_timing(down, v, s.speed_fraction, s.dt, _wrist_tau(ah, down, s.wrist_speed))
         checks = [check(q) for q in np.vstack([q_a, q_d])]
         pen = _worst(checks, ("arm_table", "arm_object", "arm_hand", "hand_table", "hand_object"))
-        cand = (pen, h, (t_a, q_a, piece_a), (t_d, q_d))
+        cand = (pen, h, k_start, (t_a, q_a, piece_a), (t_d, q_d))
         if best is None or pen < best[0]:
             best = cand
-        if pen <= tol.PENETRATION_MAX:
+        if best[0] <= tol.PENETRATION_MAX:
             break
-    pen_approach, hover, (t_a, q_a, piece_a), (t_d, q_d) = best
+    pen_approach, hover, k_start, (t_a, q_a, piece_a), (t_d, q_d) = best
+    close = close_all[k_start:]
+    phase_knots = list(tr.phase[k_start:])
     phase_a = ["approach" if p == 0 else "pregrasp" for p in piece_a]
     pads = np.array([_pad_points(ah, q) for q in close])  # (K, n_pads, 3)
     tau_pads = np.max(np.linalg.norm(np.diff(pads, axis=0), axis=2), axis=1) / s.pad_speed
@@ -328,6 +331,7 @@ def plan_arm_motion(
         "max_speed_ratio": ratio,
         "speed_fraction": s.speed_fraction,
         "hover": float(hover),
+        "descend_to_knot": int(k_start),
         "penetration_approach": pen_approach,
         "penetration_closing": pen_close,
         "penetration_lift": pen_lift,
@@ -336,6 +340,27 @@ def plan_arm_motion(
         "lift": s.lift,
     }
     return ArmMotion(not reasons, "; ".join(reasons), t, q, tuple(phases), figures)
+
+
+def _candidates(W: list, k_pre: int, centre: np.ndarray, outward: np.ndarray, hovers) -> list:
+    """Descents tried in order: ``(knot the descent ends at, unit back-off direction, distance [m])``.
+
+    Knots: the pre-grasp knot (the hand pre-shaped at the hover pose), then the first knot (the hand
+    descends open). Directions: away from the pinch centre and up, ``unit(wrist - centre + 0.5 |wrist -
+    centre| e_z)``; along the contacts' summed outward normals (the palm side of a power grasp), when they
+    do not cancel; straight up.
+    """
+    out = []
+    for k in dict.fromkeys([k_pre, 0]):
+        w = W[k][:3, 3] - centre
+        dirs = [w + np.array([0.0, 0.0, 0.5]) * np.linalg.norm(w)]
+        if np.linalg.norm(outward) > 0.5:
+            dirs.append(outward / np.linalg.norm(outward) + np.array([0.0, 0.0, 0.2]))
+        dirs.append(np.array([0.0, 0.0, 1.0]))
+        for d in dirs:
+            for h in hovers:
+                out.append((k, d / np.linalg.norm(d), float(h)))
+    return out
 
 
 def _wrist_tau(ah: ArmHand, knots: np.ndarray, speed: float) -> np.ndarray:
