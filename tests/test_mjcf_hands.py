@@ -228,6 +228,26 @@ def test_bad_hand_files_exit_2(case, tmp_path, capsys):
         assert len(err.strip().splitlines()) <= 3
 
 
+@pytest.mark.slow
+def test_drafted_configuration_is_drafted_once_per_model_content(tmp_path, monkeypatch):
+    """A bare model is drafted once; the next load reads the cached draft; an edited model is drafted again."""
+    from p2popt.hands import draft
+    from p2popt.hands.loader import drafted_config
+
+    calls = []
+    real = draft.draft_config
+    monkeypatch.setattr(draft, "draft_config", lambda path, **kw: calls.append(path) or real(path, **kw))
+    model, cache = tmp_path / "g.xml", tmp_path / "cache"
+    text = (DATA / "gripper2.xml").read_text()
+    model.write_text(text)
+    first = drafted_config(model, cache)  # drafted: the draft's own mapping
+    assert drafted_config(model, cache) == first and len(calls) == 1  # read back from the cache, equal
+    model.write_text(text.replace('range="-0.4 1.0"', 'range="-0.3 1.0"'))
+    edited = drafted_config(model, cache)
+    assert len(calls) == 2 and edited["postures"]["open"] != first["postures"]["open"]
+    assert len(list((cache / "drafts").iterdir())) == 2
+
+
 # ------------------------------------------------------------------------------- p2popt hand init
 PAD_MM, PAD_DEG = 2.0, 15.0
 #: the drafted Inspire pads miss the hand-written ones (see test_hand_init_drafts_builtin_hands)

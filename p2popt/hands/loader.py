@@ -68,18 +68,16 @@ def load_hand(spec: str | os.PathLike = "xhand", config: str | os.PathLike | Non
             f"unknown hand '{spec_s}'; valid hands are: {', '.join(BUILTIN_HANDS)}, or a path to a .urdf, "
             "an MJCF .xml or a hand configuration .yaml"
         )
-    if config is None:  # a bare URDF/MJCF: draft the configuration
+    if config is None:  # a bare URDF/MJCF: draft the configuration (once per model content)
         import warnings
 
-        from p2popt.hands.draft import draft_config
-
-        draft = draft_config(model_path)
+        cfg = drafted_config(model_path)
         warnings.warn(
             f"no hand configuration for '{spec_s}': using a drafted one (review it with "
             f"'p2popt hand init {spec_s} --out {model_path.with_suffix('.yaml').name}')",
             stacklevel=2,
         )
-        cfg, config_dir = draft.config, model_path.resolve().parent
+        config_dir = model_path.resolve().parent
     else:
         config_path = Path(config)
         if not config_path.is_file():
@@ -98,6 +96,56 @@ def load_hand(spec: str | os.PathLike = "xhand", config: str | os.PathLike | Non
         urdf_path, package_dirs, mjcf_path = model_files(model_path)
         name = cfg.get("name", model_path.stem)
     return build_hand(urdf_path, cfg, name=name, package_dirs=package_dirs, source=spec_s, mjcf_path=mjcf_path)
+
+
+def drafted_config(model_path: str | os.PathLike, cache_dir: str | os.PathLike | None = None) -> dict:
+    """The drafted configuration of a bare URDF/MJCF (:func:`p2popt.hands.draft.draft_config`), cached.
+
+    Drafting searches a pinch posture (seconds); a model is drafted once and the configuration kept
+    in ``<cache>/drafts/<stem>-<key>.yaml`` (``<cache>`` = ``cache_dir``, ``$P2POPT_CACHE_DIR`` or
+    ``~/.cache/p2popt``). The key hashes what the draft depends on: the model file's name and
+    bytes, the collision meshes its (for MJCF: its URDF rewrite's) geometry names, and the drafting
+    code itself, so an edited model, mesh or drafter is drafted afresh.
+
+    Raises:
+        HandError: as :func:`p2popt.hands.draft.draft_config` (failures are not cached).
+    """
+    import hashlib
+    import xml.etree.ElementTree as ET
+
+    from p2popt.hands import draft as drafter
+    from p2popt.hands import sources
+    from p2popt.hands.mjcf import _default_cache, _write_atomic
+
+    model_path = Path(model_path)
+    urdf_path, package_dirs, _ = model_files(model_path)
+    h = hashlib.sha256(b"p2popt-draft\0" + model_path.name.encode() + b"\0")
+    for src in (drafter.__file__, sources.__file__, model_path, urdf_path):
+        h.update(Path(src).read_bytes())
+    try:
+        robot = ET.parse(urdf_path).getroot()
+        meshes = [m.get("filename", "") for c in robot.iter("collision") for m in c.iter("mesh")]
+    except ET.ParseError:
+        meshes = []  # draft_config says what is wrong with the file
+    for uri in meshes:
+        mesh = resolve_mesh_uri(uri, urdf_path.parent, tuple(package_dirs))
+        h.update(mesh.read_bytes() if mesh is not None else uri.encode())
+    path = (Path(cache_dir) if cache_dir is not None else _default_cache()) / "drafts"
+    path = path / f"{model_path.stem}-{h.hexdigest()[:16]}.yaml"
+    if path.is_file():
+        try:
+            cfg = yaml.safe_load(path.read_text())
+            if isinstance(cfg, dict) and "fingers" in cfg:
+                return cfg
+        except yaml.YAMLError:
+            pass  # a damaged cache entry: draft again
+    cfg = drafter.draft_config(model_path).config
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        _write_atomic(path, yaml.safe_dump(cfg, sort_keys=False))
+    except OSError:
+        pass  # an unwritable cache only costs the next load a new draft
+    return cfg
 
 
 def _resolve_model(cfg: dict, base: Path) -> tuple[Path, list[Path], Path | None]:
