@@ -36,3 +36,22 @@ def hands():
         return cache[name]
 
     return get
+
+
+def first_valid(problem, max_starts: int, seed: int = 0):
+    """``(grasp, tried)``: the first valid start of ``problem`` (``solve_start(k, seed)`` for k = 0, 1, ...),
+    or ``(None, tried)`` after ``max_starts``. For tests that need one valid grasp, not a rate: the same
+    starts ``problem.solve(max_starts, seed)`` would run, stopping at the first valid one."""
+    tried = []
+    for k in range(max_starts):
+        g = problem.solve_start(k, seed)
+        tried.append(g)
+        if g.valid:
+            return g, tried
+    return None, tried
+
+
+@pytest.fixture(scope="session")
+def first_valid_start():
+    """:func:`first_valid` as a fixture (tests need not import conftest)."""
+    return first_valid

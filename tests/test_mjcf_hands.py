@@ -323,14 +323,15 @@ def test_drafted_primary_pads_match_hand_written(name, fmt, drafts, hands):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", BUILTIN)
-def test_drafted_configuration_solves_the_nut(name, drafts):
+def test_drafted_configuration_solves_the_nut(name, drafts, first_valid_start):
+    """A valid grasp within 16 starts (the starts stop at the first valid one)."""
     from p2popt.objects import load_object
     from p2popt.problems.precise import PreciseGraspProblem
 
     code, text, y = drafts(name, "mjcf")
     assert code == 0, text
-    res = PreciseGraspProblem(load_hand(y), load_object("m4-nut")).solve(16, seed=0)
-    assert len(res.valid) >= 1, [g.reason for g in res.grasps]
+    grasp, tried = first_valid_start(PreciseGraspProblem(load_hand(y), load_object("m4-nut")), 16, seed=0)
+    assert grasp is not None and grasp.valid, [g.reason for g in tried]
 
 
 @pytest.mark.slow

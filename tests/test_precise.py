@@ -70,15 +70,16 @@ def test_nut_valid_grasp_each_hand(hands, root, hand_name):
 @pytest.mark.slow
 @pytest.mark.parametrize("hand_name", ["xhand", "inspire", "allegro"])
 @pytest.mark.parametrize("obj_name", ["cube-20mm", "sphere-30mm"])
-def test_table_grasps(hands, hand_name, obj_name):
+def test_table_grasps(hands, hand_name, obj_name, first_valid_start):
     hand = hands(hand_name)
     obj = load_object(obj_name, table=True)
-    # 32 starts: the rate of valid starts on the table is low for some pairs (xhand on cube-20mm: 5/32
+    # up to 32 starts: the rate of valid starts on the table is low for some pairs (xhand on cube-20mm: 5/32
     # with seed 0 on trimesh 5.2 / NumPy 2.4, where 8 starts found none); the suite wants a grasp, not
-    # a rate (benchmarks/precise.py reports rates)
-    result = PreciseGraspProblem(hand, obj).solve(starts=32, seed=0)
-    assert result.success, result.reason
-    pen, sd = _independent_check(hand, obj, result.best, table=True)
+    # a rate (benchmarks/precise.py reports rates), so the starts stop at the first valid one
+    problem = PreciseGraspProblem(hand, obj)
+    grasp, tried = first_valid_start(problem, 32, seed=0)
+    assert grasp is not None, [g.reason for g in tried]
+    pen, sd = _independent_check(hand, obj, grasp, table=True)
     assert pen["table"] <= tol.PENETRATION_MAX and pen["object"] <= tol.PENETRATION_MAX
     assert np.all(np.abs(sd) <= tol.CONTACT_DISTANCE_MAX)
 
