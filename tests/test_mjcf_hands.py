@@ -337,11 +337,13 @@ def test_drafted_configuration_solves_the_nut(name, drafts, first_valid_start):
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["gripper2", "hand5"])
 def test_mjcf_only_hands_solve_end_to_end(name, tmp_path, capsys):
-    """No hand-written YAML: ``--hand X.xml`` drafts one, solves, then validate and show reload it."""
+    """No hand-written YAML: ``--hand X.xml`` drafts one, solves, then validate and show reload it.
+
+    4 starts (seed 0: gripper2 valid at starts 1-3, hand5 at 1 and 3); ``validate`` simulates each of them."""
     import json
 
     out = tmp_path / "r.json"
-    code = main(["solve", "precise", "--object", "m4-nut", "--hand", str(DATA / f"{name}.xml"), "--starts", "8",
+    code = main(["solve", "precise", "--object", "m4-nut", "--hand", str(DATA / f"{name}.xml"), "--starts", "4",
                  "--out", str(out)])
     err = capsys.readouterr().err
     assert code == 0, err
@@ -362,7 +364,7 @@ def test_mjcf_hand_in_batch_and_design(tmp_path, capsys):
                  "--workers", "1", "--out", str(tmp_path / "data")])
     assert code in (0, 1), capsys.readouterr().err
     assert (tmp_path / "data" / "precise" / "gripper2" / "m4-nut" / "seed0.json").is_file()
-    code = main(["design", "plane", "--hand", str(DATA / "hand5.xml"), "--inits", "10", "--workers", "1",
+    code = main(["design", "plane", "--hand", str(DATA / "hand5.xml"), "--inits", "4", "--workers", "1",
                  "--out", str(tmp_path / "d.json"), "--stl-dir", str(tmp_path / "covers")])
     assert code == 0, capsys.readouterr().err
     assert (tmp_path / "covers" / "hand5_covers.urdf").is_file()

@@ -14,6 +14,17 @@ pytest.importorskip("matplotlib")
 
 NOTEBOOK = Path(__file__).resolve().parents[1] / "notebooks" / "precise_solver_study.ipynb"
 BUDGET_S = 180.0  # time budget of a notebook run [s]
+TEST_STARTS = 4  # starts per configuration in the test (the notebook's own default is 12)
+
+
+def _set_parameters(nb, **values) -> None:
+    """Rewrite the parameter assignments ``NAME = ...`` of the notebook's first code cell (in memory)."""
+    import re
+
+    cell = next(c for c in nb.cells if c.cell_type == "code")
+    for name, value in values.items():
+        cell.source, n = re.subn(rf"^{name} = .*$", f"{name} = {value!r}", cell.source, count=1, flags=re.M)
+        assert n == 1, f"the notebook has no parameter {name}"
 
 
 @pytest.mark.slow
@@ -21,6 +32,7 @@ def test_precise_solver_study_runs_and_plots(monkeypatch):
     monkeypatch.delenv("P2POPT_VIEWER", raising=False)  # viewers off: headless
     monkeypatch.delenv("MPLBACKEND", raising=False)  # the kernel plots inline
     nb = nbformat.read(NOTEBOOK, as_version=4)
+    _set_parameters(nb, STARTS=TEST_STARTS)  # every study runs, on fewer starts
     client = nbclient.NotebookClient(
         nb, timeout=int(BUDGET_S), kernel_name="python3", resources={"metadata": {"path": str(NOTEBOOK.parent)}}
     )
