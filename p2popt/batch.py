@@ -240,6 +240,19 @@ def _complete(job: BatchJob, path: Path) -> int | None:
     return len(result.valid)
 
 
+@functools.lru_cache(maxsize=4)
+def _hand(hand_spec: str):
+    """``(hand, loading warnings)``, loaded once per worker process (a hand is not changed by the
+    problems built on it; loading parses its URDF, YAML and collision meshes, ~0.2-0.8 s).
+    """
+    from p2popt.hands import load_hand
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        hand = load_hand(hand_spec)
+    return hand, _notes(caught)
+
+
 @functools.lru_cache(maxsize=2)
 def _built(problem: str, hand_spec: str, object_spec: str, scale: float | None, table: bool, settings: Any):
     """``(hand, object, problem, loading warnings)`` of a job, built once per worker process and reused by
@@ -247,14 +260,14 @@ def _built(problem: str, hand_spec: str, object_spec: str, scale: float | None, 
     with parameters many times", and a start's result depends only on its seed and index (the problem
     resets its collision world every round), so reuse gives the same result as a fresh build.
     """
-    from p2popt.hands import load_hand
     from p2popt.objects import load_object
 
+    hand, hand_notes = _hand(hand_spec)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        hand = load_hand(hand_spec)
         obj = load_object(object_spec, scale=scale, table=table)
-    return hand, obj, get_problem(problem, kind="grasp").build(hand, obj, settings=settings), _notes(caught)
+    problem_ = get_problem(problem, kind="grasp").build(hand, obj, settings=settings)
+    return hand, obj, problem_, tuple(dict.fromkeys(hand_notes + _notes(caught)))
 
 
 def run_job(job: BatchJob, out_dir: str | os.PathLike) -> JobOutcome:

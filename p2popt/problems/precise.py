@@ -273,11 +273,24 @@ class PreciseGraspProblem:
             + s.w_align * align
             + s.w_reg * (ca.sumsqr(qv - P_qref) + ca.sumsqr(w))
         )
+        # the same objective as residuals, f = ||r||^2 (1 - n^T c = ||n - c||^2 / 2 for unit n, c):
+        # the SQP backend's Gauss-Newton model
+        residual = ca.vertcat(
+            np.sqrt(s.w_energy) * force,
+            np.sqrt(s.w_energy) / self.torque_length * torque,
+            *[
+                np.sqrt(0.5 * s.w_align) * (world_dir(hand.thumb.tip_frame_id if k < n else hand.index.tip_frame_id,
+                                                      P_padn[:, k]) - contact_c[k])
+                for k in range(2 * n)
+            ],
+            np.sqrt(s.w_reg) * (qv - P_qref),
+            np.sqrt(s.w_reg) * w,
+        )
         g_slots = self.witness_rows.rows(*P_wit, world_point)
         self.n_slots = len(g_slots)
         self.n_contacts = 2 * n
         g = ca.vertcat(*contact_phi, *g_slots)
-        self.nlp = NLP("precise", x, P.vector(), f, g)
+        self.nlp = NLP("precise", x, P.vector(), f, g, residual=residual)
         self.solver = make_solver(self.nlp, s.solver)
         self.nx = x.shape[0]
         self.np = P.size

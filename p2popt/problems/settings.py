@@ -110,6 +110,9 @@ class SolverOptions:
         stall_tol: SQP only: a call also ends (as converged) once the merit moved by less than this
             fraction of itself in ``stall_iter`` iterations in a row (0: never).
         stall_iter: SQP only: see ``stall_tol``.
+        sqp_hessian: SQP only: ``exact`` (the Lagrangian's Hessian, eigenvalues clipped) or
+            ``gauss-newton`` (``2 J_r^T J_r`` of the NLP's residuals ``f = ||r||^2``, the rows'
+            curvature left out; needs an NLP that declares residuals).
         print_level: IPOPT verbosity (0 silent).
     """
 
@@ -130,6 +133,7 @@ class SolverOptions:
     warm_bound_push: float = 1e-6
     stall_tol: float = 0.0
     stall_iter: int = 0
+    sqp_hessian: str = "exact"
     print_level: int = 0
 
     def __post_init__(self) -> None:
@@ -154,6 +158,7 @@ class SolverOptions:
         check_number(o, "warm_bound_push", self.warm_bound_push, 0.0, 1.0, low_open=True)
         check_number(o, "stall_tol", self.stall_tol, 0.0, 1.0)
         check_int(o, "stall_iter", self.stall_iter, 0)
+        check_choice(o, "sqp_hessian", self.sqp_hessian, ("exact", "gauss-newton"))
         check_int(o, "print_level", self.print_level, 0, 12)
 
 

@@ -76,6 +76,10 @@ class SqpSettings:
             of the grasp NLPs) or ``proxsuite`` (dense proxqp).
         backtracks: halvings of the step before a line search gives up (then the shortest
             step is taken if it decreases the merit at all, else the call stops).
+        hessian: ``exact`` (the Lagrangian's Hessian, projected as above) or ``gauss-newton``
+            (``2 J_r^T J_r`` of the NLP's residuals ``f = ||r||^2``: positive semi-definite by
+            construction, no Hessian expression, the rows' curvature left out; the trust region of
+            the rounds and the line search globalise it). An NLP without residuals uses ``exact``.
     """
 
     max_iter: int = 50
@@ -94,8 +98,11 @@ class SqpSettings:
     qp_solver: str = "daqp"
     stall_tol: float = 0.0
     stall_iter: int = 0
+    hessian: str = "exact"
 
     def __post_init__(self) -> None:
+        if self.hessian not in ("exact", "gauss-newton"):
+            raise BadInputError(f"hessian must be 'exact' or 'gauss-newton', not {self.hessian!r}")
         if self.qp_solver not in QP_SOLVERS:
             raise BadInputError(f"qp_solver must be one of {', '.join(QP_SOLVERS)}, not {self.qp_solver!r}")
         if self.max_iter < 1:
@@ -161,7 +168,32 @@ def sqp_settings(options=None, row_unit: float = 1.0) -> SqpSettings:
         acceptable_iter=int(getattr(options, "acceptable_iter", base.acceptable_iter)),
         stall_tol=float(getattr(options, "stall_tol", base.stall_tol)),
         stall_iter=int(getattr(options, "stall_iter", base.stall_iter)),
+        hessian=str(getattr(options, "sqp_hessian", base.hessian)),
     )
+
+
+class _Buffered:
+    """A CasADi function evaluated through its zero-copy buffer (``Function.buffer``): the inputs
+    are copied into fixed float arrays and the dense outputs read back as arrays, skipping the
+    ``DM`` conversions of a Python call (~150 us of a ~170 us call of the grasp NLPs' values).
+    """
+
+    def __init__(self, function: ca.Function) -> None:
+        self.buffer, self.trigger = function.buffer()
+        self.inputs = [np.zeros(function.sparsity_in(i).nnz()) for i in range(function.n_in())]
+        self.outputs = [np.zeros(function.sparsity_out(i).nnz()) for i in range(function.n_out())]
+        self.shapes = [function.sparsity_out(i).shape for i in range(function.n_out())]
+        for i, a in enumerate(self.inputs):
+            self.buffer.set_arg(i, memoryview(a))
+        for i, r in enumerate(self.outputs):
+            self.buffer.set_res(i, memoryview(r))
+
+    def __call__(self, *args: np.ndarray) -> list[np.ndarray]:
+        """Outputs (copies, column-major reshaped to the output shapes) at the inputs."""
+        for a, v in zip(self.inputs, args, strict=True):
+            a[:] = np.ravel(v)
+        self.trigger()
+        return [r.reshape(shape, order="F").copy() for r, shape in zip(self.outputs, self.shapes, strict=True)]
 
 
 class SqpSolver:
@@ -196,18 +228,25 @@ class SqpSolver:
         g = nlp.get("g", ca.SX(0, 1) if isinstance(x, ca.SX) else ca.MX(0, 1))
         self.nx, self.ng, self.np = int(x.numel()), int(g.numel()), int(p.numel())
         lam = type(x).sym("lam_g", self.ng)
-        lagrangian = f + ca.dot(lam, g) if self.ng else f
-        hess = ca.hessian(lagrangian, x)[0]
+        residual = getattr(self.nlp, "residual", None)
+        self.gauss_newton = self.settings.hessian == "gauss-newton" and residual is not None
+        if self.gauss_newton:
+            hess = ca.jacobian(residual, x)  # the model 2 J^T J is formed in numpy (_hessian)
+        else:
+            lagrangian = f + ca.dot(lam, g) if self.ng else f
+            hess = ca.hessian(lagrangian, x)[0]
         opts = dict(function_options or {})
         self.derivatives = ca.Function(
             f"{name}_derivatives",
             [x, p, lam],
-            [f, ca.gradient(f, x), g, ca.jacobian(g, x), hess],
+            [f, ca.gradient(f, x), g, ca.densify(ca.jacobian(g, x)), ca.densify(hess)],
             ["x", "p", "lam_g"],
             ["f", "grad_f", "g", "jac_g", "hess_l"],
             opts,
         )
         self.values = ca.Function(f"{name}_values", [x, p], [f, g], ["x", "p"], ["f", "g"], opts)
+        self._eval_derivatives = _Buffered(self.derivatives)
+        self._eval_values = _Buffered(self.values)
         self._qps: dict[int, proxsuite.proxqp.dense.QP] = {}
 
     @staticmethod
@@ -309,8 +348,10 @@ class SqpSolver:
             merit, ahead = None, None
             while True:
                 if ahead is None:
-                    ahead = self.derivatives(x, p, lam)
+                    ahead = self._eval_derivatives(x, p, lam)
                 fx, grad, gx, jac, hess = (np.asarray(o, dtype=float) for o in ahead)
+                if self.gauss_newton:
+                    hess = 2.0 * (hess.T @ hess)
                 ahead = None
                 fx, grad, gr = float(fx.ravel()[0]), grad.ravel(), gx.ravel()[rows]
                 if not (np.isfinite(fx) and np.all(np.isfinite(grad)) and np.all(np.isfinite(gr))):
@@ -370,13 +411,14 @@ class SqpSolver:
                 for _ in range(s.backtracks + 1):
                     xt = np.clip(x + alpha * d, lbx, ubx)
                     if alpha == 1.0:  # usually accepted: evaluate everything the next iteration needs
-                        ahead = self.derivatives(xt, p, lam_full)
+                        ahead = self._eval_derivatives(xt, p, lam_full)
                         ft, gt = ahead[0], ahead[2]
                     else:
                         ahead = None
-                        ft, gt = self.values(xt, p)
+                        ft, gt = self._eval_values(xt, p)
                     gtr = np.asarray(gt, dtype=float).ravel()[rows]
-                    phit = float(ft) + nu * float((np.maximum(lg - gtr, 0.0) + np.maximum(gtr - ug, 0.0)).sum())
+                    viol_t = float((np.maximum(lg - gtr, 0.0) + np.maximum(gtr - ug, 0.0)).sum())
+                    phit = float(np.ravel(ft)[0]) + nu * viol_t
                     if np.isfinite(phit) and phit <= phi0 + s.armijo * alpha * slope + roundoff:
                         accepted = True
                         break
