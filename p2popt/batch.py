@@ -60,7 +60,8 @@ class BatchJob:
             accepted), names as :func:`~p2popt.problems.settings.with_options` takes them
             (``max_iter``, ``rounds``, ``hessian``...); checked when the job is made.
         solver: NLP solver of the rounds, ``ipopt`` (the reference) or ``sqp`` (the same as
-            ``settings={'solver': ...}``).
+            ``settings={'solver': ...}``); ``None``: the problem's default (``sqp`` for precise,
+            ``ipopt`` for power), recorded by name.
     """
 
     problem: str
@@ -74,10 +75,12 @@ class BatchJob:
     validate: bool = False
     mass: float = 0.1
     settings: tuple[tuple[str, Any], ...] = ()
-    solver: str = "ipopt"
+    solver: str | None = None
 
     def __post_init__(self) -> None:
         spec = get_problem(self.problem, kind="grasp")
+        if self.solver is None:
+            object.__setattr__(self, "solver", spec.settings_class()().solver.solver)
         items = self.settings.items() if isinstance(self.settings, dict) else self.settings
         norm = tuple(sorted((str(k), tuple(v) if isinstance(v, list) else v) for k, v in items))
         object.__setattr__(self, "settings", norm)

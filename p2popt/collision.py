@@ -96,6 +96,10 @@ class CollisionWorld:
             [np.max(np.linalg.norm(v - np.mean(v, axis=0), axis=1)) for v, _ in pieces]
         )
         self._piece_planes = [_face_planes(np.asarray(v, float), np.asarray(f, int)) for v, f in pieces]
+        self._piece_lo = np.array([np.min(v, axis=0) for v, _ in pieces]).reshape(-1, 3)
+        self._piece_hi = np.array([np.max(v, axis=0) for v, _ in pieces]).reshape(-1, 3)
+        self._shape_support = [_support_points(s) for s in hand.shapes]
+        self._shape_box: tuple[np.ndarray, np.ndarray] | None = None
         self.table = table
         self._table_obj = None
         if table:
@@ -125,12 +129,26 @@ class CollisionWorld:
             self._shape_center[i] = T[:3, 3]
             poses.append(T)
         self._poses = poses
+        self._shape_box = None
 
     def shape_pose(self, i: int) -> np.ndarray:
         """World pose ``(4, 4)`` of shape ``i`` at the last configuration."""
         if self._poses is None:
             raise RuntimeError("set_configuration() must be called before queries")
         return self._poses[i]
+
+    def _boxes(self) -> tuple[np.ndarray, np.ndarray]:
+        """World axis-aligned boxes ``(low (n_shapes, 3), high (n_shapes, 3))`` enclosing every shape
+        at the last configuration (from :func:`_support_points`, so they contain the exact round
+        shapes).
+        """
+        if self._shape_box is None:
+            lo, hi = np.empty((len(self._poses), 3)), np.empty((len(self._poses), 3))
+            for i, ((pts, r), T) in enumerate(zip(self._shape_support, self._poses, strict=True)):
+                w = pts @ T[:3, :3].T + T[:3, 3]
+                lo[i], hi[i] = w.min(axis=0) - r, w.max(axis=0) + r
+            self._shape_box = (lo, hi)
+        return self._shape_box
 
     def _distance(
         self, a: fcl.CollisionObject, b: fcl.CollisionObject
@@ -169,20 +187,36 @@ class CollisionWorld:
         object_: bool = True,
         table: bool = True,
         self_collision: bool = True,
+        boxes: bool = False,
     ) -> list[Witness]:
         """Witnesses of every (shape, body) pair whose distance may be below ``activation`` [m].
 
         Pairs whose bounding spheres are farther apart than ``activation`` are skipped without
-        an FCL call. ``shapes`` restricts the hand shapes (default: all).
+        an FCL call; with ``boxes`` also object and hand pairs whose axis-aligned boxes (grown by
+        ``activation`` and 1 um) do not overlap, which are apart by more than ``activation``.
+        ``shapes`` restricts the hand shapes (default: all).
         """
         if self._poses is None:
             raise RuntimeError("set_configuration() must be called before queries")
         idx = range(len(self._shape_objs)) if shapes is None else shapes
         out: list[Witness] = []
+        near_piece = near_pair = None
+        if boxes:  # (n_shapes, n_pieces) and (n_pairs,) masks of boxes that overlap (grown)
+            grow = max(activation, 0.0) + 1e-6
+            lo, hi = self._boxes()
+            near_piece = np.all(
+                (lo[:, None, :] <= self._piece_hi[None] + grow) & (self._piece_lo[None] <= hi[:, None, :] + grow),
+                axis=2,
+            )
+            if self.self_pairs:
+                a_, b_ = np.array(self.self_pairs).T
+                near_pair = np.all((lo[a_] <= hi[b_] + grow) & (lo[b_] <= hi[a_] + grow), axis=1)
         for i in idx:
             c, r = self._shape_center[i], self._shape_radius[i]
             if object_:
                 for j, obj in enumerate(self._pieces):
+                    if near_piece is not None and not near_piece[i, j]:
+                        continue
                     gap = np.linalg.norm(c - self._piece_center[j]) - r - self._piece_radius[j]
                     if gap <= activation:
                         out.append(self._witness(i, obj, f"object:{j}", c - self._piece_center[j], piece=j))
@@ -192,8 +226,8 @@ class CollisionWorld:
                     out.append(self._witness(i, self._table_obj, TABLE, np.array([0.0, 0.0, 1.0])))
         if self_collision:
             chosen = set(idx)
-            for a, b in self.self_pairs:
-                if a not in chosen and b not in chosen:
+            for k, (a, b) in enumerate(self.self_pairs):
+                if (a not in chosen and b not in chosen) or (near_pair is not None and not near_pair[k]):
                     continue
                 gap = np.linalg.norm(self._shape_center[a] - self._shape_center[b])
                 if gap - self._shape_radius[a] - self._shape_radius[b] <= activation:
@@ -213,7 +247,7 @@ class CollisionWorld:
         Returns:
             ``{"object": d_obj, "table": d_table, "self": d_self}`` (0 when not in contact).
         """
-        ws = self.witnesses(activation=0.0)
+        ws = self.witnesses(activation=0.0, boxes=True)  # pairs with boxes apart do not penetrate
         out = {"object": 0.0, "table": 0.0, "self": 0.0}
         for w in ws:
             key = "object" if w.other.startswith("object") else ("table" if w.other == TABLE else "self")
@@ -274,6 +308,19 @@ def power_self_pairs(hand: Hand, clearance: float = 1e-3, distal: int = 2) -> li
         if w.distance < clearance:
             keep.discard((w.shape, int(w.other.split(":")[1])))
     return sorted(keep)
+
+
+def _support_points(shape: CollisionShape) -> tuple[np.ndarray, float]:
+    """Points ``(m, 3)`` in the shape frame and a radius [m] whose Minkowski sum contains the exact
+    shape: its vertices for boxes and convex meshes, the centre for a sphere and the two axis end
+    points (``z = +-length / 2``) for a cylinder or capsule, with their radius.
+    """
+    if shape.kind == "sphere":
+        return np.zeros((1, 3)), float(shape.size[0])
+    if shape.kind in ("cylinder", "capsule"):
+        half = 0.5 * float(shape.size[1])
+        return np.array([[0.0, 0.0, -half], [0.0, 0.0, half]]), float(shape.size[0])
+    return np.asarray(shape.vertices, dtype=float), 0.0
 
 
 def _face_planes(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

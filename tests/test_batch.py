@@ -165,13 +165,13 @@ def test_results_from_before_jobs_named_their_solver_resume_as_ipopt(tmp_path):
     """A result (and manifest line) written before jobs had a ``solver`` field was made by IPOPT: an
     IPOPT job skips it, an SQP job is refused naming the field.
     """
-    job = _jobs()[0]
+    from dataclasses import replace
+
+    job = replace(_jobs()[0], solver="ipopt")
     run_batch([job], tmp_path, workers=1)
     path = job.path(tmp_path)
     result = SolveResult.load(path)
     old = {k: v for k, v in result.extra["batch"]["job"].items() if k != "solver"}
-    from dataclasses import replace
-
     replace(result, extra={**result.extra, "batch": {"key": job.key, "job": old}}).save(path)
     (tmp_path / "manifest.jsonl").unlink()  # the file itself is read
     again = run_batch([job], tmp_path, workers=1)
@@ -213,3 +213,12 @@ def test_resume_trusts_the_manifest_only_for_untouched_files(tmp_path, monkeypat
     summary = run_batch(jobs, tmp_path, workers=1)
     assert {o.job.key: o.status for o in summary.outcomes} == {jobs[0].key: "skipped", jobs[1].key: "solved"}
     assert SolveResult.load(damaged).success
+
+
+def test_a_job_without_a_solver_records_its_problems_default():
+    """``solver=None`` is the problem's default backend, recorded by name (so a resume compares names)."""
+    precise = plan("precise", ["xhand"], OBJECTS[:1], [0], starts=2, trajectories=False)[0]
+    power = plan("power", ["allegro"], ["cube-40mm"], [0], starts=2, trajectories=False)[0]
+    assert precise.solver == "sqp" and power.solver == "ipopt"
+    assert precise.problem_settings().solver.solver == "sqp"
+    assert plan("precise", ["xhand"], OBJECTS[:1], [0], solver="ipopt")[0].problem_settings().solver.solver == "ipopt"

@@ -158,8 +158,9 @@ def publish(viewer, html_path: str | None, serve: bool, open_browser: bool, seco
 
 #: ``--solver``: the NLP solver of the rounds (the same NLP and validity check either way).
 solver_option = click.option(
-    "--solver", default="ipopt", show_default=True, type=click.Choice(["ipopt", "sqp"]),
-    help="NLP solver: IPOPT (reference) or the dense SQP (DAQP subproblems).",
+    "--solver", default=None, type=click.Choice(["ipopt", "sqp"]),
+    help="NLP solver: IPOPT (reference) or the dense SQP (DAQP subproblems); default: the problem's "
+    "(sqp for precise, ipopt for power).",
 )
 
 

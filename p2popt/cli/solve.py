@@ -76,6 +76,8 @@ def build_grasp_problem(name: str, hand, obj, **options):
     (:func:`~p2popt.problems.settings.with_options` names: ``rounds``, ``hessian``, ``solver``...).
     """
     spec = get_problem(name, kind="grasp")
+    if options.get("solver") is None:  # the problem's own default solver
+        options.pop("solver", None)
     return spec.build(hand, obj, settings=with_options(spec.settings_class()(), **options))
 
 

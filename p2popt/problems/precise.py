@@ -65,10 +65,14 @@ from p2popt.problems.witness import WitnessRows, margin_bound
 from p2popt.results import Contact, Grasp, GraspMetrics, SolveResult, quat_wxyz_from_matrix
 from p2popt.surface import SmoothPolytopeSDF, local_sdf_expr, select_planes
 
-#: IPOPT settings of the precision grasp: short rounds that stop once the iterate is acceptable and
+#: Solver settings of the precision grasp: the dense SQP with the Gauss-Newton model of the
+#: objective (more valid grasps per CPU second than IPOPT, see ``docs/throughput.md``; IPOPT stays
+#: selectable with ``solver="ipopt"``); short rounds that stop once the iterate is acceptable and
 #: the objective has stalled (the answer is re-checked with FCL and the mesh anyway, and the next
 #: round refreshes the witnesses), warm-started from the previous round's primal-dual point.
 PRECISE_SOLVER = SolverOptions(
+    solver="sqp",
+    sqp_hessian="gauss-newton",
     max_iter=20,
     tol=1e-6,
     acceptable_tol=1e-2,

@@ -46,7 +46,8 @@ class NLP:
         g: ``(n_g, 1)`` constraint rows.
         row_unit: how many row units make a metre (``1000`` for rows in millimetres, ``1`` for
             metres); :class:`SolverOptions` tolerances in metres are multiplied by it.
-        residual: optional ``(n_r, 1)`` residuals ``r(x, p)`` with ``f = ||r||^2`` (to round-off):
+        residual: optional ``(n_r, 1)`` residuals ``r(x, p)`` with ``f = ||r||^2`` (to round-off)
+            plus terms affine in ``x``:
             the SQP backend's Gauss-Newton model ``2 J_r^T J_r`` of the Hessian uses them
             (``SolverOptions(sqp_hessian="gauss-newton")``); IPOPT ignores them.
     """

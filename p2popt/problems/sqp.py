@@ -263,15 +263,22 @@ class SqpSolver:
         )
         return worst / scale
 
-    def _step(self, qp, hess, grad, C, lo, hi, blo, bhi, D) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
-        """Solve the QP (in the variables ``y = d / D``, rows scaled to unit largest coefficient);
-        returns ``(d, row multipliers, bound multipliers, solved)`` in the original units.
+    def _convexified(self, hess: np.ndarray, D: np.ndarray) -> np.ndarray:
+        """The QP Hessian in the variables ``y = d / D``: ``hess`` symmetrised, scaled and projected
+        onto the positive-definite cone (eigenvalues clipped, module docstring).
         """
         s = self.settings
         Hs = D[:, None] * (0.5 * (hess + hess.T)) * D[None, :]
         ev, V = np.linalg.eigh(Hs)
         floor = max(s.hessian_min, s.hessian_floor * float(np.abs(ev).max(initial=0.0)))
-        Hs = (V * np.maximum(ev, floor)) @ V.T
+        return (V * np.maximum(ev, floor)) @ V.T
+
+    def _step(self, qp, Hs, grad, C, lo, hi, blo, bhi, D) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+        """Solve the QP with the convexified Hessian ``Hs`` (:meth:`_convexified`; in the variables
+        ``y = d / D``, rows scaled to unit largest coefficient); returns ``(d, row multipliers, bound
+        multipliers, solved)`` in the original units.
+        """
+        s = self.settings
         Cs = C * D[None, :]
         r = np.abs(Cs).max(axis=1, initial=0.0) if len(C) else np.zeros(0)
         r = np.where(r > 0, 1.0 / np.where(r > 0, r, 1.0), 1.0)
@@ -384,7 +391,8 @@ class SqpSolver:
                 # ---- QP subproblem with the convexified Lagrangian Hessian
                 C = jac[rows]
                 lo, hi = lg - gr, ug - gr
-                d, lam_qp, lamx_qp, solved = self._step(qp, hess, grad, C, lo, hi, lbx - x, ubx - x, scale_x)
+                Hs = self._convexified(hess, scale_x)  # once: the elastic re-solve below uses it too
+                d, lam_qp, lamx_qp, solved = self._step(qp, Hs, grad, C, lo, hi, lbx - x, ubx - x, scale_x)
                 if not solved:
                     # inconsistent linearisation: a row that d = 0 violates is relaxed to the part
                     # between d = 0 and its bound, with the L1 penalty of its violation as a linear
@@ -393,7 +401,7 @@ class SqpSolver:
                     lo_r = np.where(below, 0.0, np.where(above, hi, lo))
                     hi_r = np.where(above, 0.0, np.where(below, lo, hi))
                     cost = grad + nu * (C.T @ (above.astype(float) - below.astype(float)))
-                    d, lam_qp, lamx_qp, _ = self._step(qp, hess, cost, C, lo_r, hi_r, lbx - x, ubx - x, scale_x)
+                    d, lam_qp, lamx_qp, _ = self._step(qp, Hs, cost, C, lo_r, hi_r, lbx - x, ubx - x, scale_x)
                 it += 1
                 if not np.all(np.isfinite(d)):
                     return SqpCall(False, "error: QP subproblem failed", it, x, lam_x, lam, kkt)
