@@ -101,6 +101,32 @@ def test_default_self_pairs_exclude_overlapping_neighbours(hands):
     assert world.penetration()["self"] == 0.0
 
 
+def test_penetration_box_pruning_changes_no_figure(hands):
+    """The penetration check skips pairs whose enclosing boxes are apart: on random configurations near
+    an object (allegro: sphere tips; xhand: boxes and convex links) it reports exactly what every
+    bounding-sphere candidate measured by FCL gives, and it does skip pairs."""
+    rng = np.random.default_rng(3)
+    obj = load_object("cube-40mm")
+    pieces = [(np.asarray(p.vertices), np.asarray(p.faces)) for p in obj.pieces]
+    for name in ("xhand", "allegro"):
+        hand = hands(name)
+        pairs = default_self_pairs(hand, distal=None, other_fingers=None)
+        world = CollisionWorld(hand, pieces, table=True, self_pairs=pairs)
+        pruned = 0
+        for _ in range(40):
+            T = np.eye(4)
+            T[:3, 3] = obj.mesh.centroid + rng.normal(0.0, 0.05, 3)
+            world.set_configuration(T, rng.uniform(hand.lower, hand.upper))
+            every = world.witnesses(activation=0.0)
+            want = {"object": 0.0, "table": 0.0, "self": 0.0}
+            for w in every:
+                key = "object" if w.other.startswith("object") else ("table" if w.other == "table" else "self")
+                want[key] = max(want[key], -w.distance)
+            assert world.penetration() == want
+            pruned += len(every) - len(world.witnesses(activation=0.0, boxes=True))
+        assert pruned > 0
+
+
 # ---------------------------------------------------------------------------------- smooth SDF
 @pytest.mark.slow
 @pytest.mark.parametrize(("name", "tol_mm"), [("sphere-30mm", 0.15), ("cube-20mm", 0.02), ("cylinder-10x50mm", 0.08)])

@@ -112,7 +112,7 @@ def test_precise_sqp_grasps_pass_the_same_check_and_repeat(xhand):
 
     obj = load_object("m4-nut")
     sqp = PreciseGraspProblem(xhand, obj, with_options(PreciseSettings(), solver="sqp"))
-    ref = PreciseGraspProblem(xhand, obj)  # IPOPT path: its check is the reference
+    ref = PreciseGraspProblem(xhand, obj, with_options(PreciseSettings(), solver="ipopt"))  # the reference check
     assert isinstance(sqp.solver, SqpSolver) and not isinstance(ref.solver, SqpSolver)
     first = [sqp.solve_start(k, 0) for k in range(3)]
     again = [sqp.solve_start(k, 0) for k in range(3)]
@@ -155,3 +155,36 @@ def test_both_paths_find_precise_grasps_on_the_same_builtins(xhand):
             n[solver] = sum(pb.solve_start(k, 0).valid for k in range(8))
         assert (n["ipopt"] > 0) == (n["sqp"] > 0), (name, n)
         assert abs(n["ipopt"] - n["sqp"]) <= 3, (name, n)
+
+
+def test_gauss_newton_sqp_matches_ipopt_on_a_constrained_least_squares():
+    """f = ||r||^2 with a curved residual and a disc constraint: the Gauss-Newton model reaches IPOPT's
+    KKT point (a nonzero-residual problem, so the model is not the exact Hessian)."""
+    from p2popt.problems.solver import NLP
+
+    x, p = ca.SX.sym("x", 2), ca.SX.sym("p")
+    r = ca.vertcat(x[0] - 1.0, 10.0 * (x[1] - x[0] ** 2), 0.3 * ca.sin(3.0 * x[0]))
+    nlp = NLP("ls", x, p, ca.sumsqr(r), ca.sumsqr(x) - p**2, residual=r)
+    kw = dict(x0=[0.0, 0.0], p=[0.8], lbg=[-np.inf], ubg=[0.0])
+    ref = _ipopt(nlp.as_dict(), **kw)
+    settings = SqpSettings(max_iter=200, tol=1e-7, constr_tol=1e-8, acceptable_iter=0, hessian="gauss-newton")
+    solver = SqpSolver(nlp, settings)
+    assert solver.gauss_newton
+    out = solver.solve(**kw)
+    assert out.success
+    np.testing.assert_allclose(out.x, ref["x"], atol=1e-6)
+    np.testing.assert_allclose(out.lam_g, ref["lam_g"], atol=1e-5)
+    # without declared residuals the option falls back to the exact Hessian
+    assert not SqpSolver(nlp.as_dict(), settings).gauss_newton
+
+
+def test_buffered_evaluation_equals_a_plain_call():
+    from p2popt.problems.sqp import _Buffered
+
+    x, p = ca.SX.sym("x", 3), ca.SX.sym("p", 2)
+    F = ca.Function("F", [x, p], [ca.sumsqr(x) * p[0], ca.densify(ca.jacobian(ca.sin(x * p[1]), x))])
+    xv, pv = np.array([0.1, -0.4, 2.0]), np.array([1.5, 0.7])
+    got = _Buffered(F)(xv, pv)
+    want = [np.asarray(v, dtype=float) for v in F(xv, pv)]
+    for g, w in zip(got, want, strict=True):
+        assert g.shape == w.shape and np.array_equal(g, w)

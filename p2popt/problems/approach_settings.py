@@ -42,7 +42,8 @@ PHASES = ("open", "pregrasp", "grasp", "squeeze")
 
 #: IPOPT settings of the approach NLP (constraint tolerances 0.1 um / 10 um).
 APPROACH_SOLVER = SolverOptions(
-    max_iter=150, tol=1e-6, acceptable_tol=1e-4, acceptable_iter=5, constr_viol_tol=1e-7,
+    # 80 per round (150 before: those iterations went to rounds that crawl and fail anyway)
+    max_iter=80, tol=1e-6, acceptable_tol=1e-4, acceptable_iter=5, constr_viol_tol=1e-7,
     acceptable_constr_viol_tol=1e-5,
 )
 

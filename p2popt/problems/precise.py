@@ -73,6 +73,7 @@ from p2popt.surface import SmoothPolytopeSDF, local_sdf_expr, select_planes
 PRECISE_SOLVER = SolverOptions(
     solver="sqp",
     sqp_hessian="gauss-newton",
+    sqp_max_iter=6,  # short SQP rounds: the witnesses are refreshed sooner (more valid grasps per CPU second)
     max_iter=20,
     tol=1e-6,
     acceptable_tol=1e-2,

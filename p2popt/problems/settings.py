@@ -110,6 +110,7 @@ class SolverOptions:
         stall_tol: SQP only: a call also ends (as converged) once the merit moved by less than this
             fraction of itself in ``stall_iter`` iterations in a row (0: never).
         stall_iter: SQP only: see ``stall_tol``.
+        sqp_max_iter: SQP only: iterations per call (``None``: ``max_iter``, as IPOPT's).
         sqp_hessian: SQP only: ``exact`` (the Lagrangian's Hessian, eigenvalues clipped) or
             ``gauss-newton`` (``2 J_r^T J_r`` of the NLP's residuals ``f = ||r||^2``, the rows'
             curvature left out; needs an NLP that declares residuals).
@@ -133,6 +134,7 @@ class SolverOptions:
     warm_bound_push: float = 1e-6
     stall_tol: float = 0.0
     stall_iter: int = 0
+    sqp_max_iter: int | None = None
     sqp_hessian: str = "exact"
     print_level: int = 0
 
@@ -158,6 +160,8 @@ class SolverOptions:
         check_number(o, "warm_bound_push", self.warm_bound_push, 0.0, 1.0, low_open=True)
         check_number(o, "stall_tol", self.stall_tol, 0.0, 1.0)
         check_int(o, "stall_iter", self.stall_iter, 0)
+        if self.sqp_max_iter is not None:
+            check_int(o, "sqp_max_iter", self.sqp_max_iter, 1)
         check_choice(o, "sqp_hessian", self.sqp_hessian, ("exact", "gauss-newton"))
         check_int(o, "print_level", self.print_level, 0, 12)
 

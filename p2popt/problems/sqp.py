@@ -156,7 +156,7 @@ def sqp_settings(options=None, row_unit: float = 1.0) -> SqpSettings:
     base = SqpSettings()
     change = getattr(options, "acceptable_obj_change_tol", None)
     return SqpSettings(
-        max_iter=int(getattr(options, "max_iter", base.max_iter)),
+        max_iter=int(getattr(options, "sqp_max_iter", None) or getattr(options, "max_iter", base.max_iter)),
         tol=float(getattr(options, "tol", base.tol)),
         constr_tol=float(getattr(options, "constr_viol_tol", base.constr_tol / row_unit)) * row_unit,
         acceptable_tol=float(getattr(options, "acceptable_tol", base.acceptable_tol)),
