@@ -84,8 +84,8 @@ def test_simulator_runs_the_seated_motion(gripper, sim):
     assert m.source.startswith(SOURCE_SEATED) and m.seating is not None
     i_t, i_i = gripper.joint_names.index("thumb_slide"), gripper.joint_names.index("index_slide")
     assert m.grasp.q[[i_t, i_i]] == pytest.approx([TOUCH, TOUCH], abs=2e-5)
-    # both pads start seat_opening / 2 = 2 mm out, so they arrive together
-    assert m.pregrasp.q[[i_t, i_i]] == pytest.approx([TOUCH - 0.002] * 2, abs=2e-5)
+    # both pads start seat_opening / 2 = 1 mm out, so they arrive together
+    assert m.pregrasp.q[[i_t, i_i]] == pytest.approx([TOUCH - 0.001] * 2, abs=2e-5)
     # the force-aware squeeze is designed at the seated joints and presses both pads equally
     assert m.forces is not None and m.forces.valid
     dq = m.squeeze.q[[i_t, i_i]] - TOUCH

@@ -135,10 +135,11 @@ class SceneParams:
             opening from there (both pads arrive together) and the squeeze designed at the seated joints.
         seat_gap: gap of both seated pads [m] (0: touching; negative: a pre-load of that depth).
         seat_opening: total thumb-index opening of a seated pinch's pre-grasp, each pad ``seat_opening / 2``
-            out along the line [m]. Smaller than ``pregrasp_opening``: the pads close at a quarter of the
-            speed, so the position loops' tracking lag (which differs between thumb and index) cannot
-            let one pad strike and spin a light free object before the other arrives (DexGraspBench,
-            Allegro pinches on the pen and the 20 mm cube: 9/31 held at 4 mm, 8/31 at 15 mm).
+            out along the line [m]. Smaller than ``pregrasp_opening``: the pads close slowly, so the
+            position loops' tracking lag (which differs between thumb and index) cannot let one pad strike
+            and spin a light free object before the other arrives. Measured on the public evaluator
+            (Allegro pinches on the pen, the M4 nut and the 20 mm cube, 40 grasps, 100 g): 10 hold at 4 mm,
+            12 at 2 mm, 13 at 1 mm (a pre-load ``seat_gap = -0.5 mm``: 5; ``squeeze_safety`` 3: 8, 1.5: 9).
         seat_max: largest seating move of a pad [m]. Seating corrects the difference between two models
             of the same fingertips (2.3 mm for DexGraspBench's Allegro), not a grasp whose pads miss the
             object: a pinch needing more (or whose pads cannot reach the gap within 0.5 mm) is
@@ -206,7 +207,7 @@ class SceneParams:
     squeeze_safety: float = 2.0
     seat: bool = True
     seat_gap: float = 0.0
-    seat_opening: float = 0.004
+    seat_opening: float = 0.002
     seat_max: float = 0.003
     scale_pregrasp: float = 0.9
     scale_squeeze: float = 1.1
