@@ -1,6 +1,7 @@
 """Tests of the power-grasp motion fit (:mod:`p2popt.sim.fit`): contacts touch at the grasp in the simulated
 hand's geometry, the pre-grasp opens them along their normals, the squeeze keeps its command, pinches are
-left alone, and the DexGraspBench export writes the fitted motion (against the evaluator's hand).
+left alone, light objects get the floor squeeze, and the DexGraspBench export writes the fitted motion (against
+the evaluator's hand) under a name that tells its object folders apart.
 """
 
 from __future__ import annotations
@@ -161,3 +162,33 @@ def test_a_light_objects_squeeze_is_made_for_the_floor_force(setup):
         params = profile_params("p2popt", squeeze_min_force=floor)
         forces = GraspSimulator(hand, obj, "free", mass, params).motion(grasp).forces
         assert forces.settings["safety"] == pytest.approx(safety) and forces.settings["mass"] == mass
+
+
+def test_grasps_on_dexgraspbench_folders_are_named_by_the_folder(setup, tmp_path):
+    """Every DexGraspBench object folder holds ``mesh/simplified.obj``: two of them must not share an export."""
+    import json
+
+    import trimesh
+
+    from p2popt.sim.export import export_dexgraspbench
+
+    hand, q, _, grasp = setup
+    names = []
+    for folder in ("core_a", "core_b"):
+        root = tmp_path / folder
+        (root / "mesh").mkdir(parents=True)
+        (root / "urdf" / "meshes").mkdir(parents=True)
+        (root / "info").mkdir()
+        box = trimesh.creation.box((0.04, 0.04, 0.04))
+        box.export(root / "mesh" / "simplified.obj")
+        box.export(root / "urdf" / "meshes" / "convex_piece_000.obj")
+        (root / "info" / "simplified.json").write_text(json.dumps({"mass": 6.4e-5, "density": 1.0, "scale": 1.0}))
+        obj = load_object(root / "mesh" / "simplified.obj")
+        result = SolveResult(
+            problem="power", hand=hand.name, hand_source="allegro", joint_names=hand.joint_names,
+            object=object_record(obj), seed=0, settings={}, grasps=(grasp,), version="test",
+        )  # fmt: skip
+        summary = export_dexgraspbench(result, hand, obj, tmp_path / "out", profile_params("p2popt"))
+        assert summary.obj_path == root.resolve()  # referenced in place
+        names.append(summary.grasp_dir.name)
+    assert names == ["allegro-power-core_a", "allegro-power-core_b"]

@@ -309,7 +309,8 @@ def export_dexgraspbench(
 ) -> ExportSummary:
     """Write DexGraspBench grasp files for a result's grasps.
 
-    Layout: ``out_dir/<name>/<start>.npy`` (``name`` defaults to ``<hand>-<problem>-<object>``), the
+    Layout: ``out_dir/<name>/<start>.npy`` (``name`` defaults to ``<hand>-<problem>-<object>``, the object
+    being the DexGraspBench folder's name for an object loaded from one), the
     object folder ``out_dir/objects/<object>/`` (unless the object is a DexGraspBench folder), and
     ``out_dir/<name>/manifest.json`` listing each file's start, p2popt validity and, when the result
     was validated, p2popt's simulated verdict. Run the evaluator with ``grasp_dir=out_dir``.
@@ -351,7 +352,9 @@ def export_dexgraspbench(
         obj_path, obj_scale = out / "objects" / _slug(obj.name), 1.0
         pieces, _ = object_pieces(obj, params.decomposition)
         obj_pose = _write_object(obj, pieces, obj_path)
-    sub = out / _slug(name or f"{hand.name}-{result.problem}-{obj.name}")
+    # DexGraspBench's folders all hold ``mesh/simplified.obj``: name the grasps by the folder
+    label = folder.name if folder is not None else obj.name
+    sub = out / _slug(name or f"{hand.name}-{result.problem}-{label}")
     sub.mkdir(parents=True, exist_ok=True)
     for old in sub.glob("*.npy"):
         old.unlink()
