@@ -154,6 +154,24 @@ class PreciseSettings:
         self.__post_init__()
 
 
+@dataclass(frozen=True)
+class GraspTerm:
+    """An extra objective term of the precision grasp, e.g. a learned ``E_phys = -f(P, q, o)``.
+
+    ``weight * build(q_ti)`` is added to the NLP objective, ``q_ti`` the ``(nv, 1)`` SX thumb then index
+    joints [rad]; ``build`` must return a scalar SX expression (smooth, so IPOPT gets exact derivatives).
+
+    Attributes:
+        name: the term's name.
+        build: ``(q_ti SX) -> scalar SX``.
+        weight: its weight in the objective.
+    """
+
+    name: str
+    build: Callable[[ca.SX], ca.SX]
+    weight: float = 1.0
+
+
 @dataclass(frozen=True, eq=False)
 class _State:
     """A round's state: nominal wrist rotation, wrist position and thumb/index joints."""
@@ -172,6 +190,7 @@ class PreciseGraspProblem:
         settings: :class:`PreciseSettings`.
         table: override whether the support plane ``z = 0`` is in the collision world.
         q_others: finger posture ``(nq_fingers,)`` whose non-thumb/index entries stay fixed.
+        terms: extra objective terms (:class:`GraspTerm`).
     """
 
     name = "precise"
@@ -183,8 +202,10 @@ class PreciseGraspProblem:
         settings: PreciseSettings | None = None,
         table: bool | None = None,
         q_others: np.ndarray | None = None,
+        terms: Sequence[GraspTerm] = (),
     ) -> None:
         self.hand = hand
+        self.terms = tuple(terms)
         self.obj = obj
         self.settings = settings or PreciseSettings()
         self.table = obj.on_table if table is None else bool(table)
@@ -195,7 +216,10 @@ class PreciseGraspProblem:
                     f"hand {hand.name}: {f.name} has {len(f.pads)} pad candidates, fewer than contacts_per_finger={n}"
                 )
         self.q_base = hand.posture(self.settings.others_posture) if q_others is None else hand.clip(q_others)
-        self.var_idx = np.concatenate([hand.thumb.q_indices, hand.index.q_indices]).astype(int)
+        # a hand on an arm: the arm joints are decision variables too, its root (the arm base) stays put
+        self.var_idx = np.concatenate(
+            [np.asarray(hand.arm_q_indices, dtype=int), hand.thumb.q_indices, hand.index.q_indices]
+        ).astype(int)
         self.planes = obj.planes()
         self.sdf = SmoothPolytopeSDF(self.planes, self.settings.surface.sharpness)
         self.origin = np.asarray(obj.mesh.centroid, dtype=float)
@@ -278,9 +302,16 @@ class PreciseGraspProblem:
             + s.w_align * align
             + s.w_reg * (ca.sumsqr(qv - P_qref) + ca.sumsqr(w))
         )
+        for term in self.terms:
+            e = term.build(qv)
+            if not isinstance(e, ca.SX) or e.numel() != 1:
+                raise BadInputError(f"grasp term '{term.name}' must return a scalar casadi SX expression")
+            f = f + term.weight * e
+        self._terms_f = ca.Function("precise_terms", [qv], [ca.vertcat(*[t.build(qv) for t in self.terms])
+                                                            if self.terms else ca.SX(0, 1)])
         # the same objective as residuals, f = ||r||^2 (1 - n^T c = ||n - c||^2 / 2 for unit n, c):
-        # the SQP backend's Gauss-Newton model
-        residual = ca.vertcat(
+        # the SQP backend's Gauss-Newton model; extra grasp terms leave it the exact Hessian
+        residual = None if self.terms else ca.vertcat(
             np.sqrt(s.w_energy) * force,
             np.sqrt(s.w_energy) / self.torque_length * torque,
             *[
@@ -307,6 +338,9 @@ class PreciseGraspProblem:
         self.radius = np.concatenate(
             [np.full(3, s.trust.translation), np.full(3, s.trust.rotation), np.full(nv, s.trust.joint)]
         )
+        if hand.arm_q_indices:  # the root is the arm base: fixed (trust radius 0), the wrist is the arm's FK
+            self.radius[:6] = 0.0
+            self.lbx[:3], self.ubx[:3] = -np.inf, np.inf
 
     # ------------------------------------------------------------------ starts
     def initial_guess(self, start: int, seed: int) -> StartGuess:
@@ -539,6 +573,7 @@ def solve_precise(
 
 __all__: Sequence[str] = [
     "PRECISE_SOLVER",
+    "GraspTerm",
     "PreciseGraspProblem",
     "PreciseSettings",
     "StartGuess",
