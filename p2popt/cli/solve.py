@@ -7,7 +7,9 @@ from rich.table import Table
 
 from p2popt.cli.base import cli
 from p2popt.cli.options import (
+    arm_options,
     hand_options,
+    load_arm_hand,
     load_inputs,
     object_options,
     sim_options,
@@ -35,52 +37,107 @@ def solve() -> None:
 @click.option(
     "--design", default=None, type=click.Path(dir_okay=False), help="Wear the covers of a design.json."
 )
+@click.option("--phys", default=None, metavar="PATH|builtin",
+              help="Add E_phys = -f(P, q, o) of a physics surrogate to the objective (needs --design: P is its plane).")
+@click.option("--phys-weight", default=1e-4, show_default=True, type=click.FloatRange(0.0),
+              help="Weight of E_phys in the precise objective.")
+@arm_options
 @view_options
 @sim_options
 @report_options(json=True)
 def solve_precise_cmd(
     object_, table, scale, hand, hand_config, starts, seed, out, mu, contacts, rounds, hessian, solver, rep,
-    show_viewer=False, html_path=None, validate=False, mass=0.1, design=None,
+    show_viewer=False, html_path=None, validate=False, mass=0.1, design=None, phys=None, phys_weight=1e-4,
+    arm=None, base="-0.45,0,0", mount=None,
 ):
-    """Thumb-index precision grasps minimising E_precise = ||G c||."""
+    """Thumb-index precision grasps minimising E_precise = ||G c|| (plus w E_phys with --phys)."""
+    if phys and not design:
+        raise click.BadParameter("--phys needs --design (E_phys is evaluated on the design's plane)",
+                                 param_hint="--phys")
+    if phys and arm:
+        raise click.BadParameter("--phys works on the hand alone, not with --arm", param_hint="--phys")
+    table = table or arm is not None
     h, obj = load_inputs(hand, hand_config, object_, scale, table, design=design, rep=rep)
+    ah = arm_hand_or_none(arm, base, mount, h, obj)
     with rep.task("build precise problem") as t:
-        problem = build_grasp_problem("precise", h, obj, contacts_per_finger=contacts, mu=mu, rounds=rounds,
-                                      hessian=hessian, solver=solver)
+        options = dict(contacts_per_finger=contacts, mu=mu, rounds=rounds, hessian=hessian, solver=solver)
+        if phys:
+            import numpy as np
+
+            from p2popt.design import load_design
+            from p2popt.learn.phys import load_phys, precise_phys_term
+            from p2popt.problems.precise import PreciseGraspProblem
+
+            plane = load_design(design)["designs"][0]["plane_wrist"]
+            sur = load_phys(phys, h.extra.get("bare_hand", h.name))
+            term = precise_phys_term(sur, h, obj, plane["normal"], float(np.dot(plane["normal"], plane["point"])),
+                                     weight=phys_weight)
+            settings = with_options(get_problem("precise").settings_class()(), **options)
+            problem = PreciseGraspProblem(h, obj, settings, terms=[term])
+            rep.log(f"E_phys term: {sur.source}, weight {phys_weight:g}, plane of {design}")
+        else:
+            problem = build_grasp_problem("precise", h, obj, arm_hand=ah, **options)
     run_solve(rep, "precise", problem, h, obj, starts, seed, out, table, validate, mass, show_viewer, html_path,
-              t.elapsed)
+              t.elapsed, arm_hand=ah)
 
 
 @solve.command("power")
 @object_options
 @hand_options
 @solve_options(mu_check="force-closure", rounds=12, starts=get_problem("power").default_starts)
+@arm_options
 @view_options
 @sim_options
 @report_options(json=True)
 def solve_power_cmd(
     object_, table, scale, hand, hand_config, starts, seed, out, mu, contacts, rounds, hessian, solver, rep,
-    show_viewer=False, html_path=None, validate=False, mass=0.1,
+    show_viewer=False, html_path=None, validate=False, mass=0.1, arm=None, base="-0.45,0,0", mount=None,
 ):
     """All-finger power grasps: DFC force-closure energy ||G c|| (Liu et al. 2021), palm included."""
+    table = table or arm is not None
     h, obj = load_inputs(hand, hand_config, object_, scale, table, rep=rep)
+    ah = arm_hand_or_none(arm, base, mount, h, obj)
     with rep.task("build power problem") as t:
-        problem = build_grasp_problem("power", h, obj, contacts_per_finger=contacts, mu=mu, rounds=rounds,
-                                      hessian=hessian, solver=solver)
+        problem = build_grasp_problem("power", h, obj, arm_hand=ah, contacts_per_finger=contacts, mu=mu,
+                                      rounds=rounds, hessian=hessian, solver=solver)
     run_solve(rep, "power", problem, h, obj, starts, seed, out, table, validate, mass, show_viewer, html_path,
-              t.elapsed)
+              t.elapsed, arm_hand=ah)
 
 
-def build_grasp_problem(name: str, hand, obj, **options):
+def arm_hand_or_none(arm, base, mount, hand, obj):
+    """The hand mounted on ``--arm`` at ``--base`` (``None`` without ``--arm``); an object out of the arm's
+    reach is exit 1 with the distances.
+    """
+    import numpy as np
+
+    if arm is None:
+        return None
+    ah = load_arm_hand(arm, base, mount, hand)
+    far = ah.unreachable(np.asarray(obj.mesh.vertices))
+    if far:
+        raise NoSolutionError(far)
+    return ah
+
+
+def build_grasp_problem(name: str, hand, obj, arm_hand=None, **options):
     """The registered grasp problem ``name`` with its default settings changed by ``options``
-    (:func:`~p2popt.problems.settings.with_options` names: ``rounds``, ``hessian``, ``solver``...).
+    (:func:`~p2popt.problems.settings.with_options` names: ``rounds``, ``hessian``, ``solver``...); with
+    ``arm_hand`` (:func:`p2popt.arms.mount_hand`) the problem of that hand on its arm
+    (:class:`~p2popt.problems.arm.ArmGraspProblem`).
     """
     spec = get_problem(name, kind="grasp")
-    return spec.build(hand, obj, settings=with_options(spec.settings_class()(), **options))
+    if options.get("solver") is None:  # the problem's own default solver
+        options.pop("solver", None)
+    settings = with_options(spec.settings_class()(), **options)
+    if arm_hand is not None:
+        from p2popt.problems.arm import ArmGraspProblem
+
+        return ArmGraspProblem(name, arm_hand, obj, settings=settings)
+    return spec.build(hand, obj, settings=settings)
 
 
 def run_solve(rep, name, problem, hand, obj, starts, seed, out, table, validate, mass, show_viewer, html_path,
-              build_s: float = 0.0):
+              build_s: float = 0.0, arm_hand=None):
     """Solve (progress: starts done, valid so far), attach trajectories, validate when asked, report."""
     timings = {"build_s": build_s}
     with rep.task(f"solve {name}", total=starts, unit="starts") as t:
@@ -90,11 +147,18 @@ def run_solve(rep, name, problem, hand, obj, starts, seed, out, table, validate,
     result = with_squeeze(result, hand, obj, mass)
     timings["squeeze_s"] = rep.elapsed - t0
     t0 = rep.elapsed
-    result = with_squeeze(with_trajectories(result, hand, obj, rep), hand, obj, mass)
+    # on an arm every valid grasp gets its motion (the arm executes it); a free hand: the best three
+    n_traj = len(result.valid) if arm_hand is not None else TRAJECTORY_GRASPS
+    result = with_squeeze(with_trajectories(result, hand, obj, rep, max_grasps=n_traj), hand, obj, mass)
     timings["trajectories_s"] = rep.elapsed - t0
+    if arm_hand is not None:
+        t0 = rep.elapsed
+        result = with_arm_motions(result, arm_hand, obj, rep)
+        timings["arm_motion_s"] = rep.elapsed - t0
     if validate:
         t0 = rep.elapsed
-        result, _ = simulate(result, hand, obj, "table" if table else "free", mass, only_valid=True, rep=rep)
+        result, _ = simulate(result, hand, obj, "table" if table else "free", mass, only_valid=True, rep=rep,
+                             arm_hand=arm_hand)
         timings["validation_s"] = rep.elapsed - t0
     with solved_view(result, hand, obj, show_viewer, html_path):
         report_result(result, out, rep, timings, html_path)
@@ -128,6 +192,23 @@ def with_trajectories(result, hand, obj, rep, max_grasps: int = TRAJECTORY_GRASP
         result = attach_trajectories(
             result, hand, obj, max_grasps=max_grasps, progress=lambda g, res: t.advance(ok=int(res.success))
         )
+    return result
+
+
+def with_arm_motions(result, arm_hand, obj, rep):
+    """The 19-joint motions (home -> pre-grasp -> closing -> squeeze -> lift) of the valid grasps with a
+    hand trajectory (:func:`p2popt.problems.arm_motion.attach_arm_motions`), with a progress line.
+    """
+    from p2popt.problems.arm_motion import attach_arm_motions
+
+    n = sum(1 for g in result.valid if g.trajectory is not None)
+    if n == 0:
+        return result
+    with rep.task("arm motions", total=n, unit="grasps") as t:
+        result = attach_arm_motions(result, arm_hand, obj)
+        for g in result.valid:
+            if g.arm and "trajectory" in g.arm:
+                t.advance(ok=int(g.arm["trajectory"]["success"]))
     return result
 
 

@@ -65,10 +65,15 @@ from p2popt.problems.witness import WitnessRows, margin_bound
 from p2popt.results import Contact, Grasp, GraspMetrics, SolveResult, quat_wxyz_from_matrix
 from p2popt.surface import SmoothPolytopeSDF, local_sdf_expr, select_planes
 
-#: IPOPT settings of the precision grasp: short rounds that stop once the iterate is acceptable and
+#: Solver settings of the precision grasp: the dense SQP with the Gauss-Newton model of the
+#: objective (more valid grasps per CPU second than IPOPT, see ``docs/throughput.md``; IPOPT stays
+#: selectable with ``solver="ipopt"``); short rounds that stop once the iterate is acceptable and
 #: the objective has stalled (the answer is re-checked with FCL and the mesh anyway, and the next
 #: round refreshes the witnesses), warm-started from the previous round's primal-dual point.
 PRECISE_SOLVER = SolverOptions(
+    solver="sqp",
+    sqp_hessian="gauss-newton",
+    sqp_max_iter=6,  # short SQP rounds: the witnesses are refreshed sooner (more valid grasps per CPU second)
     max_iter=20,
     tol=1e-6,
     acceptable_tol=1e-2,
@@ -149,6 +154,24 @@ class PreciseSettings:
         self.__post_init__()
 
 
+@dataclass(frozen=True)
+class GraspTerm:
+    """An extra objective term of the precision grasp, e.g. a learned ``E_phys = -f(P, q, o)``.
+
+    ``weight * build(q_ti)`` is added to the NLP objective, ``q_ti`` the ``(nv, 1)`` SX thumb then index
+    joints [rad]; ``build`` must return a scalar SX expression (smooth, so IPOPT gets exact derivatives).
+
+    Attributes:
+        name: the term's name.
+        build: ``(q_ti SX) -> scalar SX``.
+        weight: its weight in the objective.
+    """
+
+    name: str
+    build: Callable[[ca.SX], ca.SX]
+    weight: float = 1.0
+
+
 @dataclass(frozen=True, eq=False)
 class _State:
     """A round's state: nominal wrist rotation, wrist position and thumb/index joints."""
@@ -167,6 +190,7 @@ class PreciseGraspProblem:
         settings: :class:`PreciseSettings`.
         table: override whether the support plane ``z = 0`` is in the collision world.
         q_others: finger posture ``(nq_fingers,)`` whose non-thumb/index entries stay fixed.
+        terms: extra objective terms (:class:`GraspTerm`).
     """
 
     name = "precise"
@@ -178,8 +202,10 @@ class PreciseGraspProblem:
         settings: PreciseSettings | None = None,
         table: bool | None = None,
         q_others: np.ndarray | None = None,
+        terms: Sequence[GraspTerm] = (),
     ) -> None:
         self.hand = hand
+        self.terms = tuple(terms)
         self.obj = obj
         self.settings = settings or PreciseSettings()
         self.table = obj.on_table if table is None else bool(table)
@@ -190,7 +216,10 @@ class PreciseGraspProblem:
                     f"hand {hand.name}: {f.name} has {len(f.pads)} pad candidates, fewer than contacts_per_finger={n}"
                 )
         self.q_base = hand.posture(self.settings.others_posture) if q_others is None else hand.clip(q_others)
-        self.var_idx = np.concatenate([hand.thumb.q_indices, hand.index.q_indices]).astype(int)
+        # a hand on an arm: the arm joints are decision variables too, its root (the arm base) stays put
+        self.var_idx = np.concatenate(
+            [np.asarray(hand.arm_q_indices, dtype=int), hand.thumb.q_indices, hand.index.q_indices]
+        ).astype(int)
         self.planes = obj.planes()
         self.sdf = SmoothPolytopeSDF(self.planes, self.settings.surface.sharpness)
         self.origin = np.asarray(obj.mesh.centroid, dtype=float)
@@ -273,11 +302,31 @@ class PreciseGraspProblem:
             + s.w_align * align
             + s.w_reg * (ca.sumsqr(qv - P_qref) + ca.sumsqr(w))
         )
+        for term in self.terms:
+            e = term.build(qv)
+            if not isinstance(e, ca.SX) or e.numel() != 1:
+                raise BadInputError(f"grasp term '{term.name}' must return a scalar casadi SX expression")
+            f = f + term.weight * e
+        self._terms_f = ca.Function("precise_terms", [qv], [ca.vertcat(*[t.build(qv) for t in self.terms])
+                                                            if self.terms else ca.SX(0, 1)])
+        # the same objective as residuals, f = ||r||^2 (1 - n^T c = ||n - c||^2 / 2 for unit n, c):
+        # the SQP backend's Gauss-Newton model; extra grasp terms leave it the exact Hessian
+        residual = None if self.terms else ca.vertcat(
+            np.sqrt(s.w_energy) * force,
+            np.sqrt(s.w_energy) / self.torque_length * torque,
+            *[
+                np.sqrt(0.5 * s.w_align) * (world_dir(hand.thumb.tip_frame_id if k < n else hand.index.tip_frame_id,
+                                                      P_padn[:, k]) - contact_c[k])
+                for k in range(2 * n)
+            ],
+            np.sqrt(s.w_reg) * (qv - P_qref),
+            np.sqrt(s.w_reg) * w,
+        )
         g_slots = self.witness_rows.rows(*P_wit, world_point)
         self.n_slots = len(g_slots)
         self.n_contacts = 2 * n
         g = ca.vertcat(*contact_phi, *g_slots)
-        self.nlp = NLP("precise", x, P.vector(), f, g)
+        self.nlp = NLP("precise", x, P.vector(), f, g, residual=residual)
         self.solver = make_solver(self.nlp, s.solver)
         self.nx = x.shape[0]
         self.np = P.size
@@ -289,6 +338,9 @@ class PreciseGraspProblem:
         self.radius = np.concatenate(
             [np.full(3, s.trust.translation), np.full(3, s.trust.rotation), np.full(nv, s.trust.joint)]
         )
+        if hand.arm_q_indices:  # the root is the arm base: fixed (trust radius 0), the wrist is the arm's FK
+            self.radius[:6] = 0.0
+            self.lbx[:3], self.ubx[:3] = -np.inf, np.inf
 
     # ------------------------------------------------------------------ starts
     def initial_guess(self, start: int, seed: int) -> StartGuess:
@@ -521,6 +573,7 @@ def solve_precise(
 
 __all__: Sequence[str] = [
     "PRECISE_SOLVER",
+    "GraspTerm",
     "PreciseGraspProblem",
     "PreciseSettings",
     "StartGuess",

@@ -36,7 +36,7 @@ from p2popt.errors import BadInputError
 from p2popt.hands.model import Hand
 from p2popt.objects import GraspObject
 from p2popt.results import Grasp, SolveResult, quat_wxyz_from_matrix
-from p2popt.sim.motion import GraspMotion, Waypoint, motion_from_grasp
+from p2popt.sim.motion import GraspMotion, Waypoint, is_pinch, motion_from_grasp, seated_motion
 from p2popt.sim.params import DEFAULT_MASS, SceneParams, directions
 from p2popt.sim.scene import Scene, build_scene
 
@@ -180,6 +180,10 @@ class _Diverged(RuntimeError):
     """MuJoCo flagged an unstable simulation (bad accelerations) or produced non-finite state."""
 
 
+#: Largest gap error of a seated pinch's pads [m]; a pinch that cannot be seated closer is run unseated.
+SEAT_TOLERANCE = 5e-4
+
+
 class GraspSimulator:
     """Runs a validation protocol on grasps of one hand and one object, on one compiled model.
 
@@ -206,6 +210,7 @@ class GraspSimulator:
         self.scene: Scene = build_scene(hand, obj, protocol, mass, self.params)
         self.hand, self.obj, self.protocol, self.mass = hand, obj, protocol, float(mass)
         self._directions = directions(protocol)
+        self._fitter = None
 
     # ------------------------------------------------------------------ public
     def validate(self, grasp: Grasp) -> ValidationOutcome:
@@ -215,12 +220,51 @@ class GraspSimulator:
             BadInputError: the grasp does not fit the hand or is not finite.
         """
         t0 = time.perf_counter()
-        motion = motion_from_grasp(
-            self.hand, grasp, self.params, mass=self.mass, protocol=self.protocol, com=self.object_com
-        )
+        motion = self.motion(grasp)
         out = self.run(motion)
         squeeze = motion.forces.to_dict() if motion.forces is not None else None
         return replace(out, wall_time=time.perf_counter() - t0, squeeze=squeeze)
+
+    def motion(self, grasp: Grasp) -> GraspMotion:
+        """The motion this simulator runs for a grasp: :func:`~p2popt.sim.motion.motion_from_grasp` (the
+        force-aware squeeze for this scene's mass and protocol), then made for the simulated hand's own
+        geometry: a thumb-index pinch seated on its fingertips with ``params.seat`` (:mod:`p2popt.sim.seat`:
+        pre-grasp, grasp and squeeze re-made at the seated joints, unless a pad would move more than
+        ``params.seat_max`` or cannot get within :data:`SEAT_TOLERANCE` of the gap), any other grasp
+        fitted with ``params.fit_contacts`` (:mod:`p2popt.sim.fit`); the squeeze of such a grasp resists test
+        forces of at least ``params.squeeze_min_force`` newtons (its safety factor scaled up for light objects).
+
+        Raises:
+            BadInputError: the grasp does not fit the hand or is not finite.
+        """
+        p = self.params
+        motion = motion_from_grasp(self.hand, grasp, p, mass=self.mass, protocol=self.protocol, com=self.object_com)
+        if not grasp.contacts:
+            return motion
+        if is_pinch(grasp):
+            if not p.seat:
+                return motion
+            from p2popt.sim.seat import pad_gaps, seat_pinch
+
+            T = grasp.world_T_wrist
+            seating = seat_pinch(self.hand, grasp, lambda q: pad_gaps(self.scene, T, q), p.seat_gap)
+            if np.max(np.abs(seating.offsets)) > p.seat_max or seating.residual > SEAT_TOLERANCE:
+                return motion  # the pads miss the object (or cannot reach it): not a model difference
+            return seated_motion(self.hand, grasp, seating, p, self.mass, self.protocol, self.object_com)
+        boost = p.squeeze_min_force / (p.force_per_kg * self.mass)
+        if boost > 1.0 and motion.forces is not None:  # a light object: grip as for the floor force
+            strong = replace(p, squeeze_safety=p.squeeze_safety * boost)
+            motion = motion_from_grasp(
+                self.hand, grasp, strong, mass=self.mass, protocol=self.protocol, com=self.object_com
+            )
+        if not p.fit_contacts:
+            return motion
+        from p2popt.sim.fit import ContactFitter
+
+        if self._fitter is None:
+            self._fitter = ContactFitter(self.scene, palm_gap=p.pregrasp_palm_gap, finger_gap=p.pregrasp_finger_gap)
+        fitted, _ = self._fitter.fit(grasp, motion)
+        return fitted
 
     @property
     def object_com(self) -> np.ndarray:
