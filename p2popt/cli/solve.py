@@ -126,6 +126,8 @@ def build_grasp_problem(name: str, hand, obj, arm_hand=None, **options):
     (:class:`~p2popt.problems.arm.ArmGraspProblem`).
     """
     spec = get_problem(name, kind="grasp")
+    if options.get("solver") is None:  # the problem's own default solver
+        options.pop("solver", None)
     settings = with_options(spec.settings_class()(), **options)
     if arm_hand is not None:
         from p2popt.problems.arm import ArmGraspProblem
