@@ -58,6 +58,8 @@ if TYPE_CHECKING:  # pragma: no cover
 
 #: Hand colour (RGB in [0, 1]): saturated blue, hue 220 degrees.
 HAND_RGB = (0.10, 0.33, 0.92)
+#: Colour of an arm's links (a hand mounted on an arm).
+ARM_RGB = (0.78, 0.78, 0.8)
 #: Object colour: orange, hue 30 degrees.
 OBJECT_RGB = (1.00, 0.50, 0.00)
 #: Table colour: light warm grey (saturation < 0.1).
@@ -560,8 +562,11 @@ class GraspViewer:
         links = sorted({m.link for m in meshes} | {e.link for e in (attached or {}).values() if e.link})
         for link in links:
             hand.frame_id(link)  # FrameNotFoundError lists the valid names
+        arm_links = {sh.link for sh in hand.shapes if sh.finger == "arm"}  # a hand on an arm: the arm in grey
         for k, m in enumerate(meshes):
             colour = rgb if rgb is not None else (m.rgb or HAND_RGB)
+            if m.link in arm_links:
+                colour = ARM_RGB
             self.root[f"{name}/{m.link}/{k}"].set_object(_geometry(m.mesh), _material(colour))
         for key, extra in (attached or {}).items():
             if not extra.link:

@@ -123,3 +123,45 @@ def test_attach_writes_the_motion_into_the_record(setup, tmp_path):
     assert back.extra["arm"]["trajectory_joint_names"][:7] == [f"joint{k}" for k in range(1, 8)]
     with pytest.raises(BadInputError, match="no arm joints"):
         plan_arm_motion(ah, obj, result.valid[0].__class__(**{**result.valid[0].__dict__, "arm": None}))
+
+
+@pytest.mark.slow
+def test_show_draws_the_arm_and_animates_the_motion(setup, motion):
+    import dataclasses
+
+    import meshcat
+
+    from p2popt.viz import ARM_RGB, GraspViewer, show_result
+
+    class Window:  # meshcat's window without a server: records the commands
+        web_url = "http://recording.invalid/static/"
+
+        def __init__(self) -> None:
+            self.commands: list[dict] = []
+
+        def send(self, command) -> None:
+            self.commands.append(command.lower())
+
+    ah, _, grasp, result = setup
+    g = dataclasses.replace(grasp, arm={**grasp.arm, "trajectory": motion.to_dict()})
+    window = Window()
+    viewer = GraspViewer(meshcat.Visualizer(window=window))
+    show_result(dataclasses.replace(result, grasps=(g,)), 0, viewer=viewer, hand=ah.hand, animate=False)
+    # the animation show_result adds (at 30 fps), here at 5 fps to keep the test short
+    viewer.add_joint_trajectory(motion.t, motion.q, motion.phase, ah.world_T_base, name="robot", fps=5,
+                                wrist_frame=ah.hand.wrist_frame)
+    drawn = {c["path"] for c in window.commands if c["type"] == "set_object"}
+    assert any("/robot/link4/" in p for p in drawn) and any("/robot/right_hand_link/" in p for p in drawn)
+    arm_cmd = next(c for c in window.commands if c["type"] == "set_object" and "/robot/link2/" in c["path"])
+    c = arm_cmd["object"]["materials"][0]["color"]
+    assert abs(((c >> 16) & 255) / 255.0 - ARM_RGB[0]) < 0.01
+    (anim,) = [c for c in window.commands if c["type"] == "set_animation"]
+    clips = {a["path"]: a["clip"] for a in anim["animations"]}
+    flange = {t["name"]: t["keys"] for t in clips["/meshcat/p2popt/robot/link7"]["tracks"]}
+    assert len(flange[".position"]) >= 5 * motion.t[-1]
+    t_last = (len(flange[".position"]) - 1) / 5.0  # the last animation frame's time
+    q_last = np.array([np.interp(t_last, motion.t, motion.q[:, j]) for j in range(19)])
+    end = ah.frame_poses(q_last)[ah.robot.frame_id("link7")]
+    np.testing.assert_allclose(flange[".position"][-1]["value"], end[:3, 3], atol=1e-6)
+    obj = {t["name"]: t["keys"] for t in clips["/meshcat/p2popt/object"]["tracks"]}
+    assert obj[".position"][-1]["value"][2] == pytest.approx(0.10, abs=2e-3)  # carried up by the lift
