@@ -15,7 +15,9 @@ parallel closing, squeeze, 10 cm lift, linearly interpolated between its samples
 ``settle`` seconds; then, from that state, each lateral test force (``force_per_kg * mass`` newtons,
 ``+x, -x, +y, -y``) acts on the object for ``hold_steps`` while gravity pulls (the same hold and
 success rule as :class:`p2popt.sim.validate.GraspSimulator`: within ``max_displacement`` and
-``max_rotation`` of the object's pose before the hand closed, raised by the lift).
+``max_rotation`` of the object's pose before the hand closed, raised by the lift). The outcome's
+``pregrasp_table_penetration`` is the deepest hand-table contact MuJoCo saw while the arm approached and
+descended; ``pregrasp_penetration`` (hand-object) is not measured (NaN): the motion was FCL-checked.
 """
 
 from __future__ import annotations
@@ -355,7 +357,7 @@ class ArmGraspSimulator:
         reason = "; ".join(f"{r.direction}: {r.detail}" for r in bad)
         out = ValidationOutcome(
             not bad, reason, **base,
-            pregrasp_penetration=0.0, pregrasp_table_penetration=pen_a["hand_table"],
+            pregrasp_penetration=math.nan, pregrasp_table_penetration=pen_a["hand_table"],
             directions=tuple(results), wall_time=time.perf_counter() - t0,
             approach_steps=approach_steps, steps=simulated,
         )
