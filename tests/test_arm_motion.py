@@ -112,10 +112,9 @@ def test_approach_is_collision_free(setup, motion):
     assert motion.figures["penetration_approach"] <= tol.PENETRATION_MAX
 
 
-@pytest.mark.slow
 def test_attach_writes_the_motion_into_the_record(setup, tmp_path):
     ah, obj, _, result = setup
-    out = attach_arm_motions(result, ah, obj)
+    out = attach_arm_motions(result, ah, obj, ArmMotionSettings(dt=0.1))  # coarse samples: a short test
     path = out.save(tmp_path / "r.json")
     back = SolveResult.load(path)
     tr = back.valid[0].arm["trajectory"]
