@@ -259,8 +259,10 @@ def plan_arm_motion(
     pre = [i for i, p in enumerate(tr.phase) if p == "pregrasp"]
     best = None
     outward = -np.sum([c.normal for c in grasp.contacts], axis=0) if grasp.contacts else np.zeros(3)
+    ik_fixed = list(ik_worst)  # the closing and the lift; each descent adds its own
     for k_start, u, h in _candidates(W, pre[-1] if pre else 0, centre, outward, s.hover):
         W0 = W[k_start]
+        ik_worst[0], ik_worst[1] = ik_fixed
         # IK continued outward from the knot keeps the descent on one branch
         down = np.array(list(reversed(_continued(ah, ik, W0, u, h, s.descend_steps, arm_knots[k_start],
                                                  qh[k_start]))))
@@ -272,12 +274,16 @@ def plan_arm_motion(
         t_d, q_d, _ = min_jerk_timing(down, v, s.speed_fraction, s.dt, _wrist_tau(ah, down, s.wrist_speed))
         checks = [check(q) for q in np.vstack([q_a, q_d])]
         pen = _worst(checks, ("arm_table", "arm_object", "arm_hand", "hand_table", "hand_object"))
-        cand = (pen, h, k_start, (t_a, q_a, piece_a), (t_d, q_d))
+        if ik_worst[0] > 1e-6 or ik_worst[1] > 1e-5:  # a hover pose out of reach is no candidate
+            pen = np.inf
+        cand = (pen, h, k_start, (t_a, q_a, piece_a), (t_d, q_d), tuple(ik_worst))
         if best is None or pen < best[0]:
             best = cand
         if best[0] <= tol.PENETRATION_MAX:
             break
-    pen_approach, hover, k_start, (t_a, q_a, piece_a), (t_d, q_d) = best
+    pen_approach, hover, k_start, (t_a, q_a, piece_a), (t_d, q_d), (ik_worst[0], ik_worst[1]) = best
+    if not np.isfinite(pen_approach):  # every hover pose out of reach: report the reach, not a collision
+        pen_approach = 0.0
     close = close_all[k_start:]
     phase_knots = list(tr.phase[k_start:])
     phase_a = ["approach" if p == 0 else "pregrasp" for p in piece_a]
