@@ -231,3 +231,17 @@ def test_roc_auc_and_calibration_on_known_cases():
     assert np.isnan(roc_auc([1, 1], [0.2, 0.3]))
     cal = calibration([0, 1, 1, 0], [0.05, 0.95, 1.0, 0.5], bins=2)
     assert [b["count"] for b in cal] == [1, 3] and cal[1]["observed"] == pytest.approx(2 / 3)
+
+
+def test_phys_commands_refuse_bad_input_with_one_line(tmp_path, capsys):
+    cases = [
+        (["solve", "precise", "--object", "cube-20mm", "--phys", "builtin"], "--phys needs --design"),
+        (["design", "plane", "--phys", str(tmp_path / "none.npz"), "--objects", "cube-20mm"], "does not exist"),
+        (["design", "plane", "--objects", "cube-20mm"], "--objects needs --phys"),
+        (["learn", "phys", str(tmp_path), "--out", str(tmp_path / "p.npz")], "not a design dataset"),
+        (["design", "dataset", "--objects", "no-such-object", "--out", str(tmp_path / "d")], "no-such-object"),
+    ]
+    for args, msg in cases:
+        assert main(args) == 2, args
+        err = capsys.readouterr().err
+        assert msg in err and "Traceback" not in err, err
