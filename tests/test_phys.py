@@ -233,6 +233,7 @@ def test_roc_auc_and_calibration_on_known_cases():
     assert [b["count"] for b in cal] == [1, 3] and cal[1]["observed"] == pytest.approx(2 / 3)
 
 
+@pytest.mark.slow
 def test_phys_commands_refuse_bad_input_with_one_line(tmp_path, capsys):
     cases = [
         (["solve", "precise", "--object", "cube-20mm", "--phys", "builtin"], "--phys needs --design"),
