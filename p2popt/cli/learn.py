@@ -247,12 +247,9 @@ def phys_cmd(dataset, out, epochs, lr, test_fraction, test_objects, split_seed, 
     if report_path:
         Path(report_path).write_text(json.dumps(report, indent=1) + "\n")
     if manifest_path:
-        from p2popt.learn.phys import load_records
+        from p2popt.learn.phys import write_manifest
 
-        records, desc = load_records(dataset)
-        keep = ("plane", "object", "start", "normal", "offset", "q_ti", "valid_pre_sim", "held")
-        rows = [{k: r[k] for k in keep} for r in records]
-        Path(manifest_path).write_text(json.dumps({"description": desc, "records": rows}) + "\n")
+        write_manifest(dataset, manifest_path)
     if json_out:
         click.echo(json.dumps(report))
         return

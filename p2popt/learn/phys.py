@@ -50,6 +50,7 @@ __all__ = [
     "precise_phys_term",
     "roc_auc",
     "split_by_object",
+    "write_manifest",
 ]
 
 #: Points per cloud.
@@ -232,6 +233,30 @@ def load_records(folder: str | os.PathLike) -> tuple[list[dict], dict]:
     if not recs:
         raise BadInputError(f"'{folder}' has no records yet; run 'p2popt design dataset' on it")
     return recs, desc
+
+
+def write_manifest(folder: str | os.PathLike, path: str | os.PathLike) -> Path:
+    """Write a dataset's data manifest: its ``phys.json`` (plane files relative to the dataset folder) and every
+    record's plane, object, start, inputs and outcome, as one JSON file.
+    """
+    import json
+
+    records, desc = load_records(folder)
+    base = Path(folder).resolve()
+    planes = []
+    for p in desc["planes"]:
+        hand = p.get("hand")
+        if hand:
+            try:
+                hand = str(Path(hand).resolve().relative_to(base))
+            except ValueError:
+                hand = Path(hand).name
+        planes.append({**p, "hand": hand})
+    keep = ("plane", "object", "start", "normal", "offset", "q_ti", "valid_pre_sim", "held")
+    doc = {"description": {**desc, "planes": planes}, "records": [{k: r[k] for k in keep} for r in records]}
+    path = Path(path)
+    path.write_text(json.dumps(doc) + "\n")
+    return path
 
 
 def split_by_object(objects: Sequence[str], test_fraction: float = 0.25, seed: int = 0) -> tuple[list, list]:
