@@ -246,3 +246,28 @@ def test_phys_commands_refuse_bad_input_with_one_line(tmp_path, capsys):
         assert main(args) == 2, args
         err = capsys.readouterr().err
         assert msg in err and "Traceback" not in err, err
+
+
+def test_the_shipped_surrogate_reproduces_its_held_out_roc_auc():
+    """The builtin XHand surrogate, scored with NumPy inference on the held-out records of its shipped data
+    manifest, gives the ROC-AUC its training report printed (>= 0.8), on objects it never trained on.
+    """
+    from importlib import resources
+
+    from p2popt.learn.phys import load_phys, roc_auc
+    from p2popt.objects import load_object
+
+    sur = load_phys("builtin", "xhand")
+    data = resources.files("p2popt.learn") / "data"
+    manifest = json.loads((data / "phys_xhand.data.json").read_text())
+    report = json.loads((data / "phys_xhand.report.json").read_text())
+    meta = sur.model.meta["dataset"]
+    assert meta["records"] == len(manifest["records"]) == report["records"] == 360
+    test = set(meta["test_objects"])
+    assert test and not test & set(meta["train_objects"])
+    held_out = [r for r in manifest["records"] if r["object"] in test]
+    z = {o: sur.encode(load_object(o, table=True)) for o in test}
+    p = np.concatenate([sur.probability(z[r["object"]], r["normal"], r["offset"], r["q_ti"]) for r in held_out])
+    auc = roc_auc([r["held"] for r in held_out], p)
+    assert auc == pytest.approx(report["test"]["roc_auc"], abs=1e-9) and auc >= 0.8
+    assert sur.model.n_extra == 10 and [w.shape[1] for w, _ in sur.model.head] == [256, 128, 1]
