@@ -99,6 +99,20 @@ def _physics(hand, obj):
     return PreciseGraspProblem(phys_designed_hand(hand), obj)
 
 
+def _physics_grasp(hand, obj):
+    import numpy as np
+
+    from p2popt.design import load_design
+    from p2popt.learn.phys import load_phys, phys_designed_hand, precise_phys_term
+    from p2popt.problems.precise import PreciseGraspProblem
+
+    covered = phys_designed_hand(hand)
+    plane = load_design(covered.extra["design"]["path"])["designs"][0]["plane_wrist"]
+    n = np.asarray(plane["normal"])
+    term = precise_phys_term(load_phys("builtin", hand.name), covered, obj, n, float(n @ np.asarray(plane["point"])))
+    return PreciseGraspProblem(covered, obj, terms=[term])
+
+
 def _has_phys(hand: str) -> bool:
     try:
         from p2popt.learn.phys import builtin_phys_path
@@ -136,6 +150,10 @@ PIPELINES: list[tuple[Pipeline, Callable[[], bool]]] = [
     ),
     (
         Pipeline("control + design + E_phys (co-designed plane)", _physics),
+        lambda: _has("p2popt.design", "designed_hand") and _has_phys("xhand"),
+    ),
+    (
+        Pipeline("control + design + E_phys (plane and grasp term)", _physics_grasp),
         lambda: _has("p2popt.design", "designed_hand") and _has_phys("xhand"),
     ),
 ]

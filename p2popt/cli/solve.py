@@ -39,7 +39,7 @@ def solve() -> None:
 )
 @click.option("--phys", default=None, metavar="PATH|builtin",
               help="Add E_phys = -f(P, q, o) of a physics surrogate to the objective (needs --design: P is its plane).")
-@click.option("--phys-weight", default=1e-4, show_default=True, type=click.FloatRange(0.0),
+@click.option("--phys-weight", default=1e-3, show_default=True, type=click.FloatRange(0.0),
               help="Weight of E_phys in the precise objective.")
 @arm_options
 @view_options
@@ -47,7 +47,7 @@ def solve() -> None:
 @report_options(json=True)
 def solve_precise_cmd(
     object_, table, scale, hand, hand_config, starts, seed, out, mu, contacts, rounds, hessian, solver, rep,
-    show_viewer=False, html_path=None, validate=False, mass=0.1, design=None, phys=None, phys_weight=1e-4,
+    show_viewer=False, html_path=None, validate=False, mass=0.1, design=None, phys=None, phys_weight=1e-3,
     arm=None, base="-0.45,0,0", mount=None,
 ):
     """Thumb-index precision grasps minimising E_precise = ||G c|| (plus w E_phys with --phys)."""

@@ -127,12 +127,18 @@ def prepare_planes(
     say = progress or (lambda _m: None)
     folder = Path(folder)
     hand = load_hand(hand_spec)
-    problem = ContactPlaneProblem(hand)
+    built: list = []
+
+    def plane_problem():  # built only when a plane still needs it (a resumed dataset skips it)
+        if not built:
+            built.append(ContactPlaneProblem(hand))
+        return built[0]
+
     base_file = folder / "planes" / "optimised.json"
     if base_file.is_file():
         base = json.loads(base_file.read_text())
     else:
-        result = problem.solve(inits, seed=0, top_k=1, workers=1)
+        result = plane_problem().solve(inits, seed=0, top_k=1, workers=1)
         best = result.best
         base = {"normal": list(best.normal), "point": list(best.point), "q": list(best.q), "inits": inits,
                 "energies": dict(best.energies)}
@@ -141,7 +147,6 @@ def prepare_planes(
         say(f"optimised plane: n = {np.round(best.normal, 4).tolist()} ({inits} starts)")
     samples = sample_planes(base["normal"], base["point"], n_planes, tilt, offset, plane_seed)
     q0 = np.asarray(base["q"], dtype=float)
-    p_default = problem.params()
     planes = []
     for k, smp in enumerate(samples):
         name = f"{hand.name}_p{k:03d}"
@@ -152,8 +157,9 @@ def prepare_planes(
         if status.is_file():
             planes.append({**entry, **json.loads(status.read_text())})
             continue
+        problem = plane_problem()
         core = problem.core_of(smp["normal"], smp["point"], q0)
-        ev = problem.evaluate(core, p_default).figures
+        ev = problem.evaluate(core).figures
         design = PlaneDesign(
             start=k, success=True, status="sampled" if k else "optimised", normal=tuple(smp["normal"]),
             point=tuple(float(v) for v in ev["point"]), q=tuple(float(v) for v in q0), energies=ev["energies"],
