@@ -35,6 +35,6 @@ def test_phys_surrogate_study_runs_and_plots(monkeypatch):
     auc = [line for line in text.splitlines() if "ROC-AUC" in line][0]
     here, shipped = auc.split("ROC-AUC ")[1].split(" (report: ")
     assert abs(float(here) - float(shipped.rstrip(")"))) < 1e-6  # NumPy inference reproduces the training report
-    for w in ("0", "0.01", "0.05"):
+    for w in ("0", "0.01", "0.2"):
         assert f"w_phys={w:<5s} normal moved" in text
     assert all(not c.get("outputs") for c in nbformat.read(NOTEBOOK, as_version=4).cells if c.cell_type == "code")
