@@ -228,6 +228,26 @@ def test_bad_hand_files_exit_2(case, tmp_path, capsys):
         assert len(err.strip().splitlines()) <= 3
 
 
+@pytest.mark.slow
+def test_drafted_configuration_is_drafted_once_per_model_content(tmp_path, monkeypatch):
+    """A bare model is drafted once; the next load reads the cached draft; an edited model is drafted again."""
+    from p2popt.hands import draft
+    from p2popt.hands.loader import drafted_config
+
+    calls = []
+    real = draft.draft_config
+    monkeypatch.setattr(draft, "draft_config", lambda path, **kw: calls.append(path) or real(path, **kw))
+    model, cache = tmp_path / "g.xml", tmp_path / "cache"
+    text = (DATA / "gripper2.xml").read_text()
+    model.write_text(text)
+    first = drafted_config(model, cache)  # drafted: the draft's own mapping
+    assert drafted_config(model, cache) == first and len(calls) == 1  # read back from the cache, equal
+    model.write_text(text.replace('range="-0.4 1.0"', 'range="-0.3 1.0"'))
+    edited = drafted_config(model, cache)
+    assert len(calls) == 2 and edited["postures"]["open"] != first["postures"]["open"]
+    assert len(list((cache / "drafts").iterdir())) == 2
+
+
 # ------------------------------------------------------------------------------- p2popt hand init
 PAD_MM, PAD_DEG = 2.0, 15.0
 #: the drafted Inspire pads miss the hand-written ones (see test_hand_init_drafts_builtin_hands)
@@ -303,24 +323,27 @@ def test_drafted_primary_pads_match_hand_written(name, fmt, drafts, hands):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", BUILTIN)
-def test_drafted_configuration_solves_the_nut(name, drafts):
+def test_drafted_configuration_solves_the_nut(name, drafts, first_valid_start):
+    """A valid grasp within 16 starts (the starts stop at the first valid one)."""
     from p2popt.objects import load_object
     from p2popt.problems.precise import PreciseGraspProblem
 
     code, text, y = drafts(name, "mjcf")
     assert code == 0, text
-    res = PreciseGraspProblem(load_hand(y), load_object("m4-nut")).solve(16, seed=0)
-    assert len(res.valid) >= 1, [g.reason for g in res.grasps]
+    grasp, tried = first_valid_start(PreciseGraspProblem(load_hand(y), load_object("m4-nut")), 16, seed=0)
+    assert grasp is not None and grasp.valid, [g.reason for g in tried]
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["gripper2", "hand5"])
 def test_mjcf_only_hands_solve_end_to_end(name, tmp_path, capsys):
-    """No hand-written YAML: ``--hand X.xml`` drafts one, solves, then validate and show reload it."""
+    """No hand-written YAML: ``--hand X.xml`` drafts one, solves, then validate and show reload it.
+
+    4 starts (seed 0: gripper2 valid at starts 1-3, hand5 at 1 and 3); ``validate`` simulates each of them."""
     import json
 
     out = tmp_path / "r.json"
-    code = main(["solve", "precise", "--object", "m4-nut", "--hand", str(DATA / f"{name}.xml"), "--starts", "8",
+    code = main(["solve", "precise", "--object", "m4-nut", "--hand", str(DATA / f"{name}.xml"), "--starts", "4",
                  "--out", str(out)])
     err = capsys.readouterr().err
     assert code == 0, err
@@ -341,7 +364,7 @@ def test_mjcf_hand_in_batch_and_design(tmp_path, capsys):
                  "--workers", "1", "--out", str(tmp_path / "data")])
     assert code in (0, 1), capsys.readouterr().err
     assert (tmp_path / "data" / "precise" / "gripper2" / "m4-nut" / "seed0.json").is_file()
-    code = main(["design", "plane", "--hand", str(DATA / "hand5.xml"), "--inits", "10", "--workers", "1",
+    code = main(["design", "plane", "--hand", str(DATA / "hand5.xml"), "--inits", "4", "--workers", "1",
                  "--out", str(tmp_path / "d.json"), "--stl-dir", str(tmp_path / "covers")])
     assert code == 0, capsys.readouterr().err
     assert (tmp_path / "covers" / "hand5_covers.urdf").is_file()

@@ -135,10 +135,11 @@ class SceneParams:
             opening from there (both pads arrive together) and the squeeze designed at the seated joints.
         seat_gap: gap of both seated pads [m] (0: touching; negative: a pre-load of that depth).
         seat_opening: total thumb-index opening of a seated pinch's pre-grasp, each pad ``seat_opening / 2``
-            out along the line [m]. Smaller than ``pregrasp_opening``: the pads close at a quarter of the
-            speed, so the position loops' tracking lag (which differs between thumb and index) cannot
-            let one pad strike and spin a light free object before the other arrives (DexGraspBench,
-            Allegro pinches on the pen and the 20 mm cube: 9/31 held at 4 mm, 8/31 at 15 mm).
+            out along the line [m]. Smaller than ``pregrasp_opening``: the pads close slowly, so the
+            position loops' tracking lag (which differs between thumb and index) cannot let one pad strike
+            and spin a light free object before the other arrives. Measured on the public evaluator
+            (Allegro pinches on the pen, the M4 nut and the 20 mm cube, 40 grasps, 100 g): 10 hold at 4 mm,
+            12 at 2 mm, 13 at 1 mm (a pre-load ``seat_gap = -0.5 mm``: 5; ``squeeze_safety`` 3: 8, 1.5: 9).
         seat_max: largest seating move of a pad [m]. Seating corrects the difference between two models
             of the same fingertips (2.3 mm for DexGraspBench's Allegro), not a grasp whose pads miss the
             object: a pinch needing more (or whose pads cannot reach the gap within 0.5 mm) is
@@ -155,6 +156,11 @@ class SceneParams:
             command relative to the grasp.
         pregrasp_palm_gap: pre-grasp retraction of the wrist along the palm's contact normal [m].
         pregrasp_finger_gap: pre-grasp distance of each contact finger along its normal [m].
+        squeeze_min_force: the force-aware squeeze of such a grasp resists test forces of at least this
+            magnitude [N] (its safety factor times ``squeeze_min_force / (force_per_kg m)`` when that is
+            above 1): grip forces of a few tenths of a newton drown in the position loops' errors
+            (measured on the public evaluator, Allegro power grasps at 30 g: 11/16 hold with the 0.3 N
+            test force's own squeeze, see docs/validation.md).
 
     Object:
 
@@ -206,7 +212,7 @@ class SceneParams:
     squeeze_safety: float = 2.0
     seat: bool = True
     seat_gap: float = 0.0
-    seat_opening: float = 0.004
+    seat_opening: float = 0.002
     seat_max: float = 0.003
     scale_pregrasp: float = 0.9
     scale_squeeze: float = 1.1
@@ -215,6 +221,7 @@ class SceneParams:
     fit_contacts: bool = True
     pregrasp_palm_gap: float = 0.005
     pregrasp_finger_gap: float = 0.008
+    squeeze_min_force: float = 1.0
 
     def check(self) -> None:
         """Raise :class:`BadInputError` naming the first invalid value."""
@@ -247,6 +254,7 @@ class SceneParams:
             "seat_max",
             "pregrasp_palm_gap",
             "pregrasp_finger_gap",
+            "squeeze_min_force",
         ):
             v = getattr(self, name)
             if v is None and name in _FROM_HAND:
