@@ -60,7 +60,8 @@ class BatchJob:
             accepted), names as :func:`~p2popt.problems.settings.with_options` takes them
             (``max_iter``, ``rounds``, ``hessian``...); checked when the job is made.
         solver: NLP solver of the rounds, ``ipopt`` (the reference) or ``sqp`` (the same as
-            ``settings={'solver': ...}``).
+            ``settings={'solver': ...}``); ``None``: the problem's default (``sqp`` for precise,
+            ``ipopt`` for power), recorded by name.
     """
 
     problem: str
@@ -74,10 +75,12 @@ class BatchJob:
     validate: bool = False
     mass: float = 0.1
     settings: tuple[tuple[str, Any], ...] = ()
-    solver: str = "ipopt"
+    solver: str | None = None
 
     def __post_init__(self) -> None:
         spec = get_problem(self.problem, kind="grasp")
+        if self.solver is None:
+            object.__setattr__(self, "solver", spec.settings_class()().solver.solver)
         items = self.settings.items() if isinstance(self.settings, dict) else self.settings
         norm = tuple(sorted((str(k), tuple(v) if isinstance(v, list) else v) for k, v in items))
         object.__setattr__(self, "settings", norm)
@@ -240,6 +243,19 @@ def _complete(job: BatchJob, path: Path) -> int | None:
     return len(result.valid)
 
 
+@functools.lru_cache(maxsize=4)
+def _hand(hand_spec: str):
+    """``(hand, loading warnings)``, loaded once per worker process (a hand is not changed by the
+    problems built on it; loading parses its URDF, YAML and collision meshes, ~0.2-0.8 s).
+    """
+    from p2popt.hands import load_hand
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        hand = load_hand(hand_spec)
+    return hand, _notes(caught)
+
+
 @functools.lru_cache(maxsize=2)
 def _built(problem: str, hand_spec: str, object_spec: str, scale: float | None, table: bool, settings: Any):
     """``(hand, object, problem, loading warnings)`` of a job, built once per worker process and reused by
@@ -247,14 +263,14 @@ def _built(problem: str, hand_spec: str, object_spec: str, scale: float | None, 
     with parameters many times", and a start's result depends only on its seed and index (the problem
     resets its collision world every round), so reuse gives the same result as a fresh build.
     """
-    from p2popt.hands import load_hand
     from p2popt.objects import load_object
 
+    hand, hand_notes = _hand(hand_spec)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        hand = load_hand(hand_spec)
         obj = load_object(object_spec, scale=scale, table=table)
-    return hand, obj, get_problem(problem, kind="grasp").build(hand, obj, settings=settings), _notes(caught)
+    problem_ = get_problem(problem, kind="grasp").build(hand, obj, settings=settings)
+    return hand, obj, problem_, tuple(dict.fromkeys(hand_notes + _notes(caught)))
 
 
 def run_job(job: BatchJob, out_dir: str | os.PathLike) -> JobOutcome:

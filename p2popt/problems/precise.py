@@ -65,10 +65,15 @@ from p2popt.problems.witness import WitnessRows, margin_bound
 from p2popt.results import Contact, Grasp, GraspMetrics, SolveResult, quat_wxyz_from_matrix
 from p2popt.surface import SmoothPolytopeSDF, local_sdf_expr, select_planes
 
-#: IPOPT settings of the precision grasp: short rounds that stop once the iterate is acceptable and
+#: Solver settings of the precision grasp: the dense SQP with the Gauss-Newton model of the
+#: objective (more valid grasps per CPU second than IPOPT, see ``docs/throughput.md``; IPOPT stays
+#: selectable with ``solver="ipopt"``); short rounds that stop once the iterate is acceptable and
 #: the objective has stalled (the answer is re-checked with FCL and the mesh anyway, and the next
 #: round refreshes the witnesses), warm-started from the previous round's primal-dual point.
 PRECISE_SOLVER = SolverOptions(
+    solver="sqp",
+    sqp_hessian="gauss-newton",
+    sqp_max_iter=6,  # short SQP rounds: the witnesses are refreshed sooner (more valid grasps per CPU second)
     max_iter=20,
     tol=1e-6,
     acceptable_tol=1e-2,
@@ -304,11 +309,24 @@ class PreciseGraspProblem:
             f = f + term.weight * e
         self._terms_f = ca.Function("precise_terms", [qv], [ca.vertcat(*[t.build(qv) for t in self.terms])
                                                             if self.terms else ca.SX(0, 1)])
+        # the same objective as residuals, f = ||r||^2 (1 - n^T c = ||n - c||^2 / 2 for unit n, c):
+        # the SQP backend's Gauss-Newton model; extra grasp terms leave it the exact Hessian
+        residual = None if self.terms else ca.vertcat(
+            np.sqrt(s.w_energy) * force,
+            np.sqrt(s.w_energy) / self.torque_length * torque,
+            *[
+                np.sqrt(0.5 * s.w_align) * (world_dir(hand.thumb.tip_frame_id if k < n else hand.index.tip_frame_id,
+                                                      P_padn[:, k]) - contact_c[k])
+                for k in range(2 * n)
+            ],
+            np.sqrt(s.w_reg) * (qv - P_qref),
+            np.sqrt(s.w_reg) * w,
+        )
         g_slots = self.witness_rows.rows(*P_wit, world_point)
         self.n_slots = len(g_slots)
         self.n_contacts = 2 * n
         g = ca.vertcat(*contact_phi, *g_slots)
-        self.nlp = NLP("precise", x, P.vector(), f, g)
+        self.nlp = NLP("precise", x, P.vector(), f, g, residual=residual)
         self.solver = make_solver(self.nlp, s.solver)
         self.nx = x.shape[0]
         self.np = P.size
