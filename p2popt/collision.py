@@ -321,6 +321,53 @@ def power_self_pairs(hand: Hand, clearance: float = 1e-3, distal: int = 2) -> li
     return sorted(keep)
 
 
+def validity_self_pairs(
+    hand: Hand, moving: Sequence[str] | None = None, clearance: float = 1e-3
+) -> list[tuple[int, int]]:
+    """Every hand shape pair that can collide, for the validity check of a grasp.
+
+    All pairs of shapes on different fingers (the palm counts as one) where at least one shape is on
+    a finger in ``moving`` (default: every finger), leaving out pairs on kinematically adjacent links
+    (the same joint, or one joint the parent of the other: a finger's base link and the palm) and
+    pairs already closer than ``clearance`` [m] in the ``open`` posture (shapes that overlap by
+    construction), plus the arm pairs of a mounted hand (:func:`arm_pairs`).
+    """
+    model = hand.model
+    moving = set(hand.fingers if moving is None else moving)
+    joint = [model.frames[s.frame_id].parentJoint for s in hand.shapes]
+    parent = list(model.parents)
+
+    def adjacent(a: int, b: int) -> bool:
+        ja, jb = joint[a], joint[b]
+        return ja == jb or parent[ja] == jb or parent[jb] == ja
+
+    shapes = [(i, s.finger) for i, s in enumerate(hand.shapes) if s.finger != "arm"]
+    candidates = {
+        (a, b)
+        for a, fa in shapes
+        for b, fb in shapes
+        if a < b and fa != fb and (fa in moving or fb in moving) and not adjacent(a, b)
+    }
+    candidates |= set(arm_pairs(hand))
+    world = CollisionWorld(hand, self_pairs=sorted(candidates))
+    world.set_configuration(np.eye(4), hand.posture("open"))
+    for w in world.witnesses(activation=clearance, object_=False, table=False):
+        if w.distance < clearance:
+            candidates.discard((w.shape, int(w.other.split(":")[1])))
+    return sorted(candidates)
+
+
+def deepest_self_penetration(world: CollisionWorld) -> tuple[float, tuple[int, int] | None]:
+    """Deepest penetration [m, >= 0] among ``world.self_pairs`` at its last configuration and the
+    pair ``(a, b)`` of shape indices that has it (``None`` when no pair penetrates).
+    """
+    depth, pair = 0.0, None
+    for w in world.witnesses(activation=0.0, object_=False, table=False, boxes=True):
+        if w.other.startswith("shape:") and -w.distance > depth:
+            depth, pair = -w.distance, (w.shape, int(w.other.split(":")[1]))
+    return depth, pair
+
+
 def arm_pairs(hand: Hand) -> list[tuple[int, int]]:
     """Arm-hand shape pairs of a hand mounted on an arm (``hand.arm_q_indices`` non-empty): every arm
     shape (``finger == "arm"``) against every hand shape; the callers leave out, as for finger pairs, those

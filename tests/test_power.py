@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from p2popt.collision import CollisionWorld, power_self_pairs
+from p2popt.collision import CollisionWorld, deepest_self_penetration, power_self_pairs, validity_self_pairs
 from p2popt.grasp import q1_epsilon
 from p2popt.objects import load_object
 from p2popt.problems.power import POWER_PENETRATION_MAX, PowerGraspProblem, force_closure
@@ -56,7 +56,7 @@ def test_power_grasp_is_force_closure(power_grasps, hand_name, obj_name):
     assert fc["sigma_min"] > 1e-3 and fc["q1"] == pytest.approx(g.metrics.q1)
     assert np.all(np.abs([c.distance for c in g.contacts]) <= 1e-3)
     pieces = [(np.asarray(p.vertices), np.asarray(p.faces)) for p in obj.pieces]
-    world = CollisionWorld(hand, pieces, table=False, self_pairs=power_self_pairs(hand))
+    world = CollisionWorld(hand, pieces, table=False, self_pairs=validity_self_pairs(hand))
     world.set_configuration(g.world_T_wrist, np.array(g.q))
     pen = world.penetration()
     assert max(pen.values()) <= POWER_PENETRATION_MAX, pen
@@ -83,6 +83,47 @@ def test_power_self_pairs_skip_overlaps_in_open_posture(hands):
     world.set_configuration(np.eye(4), hand.posture("open"))
     assert pairs and all(w.distance >= 1e-3 for w in world.witnesses(object_=False, table=False))
     assert all(hand.shapes[a].finger != hand.shapes[b].finger for a, b in pairs)
+
+
+def _crossed_allegro(hand):
+    """Allegro joints ``(16,)`` with the index and middle fingers abducted toward each other (0.47 rad
+    each) and flexed (MCP 1.0 rad, PIP/DIP 0.4 rad): their proximal links cross."""
+    q = hand.posture("open").copy()
+    qi, qm = hand.fingers["index"].q_indices, hand.fingers["middle"].q_indices
+    q[qi[0]], q[qm[0]] = -0.47, 0.47
+    q[qi[1]] = q[qm[1]] = 1.0
+    q[qi[2:]] = q[qm[2:]] = 0.4
+    return q
+
+
+def test_validity_self_pairs_cover_every_finger_link_but_adjacent_ones(hands):
+    """Every shape pair of different fingers (palm included) that is not parent-child and not touching
+    in the open posture is checked: a superset of the NLP's distal pairs; none penetrates when open."""
+    hand = hands("allegro")
+    pairs = validity_self_pairs(hand)
+    assert set(power_self_pairs(hand)) < set(pairs)
+    links = {(hand.shapes[a].link, hand.shapes[b].link) for a, b in pairs}
+    assert ("link_1.0", "link_5.0") in links and ("link_2.0", "link_6.0") in links  # index/middle proximal
+    assert ("palm_link", "link_0.0") not in links and ("palm_link", "link_4.0") not in links  # parent-child
+    world = CollisionWorld(hand, self_pairs=pairs)
+    world.set_configuration(np.eye(4), hand.posture("open"))
+    assert deepest_self_penetration(world) == (0.0, None)
+
+
+def test_crossed_fingers_are_an_invalid_power_grasp(hands):
+    """Index and middle crossed (real Allegro model, FCL): the distal-only NLP pairs see nothing, the
+    validity check finds the proximal links interpenetrating by ~23 mm and says which ones."""
+    hand = hands("allegro")
+    q = _crossed_allegro(hand)
+    nlp_world = CollisionWorld(hand, self_pairs=power_self_pairs(hand))
+    nlp_world.set_configuration(np.eye(4), q)
+    assert nlp_world.penetration()["self"] <= POWER_PENETRATION_MAX
+    problem = PowerGraspProblem(hand, load_object("sphere-60mm"))
+    ev = problem.evaluate(np.eye(4), q)
+    assert not ev.valid
+    assert ev.metrics.penetration_self > 0.015
+    assert "self penetration (22." in ev.reason and "(index) / link_6.0 (middle)" in ev.reason, ev.reason
+    assert problem.evaluate(np.eye(4), hand.posture("open")).metrics.penetration_self == 0.0
 
 
 @pytest.mark.slow

@@ -24,8 +24,11 @@ are refreshed between rounds.
 Validity (checked with FCL and the real mesh): force closure, i.e. the Ferrari-Canny ``Q1`` of the
 friction-cone edges (``mu``, 8 edges) is above ``q1_min`` (``Q1 > 0`` if and only if the origin is
 inside the wrench hull; the minimum singular value of the edge wrench matrix is reported too, it is
-``> 0`` whenever ``Q1 > 0``); hand-object, hand-table and checked self penetration at most
-``penetration_max`` (1 mm); every contact within ``tol.CONTACT_DISTANCE_MAX`` of the surface.
+``> 0`` whenever ``Q1 > 0``); hand-object, hand-table and self penetration at most
+``penetration_max`` (1 mm), the self penetration over every link pair of different fingers and the
+palm that can collide (:func:`~p2popt.collision.validity_self_pairs`: adjacent links and pairs
+touching in the open posture left out), the reason naming the deepest pair; every contact within
+``tol.CONTACT_DISTANCE_MAX`` of the surface.
 
 Starts: the palm faces the object (palm normal along a sampled approach direction, fingers across the
 object's long axis when it is elongated) a few millimetres off its surface, and each finger closes
@@ -43,7 +46,7 @@ import casadi as ca
 import numpy as np
 
 from p2popt import tol
-from p2popt.collision import CollisionWorld, power_self_pairs
+from p2popt.collision import CollisionWorld, deepest_self_penetration, power_self_pairs, validity_self_pairs
 from p2popt.errors import BadInputError
 from p2popt.grasp import e_precise, primitive_wrenches, q1_epsilon, wrench_residual
 from p2popt.hands.model import Hand
@@ -206,6 +209,8 @@ class PowerGraspProblem(PowerStarts):
         self.self_pairs = power_self_pairs(hand)
         pieces = [(np.asarray(p.vertices), np.asarray(p.faces)) for p in obj.pieces]
         self.world = CollisionWorld(hand, pieces, table=self.table, self_pairs=self.self_pairs)
+        # the validity check measures every link pair of different fingers (and the palm) that can collide
+        self.check_world = CollisionWorld(hand, self_pairs=validity_self_pairs(hand))
         self._build()
 
     # ------------------------------------------------------------------ building
@@ -379,8 +384,12 @@ class PowerGraspProblem(PowerStarts):
         ``q1_min`` and no penetration exceeds ``penetration_max``.
         """
         s = self.settings
-        self.world.set_configuration(world_T_wrist, q)
+        frames = self.hand.frame_poses(world_T_wrist, q)
+        self.world.set_frame_poses(frames)
         pen = self.world.penetration()
+        self.check_world.set_frame_poses(frames)
+        depth, pair = deepest_self_penetration(self.check_world)
+        pen["self"] = max(pen["self"], depth)
         # contact of a finger = FCL witness of its tip shapes vs the object: for a rounded tip on a
         # face this is the face normal, on an edge or a corner the tip's own normal (the physical one)
         rows = []
@@ -422,9 +431,15 @@ class PowerGraspProblem(PowerStarts):
         )
         reasons = []
         lim = s.penetration_max
-        for key in ("object", "table", "self"):
+        for key in ("object", "table"):
             if pen[key] > lim:
                 reasons.append(f"{key} penetration ({pen[key] * 1e3:.2f} mm)")
+        if pen["self"] > lim:
+            where = ""
+            if depth >= pen["self"] and pair is not None:
+                a, b = (self.hand.shapes[i] for i in pair)
+                where = f", {a.link} ({a.finger}) / {b.link} ({b.finger})"
+            reasons.append(f"self penetration ({pen['self'] * 1e3:.2f} mm{where})")
         if "thumb" not in fingers or len(fingers) < s.min_fingers:
             reasons.append(f"too few fingers touch ({', '.join(sorted(fingers)) or 'none'})")
         if not fc["q1"] > s.q1_min:
