@@ -8,7 +8,7 @@ import pytest
 from p2popt.collision import CollisionWorld, deepest_self_penetration, power_self_pairs, validity_self_pairs
 from p2popt.grasp import q1_epsilon
 from p2popt.objects import load_object
-from p2popt.problems.power import POWER_PENETRATION_MAX, PowerGraspProblem, force_closure
+from p2popt.problems.power import POWER_PENETRATION_MAX, PowerGraspProblem, PowerSettings, force_closure
 from p2popt.problems.trajectories import attach_trajectories
 from p2popt.results import SolveResult
 
@@ -124,6 +124,24 @@ def test_crossed_fingers_are_an_invalid_power_grasp(hands):
     assert ev.metrics.penetration_self > 0.015
     assert "self penetration (22." in ev.reason and "(index) / link_6.0 (middle)" in ev.reason, ev.reason
     assert problem.evaluate(np.eye(4), hand.posture("open")).metrics.penetration_self == 0.0
+
+
+@pytest.mark.slow
+def test_no_valid_power_grasp_has_fingers_interpenetrating(hands):
+    """`solve power --hand allegro --object cylinder-30x80mm --starts 16 --seed 0 --rounds 24`: start 8
+    used to end valid at round 23 with the middle and ring links overlapping by 7.2 mm (FCL; the
+    distal-only pairs saw 0 mm). Now a valid end has no link pair of different fingers deeper than
+    ``penetration_max``, and the recorded self penetration is that depth."""
+    hand = hands("allegro")
+    problem = PowerGraspProblem(hand, load_object("cylinder-30x80mm"), PowerSettings(rounds=24))
+    g = problem.solve_start(8, seed=0)
+    world = CollisionWorld(hand, self_pairs=validity_self_pairs(hand))
+    world.set_configuration(g.world_T_wrist, np.array(g.q))
+    depth, _ = deepest_self_penetration(world)
+    assert g.metrics.penetration_self == pytest.approx(depth, abs=1e-9)
+    assert not g.valid or depth <= POWER_PENETRATION_MAX, (g.reason, depth)
+    if depth > POWER_PENETRATION_MAX:
+        assert "self penetration" in g.reason
 
 
 @pytest.mark.slow
