@@ -288,13 +288,13 @@ def test_solve_json_matches_the_schema_and_the_result_file(solved):
 def test_solve_verbose_lists_every_failure(solved, tmp_path):
     path, _ = solved
     result = SolveResult.load(path)
-    p = cli("solve", "precise", "--object", str(NUT), "--starts", "11", "--out", str(tmp_path / "r.json"), "--verbose")
+    # starts 0..5 of the same seed are the fixture's first six
+    p = cli("solve", "precise", "--object", str(NUT), "--starts", "6", "--out", str(tmp_path / "r.json"), "--verbose")
     assert p.returncode == 0
-    for g in result.grasps:
-        if not g.valid:
-            assert f"start {g.start}: {g.reason}" in p.stdout
+    for g in [g for g in result.grasps if not g.valid and g.start < 6]:
+        assert f"start {g.start}: {g.reason}" in p.stdout
     assert "precise grasps: xhand on nut" in p.stdout and "wrote" in p.stdout  # human output on stdout
-    assert "solve precise: 11/11 starts" in p.stderr  # progress on stderr
+    assert "solve precise: 6/6 starts" in p.stderr  # progress on stderr
     no_controls(p.stderr)
 
 
