@@ -252,7 +252,10 @@ def test_drafted_configuration_is_drafted_once_per_model_content(tmp_path, monke
 PAD_MM, PAD_DEG = 2.0, 15.0
 #: the drafted Inspire pads miss the hand-written ones (see test_hand_init_drafts_builtin_hands)
 _INSPIRE_PADS = (
-    "the drafted Inspire index pad lies 7.2 mm / 23 deg from the hand-written one (thumb: 0.6 mm / 3 deg)"
+    "the drafted Inspire index pad lies 7.2 mm / 23 deg from the hand-written one (thumb: 0.6 mm / 3 deg): the "
+    "drafted pinch meets tip to tip (the thumb's closing direction is ~60 deg from its pad), the index's central "
+    "ray crosses its 20 mm flat palmar face 3.5 mm short of the hand-written deepest point, and the pair meeting "
+    "best at that pinch puts the index pad on the rounded end"
 )
 
 
