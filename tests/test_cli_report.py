@@ -239,11 +239,16 @@ def test_quiet_prints_nothing_but_errors(tmp_path, capfd):
     assert out.out == "" and out.err.count("\n") == 1 and out.err.startswith("error:")
 
 
+#: The reported solve: the nut, 11 starts, IPOPT.
+NUT_IPOPT = ("solve", "precise", "--object", str(NUT), "--starts", "11", "--solver", "ipopt")
+
+
 @pytest.fixture(scope="module")
 def solved(tmp_path_factory):
-    """``solve precise --json`` on the nut with starts 0..10 (starts 5 and 10 are rejected)."""
+    """``solve precise --json`` on the nut with starts 0..10 and IPOPT (starts 5 and 10 are rejected; the
+    default SQP finds all 11, and the report's failure counts need rejected starts)."""
     path = tmp_path_factory.mktemp("solve") / "result.json"
-    p = cli("solve", "precise", "--object", str(NUT), "--starts", "11", "--out", str(path), "--json")
+    p = cli(*NUT_IPOPT, "--out", str(path), "--json")
     return path, p
 
 
@@ -288,7 +293,7 @@ def test_solve_json_matches_the_schema_and_the_result_file(solved):
 def test_solve_verbose_lists_every_failure(solved, tmp_path):
     path, _ = solved
     result = SolveResult.load(path)
-    p = cli("solve", "precise", "--object", str(NUT), "--starts", "11", "--out", str(tmp_path / "r.json"), "--verbose")
+    p = cli(*NUT_IPOPT, "--out", str(tmp_path / "r.json"), "--verbose")
     assert p.returncode == 0
     for g in result.grasps:
         if not g.valid:
