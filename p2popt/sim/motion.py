@@ -261,20 +261,29 @@ SOURCE_SEATED = "seated: parallel opening along d"
 
 
 def seated_motion(
-    hand: Hand, grasp: Grasp, seating, params: SceneParams, mass: float, protocol: str, com: np.ndarray | None
+    hand: Hand,
+    grasp: Grasp,
+    seating,
+    params: SceneParams,
+    mass: float,
+    protocol: str,
+    com: np.ndarray | None,
+    contacts: tuple | None = None,
 ) -> GraspMotion:
     """Pre-grasp, grasp and squeeze of a pinch seated on the simulated fingertips (:mod:`p2popt.sim.seat`).
 
     Grasp: the seated joints ``seating.q``. Pre-grasp: both pads ``seat_opening / 2`` further out along
     the pinch line (parallel motion). Squeeze: the force-aware squeeze designed at the seated joints
-    (``squeeze = "force"`` with ``mass`` and ``com``), else each pad ``squeeze_depth`` past the seat.
+    (``squeeze = "force"`` with ``mass`` and ``com``), for ``contacts`` when given (the contacts the
+    simulated pads make), else each pad ``squeeze_depth`` past the seat.
     """
     g = replace(grasp, q=tuple(float(v) for v in seating.q))
     T = g.world_T_wrist
     q = np.asarray(g.q, dtype=float)
     if params.squeeze == "force" and com is not None and mass is not None and g.contacts:
         (q_pre,) = parallel_offsets(hand, g, [0.5 * params.seat_opening])
-        sq = force_squeeze(hand, g, params, mass, protocol, np.asarray(com, dtype=float))
+        design = replace(g, contacts=contacts) if contacts else g
+        sq = force_squeeze(hand, design, params, mass, protocol, np.asarray(com, dtype=float))
         return GraspMotion(
             Waypoint(T, q_pre), Waypoint(T, q), Waypoint(T, sq.q_squeeze), SOURCE_SEATED + FORCE_SQUEEZE, sq, seating
         )

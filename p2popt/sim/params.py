@@ -140,6 +140,9 @@ class SceneParams:
             and spin a light free object before the other arrives. Measured on the public evaluator
             (Allegro pinches on the pen, the M4 nut and the 20 mm cube, 40 grasps, 100 g): 10 hold at 4 mm,
             12 at 2 mm, 13 at 1 mm (a pre-load ``seat_gap = -0.5 mm``: 5; ``squeeze_safety`` 3: 8, 1.5: 9).
+        seat_contacts: design a seated pinch's force-aware squeeze for the contacts the simulated pads make
+            (nearest points of each pad to the object and the object's normal there, measured 1 mm out along
+            the line) instead of the solver's contact points on its own fingertip model.
         seat_max: largest seating move of a pad [m]. Seating corrects the difference between two models
             of the same fingertips (2.3 mm for DexGraspBench's Allegro), not a grasp whose pads miss the
             object: a pinch needing more (or whose pads cannot reach the gap within 0.5 mm) is
@@ -214,6 +217,7 @@ class SceneParams:
     seat_gap: float = 0.0
     seat_opening: float = 0.002
     seat_max: float = 0.003
+    seat_contacts: bool = True
     scale_pregrasp: float = 0.9
     scale_squeeze: float = 1.1
     primitives: bool = True

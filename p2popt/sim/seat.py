@@ -38,7 +38,7 @@ from p2popt.problems.lines import parallel_motion, pinch_tracks
 from p2popt.results import Grasp
 from p2popt.sim.motion import _point_kinematics
 
-__all__ = ["PINCH_FINGERS", "Seating", "pad_gaps", "seat_pinch"]
+__all__ = ["PINCH_FINGERS", "Seating", "pad_contacts", "pad_gaps", "seat_pinch"]
 
 #: The fingers of a pinch, in the order of the offsets (thumb first, as :func:`pinch_tracks`).
 PINCH_FINGERS = ("thumb", "index")
@@ -93,6 +93,36 @@ def pad_gaps(scene, world_T_wrist: np.ndarray, q: np.ndarray, fingers: Sequence[
             for o in obj:
                 best = min(best, float(mujoco.mj_geomDistance(m, d, int(g), int(o), _DIST_MAX, None)))
         out[k] = best
+    return out
+
+
+def pad_contacts(
+    scene, world_T_wrist: np.ndarray, q: np.ndarray, fingers: Sequence[str] = PINCH_FINGERS
+) -> list[tuple[np.ndarray, np.ndarray, float]]:
+    """Nearest points of each finger's simulated pad geometry to the object: ``(point on the object (3,) [m],
+    inward object normal (3,), gap [m])`` per finger.
+
+    The normal is the direction of the shortest segment from the pad to the object (``mj_geomDistance``),
+    so measure it with the pads apart (e.g. at the pre-grasp), where that direction is well defined.
+    """
+    scene.set_state(world_T_wrist, np.asarray(q, dtype=float))
+    m, d = scene.model, scene.data
+    obj = np.nonzero(scene.object_geom)[0]
+    out = []
+    fromto = np.zeros(6)
+    for name in fingers:
+        best, seg = _DIST_MAX, None
+        for g in _pad_geoms(scene, name):
+            for o in obj:
+                dist = float(mujoco.mj_geomDistance(m, d, int(g), int(o), _DIST_MAX, fromto))
+                if dist < best:
+                    best, seg = dist, fromto.copy()
+        if seg is None:
+            raise ValueError(f"the simulated {name} pad is farther than {_DIST_MAX} m from the object")
+        a, b = seg[:3], seg[3:]
+        n = b - a if best > 0 else a - b
+        norm = float(np.linalg.norm(n))
+        out.append((b.copy(), n / norm if norm > 0 else np.zeros(3), best))
     return out
 
 

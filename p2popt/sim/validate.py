@@ -250,7 +250,10 @@ class GraspSimulator:
             seating = seat_pinch(self.hand, grasp, lambda q: pad_gaps(self.scene, T, q), p.seat_gap)
             if np.max(np.abs(seating.offsets)) > p.seat_max or seating.residual > SEAT_TOLERANCE:
                 return motion  # the pads miss the object (or cannot reach it): not a model difference
-            return seated_motion(self.hand, grasp, seating, p, self.mass, self.protocol, self.object_com)
+            contacts = self._seated_contacts(grasp, seating) if p.seat_contacts else None
+            return seated_motion(
+                self.hand, grasp, seating, p, self.mass, self.protocol, self.object_com, contacts=contacts
+            )
         boost = p.squeeze_min_force / (p.force_per_kg * self.mass)
         if boost > 1.0 and motion.forces is not None:  # a light object: grip as for the floor force
             strong = replace(p, squeeze_safety=p.squeeze_safety * boost)
@@ -265,6 +268,37 @@ class GraspSimulator:
             self._fitter = ContactFitter(self.scene, palm_gap=p.pregrasp_palm_gap, finger_gap=p.pregrasp_finger_gap)
         fitted, _ = self._fitter.fit(grasp, motion)
         return fitted
+
+    def _seated_contacts(self, grasp: Grasp, seating) -> tuple | None:
+        """The pinch's contacts as the simulated pads make them once seated: the nearest points of each pad to
+        the object and the object's normal there, measured with both pads ``seat_opening / 2`` out along the
+        line (where the nearest-point direction is defined); ``None`` when that fails.
+        """
+        from p2popt.results import Contact
+        from p2popt.sim.motion import parallel_offsets
+        from p2popt.sim.seat import PINCH_FINGERS, pad_contacts
+
+        g = replace(grasp, q=tuple(float(v) for v in seating.q))
+        (q_open,) = parallel_offsets(self.hand, g, [0.5 * max(self.params.seat_opening, 1e-3)])
+        try:
+            near = pad_contacts(self.scene, g.world_T_wrist, q_open)
+        except ValueError:
+            return None
+        out = []
+        for finger, (point, normal, gap) in zip(PINCH_FINGERS, near, strict=True):
+            if not gap > 0 or not np.linalg.norm(normal) > 0:
+                return None
+            own = [c for c in grasp.contacts if c.finger == finger]
+            ref = np.mean([c.normal for c in own], axis=0)
+            if float(normal @ ref) < np.cos(np.radians(30.0)) * np.linalg.norm(ref):
+                return None  # flat on flat: the nearest points are not where the pad presses
+            pad = own[0].pad
+            out.append(Contact(finger, pad, tuple(float(v) for v in point), tuple(float(v) for v in normal), 0.0))
+        line = np.asarray(out[1].point) - np.asarray(out[0].point)
+        cos = np.cos(np.radians(15.0)) * np.linalg.norm(line)
+        if not (line @ np.asarray(out[0].normal) > cos and -line @ np.asarray(out[1].normal) > cos):
+            return None  # not an opposed pair (flat on flat: the nearest points are arbitrary)
+        return tuple(out)
 
     @property
     def object_com(self) -> np.ndarray:
