@@ -125,6 +125,32 @@ def test_allegro_pinch_is_seated_on_dexgraspbench_fingertips(hands):
     assert np.max(np.abs(after)) < 5e-5
 
 
+def test_seated_squeeze_uses_the_contacts_the_simulated_pads_make(gripper, sim, hands):
+    """Curved capsule tips on a cube's faces: the squeeze is designed at the nearest points of the simulated
+    pads, on the faces, with the faces' normals; flat pads on flat faces have no such points (any pair of
+    the parallel faces' points is nearest) and keep the solver's contacts.
+    """
+    from p2popt.sim.seat import pad_contacts
+
+    g = _offset(gripper, 0.001, -0.0005)
+    seat = seat_pinch(gripper, g, lambda q: pad_gaps(sim.scene, g.world_T_wrist, q))
+    assert sim._seated_contacts(g, seat) is None
+    hand = hands("allegro")
+    obj = load_object("cube-20mm")
+    dgb = GraspSimulator(hand, obj, "free", 0.1, SceneParams(hand_model="dexgraspbench"))
+    ga = _allegro_cube_pinch(hand, obj)
+    seat = seat_pinch(hand, ga, lambda q: pad_gaps(dgb.scene, ga.world_T_wrist, q))
+    contacts = dgb._seated_contacts(ga, seat)
+    assert contacts is not None
+    for c, ref in zip(contacts, ga.contacts, strict=True):
+        assert c.finger == ref.finger
+        assert np.dot(c.normal, ref.normal) > 0.999  # the face normal
+        # on the face: 10 mm from the cube's centre along the normal
+        assert np.dot(np.asarray(c.point) - obj.centroid, -np.asarray(c.normal)) == pytest.approx(0.01, abs=1e-4)
+    near = pad_contacts(dgb.scene, ga.world_T_wrist, np.asarray(ga.q))
+    assert all(gap < 0 for _, _, gap in near)  # the capsules are inside at the URDF-touching grasp
+
+
 def test_export_of_a_pinch_is_the_seated_motion(hands, tmp_path):
     """``p2popt export dexgraspbench`` writes the motion p2popt's simulator runs on the evaluator's hand:
     the pinch seated on its capsule fingertips."""
