@@ -239,11 +239,16 @@ def test_quiet_prints_nothing_but_errors(tmp_path, capfd):
     assert out.out == "" and out.err.count("\n") == 1 and out.err.startswith("error:")
 
 
+#: The reported solve: the nut, 11 starts, IPOPT.
+NUT_IPOPT = ("solve", "precise", "--object", str(NUT), "--starts", "11", "--solver", "ipopt")
+
+
 @pytest.fixture(scope="module")
 def solved(tmp_path_factory):
-    """``solve precise --json`` on the nut with starts 0..10 (starts 5 and 10 are rejected)."""
+    """``solve precise --json`` on the nut with starts 0..10 and IPOPT (starts 5 and 10 are rejected; the
+    default SQP finds all 11, and the report's failure counts need rejected starts)."""
     path = tmp_path_factory.mktemp("solve") / "result.json"
-    p = cli("solve", "precise", "--object", str(NUT), "--starts", "11", "--out", str(path), "--json")
+    p = cli(*NUT_IPOPT, "--out", str(path), "--json")
     return path, p
 
 
@@ -289,7 +294,8 @@ def test_solve_verbose_lists_every_failure(solved, tmp_path):
     path, _ = solved
     result = SolveResult.load(path)
     # starts 0..5 of the same seed are the fixture's first six
-    p = cli("solve", "precise", "--object", str(NUT), "--starts", "6", "--out", str(tmp_path / "r.json"), "--verbose")
+    six = ("solve", "precise", "--object", str(NUT), "--starts", "6", "--solver", "ipopt")
+    p = cli(*six, "--out", str(tmp_path / "r.json"), "--verbose")
     assert p.returncode == 0
     for g in [g for g in result.grasps if not g.valid and g.start < 6]:
         assert f"start {g.start}: {g.reason}" in p.stdout
