@@ -90,6 +90,7 @@ def records(problems: list[str] | None = None) -> dict:
 
 
 def main() -> int:
+    """Regenerate the reference records (or write them to ``--out``); returns the exit code."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=None)
     ap.add_argument("--check", default=None)
