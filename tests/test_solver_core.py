@@ -111,13 +111,12 @@ def test_solver_protocol_and_success_rule():
     capped = make_solver(_quadratic(), SolverOptions(max_iter=1, tol=1e-12, acceptable_iter=0))
     call = capped.solve(np.array([1.0]), np.array([3.0]), [-10.0], [10.0], [0.0], [np.inf])
     assert not call.success and call.usable and call.status == "Maximum_Iterations_Exceeded"
-    with pytest.raises(BadInputError, match="NLP solver 'sqp' is not available|sqp"):
-        try:
-            make_solver(_quadratic(), SolverOptions(solver="sqp"))
-        except BadInputError:
-            raise
-        else:  # the SQP backend is installed: it must answer the same
-            pytest.skip("the sqp backend is available")
+    # the SQP backend answers the same protocol with the same minimiser, and a bound that binds
+    sqp = make_solver(_quadratic(), SolverOptions(solver="sqp"))
+    call = sqp.solve(np.array([1.0]), np.array([3.0]), [-10.0], [10.0], [0.0], [np.inf])
+    assert call.success and call.status == "Solve_Succeeded" and call.x == pytest.approx([3.0], abs=1e-6)
+    call = sqp.solve(np.array([1.0]), np.array([-2.0]), [-10.0], [10.0], [0.0], [np.inf])
+    assert call.success and call.x == pytest.approx([0.0], abs=1e-6)
 
 
 class _Walk:
