@@ -165,3 +165,18 @@ def test_export_of_a_result_without_valid_grasps_is_refused(hands, tmp_path):
     with pytest.raises(BadInputError, match="no valid grasps to export"):
         export_dexgraspbench(result, hand, obj, tmp_path)
     assert export_dexgraspbench(result, hand, obj, tmp_path, only_valid=False).starts == (0,)
+
+
+def test_export_command_prints_the_evaluator_command_and_is_silent_with_quiet(hands, tmp_path, capsys):
+    from p2popt.cli import main
+
+    hand = hands("allegro")
+    obj = load_object("cylinder-30x80mm")
+    path = _result(hand, obj, [_power_like_grasp(hand, 0), _power_like_grasp(hand, 1)]).save(tmp_path / "r.json")
+    assert main(["export", "dexgraspbench", str(path), "--out", str(tmp_path / "a")]) == 0
+    out = capsys.readouterr().out
+    assert "wrote 2 grasp files" in out and "task=eval hand=allegro" in out and "task.obj_mass=0.1" in out
+    assert main(["export", "dexgraspbench", str(path), "--out", str(tmp_path / "b"), "--quiet"]) == 0
+    captured = capsys.readouterr()
+    assert captured.out == "" and captured.err == ""
+    assert len(list((tmp_path / "b").glob("*/*.npy"))) == 2

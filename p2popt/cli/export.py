@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import click
 
-from p2popt.cli.base import cli, console
+from p2popt.cli.base import cli
+from p2popt.cli.output import report_options
 from p2popt.errors import BadInputError
 
 
@@ -32,7 +33,8 @@ def export_group() -> None:
     help="Object mass [kg] the squeeze is made for; pass the same to the evaluator (task.obj_mass).",
 )
 @click.option("--name", default=None, help="Sub-folder for this result's grasps (default <hand>-<problem>-<object>).")
-def dexgraspbench_cmd(result_path, out_dir, all_grasps, profile, mass, name):
+@report_options(verbose=False)
+def dexgraspbench_cmd(result_path, out_dir, all_grasps, profile, mass, name, rep):
     """One DexGraspBench .npy grasp file per grasp (obj_path, obj_scale, obj_pose, pregrasp/grasp/squeeze qpos).
 
     Run the evaluator from its checkout on the folder: python src/main.py task=eval hand=allegro
@@ -52,13 +54,11 @@ def dexgraspbench_cmd(result_path, out_dir, all_grasps, profile, mass, name):
     summary = export_dexgraspbench(
         result, hand, obj, out_dir, profile_params(profile), only_valid=not all_grasps, name=name, mass=mass
     )
-    con = console()
-    con.print(f"wrote {len(summary.files)} grasp files to {summary.grasp_dir} (object: {summary.obj_path})")
+    rep.echo(f"wrote {len(summary.files)} grasp files to {summary.grasp_dir} (object: {summary.obj_path})")
     for start, why in summary.skipped:
-        con.print(f"[yellow]skipped start {start}:[/] {why}", soft_wrap=True)
+        rep.echo(f"skipped start {start}: {why}")
     hand_cfg = DEXGRASPBENCH_HANDS[hand.name].name
-    con.print(
+    rep.echo(
         f"evaluate: cd DexGraspBench && python src/main.py task=eval hand={hand_cfg} "
-        f"grasp_dir={summary.out_dir} save_dir={summary.out_dir}.eval n_worker=1 skip=False task.obj_mass={mass:g}",
-        soft_wrap=True,
+        f"grasp_dir={summary.out_dir} save_dir={summary.out_dir}.eval n_worker=1 skip=False task.obj_mass={mass:g}"
     )
