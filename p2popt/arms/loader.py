@@ -147,27 +147,12 @@ def _shapes(model: pin.Model, urdf_path: Path, capsules: bool) -> list[Collision
         raise HandError(f"cannot load collision geometry of '{urdf_path}': {exc}") from exc
     out = []
     for go in geom.geometryObjects:
-        frame = model.frames[go.parentFrame]
-        link_T_shape = np.asarray((frame.placement.inverse() * go.placement).homogeneous)
         kind, size, verts = shape_geometry(go)
         if capsules and kind == "cylinder":
             r, length = size
             kind, size = "capsule", (r, length)
             verts = trimesh.creation.capsule(height=length, radius=r, count=[12, 12]).vertices
-        hull = trimesh.Trimesh(verts).convex_hull
-        out.append(
-            CollisionShape(
-                name=go.name,
-                link=frame.name,
-                frame_id=int(go.parentFrame),
-                link_T_shape=link_T_shape,
-                kind=kind,
-                size=np.asarray(size, dtype=float),
-                vertices=np.asarray(hull.vertices, dtype=float),
-                faces=np.asarray(hull.faces, dtype=int),
-                finger="arm",
-            )
-        )
+        out.append(CollisionShape.from_geometry(model, go, "arm", kind, size, verts))
     return out
 
 

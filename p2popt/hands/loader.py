@@ -11,7 +11,6 @@ from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
-import trimesh
 import yaml
 
 from p2popt.errors import FrameNotFoundError, HandError
@@ -365,24 +364,8 @@ def _collision_shapes(
                 finger = joint_finger[j]
                 break
             j = model.parents[j]
-        frame = model.frames[go.parentFrame]
-        joint_T_link = frame.placement
-        link_T_shape = np.asarray((joint_T_link.inverse() * go.placement).homogeneous)
         kind, size, verts = _shape_geometry(go)
-        hull = trimesh.Trimesh(verts).convex_hull
-        shapes.append(
-            CollisionShape(
-                name=go.name,
-                link=frame.name,
-                frame_id=int(go.parentFrame),
-                link_T_shape=link_T_shape,
-                kind=kind,
-                size=np.asarray(size, dtype=float),
-                vertices=np.asarray(hull.vertices, dtype=float),
-                faces=np.asarray(hull.faces, dtype=int),
-                finger=finger,
-            )
-        )
+        shapes.append(CollisionShape.from_geometry(model, go, finger, kind, size, verts))
     return shapes
 
 

@@ -78,6 +78,28 @@ class CollisionShape:
     faces: np.ndarray
     finger: str
 
+    @classmethod
+    def from_geometry(
+        cls, model: pin.Model, go: pin.GeometryObject, finger: str, kind: str, size: Sequence[float],
+        vertices: np.ndarray,
+    ) -> CollisionShape:
+        """The shape of Pinocchio geometry object ``go`` on ``model``: placed in its parent frame, with
+        the convex hull of ``vertices`` (``(m, 3)``, shape frame) and the given ``kind`` and ``size``.
+        """
+        frame = model.frames[go.parentFrame]
+        hull = trimesh.Trimesh(vertices).convex_hull
+        return cls(
+            name=go.name,
+            link=frame.name,
+            frame_id=int(go.parentFrame),
+            link_T_shape=np.asarray((frame.placement.inverse() * go.placement).homogeneous),
+            kind=kind,
+            size=np.asarray(size, dtype=float),
+            vertices=np.asarray(hull.vertices, dtype=float),
+            faces=np.asarray(hull.faces, dtype=int),
+            finger=finger,
+        )
+
     def trimesh(self, frame: str = "link") -> trimesh.Trimesh:
         """Convex hull mesh of the shape in the ``link`` (default) or ``shape`` frame."""
         mesh = trimesh.Trimesh(self.vertices, self.faces, process=False)
