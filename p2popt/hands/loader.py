@@ -14,9 +14,8 @@ import pinocchio as pin
 import yaml
 
 from p2popt.errors import FrameNotFoundError, HandError
-from p2popt.hands.mjcf import is_mjcf
 from p2popt.hands.model import DEFAULT_ACTUATORS, FINGER_ORDER, Actuators, CollisionShape, Finger, Hand, _is_mimic
-from p2popt.hands.sources import model_files
+from p2popt.hands.sources import is_mjcf, model_files
 from p2popt.hands.sources import shape_geometry as _shape_geometry
 
 DATA_DIR = Path(__file__).resolve().parent / "data"

@@ -41,11 +41,10 @@ import numpy as np
 import trimesh
 
 from p2popt.errors import HandError
+from p2popt.hands.sources import MJCF_SUFFIXES, is_mjcf  # noqa: F401  (re-exported)
 
 __all__ = ["MjcfHand", "is_mjcf", "load_mjcf_spec", "mjcf_to_urdf", "scene_spec"]
 
-#: File suffixes read as MJCF.
-MJCF_SUFFIXES = (".xml", ".mjcf")
 #: Velocity limit written for MJCF joints, which have none [rad/s or m/s].
 DEFAULT_VELOCITY = 10.0
 #: Effort limit written when a joint has neither an actuator force range nor an actuator [N m or N].
@@ -54,11 +53,6 @@ _J = mujoco.mjtJoint
 _G = mujoco.mjtGeom
 _MOVING = {int(_J.mjJNT_HINGE), int(_J.mjJNT_SLIDE)}
 _LIMITED = {True: mujoco.mjtLimited.mjLIMITED_TRUE, False: mujoco.mjtLimited.mjLIMITED_FALSE}
-
-
-def is_mjcf(path: str | os.PathLike) -> bool:
-    """Whether ``path`` names an MJCF file (by suffix)."""
-    return str(path).lower().endswith(MJCF_SUFFIXES)
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,14 @@ import pinocchio as pin
 import trimesh
 
 from p2popt.errors import HandError
-from p2popt.hands.mjcf import is_mjcf, mjcf_to_urdf
+
+#: File suffixes read as MJCF.
+MJCF_SUFFIXES = (".xml", ".mjcf")
+
+
+def is_mjcf(path: str | os.PathLike) -> bool:
+    """Whether ``path`` names an MJCF file (by suffix)."""
+    return str(path).lower().endswith(MJCF_SUFFIXES)
 
 __all__ = ["model_files", "shape_geometry"]
 
@@ -24,6 +31,8 @@ def model_files(path: str | os.PathLike) -> tuple[Path, list[Path], Path | None]
     """
     path = Path(path)
     if is_mjcf(path):
+        from p2popt.hands.mjcf import mjcf_to_urdf  # MuJoCo is imported only for MJCF hands
+
         conv = mjcf_to_urdf(path)
         return conv.urdf_path, [conv.urdf_path.parent], conv.mjcf_path
     return path, [path.resolve().parent], None

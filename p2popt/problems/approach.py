@@ -53,7 +53,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import casadi as ca
 import numpy as np
@@ -84,7 +84,8 @@ from p2popt.problems.lines import (
 from p2popt.problems.params import ParamPack
 from p2popt.problems.rotation import cayley, cayley_np
 from p2popt.problems.rounds import RoundInput, run_rounds
-from p2popt.problems.solver import NLP, SolverCall, make_solver
+from p2popt.problems.settings import SolverOptions
+from p2popt.problems.solver import NLP, NLPSolver, SolverCall, make_solver
 from p2popt.problems.witness import MM, WitnessRows, margin_bound
 from p2popt.results import Grasp, Trajectory, quat_wxyz_from_matrix
 
@@ -98,6 +99,27 @@ class _State:
 
     X: np.ndarray
     tracked: tuple[TrackedPoint, ...]
+
+
+def _approach_solver(nlp: NLP, options: SolverOptions) -> NLPSolver:
+    """The approach NLP's solver: IPOPT as the options say, or the SQP with the Gauss-Newton model
+    made positive definite by a diagonal shift, the pinned knots (grasp, open posture) left out of
+    its QPs and each QP warm-started from the previous active set.
+    """
+    if options.solver != "sqp":
+        return make_solver(nlp, options)
+    from p2popt.problems.sqp import SqpSolver, sqp_settings
+
+    settings = replace(sqp_settings(options, nlp.row_unit), projection="shift", eliminate_fixed=True, warm_qp=True)
+    return SqpSolver(nlp, settings)
+
+
+def _normal_to(u: np.ndarray) -> np.ndarray:
+    """A unit vector normal to the unit vector ``u`` ``(3,)``."""
+    u = np.asarray(u, dtype=float)
+    e = np.eye(3)[int(np.argmin(np.abs(u)))]
+    v = e - u * (u @ e)
+    return v / np.linalg.norm(v)
 
 
 class ApproachProblem(ApproachSchedule):
@@ -181,6 +203,7 @@ class ApproachProblem(ApproachSchedule):
         P_local = P.add("local", 3, n_track)
         P_anchor = P.add("anchor", 3, n_track)
         P_dir = P.add("direction", 3, n_track)
+        P_e1 = P.add("lateral_axis", 3, n_track)  # a unit vector normal to each direction
         P_s = P.add("s", n_track, T)
         self.witness_rows = WitnessRows(hand, self.world, self.moving_shapes, unit=MM)
         P_wit = [self.witness_rows.parameters(P.add, str(k)) for k in range(T)]
@@ -195,14 +218,19 @@ class ApproachProblem(ApproachSchedule):
         self._line_knots = [k for k in range(s.n_transfer, T) if k != g_knot]
         self._slot_knots = [k for k in range(T) if k != g_knot]
 
-        g_along, g_lat, g_slots, lat_cost = [], [], [], 0
+        # the hand's kinematics once, as a function of the finger joints, called at every knot
+        q_sym = ca.SX.sym("q", hand.nq_fingers)
+        walk = kin.frame_placements(frames, ca.vertcat(ca.DM([0, 0, 0, 0, 0, 0, 1]), q_sym))
+        fk = ca.Function("fk", [q_sym], [ca.vertcat(ca.vec(R), p) for R, p in walk])
+        g_along, g_lat, g_slots, lat_cost, lat_res = [], [], [], 0, []
         for k in range(T):
             t_k, R_k = Z[0:3, k], ca.mtimes(P_R, cayley(Z[3:6, k]))
             qf = ca.SX(P_qbase)
             for m, i in enumerate(self.var_idx):
                 qf[int(i)] = Z[6 + m, k]
-            q_model = ca.vertcat(ca.DM([0, 0, 0, 0, 0, 0, 1]), qf)
-            placements = dict(zip(frames, kin.frame_placements(frames, q_model), strict=True))
+            outs = fk(qf)
+            outs = outs if isinstance(outs, (list, tuple)) else [outs]
+            placements = {f: (ca.reshape(o[0:9], 3, 3), o[9:12]) for f, o in zip(frames, outs, strict=True)}
 
             def world_point(fid: int, v, placements=placements, R_k=R_k, t_k=t_k):
                 Rf, pf = placements[fid]
@@ -212,9 +240,14 @@ class ApproachProblem(ApproachSchedule):
                 for j in range(n_track):
                     rel = world_point(tip_of[j], P_local[:, j]) - P_anchor[:, j]
                     along = ca.dot(P_dir[:, j], rel)
-                    lat = ca.sumsqr(rel - along * P_dir[:, j]) * MM**2  # [mm^2]
+                    lat_vec = (rel - along * P_dir[:, j]) * MM  # [mm]
+                    lat = ca.sumsqr(lat_vec)  # [mm^2]
+                    lat_res.append(lat_vec)
                     g_along.append((along - P_s[j, k]) * MM)
-                    g_lat.append(lat)
+                    e1 = P_e1[:, j]
+                    e2 = ca.cross(P_dir[:, j], e1)
+                    for axis in (e1, e2, (e1 + e2) / np.sqrt(2.0), (e1 - e2) / np.sqrt(2.0)):
+                        g_lat.append(ca.dot(axis, lat_vec))  # [mm]: the faces of an octagon around the line
                     lat_cost += lat
             if k in self._slot_knots:
                 g_slots += self.witness_rows.rows(*P_wit[k], world_point)
@@ -230,12 +263,21 @@ class ApproachProblem(ApproachSchedule):
             + s.w_open * ca.sumsqr(Z[6:, 0] - P_qopen)
             + s.w_wrist * wrist_dev
         )
+        # the same objective as residuals, f = ||r||^2 (the SQP's Gauss-Newton model)
+        residual = ca.vertcat(
+            np.sqrt(s.w_smooth) * ca.vec(dZ),
+            np.sqrt(s.w_acc) * ca.vec(ddZ),
+            np.sqrt(s.w_lateral) * ca.vertcat(*lat_res) if lat_res else ca.SX(0, 1),
+            np.sqrt(s.w_open) * (Z[6:, 0] - P_qopen),
+            np.sqrt(s.w_wrist) * ca.vec(Zs[0:3, :] - ca.repmat(P_t / s.wrist_length, 1, T)),
+            np.sqrt(s.w_wrist) * ca.vec(Zs[3:6, :]),
+        )
         dQ = Z[6:, 1:] - Z[6:, :-1]
         self.n_along, self.n_lat, self.n_slot_rows = len(g_along), len(g_lat), len(g_slots)
         g = ca.vertcat(*g_along, *g_lat, *g_slots, ca.reshape(dQ, -1, 1))
         # rows in millimetres (lateral rows mm^2): the conditioning the approach rounds were tuned with
-        self.nlp = NLP("approach", x, P.vector(), f, g, row_unit=MM)
-        self.solver = make_solver(self.nlp, s.solver)
+        self.nlp = NLP("approach", x, P.vector(), f, g, row_unit=MM, residual=residual)
+        self.solver = _approach_solver(self.nlp, s.solver)
         self.nz, self.nx = nz, nz * T
 
     # ------------------------------------------------------------------ solving
@@ -391,9 +433,12 @@ class ApproachProblem(ApproachSchedule):
             "local": np.array([tp.point_tip for tp in tracked]).T,
             "anchor": np.array([tp.anchor for tp in tracked]).T,
             "direction": np.array([tp.direction for tp in tracked]).T,
+            "lateral_axis": np.array([_normal_to(tp.direction) for tp in tracked]).T,
             "s": self.schedule(tracked),
         }
-        ub_lat = np.full(self.n_lat, (NLP_FRACTION * s.lateral_max * MM) ** 2 if s.lateral_hard else np.inf)
+        # the octagon inscribed in the circle of radius NLP_FRACTION * lateral_max
+        r_lat = NLP_FRACTION * s.lateral_max * MM * np.cos(np.pi / 8)
+        ub_lat = np.full(self.n_lat, r_lat if s.lateral_hard else np.inf)
         trust = np.concatenate(
             [np.full(3, s.trust.translation), np.full(3, s.trust.rotation), np.full(nv, s.trust.joint)]
         )
@@ -415,7 +460,7 @@ class ApproachProblem(ApproachSchedule):
                     if k in problem._slot_knots:
                         lb_slots.append(lb)
                 tol_along = problem._along_tolerance(values["s"]) * MM
-                lbg = np.concatenate([-tol_along, np.zeros(problem.n_lat), np.concatenate(lb_slots) * MM, -vel_bound])
+                lbg = np.concatenate([-tol_along, -ub_lat, np.concatenate(lb_slots) * MM, -vel_bound])
                 ubg = np.concatenate([tol_along, ub_lat, np.full(problem.n_slot_rows, np.inf), vel_bound])
                 return RoundInput(st.X, problem._params.pack(values), base_lbx, base_ubx, lbg, ubg, trust)
 

@@ -4,7 +4,7 @@ the tracked points and the result.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -22,6 +22,7 @@ from p2popt.problems.settings import (
 from p2popt.results import Trajectory
 
 __all__ = [
+    "APPROACH_IPOPT",
     "APPROACH_SOLVER",
     "HOPELESS",
     "NLP_FRACTION",
@@ -40,11 +41,17 @@ HOPELESS = 4.0
 PHASES = ("open", "pregrasp", "grasp", "squeeze")
 
 
-#: IPOPT settings of the approach NLP (constraint tolerances 0.1 um / 10 um).
-APPROACH_SOLVER = SolverOptions(
+#: IPOPT settings of the approach NLP (constraint tolerances 0.1 um / 10 um): the reference path.
+APPROACH_IPOPT = SolverOptions(
     # 80 per round (150 before: those iterations went to rounds that crawl and fail anyway)
     max_iter=80, tol=1e-6, acceptable_tol=1e-4, acceptable_iter=5, constr_viol_tol=1e-7,
     acceptable_constr_viol_tol=1e-5,
+)
+#: The approach NLP's default solver: the dense SQP (:mod:`p2popt.problems.sqp`) with the Gauss-Newton
+#: model of the least-squares objective, at most 15 iterations per round, a round also ending once the
+#: merit moved by less than 1e-3 of itself in two iterations; same tolerances as :data:`APPROACH_IPOPT`.
+APPROACH_SOLVER = replace(
+    APPROACH_IPOPT, solver="sqp", sqp_hessian="gauss-newton", sqp_max_iter=15, stall_tol=1e-3, stall_iter=2
 )
 
 
@@ -84,7 +91,8 @@ class ApproachSettings:
         w_lateral: weight of the squared lateral deviation [1/mm^2].
         w_open: weight pulling knot 0 to the open posture (when that posture collides).
         penetration_max: validity bound of every knot's FCL penetration (object, table, self).
-        solver: NLP solver options (:data:`APPROACH_SOLVER`).
+        solver: NLP solver options: :data:`APPROACH_SOLVER` (the SQP), or :data:`APPROACH_IPOPT`
+            (the IPOPT reference).
         trust: per-round trust region.
         margins: lower bounds of the linearised distances.
     """
@@ -105,7 +113,7 @@ class ApproachSettings:
     step: float = 0.25e-3
     damping: float = 1e-3
     rounds: int = 6
-    hopeless_after: int = 3
+    hopeless_after: int = 4
     wrist: str = "auto"
     wrist_length: float = 0.05
     w_wrist: float = 1.0

@@ -80,6 +80,14 @@ class SqpSettings:
             (``2 J_r^T J_r`` of the NLP's residuals ``f = ||r||^2``: positive semi-definite by
             construction, no Hessian expression, the rows' curvature left out; the trust region of
             the rounds and the line search globalise it). An NLP without residuals uses ``exact``.
+        projection: how the QP Hessian is made positive definite: ``eigen`` (eigenvalues clipped
+            as above) or ``shift`` (``+ floor I`` with ``floor`` = ``hessian_floor`` times the largest
+            diagonal entry, at least ``hessian_min``: no eigendecomposition; meant for the
+            positive semi-definite Gauss-Newton model, on an indefinite Hessian it is not convex).
+        eliminate_fixed: leave the variables with ``lbx == ubx`` out of the QP (``d = 0`` for them;
+            their bound multipliers from stationarity): a smaller QP when knots are pinned.
+        warm_qp: start each DAQP solve from the previous QP's active set of the same kind (plain or
+            elastic) within one call (DAQP's ``dual_start``).
     """
 
     max_iter: int = 50
@@ -99,10 +107,15 @@ class SqpSettings:
     stall_tol: float = 0.0
     stall_iter: int = 0
     hessian: str = "exact"
+    projection: str = "eigen"
+    eliminate_fixed: bool = False
+    warm_qp: bool = False
 
     def __post_init__(self) -> None:
         if self.hessian not in ("exact", "gauss-newton"):
             raise BadInputError(f"hessian must be 'exact' or 'gauss-newton', not {self.hessian!r}")
+        if self.projection not in ("eigen", "shift"):
+            raise BadInputError(f"projection must be 'eigen' or 'shift', not {self.projection!r}")
         if self.qp_solver not in QP_SOLVERS:
             raise BadInputError(f"qp_solver must be one of {', '.join(QP_SOLVERS)}, not {self.qp_solver!r}")
         if self.max_iter < 1:
@@ -247,7 +260,7 @@ class SqpSolver:
         self.values = ca.Function(f"{name}_values", [x, p], [f, g], ["x", "p"], ["f", "g"], opts)
         self._eval_derivatives = _Buffered(self.derivatives)
         self._eval_values = _Buffered(self.values)
-        self._qps: dict[int, proxsuite.proxqp.dense.QP] = {}
+        self._qps: dict[tuple[int, int], proxsuite.proxqp.dense.QP] = {}
 
     @staticmethod
     def _kkt(x, lbx, ubx, gr, lg, ug, grad, jac, lam, lam_x) -> float:
@@ -269,14 +282,21 @@ class SqpSolver:
         """
         s = self.settings
         Hs = D[:, None] * (0.5 * (hess + hess.T)) * D[None, :]
+        if s.projection == "shift":
+            floor = max(s.hessian_min, s.hessian_floor * float(np.abs(np.diag(Hs)).max(initial=0.0)))
+            Hs[np.diag_indices_from(Hs)] += floor
+            return Hs
         ev, V = np.linalg.eigh(Hs)
         floor = max(s.hessian_min, s.hessian_floor * float(np.abs(ev).max(initial=0.0)))
         return (V * np.maximum(ev, floor)) @ V.T
 
-    def _step(self, qp, Hs, grad, C, lo, hi, blo, bhi, D) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    def _step(
+        self, qp, Hs, grad, C, lo, hi, blo, bhi, D, warm: dict | None = None, kind: str = ""
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
         """Solve the QP with the convexified Hessian ``Hs`` (:meth:`_convexified`; in the variables
         ``y = d / D``, rows scaled to unit largest coefficient); returns ``(d, row multipliers, bound
-        multipliers, solved)`` in the original units.
+        multipliers, solved)`` in the original units. ``warm``: DAQP's last dual solution per
+        ``kind`` (read and updated).
         """
         s = self.settings
         Cs = C * D[None, :]
@@ -288,8 +308,16 @@ class SqpSolver:
             upper = np.clip(np.concatenate([bhi_s, hi_s]), -_DAQP_INF, _DAQP_INF)
             lower = np.clip(np.concatenate([blo_s, lo_s]), -_DAQP_INF, _DAQP_INF)
             sense = np.where(upper == lower, 5, 0).astype(ctypes.c_int)  # 5: an equality row
-            y, _, flag, info = daqp.solve(Hs, grad * D, np.ascontiguousarray(Cs), upper, lower, sense)
+            start = warm.get(kind) if warm is not None else None
+            if start is not None:
+                y, _, flag, info = daqp.solve(
+                    Hs, grad * D, np.ascontiguousarray(Cs), upper, lower, sense, dual_start=start
+                )
+            else:
+                y, _, flag, info = daqp.solve(Hs, grad * D, np.ascontiguousarray(Cs), upper, lower, sense)
             lam = np.asarray(info["lam"], dtype=float)
+            if warm is not None and flag > 0:
+                warm[kind] = lam.copy()
             n = len(D)
             return np.asarray(y, dtype=float) * D, lam[n:] * r, lam[:n] / D, flag > 0
         qp.init(Hs, grad * D, None, None, Cs, lo_s, hi_s, blo_s, bhi_s)
@@ -299,14 +327,20 @@ class SqpSolver:
         return y * D, z[:m] * r, z[m:] / D, qp.results.info.status == _SOLVED
 
     def _qp(self, n_in: int) -> proxsuite.proxqp.dense.QP:
-        qp = self._qps.get(n_in)
+        return self._qp_for(self.nx, n_in)
+
+    def _qp_for(self, n: int, n_in: int) -> proxsuite.proxqp.dense.QP | None:
+        """The persistent proxsuite QP of ``n`` variables and ``n_in`` rows (``None`` with DAQP)."""
+        if self.settings.qp_solver != "proxsuite":
+            return None
+        qp = self._qps.get((n, n_in))
         if qp is None:
-            qp = proxsuite.proxqp.dense.QP(self.nx, 0, n_in, True)
+            qp = proxsuite.proxqp.dense.QP(n, 0, n_in, True)
             qp.settings.eps_abs = self.settings.qp_eps
             qp.settings.eps_rel = 0.0
             qp.settings.max_iter = 1000
             qp.settings.verbose = False
-            self._qps[n_in] = qp
+            self._qps[(n, n_in)] = qp
         return qp
 
     def solve(
@@ -345,7 +379,10 @@ class SqpSolver:
         lg, ug = lbg[rows], ubg[rows]
         lam = np.zeros(ng) if lam_g0 is None else np.asarray(lam_g0, dtype=float).ravel().copy()
         lam_x = np.zeros(nx) if lam_x0 is None else np.asarray(lam_x0, dtype=float).ravel().copy()
-        qp = self._qp(len(rows))
+        free = ~(lbx == ubx) if s.eliminate_fixed else np.ones(nx, dtype=bool)
+        fixed = ~free
+        qp = self._qp(len(rows)) if s.qp_solver == "proxsuite" and np.all(free) else None
+        warm: dict | None = {} if s.warm_qp else None
         # variables scaled to their box (the trust region): a well-conditioned QP for proxsuite
         width = 0.5 * (ubx - lbx)
         scale_x = np.where(np.isfinite(width) & (width > 0), width, 1.0) if s.scale_variables else np.ones(nx)
@@ -391,8 +428,12 @@ class SqpSolver:
                 # ---- QP subproblem with the convexified Lagrangian Hessian
                 C = jac[rows]
                 lo, hi = lg - gr, ug - gr
-                Hs = self._convexified(hess, scale_x)  # once: the elastic re-solve below uses it too
-                d, lam_qp, lamx_qp, solved = self._step(qp, Hs, grad, C, lo, hi, lbx - x, ubx - x, scale_x)
+                Cf, sf = C[:, free], scale_x[free]
+                qp = qp if qp is not None else self._qp_for(int(free.sum()), len(rows))
+                # once: the elastic re-solve below uses it too
+                Hs = self._convexified(hess[np.ix_(free, free)], sf)
+                blo, bhi = (lbx - x)[free], (ubx - x)[free]
+                d_f, lam_qp, lamx_f, solved = self._step(qp, Hs, grad[free], Cf, lo, hi, blo, bhi, sf, warm, "plain")
                 if not solved:
                     # inconsistent linearisation: a row that d = 0 violates is relaxed to the part
                     # between d = 0 and its bound, with the L1 penalty of its violation as a linear
@@ -401,7 +442,13 @@ class SqpSolver:
                     lo_r = np.where(below, 0.0, np.where(above, hi, lo))
                     hi_r = np.where(above, 0.0, np.where(below, lo, hi))
                     cost = grad + nu * (C.T @ (above.astype(float) - below.astype(float)))
-                    d, lam_qp, lamx_qp, _ = self._step(qp, Hs, cost, C, lo_r, hi_r, lbx - x, ubx - x, scale_x)
+                    d_f, lam_qp, lamx_f, _ = self._step(
+                        qp, Hs, cost[free], Cf, lo_r, hi_r, blo, bhi, sf, warm, "elastic"
+                    )
+                d, lamx_qp = np.zeros(nx), np.zeros(nx)
+                d[free], lamx_qp[free] = d_f, lamx_f
+                if fixed.any():  # pinned variables: their bound multipliers close stationarity
+                    lamx_qp[fixed] = -(hess[np.ix_(fixed, free)] @ d_f + grad[fixed] + C[:, fixed].T @ lam_qp)
                 it += 1
                 if not np.all(np.isfinite(d)):
                     return SqpCall(False, "error: QP subproblem failed", it, x, lam_x, lam, kkt)
