@@ -40,6 +40,12 @@ def main(argv: list[str] | None = None) -> int:
     """
     import sys
 
+    from threadpoolctl import threadpool_limits
+
+    # one BLAS thread: the commands work on small dense matrices (QPs of a few hundred rows), where
+    # OpenBLAS' threads only spin on shared cores (measured: the quickstart 8.5 -> 6.2 CPU s on a
+    # loaded 2-core machine); batch and design workers already run one thread each
+    threadpool_limits(limits=1, user_api="blas")
     args = list(sys.argv[1:] if argv is None else argv)
     state: dict = {}  # per run: did the command take --json, was its document written
     try:
