@@ -45,47 +45,76 @@ def test_pinch_approach_acceptance(pinch_trajectories, name):
     obj, result = out[name]
     with_traj = [g for g in result.grasps if g.trajectory is not None]
     assert with_traj, result.extra.get("trajectories")
+    for g in with_traj:
+        _check_pinch_trajectory(hand, obj, g, g.trajectory)
+
+
+def _check_pinch_trajectory(hand, obj, g, traj):
+    """The acceptance checks of a pinch approach, with a fresh FCL world and the pads' own kinematics."""
     pieces = [(np.asarray(p.vertices), np.asarray(p.faces)) for p in obj.pieces]
     world = CollisionWorld(hand, pieces, table=obj.on_table, self_pairs=default_self_pairs(hand))
-    for g in with_traj:
-        traj = g.trajectory
-        phase = np.array(traj.phase)
-        t = np.array(traj.t)
-        Q = np.array(traj.q)
-        poses = [pose_matrix(p, w) for p, w in zip(traj.wrist_position, traj.wrist_quaternion_wxyz, strict=True)]
-        assert list(dict.fromkeys(phase)) == ["open", "pregrasp", "grasp", "squeeze"]
-        k_pre = int(np.nonzero(phase == "pregrasp")[0][-1])
-        k_grasp = int(np.nonzero(phase == "grasp")[0][-1])
-        # the grasp knot is the solved grasp
-        np.testing.assert_allclose(Q[k_grasp], g.q, atol=1e-9)
-        np.testing.assert_allclose(poses[k_grasp], g.world_T_wrist, atol=1e-9)
-        pads = {f: [c.pad for c in g.contacts if c.finger == f] for f in ("thumb", "index")}
-        c_t = np.mean([c.point for c in g.contacts if c.finger == "thumb"], axis=0)
-        c_i = np.mean([c.point for c in g.contacts if c.finger == "index"], axis=0)
-        d = (c_i - c_t) / np.linalg.norm(c_i - c_t)
-        dist = []
-        for k in range(k_pre, len(Q)):
-            p_t = _pads_centroid_world(hand, poses[k], Q[k], "thumb", pads["thumb"])
-            p_i = _pads_centroid_world(hand, poses[k], Q[k], "index", pads["index"])
-            for p, c in ((p_t, c_t), (p_i, c_i)):
-                rel = p - c
-                assert np.linalg.norm(rel - d * (rel @ d)) <= LATERAL_MAX
-            dist.append(np.linalg.norm(p_i - p_t))
-        dist = np.array(dist)
-        # pre-grasp: 15 mm wider than the grasp along d (each tip 7.5 mm back on its line)
-        assert dist[0] - dist[k_grasp - k_pre] == pytest.approx(15e-3, abs=1.2e-3)
-        # approach and squeeze: the thumb-index distance falls at every knot
-        assert np.all(np.diff(dist) < 0)
-        assert dist[-1] < dist[k_grasp - k_pre]
-        for k in range(len(Q)):
-            world.set_configuration(poses[k], Q[k])
-            pen = world.penetration()
-            assert max(pen["object"], pen["table"]) <= tol.PENETRATION_MAX, (k, pen)
-            assert pen["self"] <= tol.PENETRATION_MAX, (k, pen)
-        assert np.all(Q >= hand.lower) and np.all(Q <= hand.upper)
-        speed = np.abs(np.diff(Q, axis=0)) / np.diff(t)[:, None]
-        assert np.all(speed <= hand.velocity_limit[None, :])
-        assert np.all(np.diff(t) > 0)
+    phase = np.array(traj.phase)
+    t = np.array(traj.t)
+    Q = np.array(traj.q)
+    poses = [pose_matrix(p, w) for p, w in zip(traj.wrist_position, traj.wrist_quaternion_wxyz, strict=True)]
+    assert list(dict.fromkeys(phase)) == ["open", "pregrasp", "grasp", "squeeze"]
+    k_pre = int(np.nonzero(phase == "pregrasp")[0][-1])
+    k_grasp = int(np.nonzero(phase == "grasp")[0][-1])
+    # the grasp knot is the solved grasp
+    np.testing.assert_allclose(Q[k_grasp], g.q, atol=1e-9)
+    np.testing.assert_allclose(poses[k_grasp], g.world_T_wrist, atol=1e-9)
+    pads = {f: [c.pad for c in g.contacts if c.finger == f] for f in ("thumb", "index")}
+    c_t = np.mean([c.point for c in g.contacts if c.finger == "thumb"], axis=0)
+    c_i = np.mean([c.point for c in g.contacts if c.finger == "index"], axis=0)
+    d = (c_i - c_t) / np.linalg.norm(c_i - c_t)
+    dist = []
+    for k in range(k_pre, len(Q)):
+        p_t = _pads_centroid_world(hand, poses[k], Q[k], "thumb", pads["thumb"])
+        p_i = _pads_centroid_world(hand, poses[k], Q[k], "index", pads["index"])
+        for p, c in ((p_t, c_t), (p_i, c_i)):
+            rel = p - c
+            assert np.linalg.norm(rel - d * (rel @ d)) <= LATERAL_MAX
+        dist.append(np.linalg.norm(p_i - p_t))
+    dist = np.array(dist)
+    # pre-grasp: 15 mm wider than the grasp along d (each tip 7.5 mm back on its line)
+    assert dist[0] - dist[k_grasp - k_pre] == pytest.approx(15e-3, abs=1.2e-3)
+    # approach and squeeze: the thumb-index distance falls at every knot
+    assert np.all(np.diff(dist) < 0)
+    assert dist[-1] < dist[k_grasp - k_pre]
+    for k in range(len(Q)):
+        world.set_configuration(poses[k], Q[k])
+        pen = world.penetration()
+        assert max(pen["object"], pen["table"]) <= tol.PENETRATION_MAX, (k, pen)
+        assert pen["self"] <= tol.PENETRATION_MAX, (k, pen)
+    assert np.all(Q >= hand.lower) and np.all(Q <= hand.upper)
+    speed = np.abs(np.diff(Q, axis=0)) / np.diff(t)[:, None]
+    assert np.all(speed <= hand.velocity_limit[None, :])
+    assert np.all(np.diff(t) > 0)
+
+
+@pytest.mark.slow
+def test_ipopt_reference_and_sqp_default_pass_the_same_checks_and_repeat(pinch_trajectories):
+    """The approach NLP's default solver (SQP) and the IPOPT reference both give nut trajectories that
+    pass the acceptance checks; solving the same grasp again gives the identical trajectory."""
+    from p2popt.problems.approach_settings import APPROACH_IPOPT, APPROACH_SOLVER
+
+    hand, out = pinch_trajectories
+    obj, result = out["nut"]
+    assert ApproachSettings().solver == APPROACH_SOLVER and APPROACH_SOLVER.solver == "sqp"
+    g = next(g for g in result.grasps if g.trajectory is not None)
+    runs = {}
+    for options in (APPROACH_SOLVER, APPROACH_IPOPT):
+        problem = approach_problem_for("precise", hand, obj, ApproachSettings(solver=options), obj.on_table)
+        tracked = pinch_tracks(hand, g, problem.settings)
+        first = problem.solve(g.world_T_wrist, np.asarray(g.q), tracked)
+        assert first.success, (options.solver, first.reason)
+        _check_pinch_trajectory(hand, obj, g, first.trajectory)
+        runs[options.solver] = (problem, tracked, first)
+    problem, tracked, first = runs["sqp"]
+    again = problem.solve(g.world_T_wrist, np.asarray(g.q), tracked)
+    assert again.trajectory == first.trajectory and again.iterations == first.iterations
+    # the default-solver trajectory attached by the solve is this one
+    np.testing.assert_array_equal(np.array(first.trajectory.q), np.array(g.trajectory.q))
 
 
 @pytest.mark.slow

@@ -188,3 +188,31 @@ def test_buffered_evaluation_equals_a_plain_call():
     want = [np.asarray(v, dtype=float) for v in F(xv, pv)]
     for g, w in zip(got, want, strict=True):
         assert g.shape == w.shape and np.array_equal(g, w)
+
+
+def test_shift_projection_pinned_variables_and_warm_qps_reach_the_same_point():
+    """The approach NLP's SQP options: the diagonal shift of the Gauss-Newton model (no eigh), variables
+    with ``lbx == ubx`` left out of the QPs and DAQP warm-started from the previous active set reach
+    IPOPT's KKT point of a constrained least-squares problem with a pinned variable; the pinned
+    variable's bound multiplier closes stationarity."""
+    from p2popt.problems.solver import NLP
+
+    x, p = ca.SX.sym("x", 3), ca.SX.sym("p")
+    r = ca.vertcat(x[0] - 1.0, 10.0 * (x[1] - x[0] ** 2), 0.3 * ca.sin(3.0 * x[0]), x[2] - 0.5 * x[1], x[2] - 2.0)
+    g = ca.vertcat(ca.sumsqr(x[:2]) - p**2, x[0] + x[1] + x[2])
+    nlp = NLP("ls3", x, p, ca.sumsqr(r), g, residual=r)
+    kw = dict(x0=[0.0, 0.0, 0.3], p=[0.8], lbx=[-np.inf, -np.inf, 0.3], ubx=[np.inf, np.inf, 0.3],
+              lbg=[-np.inf, -np.inf], ubg=[0.0, 1.0])
+    ref = _ipopt(nlp.as_dict(), **kw)
+    base = SqpSettings(max_iter=200, tol=1e-7, constr_tol=1e-8, acceptable_iter=0, hessian="gauss-newton")
+    plain = SqpSolver(nlp, base).solve(**kw)
+    fast = SqpSolver(nlp, SqpSettings(**{**base.__dict__, "projection": "shift", "eliminate_fixed": True,
+                                         "warm_qp": True})).solve(**kw)
+    for out in (plain, fast):
+        assert out.success, out.status
+        np.testing.assert_allclose(out.x, ref["x"], atol=1e-6)
+        np.testing.assert_allclose(out.lam_g, ref["lam_g"], atol=1e-5)
+    assert fast.x[2] == 0.3
+    np.testing.assert_allclose(fast.lam_x, ref["lam_x"], atol=1e-5)
+    with pytest.raises(Exception, match="projection"):
+        SqpSettings(projection="cholesky")
