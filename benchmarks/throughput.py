@@ -5,6 +5,7 @@ Usage::
     python benchmarks/throughput.py                 # the full job set below, both solvers, 2 workers
     python benchmarks/throughput.py --quick         # fewer objects/starts (a smoke run)
     python benchmarks/throughput.py --seed 3 --json out.json
+    python benchmarks/throughput.py --problems precise --trajectories   # also what trajectories cost
 
 Both solver paths run the same jobs in the same run, end to end through
 :func:`p2popt.batch.run_batch` (what ``p2popt batch ... --no-trajectories --workers 2`` calls): worker
@@ -22,6 +23,11 @@ valid-start rate, and the ratios of the new path to IPOPT's (grasps/s, grasps pe
 per start, measured in this run). The machine may be
 shared: compare ratios, not absolute figures, across runs. Every figure comes from the result files
 the batch wrote.
+
+With ``--trajectories`` every solver's jobs run a second time with trajectories on (what ``p2popt batch``
+does by default: the approach trajectory of every valid grasp, then the squeeze again), right after the
+run without; printed: how many valid grasps got a trajectory, the extra CPU seconds per valid grasp
+and per trajectory, and the valid grasps per second and per CPU second with trajectories.
 """
 
 from __future__ import annotations
@@ -49,8 +55,17 @@ def _cpu() -> float:
     return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
 
 
-def run(problem: str, hand: str, objects: list[str], seeds: list[int], starts: int, solver: str, workers: int) -> dict:
-    jobs = plan(problem, [hand], objects, seeds, starts=starts, trajectories=False, solver=solver)
+def run(
+    problem: str,
+    hand: str,
+    objects: list[str],
+    seeds: list[int],
+    starts: int,
+    solver: str,
+    workers: int,
+    trajectories: bool = False,
+) -> dict:
+    jobs = plan(problem, [hand], objects, seeds, starts=starts, trajectories=trajectories, solver=solver)
     with tempfile.TemporaryDirectory() as out:
         t0, c0 = time.perf_counter(), _cpu()
         summary = run_batch(jobs, out, workers=workers)
@@ -59,6 +74,7 @@ def run(problem: str, hand: str, objects: list[str], seeds: list[int], starts: i
         results = [SolveResult.load(p) for p in sorted(Path(out).rglob("seed*.json"))]
     grasps = [g for r in results for g in r.grasps]
     n_valid = sum(g.valid for g in grasps)
+    attempts = [t for r in results for t in (r.extra.get("trajectories") or {}).values()]
     ms = np.array([g.solve_time * 1e3 for g in grasps]) if grasps else np.array([np.nan])
     iters = np.array([g.iterations for g in grasps]) if grasps else np.array([np.nan])
     per_object = {}
@@ -81,6 +97,10 @@ def run(problem: str, hand: str, objects: list[str], seeds: list[int], starts: i
         "iterations_median": float(np.median(iters)),
         "valid_rate": n_valid / max(len(grasps), 1),
         "per_object": {k: {"valid": v, "starts": n} for k, (v, n) in per_object.items()},
+        "trajectories": trajectories,
+        "trajectory_attempts": len(attempts),
+        "trajectories_found": sum(bool(t["success"]) for t in attempts),
+        "with_trajectory": sum(g.trajectory is not None for g in grasps if g.valid),
         "errors": errors,
     }
 
@@ -93,6 +113,8 @@ def main() -> None:
     ap.add_argument("--solvers", default="ipopt,sqp", help="comma-separated; the first is the baseline")
     ap.add_argument("--problems", default="precise,power")
     ap.add_argument("--json", default=None, help="also write the figures here")
+    ap.add_argument("--trajectories", action="store_true",
+                    help="also run every solver's jobs with trajectories on and print what they cost")
     args = ap.parse_args()
     solvers = [s.strip() for s in args.solvers.split(",") if s.strip()]
     problems = [p.strip() for p in args.problems.split(",") if p.strip()]
@@ -106,20 +128,17 @@ def main() -> None:
             "precise": ("xhand", PRECISE, [args.seed, args.seed + 1], 16),
             "power": ("allegro", POWER, [args.seed], 16),
         }
-    rows = []
+    rows, traj_rows = [], []
     for problem in problems:
         hand, objects, seeds, starts = cases[problem]
         for solver in solvers:
             r = run(problem, hand, objects, seeds, starts, solver, args.workers)
             rows.append(r)
-            print(
-                f"{problem:8s} {solver:6s} {r['valid']:4d}/{r['starts']:<4d} valid in {r['wall_s']:6.1f} s: "
-                f"{r['valid_per_s']:6.2f} valid grasps/s ({r['valid_per_cpu_s']:.2f} per CPU-s), "
-                f"{r['ms_per_start_median']:7.1f} ms/start median, "
-                f"{r['ms_per_start_p90']:7.1f} p90, {r['iterations_median']:5.0f} it/start, "
-                f"valid rate {r['valid_rate']:.1%}" + (f"  ERRORS: {r['errors']}" if r["errors"] else ""),
-                flush=True,
-            )
+            _print_run(r)
+            if args.trajectories:
+                t = run(problem, hand, objects, seeds, starts, solver, args.workers, trajectories=True)
+                _print_run(t)
+                traj_rows.append((r, t))
     print()
     print(
         "| problem | solver | starts | valid | rate | wall s | CPU s | valid grasps/s | per CPU-s "
@@ -145,8 +164,38 @@ def main() -> None:
     for r in rows:
         objs = ", ".join(f"{k} {v['valid']}/{v['starts']}" for k, v in r["per_object"].items())
         print(f"{r['problem']} {r['solver']}: {objs}")
+    if traj_rows:
+        print()
+        print(
+            "| problem | solver | valid (off / on) | trajectories found | CPU s off | CPU s on "
+            "| extra CPU ms per valid grasp | per trajectory found | valid grasps/s on | per CPU-s on |"
+        )
+        print("|---" * 10 + "|")
+        for off, on in traj_rows:
+            extra = on["cpu_s"] - off["cpu_s"]
+            print(
+                f"| {on['problem']} | {on['solver']} | {off['valid']} / {on['valid']} | "
+                f"{on['trajectories_found']} / {on['trajectory_attempts']} | {off['cpu_s']:.1f} | {on['cpu_s']:.1f} | "
+                f"{1e3 * extra / max(on['valid'], 1):.0f} | {1e3 * extra / max(on['trajectories_found'], 1):.0f} | "
+                f"{on['valid_per_s']:.2f} | {on['valid_per_cpu_s']:.2f} |"
+            )
     if args.json:
-        Path(args.json).write_text(json.dumps({"args": vars(args), "rows": rows}, indent=2))
+        out = {"args": vars(args), "rows": rows, "trajectory_rows": [t for _, t in traj_rows]}
+        Path(args.json).write_text(json.dumps(out, indent=2))
+
+
+def _print_run(r: dict) -> None:
+    print(
+        f"{r['problem']:8s} {r['solver']:6s} {'traj ' if r['trajectories'] else ''}"
+        f"{r['valid']:4d}/{r['starts']:<4d} valid in {r['wall_s']:6.1f} s: "
+        f"{r['valid_per_s']:6.2f} valid grasps/s ({r['valid_per_cpu_s']:.2f} per CPU-s), "
+        f"{r['ms_per_start_median']:7.1f} ms/start median, "
+        f"{r['ms_per_start_p90']:7.1f} p90, {r['iterations_median']:5.0f} it/start, "
+        f"valid rate {r['valid_rate']:.1%}"
+        + (f", {r['trajectories_found']}/{r['trajectory_attempts']} trajectories" if r["trajectories"] else "")
+        + (f"  ERRORS: {r['errors']}" if r["errors"] else ""),
+        flush=True,
+    )
 
 
 if __name__ == "__main__":
