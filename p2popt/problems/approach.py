@@ -218,39 +218,54 @@ class ApproachProblem(ApproachSchedule):
         self._line_knots = [k for k in range(s.n_transfer, T) if k != g_knot]
         self._slot_knots = [k for k in range(T) if k != g_knot]
 
-        # the hand's kinematics once, as a function of the finger joints, called at every knot
-        q_sym = ca.SX.sym("q", hand.nq_fingers)
-        walk = kin.frame_placements(frames, ca.vertcat(ca.DM([0, 0, 0, 0, 0, 0, 1]), q_sym))
-        fk = ca.Function("fk", [q_sym], [ca.vertcat(ca.vec(R), p) for R, p in walk])
-        g_along, g_lat, g_slots, lat_cost, lat_res = [], [], [], 0, []
+        # one knot's rows built once as functions of its variables and parameters, called at every knot
+        # (CasADi expands the calls into the same SX graph; building them knot by knot in Python
+        # cost 0.8 s)
+        z_k, s_k = ca.SX.sym("z", nz), ca.SX.sym("s", n_track)
+        R_g, q_b = ca.SX.sym("R", 3, 3), ca.SX.sym("q_base", hand.nq_fingers)
+        loc, anc, dirs, e1s = (ca.SX.sym(n, 3, n_track) for n in ("local", "anchor", "direction", "axis"))
+        plain_k = ca.SX.sym("plain", *P_wit[0][0].shape)
+        self_k = ca.SX.sym("self", *P_wit[0][1].shape)
+        t_k, R_k = z_k[0:3], ca.mtimes(R_g, cayley(z_k[3:6]))
+        qf = ca.SX(q_b)
+        for m, i in enumerate(self.var_idx):
+            qf[int(i)] = z_k[6 + m]
+        walk = kin.frame_placements(frames, ca.vertcat(ca.DM([0, 0, 0, 0, 0, 0, 1]), qf))
+        placements = dict(zip(frames, walk, strict=True))
+
+        def world_point(fid: int, v):
+            Rf, pf = placements[fid]
+            return ca.mtimes(R_k, ca.mtimes(Rf, v) + pf) + t_k
+
+        k_along, k_lat, k_res = [], [], []
+        for j in range(n_track):
+            rel = world_point(tip_of[j], loc[:, j]) - anc[:, j]
+            along = ca.dot(dirs[:, j], rel)
+            lat_vec = (rel - along * dirs[:, j]) * MM  # [mm]
+            k_res.append(lat_vec)
+            k_along.append((along - s_k[j]) * MM)
+            e1 = e1s[:, j]
+            e2 = ca.cross(dirs[:, j], e1)
+            for axis in (e1, e2, (e1 + e2) / np.sqrt(2.0), (e1 - e2) / np.sqrt(2.0)):
+                k_lat.append(ca.dot(axis, lat_vec))  # [mm]: the faces of an octagon around the line
+        line_rows = ca.Function(
+            "line_rows", [z_k, s_k, R_g, q_b, loc, anc, dirs, e1s],
+            [ca.vertcat(*k_along), ca.vertcat(*k_lat), ca.vertcat(*k_res)],
+        )
+        slot_rows = ca.Function(
+            "slot_rows", [z_k, R_g, q_b, plain_k, self_k],
+            [ca.vertcat(*self.witness_rows.rows(plain_k, self_k, world_point))],
+        )
+        g_along, g_lat, g_slots, lat_res = [], [], [], []
         for k in range(T):
-            t_k, R_k = Z[0:3, k], ca.mtimes(P_R, cayley(Z[3:6, k]))
-            qf = ca.SX(P_qbase)
-            for m, i in enumerate(self.var_idx):
-                qf[int(i)] = Z[6 + m, k]
-            outs = fk(qf)
-            outs = outs if isinstance(outs, (list, tuple)) else [outs]
-            placements = {f: (ca.reshape(o[0:9], 3, 3), o[9:12]) for f, o in zip(frames, outs, strict=True)}
-
-            def world_point(fid: int, v, placements=placements, R_k=R_k, t_k=t_k):
-                Rf, pf = placements[fid]
-                return ca.mtimes(R_k, ca.mtimes(Rf, v) + pf) + t_k
-
             if k in self._line_knots:
-                for j in range(n_track):
-                    rel = world_point(tip_of[j], P_local[:, j]) - P_anchor[:, j]
-                    along = ca.dot(P_dir[:, j], rel)
-                    lat_vec = (rel - along * P_dir[:, j]) * MM  # [mm]
-                    lat = ca.sumsqr(lat_vec)  # [mm^2]
-                    lat_res.append(lat_vec)
-                    g_along.append((along - P_s[j, k]) * MM)
-                    e1 = P_e1[:, j]
-                    e2 = ca.cross(P_dir[:, j], e1)
-                    for axis in (e1, e2, (e1 + e2) / np.sqrt(2.0), (e1 - e2) / np.sqrt(2.0)):
-                        g_lat.append(ca.dot(axis, lat_vec))  # [mm]: the faces of an octagon around the line
-                    lat_cost += lat
+                a_k, l_k, r_k = line_rows(Z[:, k], P_s[:, k], P_R, P_qbase, P_local, P_anchor, P_dir, P_e1)
+                g_along.append(a_k)
+                g_lat.append(l_k)
+                lat_res.append(r_k)
             if k in self._slot_knots:
-                g_slots += self.witness_rows.rows(*P_wit[k], world_point)
+                g_slots.append(slot_rows(Z[:, k], P_R, P_qbase, *P_wit[k]))
+        lat_cost = ca.sumsqr(ca.vertcat(*lat_res)) if lat_res else 0  # [mm^2]
         scale = ca.DM([1.0 / s.wrist_length] * 3 + [2.0] * 3 + [1.0] * nv)
         Zs = Z * ca.repmat(scale, 1, T)  # wrist in units of wrist_length and ~radians, like the joints
         dZ = Zs[:, 1:] - Zs[:, :-1]
@@ -273,8 +288,9 @@ class ApproachProblem(ApproachSchedule):
             np.sqrt(s.w_wrist) * ca.vec(Zs[3:6, :]),
         )
         dQ = Z[6:, 1:] - Z[6:, :-1]
-        self.n_along, self.n_lat, self.n_slot_rows = len(g_along), len(g_lat), len(g_slots)
-        g = ca.vertcat(*g_along, *g_lat, *g_slots, ca.reshape(dQ, -1, 1))
+        g_along, g_lat, g_slots = ca.vertcat(*g_along), ca.vertcat(*g_lat), ca.vertcat(*g_slots)
+        self.n_along, self.n_lat, self.n_slot_rows = g_along.numel(), g_lat.numel(), g_slots.numel()
+        g = ca.vertcat(g_along, g_lat, g_slots, ca.reshape(dQ, -1, 1))
         # rows in millimetres (lateral rows mm^2): the conditioning the approach rounds were tuned with
         self.nlp = NLP("approach", x, P.vector(), f, g, row_unit=MM, residual=residual)
         self.solver = _approach_solver(self.nlp, s.solver)
