@@ -250,13 +250,6 @@ def test_drafted_configuration_is_drafted_once_per_model_content(tmp_path, monke
 
 # ------------------------------------------------------------------------------- p2popt hand init
 PAD_MM, PAD_DEG = 2.0, 15.0
-#: the drafted Inspire pads miss the hand-written ones (see test_hand_init_drafts_builtin_hands)
-_INSPIRE_PADS = (
-    "the drafted Inspire index pad lies 7.2 mm / 23 deg from the hand-written one (thumb: 0.6 mm / 3 deg): the "
-    "drafted pinch meets tip to tip (the thumb's closing direction is ~60 deg from its pad), the index's central "
-    "ray crosses its 20 mm flat palmar face 3.5 mm short of the hand-written deepest point, and the pair meeting "
-    "best at that pinch puts the index pad on the rounded end"
-)
 
 
 @pytest.fixture(scope="module")
@@ -311,14 +304,38 @@ def test_hand_init_drafts_builtin_hands(name, fmt, drafts, hands):
         assert np.all(d.posture(posture) >= d.lower) and np.all(d.posture(posture) <= d.upper)
 
 
+def test_pulp_of_a_sphere_tip_is_its_most_palmar_point(hands):
+    """Analytic case: the pulp of Allegro's 12 mm tip spheres (centred on the tip frame) is ``r p`` with
+    normal ``p``, ``p`` the closing direction (the tip centre's motion as the last joint flexes)."""
+    from p2popt.hands import draft as D
+    from p2popt.hands.sources import model_files
+
+    path = hands("allegro").urdf_path
+    urdf, packages, _ = model_files(path)
+    model = pin.buildModelFromUrdf(str(urdf), pin.JointModelFreeFlyer(), True)
+    geom = pin.buildGeomFromUrdf(model, str(urdf), pin.GeometryType.COLLISION, package_dirs=[str(p) for p in packages])
+    chains = D._chains(model, path)
+    D._tips(model, geom, chains, path)
+    lo, hi = model.lowerPositionLimit[7:], model.upperPositionLimit[7:]
+    qidx = {model.names[j]: model.idx_qs[j] - 7 for j in range(2, model.njoints) if model.nqs[j] > 0}
+    q = D._open_posture(lo, hi)
+    for c in chains:
+        x, n = D._pulp(model, c, q, lo, hi, qidx)
+        p = D._palmar(model, c, q, lo, hi, qidx)
+        np.testing.assert_allclose(x, 0.012 * p, atol=1e-6)
+        np.testing.assert_allclose(n, p, atol=1e-3)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("fmt", ["urdf", "mjcf"])
-@pytest.mark.parametrize(
-    "name", ["xhand", "allegro", pytest.param("inspire", marks=pytest.mark.xfail(strict=True, reason=_INSPIRE_PADS))]
-)
+@pytest.mark.parametrize("name", BUILTIN)
 def test_drafted_primary_pads_match_hand_written(name, fmt, drafts, hands):
+    """Primary thumb and index pads within 2 mm / 15 deg of the hand-written ones. XHand and Allegro take
+    the central ray hits (they face each other at the drafted pinch); on Inspire the tips meet end to end,
+    so the index's pad is its pulp and the thumb's the candidate meeting it (the draft says which)."""
     code, text, y = drafts(name, fmt)
     assert code == 0, text
+    assert ("pulp" in text) == (name == "inspire"), text
     errors = _pad_errors(load_hand(y), hands(name))
     for f, (mm, deg) in errors.items():
         assert mm <= PAD_MM and deg <= PAD_DEG, (f, errors)

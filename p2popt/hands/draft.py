@@ -20,8 +20,12 @@
   finger at the pinch (from the tip's centre towards the other tip's, kept in the finger's flexion
   plane; thumb -> index, fingers -> thumb): the central ray's hit is the primary pad, rays offset
   across the tip give further candidates; normals are the geometry's outward normals at the hits.
-  When the thumb's and index's central hits do not face each other at the pinch, the pair of
-  candidates that meets best becomes primary (:func:`_best_pair`).
+  When the thumb's and index's central hits do not face each other at the pinch (the tips meet end
+  to end, so the facing direction crosses the index's pad obliquely and says nothing about where it
+  is), the index's primary pad is its pulp instead -- the point of its tip a closing finger presses
+  with first: the support point, along the closing direction, of the tip geometry's section by the
+  flexion plane -- and the thumb candidate that meets it best at the pinch becomes the thumb's
+  primary (:func:`_pulp`, :func:`_best_pair`).
 * **postures**: ``open`` = each joint 10 % of the way from the value nearest 0 to the middle of its
   range; ``tucked`` = the non-thumb/index fingers 90 % of the way to the far end of flexion.
 """
@@ -141,7 +145,8 @@ def draft_config(path: str | os.PathLike, seed: int = 0) -> Draft:
     for c in chains:
         other = fingers["index"] if c.name == "thumb" else fingers["thumb"]
         pads[c.name] = _pads(model, c, other, q_pinch)
-    pads["thumb"], pads["index"], why = _best_pair(model, fingers["thumb"], fingers["index"], q_pinch, pads)
+    pulp = _pulp(model, fingers["index"], q_open, lower, upper, qidx)
+    pads["thumb"], pads["index"], why = _best_pair(model, fingers["thumb"], fingers["index"], q_pinch, pads, pulp)
     draft.decisions.append(
         "pads: rays cast on each tip's collision geometry towards the opposing finger at the pinch "
         f"(thumb -> index, fingers -> thumb), normals from the geometry; the first is the primary pad ({why})"
@@ -508,12 +513,51 @@ def _pinch(model, thumb: _Chain, index: _Chain, q0, lower, upper, qidx, seed) ->
     return q, max(0.0, evaluate(x)[0])
 
 
-def _best_pair(model, thumb: _Chain, index: _Chain, q_fingers, pads) -> tuple[list, list, str]:
+def _pulp(model, c: _Chain, q_open, lower, upper, qidx) -> tuple[np.ndarray, np.ndarray]:
+    """The pulp of ``c``'s tip (tip-link frame): the point a closing finger presses with first.
+
+    With ``p`` the closing direction (:func:`_palmar`, at the open posture) and ``a`` the axis of the
+    finger's last actuated joint (tip-link frame; ``p`` made orthogonal to it), the pulp is the
+    support point ``argmax_x p . x`` of the section of the tip's convex collision hull by the flexion
+    plane ``a . (x - centroid) = 0`` (a vertex of that section: where a hull edge crosses the plane). Its
+    normal is the mean of the distinct outward normals of the hull faces the point lies on (one on a
+    face, two on an edge, the cone's on a vertex).
+    """
+    data = model.createData()
+    q = pin.neutral(model)
+    q[:7] = [0, 0, 0, 0, 0, 0, 1]
+    q[7:] = q_open
+    pin.framesForwardKinematics(model, data, q)
+    M = data.oMf[c.tip_frame]
+    jid = model.getJointId(c.actuated[-1])
+    a = M.rotation.T @ (data.oMi[jid].rotation @ _joint_axis(model, jid))
+    p = _palmar(model, c, q_open, lower, upper, qidx)
+    p = p - (p @ a) * a
+    p /= max(np.linalg.norm(p), 1e-12)
+    mesh = trimesh.util.concatenate(c.tip_shapes).convex_hull
+    edges = mesh.edges_unique
+    h = (mesh.vertices - mesh.centroid) @ a
+    h0, h1 = h[edges[:, 0]], h[edges[:, 1]]
+    cross = (h0 * h1 < 0) | (h0 == 0)
+    lam = np.where(h1 != h0, h0 / np.where(h1 != h0, h0 - h1, 1.0), 0.0)[cross]
+    v0, v1 = mesh.vertices[edges[cross, 0]], mesh.vertices[edges[cross, 1]]
+    x = v0 + lam[:, None] * (v1 - v0)
+    x = x[int(np.argmax(x @ p))]
+    normals = mesh.face_normals
+    offset = np.einsum("ij,ij->i", normals, mesh.triangles[:, 0])
+    off = np.abs(normals @ x - offset)
+    incident = off <= max(1e-9, float(off.min()))  # the hull faces whose planes hold x: those it lies on
+    n = np.unique(np.round(normals[incident], 6), axis=0).sum(axis=0)
+    return x, n / np.linalg.norm(n)
+
+
+def _best_pair(model, thumb: _Chain, index: _Chain, q_fingers, pads, pulp) -> tuple[list, list, str]:
     """Make sure the primary pads meet at the pinch.
 
     The central hits stay primary when their normals are within 45 degrees of opposed and they lie
-    within the index tip's half size ``s`` of each other. Otherwise the pair of candidates that meets
-    best (least ``|p_t - p_i| / s + 1 + n_t . n_i``) becomes primary.
+    within the index tip's half size ``s`` of each other. Otherwise the index's primary pad is its
+    pulp (:func:`_pulp`, given as ``pulp``) and the thumb candidate that meets it best (least
+    ``|p_t - p_i| / s + 1 + n_t . n_i`` at the pinch) becomes the thumb's primary.
 
     Returns:
         The reordered thumb and index candidates and a sentence saying what was done.
@@ -526,21 +570,26 @@ def _best_pair(model, thumb: _Chain, index: _Chain, q_fingers, pads) -> tuple[li
     Mt, Mi = data.oMf[thumb.tip_frame], data.oMf[index.tip_frame]
     s = 0.5 * float(np.ptp(np.vstack([m.vertices for m in index.tip_shapes]), axis=0).max())
     T = [(Mt.act(p), Mt.rotation @ n) for p, n in pads["thumb"]]
-    I = [(Mi.act(p), Mi.rotation @ n) for p, n in pads["index"]]  # noqa: E741
 
-    def fit(a: int, b: int) -> tuple[float, bool]:
-        (pt, nt), (pi, ni) = T[a], I[b]
-        gap, dot = float(np.linalg.norm(pt - pi)), float(nt @ ni)
-        return gap / s + 1.0 + dot, dot <= -math.cos(math.radians(45)) and gap <= s
+    def fit(t: int, pi: np.ndarray, ni: np.ndarray) -> float:
+        pt, nt = T[t]
+        return float(np.linalg.norm(pt - pi)) / s + 1.0 + float(nt @ ni)
 
-    def reorder(a: int, b: int) -> tuple[list, list]:
-        t, i = pads["thumb"], pads["index"]
-        return [t[a]] + t[:a] + t[a + 1 :], [i[b]] + i[:b] + i[b + 1 :]
-
-    if fit(0, 0)[1]:
-        return pads["thumb"], pads["index"], "the central hits face each other at the pinch"
-    _, a, b = min(((fit(a, b), a, b) for a in range(len(T)) for b in range(len(I))), key=lambda r: r[0][0])
-    return (*reorder(a, b), "the central hits did not face each other: the pair of candidates meeting best is primary")
+    if pads["thumb"] and pads["index"]:
+        (pt, nt), (pi, ni) = T[0], (Mi.act(pads["index"][0][0]), Mi.rotation @ pads["index"][0][1])
+        if float(nt @ ni) <= -math.cos(math.radians(45)) and float(np.linalg.norm(pt - pi)) <= s:
+            return pads["thumb"], pads["index"], "the central hits face each other at the pinch"
+    pi, ni = Mi.act(pulp[0]), Mi.rotation @ pulp[1]
+    t = pads["thumb"]
+    if t:
+        a = min(range(len(T)), key=lambda k: fit(k, pi, ni))
+        t = [t[a]] + t[:a] + t[a + 1 :]
+    return (
+        t,
+        [pulp, *pads["index"]],
+        "the central hits did not face each other (the tips meet end to end): the index's pulp, its most "
+        "palmar point along its closing direction, and the thumb candidate meeting it best are primary",
+    )
 
 
 def _pads(
