@@ -256,7 +256,12 @@ def _hand(hand_spec: str):
     return hand, _notes(caught)
 
 
-@functools.lru_cache(maxsize=2)
+#: Distinct problems a process batch builds in the parent before forking its workers (more: the
+#: workers build their own, keeping the last few).
+PREBUILD_MAX = 16
+
+
+@functools.lru_cache(maxsize=PREBUILD_MAX)
 def _built(problem: str, hand_spec: str, object_spec: str, scale: float | None, table: bool, settings: Any):
     """``(hand, object, problem, loading warnings)`` of a job, built once per worker process and reused by
     its later jobs with the same hand, object and settings (other seeds): a problem is "build once, solve
@@ -434,12 +439,42 @@ def run_batch(
     return BatchSummary(tuple(outcomes), interrupted, time.perf_counter() - t0)
 
 
-def _run_processes(todo, out: Path, workers: int, done) -> bool:
-    """Run the jobs on worker processes (:func:`p2popt.parallel.interruptible_map`); ``True`` when
-    interrupted.
-    """
-    from p2popt.parallel import interruptible_map
+def _prebuild(todo: Sequence[BatchJob]) -> None:
+    """Load, import and build in this process what the jobs need, before the workers are forked.
 
+    Forked workers inherit the modules, the hands and the built problems (the :func:`_built` cache),
+    so each is paid once per batch instead of once per worker, and a problem used by jobs on both
+    workers is not built twice. Only up to :data:`PREBUILD_MAX` distinct problems; a job whose
+    building fails is left to its worker, which records the error.
+    """
+    keys = list(dict.fromkeys((j.problem, j.hand, j.object, j.scale, j.table, j.problem_settings()) for j in todo))
+    if len(keys) > PREBUILD_MAX:
+        keys = []
+    for job in todo[:1]:
+        spec = get_problem(job.problem, kind="grasp")
+        if spec.squeeze:
+            from scipy.optimize import linprog  # noqa: F401
+
+            import p2popt.forces  # noqa: F401
+        if job.trajectories and spec.tracks is not None:
+            import p2popt.problems.trajectories  # noqa: F401
+        if job.validate:
+            import p2popt.sim.validate  # noqa: F401
+    for key in keys:
+        try:
+            _built(*key)
+        except Exception:  # noqa: BLE001, S112 - the worker running the job records the error
+            continue
+
+
+def _run_processes(todo, out: Path, workers: int, done) -> bool:
+    """Run the jobs on forked worker processes (:func:`p2popt.parallel.interruptible_map`), after
+    :func:`_prebuild`; ``True`` when interrupted.
+    """
+    from p2popt.parallel import can_fork, interruptible_map
+
+    if can_fork():
+        _prebuild(todo)
     return interruptible_map(run_job, [(job, out) for job in todo], workers, done)
 
 

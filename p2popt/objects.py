@@ -78,6 +78,22 @@ class MeshWarning(UserWarning):
 
 
 @dataclass(frozen=True, eq=False)
+class _MeshQuery:
+    """What the closest-point queries of a mesh need, made once: ``(F, 3, 3)`` triangles, ``(F, 3)``
+    face normals and vertex indices, ``(V, 3)`` vertex normals, the faces' r-tree and the k-d tree of
+    the referenced vertices, and whether the mesh is a closed outward-oriented volume.
+    """
+
+    triangles: np.ndarray
+    face_normals: np.ndarray
+    faces: np.ndarray
+    vertex_normals: np.ndarray
+    rtree: object
+    kdtree: object
+    is_volume: bool
+
+
+@dataclass(frozen=True, eq=False)
 class GraspObject:
     """A rigid object to grasp, in metres, in the world frame.
 
@@ -210,15 +226,76 @@ class GraspObject:
             raise BadInputError(f"closest() needs a finite (k, 3) array of points, got shape {query.shape}")
         if len(query) == 0:
             return np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3))
-        closest, distance, face_id = trimesh.proximity.closest_point(self._smooth_mesh, query)
-        face_normals = np.array(np.asarray(self._smooth_mesh.face_normals)[face_id], dtype=float)
-        normals = self.surface_normals(closest, face_id)
+        closest, distance, face_id = self._closest_points(query)
+        smooth = self._smooth_query
+        face_normals = smooth.face_normals[face_id]
+        tri = smooth.triangles[face_id]
+        bary = trimesh.triangles.points_to_barycentric(tri, closest)
+        normals = self._interpolated_normals(face_id, bary)
+        side = np.einsum("ij,ij->i", query - closest, face_normals)
         if self.watertight:
-            inside = np.asarray(self.mesh.contains(query), dtype=bool)
+            # The nearest surface point in a face's interior is reached along the face normal, so on
+            # a closed outward-oriented surface the side of that face is the inside test; points
+            # whose nearest point is on an edge or vertex, or within 1 um of the surface, take the ray test.
+            inside = side < 0.0
+            unsure = np.any(bary <= 1e-6, axis=1) | (np.abs(side) <= 1e-6) | (not smooth.is_volume)
+            if np.any(unsure):
+                inside[unsure] = np.asarray(self.mesh.contains(query[unsure]), dtype=bool)
         else:
-            inside = np.einsum("ij,ij->i", query - closest, face_normals) < 0.0
+            inside = side < 0.0
         signed = np.where(inside, -distance, distance)
         return np.asarray(closest, dtype=float), np.asarray(signed, dtype=float), normals
+
+    def _closest_points(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``trimesh.proximity.closest_point`` on the smooth-shaded mesh (the same candidate faces,
+        the same arithmetic and tie rule, so the same answers), with its k-d tree, r-tree and arrays
+        made once per object instead of on every call.
+        """
+        q = self._smooth_query
+        distance = q.kdtree.query(points)[0].reshape((-1, 1)) + trimesh.tol.merge
+        ids, counts = q.rtree.intersection_v(points - distance, points + distance)
+        candidates = np.array_split(ids, np.cumsum(counts)[:-1])
+        all_candidates = np.concatenate(candidates)
+        num = list(map(len, candidates))
+        query_point = points[np.repeat(np.arange(len(points)), num), :]
+        query_close = trimesh.triangles.closest_point(q.triangles[all_candidates], query_point)
+        group = np.cumsum(num)[:-1]
+        vector = query_point - query_close
+        dist2 = trimesh.util.diagonal_dot(vector, vector)
+        idxs = np.int32([qd.argsort()[:2] if len(qd) > 1 else [0, 0] for qd in np.array_split(dist2, group)])
+        idxs[1:] += group.reshape(-1, 1)
+        two_points, two_dists, two_candidates = query_close[idxs], dist2[idxs], all_candidates[idxs]
+        close, tid, dist = query_close[idxs[:, 0]], two_candidates[:, 0], two_dists[:, 0]
+        # the same closest point on two faces: the face whose normal points most toward the query
+        mask = (np.ptp(two_dists, axis=1) < trimesh.tol.merge) & np.all(np.abs(two_dists) > trimesh.tol.merge, axis=1)
+        if np.any(mask):
+            unit = vector[idxs[mask]] / two_dists[mask].reshape(-1, 2, 1) ** 0.5
+            dots = (q.face_normals[two_candidates[mask]] * unit).sum(axis=2)
+            pick = dots.argmax(axis=1)
+            tid[mask] = two_candidates[mask, pick]
+            dist[mask] = two_dists[mask, pick]
+            close[mask] = two_points[mask, pick]
+        return close, dist**0.5, tid
+
+    @cached_property
+    def _smooth_query(self) -> _MeshQuery:
+        from scipy.spatial import cKDTree
+
+        smooth = self._smooth_mesh
+        return _MeshQuery(
+            triangles=np.array(smooth.triangles, dtype=float),
+            face_normals=np.array(smooth.face_normals, dtype=float),
+            faces=np.array(smooth.faces),
+            vertex_normals=np.array(smooth.vertex_normals, dtype=float),
+            rtree=smooth.triangles_tree,
+            kdtree=cKDTree(smooth.vertices[smooth.referenced_vertices]),
+            is_volume=bool(self.watertight and self.mesh.is_volume),
+        )
+
+    def _interpolated_normals(self, face_id: np.ndarray, bary: np.ndarray) -> np.ndarray:
+        q = self._smooth_query
+        n = np.einsum("ij,ijk->ik", bary, q.vertex_normals[q.faces[face_id]])
+        return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-15)
 
     def surface_normals(self, surface_points: np.ndarray, face_id: np.ndarray) -> np.ndarray:
         """Crease-aware interpolated outward normals ``(k, 3)`` at points on faces ``face_id``
@@ -228,12 +305,9 @@ class GraspObject:
         (trimesh's smooth shading splits sharper edges), then interpolated barycentrically. On a
         box or a nut this is the face normal; on an icosphere it is the radial direction.
         """
-        smooth = self._smooth_mesh
-        tri = np.asarray(smooth.triangles)[face_id]
-        bary = trimesh.triangles.points_to_barycentric(tri, surface_points)
-        vn = np.asarray(smooth.vertex_normals)[np.asarray(smooth.faces)[face_id]]
-        n = np.einsum("ij,ijk->ik", bary, vn)
-        return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-15)
+        face_id = np.asarray(face_id)
+        bary = trimesh.triangles.points_to_barycentric(self._smooth_query.triangles[face_id], surface_points)
+        return self._interpolated_normals(face_id, bary)
 
     @cached_property
     def _smooth_mesh(self) -> trimesh.Trimesh:

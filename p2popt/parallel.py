@@ -23,7 +23,7 @@ from typing import Any
 
 from p2popt.errors import BadInputError
 
-__all__ = ["BACKENDS", "check_backend", "dask_client", "fork_map", "interruptible_map", "limit_threads"]
+__all__ = ["BACKENDS", "can_fork", "check_backend", "dask_client", "fork_map", "interruptible_map", "limit_threads"]
 
 #: Parallel backends.
 BACKENDS = ("processes", "dask")
@@ -37,6 +37,11 @@ def check_backend(backend: str, workers: int) -> None:
         raise BadInputError(f"backend must be one of {', '.join(BACKENDS)}, not {backend!r}")
     if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
         raise BadInputError(f"workers must be an integer >= 1, got {workers!r}")
+
+
+def can_fork() -> bool:
+    """Whether worker processes can be forked here (they then inherit the parent's memory)."""
+    return "fork" in mp.get_all_start_methods()
 
 
 def limit_threads(n: int = 1) -> None:
@@ -84,7 +89,8 @@ def interruptible_map(
             recorded.add(f)
             done(f.result())
 
-    with ProcessPoolExecutor(max_workers=min(workers, len(items)), initializer=_worker_init) as pool:
+    ctx = mp.get_context("fork") if can_fork() else None  # forked workers inherit what the parent loaded
+    with ProcessPoolExecutor(max_workers=min(workers, len(items)), mp_context=ctx, initializer=_worker_init) as pool:
         running = submit(workers)
         while running:
             try:

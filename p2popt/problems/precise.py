@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import casadi as ca
 import numpy as np
@@ -174,11 +174,15 @@ class GraspTerm:
 
 @dataclass(frozen=True, eq=False)
 class _State:
-    """A round's state: nominal wrist rotation, wrist position and thumb/index joints."""
+    """A round's state: nominal wrist rotation, wrist position and thumb/index joints (and, once
+    computed, the world poses of every model frame there, which its check and the next round's
+    linearisation share).
+    """
 
     R0: np.ndarray
     t: np.ndarray
     qv: np.ndarray
+    frames: list[np.ndarray] | None = field(default=None, compare=False)
 
 
 class PreciseGraspProblem:
@@ -375,6 +379,12 @@ class PreciseGraspProblem:
         values["slots"], values["self"], lb = self.witness_rows.fill(frames, m.activation, bound)
         return self._params.pack(values), lb
 
+    def _frames(self, state: _State) -> list[np.ndarray]:
+        """World poses ``(4, 4)`` of every model frame at a state (computed once per state)."""
+        if state.frames is None:
+            object.__setattr__(state, "frames", self.hand.frame_poses(*self._configuration(state)))
+        return state.frames
+
     def _configuration(self, state: _State) -> tuple[np.ndarray, np.ndarray]:
         """Wrist pose ``(4, 4)`` and full finger vector of a state."""
         q_full = self.q_base.copy()
@@ -404,8 +414,7 @@ class PreciseGraspProblem:
 
         class Hooks:
             def linearise(self, st: _State) -> RoundInput:
-                T, q_full = problem._configuration(st)
-                frames = problem.hand.frame_poses(T, q_full)
+                frames = problem._frames(st)
                 problem.world.set_frame_poses(frames)
                 p, lb_slots = problem._params_at(st, guess, frames)
                 lbg = np.concatenate([np.full(problem.n_contacts, lo), lb_slots])
@@ -417,7 +426,9 @@ class PreciseGraspProblem:
                 return _State(st.R0 @ cayley_np(x[3:6]), x[0:3], x[6:])
 
             def evaluate(self, st: _State) -> Evaluation:
-                return evaluate_grasp(problem, *problem._configuration(st), guess)
+                # FCL only where the contact checks pass: a round's verdict, its rank and the stop
+                # rules are the same; the kept state's full record is made below
+                return _evaluate(problem, *problem._configuration(st), guess, problem._frames(st), lazy=True)
 
             def stop(self, index: int, ev: Evaluation, call: SolverCall, at_trust: bool) -> bool:
                 if ev.valid and (call.success or ev.metrics.e_precise <= s.e_target) and not at_trust:
@@ -431,6 +442,8 @@ class PreciseGraspProblem:
         )
         T, q_full = self._configuration(out.state)
         ev = out.evaluation
+        if ev.figures.get("penetration") == "skipped":
+            ev = _evaluate(self, T, q_full, guess, self._frames(out.state))
         return Grasp(
             start=start,
             valid=ev.valid,
@@ -502,10 +515,25 @@ def evaluate_grasp(
     every used contact is within ``tol.CONTACT_DISTANCE_MAX`` of the mesh surface, and the pinch
     line is within ``atan(mu)`` of both (mean) inward normals.
     """
+    return _evaluate(problem, world_T_wrist, q, guess)
+
+
+def _evaluate(
+    problem: PreciseGraspProblem,
+    world_T_wrist: np.ndarray,
+    q: np.ndarray,
+    guess: StartGuess,
+    frames: list[np.ndarray] | None = None,
+    lazy: bool = False,
+) -> Evaluation:
+    """:func:`evaluate_grasp` with the frame poses of ``(world_T_wrist, q)`` when known; ``lazy``
+    leaves out the FCL penetration queries when the contact-distance or antipodal check already
+    fails (the verdict is then invalid either way and ``E_precise`` is unaffected): such a record
+    has NaN penetrations, no penetration reasons and ``figures["penetration"] == "skipped"``.
+    """
     hand, obj, mu = problem.hand, problem.obj, problem.settings.mu
-    frames = hand.frame_poses(world_T_wrist, q)  # one forward kinematics for all checks
-    problem.check_world.set_frame_poses(frames)
-    pen = problem.check_world.penetration()
+    if frames is None:
+        frames = hand.frame_poses(world_T_wrist, q)  # one forward kinematics for all checks
 
     def pads(finger: str, which: tuple[int, ...]) -> np.ndarray:
         f = hand.fingers[finger]
@@ -532,6 +560,14 @@ def evaluate_grasp(
         )
         for j in range(len(pts))
     )
+    cone = float(np.arctan(mu))
+    off_surface = float(np.max(np.abs(sd))) > tol.CONTACT_DISTANCE_MAX
+    skip = lazy and (off_surface or max(a_t, a_i) > cone)
+    if skip:
+        pen = {"object": np.nan, "table": np.nan, "self": np.nan}
+    else:
+        problem.check_world.set_frame_poses(frames)
+        pen = problem.check_world.penetration()
     metrics = GraspMetrics(
         e_precise=e,
         wrench_residual=wr,
@@ -553,10 +589,10 @@ def evaluate_grasp(
         reasons.append(f"self penetration ({pen['self'] * 1e3:.2f} mm)")
     if metrics.max_contact_distance > tol.CONTACT_DISTANCE_MAX:
         reasons.append(f"contact off surface ({metrics.max_contact_distance * 1e3:.2f} mm)")
-    cone = float(np.arctan(mu))
     if max(a_t, a_i) > cone:
         reasons.append(f"not antipodal ({np.degrees(max(a_t, a_i)):.1f} deg > {np.degrees(cone):.1f} deg)")
-    return Evaluation(not reasons, tuple(reasons), contacts, metrics)
+    figures = {"penetration": "skipped"} if skip else {}
+    return Evaluation(not reasons, tuple(reasons), contacts, metrics, figures)
 
 
 def solve_precise(
