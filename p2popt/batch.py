@@ -275,6 +275,9 @@ def _built(problem: str, hand_spec: str, object_spec: str, scale: float | None, 
         warnings.simplefilter("always")
         obj = load_object(object_spec, scale=scale, table=table)
     problem_ = get_problem(problem, kind="grasp").build(hand, obj, settings=settings)
+    compile_ = getattr(getattr(problem_, "solver", None), "compile", None)
+    if compile_ is not None:
+        compile_()  # C-compiled derivatives (SQP), cached on disk: seconds once, then ~6x cheaper calls
     return hand, obj, problem_, tuple(dict.fromkeys(hand_notes + _notes(caught)))
 
 

@@ -12,6 +12,7 @@ normal ``n`` (unit, from the other body toward the hand), the linearised signed 
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -267,6 +268,16 @@ class CollisionWorld:
 def default_self_pairs(
     hand: Hand, clearance: float = 1e-3, distal: int | None = 2, other_fingers: int | None = 1
 ) -> list[tuple[int, int]]:
+    """Self-collision pairs worth checking in a thumb-index grasp (:func:`_default_self_pairs`;
+    computed once per hand and arguments: a hand is not changed after loading).
+    """
+    return list(_default_self_pairs(hand, float(clearance), distal, other_fingers))
+
+
+@functools.lru_cache(maxsize=32)
+def _default_self_pairs(
+    hand: Hand, clearance: float, distal: int | None, other_fingers: int | None
+) -> tuple[tuple[int, int], ...]:
     """Self-collision pairs worth checking in a thumb-index grasp.
 
     The ``distal`` most distal shapes of the thumb against those of the index and of the finger
@@ -295,7 +306,7 @@ def default_self_pairs(
     for w in world.witnesses(activation=clearance, object_=False, table=False):
         if w.distance < clearance:
             keep.discard((w.shape, int(w.other.split(":")[1])))
-    return sorted(keep)
+    return tuple(sorted(keep))
 
 
 def power_self_pairs(hand: Hand, clearance: float = 1e-3, distal: int = 2) -> list[tuple[int, int]]:

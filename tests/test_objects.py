@@ -606,3 +606,38 @@ def test_object_record_reloads_in_the_solved_pose(tmp_path):
         load_object_record({"source": "builtin:m4-nut"})
     with pytest.raises(BadInputError, match="cannot reload the result's object"):
         load_object_record(dict(rec, source=str(tmp_path / "gone.obj")))
+
+
+def _winding_inside(mesh: trimesh.Trimesh, p: np.ndarray) -> bool:
+    """Inside test by the generalised winding number (exact for a closed mesh; independent of trimesh)."""
+    a = mesh.triangles - p
+    A, B, C = a[:, 0], a[:, 1], a[:, 2]
+    la, lb, lc = (np.linalg.norm(v, axis=1) for v in (A, B, C))
+    det = np.einsum("ij,ij->i", A, np.cross(B, C))
+    den = la * lb * lc + np.einsum("ij,ij->i", A, B) * lc + np.einsum("ij,ij->i", B, C) * la
+    den = den + np.einsum("ij,ij->i", C, A) * lb
+    return bool(np.sum(2.0 * np.arctan2(det, den)) / (4.0 * np.pi) > 0.5)
+
+
+@pytest.mark.parametrize("name", ["m4-nut", "pen", "toast", "cylinder-30x80mm"])
+def test_closest_is_trimesh_closest_point_with_an_exact_sign(name):
+    """``closest`` answers what ``trimesh.proximity.closest_point`` answers on the smooth-shaded mesh
+    (points, distances, face choice and so the normals, bit for bit), and its inside test agrees
+    with the winding number and with the ray test for points more than 1 um off the surface.
+    """
+    obj = load_object(name)
+    rng = np.random.default_rng(3)
+    surface, _ = trimesh.sample.sample_surface(obj.mesh, 40, seed=4)
+    corners = obj.mesh.vertices[rng.integers(len(obj.mesh.vertices), size=20)]
+    pts = np.vstack(
+        [surface + rng.normal(scale=1e-3, size=surface.shape), corners + rng.normal(scale=2e-4, size=corners.shape)]
+    )
+    close, signed, normals = obj.closest(pts)
+    ref_close, ref_dist, ref_face = trimesh.proximity.closest_point(obj._smooth_mesh, pts)
+    assert np.array_equal(close, ref_close) and np.array_equal(np.abs(signed), ref_dist)
+    assert np.array_equal(normals, obj.surface_normals(ref_close, ref_face))
+    far = np.abs(signed) > 1e-6
+    assert far.sum() > 50
+    inside = signed < 0
+    assert np.array_equal(inside[far], obj.mesh.contains(pts[far]))
+    assert all(inside[k] == _winding_inside(obj.mesh, pts[k]) for k in np.nonzero(far)[0])

@@ -140,3 +140,38 @@ def test_gripper_with_pads_across_the_wrist_origin():
         result = problem.solve(starts=2, seed=0)
     assert result.success, result.reason
     assert result.best.metrics.e_precise < 1e-6  # flat pads on opposite faces
+
+
+def test_lazy_round_check_gives_the_same_verdicts(hands):
+    """The rounds' check skips FCL only where the contact checks already fail: the verdict, the
+    reasons besides penetration and E_precise equal the full check's, and every returned grasp
+    carries the full record (:func:`evaluate_grasp` on its configuration).
+    """
+    from p2popt.problems.precise import _evaluate, evaluate_grasp
+
+    hand = hands("xhand")
+    problem = PreciseGraspProblem(hand, load_object("m4-nut"))
+    grasps = [problem.solve_start(k, 0) for k in range(3)]
+    assert any(g.valid for g in grasps)
+    rng = np.random.default_rng(0)
+    skipped = 0
+    for g in grasps:
+        guess = problem.initial_guess(g.start, 0)
+        full = evaluate_grasp(problem, g.world_T_wrist, np.array(g.q), guess)
+        assert full.valid == g.valid and full.reason == g.reason  # (the record's pose is rounded to a quaternion)
+        for k in ("e_precise", "penetration_object", "penetration_self", "max_contact_distance"):
+            assert getattr(g.metrics, k) == pytest.approx(getattr(full.metrics, k), rel=1e-6, abs=1e-9)
+        for scale in (0.0, 2e-4, 1e-3, 4e-3):  # the grasp and configurations around it
+            T = g.world_T_wrist.copy()
+            T[:3, 3] += rng.normal(scale=scale, size=3)
+            q = np.array(g.q) + rng.normal(scale=30 * scale, size=len(g.q))
+            a, b = _evaluate(problem, T, q, guess, lazy=True), evaluate_grasp(problem, T, q, guess)
+            assert a.valid == b.valid and a.metrics.e_precise == b.metrics.e_precise
+            assert a.contacts == b.contacts
+            if a.figures.get("penetration") == "skipped":
+                skipped += 1
+                assert not b.valid and np.isnan(a.metrics.penetration_object)
+                assert a.reasons == tuple(r for r in b.reasons if "penetration" not in r)
+            else:
+                assert a.metrics == b.metrics and a.reasons == b.reasons
+    assert skipped > 0

@@ -188,3 +188,52 @@ def test_buffered_evaluation_equals_a_plain_call():
     want = [np.asarray(v, dtype=float) for v in F(xv, pv)]
     for g, w in zip(got, want, strict=True):
         assert g.shape == w.shape and np.array_equal(g, w)
+
+
+def _hs071():
+    from p2popt.problems.solver import NLP
+
+    x, p = ca.SX.sym("x", 4), ca.SX.sym("p")
+    f = x[0] * x[3] * (x[0] + x[1] + x[2]) + x[2] * p
+    g = ca.vertcat(x[0] * x[1] * x[2] * x[3], ca.sumsqr(x))
+    return NLP("hs071", x, p, f, g)
+
+
+def test_compiled_derivatives_equal_the_virtual_machine(tmp_path, monkeypatch):
+    """The C-compiled derivative function (disk-cached by expression hash) gives the virtual machine's
+    outputs bit for bit, so an SQP solve is identical; a second solver loads the cached copy without
+    compiling; with no compiler the solver keeps the virtual machine.
+    """
+    import shutil
+
+    from p2popt.errors import BadInputError
+    from p2popt.problems import sqp as sqp_module
+
+    if shutil.which("cc") is None and shutil.which("gcc") is None:
+        pytest.skip("no C compiler")
+    monkeypatch.setenv("P2POPT_CACHE_DIR", str(tmp_path / "cache"))
+    nlp = _hs071()
+    kw = dict(x0=[1.0, 5.0, 5.0, 1.0], p=[1.0], lbx=[1.0] * 4, ubx=[5.0] * 4, lbg=[25.0, 40.0], ubg=[np.inf, 40.0])
+    vm = SqpSolver(nlp, SqpSettings(max_iter=100))
+    built = SqpSolver(nlp, SqpSettings(max_iter=100, compile="yes"))
+    assert built.compiled and not vm.compiled
+    libs = sorted((tmp_path / "cache" / "casadi").glob("*.so"))
+    assert len(libs) == 1
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        args = (rng.normal(size=4), rng.normal(size=1), rng.normal(size=2))
+        for a, b in zip(vm._eval_derivatives(*args), built._eval_derivatives(*args), strict=True):
+            assert np.array_equal(a, b)
+    a, b = vm.solve(**kw), built.solve(**kw)
+    assert a.success and np.array_equal(a.x, b.x) and a.iterations == b.iterations
+    mtime = libs[0].stat().st_mtime_ns
+    cached = SqpSolver(nlp, SqpSettings(max_iter=100, compile="cached"))
+    assert cached.compiled and libs[0].stat().st_mtime_ns == mtime
+    # nothing cached and no compiler: the virtual machine
+    monkeypatch.setenv("P2POPT_CACHE_DIR", str(tmp_path / "empty"))
+    assert not SqpSolver(nlp, SqpSettings(compile="cached")).compiled
+    monkeypatch.setattr(sqp_module.shutil, "which", lambda name: None)
+    fallback = SqpSolver(nlp, SqpSettings(max_iter=100, compile="yes"))
+    assert not fallback.compiled and np.array_equal(fallback.solve(**kw).x, a.x)
+    with pytest.raises(BadInputError, match="compile"):
+        SqpSettings(compile="always")

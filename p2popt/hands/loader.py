@@ -28,6 +28,9 @@ BUILTIN_HANDS = {
 _ERD_PREFIX = "example-robot-data:"
 
 
+#: libyaml's safe loader when PyYAML has it (the same documents, ~10x faster on a hand's config).
+_YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
 def builtin_hand_names() -> list[str]:
     """Names accepted by :func:`load_hand` besides URDF paths."""
     return list(BUILTIN_HANDS)
@@ -82,7 +85,7 @@ def load_hand(spec: str | os.PathLike = "xhand", config: str | os.PathLike | Non
         if not config_path.is_file():
             raise HandError(f"hand configuration '{config_path}' does not exist")
         try:
-            cfg = yaml.safe_load(config_path.read_text())
+            cfg = yaml.load(config_path.read_text(), Loader=_YAML_LOADER)
         except yaml.YAMLError as exc:
             raise HandError(f"hand configuration '{config_path}' is not valid YAML: {exc}") from exc
         if not isinstance(cfg, dict):

@@ -259,6 +259,10 @@ class PreciseGraspProblem:
         P_qbase = P.add("q_base", nqf)
         P_qref = P.add("q_ref", nv)
         P_origin = P.add("origin", 3)
+        # the torque scale as parameters (its values below), so the functions of every object with
+        # the same plane count are the same expression (one compiled copy serves them all)
+        P_L2 = P.add("torque_length_sq", 1)
+        P_rL = P.add("torque_weight", 1)
         P_pads = P.add("pads", 3, 2 * n)
         P_padn = P.add("pad_normals", 3, 2 * n)
         K = min(s.surface.max_planes, max(len(b) for _, b in self.planes))
@@ -302,7 +306,7 @@ class PreciseGraspProblem:
         torque = sum((ca.cross(xk - P_origin, ck) for xk, ck in zip(contact_x, contact_c, strict=True)), ca.SX.zeros(3))
         # torques in units of the object's half size, so both rows of G c weigh alike
         f = (
-            s.w_energy * (ca.sumsqr(force) + ca.sumsqr(torque) / self.torque_length**2)
+            s.w_energy * (ca.sumsqr(force) + ca.sumsqr(torque) / P_L2)
             + s.w_align * align
             + s.w_reg * (ca.sumsqr(qv - P_qref) + ca.sumsqr(w))
         )
@@ -317,7 +321,7 @@ class PreciseGraspProblem:
         # the SQP backend's Gauss-Newton model; extra grasp terms leave it the exact Hessian
         residual = None if self.terms else ca.vertcat(
             np.sqrt(s.w_energy) * force,
-            np.sqrt(s.w_energy) / self.torque_length * torque,
+            P_rL * torque,
             *[
                 np.sqrt(0.5 * s.w_align) * (world_dir(hand.thumb.tip_frame_id if k < n else hand.index.tip_frame_id,
                                                       P_padn[:, k]) - contact_c[k])
@@ -367,6 +371,8 @@ class PreciseGraspProblem:
             "q_base": self.q_base,
             "q_ref": state.qv,  # q_ref = the round's start: a proximal term
             "origin": self.origin,
+            "torque_length_sq": self.torque_length**2,
+            "torque_weight": np.sqrt(s.w_energy) / self.torque_length,
             "pads": pads,
             "pad_normals": padn,
         }

@@ -114,6 +114,10 @@ class SolverOptions:
         sqp_hessian: SQP only: ``exact`` (the Lagrangian's Hessian, eigenvalues clipped) or
             ``gauss-newton`` (``2 J_r^T J_r`` of the NLP's residuals ``f = ||r||^2``, the rows'
             curvature left out; needs an NLP that declares residuals).
+        sqp_compile: SQP only: evaluate the derivative function through a C-compiled copy cached
+            on disk (:func:`p2popt.problems.sqp.compiled_function`; same outputs as CasADi's
+            virtual machine): ``no``, ``cached`` (a copy already in the cache, else the virtual
+            machine) or ``yes`` (compile when missing: seconds, once per expression).
         print_level: IPOPT verbosity (0 silent).
     """
 
@@ -136,6 +140,7 @@ class SolverOptions:
     stall_iter: int = 0
     sqp_max_iter: int | None = None
     sqp_hessian: str = "exact"
+    sqp_compile: str = "no"
     print_level: int = 0
 
     def __post_init__(self) -> None:
@@ -163,6 +168,7 @@ class SolverOptions:
         if self.sqp_max_iter is not None:
             check_int(o, "sqp_max_iter", self.sqp_max_iter, 1)
         check_choice(o, "sqp_hessian", self.sqp_hessian, ("exact", "gauss-newton"))
+        check_choice(o, "sqp_compile", self.sqp_compile, ("no", "cached", "yes"))
         check_int(o, "print_level", self.print_level, 0, 12)
 
 
