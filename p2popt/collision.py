@@ -13,6 +13,7 @@ normal ``n`` (unit, from the other body toward the hand), the linearised signed 
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -176,13 +177,14 @@ class CollisionWorld:
         """
         d, p_other, p_hand = self._distance(other_obj, self._shape_objs[i])
         diff = p_hand - p_other
-        if abs(d) > 1e-6 and np.linalg.norm(diff) > 1e-7:
+        # sqrt(v . v) is what np.linalg.norm computes for a vector, without its per-call overhead
+        if abs(d) > 1e-6 and math.sqrt(diff.dot(diff)) > 1e-7:
             normal = diff / d
-            normal /= np.linalg.norm(normal)
+            normal /= math.sqrt(normal.dot(normal))
         elif piece is not None and len(self._piece_planes[piece][0]):
             normal = _touching_normal(*self._piece_planes[piece], p_other, self._shape_center[i])
         else:
-            normal = fallback / max(np.linalg.norm(fallback), 1e-12)
+            normal = fallback / max(math.sqrt(fallback.dot(fallback)), 1e-12)
         return Witness(i, other, d, p_hand, p_other, normal)
 
     def witnesses(
