@@ -12,6 +12,8 @@ normal ``n`` (unit, from the other body toward the hand), the linearised signed 
 
 from __future__ import annotations
 
+import functools
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -175,13 +177,14 @@ class CollisionWorld:
         """
         d, p_other, p_hand = self._distance(other_obj, self._shape_objs[i])
         diff = p_hand - p_other
-        if abs(d) > 1e-6 and np.linalg.norm(diff) > 1e-7:
+        # sqrt(v . v) is what np.linalg.norm computes for a vector, without its per-call overhead
+        if abs(d) > 1e-6 and math.sqrt(diff.dot(diff)) > 1e-7:
             normal = diff / d
-            normal /= np.linalg.norm(normal)
+            normal /= math.sqrt(normal.dot(normal))
         elif piece is not None and len(self._piece_planes[piece][0]):
             normal = _touching_normal(*self._piece_planes[piece], p_other, self._shape_center[i])
         else:
-            normal = fallback / max(np.linalg.norm(fallback), 1e-12)
+            normal = fallback / max(math.sqrt(fallback.dot(fallback)), 1e-12)
         return Witness(i, other, d, p_hand, p_other, normal)
 
     def witnesses(
@@ -267,6 +270,16 @@ class CollisionWorld:
 def default_self_pairs(
     hand: Hand, clearance: float = 1e-3, distal: int | None = 2, other_fingers: int | None = 1
 ) -> list[tuple[int, int]]:
+    """Self-collision pairs worth checking in a thumb-index grasp (:func:`_default_self_pairs`;
+    computed once per hand and arguments: a hand is not changed after loading).
+    """
+    return list(_default_self_pairs(hand, float(clearance), distal, other_fingers))
+
+
+@functools.lru_cache(maxsize=32)
+def _default_self_pairs(
+    hand: Hand, clearance: float, distal: int | None, other_fingers: int | None
+) -> tuple[tuple[int, int], ...]:
     """Self-collision pairs worth checking in a thumb-index grasp.
 
     The ``distal`` most distal shapes of the thumb against those of the index and of the finger
@@ -295,7 +308,7 @@ def default_self_pairs(
     for w in world.witnesses(activation=clearance, object_=False, table=False):
         if w.distance < clearance:
             keep.discard((w.shape, int(w.other.split(":")[1])))
-    return sorted(keep)
+    return tuple(sorted(keep))
 
 
 def power_self_pairs(hand: Hand, clearance: float = 1e-3, distal: int = 2) -> list[tuple[int, int]]:
