@@ -129,11 +129,52 @@ class CollisionWorld:
         poses = []
         for i, s in enumerate(self.hand.shapes):
             T = frame_poses[s.frame_id] @ s.link_T_shape
-            self._shape_objs[i].setTransform(_transform(T))
+            obj = self._shape_objs[i]
+            obj.setRotation(T[:3, :3])  # half the cost of building an fcl.Transform
+            obj.setTranslation(T[:3, 3])
             self._shape_center[i] = T[:3, 3]
             poses.append(T)
         self._poses = poses
         self._shape_box = None
+
+    def place_shapes(self, frame_poses: Sequence[np.ndarray], shapes: Sequence[int]) -> None:
+        """Move only the hand shapes ``shapes`` to world poses ``(4, 4)`` of all model frames; the other
+        shapes keep their last placement (a finger closing alone queries its own shapes). Places every
+        shape when none was placed yet.
+        """
+        if self._poses is None:
+            self.set_frame_poses(frame_poses)
+            return
+        for i in shapes:
+            s = self.hand.shapes[i]
+            T = frame_poses[s.frame_id] @ s.link_T_shape
+            obj = self._shape_objs[i]
+            obj.setRotation(T[:3, :3])
+            obj.setTranslation(T[:3, 3])
+            self._shape_center[i] = T[:3, 3]
+            self._poses[i] = T
+        self._shape_box = None
+
+    def min_distance(self, shapes: Sequence[int], activation: float = np.inf, table: bool = True) -> float:
+        """Smallest signed distance [m] of the hand shapes ``shapes`` to the object pieces (and the table),
+        over the pairs :meth:`witnesses` would measure with this ``activation`` (``inf`` when none): the
+        same FCL queries without building witnesses.
+        """
+        if self._poses is None:
+            raise RuntimeError("set_configuration() must be called before queries")
+        best = np.inf
+        for i in shapes:
+            c, r = self._shape_center[i], self._shape_radius[i]
+            if self._pieces:
+                gaps = np.linalg.norm(c - self._piece_center, axis=1) - r - self._piece_radius
+                for j, obj in enumerate(self._pieces):
+                    if gaps[j] <= activation:
+                        best = min(best, self._distance(obj, self._shape_objs[i])[0])
+            if table and self._table_obj is not None:
+                low = np.min(self._poses[i][:3, :3] @ self.hand.shapes[i].vertices.T, axis=1)[2] + c[2]
+                if low <= activation:
+                    best = min(best, self._distance(self._table_obj, self._shape_objs[i])[0])
+        return float(best)
 
     def shape_pose(self, i: int) -> np.ndarray:
         """World pose ``(4, 4)`` of shape ``i`` at the last configuration."""

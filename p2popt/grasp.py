@@ -99,11 +99,14 @@ def primitive_wrenches(
 ) -> np.ndarray:
     """Primitive contact wrenches ``(6, k m)`` of friction-cone edges (torques / ``torque_scale`` [m])."""
     o = np.zeros(3) if origin is None else np.asarray(origin, dtype=float)
-    cols = []
-    for p, c in zip(np.atleast_2d(points), np.atleast_2d(normals_inward), strict=True):
-        for e in friction_cone_edges(c, mu, m):
-            cols.append(np.concatenate([e, np.cross(p - o, e) / torque_scale]))
-    return np.array(cols).T
+    points, normals_inward = np.atleast_2d(points), np.atleast_2d(normals_inward)
+    if len(points) != len(normals_inward):
+        raise ValueError(f"{len(points)} points but {len(normals_inward)} normals")
+    if len(points) == 0:
+        return np.zeros((6, 0))
+    E = np.concatenate([friction_cone_edges(c, mu, m) for c in normals_inward])  # (k m, 3), contact-major
+    r = np.repeat(points - o, m, axis=0)
+    return np.concatenate([E, np.cross(r, E) / torque_scale], axis=1).T
 
 
 def q1_epsilon(
@@ -120,13 +123,20 @@ def q1_epsilon(
     by ``torque_scale`` (default: the largest contact distance from ``origin``) to be comparable
     to forces. Returns 0 (not negative) for non-closure grasps and degenerate hulls.
     """
-    from scipy.spatial import ConvexHull, QhullError
-
     points = np.atleast_2d(np.asarray(points, dtype=float))
     o = points.mean(axis=0) if origin is None else np.asarray(origin, dtype=float)
     if torque_scale is None:
         torque_scale = max(float(np.max(np.linalg.norm(points - o, axis=1))), 1e-6)
     W = primitive_wrenches(points, normals_inward, mu, o, m, torque_scale).T
+    return hull_epsilon(W)
+
+
+def hull_epsilon(W: np.ndarray) -> float:
+    """Radius of the largest origin-centred ball inside the convex hull of the rows of ``W`` ``(k, 6)``
+    (the Ferrari-Canny Q1 of primitive wrenches); 0 when the origin is outside or the hull degenerate.
+    """
+    from scipy.spatial import ConvexHull, QhullError
+
     try:
         hull = ConvexHull(W)
     except (QhullError, ValueError):

@@ -294,9 +294,16 @@ class Hand:
 
     def frame_poses(self, world_T_wrist: np.ndarray, q_fingers: np.ndarray) -> list[np.ndarray]:
         """Numeric world poses ``(4, 4)`` of every model frame (Pinocchio forward kinematics)."""
-        data = self.model.createData()
+        data = self._fk_data
         pin.framesForwardKinematics(self.model, data, self.q_model(world_T_wrist, q_fingers))
-        return [np.asarray(d.homogeneous) for d in data.oMf]
+        return [d.homogeneous for d in data.oMf]
+
+    @cached_property
+    def _fk_data(self) -> pin.Data:
+        """The Pinocchio data of :meth:`frame_poses`, made once per hand (``createData`` costs ~0.2 ms,
+        as much as the kinematics it serves); the poses returned are copies.
+        """
+        return self.model.createData()
 
     def pad_points_world(
         self, world_T_wrist: np.ndarray, q_fingers: np.ndarray, finger: str, pads: Sequence[int] | None = None

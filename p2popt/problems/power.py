@@ -48,7 +48,7 @@ import numpy as np
 from p2popt import tol
 from p2popt.collision import CollisionWorld, deepest_self_penetration, power_self_pairs, validity_self_pairs
 from p2popt.errors import BadInputError
-from p2popt.grasp import e_precise, primitive_wrenches, q1_epsilon, wrench_residual
+from p2popt.grasp import e_precise, hull_epsilon, primitive_wrenches, wrench_residual
 from p2popt.hands.model import Hand
 from p2popt.kinematics import CasadiKinematics
 from p2popt.objects import GraspObject
@@ -243,7 +243,7 @@ class PowerGraspProblem(PowerStarts):
             Rf, pf = placements[fid]
             return ca.mtimes(R, ca.mtimes(Rf, v) + pf) + t
 
-        xs, cs, phis, align = [], [], [], 0
+        xs, cs, phis, align, align_r = [], [], [], 0, []
         for k, (_, _, fid, point, normal) in enumerate(self.specs):
             xk = world_point(fid, ca.DM(point))
             phi, c = local_sdf_expr(xk, P_A[k], P_b[k], s.surface.sharpness)
@@ -252,6 +252,7 @@ class PowerGraspProblem(PowerStarts):
             cs.append(c)
             phis.append(phi)
             align += 1.0 - ca.dot(n_pad, c)
+            align_r.append(np.sqrt(0.5 * s.w_align) * (n_pad - c))
         force = sum(cs[1:], cs[0])
         torque = sum((ca.cross(xk - P_origin, ck) for xk, ck in zip(xs, cs, strict=True)), ca.SX.zeros(3))
         f = (
@@ -260,6 +261,15 @@ class PowerGraspProblem(PowerStarts):
             + s.w_reg * (ca.sumsqr(q - P_qref) + ca.sumsqr(w))
             + s.w_slack * ca.sum1(slack)
         )
+        # the same objective as residuals, f = ||r||^2 + w_slack sum s (1 - n^T c = ||n - c||^2 / 2 for
+        # unit n, c; the slack cost is linear): the SQP backend's Gauss-Newton model
+        residual = ca.vertcat(
+            np.sqrt(s.w_energy) * force,
+            np.sqrt(s.w_energy) / self.torque_length * torque,
+            *align_r,
+            np.sqrt(s.w_reg) * (q - P_qref),
+            np.sqrt(s.w_reg) * w,
+        )
         g_slots = self.witness_rows.rows(*P_wit, world_point)
         self.n_contacts = n_c
         # rows in millimetres (with metre rows IPOPT's gradient scaling stops these rounds early: allegro
@@ -267,7 +277,7 @@ class PowerGraspProblem(PowerStarts):
         # band, slack >= 0 costs w_slack per mm (an exact L1 penalty): every round is feasible even when a
         # pad starts centimetres away
         g = ca.vertcat(*[p * MM for p in phis], *[p * MM - slack[k] for k, p in enumerate(phis)], *g_slots)
-        self.nlp = NLP("power", x, P.vector(), f, g, row_unit=MM)
+        self.nlp = NLP("power", x, P.vector(), f, g, row_unit=MM, residual=residual)
         self.solver = make_solver(self.nlp, s.solver)
         self._g_fn = ca.Function("power_g", [x, P.vector()], [g])
         self.nx = 6 + nqf + n_c
@@ -478,7 +488,7 @@ def force_closure(
     scale = max(float(np.max(np.linalg.norm(points - origin, axis=1))), 1e-6)
     W = primitive_wrenches(points, normals_inward, mu, origin, edges, torque_scale=scale)
     sigma = float(np.linalg.svd(W, compute_uv=False)[-1]) if W.shape[1] >= 6 else 0.0
-    return {"q1": q1_epsilon(points, normals_inward, mu, origin, edges, torque_scale=scale), "sigma_min": sigma}
+    return {"q1": hull_epsilon(W.T), "sigma_min": sigma}
 
 
 def _rank(g: Grasp) -> tuple:

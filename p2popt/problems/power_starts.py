@@ -178,13 +178,11 @@ class PowerStarts:
             def gap(lam: float, idx=idx, shapes=shapes) -> float:
                 qq = q.copy()
                 qq[idx] = q_open[idx] + lam * (q_closed[idx] - q_open[idx])
-                self.world.set_configuration(T, qq)
-                ws = self.world.witnesses(shapes=shapes, activation=0.05, self_collision=False)
-                return min((w.distance for w in ws), default=np.inf)
+                self.world.place_shapes(hand.frame_poses(T, qq), shapes)  # only this finger's shapes move
+                return self.world.min_distance(shapes, activation=0.05)
 
             lams = np.linspace(0.0, 1.0, 17)
-            gaps = [gap(lv) for lv in lams]
-            hit = next((k for k, gv in enumerate(gaps) if gv < s.touch), None)
+            hit = next((k for k, lv in enumerate(lams) if gap(lv) < s.touch), None)  # the first touch
             if hit is None:
                 lam = 1.0
             elif hit == 0:
