@@ -176,6 +176,20 @@ class CollisionWorld:
                     best = min(best, self._distance(self._table_obj, self._shape_objs[i])[0])
         return float(best)
 
+    def min_pair_distance(self, pairs: Sequence[tuple[int, int]], activation: float = np.inf) -> float:
+        """Smallest signed distance [m] between the hand shapes of ``pairs`` (any pairs, not only the
+        world's ``self_pairs``), skipping pairs whose bounding spheres are farther apart than
+        ``activation`` (``inf`` when every pair is skipped).
+        """
+        if self._poses is None:
+            raise RuntimeError("set_configuration() must be called before queries")
+        best = np.inf
+        for a, b in pairs:
+            gap = np.linalg.norm(self._shape_center[a] - self._shape_center[b]) - self._shape_radius[a]
+            if gap - self._shape_radius[b] <= activation:
+                best = min(best, self._distance(self._shape_objs[b], self._shape_objs[a])[0])
+        return float(best)
+
     def shape_pose(self, i: int) -> np.ndarray:
         """World pose ``(4, 4)`` of shape ``i`` at the last configuration."""
         if self._poses is None:

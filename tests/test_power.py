@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import copy
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -9,6 +12,7 @@ from p2popt.collision import CollisionWorld, deepest_self_penetration, power_sel
 from p2popt.grasp import q1_epsilon
 from p2popt.objects import load_object
 from p2popt.problems.power import POWER_PENETRATION_MAX, PowerGraspProblem, PowerSettings, force_closure
+from p2popt.problems.settings import with_options
 from p2popt.problems.trajectories import attach_trajectories
 from p2popt.results import SolveResult
 
@@ -164,3 +168,79 @@ def test_power_result_has_trajectory_and_round_trips(power_grasps, tmp_path):
     assert back.problem == "power"
     assert back.best.metrics.q1 == pytest.approx(result.best.metrics.q1)
     np.testing.assert_allclose(np.array(back.best.trajectory.q), Q)
+
+
+@pytest.fixture(scope="module")
+def allegro_sphere_paths(hands):
+    """Allegro on the 60 mm sphere, one problem per NLP solver path (same starts, same check)."""
+    hand, obj = hands("allegro"), load_object("sphere-60mm")
+    return hand, obj, {name: PowerGraspProblem(hand, obj, with_options(PowerSettings(), solver=name))
+                       for name in ("ipopt", "sqp")}
+
+
+def test_sqp_power_grasp_passes_the_same_check(allegro_sphere_paths):
+    """A valid grasp of the SQP path re-checked by the IPOPT path's problem (FCL + the real mesh) gets the
+    same verdict and figures, and a fresh FCL world with every finger-link pair measures <= 1 mm."""
+    hand, obj, paths = allegro_sphere_paths
+    g = paths["sqp"].solve_start(0, seed=0)
+    assert g.valid, g.reason
+    assert g.status != "not run" and g.iterations > 0  # the DFC NLP ran
+    ev = paths["ipopt"].evaluate(g.world_T_wrist, np.array(g.q))
+    assert ev.valid and ev.metrics.q1 == pytest.approx(g.metrics.q1, rel=1e-12)
+    assert ev.metrics.q1 > paths["ipopt"].settings.q1_min
+    assert [c.finger for c in ev.contacts] == [c.finger for c in g.contacts]
+    pieces = [(np.asarray(p.vertices), np.asarray(p.faces)) for p in obj.pieces]
+    world = CollisionWorld(hand, pieces, table=False, self_pairs=validity_self_pairs(hand))
+    world.set_configuration(g.world_T_wrist, np.array(g.q))
+    assert max(world.penetration().values()) <= POWER_PENETRATION_MAX
+    assert np.all(np.abs([c.distance for c in g.contacts]) <= 1e-3)
+
+
+def test_sqp_power_same_seed_same_grasp(allegro_sphere_paths):
+    _, _, paths = allegro_sphere_paths
+    a, b = (paths["sqp"].solve_start(1, seed=3) for _ in range(2))
+    assert (a.valid, a.iterations, a.rounds, a.reason) == (b.valid, b.iterations, b.rounds, b.reason)
+    assert a.q == b.q and a.wrist_position == b.wrist_position and a.wrist_quaternion_wxyz == b.wrist_quaternion_wxyz
+
+
+def test_power_residuals_are_the_objective(allegro_sphere_paths):
+    """The Gauss-Newton model's residuals r give f = ||r||^2 + w_slack sum(slack) at any point."""
+    _, _, paths = allegro_sphere_paths
+    pb = paths["sqp"]
+    nlp = pb.nlp
+    import casadi as ca
+
+    fn = ca.Function("check", [nlp.x, nlp.p], [nlp.f, ca.sumsqr(nlp.residual)])
+    rng = np.random.default_rng(0)
+    guess = pb.initial_guess(0, 0)
+    frames = pb.hand.frame_poses(guess.world_T_wrist, guess.q)
+    pb.world.set_frame_poses(frames)
+    values, _ = pb._values(guess.world_T_wrist[:3, :3], guess.q, frames)
+    p = pb._params.pack(values)
+    slack_w = pb.settings.w_slack
+    for _ in range(3):
+        x = np.concatenate([guess.world_T_wrist[:3, 3] + rng.normal(size=3) * 0.01, rng.normal(size=3) * 0.1,
+                            guess.q + rng.normal(size=len(guess.q)) * 0.1, rng.uniform(0, 2, pb.n_contacts)])
+        f, rr = (float(v) for v in fn(x, p))
+        assert f == pytest.approx(rr + slack_w * x[-pb.n_contacts:].sum(), rel=1e-9)
+
+
+def test_aimed_starts_put_the_fingertips_nearer_the_object(allegro_sphere_paths):
+    """Aimed closing (each finger toward the candidate posture whose pad lands nearest the surface, the
+    thumb last and stopped by the closed fingers) leaves the fingertips nearer the sphere than closing
+    toward a fist (sum over fingers, every one of 4 starts), and no start penetrates the object or
+    itself by more than 1 mm."""
+    hand, _, paths = allegro_sphere_paths
+    pb = paths["sqp"]
+    fist = copy.copy(pb)  # the same built problem, starts closed toward a fist
+    fist.settings = replace(pb.settings, closing="fist")
+    for k in range(4):
+        d = {}
+        for name, problem in (("aimed", pb), ("fist", fist)):
+            gs = problem.initial_guess(k, 0)
+            pb.world.set_configuration(gs.world_T_wrist, gs.q)
+            d[name] = sum(pb.world.min_distance(pb._tip_of[f], table=False) for f in hand.fingers)
+            if name == "aimed":
+                ev = pb.evaluate(gs.world_T_wrist, gs.q)
+                assert max(ev.metrics.penetration_object, ev.metrics.penetration_self) <= POWER_PENETRATION_MAX
+        assert d["aimed"] < d["fist"], (k, d)

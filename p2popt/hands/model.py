@@ -298,6 +298,17 @@ class Hand:
         pin.framesForwardKinematics(self.model, data, self.q_model(world_T_wrist, q_fingers))
         return [d.homogeneous for d in data.oMf]
 
+    def frame_pose(
+        self, world_T_wrist: np.ndarray, q_fingers: np.ndarray, frame_id: int
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """World rotation ``(3, 3)`` and position ``(3,)`` [m] of one model frame (forward kinematics
+        of the joints only, then that frame).
+        """
+        data = self._fk_data
+        pin.forwardKinematics(self.model, data, self.q_model(world_T_wrist, q_fingers))
+        M = pin.updateFramePlacement(self.model, data, int(frame_id))
+        return M.rotation.copy(), M.translation.copy()
+
     @cached_property
     def _fk_data(self) -> pin.Data:
         """The Pinocchio data of :meth:`frame_poses`, made once per hand (``createData`` costs ~0.2 ms,

@@ -62,6 +62,7 @@ from p2popt.problems.settings import (
     SolverOptions,
     SurfaceModel,
     TrustRegion,
+    check_choice,
     check_int,
     check_number,
 )
@@ -75,10 +76,16 @@ from p2popt.surface import SmoothPolytopeSDF, local_sdf_expr, select_planes
 POWER_PENETRATION_MAX = tol.POWER_PENETRATION_MAX
 #: Default lower bound of a force-closure grasp's Q1 (torques scaled by the largest contact radius).
 Q1_MIN = 1e-3
-#: IPOPT settings of the power grasp (constraint tolerances 0.1 um / 10 um).
+#: NLP settings of the power grasp: IPOPT rounds of at most 80 iterations (constraint tolerances
+#: 0.1 um / 10 um); with ``solver="sqp"`` rounds of 8 Gauss-Newton SQP iterations (the residuals of
+#: the force-closure energy, the alignment and the regulariser; the slack cost is linear) with the QP
+#: in variables scaled to the trust region (unscaled, the model's eigenvalue floor lets the steps run
+#: to the box and the L1 line search cuts nearly every one: allegro on the 40 mm cube 0 of 6 valid
+#: starts instead of 4); the rounds refresh witnesses and planes and snap the fingertips, the validity
+#: check judges every round.
 POWER_SOLVER = SolverOptions(
     max_iter=80, tol=1e-6, acceptable_tol=1e-4, acceptable_iter=3, constr_viol_tol=1e-7,
-    acceptable_constr_viol_tol=1e-5,
+    acceptable_constr_viol_tol=1e-5, sqp_hessian="gauss-newton", sqp_max_iter=8, sqp_scale_variables=True,
 )
 
 
@@ -105,6 +112,12 @@ class PowerSettings:
         standoffs: initial palm-object gaps tried by a start [m] (the one whose closed fingers leave
             the pads nearest to the surface is used).
         touch: a closing finger stops when one of its shapes is this close to the object [m].
+        closing: how a start closes the fingers: ``aimed`` (each finger toward the candidate posture
+            whose pad lands nearest the object's surface, see
+            :meth:`~p2popt.problems.power_starts.PowerStarts._aimed_targets`) or ``fist`` (every
+            finger toward a fist, the thumb toward its pinch posture).
+        snap: after every round (and at the start) a fingertip up to this far from the object [m] is
+            moved onto it (:meth:`~p2popt.problems.power_starts.PowerStarts.snap_fingers`); 0: off.
         solver: NLP solver options (:data:`POWER_SOLVER`).
         trust: per-round trust region.
         margins: lower bounds of the linearised distances.
@@ -123,8 +136,10 @@ class PowerSettings:
     palm_contact: bool = True
     wrap_shift: tuple[float, float] = (0.0, 0.3)
     min_fingers: int = 3
-    standoffs: tuple[float, ...] = (3e-3, 10e-3, 20e-3, 35e-3)
+    standoffs: tuple[float, ...] = (3e-3, 15e-3)
     touch: float = 1e-3
+    closing: str = "aimed"
+    snap: float = 5e-3
     solver: SolverOptions = POWER_SOLVER
     trust: TrustRegion = TrustRegion(translation=8e-3, rotation=0.15, joint=0.3)
     margins: Margins = Margins(object=-0.2e-3, table=0.0, self_collision=0.0, activation=0.02)
@@ -152,6 +167,8 @@ class PowerSettings:
         for k, v in enumerate(self.standoffs):
             check_number(o, f"standoffs[{k}]", v, 0.0, 0.2, unit="m")
         check_number(o, "touch", self.touch, 0.0, 0.05, low_open=True, unit="m")
+        check_choice(o, "closing", self.closing, ("aimed", "fist"))
+        check_number(o, "snap", self.snap, 0.0, 0.05, unit="m")
         for name, kind in (
             ("solver", SolverOptions), ("trust", TrustRegion), ("margins", Margins), ("surface", SurfaceModel)
         ):
@@ -353,7 +370,8 @@ class PowerGraspProblem(PowerStarts):
 
             def advance(self, st: _State, x: np.ndarray) -> _State:
                 xs = np.clip(x, problem.lbx, problem.ubx)
-                return _State(st.R0 @ cayley_np(xs[3:6]), xs[0:3], xs[6 : 6 + nq])
+                R, t = st.R0 @ cayley_np(xs[3:6]), xs[0:3]
+                return _State(R, t, problem.snap_fingers(_pose(R, t), xs[6 : 6 + nq]))
 
             def evaluate(self, st: _State) -> Evaluation:
                 return problem.evaluate(_pose(st.R0, st.t), st.q)
@@ -365,7 +383,8 @@ class PowerGraspProblem(PowerStarts):
             pen_now, pen1 = _worst(current.metrics), _worst(candidate.metrics)
             return not (pen1 > s.penetration_max and pen1 > pen_now + 1e-4)
 
-        state0 = _State(guess.world_T_wrist[:3, :3].copy(), guess.world_T_wrist[:3, 3].copy(), guess.q.copy())
+        q0 = self.snap_fingers(guess.world_T_wrist, guess.q)
+        state0 = _State(guess.world_T_wrist[:3, :3].copy(), guess.world_T_wrist[:3, 3].copy(), q0)
         out = run_rounds(self.solver, Hooks(), state0, s.rounds, accept=accept, evaluate_start=True)
         st, ev = out.state, out.evaluation
         return Grasp(

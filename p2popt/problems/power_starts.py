@@ -13,7 +13,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["PowerGuess", "PowerStarts"]
+__all__ = ["AIM_DEPTH", "AIM_FRACTIONS", "PowerGuess", "PowerStarts"]
+
+#: Fractions of the way to the flexion limits of the aimed closing targets.
+AIM_FRACTIONS = (0.15, 0.4, 0.65, 0.9)
+#: Fractions of its range of the thumb's first joint (opposition) in the aimed targets.
+THUMB_OPPOSITION = (0.2, 0.45, 0.7, 0.95)
+#: Fractions of their range of the thumb's further joints in the aimed targets.
+THUMB_FLEXION = (0.15, 0.5, 0.85)
+#: Depth [m] inside the object's smooth signed distance that an aimed target puts the first pad at.
+AIM_DEPTH = 2e-3
 
 
 @dataclass(frozen=True)
@@ -78,6 +87,7 @@ class PowerStarts:
         lat = bases @ self.palm_lateral
         self.finger_span = float(lat.max() - lat.min())
         self.q_closed = self._closed_posture(q, n_palm)
+        self._aims = self._aim_postures(q, n_palm)
 
     def _root_at_wrist(self) -> np.ndarray:
         """Root pose ``(4, 4)`` putting the wrist frame at the origin in the ``open`` posture: the identity
@@ -111,6 +121,63 @@ class PowerStarts:
                     q[j] = q_open[j] + reach * (limit - q_open[j])
         return q
 
+    def _aim_postures(self, q_open: np.ndarray, n_palm: np.ndarray) -> dict[str, np.ndarray]:
+        """Candidate closing targets per finger, ``(k, n_joints_of_finger)``: for a finger, its first
+        flexion joint (as in :meth:`_closed_posture`) and its further flexion joints (together) at
+        ``AIM_FRACTIONS`` of the way from ``open`` to their limit, the other joints open; for the
+        thumb, its first joint at ``THUMB_OPPOSITION`` and its second and remaining joints at
+        ``THUMB_FLEXION`` fractions of their range (opposition and flexion, 36 targets).
+        """
+        hand = self.hand
+        fr = AIM_FRACTIONS
+        out = {}
+        closed = self.q_closed
+        for f in hand.fingers.values():
+            idx = np.asarray(f.q_indices)
+            if f.name == "thumb":
+                lo, hi = hand.lower[idx], hand.upper[idx]
+                rows = []
+                for a in THUMB_OPPOSITION:
+                    for b in THUMB_FLEXION if len(idx) > 1 else [0.0]:
+                        for c in THUMB_FLEXION if len(idx) > 2 else [0.0]:
+                            frac = np.array([a, b] + [c] * (len(idx) - 2))[: len(idx)]
+                            rows.append(lo + frac * (hi - lo))
+                out[f.name] = np.array(rows)
+                continue
+            flex = [k for k, j in enumerate(idx) if closed[j] != q_open[j]]
+            limit = q_open[idx] + (closed[idx] - q_open[idx]) / 0.85  # the flexion limits
+            rows = []
+            for a in fr:
+                for b in (fr if len(flex) > 1 else [0.0]):
+                    q = q_open[idx].copy()
+                    for n, k in enumerate(flex):
+                        t = a if n == 0 else b
+                        q[k] = q_open[idx][k] + t * (limit[k] - q_open[idx][k])
+                    rows.append(q)
+            out[f.name] = np.array(rows)
+        return out
+
+    def _aimed_targets(self, T: np.ndarray) -> np.ndarray:
+        """Closing target ``(nq_fingers,)`` for wrist pose ``T``: per finger the candidate of
+        :meth:`_aim_postures` whose first pad lands nearest ``AIM_DEPTH`` inside the object's smooth
+        signed distance (the finger then closes toward it until its first touch).
+        """
+        hand = self.hand
+        q = self.q_closed.copy()
+        q_open = hand.posture("open")
+        for f in hand.fingers.values():
+            idx = np.asarray(f.q_indices)
+            cands = self._aims[f.name]
+            pts = np.empty((len(cands), 3))
+            for k, qc in enumerate(cands):
+                qq = q_open.copy()
+                qq[idx] = qc
+                R, p = hand.frame_pose(T, qq, f.tip_frame_id)
+                pts[k] = R @ f.pads[0] + p
+            sd = self.sdf.value(pts)
+            q[idx] = cands[int(np.argmin(np.abs(sd + AIM_DEPTH)))]
+        return q
+
     def initial_guess(self, start: int, seed: int) -> PowerGuess:
         """Deterministic initial guess of start ``start`` for ``seed`` (module docstring)."""
         rng = np.random.default_rng([int(seed), int(start), 7])
@@ -134,7 +201,7 @@ class PowerStarts:
             T[:3, 3] = centre - v * (h + standoff) - R @ self.aim_point - offset
             if self.table:  # keep the hand above the table
                 T[2, 3] += self._table_lift(T, hand.posture("open"))
-            q = self._close_fingers(T)
+            q = self._close_fingers(T, self._aimed_targets(T) if self.settings.closing == "aimed" else self.q_closed)
             pts = self.contact_points(T, q)
             score = float(np.sum(np.abs(self.sdf.value(pts))))
             if best is None or score < best[0]:
@@ -166,20 +233,32 @@ class PowerStarts:
         low = min(w.p_hand[2] for w in self.world.witnesses(object_=False, self_collision=False)) if self.table else 0.0
         return max(0.0, self.settings.standoffs[0] - low)
 
-    def _close_fingers(self, T: np.ndarray) -> np.ndarray:
-        """Close each finger from ``open`` toward :attr:`q_closed` until it is ``touch`` from the object."""
+    def _close_fingers(self, T: np.ndarray, q_closed: np.ndarray) -> np.ndarray:
+        """Close each finger from ``open`` toward ``q_closed`` until it is ``touch`` from the object;
+        with ``aimed`` closing the thumb closes last and also stops ``touch`` from the closed fingers.
+        """
         hand, s = self.hand, self.settings
-        q_open, q_closed = hand.posture("open"), self.q_closed
+        q_open = hand.posture("open")
         q = q_open.copy()
-        for f in hand.fingers.values():
+        aimed = s.closing == "aimed"
+        order = list(hand.fingers.values())
+        if aimed:
+            order = [f for f in order if f.name != "thumb"] + [f for f in order if f.name == "thumb"]
+        for f in order:
             idx = f.q_indices
             shapes = hand.shapes_of([f.name])
+            pairs = ()
+            if aimed and f.name == "thumb":
+                self.world.set_frame_poses(hand.frame_poses(T, q))  # the other fingers where they closed
+                others = [i for i, sh in enumerate(hand.shapes) if sh.finger not in ("thumb", "palm")]
+                pairs = tuple((a, b) for a in shapes for b in others)
 
-            def gap(lam: float, idx=idx, shapes=shapes) -> float:
+            def gap(lam: float, idx=idx, shapes=shapes, pairs=pairs) -> float:
                 qq = q.copy()
                 qq[idx] = q_open[idx] + lam * (q_closed[idx] - q_open[idx])
                 self.world.place_shapes(hand.frame_poses(T, qq), shapes)  # only this finger's shapes move
-                return self.world.min_distance(shapes, activation=0.05)
+                d = self.world.min_distance(shapes, activation=0.05)
+                return min(d, self.world.min_pair_distance(pairs, activation=s.touch)) if pairs else d
 
             lams = np.linspace(0.0, 1.0, 17)
             hit = next((k for k, lv in enumerate(lams) if gap(lv) < s.touch), None)  # the first touch
@@ -195,3 +274,55 @@ class PowerStarts:
                 lam = lo
             q[idx] = q_open[idx] + lam * (q_closed[idx] - q_open[idx])
         return q
+
+    def snap_fingers(self, T: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """Finger joints ``(nq_fingers,)`` with every fingertip that is between ``touch`` and
+        ``settings.snap`` [m] from the object (FCL) moved onto it: a Gauss-Newton step of the finger's
+        joints along the tip's witness normal (finite-difference point Jacobian, least squares), kept
+        when the tip then lies within ``touch`` of the surface, no shape of the finger penetrates the
+        object by more than ``touch`` and the joints stay within their limits (up to 3 steps).
+        """
+        hand, s = self.hand, self.settings
+        q = np.asarray(q, dtype=float).copy()
+        if s.snap <= 0:
+            return q
+        world = self.world
+        world.set_frame_poses(hand.frame_poses(T, q))
+        for f in hand.fingers.values():
+            tips, shapes, idx = self._tip_of[f.name], hand.shapes_of([f.name]), np.asarray(f.q_indices)
+            ws = [w for w in world.witnesses(shapes=tips, activation=s.snap, table=False, self_collision=False)
+                  if w.other.startswith("object")]
+            if not ws:
+                continue
+            w = min(ws, key=lambda w: w.distance)
+            if not s.touch < w.distance <= s.snap:
+                continue
+            qf = q.copy()
+            for _ in range(3):
+                R, t = hand.frame_pose(T, qf, f.tip_frame_id)
+                local = R.T @ (w.p_hand - t)
+                J = np.empty((3, len(idx)))
+                for k, j in enumerate(idx):
+                    qh = qf.copy()
+                    qh[j] += 1e-6
+                    Rh, th = hand.frame_pose(T, qh, f.tip_frame_id)
+                    J[:, k] = (Rh @ local + th - w.p_hand) / 1e-6
+                target = -w.normal * (w.distance - 0.5 * s.touch)
+                dq = np.linalg.lstsq(J, target, rcond=1e-6)[0]
+                qf[idx] = np.clip(qf[idx] + dq, hand.lower[idx], hand.upper[idx])
+                world.place_shapes(hand.frame_poses(T, qf), shapes)
+                ws = [w for w in world.witnesses(shapes=tips, activation=s.snap, table=False, self_collision=False)
+                      if w.other.startswith("object")]
+                if not ws:
+                    break
+                w = min(ws, key=lambda w: w.distance)
+                if -s.touch <= w.distance <= s.touch:
+                    break
+            ok = bool(ws) and -s.touch <= w.distance <= s.touch
+            ok = ok and world.min_distance(shapes, activation=s.touch, table=self.table) >= -s.touch
+            if ok:
+                q = qf
+            else:  # put the finger back
+                world.place_shapes(hand.frame_poses(T, q), shapes)
+        return q
+

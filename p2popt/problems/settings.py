@@ -114,6 +114,8 @@ class SolverOptions:
         sqp_hessian: SQP only: ``exact`` (the Lagrangian's Hessian, eigenvalues clipped) or
             ``gauss-newton`` (``2 J_r^T J_r`` of the NLP's residuals ``f = ||r||^2``, the rows'
             curvature left out; needs an NLP that declares residuals).
+        sqp_scale_variables: SQP only: the QP in variables scaled to half their box width (the
+            round's trust region), so the Hessian's eigenvalue floor is relative to the box.
         print_level: IPOPT verbosity (0 silent).
     """
 
@@ -136,6 +138,7 @@ class SolverOptions:
     stall_iter: int = 0
     sqp_max_iter: int | None = None
     sqp_hessian: str = "exact"
+    sqp_scale_variables: bool = False
     print_level: int = 0
 
     def __post_init__(self) -> None:
@@ -163,6 +166,8 @@ class SolverOptions:
         if self.sqp_max_iter is not None:
             check_int(o, "sqp_max_iter", self.sqp_max_iter, 1)
         check_choice(o, "sqp_hessian", self.sqp_hessian, ("exact", "gauss-newton"))
+        if not isinstance(self.sqp_scale_variables, bool):
+            raise BadInputError(f"{o}.sqp_scale_variables must be true or false, got {self.sqp_scale_variables!r}")
         check_int(o, "print_level", self.print_level, 0, 12)
 
 

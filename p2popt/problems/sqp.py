@@ -169,6 +169,7 @@ def sqp_settings(options=None, row_unit: float = 1.0) -> SqpSettings:
         stall_tol=float(getattr(options, "stall_tol", base.stall_tol)),
         stall_iter=int(getattr(options, "stall_iter", base.stall_iter)),
         hessian=str(getattr(options, "sqp_hessian", base.hessian)),
+        scale_variables=bool(getattr(options, "sqp_scale_variables", base.scale_variables)),
     )
 
 
