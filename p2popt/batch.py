@@ -60,8 +60,8 @@ class BatchJob:
             accepted), names as :func:`~p2popt.problems.settings.with_options` takes them
             (``max_iter``, ``rounds``, ``hessian``...); checked when the job is made.
         solver: NLP solver of the rounds, ``ipopt`` (the reference) or ``sqp`` (the same as
-            ``settings={'solver': ...}``); ``None``: the problem's default (``sqp`` for precise,
-            ``ipopt`` for power), recorded by name.
+            ``settings={'solver': ...}``); ``None``: the problem's default (``sqp`` for precise
+            and power), recorded by name.
     """
 
     problem: str

@@ -219,6 +219,7 @@ def test_a_job_without_a_solver_records_its_problems_default():
     """``solver=None`` is the problem's default backend, recorded by name (so a resume compares names)."""
     precise = plan("precise", ["xhand"], OBJECTS[:1], [0], starts=2, trajectories=False)[0]
     power = plan("power", ["allegro"], ["cube-40mm"], [0], starts=2, trajectories=False)[0]
-    assert precise.solver == "sqp" and power.solver == "ipopt"
+    assert precise.solver == "sqp" and power.solver == "sqp"
     assert precise.problem_settings().solver.solver == "sqp"
+    assert plan("power", ["allegro"], ["cube-40mm"], [0], solver="ipopt")[0].problem_settings().solver.solver == "ipopt"
     assert plan("precise", ["xhand"], OBJECTS[:1], [0], solver="ipopt")[0].problem_settings().solver.solver == "ipopt"

@@ -244,3 +244,18 @@ def test_aimed_starts_put_the_fingertips_nearer_the_object(allegro_sphere_paths)
                 ev = pb.evaluate(gs.world_T_wrist, gs.q)
                 assert max(ev.metrics.penetration_object, ev.metrics.penetration_self) <= POWER_PENETRATION_MAX
         assert d["aimed"] < d["fist"], (k, d)
+
+
+@pytest.mark.slow
+def test_both_paths_find_power_grasps_on_the_same_objects(allegro_sphere_paths):
+    """Allegro, seed 0, starts 0-3: the SQP path finds a valid power grasp on each object where IPOPT does
+    (and IPOPT where the SQP does), the valid counts within 2 of 4 starts."""
+    hand, _, paths = allegro_sphere_paths
+    for name in ("sphere-60mm", "cube-40mm"):
+        n = {}
+        for solver in ("ipopt", "sqp"):
+            pb = paths[solver] if name == "sphere-60mm" else PowerGraspProblem(
+                hand, load_object(name), with_options(PowerSettings(), solver=solver))
+            n[solver] = sum(pb.solve_start(k, 0).valid for k in range(4))
+        assert (n["ipopt"] > 0) == (n["sqp"] > 0), (name, n)
+        assert abs(n["ipopt"] - n["sqp"]) <= 2, (name, n)

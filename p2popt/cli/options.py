@@ -208,7 +208,7 @@ def publish(viewer, html_path: str | None, serve: bool, open_browser: bool, seco
 solver_option = click.option(
     "--solver", default=None, type=click.Choice(["ipopt", "sqp"]),
     help="NLP solver: IPOPT (reference) or the dense SQP (DAQP subproblems); default: the problem's "
-    "(sqp for precise, ipopt for power).",
+    "(sqp).",
 )
 
 

@@ -76,14 +76,15 @@ from p2popt.surface import SmoothPolytopeSDF, local_sdf_expr, select_planes
 POWER_PENETRATION_MAX = tol.POWER_PENETRATION_MAX
 #: Default lower bound of a force-closure grasp's Q1 (torques scaled by the largest contact radius).
 Q1_MIN = 1e-3
-#: NLP settings of the power grasp: IPOPT rounds of at most 80 iterations (constraint tolerances
-#: 0.1 um / 10 um); with ``solver="sqp"`` rounds of 8 Gauss-Newton SQP iterations (the residuals of
-#: the force-closure energy, the alignment and the regulariser; the slack cost is linear) with the QP
-#: in variables scaled to the trust region (unscaled, the model's eigenvalue floor lets the steps run
-#: to the box and the L1 line search cuts nearly every one: allegro on the 40 mm cube 0 of 6 valid
-#: starts instead of 4); the rounds refresh witnesses and planes and snap the fingertips, the validity
-#: check judges every round.
+#: NLP settings of the power grasp. Default ``solver="sqp"``: rounds of 8 Gauss-Newton SQP iterations
+#: (residuals of the force-closure energy, the alignment and the regulariser; the slack cost is linear)
+#: with the QP in variables scaled to the trust region (unscaled, the model's eigenvalue floor lets the
+#: steps run to the box and the L1 line search cuts nearly every one: allegro on the 40 mm cube 0 of 6
+#: valid starts instead of 4); rounds refresh witnesses and planes and snap the fingertips, and the
+#: validity check judges every round. ``solver="ipopt"`` (the reference path): IPOPT rounds of at most
+#: 80 iterations (constraint tolerances 0.1 um / 10 um).
 POWER_SOLVER = SolverOptions(
+    solver="sqp",
     max_iter=80, tol=1e-6, acceptable_tol=1e-4, acceptable_iter=3, constr_viol_tol=1e-7,
     acceptable_constr_viol_tol=1e-5, sqp_hessian="gauss-newton", sqp_max_iter=8, sqp_scale_variables=True,
 )

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["AIM_DEPTH", "AIM_FRACTIONS", "PowerGuess", "PowerStarts"]
+__all__ = ["AIM_DEPTH", "AIM_FRACTIONS", "SNAP_DEPTH", "PowerGuess", "PowerStarts"]
 
 #: Fractions of the way to the flexion limits of the aimed closing targets.
 AIM_FRACTIONS = (0.15, 0.4, 0.65, 0.9)
@@ -21,6 +21,8 @@ AIM_FRACTIONS = (0.15, 0.4, 0.65, 0.9)
 THUMB_OPPOSITION = (0.2, 0.45, 0.7, 0.95)
 #: Fractions of their range of the thumb's further joints in the aimed targets.
 THUMB_FLEXION = (0.15, 0.5, 0.85)
+#: A fingertip deeper than this [m] in the object is backed out by the snap.
+SNAP_DEPTH = 0.25e-3
 #: Depth [m] inside the object's smooth signed distance that an aimed target puts the first pad at.
 AIM_DEPTH = 2e-3
 
@@ -277,7 +279,8 @@ class PowerStarts:
 
     def snap_fingers(self, T: np.ndarray, q: np.ndarray) -> np.ndarray:
         """Finger joints ``(nq_fingers,)`` with every fingertip that is between ``touch`` and
-        ``settings.snap`` [m] from the object (FCL) moved onto it: a Gauss-Newton step of the finger's
+        ``settings.snap`` [m] from the object (FCL), or more than ``SNAP_DEPTH`` inside it (no room left
+        to squeeze), moved to ``touch / 2`` from its surface: a Gauss-Newton step of the finger's
         joints along the tip's witness normal (finite-difference point Jacobian, least squares), kept
         when the tip then lies within ``touch`` of the surface, no shape of the finger penetrates the
         object by more than ``touch`` and the joints stay within their limits (up to 3 steps).
@@ -295,7 +298,7 @@ class PowerStarts:
             if not ws:
                 continue
             w = min(ws, key=lambda w: w.distance)
-            if not s.touch < w.distance <= s.snap:
+            if not (s.touch < w.distance <= s.snap or w.distance < -SNAP_DEPTH):
                 continue
             qf = q.copy()
             for _ in range(3):
