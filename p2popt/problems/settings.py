@@ -116,6 +116,10 @@ class SolverOptions:
             curvature left out; needs an NLP that declares residuals).
         sqp_scale_variables: SQP only: the QP in variables scaled to half their box width (the
             round's trust region), so the Hessian's eigenvalue floor is relative to the box.
+        sqp_compile: SQP only: evaluate the derivative function through a C-compiled copy cached
+            on disk (:func:`p2popt.problems.sqp.compiled_function`; same outputs as CasADi's
+            virtual machine): ``no``, ``cached`` (a copy already in the cache, else the virtual
+            machine) or ``yes`` (compile when missing: seconds, once per expression).
         print_level: IPOPT verbosity (0 silent).
     """
 
@@ -139,6 +143,7 @@ class SolverOptions:
     sqp_max_iter: int | None = None
     sqp_hessian: str = "exact"
     sqp_scale_variables: bool = False
+    sqp_compile: str = "no"
     print_level: int = 0
 
     def __post_init__(self) -> None:
@@ -168,6 +173,7 @@ class SolverOptions:
         check_choice(o, "sqp_hessian", self.sqp_hessian, ("exact", "gauss-newton"))
         if not isinstance(self.sqp_scale_variables, bool):
             raise BadInputError(f"{o}.sqp_scale_variables must be true or false, got {self.sqp_scale_variables!r}")
+        check_choice(o, "sqp_compile", self.sqp_compile, ("no", "cached", "yes"))
         check_int(o, "print_level", self.print_level, 0, 12)
 
 
