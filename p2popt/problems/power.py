@@ -48,7 +48,7 @@ import numpy as np
 from p2popt import tol
 from p2popt.collision import CollisionWorld, deepest_self_penetration, power_self_pairs, validity_self_pairs
 from p2popt.errors import BadInputError
-from p2popt.grasp import e_precise, primitive_wrenches, q1_epsilon, wrench_residual
+from p2popt.grasp import e_precise, hull_epsilon, primitive_wrenches, wrench_residual
 from p2popt.hands.model import Hand
 from p2popt.kinematics import CasadiKinematics
 from p2popt.objects import GraspObject
@@ -62,6 +62,7 @@ from p2popt.problems.settings import (
     SolverOptions,
     SurfaceModel,
     TrustRegion,
+    check_choice,
     check_int,
     check_number,
 )
@@ -75,10 +76,17 @@ from p2popt.surface import SmoothPolytopeSDF, local_sdf_expr, select_planes
 POWER_PENETRATION_MAX = tol.POWER_PENETRATION_MAX
 #: Default lower bound of a force-closure grasp's Q1 (torques scaled by the largest contact radius).
 Q1_MIN = 1e-3
-#: IPOPT settings of the power grasp (constraint tolerances 0.1 um / 10 um).
+#: NLP settings of the power grasp. Default ``solver="sqp"``: rounds of 8 Gauss-Newton SQP iterations
+#: (residuals of the force-closure energy, the alignment and the regulariser; the slack cost is linear)
+#: with the QP in variables scaled to the trust region (unscaled, the model's eigenvalue floor lets the
+#: steps run to the box and the L1 line search cuts nearly every one: allegro on the 40 mm cube 0 of 6
+#: valid starts instead of 4); rounds refresh witnesses and planes and snap the fingertips, and the
+#: validity check judges every round. ``solver="ipopt"`` (the reference path): IPOPT rounds of at most
+#: 80 iterations (constraint tolerances 0.1 um / 10 um).
 POWER_SOLVER = SolverOptions(
+    solver="sqp",
     max_iter=80, tol=1e-6, acceptable_tol=1e-4, acceptable_iter=3, constr_viol_tol=1e-7,
-    acceptable_constr_viol_tol=1e-5,
+    acceptable_constr_viol_tol=1e-5, sqp_hessian="gauss-newton", sqp_max_iter=8, sqp_scale_variables=True,
 )
 
 
@@ -105,6 +113,12 @@ class PowerSettings:
         standoffs: initial palm-object gaps tried by a start [m] (the one whose closed fingers leave
             the pads nearest to the surface is used).
         touch: a closing finger stops when one of its shapes is this close to the object [m].
+        closing: how a start closes the fingers: ``aimed`` (each finger toward the candidate posture
+            whose pad lands nearest the object's surface, see
+            :meth:`~p2popt.problems.power_starts.PowerStarts._aimed_targets`) or ``fist`` (every
+            finger toward a fist, the thumb toward its pinch posture).
+        snap: after every round (and at the start) a fingertip up to this far from the object [m] is
+            moved onto it (:meth:`~p2popt.problems.power_starts.PowerStarts.snap_fingers`); 0: off.
         solver: NLP solver options (:data:`POWER_SOLVER`).
         trust: per-round trust region.
         margins: lower bounds of the linearised distances.
@@ -123,8 +137,10 @@ class PowerSettings:
     palm_contact: bool = True
     wrap_shift: tuple[float, float] = (0.0, 0.3)
     min_fingers: int = 3
-    standoffs: tuple[float, ...] = (3e-3, 10e-3, 20e-3, 35e-3)
+    standoffs: tuple[float, ...] = (3e-3, 15e-3)
     touch: float = 1e-3
+    closing: str = "aimed"
+    snap: float = 5e-3
     solver: SolverOptions = POWER_SOLVER
     trust: TrustRegion = TrustRegion(translation=8e-3, rotation=0.15, joint=0.3)
     margins: Margins = Margins(object=-0.2e-3, table=0.0, self_collision=0.0, activation=0.02)
@@ -152,6 +168,8 @@ class PowerSettings:
         for k, v in enumerate(self.standoffs):
             check_number(o, f"standoffs[{k}]", v, 0.0, 0.2, unit="m")
         check_number(o, "touch", self.touch, 0.0, 0.05, low_open=True, unit="m")
+        check_choice(o, "closing", self.closing, ("aimed", "fist"))
+        check_number(o, "snap", self.snap, 0.0, 0.05, unit="m")
         for name, kind in (
             ("solver", SolverOptions), ("trust", TrustRegion), ("margins", Margins), ("surface", SurfaceModel)
         ):
@@ -243,7 +261,7 @@ class PowerGraspProblem(PowerStarts):
             Rf, pf = placements[fid]
             return ca.mtimes(R, ca.mtimes(Rf, v) + pf) + t
 
-        xs, cs, phis, align = [], [], [], 0
+        xs, cs, phis, align, align_r = [], [], [], 0, []
         for k, (_, _, fid, point, normal) in enumerate(self.specs):
             xk = world_point(fid, ca.DM(point))
             phi, c = local_sdf_expr(xk, P_A[k], P_b[k], s.surface.sharpness)
@@ -252,6 +270,7 @@ class PowerGraspProblem(PowerStarts):
             cs.append(c)
             phis.append(phi)
             align += 1.0 - ca.dot(n_pad, c)
+            align_r.append(np.sqrt(0.5 * s.w_align) * (n_pad - c))
         force = sum(cs[1:], cs[0])
         torque = sum((ca.cross(xk - P_origin, ck) for xk, ck in zip(xs, cs, strict=True)), ca.SX.zeros(3))
         f = (
@@ -260,6 +279,15 @@ class PowerGraspProblem(PowerStarts):
             + s.w_reg * (ca.sumsqr(q - P_qref) + ca.sumsqr(w))
             + s.w_slack * ca.sum1(slack)
         )
+        # the same objective as residuals, f = ||r||^2 + w_slack sum s (1 - n^T c = ||n - c||^2 / 2 for
+        # unit n, c; the slack cost is linear): the SQP backend's Gauss-Newton model
+        residual = ca.vertcat(
+            np.sqrt(s.w_energy) * force,
+            np.sqrt(s.w_energy) / self.torque_length * torque,
+            *align_r,
+            np.sqrt(s.w_reg) * (q - P_qref),
+            np.sqrt(s.w_reg) * w,
+        )
         g_slots = self.witness_rows.rows(*P_wit, world_point)
         self.n_contacts = n_c
         # rows in millimetres (with metre rows IPOPT's gradient scaling stops these rounds early: allegro
@@ -267,7 +295,7 @@ class PowerGraspProblem(PowerStarts):
         # band, slack >= 0 costs w_slack per mm (an exact L1 penalty): every round is feasible even when a
         # pad starts centimetres away
         g = ca.vertcat(*[p * MM for p in phis], *[p * MM - slack[k] for k, p in enumerate(phis)], *g_slots)
-        self.nlp = NLP("power", x, P.vector(), f, g, row_unit=MM)
+        self.nlp = NLP("power", x, P.vector(), f, g, row_unit=MM, residual=residual)
         self.solver = make_solver(self.nlp, s.solver)
         self._g_fn = ca.Function("power_g", [x, P.vector()], [g])
         self.nx = 6 + nqf + n_c
@@ -343,7 +371,8 @@ class PowerGraspProblem(PowerStarts):
 
             def advance(self, st: _State, x: np.ndarray) -> _State:
                 xs = np.clip(x, problem.lbx, problem.ubx)
-                return _State(st.R0 @ cayley_np(xs[3:6]), xs[0:3], xs[6 : 6 + nq])
+                R, t = st.R0 @ cayley_np(xs[3:6]), xs[0:3]
+                return _State(R, t, problem.snap_fingers(_pose(R, t), xs[6 : 6 + nq]))
 
             def evaluate(self, st: _State) -> Evaluation:
                 return problem.evaluate(_pose(st.R0, st.t), st.q)
@@ -355,7 +384,8 @@ class PowerGraspProblem(PowerStarts):
             pen_now, pen1 = _worst(current.metrics), _worst(candidate.metrics)
             return not (pen1 > s.penetration_max and pen1 > pen_now + 1e-4)
 
-        state0 = _State(guess.world_T_wrist[:3, :3].copy(), guess.world_T_wrist[:3, 3].copy(), guess.q.copy())
+        q0 = self.snap_fingers(guess.world_T_wrist, guess.q)
+        state0 = _State(guess.world_T_wrist[:3, :3].copy(), guess.world_T_wrist[:3, 3].copy(), q0)
         out = run_rounds(self.solver, Hooks(), state0, s.rounds, accept=accept, evaluate_start=True)
         st, ev = out.state, out.evaluation
         return Grasp(
@@ -478,7 +508,7 @@ def force_closure(
     scale = max(float(np.max(np.linalg.norm(points - origin, axis=1))), 1e-6)
     W = primitive_wrenches(points, normals_inward, mu, origin, edges, torque_scale=scale)
     sigma = float(np.linalg.svd(W, compute_uv=False)[-1]) if W.shape[1] >= 6 else 0.0
-    return {"q1": q1_epsilon(points, normals_inward, mu, origin, edges, torque_scale=scale), "sigma_min": sigma}
+    return {"q1": hull_epsilon(W.T), "sigma_min": sigma}
 
 
 def _rank(g: Grasp) -> tuple:
