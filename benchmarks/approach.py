@@ -10,7 +10,9 @@ Grasps: xhand precision grasps (16 starts, ``--seed``, the force squeeze applied
 ``examples/objects/nut.obj`` (the best 3 valid: what ``p2popt solve precise`` gives trajectories) and of
 the built-ins m4-nut, pen and aa-battery (the best 6 valid each). For every object one approach problem
 per solver is built (timed), then every grasp's approach is solved by each solver in turn (interleaved,
-so both see the same machine load). Printed per solver: trajectories found, CPU seconds of the builds
+so both see the same machine load). With ``--fallback`` the SQP's trajectories that fail a check are
+solved again by IPOPT (``ApproachSettings(fallback=APPROACH_IPOPT)``; that build and solve count in the
+SQP's solve time). Printed per solver: trajectories found, CPU seconds of the builds
 and of the solves, CPU per trajectory, NLP iterations and rounds (medians), the failure reasons, and
 the IPOPT / SQP CPU ratio. The checks are :meth:`p2popt.problems.approach.ApproachProblem.evaluate`'s
 (FCL at every knot, the lines, the limits), the same for both. One BLAS thread, as the CLI runs.
@@ -20,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import time
 from collections import Counter
 from pathlib import Path
@@ -44,11 +47,13 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="the quickstart nut's 3 grasps only")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--fallback", action="store_true", help="the SQP's failed trajectories solved again by IPOPT")
     args = ap.parse_args()
     threadpool_limits(limits=1, user_api="blas")
     hand = load_hand("xhand")
     cases = CASES[:1] if args.quick else CASES
-    stats = {name: {"ok": 0, "n": 0, "build": 0.0, "solve": 0.0, "it": [], "rounds": [], "fail": Counter()}
+    stats = {name: {"ok": 0, "n": 0, "build": 0.0, "solve": 0.0, "it": [], "rounds": [], "fail": Counter(),
+                    "fallback": 0}
              for name in SOLVERS}
     for spec, n_best in cases:
         obj = load_object(spec)
@@ -58,7 +63,8 @@ def main() -> None:
         problems = {}
         for name, options in SOLVERS.items():
             c0 = time.process_time()
-            problems[name] = approach_problem_for("precise", hand, obj, ApproachSettings(solver=options), obj.on_table)
+            settings = ApproachSettings(solver=options, fallback=APPROACH_IPOPT if args.fallback else None)
+            problems[name] = approach_problem_for("precise", hand, obj, settings, obj.on_table)
             stats[name]["build"] += time.process_time() - c0
         line = []
         for g in grasps:
@@ -72,20 +78,22 @@ def main() -> None:
                 st["n"] += 1
                 st["it"].append(res.iterations)
                 st["rounds"].append(res.rounds)
-                if not res.success:
-                    st["fail"][res.reason.split(" (")[0].split(":")[0]] += 1
-                line.append(f"{name} {'ok' if res.success else 'FAIL'} {res.iterations} it")
+                st["fallback"] += int(res.solver != name and res.solver != "")
+                for why in res.reason.split("; ") if not res.success else ():
+                    st["fail"][re.sub(r" \(.*|:.*| by .*", "", why)] += 1
+                line.append(f"{name} {'ok' if res.success else 'FAIL'} {res.iterations} it"
+                            + (f" (by {res.solver})" if res.solver not in (name, "") else ""))
         label = Path(spec).name if spec.endswith(".obj") else spec
         print(f"{label}: {len(grasps)} grasps; " + ", ".join(line), flush=True)
     print()
     print("| solver | trajectories found | build CPU s | solve CPU s | CPU s per trajectory (build + solve) "
-          "| iterations median | rounds median | failures |")
-    print("|---" * 8 + "|")
+          "| iterations median | rounds median | solved again by IPOPT | failed checks |")
+    print("|---" * 9 + "|")
     for name, st in stats.items():
         per = (st["build"] + st["solve"]) / max(st["n"], 1)
         fails = ", ".join(f"{k} {v}" for k, v in st["fail"].most_common()) or "-"
         print(f"| {name} | {st['ok']} / {st['n']} | {st['build']:.2f} | {st['solve']:.2f} | {per:.2f} | "
-              f"{np.median(st['it']):.0f} | {np.median(st['rounds']):.0f} | {fails} |")
+              f"{np.median(st['it']):.0f} | {np.median(st['rounds']):.0f} | {st['fallback']} | {fails} |")
     ref, new = stats["ipopt"], stats["sqp"]
     print(f"\nIPOPT / SQP CPU: solves {ref['solve'] / max(new['solve'], 1e-9):.2f}x, "
           f"builds + solves {(ref['build'] + ref['solve']) / max(new['build'] + new['solve'], 1e-9):.2f}x")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -115,6 +117,18 @@ def test_ipopt_reference_and_sqp_default_pass_the_same_checks_and_repeat(pinch_t
     assert again.trajectory == first.trajectory and again.iterations == first.iterations
     # the default-solver trajectory attached by the solve is this one
     np.testing.assert_array_equal(np.array(first.trajectory.q), np.array(g.trajectory.q))
+    assert first.solver == "sqp" and runs["ipopt"][2].solver == "ipopt"
+    # fallback: an SQP cut to one iteration in one round fails; with the IPOPT fallback the same
+    # settings give IPOPT's trajectory, which passes the checks
+    weak = dict(solver=replace(APPROACH_SOLVER, sqp_max_iter=1), rounds=1)
+    alone = approach_problem_for("precise", hand, obj, ApproachSettings(**weak), obj.on_table)
+    failed = alone.solve(g.world_T_wrist, np.asarray(g.q), tracked)
+    assert not failed.success and failed.solver == "sqp"
+    rescued = approach_problem_for(
+        "precise", hand, obj, ApproachSettings(**weak, fallback=APPROACH_IPOPT), obj.on_table
+    ).solve(g.world_T_wrist, np.asarray(g.q), tracked)
+    assert rescued.success and rescued.solver == "ipopt" and rescued.iterations > failed.iterations
+    _check_pinch_trajectory(hand, obj, g, rescued.trajectory)
 
 
 @pytest.mark.slow

@@ -175,6 +175,7 @@ class ApproachProblem(ApproachSchedule):
         self.kin = PointKinematics(hand)
         tip_frames = {hand.fingers[f].tip_frame_id: f for f in self.tracked_fingers}
         self._tip_shapes = {i for i, sh in enumerate(hand.shapes) if sh.frame_id in tip_frames}
+        self._tip_others = {f"shape:{i}" for i in self._tip_shapes}
         vlim = hand.velocity_limit[self.var_idx]
         self.v_max = np.where(np.isfinite(vlim) & (vlim > 0), vlim, np.inf)
         self._build()
@@ -294,6 +295,7 @@ class ApproachProblem(ApproachSchedule):
         # rows in millimetres (lateral rows mm^2): the conditioning the approach rounds were tuned with
         self.nlp = NLP("approach", x, P.vector(), f, g, row_unit=MM, residual=residual)
         self.solver = _approach_solver(self.nlp, s.solver)
+        self._fallback: NLPSolver | None = None  # built on first need
         self.nz, self.nx = nz, nz * T
 
     # ------------------------------------------------------------------ solving
@@ -315,6 +317,8 @@ class ApproachProblem(ApproachSchedule):
             b = plain(w)
             if squeeze and w.shape in self._tip_shapes and w.other.startswith("object"):
                 b = -NLP_FRACTION * self.squeeze_limit
+            elif squeeze and w.shape in self._tip_shapes and w.other in self._tip_others:
+                b = -NLP_FRACTION * s.penetration_max  # the closing tips' links, within the check's bound
             return min(b, at_grasp.get((w.shape, w.other), np.inf) - 1e-6)
 
         return self.witness_rows.fill(frames, m.activation, bound)
@@ -391,10 +395,16 @@ class ApproachProblem(ApproachSchedule):
         else:
             modes = (s.wrist,)
         total_iters, total_rounds = 0, 0
-        for mode in modes:
-            Z, status, iters, rounds, ev, used = self._solve_mode(mode, T_g, q_grasp, q_open_full, tracked, Z0, t_knots)
-            total_iters += iters
-            total_rounds += rounds
+        for name, solver in self._solvers():
+            used_solver = name
+            for mode in modes:
+                Z, status, iters, rounds, ev, used = self._solve_mode(
+                    solver, mode, T_g, q_grasp, q_open_full, tracked, Z0, t_knots
+                )
+                total_iters += iters
+                total_rounds += rounds
+                if ev.valid:
+                    break
             if ev.valid:
                 break
         ok, reasons, figures = ev.valid, ev.reasons, dict(ev.figures)
@@ -409,11 +419,22 @@ class ApproachProblem(ApproachSchedule):
             solve_time=time.perf_counter() - t0,
             iterations=total_iters,
             rounds=total_rounds,
+            solver=used_solver,
             **figures,
         )
 
+    def _solvers(self):
+        """``(name, solver)``: the solver, then the fallback (built on first need) when it is another one."""
+        yield self.settings.solver.solver, self.solver
+        fb = self.settings.fallback
+        if fb is not None and fb.solver != self.settings.solver.solver:
+            if self._fallback is None:
+                self._fallback = _approach_solver(self.nlp, fb)
+            yield fb.solver, self._fallback
+
     def _solve_mode(
         self,
+        solver: NLPSolver,
         mode: str,
         T_g: np.ndarray,
         q_grasp: np.ndarray,
@@ -500,7 +521,7 @@ class ApproachProblem(ApproachSchedule):
             return _State(st.X, problem._reaim(st.tracked, d_grasp, poses[-1], Q[-1]))
 
         state0 = _State(np.clip(Z0.ravel(), base_lbx, base_ubx), tuple(tracked))
-        out = run_rounds(self.solver, Hooks(), state0, s.rounds, between=reaim)
+        out = run_rounds(solver, Hooks(), state0, s.rounds, between=reaim)
         return out.state.X.reshape(T, nz), out.status, out.iterations, out.rounds, out.evaluation, out.state.tracked
 
     def _along_tolerance(self, sched: np.ndarray) -> np.ndarray:

@@ -93,6 +93,10 @@ class ApproachSettings:
         penetration_max: validity bound of every knot's FCL penetration (object, table, self).
         solver: NLP solver options: :data:`APPROACH_SOLVER` (the SQP), or :data:`APPROACH_IPOPT`
             (the IPOPT reference).
+        fallback: solver options of a second attempt when the first solver's trajectory fails a
+            check, e.g. :data:`APPROACH_IPOPT` (the SQP's failures solved again by IPOPT: a success
+            rate at least IPOPT's alone, at IPOPT's cost on every failure); ``None`` (default), or
+            the same solver as ``solver``: no second attempt.
         trust: per-round trust region.
         margins: lower bounds of the linearised distances.
     """
@@ -123,6 +127,7 @@ class ApproachSettings:
     w_open: float = 10.0
     penetration_max: float = tol.PENETRATION_MAX
     solver: SolverOptions = APPROACH_SOLVER
+    fallback: SolverOptions | None = None
     trust: TrustRegion = TrustRegion(translation=5e-3, rotation=0.1, joint=0.3)
     margins: Margins = Margins(object=0.0, table=0.0, self_collision=0.0, activation=0.02)
 
@@ -148,6 +153,8 @@ class ApproachSettings:
         for name in ("w_wrist", "w_smooth", "w_acc", "w_lateral", "w_open"):
             check_number(o, name, getattr(self, name), 0.0)
         check_number(o, "penetration_max", self.penetration_max, 0.0, 0.01, unit="m")
+        if self.fallback is not None and not isinstance(self.fallback, SolverOptions):
+            raise BadInputError(f"{o}.fallback must be a SolverOptions or None, got {self.fallback!r}")
         for name, kind in (("solver", SolverOptions), ("trust", TrustRegion), ("margins", Margins)):
             if not isinstance(getattr(self, name), kind):
                 raise BadInputError(f"{o}.{name} must be a {kind.__name__}, got {getattr(self, name)!r}")
@@ -214,7 +221,10 @@ class ApproachResult:
         max_wrist_shift: largest distance of the wrist from its grasp position [m].
         wrist: ``fixed`` or ``free``: how the returned trajectory was solved.
         tracked: the tracked points.
-        solve_time: wall time [s]; ``iterations``: IPOPT iterations; ``rounds``: rounds used.
+        solve_time: wall time [s]; ``iterations``: NLP iterations; ``rounds``: rounds used (both
+            over every attempt).
+        solver: the NLP solver of the returned trajectory (``sqp``, or ``ipopt`` when the fallback
+            produced it); empty when nothing was solved.
     """
 
     success: bool
@@ -233,6 +243,7 @@ class ApproachResult:
     solve_time: float
     iterations: int
     rounds: int
+    solver: str = ""
 
     def summary(self) -> dict:
         """JSON-friendly figures (no arrays)."""
@@ -250,4 +261,5 @@ class ApproachResult:
             "solve_time": self.solve_time,
             "iterations": self.iterations,
             "rounds": self.rounds,
+            "solver": self.solver,
         }
