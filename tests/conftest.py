@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import re
+import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -55,3 +58,62 @@ def first_valid(problem, max_starts: int, seed: int = 0):
 def first_valid_start():
     """:func:`first_valid` as a fixture (tests need not import conftest)."""
     return first_valid
+
+
+@dataclass(frozen=True)
+class NotebookRun:
+    """What a notebook executed in memory printed: ``text`` (its stream outputs, joined), ``images`` (its inline
+    PNG figures), ``errors`` (its error outputs) and ``elapsed`` [s]."""
+
+    text: str
+    images: int
+    errors: int
+    elapsed: float
+
+
+def _set_parameters(nb, values: dict) -> None:
+    """Rewrite the parameter assignments ``NAME = ...`` of the notebook's first code cell (in memory)."""
+    cell = next(c for c in nb.cells if c.cell_type == "code")
+    for name, value in values.items():
+        cell.source, n = re.subn(rf"^{name} = .*$", f"{name} = {value!r}", cell.source, count=1, flags=re.M)
+        assert n == 1, f"the notebook has no parameter {name}"
+
+
+@pytest.fixture
+def run_notebook(monkeypatch):
+    """``run_notebook(path, budget_s, parameters=None, cwd=None) -> NotebookRun``: execute a notebook headless
+    (nbclient, kernel ``python3``, working folder ``cwd`` or the notebook's), in memory, with the assignments
+    of its first code cell rewritten from ``parameters``. A failing cell raises ``CellExecutionError`` with its
+    traceback; a run over ``budget_s`` fails; the notebook on disk must stay stripped of outputs (checked after
+    the run). Skips when nbformat, nbclient, ipykernel or matplotlib is missing."""
+    nbformat = pytest.importorskip("nbformat")
+    nbclient = pytest.importorskip("nbclient")
+    pytest.importorskip("ipykernel")
+    pytest.importorskip("matplotlib")
+    monkeypatch.delenv("P2POPT_VIEWER", raising=False)  # viewers off: headless
+    monkeypatch.delenv("MPLBACKEND", raising=False)  # the kernel plots inline
+
+    def run(path: Path, budget_s: float, parameters: dict | None = None, cwd: Path | None = None) -> NotebookRun:
+        nb = nbformat.read(path, as_version=4)
+        if parameters:
+            _set_parameters(nb, parameters)
+        client = nbclient.NotebookClient(
+            nb, timeout=int(budget_s), kernel_name="python3",
+            resources={"metadata": {"path": str(cwd or Path(path).parent)}},
+        )
+        t0 = time.perf_counter()
+        client.execute()  # raises CellExecutionError with the cell's traceback on any error
+        elapsed = time.perf_counter() - t0
+        assert elapsed < budget_s, f"notebook took {elapsed:.0f} s (budget {budget_s:.0f} s)"
+        outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs]
+        # the notebook on disk is untouched (executed in memory): still stripped
+        stored = nbformat.read(path, as_version=4)
+        assert all(not c.get("outputs") for c in stored.cells if c.cell_type == "code"), f"{path} has outputs"
+        return NotebookRun(
+            text="".join(o.get("text", "") for o in outputs if o.output_type == "stream"),
+            images=sum(1 for o in outputs if o.output_type == "display_data" and "image/png" in o.get("data", {})),
+            errors=sum(1 for o in outputs if o.output_type == "error"),
+            elapsed=elapsed,
+        )
+
+    return run

@@ -8,6 +8,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOK = ROOT / "notebooks" / "controller_study.ipynb"
+BUDGET_S = 170.0  # time budget of a notebook run [s]
 
 
 def test_controller_notebook_is_stored_without_outputs():
@@ -18,17 +19,10 @@ def test_controller_notebook_is_stored_without_outputs():
 
 
 @pytest.mark.slow
-def test_controller_notebook_executes():
-    nbformat = pytest.importorskip("nbformat")
-    nbclient = pytest.importorskip("nbclient")
-    nb = nbformat.read(NOTEBOOK, as_version=4)
-    client = nbclient.NotebookClient(
-        nb, timeout=170, kernel_name="python3", resources={"metadata": {"path": str(ROOT)}}
-    )
-    client.execute()
-    text = "\n".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.outputs)
+def test_controller_notebook_executes(run_notebook):
+    run = run_notebook(NOTEBOOK, BUDGET_S, cwd=ROOT)
+    text = run.text
     assert "pinch tick: median" in text
     assert "phases seen in pinch mode: ['pinch', 'release']" in text
     assert "held: True" in text and "BAD_STATE" in text
-    errors = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs if o.get("output_type") == "error"]
-    assert not errors
+    assert run.errors == 0
