@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -101,6 +103,27 @@ def test_capsules_and_servos(arm):
         T = poses[s.frame_id] @ s.link_T_shape
         low = min(low, float(np.min(s.vertices @ T[2, :3] + T[2, 3])))
     assert low > 0.0
+
+
+def test_servos_are_the_hands_actuator_record_and_an_unlimited_one_stays_json(arm, root, tmp_path):
+    from dataclasses import replace
+
+    from p2popt.hands.model import Actuators
+    from p2popt.results import SolveResult
+
+    assert type(arm.servos) is Actuators
+    limit = arm.servos.force_limit.copy()
+    limit[-1] = np.inf  # an unlimited servo on the last joint
+    free = replace(arm, servos=replace(arm.servos, force_limit=limit))
+    doc = json.loads(json.dumps(free.describe(), allow_nan=False))  # strict JSON: no "Infinity"
+    assert doc["servos"]["force_limit"] == [50, 50, 30, 30, 30, 20, None]
+    assert doc["servos"]["kp"] == arm.servos.kp.tolist() and doc["servos"]["source"] == arm.servos.source
+    # an arm result carrying those servos round-trips through the result JSON
+    result = SolveResult.load(root / "tests" / "data" / "xarm7_cube_result.json")
+    arm_block = {**result.extra["arm"], "servos": free.servos.to_dict()}
+    back = SolveResult.load(replace(result, extra={**result.extra, "arm": arm_block}).save(tmp_path / "r.json"))
+    assert back.extra["arm"]["servos"] == doc["servos"]
+    assert back.extra["arm"]["name"] == "xarm7" and len(back.grasps) == len(result.grasps)
 
 
 def test_mounted_model_is_one_19_dof_model_with_the_mount(mounted):

@@ -17,9 +17,9 @@ import pinocchio as pin
 import trimesh
 import yaml
 
-from p2popt.arms.model import Arm, Servos, pose_from_xyz_rpy
+from p2popt.arms.model import Arm, pose_from_xyz_rpy
 from p2popt.errors import BadInputError, FrameNotFoundError, HandError
-from p2popt.hands.model import CollisionShape
+from p2popt.hands.model import Actuators, CollisionShape
 from p2popt.hands.sources import shape_geometry
 
 DATA_DIR = Path(__file__).resolve().parent / "data"
@@ -103,7 +103,7 @@ def build_arm(cfg: dict, base_dir: Path, source: str = "") -> Arm:
     if np.any(vel <= 0):
         raise BadInputError("arm configuration 'velocity_limit' must be positive [rad/s]")
     servo_cfg = cfg.get("servos") or {}
-    servos = Servos(
+    servos = Actuators(
         kp=_vector(servo_cfg, "kp", n, 100.0),
         damping=_vector(servo_cfg, "damping", n, 1.0),
         armature=_vector(servo_cfg, "armature", n, 0.0),

@@ -18,36 +18,11 @@ import numpy as np
 import pinocchio as pin
 
 from p2popt.errors import BadInputError
-from p2popt.hands.model import CollisionShape
+from p2popt.hands.model import Actuators, CollisionShape
 
-
-@dataclass(frozen=True, eq=False)
-class Servos:
-    """Position servos of the arm joints, ``(n_joints,)`` each, ``arm.joint_names`` order.
-
-    Attributes:
-        kp: position gain [N m/rad].
-        damping: joint viscous damping [N m s/rad].
-        armature: reflected rotor inertia [kg m^2].
-        force_limit: largest servo torque [N m].
-        source: where the numbers come from.
-    """
-
-    kp: np.ndarray
-    damping: np.ndarray
-    armature: np.ndarray
-    force_limit: np.ndarray
-    source: str = ""
-
-    def to_dict(self) -> dict:
-        """JSON-ready form."""
-        return {
-            "kp": self.kp.tolist(),
-            "damping": self.damping.tolist(),
-            "armature": self.armature.tolist(),
-            "force_limit": self.force_limit.tolist(),
-            "source": self.source,
-        }
+#: The arm joints' position servos: the same record as a hand's actuators, ``(n_joints,)`` each, in
+#: ``arm.joint_names`` order (kp [N m/rad], damping [N m s/rad], armature [kg m^2], force limit [N m]).
+Servos = Actuators
 
 
 @dataclass(frozen=True, eq=False)
@@ -63,7 +38,7 @@ class Arm:
         joint_names: the arm joints, base to flange (Pinocchio's order).
         home: ``(n,)`` home posture [rad].
         velocity_limit: ``(n,)`` largest joint speed [rad/s].
-        servos: the joints' position servos.
+        servos: the joints' position servos (:class:`~p2popt.hands.model.Actuators`, ``arm.joint_names`` order).
         shapes: capsule collision shapes (frame ids index ``model.frames``).
         reach_origin: the frame the reach is measured from (fixed relative to the base).
         reach: how far the flange can get from ``reach_origin`` [m].
@@ -79,7 +54,7 @@ class Arm:
     joint_names: tuple[str, ...]
     home: np.ndarray
     velocity_limit: np.ndarray
-    servos: Servos
+    servos: Actuators
     shapes: tuple[CollisionShape, ...]
     reach_origin: str
     reach: float

@@ -116,7 +116,8 @@ class CollisionShape:
 
 @dataclass(frozen=True, eq=False)
 class Actuators:
-    """Position-controlled joint drives of a hand, per actuated joint in ``hand.joint_names`` order.
+    """Position-controlled joint drives of a hand, per actuated joint in ``hand.joint_names`` order (an arm's
+    servos are the same record, per arm joint: :attr:`p2popt.arms.Arm.servos`).
 
     Read from the hand YAML's ``actuators`` block (each value a scalar for every joint or a
     ``{joint_name: value}`` map; joints not in a map keep the default), see :data:`DEFAULT_ACTUATORS`.
