@@ -212,17 +212,8 @@ def design_dataset_cmd(hand, n_planes, objects, starts, tilt_deg, offset_mm, pla
             f"{starts} starts (table, {mass * 1e3:g} g), into {out_dir}")
     with rep.task("design dataset", total=len(jobs), unit="jobs") as t:
 
-        def report(o) -> None:
-            if o.status == "skipped":
-                t.update(total=t.total - 1)
-                t.advance(0, skipped=1)
-            else:
-                t.advance(1, **{o.status: 1}, held=o.valid)
-            if rep.verbose or o.status == "error":
-                msg = f": {o.message}" if o.status == "error" else ""
-                rep.log(f"  {o.job.key}: {o.status}, {o.valid} held ({o.seconds:.1f} s){msg}")
-
-        summary = run_batch(jobs, out_dir, workers=workers, backend=backend, scheduler=scheduler, progress=report)
+        summary = run_batch(jobs, out_dir, workers=workers, backend=backend, scheduler=scheduler,
+                            progress=rep.job_progress(t))
     records = read_records(out_dir, write=True)
     held = sum(r["held"] for r in records)
     rep.echo(f"{len(records)} records ({len(planes)} planes, {n_cov} with covers; {len(objs)} objects; "

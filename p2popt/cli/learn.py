@@ -73,17 +73,7 @@ def dataset_cmd(hand, per_family, families, object_seed, objects_dir, scale, sta
             f"{starts} starts each, validated ({'table' if table else 'free'}, {mass * 1e3:g} g), into {out_dir}")
     with rep.task("learn dataset", total=len(jobs), unit="jobs") as t:
 
-        def report(o) -> None:
-            if o.status == "skipped":  # done by an earlier run: out of this run's rate and ETA
-                t.update(total=t.total - 1)
-                t.advance(0, skipped=1)
-            else:
-                t.advance(1, **{o.status: 1}, held=o.valid)
-            if rep.verbose or o.status == "error":
-                msg = f": {o.message}" if o.status == "error" else ""
-                rep.log(f"  {o.job.key}: {o.status}, {o.valid} held ({o.seconds:.1f} s){msg}")
-
-        summary = run_batch(jobs, out_dir, workers=workers, progress=report)
+        summary = run_batch(jobs, out_dir, workers=workers, progress=rep.job_progress(t))
     if summary.interrupted:
         raise NoSolutionError("interrupted; run the same command again to resume")
     errors = summary.count("error")

@@ -30,6 +30,7 @@ import math
 import os
 import sys
 import time
+from collections.abc import Callable
 from importlib import resources
 from typing import Any
 
@@ -171,6 +172,24 @@ class CommandReport(Reporter):
     def elapsed(self) -> float:
         """Seconds since the command started."""
         return time.perf_counter() - self.t0
+
+    def job_progress(self, task) -> Callable[[Any], None]:
+        """A :func:`p2popt.batch.run_batch` progress callback for a dataset command: advances ``task`` by
+        each finished job (counting its status and its ``held`` grasps; a job an earlier run finished leaves
+        the total, so rate and ETA are this run's) and logs every job with ``--verbose``, errors always.
+        """
+
+        def report(o) -> None:
+            if o.status == "skipped":
+                task.update(total=task.total - 1)
+                task.advance(0, skipped=1)
+            else:
+                task.advance(1, **{o.status: 1}, held=o.valid)
+            if self.verbose or o.status == "error":
+                msg = f": {o.message}" if o.status == "error" else ""
+                self.log(f"  {o.job.key}: {o.status}, {o.valid} held ({o.seconds:.1f} s){msg}")
+
+        return report
 
     # ------------------------------------------------------------------ JSON
     def emit(self, kind: str, payload: dict, exit_code: int = 0, error: str | None = None) -> None:

@@ -38,7 +38,7 @@ from p2popt.hands.model import Hand
 from p2popt.objects import GraspObject
 from p2popt.results import Grasp, SolveResult
 from p2popt.sim.params import DEFAULT_MASS, SceneParams, directions, effective_actuation
-from p2popt.sim.scene import _CONES, _INTEGRATORS, _ROOT_JOINT, OBJECT_BODY, _hand_urdf_for_mujoco, add_object_and_table
+from p2popt.sim.scene import _ROOT_JOINT, OBJECT_BODY, _hand_urdf_for_mujoco, add_object_and_table, set_options
 from p2popt.sim.validate import GraspSimulator, ValidationOutcome, with_outcomes
 
 __all__ = ["ArmGraspSimulator", "ArmScene", "arm_hand_for", "arm_hand_urdf", "build_arm_scene", "validate_arm_result"]
@@ -171,13 +171,7 @@ def build_arm_scene(
         spec = mujoco.MjSpec.from_string(arm_hand_urdf(ah))
     except Exception as exc:  # MuJoCo raises ValueError with the compiler's message
         raise HandError(f"MuJoCo cannot parse the {ah.arm.name} + {ah.hand.name} model: {exc}") from exc
-    opt = spec.option
-    opt.timestep = params.timestep
-    opt.integrator = _INTEGRATORS[params.integrator]
-    opt.cone = _CONES[params.cone]
-    opt.impratio = params.impratio
-    opt.noslip_iterations = params.noslip_iterations
-    opt.gravity = [0.0, 0.0, -params.gravity]
+    set_options(spec, params)
 
     friction = [params.friction[0], params.friction[1], 0.0001]
     arm_links = {f.name for f in ah.arm.model.frames if f.type == pin.FrameType.BODY}

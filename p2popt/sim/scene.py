@@ -175,6 +175,19 @@ class Scene:
         return pen_o, pen_t
 
 
+def set_options(spec: mujoco.MjSpec, params: SceneParams, gravity: bool = True) -> None:
+    """Set ``spec.option`` from ``params``: timestep [s], integrator, friction cone, impratio, noslip
+    iterations, and gravity ``(0, 0, -params.gravity)`` [m/s^2] (zero when ``gravity`` is false).
+    """
+    opt = spec.option
+    opt.timestep = params.timestep
+    opt.integrator = _INTEGRATORS[params.integrator]
+    opt.cone = _CONES[params.cone]
+    opt.impratio = params.impratio
+    opt.noslip_iterations = params.noslip_iterations
+    opt.gravity = [0.0, 0.0, -params.gravity] if gravity else [0.0, 0.0, 0.0]
+
+
 # ---------------------------------------------------------------------------------------------- URDF
 def _hand_urdf_for_mujoco(hand: Hand, keep_visual: bool = False) -> tuple[str, str]:
     """The hand URDF rewritten for MuJoCo, and the name of its root link.
@@ -375,13 +388,7 @@ def build_scene(
         if dgb_model:
             visual = _dexgraspbench_allegro(spec)
 
-    opt = spec.option
-    opt.timestep = params.timestep
-    opt.integrator = _INTEGRATORS[params.integrator]
-    opt.cone = _CONES[params.cone]
-    opt.impratio = params.impratio
-    opt.noslip_iterations = params.noslip_iterations
-    opt.gravity = [0.0, 0.0, -params.gravity] if table else [0.0, 0.0, 0.0]
+    set_options(spec, params, gravity=table)
 
     friction = [params.friction[0], params.friction[1], 0.0001]
     for g in spec.geoms if hand.mjcf_path is None else ():  # so far only the hand's geoms exist
