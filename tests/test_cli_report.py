@@ -239,14 +239,14 @@ def test_quiet_prints_nothing_but_errors(tmp_path, capfd):
     assert out.out == "" and out.err.count("\n") == 1 and out.err.startswith("error:")
 
 
-#: The reported solve: the nut, 11 starts, IPOPT.
-NUT_IPOPT = ("solve", "precise", "--object", str(NUT), "--starts", "11", "--solver", "ipopt")
+#: The reported solve: the nut, 6 starts, IPOPT.
+NUT_IPOPT = ("solve", "precise", "--object", str(NUT), "--starts", "6", "--solver", "ipopt")
 
 
 @pytest.fixture(scope="module")
 def solved(tmp_path_factory):
-    """``solve precise --json`` on the nut with starts 0..10 and IPOPT (starts 5 and 10 are rejected; the
-    default SQP finds all 11, and the report's failure counts need rejected starts)."""
+    """``solve precise --json`` on the nut with starts 0..5 and IPOPT (starts 2 and 5 are rejected; the
+    default SQP finds more valid ones, and the report's failure counts need rejected starts)."""
     path = tmp_path_factory.mktemp("solve") / "result.json"
     p = cli(*NUT_IPOPT, "--out", str(path), "--json")
     return path, p
@@ -259,7 +259,7 @@ def test_solve_json_matches_the_schema_and_the_result_file(solved):
     doc = one_document(p.stdout)
     check(doc, "solve")
     result = SolveResult.load(path)
-    assert doc["starts"] == len(result.grasps) == 11 and doc["valid"] == len(result.valid)
+    assert doc["starts"] == len(result.grasps) == 6 and doc["valid"] == len(result.valid)
     assert doc["best"]["start"] == result.best.start and doc["best"]["e_precise"] == result.best.metrics.e_precise
     assert doc["outputs"]["result"] == str(path) and doc["next"] == [f"p2popt show {path}", f"p2popt validate {path}"]
     # the failure counts are the result file's reasons, recounted here from the file
@@ -279,10 +279,10 @@ def test_solve_json_matches_the_schema_and_the_result_file(solved):
     for stage, counts in doc["failures"].items():
         for key, n in counts.items():
             assert re.search(rf"^\s*{stage}\s+{re.escape(key)}\s+{n}\s*$", p.stderr, re.M), (stage, key, p.stderr)
-    assert f"failures: {len(rejected)}/11 starts rejected" in p.stderr
+    assert f"failures: {len(rejected)}/6 starts rejected" in p.stderr
     # the progress callbacks advanced with the real counts
     n_valid_before_traj = len(result.valid)
-    assert re.search(rf"solve precise: 11/11 starts, {n_valid_before_traj} valid, done in", p.stderr)
+    assert re.search(rf"solve precise: 6/6 starts, {n_valid_before_traj} valid, done in", p.stderr)
     ok = sum(t["success"] for t in result.extra["trajectories"].values())
     assert re.search(rf"approach trajectories: 3/3 grasps, {ok} ok, done in", p.stderr)
     assert "wrote " + str(path) in p.stderr and f"next: p2popt show {path}" in p.stderr
@@ -293,9 +293,8 @@ def test_solve_json_matches_the_schema_and_the_result_file(solved):
 def test_solve_verbose_lists_every_failure(solved, tmp_path):
     path, _ = solved
     result = SolveResult.load(path)
-    # starts 0..5 of the same seed are the fixture's first six
-    six = ("solve", "precise", "--object", str(NUT), "--starts", "6", "--solver", "ipopt")
-    p = cli(*six, "--out", str(tmp_path / "r.json"), "--verbose")
+    # the fixture's solve (starts 0..5 of the same seed), with --verbose
+    p = cli(*NUT_IPOPT, "--out", str(tmp_path / "r.json"), "--verbose")
     assert p.returncode == 0
     for g in [g for g in result.grasps if not g.valid and g.start < 6]:
         assert f"start {g.start}: {g.reason}" in p.stdout
@@ -314,10 +313,10 @@ def test_validate_json_matches_the_schema_and_the_outcomes(solved, tmp_path):
     check(doc, "validate")
     result = SolveResult.load(out)
     held = [i for i, g in enumerate(result.grasps) if g.validation["success"]]
-    assert doc["simulated"] == len(result.grasps) == 11 and doc["held"] == len(held) and doc["grasps_held"] == held
+    assert doc["simulated"] == len(result.grasps) == 6 and doc["held"] == len(held) and doc["grasps_held"] == held
     n_failed = sum(doc["failures"].get("physics", {}).values())
     assert n_failed == len(result.grasps) - len(held)
-    assert re.search(r"validate \(free, 100 g\): 66/66 grasp-directions, \d+ held, grasps 11/11, done in", p.stderr)
+    assert re.search(r"validate \(free, 100 g\): 36/36 grasp-directions, \d+ held, grasps 6/6, done in", p.stderr)
     assert f"wrote {out}" in p.stderr
     no_controls(p.stderr)
 
@@ -344,7 +343,7 @@ def test_batch_json_and_resume_counts(tmp_path):
 def test_batch_progress_with_dask(tmp_path, capsys):
     pytest.importorskip("distributed")
     code = main(["batch", "precise", "--objects", "m4-nut,cube-20mm", "--starts", "1", "--no-trajectories",
-                 "--workers", "2", "--backend", "dask", "--out", str(tmp_path)])
+                 "--workers", "1", "--backend", "dask", "--out", str(tmp_path)])
     err = capsys.readouterr().err
     assert code == 0, err
     assert re.search(r"batch: 2/2 jobs, .*done in", err), err

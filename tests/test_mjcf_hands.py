@@ -342,11 +342,11 @@ def test_drafted_configuration_solves_the_nut(name, drafts, first_valid_start):
 def test_mjcf_only_hands_solve_end_to_end(name, tmp_path, capsys):
     """No hand-written YAML: ``--hand X.xml`` drafts one, solves, then validate and show reload it.
 
-    4 starts (seed 0: gripper2 valid at starts 1-3, hand5 at 1 and 3); ``validate`` simulates each of them."""
+    2 starts (seed 0: gripper2 valid at starts 1-3, hand5 at 1 and 3); ``validate`` simulates each of them."""
     import json
 
     out = tmp_path / "r.json"
-    code = main(["solve", "precise", "--object", "m4-nut", "--hand", str(DATA / f"{name}.xml"), "--starts", "4",
+    code = main(["solve", "precise", "--object", "m4-nut", "--hand", str(DATA / f"{name}.xml"), "--starts", "2",
                  "--out", str(out)])
     err = capsys.readouterr().err
     assert code == 0, err

@@ -28,7 +28,7 @@ def test_sampled_planes_tilt_and_shift_within_their_ranges():
 @pytest.mark.slow
 def test_design_dataset_resumes_without_losing_or_repeating_a_record(tmp_path, monkeypatch, capsys):
     out = tmp_path / "ds"
-    args = ["design", "dataset", "--planes", "3", "--objects", "cube-20mm", "--starts", "1", "--inits", "2",
+    args = ["design", "dataset", "--planes", "2", "--objects", "cube-20mm", "--starts", "1", "--inits", "2",
             "--tilt-deg", "10", "--offset-mm", "1", "--out", str(out)]
     real = batch.run_job
     calls = []

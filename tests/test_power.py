@@ -13,14 +13,18 @@ from p2popt.problems.trajectories import attach_trajectories
 from p2popt.results import SolveResult
 
 MU = 0.5
-# first valid start of seed 0 is within these many starts (measured: xhand sphere 10/10 valid, xhand box
+# a valid start of seed 0 is within these many starts (measured: xhand sphere 10/10 valid, xhand box
 # 3/10, allegro sphere 4/10, allegro box 5/10 over starts 0-9)
 MAX_STARTS = 6
+#: the start of seed 0 tried first per (hand, object), measured valid (an invalid start costs 2-3 s of
+#: rounds, a valid one ~1 s); the others of the first MAX_STARTS follow in order when it is not
+FIRST_TRY = {("xhand", "box-50x50x120mm"): 2, ("allegro", "sphere-60mm"): 1, ("allegro", "box-50x50x120mm"): 3}
 
 
-def _first_valid(problem, seed=0):
+def _first_valid(problem, seed=0, first=0):
+    """``(grasp, tried)``: the first valid of starts ``first, 0, 1, ..., MAX_STARTS - 1`` of ``seed``."""
     tried = []
-    for k in range(MAX_STARTS):
+    for k in dict.fromkeys([first, *range(MAX_STARTS)]):
         g = problem.solve_start(k, seed)
         tried.append(g)
         if g.valid:
@@ -35,7 +39,9 @@ def power_grasps(hands):
         for obj_name in ("sphere-60mm", "box-50x50x120mm"):
             hand, obj = hands(hand_name), load_object(obj_name)
             problem = PowerGraspProblem(hand, obj)
-            out[(hand_name, obj_name)] = (hand, obj, problem, *_first_valid(problem))
+            out[(hand_name, obj_name)] = (
+                hand, obj, problem, *_first_valid(problem, first=FIRST_TRY.get((hand_name, obj_name), 0))
+            )
     return out
 
 
