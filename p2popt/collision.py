@@ -12,6 +12,8 @@ normal ``n`` (unit, from the other body toward the hand), the linearised signed 
 
 from __future__ import annotations
 
+import functools
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -129,11 +131,66 @@ class CollisionWorld:
         poses = []
         for i, s in enumerate(self.hand.shapes):
             T = frame_poses[s.frame_id] @ s.link_T_shape
-            self._shape_objs[i].setTransform(_transform(T))
+            obj = self._shape_objs[i]
+            obj.setRotation(T[:3, :3])  # half the cost of building an fcl.Transform
+            obj.setTranslation(T[:3, 3])
             self._shape_center[i] = T[:3, 3]
             poses.append(T)
         self._poses = poses
         self._shape_box = None
+
+    def place_shapes(self, frame_poses: Sequence[np.ndarray], shapes: Sequence[int]) -> None:
+        """Move only the hand shapes ``shapes`` to world poses ``(4, 4)`` of all model frames; the other
+        shapes keep their last placement (a finger closing alone queries its own shapes). Places every
+        shape when none was placed yet.
+        """
+        if self._poses is None:
+            self.set_frame_poses(frame_poses)
+            return
+        for i in shapes:
+            s = self.hand.shapes[i]
+            T = frame_poses[s.frame_id] @ s.link_T_shape
+            obj = self._shape_objs[i]
+            obj.setRotation(T[:3, :3])
+            obj.setTranslation(T[:3, 3])
+            self._shape_center[i] = T[:3, 3]
+            self._poses[i] = T
+        self._shape_box = None
+
+    def min_distance(self, shapes: Sequence[int], activation: float = np.inf, table: bool = True) -> float:
+        """Smallest signed distance [m] of the hand shapes ``shapes`` to the object pieces (and the table),
+        over the pairs :meth:`witnesses` would measure with this ``activation`` (``inf`` when none): the
+        same FCL queries without building witnesses.
+        """
+        if self._poses is None:
+            raise RuntimeError("set_configuration() must be called before queries")
+        best = np.inf
+        for i in shapes:
+            c, r = self._shape_center[i], self._shape_radius[i]
+            if self._pieces:
+                gaps = np.linalg.norm(c - self._piece_center, axis=1) - r - self._piece_radius
+                for j, obj in enumerate(self._pieces):
+                    if gaps[j] <= activation:
+                        best = min(best, self._distance(obj, self._shape_objs[i])[0])
+            if table and self._table_obj is not None:
+                low = np.min(self._poses[i][:3, :3] @ self.hand.shapes[i].vertices.T, axis=1)[2] + c[2]
+                if low <= activation:
+                    best = min(best, self._distance(self._table_obj, self._shape_objs[i])[0])
+        return float(best)
+
+    def min_pair_distance(self, pairs: Sequence[tuple[int, int]], activation: float = np.inf) -> float:
+        """Smallest signed distance [m] between the hand shapes of ``pairs`` (any pairs, not only the
+        world's ``self_pairs``), skipping pairs whose bounding spheres are farther apart than
+        ``activation`` (``inf`` when every pair is skipped).
+        """
+        if self._poses is None:
+            raise RuntimeError("set_configuration() must be called before queries")
+        best = np.inf
+        for a, b in pairs:
+            gap = np.linalg.norm(self._shape_center[a] - self._shape_center[b]) - self._shape_radius[a]
+            if gap - self._shape_radius[b] <= activation:
+                best = min(best, self._distance(self._shape_objs[b], self._shape_objs[a])[0])
+        return float(best)
 
     def shape_pose(self, i: int) -> np.ndarray:
         """World pose ``(4, 4)`` of shape ``i`` at the last configuration."""
@@ -175,13 +232,14 @@ class CollisionWorld:
         """
         d, p_other, p_hand = self._distance(other_obj, self._shape_objs[i])
         diff = p_hand - p_other
-        if abs(d) > 1e-6 and np.linalg.norm(diff) > 1e-7:
+        # sqrt(v . v) is what np.linalg.norm computes for a vector, without its per-call overhead
+        if abs(d) > 1e-6 and math.sqrt(diff.dot(diff)) > 1e-7:
             normal = diff / d
-            normal /= np.linalg.norm(normal)
+            normal /= math.sqrt(normal.dot(normal))
         elif piece is not None and len(self._piece_planes[piece][0]):
             normal = _touching_normal(*self._piece_planes[piece], p_other, self._shape_center[i])
         else:
-            normal = fallback / max(np.linalg.norm(fallback), 1e-12)
+            normal = fallback / max(math.sqrt(fallback.dot(fallback)), 1e-12)
         return Witness(i, other, d, p_hand, p_other, normal)
 
     def witnesses(
@@ -267,6 +325,16 @@ class CollisionWorld:
 def default_self_pairs(
     hand: Hand, clearance: float = 1e-3, distal: int | None = 2, other_fingers: int | None = 1
 ) -> list[tuple[int, int]]:
+    """Self-collision pairs worth checking in a thumb-index grasp (:func:`_default_self_pairs`;
+    computed once per hand and arguments: a hand is not changed after loading).
+    """
+    return list(_default_self_pairs(hand, float(clearance), distal, other_fingers))
+
+
+@functools.lru_cache(maxsize=32)
+def _default_self_pairs(
+    hand: Hand, clearance: float, distal: int | None, other_fingers: int | None
+) -> tuple[tuple[int, int], ...]:
     """Self-collision pairs worth checking in a thumb-index grasp.
 
     The ``distal`` most distal shapes of the thumb against those of the index and of the finger
@@ -295,7 +363,7 @@ def default_self_pairs(
     for w in world.witnesses(activation=clearance, object_=False, table=False):
         if w.distance < clearance:
             keep.discard((w.shape, int(w.other.split(":")[1])))
-    return sorted(keep)
+    return tuple(sorted(keep))
 
 
 def power_self_pairs(hand: Hand, clearance: float = 1e-3, distal: int = 2) -> list[tuple[int, int]]:

@@ -30,7 +30,13 @@ otherwise ``max_iter`` ends it. The record's fields mirror :class:`p2popt.proble
 from __future__ import annotations
 
 import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
 from dataclasses import dataclass
+from pathlib import Path
 
 import casadi as ca
 import daqp
@@ -39,7 +45,7 @@ import proxsuite
 
 from p2popt.errors import BadInputError
 
-__all__ = ["SOLVERS", "SqpCall", "SqpSettings", "SqpSolver", "sqp_settings"]
+__all__ = ["SOLVERS", "SqpCall", "SqpSettings", "SqpSolver", "compiled_function", "function_cache_dir", "sqp_settings"]
 
 #: NLP solvers the grasp problems offer: IPOPT (the reference path) and this SQP.
 SOLVERS = ("ipopt", "sqp")
@@ -80,6 +86,18 @@ class SqpSettings:
             (``2 J_r^T J_r`` of the NLP's residuals ``f = ||r||^2``: positive semi-definite by
             construction, no Hessian expression, the rows' curvature left out; the trust region of
             the rounds and the line search globalise it). An NLP without residuals uses ``exact``.
+        projection: how the QP Hessian is made positive definite: ``eigen`` (eigenvalues clipped
+            as above) or ``shift`` (``+ floor I`` with ``floor`` = ``hessian_floor`` times the largest
+            diagonal entry, at least ``hessian_min``: no eigendecomposition; meant for the
+            positive semi-definite Gauss-Newton model, on an indefinite Hessian it is not convex).
+        eliminate_fixed: leave the variables with ``lbx == ubx`` out of the QP (``d = 0`` for them;
+            their bound multipliers from stationarity): a smaller QP when knots are pinned.
+        warm_qp: start each DAQP solve from the previous QP's active set of the same kind (plain or
+            elastic) within one call (DAQP's ``dual_start``).
+        compile: the derivative function through a C-compiled copy (:func:`compiled_function`):
+            ``no`` (CasADi's virtual machine), ``cached`` (a copy already in the disk cache, else
+            the virtual machine) or ``yes`` (compile it when the cache has none; seconds, once
+            per expression). :meth:`SqpSolver.compile` does it later.
     """
 
     max_iter: int = 50
@@ -99,10 +117,18 @@ class SqpSettings:
     stall_tol: float = 0.0
     stall_iter: int = 0
     hessian: str = "exact"
+    projection: str = "eigen"
+    eliminate_fixed: bool = False
+    warm_qp: bool = False
+    compile: str = "no"
 
     def __post_init__(self) -> None:
+        if self.compile not in ("no", "cached", "yes"):
+            raise BadInputError(f"compile must be 'no', 'cached' or 'yes', not {self.compile!r}")
         if self.hessian not in ("exact", "gauss-newton"):
             raise BadInputError(f"hessian must be 'exact' or 'gauss-newton', not {self.hessian!r}")
+        if self.projection not in ("eigen", "shift"):
+            raise BadInputError(f"projection must be 'eigen' or 'shift', not {self.projection!r}")
         if self.qp_solver not in QP_SOLVERS:
             raise BadInputError(f"qp_solver must be one of {', '.join(QP_SOLVERS)}, not {self.qp_solver!r}")
         if self.max_iter < 1:
@@ -169,7 +195,77 @@ def sqp_settings(options=None, row_unit: float = 1.0) -> SqpSettings:
         stall_tol=float(getattr(options, "stall_tol", base.stall_tol)),
         stall_iter=int(getattr(options, "stall_iter", base.stall_iter)),
         hessian=str(getattr(options, "sqp_hessian", base.hessian)),
+        scale_variables=bool(getattr(options, "sqp_scale_variables", base.scale_variables)),
+        compile=str(getattr(options, "sqp_compile", base.compile)),
     )
+
+
+#: Flags of the compiled CasADi functions: ``-O0`` compiles the ~19,000-instruction derivative
+#: function of the precision grasp in ~3 s and evaluates it ~6x faster than CasADi's virtual machine
+#: (``-O1``: ~3x the compile time for another ~3x).
+COMPILE_FLAGS = ("-O0", "-shared", "-fPIC")
+
+
+#: Version of the way :class:`SqpSolver` forms its derivative function (part of the compiled
+#: copies' cache key: change it when that code changes).
+_DERIVATIVES_FORM = "sqp-derivatives-1"
+
+
+def function_cache_dir() -> Path:
+    """Folder of the compiled-function cache: ``$P2POPT_CACHE_DIR``, else ``$XDG_CACHE_HOME/p2popt``
+    (``~/.cache/p2popt``), with a ``casadi`` subfolder.
+    """
+    root = os.environ.get("P2POPT_CACHE_DIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "p2popt"
+    )
+    return Path(root) / "casadi"
+
+
+def compiled_function(
+    function: ca.Function, build: bool = True, cache_dir: Path | None = None, key: str | None = None
+) -> ca.Function | None:
+    """A C-compiled copy of a CasADi function, cached on disk by the hash of its serialised
+    expression (with the CasADi version and the compiler flags), or ``None``.
+
+    ``key`` replaces the serialised expression in the hash by a text that determines it (cheaper
+    for large functions derived from a small one, see :meth:`SqpSolver.compile`).
+
+    The copy is generated by CasADi's code generator and compiled with the system C compiler
+    (``cc``/``gcc``, :data:`COMPILE_FLAGS`) into ``cache_dir`` (:func:`function_cache_dir`); the
+    library is written to a temporary name and renamed into place, so concurrent processes never
+    load a partial file. ``build=False`` only loads a copy already in the cache. ``None`` when
+    there is no copy and ``build`` is off, no compiler, or compiling fails: the caller keeps
+    CasADi's virtual machine (same outputs, slower).
+    """
+    cache = Path(cache_dir) if cache_dir is not None else function_cache_dir()
+    key = hashlib.sha256(
+        "\n".join([ca.__version__, " ".join(COMPILE_FLAGS), function.serialize() if key is None else key]).encode()
+    ).hexdigest()[:20]
+    name = function.name()
+    lib = cache / f"{name}_{key}.so"
+    if not lib.is_file():
+        compiler = shutil.which("cc") or shutil.which("gcc")
+        if not build or compiler is None:
+            return None
+        try:
+            cache.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryDirectory(dir=cache) as tmp:
+                source = f"{name}_{key}.c"
+                gen = ca.CodeGenerator(source, {"with_header": False})
+                gen.add(function)
+                gen.generate(tmp + os.sep)
+                part = Path(tmp) / "lib.so"
+                subprocess.run(
+                    [compiler, *COMPILE_FLAGS, str(Path(tmp) / source), "-o", str(part), "-lm"],
+                    check=True, capture_output=True, timeout=900,
+                )  # fmt: skip
+                os.replace(part, lib)
+        except (OSError, subprocess.SubprocessError):
+            return None
+    try:
+        return ca.external(name, str(lib))
+    except RuntimeError:
+        return None
 
 
 class _Buffered:
@@ -191,7 +287,7 @@ class _Buffered:
     def __call__(self, *args: np.ndarray) -> list[np.ndarray]:
         """Outputs (copies, column-major reshaped to the output shapes) at the inputs."""
         for a, v in zip(self.inputs, args, strict=True):
-            a[:] = np.ravel(v)
+            a[:] = v if getattr(v, "ndim", 0) == 1 else np.ravel(v)
         self.trigger()
         return [r.reshape(shape, order="F").copy() for r, shape in zip(self.outputs, self.shapes, strict=True)]
 
@@ -245,9 +341,36 @@ class SqpSolver:
             opts,
         )
         self.values = ca.Function(f"{name}_values", [x, p], [f, g], ["x", "p"], ["f", "g"], opts)
+        self._source = (x, p, f, g, residual)
         self._eval_derivatives = _Buffered(self.derivatives)
         self._eval_values = _Buffered(self.values)
-        self._qps: dict[int, proxsuite.proxqp.dense.QP] = {}
+        self._qps: dict[tuple[int, int], proxsuite.proxqp.dense.QP] = {}
+        self.compiled = False
+        if self.settings.compile != "no":
+            self.compile(build=self.settings.compile == "yes")
+
+    def compile(self, build: bool = True) -> bool:
+        """Evaluate the derivative function (every iteration's) through a C-compiled copy
+        (:func:`compiled_function`; ``build=False``: only a copy already in the disk cache). The
+        outputs are the same as the virtual machine's; returns whether the copy is in use.
+        """
+        if not self.compiled:
+            x, p, f, g, residual = self._source
+            # the derivative function is made from (f, g, residual) by the code above: its hash key
+            # is theirs (a tenth of the derivatives' size), the Hessian model, a version of that
+            # code and the derivatives' signature
+            source = ca.Function("key", [x, p], [f, g, residual if residual is not None else ca.DM(0, 1)])
+            d = self.derivatives
+            key = "\n".join([
+                _DERIVATIVES_FORM, d.name(), "gauss-newton" if self.gauss_newton else "exact",
+                str(d.n_instructions()), *(d.sparsity_out(i).serialize() for i in range(d.n_out())),
+                source.serialize(),
+            ])  # fmt: skip
+            fn = compiled_function(d, build=build, key=key)
+            if fn is not None:
+                self._eval_derivatives = _Buffered(fn)
+                self.compiled = True
+        return self.compiled
 
     @staticmethod
     def _kkt(x, lbx, ubx, gr, lg, ug, grad, jac, lam, lam_x) -> float:
@@ -268,30 +391,51 @@ class SqpSolver:
         onto the positive-definite cone (eigenvalues clipped, module docstring).
         """
         s = self.settings
-        Hs = D[:, None] * (0.5 * (hess + hess.T)) * D[None, :]
+        Hs = 0.5 * (hess + hess.T)
+        if s.scale_variables:
+            Hs = D[:, None] * Hs * D[None, :]
+        if s.projection == "shift":
+            floor = max(s.hessian_min, s.hessian_floor * float(np.abs(np.diag(Hs)).max(initial=0.0)))
+            Hs[np.diag_indices_from(Hs)] += floor
+            return Hs
         ev, V = np.linalg.eigh(Hs)
         floor = max(s.hessian_min, s.hessian_floor * float(np.abs(ev).max(initial=0.0)))
         return (V * np.maximum(ev, floor)) @ V.T
 
-    def _step(self, qp, Hs, grad, C, lo, hi, blo, bhi, D) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    def _step(
+        self, qp, Hs, grad, C, lo, hi, blo, bhi, D, warm: dict | None = None, kind: str = ""
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
         """Solve the QP with the convexified Hessian ``Hs`` (:meth:`_convexified`; in the variables
         ``y = d / D``, rows scaled to unit largest coefficient); returns ``(d, row multipliers, bound
-        multipliers, solved)`` in the original units.
+        multipliers, solved)`` in the original units. ``warm``: DAQP's last dual solution per
+        ``kind`` (read and updated).
         """
         s = self.settings
-        Cs = C * D[None, :]
+        scaled = s.scale_variables  # else D is all ones: the products and quotients below are exact no-ops
+        Cs = C * D[None, :] if scaled else C
         r = np.abs(Cs).max(axis=1, initial=0.0) if len(C) else np.zeros(0)
         r = np.where(r > 0, 1.0 / np.where(r > 0, r, 1.0), 1.0)
-        Cs, lo_s, hi_s, blo_s, bhi_s = Cs * r[:, None], lo * r, hi * r, blo / D, bhi / D
+        Cs, lo_s, hi_s = Cs * r[:, None], lo * r, hi * r
+        blo_s, bhi_s = (blo / D, bhi / D) if scaled else (blo, bhi)
         m = len(lo)
         if s.qp_solver == "daqp":
             upper = np.clip(np.concatenate([bhi_s, hi_s]), -_DAQP_INF, _DAQP_INF)
             lower = np.clip(np.concatenate([blo_s, lo_s]), -_DAQP_INF, _DAQP_INF)
             sense = np.where(upper == lower, 5, 0).astype(ctypes.c_int)  # 5: an equality row
-            y, _, flag, info = daqp.solve(Hs, grad * D, np.ascontiguousarray(Cs), upper, lower, sense)
+            start = warm.get(kind) if warm is not None else None
+            g_qp = grad * D if scaled else grad
+            if start is not None:
+                y, _, flag, info = daqp.solve(Hs, g_qp, Cs, upper, lower, sense, dual_start=start)
+            else:
+                y, _, flag, info = daqp.solve(Hs, g_qp, Cs, upper, lower, sense)
             lam = np.asarray(info["lam"], dtype=float)
+            if warm is not None and flag > 0:
+                warm[kind] = lam.copy()
             n = len(D)
-            return np.asarray(y, dtype=float) * D, lam[n:] * r, lam[:n] / D, flag > 0
+            y = np.asarray(y, dtype=float)
+            if scaled:
+                return y * D, lam[n:] * r, lam[:n] / D, flag > 0
+            return y, lam[n:] * r, lam[:n].copy(), flag > 0
         qp.init(Hs, grad * D, None, None, Cs, lo_s, hi_s, blo_s, bhi_s)
         qp.solve()
         y = np.asarray(qp.results.x, dtype=float)
@@ -299,14 +443,20 @@ class SqpSolver:
         return y * D, z[:m] * r, z[m:] / D, qp.results.info.status == _SOLVED
 
     def _qp(self, n_in: int) -> proxsuite.proxqp.dense.QP:
-        qp = self._qps.get(n_in)
+        return self._qp_for(self.nx, n_in)
+
+    def _qp_for(self, n: int, n_in: int) -> proxsuite.proxqp.dense.QP | None:
+        """The persistent proxsuite QP of ``n`` variables and ``n_in`` rows (``None`` with DAQP)."""
+        if self.settings.qp_solver != "proxsuite":
+            return None
+        qp = self._qps.get((n, n_in))
         if qp is None:
-            qp = proxsuite.proxqp.dense.QP(self.nx, 0, n_in, True)
+            qp = proxsuite.proxqp.dense.QP(n, 0, n_in, True)
             qp.settings.eps_abs = self.settings.qp_eps
             qp.settings.eps_rel = 0.0
             qp.settings.max_iter = 1000
             qp.settings.verbose = False
-            self._qps[n_in] = qp
+            self._qps[(n, n_in)] = qp
         return qp
 
     def solve(
@@ -345,7 +495,10 @@ class SqpSolver:
         lg, ug = lbg[rows], ubg[rows]
         lam = np.zeros(ng) if lam_g0 is None else np.asarray(lam_g0, dtype=float).ravel().copy()
         lam_x = np.zeros(nx) if lam_x0 is None else np.asarray(lam_x0, dtype=float).ravel().copy()
-        qp = self._qp(len(rows))
+        free = ~(lbx == ubx) if s.eliminate_fixed else np.ones(nx, dtype=bool)
+        fixed = ~free
+        qp = self._qp(len(rows)) if s.qp_solver == "proxsuite" and np.all(free) else None
+        warm: dict | None = {} if s.warm_qp else None
         # variables scaled to their box (the trust region): a well-conditioned QP for proxsuite
         width = 0.5 * (ubx - lbx)
         scale_x = np.where(np.isfinite(width) & (width > 0), width, 1.0) if s.scale_variables else np.ones(nx)
@@ -356,7 +509,7 @@ class SqpSolver:
             while True:
                 if ahead is None:
                     ahead = self._eval_derivatives(x, p, lam)
-                fx, grad, gx, jac, hess = (np.asarray(o, dtype=float) for o in ahead)
+                fx, grad, gx, jac, hess = ahead
                 if self.gauss_newton:
                     hess = 2.0 * (hess.T @ hess)
                 ahead = None
@@ -391,8 +544,12 @@ class SqpSolver:
                 # ---- QP subproblem with the convexified Lagrangian Hessian
                 C = jac[rows]
                 lo, hi = lg - gr, ug - gr
-                Hs = self._convexified(hess, scale_x)  # once: the elastic re-solve below uses it too
-                d, lam_qp, lamx_qp, solved = self._step(qp, Hs, grad, C, lo, hi, lbx - x, ubx - x, scale_x)
+                Cf, sf = C[:, free], scale_x[free]
+                qp = qp if qp is not None else self._qp_for(int(free.sum()), len(rows))
+                # once: the elastic re-solve below uses it too
+                Hs = self._convexified(hess[np.ix_(free, free)], sf)
+                blo, bhi = (lbx - x)[free], (ubx - x)[free]
+                d_f, lam_qp, lamx_f, solved = self._step(qp, Hs, grad[free], Cf, lo, hi, blo, bhi, sf, warm, "plain")
                 if not solved:
                     # inconsistent linearisation: a row that d = 0 violates is relaxed to the part
                     # between d = 0 and its bound, with the L1 penalty of its violation as a linear
@@ -401,7 +558,13 @@ class SqpSolver:
                     lo_r = np.where(below, 0.0, np.where(above, hi, lo))
                     hi_r = np.where(above, 0.0, np.where(below, lo, hi))
                     cost = grad + nu * (C.T @ (above.astype(float) - below.astype(float)))
-                    d, lam_qp, lamx_qp, _ = self._step(qp, Hs, cost, C, lo_r, hi_r, lbx - x, ubx - x, scale_x)
+                    d_f, lam_qp, lamx_f, _ = self._step(
+                        qp, Hs, cost[free], Cf, lo_r, hi_r, blo, bhi, sf, warm, "elastic"
+                    )
+                d, lamx_qp = np.zeros(nx), np.zeros(nx)
+                d[free], lamx_qp[free] = d_f, lamx_f
+                if fixed.any():  # pinned variables: their bound multipliers close stationarity
+                    lamx_qp[fixed] = -(hess[np.ix_(fixed, free)] @ d_f + grad[fixed] + C[:, fixed].T @ lam_qp)
                 it += 1
                 if not np.all(np.isfinite(d)):
                     return SqpCall(False, "error: QP subproblem failed", it, x, lam_x, lam, kkt)
