@@ -17,12 +17,12 @@ from p2popt.problems.trajectories import attach_trajectories
 from p2popt.results import SolveResult
 
 MU = 0.5
-# a valid start of seed 0 is within these many starts (measured: xhand sphere 10/10 valid, xhand box
-# 3/10, allegro sphere 4/10, allegro box 5/10 over starts 0-9)
+# a valid start of seed 0 is within these many starts (measured with the SQP default over starts 0-5: xhand
+# sphere 6/6 valid, xhand box 3/6, allegro sphere 6/6, allegro box 1/6)
 MAX_STARTS = 6
-#: the start of seed 0 tried first per (hand, object), measured valid (an invalid start costs 2-3 s of
-#: rounds, a valid one ~1 s); the others of the first MAX_STARTS follow in order when it is not
-FIRST_TRY = {("xhand", "box-50x50x120mm"): 2, ("allegro", "sphere-60mm"): 1, ("allegro", "box-50x50x120mm"): 3}
+#: the start of seed 0 tried first per (hand, object), measured valid (an invalid start runs every round);
+#: the others of the first MAX_STARTS follow in order when it is not
+FIRST_TRY = {("xhand", "box-50x50x120mm"): 2, ("allegro", "box-50x50x120mm"): 5}
 
 
 def _first_valid(problem, seed=0, first=0):
