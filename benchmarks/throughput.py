@@ -14,9 +14,16 @@ check and the result files. Jobs:
 * precise: xhand; m4-nut, pen, aa-battery, toast, asparagus; seeds ``seed, seed + 1``; 16 starts;
 * power: allegro; cube-40mm, sphere-60mm, cylinder-30x80mm; seed ``seed``; 16 starts.
 
-Printed per problem and solver: wall time of the batch, valid grasps per second (valid grasps of all
-jobs / wall), valid grasps per CPU second (CPU of this process and the batch's worker processes: less
-sensitive to other load on a shared machine), ms per start (median and p90 of the starts' own
+Each (problem, solver) runs in a fresh Python process, so each path pays its own interpreter start,
+imports, hand loading, problem building and (SQP) compiled-function loading or compiling: the
+figures are end to end. Printed per problem and solver: wall time of that process, valid grasps per
+second (valid grasps of all jobs / that wall time), valid grasps per CPU second (CPU of the process
+and all its children: the batch's worker processes and a C compiler if it ran; less sensitive to
+other load on a shared machine), the wall time of the batch call alone, the compiled SQP derivative
+functions in the disk cache at the start (``p2popt.problems.sqp.function_cache_dir``; a batch uses a
+cached copy of its problems' expression, and compiles one only for a problem with at least
+``p2popt.batch.COMPILE_MIN_STARTS`` starts, which these job sets do not reach; set
+``P2POPT_CACHE_DIR`` to an empty folder to measure without), ms per start (median and p90 of the starts' own
 ``solve_time``: rounds + re-check, without building), NLP iterations per start (median), the
 valid-start rate, and the ratios of the new path to IPOPT's (grasps/s, grasps per CPU-s and median ms
 per start, measured in this run). The machine may be
@@ -29,14 +36,13 @@ from __future__ import annotations
 import argparse
 import json
 import resource
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
-
-from p2popt.batch import plan, run_batch
-from p2popt.results import SolveResult
 
 PRECISE = ["m4-nut", "pen", "aa-battery", "toast", "asparagus"]
 POWER = ["cube-40mm", "sphere-60mm", "cylinder-30x80mm"]
@@ -50,11 +56,22 @@ def _cpu() -> float:
 
 
 def run(problem: str, hand: str, objects: list[str], seeds: list[int], starts: int, solver: str, workers: int) -> dict:
+    """One batch in this process; CPU counted from the process start (imports included)."""
+    from p2popt.batch import plan, run_batch
+    from p2popt.results import SolveResult
+
+    try:
+        from p2popt.problems.sqp import function_cache_dir
+
+        cache = function_cache_dir()
+    except ImportError:  # a tree without compiled functions
+        cache = Path(tempfile.gettempdir()) / "p2popt-no-cache"
+    cached = set(cache.glob("*.so")) if cache.is_dir() else set()
     jobs = plan(problem, [hand], objects, seeds, starts=starts, trajectories=False, solver=solver)
     with tempfile.TemporaryDirectory() as out:
-        t0, c0 = time.perf_counter(), _cpu()
+        t0 = time.perf_counter()
         summary = run_batch(jobs, out, workers=workers)
-        wall, cpu = time.perf_counter() - t0, _cpu() - c0
+        batch_wall, cpu = time.perf_counter() - t0, _cpu()
         errors = [o.message for o in summary.outcomes if o.status == "error"]
         results = [SolveResult.load(p) for p in sorted(Path(out).rglob("seed*.json"))]
     grasps = [g for r in results for g in r.grasps]
@@ -66,16 +83,17 @@ def run(problem: str, hand: str, objects: list[str], seeds: list[int], starts: i
         name = r.object.get("name", "?") if isinstance(r.object, dict) else str(r.object)
         v, n = per_object.get(name, (0, 0))
         per_object[name] = (v + len(r.valid), n + len(r.grasps))
+    compiled_now = len((set(cache.glob("*.so")) if cache.is_dir() else set()) - cached)
     return {
         "problem": problem,
         "solver": solver,
         "jobs": len(jobs),
         "starts": len(grasps),
         "valid": int(n_valid),
-        "wall_s": wall,
+        "batch_wall_s": batch_wall,
         "cpu_s": cpu,
-        "valid_per_cpu_s": n_valid / cpu if cpu > 0 else float("nan"),
-        "valid_per_s": n_valid / wall,
+        "compiled_now": compiled_now,
+        "cached_copies": len(cached),
         "ms_per_start_median": float(np.median(ms)),
         "ms_per_start_p90": float(np.percentile(ms, 90)),
         "iterations_median": float(np.median(iters)),
@@ -85,7 +103,27 @@ def run(problem: str, hand: str, objects: list[str], seeds: list[int], starts: i
     }
 
 
+def run_fresh(
+    problem: str, hand: str, objects: list[str], seeds: list[int], starts: int, solver: str, workers: int
+) -> dict:
+    """:func:`run` in a fresh Python process; adds the process's wall time and the rates."""
+    spec = json.dumps([problem, hand, objects, seeds, starts, solver, workers])
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, __file__, "--one", spec], capture_output=True, text=True, check=False)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise SystemExit(f"{problem} {solver} failed:\n{proc.stderr[-2000:]}")
+    r = json.loads(proc.stdout.strip().splitlines()[-1])
+    r["wall_s"] = wall
+    r["valid_per_s"] = r["valid"] / wall
+    r["valid_per_cpu_s"] = r["valid"] / r["cpu_s"] if r["cpu_s"] > 0 else float("nan")
+    return r
+
+
 def main() -> None:
+    if len(sys.argv) == 3 and sys.argv[1] == "--one":  # the child process of run_fresh
+        print(json.dumps(run(*json.loads(sys.argv[2]))))
+        return
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="two precise objects x one seed, one power object, 8 starts")
     ap.add_argument("--seed", type=int, default=0, help="first seed of the jobs")
@@ -110,10 +148,12 @@ def main() -> None:
     for problem in problems:
         hand, objects, seeds, starts = cases[problem]
         for solver in solvers:
-            r = run(problem, hand, objects, seeds, starts, solver, args.workers)
+            r = run_fresh(problem, hand, objects, seeds, starts, solver, args.workers)
             rows.append(r)
             print(
-                f"{problem:8s} {solver:6s} {r['valid']:4d}/{r['starts']:<4d} valid in {r['wall_s']:6.1f} s: "
+                f"{problem:8s} {solver:6s} {r['valid']:4d}/{r['starts']:<4d} valid in {r['wall_s']:6.1f} s "
+                f"(batch {r['batch_wall_s']:.1f} s; compiled copies: {r['cached_copies']} cached, "
+                f"{r['compiled_now']} made now): "
                 f"{r['valid_per_s']:6.2f} valid grasps/s ({r['valid_per_cpu_s']:.2f} per CPU-s), "
                 f"{r['ms_per_start_median']:7.1f} ms/start median, "
                 f"{r['ms_per_start_p90']:7.1f} p90, {r['iterations_median']:5.0f} it/start, "

@@ -259,6 +259,9 @@ def _hand(hand_spec: str):
 #: Distinct problems a process batch builds in the parent before forking its workers (more: the
 #: workers build their own, keeping the last few).
 PREBUILD_MAX = 16
+#: Starts of one problem in a batch from which the batch compiles its SQP derivative function when the
+#: disk cache has no copy (3-12 s of compiling once per expression against ~7-25 ms saved per start).
+COMPILE_MIN_STARTS = 256
 
 
 @functools.lru_cache(maxsize=PREBUILD_MAX)
@@ -277,7 +280,7 @@ def _built(problem: str, hand_spec: str, object_spec: str, scale: float | None, 
     problem_ = get_problem(problem, kind="grasp").build(hand, obj, settings=settings)
     compile_ = getattr(getattr(problem_, "solver", None), "compile", None)
     if compile_ is not None:
-        compile_()  # C-compiled derivatives (SQP), cached on disk: seconds once, then ~6x cheaper calls
+        compile_(build=False)  # a C-compiled copy of the SQP derivatives when the disk cache has one
     return hand, obj, problem_, tuple(dict.fromkeys(hand_notes + _notes(caught)))
 
 
@@ -448,11 +451,15 @@ def _prebuild(todo: Sequence[BatchJob]) -> None:
     Forked workers inherit the modules, the hands and the built problems (the :func:`_built` cache),
     so each is paid once per batch instead of once per worker, and a problem used by jobs on both
     workers is not built twice. Only up to :data:`PREBUILD_MAX` distinct problems; a job whose
-    building fails is left to its worker, which records the error.
+    building fails is left to its worker, which records the error. A problem with at least
+    :data:`COMPILE_MIN_STARTS` starts in the batch gets its SQP derivatives compiled when the disk
+    cache has no copy (every built problem uses a cached copy; the outputs are the same).
     """
-    keys = list(dict.fromkeys((j.problem, j.hand, j.object, j.scale, j.table, j.problem_settings()) for j in todo))
-    if len(keys) > PREBUILD_MAX:
-        keys = []
+    starts: dict[tuple, int] = {}
+    for j in todo:
+        key = (j.problem, j.hand, j.object, j.scale, j.table, j.problem_settings())
+        starts[key] = starts.get(key, 0) + int(j.starts)
+    keys = list(starts) if len(starts) <= PREBUILD_MAX else []
     for job in todo[:1]:
         spec = get_problem(job.problem, kind="grasp")
         if spec.squeeze:
@@ -465,9 +472,12 @@ def _prebuild(todo: Sequence[BatchJob]) -> None:
             import p2popt.sim.validate  # noqa: F401
     for key in keys:
         try:
-            _built(*key)
+            problem = _built(*key)[2]
         except Exception:  # noqa: BLE001, S112 - the worker running the job records the error
             continue
+        compile_ = getattr(getattr(problem, "solver", None), "compile", None)
+        if compile_ is not None and starts[key] >= COMPILE_MIN_STARTS:
+            compile_(build=True)
 
 
 def _run_processes(todo, out: Path, workers: int, done) -> bool:
