@@ -364,19 +364,19 @@ def _inequalities(
 
 def _max_factor(A: np.ndarray, D: np.ndarray, b: np.ndarray, mdl: _Model) -> tuple[float, np.ndarray | None]:
     """LP: the largest ``s <= _S_CAP`` with a grip ``y`` (``G y = 0``) satisfying ``A y + s D <= b``."""
-    from scipy.optimize import linprog
-
     nv = A.shape[1]
     c = np.zeros(nv + 1)
     c[-1] = -1.0
     A_ub = np.hstack([A, D[:, None]])
     E = np.vstack([mdl.G, mdl.tor_eq]) if len(mdl.tor_eq) else mdl.G
     A_eq = np.hstack([E, np.zeros((len(E), 1))])
-    bounds = [(None, None)] * nv + [(0.0, _S_CAP)]
-    res = linprog(c, A_ub=A_ub, b_ub=b, A_eq=A_eq, b_eq=np.zeros(len(E)), bounds=bounds, method="highs")
-    if res.status != 0 or res.x is None:
+    lb = np.full(nv + 1, -np.inf)
+    ub = np.full(nv + 1, np.inf)
+    lb[-1], ub[-1] = 0.0, _S_CAP
+    x = _highs_lp(c, A_ub, b, A_eq, lb, ub)
+    if x is None:
         return 0.0, None
-    return float(res.x[-1]), res.x[:-1]
+    return float(x[-1]), x[:-1]
 
 
 def _min_grip(A: np.ndarray, D: np.ndarray, b: np.ndarray, s: float, mdl: _Model, torsion: float) -> np.ndarray | None:
@@ -387,8 +387,6 @@ def _min_grip(A: np.ndarray, D: np.ndarray, b: np.ndarray, s: float, mdl: _Model
     twist. (A least-norm QP was the first choice: proxsuite and OSQP both declared these small problems
     primal infeasible at points HiGHS and a direct check show feasible, so the design is an LP.)
     """
-    from scipy.optimize import linprog
-
     nv = A.shape[1]
     k = nv // 4
     w = np.zeros(nv)
@@ -403,11 +401,76 @@ def _min_grip(A: np.ndarray, D: np.ndarray, b: np.ndarray, s: float, mdl: _Model
     E = np.vstack([mdl.G, mdl.tor_eq]) if len(mdl.tor_eq) else mdl.G
     A_eq = np.hstack([E, np.zeros((len(E), nv))])
     c = np.concatenate([w, pen])
-    bounds = [(None, None)] * nv + [(0.0, None)] * nv
-    res = linprog(c, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=np.zeros(len(E)), bounds=bounds, method="highs")
-    if res.status != 0 or res.x is None or k == 0:
+    lb = np.concatenate([np.full(nv, -np.inf), np.zeros(nv)])
+    x = _highs_lp(c, A_ub, b_ub, A_eq, lb, np.full(2 * nv, np.inf))
+    if x is None or k == 0:
         return None
-    return np.asarray(res.x[:nv], dtype=float)
+    return np.asarray(x[:nv], dtype=float)
+
+
+def _highs_lp(
+    c: np.ndarray, A_ub: np.ndarray, b_ub: np.ndarray, A_eq: np.ndarray, lb: np.ndarray, ub: np.ndarray
+) -> np.ndarray | None:
+    """``argmin c^T x`` s.t. ``A_ub x <= b_ub``, ``A_eq x = 0``, ``lb <= x <= ub`` (dense arrays), or ``None``.
+
+    What ``scipy.optimize.linprog(..., method="highs")`` computes, without its per-call Python: the same
+    HiGHS model (the rows ``[A_ub; A_eq]`` in compressed-column form, infinite bounds as HiGHS's
+    infinity), the same options (presolve on, dual simplex strategy, no output), and the same
+    acceptance (HiGHS reports optimal and the point passes linprog's check: bounds, inequality slacks
+    and equality residuals within ``10 sqrt(1e-9)``), so the same solutions.
+    """
+    from scipy.optimize._highspy import _core as h
+
+    n_ub = len(A_ub)
+    M = np.vstack((A_ub, A_eq)).T  # row j: column j of the constraint matrix
+    col, row = np.nonzero(M)
+    start = np.zeros(M.shape[0] + 1, dtype=np.int32)
+    np.cumsum(np.bincount(col, minlength=M.shape[0]), out=start[1:])
+    big = h.kHighsInf
+
+    def finite(v: np.ndarray) -> np.ndarray:  # +-inf as HiGHS's infinity
+        v = np.array(v, dtype=float)
+        inf = np.isinf(v)
+        v[inf] = np.sign(v[inf]) * big
+        return v
+
+    rhs = np.concatenate([finite(b_ub), np.zeros(len(A_eq))])
+    lhs = np.concatenate([np.full(n_ub, -big), np.zeros(len(A_eq))])
+    lp = h.HighsLp()
+    lp.num_col_ = lp.a_matrix_.num_col_ = len(c)
+    lp.num_row_ = lp.a_matrix_.num_row_ = len(rhs)
+    lp.a_matrix_.format_ = h.MatrixFormat.kColwise
+    lp.col_cost_ = np.asarray(c, dtype=float)
+    lp.col_lower_ = finite(lb)
+    lp.col_upper_ = finite(ub)
+    lp.row_lower_ = lhs
+    lp.row_upper_ = rhs
+    lp.a_matrix_.start_ = start
+    lp.a_matrix_.index_ = row.astype(np.int32)
+    lp.a_matrix_.value_ = M[col, row]
+    highs = h._Highs()
+    opts = h.HighsOptions()
+    opts.presolve = "on"
+    opts.highs_debug_level = h.HighsDebugLevel.kHighsDebugLevelNone
+    opts.log_to_console = False
+    opts.output_flag = False
+    opts.simplex_strategy = h.simplex_constants.SimplexStrategy.kSimplexStrategyDual
+    if highs.passOptions(opts) == h.HighsStatus.kError or highs.passModel(lp) == h.HighsStatus.kError:
+        return None
+    if highs.run() == h.HighsStatus.kError or highs.getModelStatus() != h.HighsModelStatus.kOptimal:
+        return None
+    sol = highs.getSolution()
+    x = np.array(sol.col_value, dtype=float)
+    act = np.array(sol.row_value, dtype=float)
+    tol = math.sqrt(1e-9) * 10
+    fun = highs.getInfo().objective_function_value
+    if np.isnan(x).any() or np.isnan(act).any() or math.isnan(fun):
+        return None
+    if np.any(x < lb - tol) or np.any(x > ub + tol):
+        return None
+    if np.any(rhs[:n_ub] - act[:n_ub] < -tol) or np.any(np.abs(act[n_ub:]) > tol):
+        return None
+    return x
 
 
 def _margin(A: np.ndarray, D: np.ndarray, b: np.ndarray, y: np.ndarray, tags: list[str]) -> tuple[float, str]:

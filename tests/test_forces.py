@@ -101,6 +101,43 @@ def test_joint_limits_bound_the_squeeze_command(gripper):
     assert not sq.valid and sq.margin < 1.0
 
 
+def _linprog_reference(c, A_ub, b_ub, A_eq, lb, ub):
+    """``scipy.optimize.linprog`` (HiGHS) of the LP ``_highs_lp`` solves: its solution, or None."""
+    from scipy.optimize import linprog
+
+    bounds = [(None if math.isinf(a) else a, None if math.isinf(b) else b) for a, b in zip(lb, ub, strict=True)]
+    res = linprog(c, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=np.zeros(len(A_eq)), bounds=bounds, method="highs")
+    return res.x if res.status == 0 else None
+
+
+def test_the_squeeze_lps_give_linprogs_solutions(gripper, monkeypatch):
+    """Every LP of the squeezes above (feasible, actuator-limited, torsion-free infeasible, the reason's
+    LPs) and an infeasible one: HiGHS called directly returns exactly what linprog returns."""
+    import p2popt.forces as F
+
+    seen = []
+    real = F._highs_lp
+
+    def recording(*args):  # the real solver; the arguments are kept to re-solve with linprog
+        seen.append([np.array(a, dtype=float) for a in args])
+        return real(*args)
+
+    monkeypatch.setattr(F, "_highs_lp", recording)
+    squeeze_forces(gripper, EYE, np.full(2, TOUCH), pads(), np.zeros(3), ForceSettings())
+    squeeze_forces(gripper, EYE, np.full(2, TOUCH), pads(0.005), np.zeros(3), ForceSettings(torsion=0.0))
+    squeeze_forces(gripper, EYE, np.full(2, TOUCH), pads(), np.zeros(3), ForceSettings(mass=2.0))
+    squeeze_forces(gripper, EYE, np.full(2, 0.029), pads(0.003), np.zeros(3), ForceSettings(protocol="table"))
+    assert len(seen) >= 8
+    # x >= 1 and x <= -1: infeasible for both
+    seen.append([np.array([1.0]), np.array([[1.0], [-1.0]]), np.array([-1.0, -1.0]), np.zeros((0, 1)),
+                 np.array([-np.inf]), np.array([np.inf])])  # fmt: skip
+    for case in seen:
+        mine, ref = real(*case), _linprog_reference(*case)
+        assert (mine is None) == (ref is None)
+        if ref is not None:
+            np.testing.assert_array_equal(mine, ref)
+
+
 def test_test_wrenches_of_both_protocols():
     free = protocol_wrenches(ForceSettings(mass=0.1))
     assert list(free) == ["+x", "-x", "+y", "-y", "+z", "-z"]
