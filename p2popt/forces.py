@@ -436,18 +436,6 @@ def _highs_lp(
 
     rhs = np.concatenate([finite(b_ub), np.zeros(len(A_eq))])
     lhs = np.concatenate([np.full(n_ub, -big), np.zeros(len(A_eq))])
-    lp = h.HighsLp()
-    lp.num_col_ = lp.a_matrix_.num_col_ = len(c)
-    lp.num_row_ = lp.a_matrix_.num_row_ = len(rhs)
-    lp.a_matrix_.format_ = h.MatrixFormat.kColwise
-    lp.col_cost_ = np.asarray(c, dtype=float)
-    lp.col_lower_ = finite(lb)
-    lp.col_upper_ = finite(ub)
-    lp.row_lower_ = lhs
-    lp.row_upper_ = rhs
-    lp.a_matrix_.start_ = start
-    lp.a_matrix_.index_ = row.astype(np.int32)
-    lp.a_matrix_.value_ = M[col, row]
     highs = h._Highs()
     opts = h.HighsOptions()
     opts.presolve = "on"
@@ -455,7 +443,15 @@ def _highs_lp(
     opts.log_to_console = False
     opts.output_flag = False
     opts.simplex_strategy = h.simplex_constants.SimplexStrategy.kSimplexStrategyDual
-    if highs.passOptions(opts) == h.HighsStatus.kError or highs.passModel(lp) == h.HighsStatus.kError:
+    if highs.passOptions(opts) == h.HighsStatus.kError:
+        return None
+    # the model from arrays (no element-wise copies into a HighsLp); no integer columns
+    status = highs.passModel(
+        len(c), len(rhs), len(col), int(h.MatrixFormat.kColwise), int(h.ObjSense.kMinimize), 0.0,
+        np.asarray(c, dtype=float), finite(lb), finite(ub), lhs, rhs, start, row.astype(np.int32),
+        np.ascontiguousarray(M[col, row]), np.zeros(len(c), dtype=np.int32),
+    )  # fmt: skip
+    if status == h.HighsStatus.kError:
         return None
     if highs.run() == h.HighsStatus.kError or highs.getModelStatus() != h.HighsModelStatus.kOptimal:
         return None
