@@ -273,39 +273,46 @@ class CollisionWorld:
             if self.self_pairs:
                 a_, b_ = np.array(self.self_pairs).T
                 near_pair = np.all((lo[a_] <= hi[b_] + grow) & (lo[b_] <= hi[a_] + grow), axis=1)
+        piece_gaps = None
+        if object_ and self._pieces:
+            # (n_shapes, n_pieces) bounding-sphere gaps of every shape at once (the same arithmetic as
+            # one shape at a time: the norm of each difference, minus the two radii)
+            piece_gaps = (
+                np.linalg.norm(self._shape_center[:, None, :] - self._piece_center[None], axis=2)
+                - self._shape_radius[:, None]
+                - self._piece_radius[None]
+            )
+            near = piece_gaps <= activation
+            if near_piece is not None:
+                near &= near_piece
         for i in idx:
-            c, r = self._shape_center[i], self._shape_radius[i]
-            if object_ and self._pieces:
-                gaps = np.linalg.norm(c - self._piece_center, axis=1) - r - self._piece_radius
-                for j, obj in enumerate(self._pieces):
-                    if near_piece is not None and not near_piece[i, j]:
-                        continue
-                    if gaps[j] <= activation:
-                        out.append(self._witness(i, obj, f"object:{j}", c - self._piece_center[j], piece=j))
+            c = self._shape_center[i]
+            if piece_gaps is not None:
+                for j in np.flatnonzero(near[i]).tolist():
+                    out.append(self._witness(i, self._pieces[j], f"object:{j}", c - self._piece_center[j], piece=j))
             if table and self._table_obj is not None:
                 low = np.min(self._poses[i][:3, :3] @ self.hand.shapes[i].vertices.T, axis=1)[2] + c[2]
                 if low <= activation:
                     out.append(self._witness(i, self._table_obj, TABLE, np.array([0.0, 0.0, 1.0])))
         if self_collision and self.self_pairs:
-            chosen = set(idx)
             pa, pb = self._pair_index
             gaps = (
                 np.linalg.norm(self._shape_center[pa] - self._shape_center[pb], axis=1)
                 - self._shape_radius[pa]
                 - self._shape_radius[pb]
             )
-            for k, ((a, b), gap) in enumerate(zip(self.self_pairs, gaps, strict=True)):
-                if (a not in chosen and b not in chosen) or (near_pair is not None and not near_pair[k]):
-                    continue
-                if gap <= activation:
-                    out.append(
-                        self._witness(
-                            a,
-                            self._shape_objs[b],
-                            f"shape:{b}",
-                            self._shape_center[a] - self._shape_center[b],
-                        )
-                    )
+            take = gaps <= activation
+            if near_pair is not None:
+                take &= near_pair
+            if shapes is not None:
+                chosen = np.zeros(len(self._shape_objs), dtype=bool)
+                chosen[np.asarray(list(idx), dtype=int)] = True
+                take &= chosen[pa] | chosen[pb]
+            for k in np.flatnonzero(take).tolist():
+                a, b = self.self_pairs[k]
+                out.append(
+                    self._witness(a, self._shape_objs[b], f"shape:{b}", self._shape_center[a] - self._shape_center[b])
+                )
         return out
 
     def penetration(self) -> dict[str, float]:

@@ -127,6 +127,59 @@ def test_penetration_box_pruning_changes_no_figure(hands):
         assert pruned > 0
 
 
+def _pairs_one_at_a_time(world: CollisionWorld, hand, pieces, shapes, activation: float) -> list[tuple]:
+    """The (shape, body) pairs ``witnesses`` must measure, found one shape and one pair at a time: object
+    pieces whose bounding sphere (vertex mean, farthest vertex) is within ``activation`` of the shape's
+    (shape origin, farthest vertex), then the self pairs with a chosen shape and a gap within ``activation``."""
+    radius = [float(np.max(np.linalg.norm(s.vertices, axis=1))) for s in hand.shapes]
+    centre = [world.shape_pose(i)[:3, 3] for i in range(len(hand.shapes))]
+    out = []
+    for i in shapes:
+        for j, (v, _) in enumerate(pieces):
+            reach = np.max(np.linalg.norm(v - v.mean(axis=0), axis=1))
+            if np.linalg.norm(centre[i] - v.mean(axis=0)) - radius[i] - reach <= activation:
+                out.append((i, f"object:{j}"))
+    for a, b in world.self_pairs:
+        if (a in shapes or b in shapes) and np.linalg.norm(centre[a] - centre[b]) - radius[a] - radius[b] <= activation:
+            out.append((a, f"shape:{b}"))
+    return out
+
+
+def test_witnesses_measure_exactly_the_candidate_pairs(hands):
+    """Two object pieces, the self pairs, all shapes or a few: the witnesses are the bounding-sphere
+    candidates found one pair at a time, in that order, each with FCL's own signed distance."""
+    import fcl
+
+    from p2popt.collision import convex_geometry, fcl_geometry
+
+    hand = hands("xhand")
+    cube = load_object("cube-40mm").pieces[0]
+    v0 = np.asarray(cube.vertices, dtype=float)
+    pieces = [(v0, np.asarray(cube.faces)), (v0 + [0.05, 0.0, 0.0], np.asarray(cube.faces))]
+    world = CollisionWorld(hand, pieces, self_pairs=default_self_pairs(hand, distal=None, other_fingers=None))
+    rng = np.random.default_rng(5)
+    request = fcl.DistanceRequest(enable_nearest_points=True, enable_signed_distance=True)
+    geoms = [fcl.CollisionObject(convex_geometry(v, f), fcl.Transform()) for v, f in pieces]
+    seen = 0
+    for trial in range(30):
+        T = np.eye(4)
+        T[:3, 3] = [0.025, 0.0, 0.0] + rng.normal(0.0, 0.04, 3)
+        world.set_configuration(T, rng.uniform(hand.lower, hand.upper))
+        shapes = range(len(hand.shapes)) if trial % 2 else sorted(rng.choice(len(hand.shapes), 4, replace=False))
+        for activation in (0.0, 0.01, 0.05):
+            ws = world.witnesses(shapes=None if trial % 2 else shapes, activation=activation, table=False)
+            want = _pairs_one_at_a_time(world, hand, pieces, list(shapes), activation)
+            assert [(w.shape, w.other) for w in ws] == want
+            for w in ws:
+                if w.other.startswith("object"):
+                    P = world.shape_pose(w.shape)
+                    obj = fcl.CollisionObject(fcl_geometry(hand.shapes[w.shape]), fcl.Transform(P[:3, :3], P[:3, 3]))
+                    d = fcl.distance(geoms[int(w.other[7:])], obj, request, fcl.DistanceResult())
+                    assert w.distance == pytest.approx(d, abs=1e-12), (w, d)
+                    seen += 1
+    assert seen > 20
+
+
 # ---------------------------------------------------------------------------------- smooth SDF
 @pytest.mark.slow
 @pytest.mark.parametrize(("name", "tol_mm"), [("sphere-30mm", 0.15), ("cube-20mm", 0.02), ("cylinder-10x50mm", 0.08)])

@@ -97,18 +97,22 @@ class WitnessRows:
 
         for w in self.world.witnesses(activation=activation):
             if w.other.startswith("shape:"):
-                b = int(w.other.split(":")[1])
+                b = int(w.other[6:])
                 c = self.pairs[(w.shape, b)]
-                selfv[:, c] = np.concatenate([local(w.shape, w.p_hand), local(b, w.p_other), w.normal])
+                selfv[0:3, c] = local(w.shape, w.p_hand)
+                selfv[3:6, c] = local(b, w.p_other)
+                selfv[6:9, c] = w.normal
                 lb[len(self.plain) + c] = bound(w)
                 continue
             c = self.plain.get((w.shape, w.other))
             if c is None:
                 continue
+            plain[0:3, c] = local(w.shape, w.p_hand)
             if w.other == TABLE:
-                plain[:, c] = np.concatenate([local(w.shape, w.p_hand), [0.0, 0.0, 1.0], [0.0]])
+                plain[5, c] = 1.0  # normal +z, offset 0
             else:
-                plain[:, c] = np.concatenate([local(w.shape, w.p_hand), w.normal, [w.normal @ w.p_other]])
+                plain[3:6, c] = w.normal
+                plain[6, c] = w.normal @ w.p_other
             lb[c] = bound(w)
         return plain, selfv, lb
 
