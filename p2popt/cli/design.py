@@ -211,7 +211,6 @@ def design_dataset_cmd(hand, n_planes, objects, starts, tilt_deg, offset_mm, pla
     rep.log(f"design dataset: {n_cov}/{len(planes)} planes with covers x {len(objs)} objects = {len(jobs)} jobs of "
             f"{starts} starts (table, {mass * 1e3:g} g), into {out_dir}")
     with rep.task("design dataset", total=len(jobs), unit="jobs") as t:
-
         summary = run_batch(jobs, out_dir, workers=workers, backend=backend, scheduler=scheduler,
                             progress=rep.job_progress(t))
     records = read_records(out_dir, write=True)

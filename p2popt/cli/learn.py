@@ -72,7 +72,6 @@ def dataset_cmd(hand, per_family, families, object_seed, objects_dir, scale, sta
     rep.log(f"learn dataset: {len(objs)} objects x (precise + power) x {len(seed_list)} seeds = {len(jobs)} jobs, "
             f"{starts} starts each, validated ({'table' if table else 'free'}, {mass * 1e3:g} g), into {out_dir}")
     with rep.task("learn dataset", total=len(jobs), unit="jobs") as t:
-
         summary = run_batch(jobs, out_dir, workers=workers, progress=rep.job_progress(t))
     if summary.interrupted:
         raise NoSolutionError("interrupted; run the same command again to resume")
