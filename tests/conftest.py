@@ -41,6 +41,22 @@ def hands():
     return get
 
 
+@pytest.fixture(scope="session")
+def objects():
+    """``objects(spec, table=False)``: :func:`p2popt.objects.load_object`, once per session per ``(spec, table)``
+    (a sphere resting on the table costs ~1.3 s of stable-pose search)."""
+    from p2popt.objects import load_object
+
+    cache = {}
+
+    def get(spec: str, table: bool = False):
+        if (spec, table) not in cache:
+            cache[(spec, table)] = load_object(spec, table=table)
+        return cache[(spec, table)]
+
+    return get
+
+
 def first_valid(problem, max_starts: int, seed: int = 0):
     """``(grasp, tried)``: the first valid start of ``problem`` (``solve_start(k, seed)`` for k = 0, 1, ...),
     or ``(None, tried)`` after ``max_starts``. For tests that need one valid grasp, not a rate: the same

@@ -346,7 +346,7 @@ def test_learn_dataset_labels_and_resumes(nut_dataset, capsys):
         assert held == round(2 * (lab.precise if problem == "precise" else lab.power))
     capsys.readouterr()
     assert main(args) == 0  # a rerun resumes: every job is already complete
-    assert "skipped" not in capsys.readouterr().out or True
+    assert "learn dataset: 0/0 jobs, 2 skipped, done in" in capsys.readouterr().err
     lines = (out / "manifest.jsonl").read_text().splitlines()
     assert len(lines) == 2  # nothing was run again
     with pytest.raises(BadInputError, match="hand 'xhand', not 'allegro'"):

@@ -70,9 +70,9 @@ def test_nut_valid_grasp_each_hand(hands, root, hand_name):
 @pytest.mark.slow
 @pytest.mark.parametrize("hand_name", ["xhand", "inspire", "allegro"])
 @pytest.mark.parametrize("obj_name", ["cube-20mm", "sphere-30mm"])
-def test_table_grasps(hands, hand_name, obj_name, first_valid_start):
+def test_table_grasps(hands, objects, hand_name, obj_name, first_valid_start):
     hand = hands(hand_name)
-    obj = load_object(obj_name, table=True)
+    obj = objects(obj_name, table=True)
     # up to 32 starts: the rate of valid starts on the table is low for some pairs (xhand on cube-20mm: 5/32
     # with seed 0 on trimesh 5.2 / NumPy 2.4, where 8 starts found none); the suite wants a grasp, not
     # a rate (benchmarks/precise.py reports rates), so the starts stop at the first valid one
