@@ -285,10 +285,11 @@ class CollisionWorld:
             near = piece_gaps <= activation
             if near_piece is not None:
                 near &= near_piece
+            near_rows = near.tolist()
         for i in idx:
             c = self._shape_center[i]
             if piece_gaps is not None:
-                for j in np.flatnonzero(near[i]).tolist():
+                for j in (j for j, ok in enumerate(near_rows[i]) if ok):
                     out.append(self._witness(i, self._pieces[j], f"object:{j}", c - self._piece_center[j], piece=j))
             if table and self._table_obj is not None:
                 low = np.min(self._poses[i][:3, :3] @ self.hand.shapes[i].vertices.T, axis=1)[2] + c[2]

@@ -44,9 +44,9 @@ def wrench_residual(
     points = np.atleast_2d(np.asarray(points, dtype=float))
     normals = np.atleast_2d(np.asarray(normals_inward, dtype=float))
     o = np.zeros(3) if origin is None else np.asarray(origin, dtype=float)
-    W = np.stack(
-        [np.concatenate([c, np.cross(p - o, c)]) for p, c in zip(points, normals, strict=True)], axis=1
-    )
+    if points.shape != normals.shape:
+        raise ValueError(f"wrench_residual: points {points.shape} and normals {normals.shape} differ")
+    W = np.vstack([normals.T, np.cross(points - o, normals).T])  # column i: [c_i; (x_i - o) x c_i]
     k = W.shape[1]
     weight = 1e3  # enforces sum f = k strongly in the NNLS
     A = np.vstack([W, weight * np.ones((1, k))])

@@ -253,10 +253,9 @@ class GraspObject:
         """
         q = self._smooth_query
         distance = q.kdtree.query(points)[0].reshape((-1, 1)) + trimesh.tol.merge
-        ids, counts = q.rtree.intersection_v(points - distance, points + distance)
-        candidates = np.array_split(ids, np.cumsum(counts)[:-1])
-        all_candidates = np.concatenate(candidates)
-        num = list(map(len, candidates))
+        # the candidate faces of all points in one array, ``counts`` per point
+        all_candidates, counts = q.rtree.intersection_v(points - distance, points + distance)
+        num = counts.astype(np.int64)
         query_point = points[np.repeat(np.arange(len(points)), num), :]
         query_close = trimesh.triangles.closest_point(q.triangles[all_candidates], query_point)
         group = np.cumsum(num)[:-1]
