@@ -296,9 +296,19 @@ def _build(
     G = np.zeros((6, 4 * k))
     B = np.zeros((k, 3, 4))
     T = np.zeros((nq, 4 * k))
-    rows, eq = [], []
     m = int(s.cone_edges)
     mu_in = s.mu * math.cos(math.pi / m)
+    # one contact's cone rows on its (N, a, b, tau): N >= 0, then per edge j (and torque sign)
+    # -N + (cos th_j a + sin th_j b) / mu_in (+- tau / mu_t) <= 0
+    block = [[-1.0, 0.0, 0.0, 0.0]]
+    for j in range(m):
+        th = 2.0 * math.pi * j / m
+        for sign in ((1.0, -1.0) if s.torsion > 0 else (0.0,)):
+            block.append([-1.0, math.cos(th) / mu_in, math.sin(th) / mu_in, sign / s.torsion if s.torsion > 0 else 0.0])
+    block = np.array(block)
+    nb = len(block)
+    C = np.zeros((nb * k, 4 * k))
+    eq = np.zeros((0 if s.torsion > 0 else k, 4 * k))
     for i in range(k):
         n = normals[i] / np.linalg.norm(normals[i])
         t1, t2 = _tangents(n)
@@ -308,24 +318,10 @@ def _build(
         G[:3, cols] = B[i][:, :3] @ np.eye(3, 4)
         G[3:, cols] = np.column_stack([np.cross(r, n), np.cross(r, t1), np.cross(r, t2), n])
         T[:, cols] = np.column_stack([Jv[i].T @ n, Jv[i].T @ t1, Jv[i].T @ t2, Jw[i].T @ n])
-        row = np.zeros(4 * k)
-        row[4 * i] = -1.0
-        rows.append(row)  # N >= 0
-        for j in range(m):
-            th = 2.0 * math.pi * j / m
-            for sign in ((1.0, -1.0) if s.torsion > 0 else (0.0,)):
-                row = np.zeros(4 * k)
-                row[4 * i] = -1.0
-                row[4 * i + 1] = math.cos(th) / mu_in
-                row[4 * i + 2] = math.sin(th) / mu_in
-                if s.torsion > 0:
-                    row[4 * i + 3] = sign / s.torsion
-                rows.append(row)
+        C[nb * i : nb * (i + 1), cols] = block
         if s.torsion <= 0:
-            row = np.zeros(4 * k)
-            row[4 * i + 3] = 1.0
-            eq.append(row)
-    return _Model(G, B, T, np.array(rows), np.array(eq).reshape(-1, 4 * k))
+            eq[i, 4 * i + 3] = 1.0
+    return _Model(G, B, T, C, eq)
 
 
 def _inequalities(
