@@ -25,7 +25,8 @@ The NLP over ``T = 1 + n_transfer + n_approach + n_squeeze`` knots has, per knot
     min  w_smooth sum_k ||z_{k+1} - z_k||^2 + w_acc sum_k ||z_{k+1} - 2 z_k + z_{k-1}||^2
          + w_lateral sum ||lateral_jk||^2 [mm^2] + w_open ||q_0 - q_open||^2 + w_wrist ||z_wrist - z_grasp||^2
     s.t. |s_j(q_k) - s_jk| <= along_tol                 (knots from the pre-grasp on)
-         ||lateral_j(q_k)|| <= 0.9 lateral_max          (same knots, ``lateral_hard``)
+         |e^T lateral_j(q_k)| <= 0.9 lateral_max cos(pi/8)   (same knots, ``lateral_hard``; e: the two
+                                                  axes normal to u_j and their diagonals, an octagon)
          |q_{k+1} - q_k| <= v_max dt_k                   (velocity limits)
          n^T (p(q_k) - w) >= margin                      (FCL witnesses, object / table / self)
          q_lower <= q_k <= q_upper,  knot of the grasp = the grasp
@@ -36,13 +37,18 @@ pinch holds the index abduction at its limit, so the index cannot follow ``+d`` 
 lets the wrist move as well, penalised (the ``wrist`` field of the result says which).
 
 The collision rows are the witness linearisation of :mod:`p2popt.problems.precise` (refreshed between
-rounds, per-round trust region); no pair is asked to be cleaner than at the validated grasp. The
+rounds, per-round trust region); no pair is asked to be cleaner than at the validated grasp, and at
+squeeze knots the tracked tips' links may overlap each other by ``0.9 penetration_max``. The
 squeeze is aimed with FCL so that the tip shapes end ``squeeze / 2`` inside the object (default
 0.8 mm total: 0.4 mm per finger, inside the 0.5 mm validity bound, so *every* knot passes the FCL
 check) and re-aimed between rounds; a grasp whose tips are already too deep for any squeeze within
 the bound is reported as such (``success=False``, "no room to squeeze") without solving. Knot 0 is
 the open posture when that is collision-free at the grasp's wrist pose, otherwise the nearest
 collision-free configuration (the ``w_open`` term).
+
+The objective is a sum of squares, declared as the NLP's residuals: the default solver is the SQP
+with its Gauss-Newton model (:data:`~p2popt.problems.approach_settings.APPROACH_SOLVER`), IPOPT the
+reference (:data:`~p2popt.problems.approach_settings.APPROACH_IPOPT`).
 
 Phases: knot 0 is ``open``; knots ``1..n_transfer`` are ``pregrasp`` (the last one *is* the
 pre-grasp pose); the next ``n_approach`` are ``grasp`` (the last is the grasp); the rest ``squeeze``.

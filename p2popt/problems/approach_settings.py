@@ -207,7 +207,7 @@ class ApproachResult:
 
     Attributes:
         success: every check passed (``reason`` lists the failed ones otherwise).
-        status: IPOPT's status of the last round.
+        status: the NLP solver's status of the kept round.
         reason: failed checks, ``"; "``-separated.
         trajectory: the trajectory (also when a check failed: it is the solver's last iterate).
         initial: the pseudo-inverse initial guess as a trajectory.
