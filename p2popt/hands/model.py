@@ -298,6 +298,14 @@ class Hand:
         pin.framesForwardKinematics(self.model, data, self.q_model(world_T_wrist, q_fingers))
         return [d.homogeneous for d in data.oMf]
 
+    def frame_poses_view(self, world_T_wrist: np.ndarray, q_fingers: np.ndarray) -> Sequence[np.ndarray]:
+        """Like :meth:`frame_poses`, but each pose ``(4, 4)`` is read when indexed: cheaper when a few
+        frames are needed. Valid until this hand's next kinematics call (it reads the shared data).
+        """
+        data = self._fk_data
+        pin.framesForwardKinematics(self.model, data, self.q_model(world_T_wrist, q_fingers))
+        return _PoseView(data.oMf)
+
     def frame_pose(
         self, world_T_wrist: np.ndarray, q_fingers: np.ndarray, frame_id: int
     ) -> tuple[np.ndarray, np.ndarray]:
@@ -346,3 +354,17 @@ class Hand:
 
 def _is_mimic(joint: pin.JointModel) -> bool:
     return "Mimic" in joint.shortname()
+
+
+class _PoseView(Sequence):
+    """Homogeneous poses ``(4, 4)`` of Pinocchio placements, converted when indexed."""
+
+    def __init__(self, placements) -> None:
+        self._placements = placements
+
+    def __len__(self) -> int:
+        return len(self._placements)
+
+    def __getitem__(self, i):
+        return self._placements[i].homogeneous
+

@@ -375,7 +375,7 @@ class PowerGraspProblem(PowerStarts):
                 return _State(R, t, problem.snap_fingers(_pose(R, t), xs[6 : 6 + nq]))
 
             def evaluate(self, st: _State) -> Evaluation:
-                return problem.evaluate(_pose(st.R0, st.t), st.q)
+                return problem.evaluate(_pose(st.R0, st.t), st.q, quick=True)
 
             def stop(self, index: int, ev: Evaluation, call: SolverCall, at_trust: bool) -> bool:
                 return ev.valid
@@ -388,6 +388,8 @@ class PowerGraspProblem(PowerStarts):
         state0 = _State(guess.world_T_wrist[:3, :3].copy(), guess.world_T_wrist[:3, 3].copy(), q0)
         out = run_rounds(self.solver, Hooks(), state0, s.rounds, accept=accept, evaluate_start=True)
         st, ev = out.state, out.evaluation
+        if not ev.valid:  # the record's figures are complete (a valid quick evaluation already is)
+            ev = self.evaluate(_pose(st.R0, st.t), st.q)
         return Grasp(
             start=start,
             valid=ev.valid,
@@ -404,8 +406,13 @@ class PowerGraspProblem(PowerStarts):
             rounds=out.rounds,
         )
 
-    def evaluate(self, world_T_wrist: np.ndarray, q: np.ndarray) -> Evaluation:
+    def evaluate(self, world_T_wrist: np.ndarray, q: np.ndarray, quick: bool = False) -> Evaluation:
         """Check a power grasp with FCL and the real mesh (module docstring for the rule).
+
+        With ``quick`` the force-closure figures (Q1, the singular value; a 6-D hull) are left out
+        (NaN) when penetration or the touching fingers already make the grasp invalid: the verdict is
+        the same, the figures and the reason are not complete (the rounds use it; a start's record is
+        always a full evaluation).
 
         A finger's contact is the FCL witness of its tip shapes against the object (point on the
         tip, inward normal, signed distance), counted when within ``tol.CONTACT_DISTANCE_MAX``; valid
@@ -433,7 +440,11 @@ class PowerGraspProblem(PowerStarts):
                     rows.append((fname, pad, w.p_hand, -w.normal, w.distance))
         fingers = {r[0] for r in rows if r[0] != "palm"}
         nan = float("nan")
-        if rows:
+        lim = s.penetration_max
+        few = "thumb" not in fingers or len(fingers) < s.min_fingers
+        if quick and (few or max(pen.values()) > lim):
+            fc, e, wr = {"q1": nan, "sigma_min": nan}, nan, nan
+        elif rows:
             pts = np.array([r[2] for r in rows])
             n_in = np.array([r[3] for r in rows])
             fc = force_closure(pts, n_in, s.mu, self.origin)
@@ -460,7 +471,6 @@ class PowerGraspProblem(PowerStarts):
             sigma_min=fc["sigma_min"],
         )
         reasons = []
-        lim = s.penetration_max
         for key in ("object", "table"):
             if pen[key] > lim:
                 reasons.append(f"{key} penetration ({pen[key] * 1e3:.2f} mm)")
@@ -470,9 +480,9 @@ class PowerGraspProblem(PowerStarts):
                 a, b = (self.hand.shapes[i] for i in pair)
                 where = f", {a.link} ({a.finger}) / {b.link} ({b.finger})"
             reasons.append(f"self penetration ({pen['self'] * 1e3:.2f} mm{where})")
-        if "thumb" not in fingers or len(fingers) < s.min_fingers:
+        if few:
             reasons.append(f"too few fingers touch ({', '.join(sorted(fingers)) or 'none'})")
-        if not fc["q1"] > s.q1_min:
+        if not fc["q1"] > s.q1_min and not np.isnan(fc["q1"]):
             reasons.append(f"not force closure (Q1 {fc['q1']:.1e} <= {s.q1_min:.0e})")
         return Evaluation(not reasons, tuple(reasons), contacts, metrics)
 

@@ -258,7 +258,7 @@ class PowerStarts:
             def gap(lam: float, idx=idx, shapes=shapes, pairs=pairs) -> float:
                 qq = q.copy()
                 qq[idx] = q_open[idx] + lam * (q_closed[idx] - q_open[idx])
-                self.world.place_shapes(hand.frame_poses(T, qq), shapes)  # only this finger's shapes move
+                self.world.place_shapes(hand.frame_poses_view(T, qq), shapes)  # only this finger's shapes move
                 d = self.world.min_distance(shapes, activation=0.05)
                 return min(d, self.world.min_pair_distance(pairs, activation=s.touch)) if pairs else d
 
