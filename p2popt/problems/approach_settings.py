@@ -4,7 +4,7 @@ the tracked points and the result.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -22,6 +22,7 @@ from p2popt.problems.settings import (
 from p2popt.results import Trajectory
 
 __all__ = [
+    "APPROACH_IPOPT",
     "APPROACH_SOLVER",
     "HOPELESS",
     "NLP_FRACTION",
@@ -40,11 +41,17 @@ HOPELESS = 4.0
 PHASES = ("open", "pregrasp", "grasp", "squeeze")
 
 
-#: IPOPT settings of the approach NLP (constraint tolerances 0.1 um / 10 um).
-APPROACH_SOLVER = SolverOptions(
+#: IPOPT settings of the approach NLP (constraint tolerances 0.1 um / 10 um): the reference path.
+APPROACH_IPOPT = SolverOptions(
     # 80 per round (150 before: those iterations went to rounds that crawl and fail anyway)
     max_iter=80, tol=1e-6, acceptable_tol=1e-4, acceptable_iter=5, constr_viol_tol=1e-7,
     acceptable_constr_viol_tol=1e-5,
+)
+#: The approach NLP's default solver: the dense SQP (:mod:`p2popt.problems.sqp`) with the Gauss-Newton
+#: model of the least-squares objective, at most 15 iterations per round, a round also ending once the
+#: merit moved by less than 1e-3 of itself in two iterations; same tolerances as :data:`APPROACH_IPOPT`.
+APPROACH_SOLVER = replace(
+    APPROACH_IPOPT, solver="sqp", sqp_hessian="gauss-newton", sqp_max_iter=15, stall_tol=1e-3, stall_iter=2
 )
 
 
@@ -84,7 +91,12 @@ class ApproachSettings:
         w_lateral: weight of the squared lateral deviation [1/mm^2].
         w_open: weight pulling knot 0 to the open posture (when that posture collides).
         penetration_max: validity bound of every knot's FCL penetration (object, table, self).
-        solver: NLP solver options (:data:`APPROACH_SOLVER`).
+        solver: NLP solver options: :data:`APPROACH_SOLVER` (the SQP), or :data:`APPROACH_IPOPT`
+            (the IPOPT reference).
+        fallback: solver options of a second attempt when the first solver's trajectory fails a
+            check, e.g. :data:`APPROACH_IPOPT` (the SQP's failures solved again by IPOPT: a success
+            rate at least IPOPT's alone, at IPOPT's cost on every failure); ``None`` (default), or
+            the same solver as ``solver``: no second attempt.
         trust: per-round trust region.
         margins: lower bounds of the linearised distances.
     """
@@ -105,7 +117,7 @@ class ApproachSettings:
     step: float = 0.25e-3
     damping: float = 1e-3
     rounds: int = 6
-    hopeless_after: int = 3
+    hopeless_after: int = 4
     wrist: str = "auto"
     wrist_length: float = 0.05
     w_wrist: float = 1.0
@@ -115,6 +127,7 @@ class ApproachSettings:
     w_open: float = 10.0
     penetration_max: float = tol.PENETRATION_MAX
     solver: SolverOptions = APPROACH_SOLVER
+    fallback: SolverOptions | None = None
     trust: TrustRegion = TrustRegion(translation=5e-3, rotation=0.1, joint=0.3)
     margins: Margins = Margins(object=0.0, table=0.0, self_collision=0.0, activation=0.02)
 
@@ -140,6 +153,8 @@ class ApproachSettings:
         for name in ("w_wrist", "w_smooth", "w_acc", "w_lateral", "w_open"):
             check_number(o, name, getattr(self, name), 0.0)
         check_number(o, "penetration_max", self.penetration_max, 0.0, 0.01, unit="m")
+        if self.fallback is not None and not isinstance(self.fallback, SolverOptions):
+            raise BadInputError(f"{o}.fallback must be a SolverOptions or None, got {self.fallback!r}")
         for name, kind in (("solver", SolverOptions), ("trust", TrustRegion), ("margins", Margins)):
             if not isinstance(getattr(self, name), kind):
                 raise BadInputError(f"{o}.{name} must be a {kind.__name__}, got {getattr(self, name)!r}")
@@ -206,7 +221,10 @@ class ApproachResult:
         max_wrist_shift: largest distance of the wrist from its grasp position [m].
         wrist: ``fixed`` or ``free``: how the returned trajectory was solved.
         tracked: the tracked points.
-        solve_time: wall time [s]; ``iterations``: IPOPT iterations; ``rounds``: rounds used.
+        solve_time: wall time [s]; ``iterations``: NLP iterations; ``rounds``: rounds used (both
+            over every attempt).
+        solver: the NLP solver of the returned trajectory (``sqp``, or ``ipopt`` when the fallback
+            produced it); empty when nothing was solved.
     """
 
     success: bool
@@ -225,6 +243,7 @@ class ApproachResult:
     solve_time: float
     iterations: int
     rounds: int
+    solver: str = ""
 
     def summary(self) -> dict:
         """JSON-friendly figures (no arrays)."""
@@ -242,4 +261,5 @@ class ApproachResult:
             "solve_time": self.solve_time,
             "iterations": self.iterations,
             "rounds": self.rounds,
+            "solver": self.solver,
         }
