@@ -41,9 +41,8 @@ import numpy as np
 import trimesh
 
 from p2popt.errors import HandError
-from p2popt.hands.sources import MJCF_SUFFIXES, is_mjcf  # noqa: F401  (re-exported)
 
-__all__ = ["MjcfHand", "is_mjcf", "load_mjcf_spec", "mjcf_to_urdf", "scene_spec"]
+__all__ = ["MjcfHand", "load_mjcf_spec", "mjcf_to_urdf", "scene_spec"]
 
 #: Velocity limit written for MJCF joints, which have none [rad/s or m/s].
 DEFAULT_VELOCITY = 10.0
