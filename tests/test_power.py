@@ -20,15 +20,11 @@ MU = 0.5
 # a valid start of seed 0 is within these many starts (measured with the SQP default over starts 0-5: xhand
 # sphere 6/6 valid, xhand box 3/6, allegro sphere 6/6, allegro box 1/6)
 MAX_STARTS = 6
-#: the start of seed 0 tried first per (hand, object), measured valid (an invalid start runs every round);
-#: the others of the first MAX_STARTS follow in order when it is not
-FIRST_TRY = {("xhand", "box-50x50x120mm"): 2, ("allegro", "box-50x50x120mm"): 5}
 
 
-def _first_valid(problem, seed=0, first=0):
-    """``(grasp, tried)``: the first valid of starts ``first, 0, 1, ..., MAX_STARTS - 1`` of ``seed``."""
+def _first_valid(problem, seed=0):
     tried = []
-    for k in dict.fromkeys([first, *range(MAX_STARTS)]):
+    for k in range(MAX_STARTS):
         g = problem.solve_start(k, seed)
         tried.append(g)
         if g.valid:
@@ -43,9 +39,7 @@ def power_grasps(hands):
         for obj_name in ("sphere-60mm", "box-50x50x120mm"):
             hand, obj = hands(hand_name), load_object(obj_name)
             problem = PowerGraspProblem(hand, obj)
-            out[(hand_name, obj_name)] = (
-                hand, obj, problem, *_first_valid(problem, first=FIRST_TRY.get((hand_name, obj_name), 0))
-            )
+            out[(hand_name, obj_name)] = (hand, obj, problem, *_first_valid(problem))
     return out
 
 
