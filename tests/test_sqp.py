@@ -265,3 +265,19 @@ def test_compiled_derivatives_equal_the_virtual_machine(tmp_path, monkeypatch):
     assert not fallback.compiled and np.array_equal(fallback.solve(**kw).x, a.x)
     with pytest.raises(BadInputError, match="compile"):
         SqpSettings(compile="always")
+
+
+def test_pinned_variable_multiplier_after_an_elastic_step():
+    """An inconsistent linearisation (a row only a pinned variable moves) takes the elastic step; the
+    pinned variable's bound multiplier then closes the elastic QP's stationarity (its penalised cost),
+    as the QP with that variable kept in (bounds ``lbx == ubx``) reports it."""
+    x = ca.SX.sym("x", 2)
+    nlp = {"x": x, "f": (x[0] - 2.0) ** 2 + (x[1] - 1.0) ** 2 + x[0] * x[1], "g": ca.sumsqr(x)}
+    kw = dict(x0=[0.0, 0.5], lbx=[-3.0, 0.5], ubx=[3.0, 0.5], lbg=[1.25], ubg=[1.25])
+    outs = [
+        SqpSolver(nlp, SqpSettings(max_iter=1, projection="shift", eliminate_fixed=e)).solve(**kw)
+        for e in (False, True)
+    ]
+    np.testing.assert_allclose(outs[1].x, outs[0].x, atol=1e-9)
+    np.testing.assert_allclose(outs[1].lam_x, outs[0].lam_x, atol=1e-6)
+    assert abs(outs[0].lam_x[1]) > 0.1

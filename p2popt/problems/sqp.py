@@ -549,6 +549,7 @@ class SqpSolver:
                 # once: the elastic re-solve below uses it too
                 Hs = self._convexified(hess[np.ix_(free, free)], sf)
                 blo, bhi = (lbx - x)[free], (ubx - x)[free]
+                cost = grad  # the QP's linear term (the elastic step below adds its penalty)
                 d_f, lam_qp, lamx_f, solved = self._step(qp, Hs, grad[free], Cf, lo, hi, blo, bhi, sf, warm, "plain")
                 if not solved:
                     # inconsistent linearisation: a row that d = 0 violates is relaxed to the part
@@ -564,7 +565,7 @@ class SqpSolver:
                 d, lamx_qp = np.zeros(nx), np.zeros(nx)
                 d[free], lamx_qp[free] = d_f, lamx_f
                 if fixed.any():  # pinned variables: their bound multipliers close stationarity
-                    lamx_qp[fixed] = -(hess[np.ix_(fixed, free)] @ d_f + grad[fixed] + C[:, fixed].T @ lam_qp)
+                    lamx_qp[fixed] = -(hess[np.ix_(fixed, free)] @ d_f + cost[fixed] + C[:, fixed].T @ lam_qp)
                 it += 1
                 if not np.all(np.isfinite(d)):
                     return SqpCall(False, "error: QP subproblem failed", it, x, lam_x, lam, kkt)
