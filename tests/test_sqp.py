@@ -261,7 +261,8 @@ def test_compiled_derivatives_equal_the_virtual_machine(tmp_path, monkeypatch):
     monkeypatch.setenv("P2POPT_CACHE_DIR", str(tmp_path / "empty"))
     assert not SqpSolver(nlp, SqpSettings(compile="cached")).compiled
     monkeypatch.setattr(sqp_module.shutil, "which", lambda name: None)
-    fallback = SqpSolver(nlp, SqpSettings(max_iter=100, compile="yes"))
+    with pytest.warns(sqp_module.CompileWarning, match="no C compiler"):
+        fallback = SqpSolver(nlp, SqpSettings(max_iter=100, compile="yes"))
     assert not fallback.compiled and np.array_equal(fallback.solve(**kw).x, a.x)
     with pytest.raises(BadInputError, match="compile"):
         SqpSettings(compile="always")
@@ -281,3 +282,34 @@ def test_pinned_variable_multiplier_after_an_elastic_step():
     np.testing.assert_allclose(outs[1].x, outs[0].x, atol=1e-9)
     np.testing.assert_allclose(outs[1].lam_x, outs[0].lam_x, atol=1e-6)
     assert abs(outs[0].lam_x[1]) > 0.1
+
+
+def test_compiled_function_bad_cache_warns_and_a_broken_copy_is_rebuilt(tmp_path):
+    """A cache folder that cannot be made, and a cached library that does not load (a truncated
+    write), give one-line warnings and the virtual machine (``None``); with ``build`` the broken copy
+    is compiled again and then serves the same outputs."""
+    import shutil
+
+    from p2popt.problems.sqp import CompileWarning, compiled_function
+
+    if shutil.which("cc") is None and shutil.which("gcc") is None:
+        pytest.skip("no C compiler")
+    x = ca.SX.sym("x", 2)
+    F = ca.Function("tiny", [x], [ca.sin(x[0]) * x[1]])
+    (tmp_path / "file").write_text("not a folder")
+    with pytest.warns(CompileWarning, match="P2POPT_CACHE_DIR") as caught:
+        assert compiled_function(F, cache_dir=tmp_path / "file" / "cache") is None
+    assert len(caught) == 1 and "\n" not in str(caught[0].message)
+    cache, other = tmp_path / "cache", tmp_path / "other"
+    assert compiled_function(F, build=False, cache_dir=cache) is None  # nothing cached: quietly none
+    good = compiled_function(F, cache_dir=cache)
+    (built,) = cache.glob("*.so")
+    other.mkdir()
+    lib = other / built.name  # a broken copy (a truncated write) in a cache this process has not loaded from
+    lib.write_bytes(built.read_bytes()[:100])
+    with pytest.warns(CompileWarning, match="does not load"):
+        assert compiled_function(F, build=False, cache_dir=other) is None
+    rebuilt = compiled_function(F, cache_dir=other)
+    assert rebuilt is not None and lib.stat().st_size > 100
+    v = np.array([0.3, -2.0])
+    assert float(rebuilt(v)) == float(good(v)) == float(F(v))

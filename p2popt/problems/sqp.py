@@ -45,7 +45,10 @@ import proxsuite
 
 from p2popt.errors import BadInputError
 
-__all__ = ["SOLVERS", "SqpCall", "SqpSettings", "SqpSolver", "compiled_function", "function_cache_dir", "sqp_settings"]
+__all__ = [
+    "SOLVERS", "CompileWarning", "SqpCall", "SqpSettings", "SqpSolver", "compiled_function", "function_cache_dir",
+    "sqp_settings",
+]
 
 #: NLP solvers the grasp problems offer: IPOPT (the reference path) and this SQP.
 SOLVERS = ("ipopt", "sqp")
@@ -221,6 +224,10 @@ def function_cache_dir() -> Path:
     return Path(root) / "casadi"
 
 
+class CompileWarning(UserWarning):
+    """A C-compiled copy of a CasADi function could not be made or loaded (the virtual machine serves)."""
+
+
 def compiled_function(
     function: ca.Function, build: bool = True, cache_dir: Path | None = None, key: str | None = None
 ) -> ca.Function | None:
@@ -234,38 +241,74 @@ def compiled_function(
     (``cc``/``gcc``, :data:`COMPILE_FLAGS`) into ``cache_dir`` (:func:`function_cache_dir`); the
     library is written to a temporary name and renamed into place, so concurrent processes never
     load a partial file. ``build=False`` only loads a copy already in the cache. ``None`` when
-    there is no copy and ``build`` is off, no compiler, or compiling fails: the caller keeps
-    CasADi's virtual machine (same outputs, slower).
+    there is no copy and ``build`` is off, or (with a one-line :class:`CompileWarning` naming the
+    cause) when there is no compiler, the cache folder is not writable, compiling fails or the
+    cached copy cannot be loaded (with ``build``, a copy that does not load is compiled again): the
+    caller keeps CasADi's virtual machine (same outputs, slower).
     """
+    import warnings
+
     cache = Path(cache_dir) if cache_dir is not None else function_cache_dir()
     key = hashlib.sha256(
         "\n".join([ca.__version__, " ".join(COMPILE_FLAGS), function.serialize() if key is None else key]).encode()
     ).hexdigest()[:20]
     name = function.name()
     lib = cache / f"{name}_{key}.so"
-    if not lib.is_file():
-        compiler = shutil.which("cc") or shutil.which("gcc")
-        if not build or compiler is None:
-            return None
+
+    def load() -> tuple[ca.Function | None, str]:
         try:
-            cache.mkdir(parents=True, exist_ok=True)
-            with tempfile.TemporaryDirectory(dir=cache) as tmp:
-                source = f"{name}_{key}.c"
-                gen = ca.CodeGenerator(source, {"with_header": False})
-                gen.add(function)
-                gen.generate(tmp + os.sep)
-                part = Path(tmp) / "lib.so"
-                subprocess.run(
-                    [compiler, *COMPILE_FLAGS, str(Path(tmp) / source), "-o", str(part), "-lm"],
-                    check=True, capture_output=True, timeout=900,
-                )  # fmt: skip
-                os.replace(part, lib)
-        except (OSError, subprocess.SubprocessError):
+            return ca.external(name, str(lib)), ""
+        except RuntimeError as exc:
+            # CasADi lists every folder it tried; the loader's message for the path itself says why
+            said = [ln.split(f"{lib}:", 1)[1].strip() for ln in str(exc).splitlines() if f"Error code: {lib}:" in ln]
+            return None, said[0] if said else "the loader refused it"
+
+    def fail(why: str) -> None:
+        warnings.warn(
+            f"no compiled copy of {name} ({why}); CasADi's virtual machine evaluates it (same outputs, slower)",
+            CompileWarning, stacklevel=3,
+        )  # fmt: skip
+
+    if lib.is_file():
+        fn, why = load()
+        if fn is not None:
+            return fn
+        if not build:
+            fail(f"the cached copy {lib} does not load: {why}; delete it or compile again")
             return None
-    try:
-        return ca.external(name, str(lib))
-    except RuntimeError:
+    elif not build:
         return None
+    compiler = shutil.which("cc") or shutil.which("gcc")
+    if compiler is None:
+        fail("no C compiler: neither cc nor gcc is on PATH")
+        return None
+    try:
+        cache.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=cache) as tmp:
+            source = f"{name}_{key}.c"
+            gen = ca.CodeGenerator(source, {"with_header": False})
+            gen.add(function)
+            gen.generate(tmp + os.sep)
+            part = Path(tmp) / "lib.so"
+            subprocess.run(
+                [compiler, *COMPILE_FLAGS, str(Path(tmp) / source), "-o", str(part), "-lm"],
+                check=True, capture_output=True, timeout=900,
+            )  # fmt: skip
+            os.replace(part, lib)
+    except subprocess.CalledProcessError as exc:
+        err = (exc.stderr or b"").decode(errors="replace").strip().splitlines()
+        fail(f"{compiler} failed: {err[0] if err else f'exit code {exc.returncode}'}")
+        return None
+    except subprocess.TimeoutExpired:
+        fail(f"{compiler} took more than 900 s")
+        return None
+    except OSError as exc:
+        fail(f"cannot compile into {cache} (set P2POPT_CACHE_DIR to a writable folder): {exc}")
+        return None
+    fn, why = load()
+    if fn is None:
+        fail(f"the compiled copy {lib} does not load: {why}")
+    return fn
 
 
 class _Buffered:
