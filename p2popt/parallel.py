@@ -16,6 +16,7 @@ from __future__ import annotations
 import itertools
 import multiprocessing as mp
 import signal
+import sys
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from contextlib import contextmanager
@@ -40,8 +41,11 @@ def check_backend(backend: str, workers: int) -> None:
 
 
 def can_fork() -> bool:
-    """Whether worker processes can be forked here (they then inherit the parent's memory)."""
-    return "fork" in mp.get_all_start_methods()
+    """Whether worker processes are forked here (they then inherit the parent's memory): on Linux.
+    Elsewhere the platform's default start method (macOS offers fork, but system libraries there are
+    not fork-safe, hence Python's spawn default).
+    """
+    return sys.platform.startswith("linux") and "fork" in mp.get_all_start_methods()
 
 
 def limit_threads(n: int = 1) -> None:

@@ -319,3 +319,15 @@ def test_every_registered_problem_implements_the_protocol(hands):
         assert isinstance(ev, Evaluation) and type(ev).__dataclass_params__.frozen
         checked[name] = ev.valid
     assert set(checked) == {"precise", "power", "plane", "approach"}
+
+
+def test_workers_are_forked_on_linux_only(monkeypatch):
+    """Forked workers inherit the parent's builds on Linux; macOS (fork offered, not fork-safe) and
+    Windows keep their default start method."""
+    from p2popt import parallel
+
+    monkeypatch.setattr(parallel.sys, "platform", "linux")
+    assert parallel.can_fork() == ("fork" in parallel.mp.get_all_start_methods())
+    for platform in ("darwin", "win32"):
+        monkeypatch.setattr(parallel.sys, "platform", platform)
+        assert not parallel.can_fork()
