@@ -80,13 +80,16 @@ Q1_MIN = 1e-3
 #: (residuals of the force-closure energy, the alignment and the regulariser; the slack cost is linear)
 #: with the QP in variables scaled to the trust region (unscaled, the model's eigenvalue floor lets the
 #: steps run to the box and the L1 line search cuts nearly every one: allegro on the 40 mm cube 0 of 6
-#: valid starts instead of 4); rounds refresh witnesses and planes and snap the fingertips, and the
+#: valid starts instead of 4) and the model shifted by its floor (``sqp_projection="shift"``, a
+#: Levenberg-Marquardt damping: 34 of 48 benchmark starts valid after the squeeze instead of 30 with the
+#: eigenvalues clipped); rounds refresh witnesses and planes and snap the fingertips, and the
 #: validity check judges every round. ``solver="ipopt"`` (the reference path): IPOPT rounds of at most
 #: 80 iterations (constraint tolerances 0.1 um / 10 um).
 POWER_SOLVER = SolverOptions(
     solver="sqp",
     max_iter=80, tol=1e-6, acceptable_tol=1e-4, acceptable_iter=3, constr_viol_tol=1e-7,
     acceptable_constr_viol_tol=1e-5, sqp_hessian="gauss-newton", sqp_max_iter=8, sqp_scale_variables=True,
+    sqp_projection="shift",
 )
 
 

@@ -116,6 +116,9 @@ class SolverOptions:
             curvature left out; needs an NLP that declares residuals).
         sqp_scale_variables: SQP only: the QP in variables scaled to half their box width (the
             round's trust region), so the Hessian's eigenvalue floor is relative to the box.
+        sqp_projection: SQP only: how the QP Hessian is made positive definite, ``eigen``
+            (eigenvalues clipped) or ``shift`` (plus the floor times the identity, no eigendecomposition;
+            for the positive semi-definite Gauss-Newton model), see ``SqpSettings.projection``.
         sqp_compile: SQP only: evaluate the derivative function through a C-compiled copy cached
             on disk (:func:`p2popt.problems.sqp.compiled_function`; same outputs as CasADi's
             virtual machine): ``no``, ``cached`` (a copy already in the cache, else the virtual
@@ -143,6 +146,7 @@ class SolverOptions:
     sqp_max_iter: int | None = None
     sqp_hessian: str = "exact"
     sqp_scale_variables: bool = False
+    sqp_projection: str = "eigen"
     sqp_compile: str = "no"
     print_level: int = 0
 
@@ -174,6 +178,7 @@ class SolverOptions:
         if not isinstance(self.sqp_scale_variables, bool):
             raise BadInputError(f"{o}.sqp_scale_variables must be true or false, got {self.sqp_scale_variables!r}")
         check_choice(o, "sqp_compile", self.sqp_compile, ("no", "cached", "yes"))
+        check_choice(o, "sqp_projection", self.sqp_projection, ("eigen", "shift"))
         check_int(o, "print_level", self.print_level, 0, 12)
 
 

@@ -196,6 +196,7 @@ def sqp_settings(options=None, row_unit: float = 1.0) -> SqpSettings:
         stall_iter=int(getattr(options, "stall_iter", base.stall_iter)),
         hessian=str(getattr(options, "sqp_hessian", base.hessian)),
         scale_variables=bool(getattr(options, "sqp_scale_variables", base.scale_variables)),
+        projection=str(getattr(options, "sqp_projection", base.projection)),
         compile=str(getattr(options, "sqp_compile", base.compile)),
     )
 
