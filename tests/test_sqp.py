@@ -313,3 +313,24 @@ def test_compiled_function_bad_cache_warns_and_a_broken_copy_is_rebuilt(tmp_path
     assert rebuilt is not None and lib.stat().st_size > 100
     v = np.array([0.3, -2.0])
     assert float(rebuilt(v)) == float(good(v)) == float(F(v))
+
+
+def test_compiled_function_code_generator_failure_warns(tmp_path, monkeypatch):
+    """CasADi's code generator failing (e.g. a function it cannot generate) is a warning and the virtual
+    machine, not an exception out of a batch's build."""
+    import shutil
+
+    from p2popt.problems import sqp as sqp_module
+
+    if shutil.which("cc") is None and shutil.which("gcc") is None:
+        pytest.skip("no C compiler")
+
+    class Refusing:
+        def __init__(self, *args, **kwargs):
+            raise RuntimeError("Error in CodeGenerator: not supported")
+
+    x = ca.SX.sym("x")
+    monkeypatch.setattr(sqp_module.ca, "CodeGenerator", Refusing)
+    with pytest.warns(sqp_module.CompileWarning, match="cannot generate its C code: Error in CodeGenerator"):
+        assert sqp_module.compiled_function(ca.Function("f1", [x], [x**2]), cache_dir=tmp_path) is None
+    assert not list(tmp_path.glob("*.so")) and not list(tmp_path.iterdir())  # no partial file, no temporary folder

@@ -306,6 +306,9 @@ def compiled_function(
     except OSError as exc:
         fail(f"cannot compile into {cache} (set P2POPT_CACHE_DIR to a writable folder): {exc}")
         return None
+    except RuntimeError as exc:  # CasADi's code generator
+        fail(f"CasADi cannot generate its C code: {(str(exc).strip().splitlines() or ['error'])[-1]}")
+        return None
     fn, why = load()
     if fn is None:
         fail(f"the compiled copy {lib} does not load: {why}")
