@@ -265,3 +265,20 @@ def test_both_paths_find_power_grasps_on_the_same_objects(allegro_sphere_paths):
             n[solver] = sum(pb.solve_start(k, 0).valid for k in range(4))
         assert (n["ipopt"] > 0) == (n["sqp"] > 0), (name, n)
         assert abs(n["ipopt"] - n["sqp"]) <= 2, (name, n)
+
+
+def test_a_nan_force_closure_figure_is_not_a_valid_grasp(allegro_sphere_paths, monkeypatch):
+    """The full check rejects a grasp whose Q1 comes out NaN (only the quick round check may leave Q1 out,
+    and only where the grasp is already rejected)."""
+    import p2popt.problems.power as power_module
+
+    _, _, paths = allegro_sphere_paths
+    pb = paths["sqp"]
+    g = pb.solve_start(0, seed=0)
+    assert g.valid, g.reason
+    T, q = g.world_T_wrist, np.array(g.q)
+    assert pb.evaluate(T, q).valid and pb.evaluate(T, q, quick=True).valid
+    monkeypatch.setattr(power_module, "force_closure", lambda *a, **k: {"q1": float("nan"), "sigma_min": 0.0})
+    for quick in (False, True):
+        ev = pb.evaluate(T, q, quick=quick)
+        assert not ev.valid and any(r.startswith("not force closure") for r in ev.reasons), ev.reasons

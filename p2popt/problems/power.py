@@ -445,7 +445,8 @@ class PowerGraspProblem(PowerStarts):
         nan = float("nan")
         lim = s.penetration_max
         few = "thumb" not in fingers or len(fingers) < s.min_fingers
-        if quick and (few or max(pen.values()) > lim):
+        skip_closure = quick and (few or max(pen.values()) > lim)  # invalid whatever Q1 is
+        if skip_closure:
             fc, e, wr = {"q1": nan, "sigma_min": nan}, nan, nan
         elif rows:
             pts = np.array([r[2] for r in rows])
@@ -485,7 +486,7 @@ class PowerGraspProblem(PowerStarts):
             reasons.append(f"self penetration ({pen['self'] * 1e3:.2f} mm{where})")
         if few:
             reasons.append(f"too few fingers touch ({', '.join(sorted(fingers)) or 'none'})")
-        if not fc["q1"] > s.q1_min and not np.isnan(fc["q1"]):
+        if not fc["q1"] > s.q1_min and not skip_closure:  # a NaN Q1 of a full check is no closure
             reasons.append(f"not force closure (Q1 {fc['q1']:.1e} <= {s.q1_min:.0e})")
         return Evaluation(not reasons, tuple(reasons), contacts, metrics)
 
