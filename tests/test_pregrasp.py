@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import casadi as ca
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -218,3 +219,21 @@ def test_no_room_to_squeeze_is_a_failed_record(pinch_trajectories):
     assert not res.success
     assert "no room to squeeze" in res.reason
     assert res.iterations == 0 and res.trajectory.phase[0] == "open"
+
+
+def test_approach_sqp_takes_its_projection_from_the_options():
+    """The approach's SQP always leaves pinned knots out and warm-starts its QPs; the Hessian projection is
+    the options' (the default's shift of the Gauss-Newton model; eigenvalue clipping where an exact Hessian,
+    which the shift would leave indefinite, is asked for)."""
+    from p2popt.problems.approach import _approach_solver
+    from p2popt.problems.approach_settings import APPROACH_IPOPT, APPROACH_SOLVER
+    from p2popt.problems.solver import NLP
+
+    x = ca.SX.sym("x", 2)
+    r = ca.vertcat(x[0] - 1.0, x[1] * x[0])
+    nlp = NLP("tiny", x, ca.SX(0, 1), ca.sumsqr(r), x[0] + x[1], residual=r)
+    default = _approach_solver(nlp, APPROACH_SOLVER).settings
+    assert (default.projection, default.hessian, default.eliminate_fixed, default.warm_qp) == (
+        "shift", "gauss-newton", True, True)
+    exact = _approach_solver(nlp, replace(APPROACH_IPOPT, solver="sqp")).settings
+    assert (exact.projection, exact.hessian, exact.eliminate_fixed, exact.warm_qp) == ("eigen", "exact", True, True)

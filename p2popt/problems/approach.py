@@ -108,15 +108,17 @@ class _State:
 
 
 def _approach_solver(nlp: NLP, options: SolverOptions) -> NLPSolver:
-    """The approach NLP's solver: IPOPT as the options say, or the SQP with the Gauss-Newton model
-    made positive definite by a diagonal shift, the pinned knots (grasp, open posture) left out of
-    its QPs and each QP warm-started from the previous active set.
+    """The approach NLP's solver: IPOPT as the options say, or the SQP as the options say (the default's
+    Gauss-Newton model made positive definite by a diagonal shift,
+    :data:`~p2popt.problems.approach_settings.APPROACH_SOLVER`) with the
+    pinned knots (grasp, open posture) left out of its QPs and each QP warm-started from the previous
+    active set.
     """
     if options.solver != "sqp":
         return make_solver(nlp, options)
     from p2popt.problems.sqp import SqpSolver, sqp_settings
 
-    settings = replace(sqp_settings(options, nlp.row_unit), projection="shift", eliminate_fixed=True, warm_qp=True)
+    settings = replace(sqp_settings(options, nlp.row_unit), eliminate_fixed=True, warm_qp=True)
     return SqpSolver(nlp, settings)
 
 

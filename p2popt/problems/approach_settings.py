@@ -48,10 +48,12 @@ APPROACH_IPOPT = SolverOptions(
     acceptable_constr_viol_tol=1e-5,
 )
 #: The approach NLP's default solver: the dense SQP (:mod:`p2popt.problems.sqp`) with the Gauss-Newton
-#: model of the least-squares objective, at most 15 iterations per round, a round also ending once the
-#: merit moved by less than 1e-3 of itself in two iterations; same tolerances as :data:`APPROACH_IPOPT`.
+#: model of the least-squares objective made positive definite by a diagonal shift (``sqp_projection``),
+#: at most 15 iterations per round, a round also ending once the merit moved by less than 1e-3 of itself in
+#: two iterations; same tolerances as :data:`APPROACH_IPOPT`.
 APPROACH_SOLVER = replace(
-    APPROACH_IPOPT, solver="sqp", sqp_hessian="gauss-newton", sqp_max_iter=15, stall_tol=1e-3, stall_iter=2
+    APPROACH_IPOPT, solver="sqp", sqp_hessian="gauss-newton", sqp_projection="shift", sqp_max_iter=15,
+    stall_tol=1e-3, stall_iter=2,
 )
 
 
