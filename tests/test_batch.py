@@ -223,3 +223,30 @@ def test_a_job_without_a_solver_records_its_problems_default():
     assert precise.problem_settings().solver.solver == "sqp"
     assert plan("power", ["allegro"], ["cube-40mm"], [0], solver="ipopt")[0].problem_settings().solver.solver == "ipopt"
     assert plan("precise", ["xhand"], OBJECTS[:1], [0], solver="ipopt")[0].problem_settings().solver.solver == "ipopt"
+
+
+def test_prebuild_builds_each_problem_once_and_compiles_only_large_ones(monkeypatch):
+    """Before forking, the batch builds each distinct (problem, hand, object, settings) once in the parent
+    (the workers inherit it); every build looks for a cached compiled copy, and only a problem with at
+    least ``COMPILE_MIN_STARTS`` starts in the batch compiles a missing one."""
+    from p2popt.problems.sqp import SqpSolver
+
+    calls = []
+    monkeypatch.setattr(SqpSolver, "compile", lambda self, build=True: calls.append((self.nlp.name, build)) or False)
+    monkeypatch.setattr(batch, "COMPILE_MIN_STARTS", 4)
+    batch._built.cache_clear()
+    try:
+        jobs = plan("precise", ["xhand"], ["cube-20mm"], [0, 1], starts=2, trajectories=False)  # 4 starts
+        jobs += plan("precise", ["xhand"], ["builtin:sphere-30mm"], [0], starts=2, trajectories=False)  # 2
+        batch._prebuild(jobs)
+        assert batch._built.cache_info().currsize == 2  # two problems, built once each
+        assert [build for _, build in calls] == [False, True, False]  # cube: cached copy, then compiled
+        batch._prebuild(jobs)  # a second pass builds nothing again
+        assert batch._built.cache_info().hits >= 2 and batch._built.cache_info().currsize == 2
+        # more distinct problems than PREBUILD_MAX: the workers build their own
+        monkeypatch.setattr(batch, "PREBUILD_MAX", 1)
+        batch._built.cache_clear()
+        batch._prebuild(jobs)
+        assert batch._built.cache_info().currsize == 0
+    finally:
+        batch._built.cache_clear()
