@@ -27,7 +27,7 @@ import os
 import re
 import warnings
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from functools import cached_property
 from pathlib import Path
 
@@ -121,6 +121,16 @@ class GraspObject:
     scale: float
     on_table: bool
     watertight: bool
+
+    def __getstate__(self) -> dict:
+        """The fields for pickling, with cache-free copies of the meshes and without the derived query
+        structures (trimesh's cached r-trees and ray intersectors do not survive pickling: an unpickled
+        copy said no point was inside and ``closest`` failed); they are made again on first use.
+        """
+        state = {f.name: self.__dict__[f.name] for f in fields(self)}
+        state["mesh"] = self.mesh.copy()
+        state["pieces"] = tuple(p.copy() for p in self.pieces)
+        return state
 
     # ---- geometry summaries ---------------------------------------------------------------------
 

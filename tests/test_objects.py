@@ -641,3 +641,19 @@ def test_closest_is_trimesh_closest_point_with_an_exact_sign(name):
     inside = signed < 0
     assert np.array_equal(inside[far], obj.mesh.contains(pts[far]))
     assert all(inside[k] == _winding_inside(obj.mesh, pts[k]) for k in np.nonzero(far)[0])
+
+
+def test_a_pickled_object_answers_like_the_original():
+    """An object pickled after its queries ran (a dask worker receives such copies) gives the same inside
+    test and closest points: its cached r-trees are not pickled, they are made again."""
+    import pickle
+
+    obj = load_object("m4-nut")
+    pts = np.random.default_rng(0).uniform(-5e-3, 5e-3, (200, 3))
+    inside, (close, signed, normals) = obj.mesh.contains(pts), obj.closest(pts)
+    assert 0 < inside.sum() < len(pts)
+    back = pickle.loads(pickle.dumps(obj))
+    assert np.array_equal(back.mesh.contains(pts), inside)
+    for a, b in zip(back.closest(pts), (close, signed, normals), strict=True):
+        assert np.array_equal(a, b)
+    assert back.name == obj.name and np.array_equal(back.world_T_source, obj.world_T_source)
