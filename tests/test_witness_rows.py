@@ -77,7 +77,15 @@ def test_power_rows_equal_fcl(hands):
     guess = pb.initial_guess(0, 0)
     pb.solve_start(0, 0, guess=guess)
     g, lbg = _rows(pb, pb.solver.calls[0])
-    assert _compare(pb, g, lbg, 2 * pb.n_contacts, guess.world_T_wrist, guess.q, _pieces(obj), False) >= 3
+    # the first round linearises at the start with its fingertips snapped onto the object:
+    # x0 = [t, w = 0 (the round's nominal rotation is the start's), q, slacks]
+    x0 = pb.solver.calls[0][0]
+    assert np.allclose(x0[3:6], 0.0)
+    T = guess.world_T_wrist.copy()
+    T[:3, 3] = x0[:3]
+    q = x0[6 : 6 + len(guess.q)]  # then the contacts' slacks
+    assert np.allclose(q, pb.snap_fingers(guess.world_T_wrist, guess.q))
+    assert _compare(pb, g, lbg, 2 * pb.n_contacts, T, q, _pieces(obj), False) >= 3
 
 
 @pytest.mark.slow
