@@ -334,3 +334,36 @@ def test_compiled_function_code_generator_failure_warns(tmp_path, monkeypatch):
     with pytest.warns(sqp_module.CompileWarning, match="cannot generate its C code: Error in CodeGenerator"):
         assert sqp_module.compiled_function(ca.Function("f1", [x], [x**2]), cache_dir=tmp_path) is None
     assert not list(tmp_path.glob("*.so")) and not list(tmp_path.iterdir())  # no partial file, no temporary folder
+
+
+def test_compiled_copies_are_keyed_on_what_changes_the_code(tmp_path, monkeypatch):
+    """A constant of the expression or the Hessian model changes the derivative function: each gets its
+    own cached copy, and each copy gives its own virtual machine's outputs; the same NLP built again
+    loads its copy (no new file)."""
+    import shutil
+
+    from p2popt.problems.solver import NLP
+
+    if shutil.which("cc") is None and shutil.which("gcc") is None:
+        pytest.skip("no C compiler")
+    monkeypatch.setenv("P2POPT_CACHE_DIR", str(tmp_path))
+
+    def nlp(shift: float):
+        x = ca.SX.sym("x", 2)
+        r = ca.vertcat(x[0] - shift, 10.0 * (x[1] - x[0] ** 2))
+        return NLP("ls2", x, ca.SX(0, 1), ca.sumsqr(r), ca.vertcat(x[0] * x[1]), residual=r)
+
+    variants = [(nlp(1.0), "exact"), (nlp(1.0), "gauss-newton"), (nlp(2.0), "exact")]
+    rng = np.random.default_rng(1)
+    for problem, hessian in variants:
+        built = SqpSolver(problem, SqpSettings(hessian=hessian, compile="yes"))
+        vm = SqpSolver(problem, SqpSettings(hessian=hessian))
+        assert built.compiled
+        for _ in range(5):
+            args = (rng.normal(size=2), np.zeros(0), rng.normal(size=1))
+            for a, b in zip(built._eval_derivatives(*args), vm._eval_derivatives(*args), strict=True):
+                assert np.array_equal(a, b)
+    libs = set((tmp_path / "casadi").glob("*.so"))
+    assert len(libs) == 3
+    again = SqpSolver(nlp(1.0), SqpSettings(hessian="gauss-newton", compile="cached"))
+    assert again.compiled and set((tmp_path / "casadi").glob("*.so")) == libs
