@@ -261,7 +261,109 @@ def test_compiled_derivatives_equal_the_virtual_machine(tmp_path, monkeypatch):
     monkeypatch.setenv("P2POPT_CACHE_DIR", str(tmp_path / "empty"))
     assert not SqpSolver(nlp, SqpSettings(compile="cached")).compiled
     monkeypatch.setattr(sqp_module.shutil, "which", lambda name: None)
-    fallback = SqpSolver(nlp, SqpSettings(max_iter=100, compile="yes"))
+    with pytest.warns(sqp_module.CompileWarning, match="no C compiler"):
+        fallback = SqpSolver(nlp, SqpSettings(max_iter=100, compile="yes"))
     assert not fallback.compiled and np.array_equal(fallback.solve(**kw).x, a.x)
     with pytest.raises(BadInputError, match="compile"):
         SqpSettings(compile="always")
+
+
+def test_pinned_variable_multiplier_after_an_elastic_step():
+    """An inconsistent linearisation (a row only a pinned variable moves) takes the elastic step; the
+    pinned variable's bound multiplier then closes the elastic QP's stationarity (its penalised cost),
+    as the QP with that variable kept in (bounds ``lbx == ubx``) reports it."""
+    x = ca.SX.sym("x", 2)
+    nlp = {"x": x, "f": (x[0] - 2.0) ** 2 + (x[1] - 1.0) ** 2 + x[0] * x[1], "g": ca.sumsqr(x)}
+    kw = dict(x0=[0.0, 0.5], lbx=[-3.0, 0.5], ubx=[3.0, 0.5], lbg=[1.25], ubg=[1.25])
+    outs = [
+        SqpSolver(nlp, SqpSettings(max_iter=1, projection="shift", eliminate_fixed=e)).solve(**kw)
+        for e in (False, True)
+    ]
+    np.testing.assert_allclose(outs[1].x, outs[0].x, atol=1e-9)
+    np.testing.assert_allclose(outs[1].lam_x, outs[0].lam_x, atol=1e-6)
+    assert abs(outs[0].lam_x[1]) > 0.1
+
+
+def test_compiled_function_bad_cache_warns_and_a_broken_copy_is_rebuilt(tmp_path):
+    """A cache folder that cannot be made, and a cached library that does not load (a truncated
+    write), give one-line warnings and the virtual machine (``None``); with ``build`` the broken copy
+    is compiled again and then serves the same outputs."""
+    import shutil
+
+    from p2popt.problems.sqp import CompileWarning, compiled_function
+
+    if shutil.which("cc") is None and shutil.which("gcc") is None:
+        pytest.skip("no C compiler")
+    x = ca.SX.sym("x", 2)
+    F = ca.Function("tiny", [x], [ca.sin(x[0]) * x[1]])
+    (tmp_path / "file").write_text("not a folder")
+    with pytest.warns(CompileWarning, match="P2POPT_CACHE_DIR") as caught:
+        assert compiled_function(F, cache_dir=tmp_path / "file" / "cache") is None
+    assert len(caught) == 1 and "\n" not in str(caught[0].message)
+    cache, other = tmp_path / "cache", tmp_path / "other"
+    assert compiled_function(F, build=False, cache_dir=cache) is None  # nothing cached: quietly none
+    good = compiled_function(F, cache_dir=cache)
+    (built,) = cache.glob("*.so")
+    other.mkdir()
+    lib = other / built.name  # a broken copy (a truncated write) in a cache this process has not loaded from
+    lib.write_bytes(built.read_bytes()[:100])
+    with pytest.warns(CompileWarning, match="does not load"):
+        assert compiled_function(F, build=False, cache_dir=other) is None
+    rebuilt = compiled_function(F, cache_dir=other)
+    assert rebuilt is not None and lib.stat().st_size > 100
+    v = np.array([0.3, -2.0])
+    assert float(rebuilt(v)) == float(good(v)) == float(F(v))
+
+
+def test_compiled_function_code_generator_failure_warns(tmp_path, monkeypatch):
+    """CasADi's code generator failing (e.g. a function it cannot generate) is a warning and the virtual
+    machine, not an exception out of a batch's build."""
+    import shutil
+
+    from p2popt.problems import sqp as sqp_module
+
+    if shutil.which("cc") is None and shutil.which("gcc") is None:
+        pytest.skip("no C compiler")
+
+    class Refusing:
+        def __init__(self, *args, **kwargs):
+            raise RuntimeError("Error in CodeGenerator: not supported")
+
+    x = ca.SX.sym("x")
+    monkeypatch.setattr(sqp_module.ca, "CodeGenerator", Refusing)
+    with pytest.warns(sqp_module.CompileWarning, match="cannot generate its C code: Error in CodeGenerator"):
+        assert sqp_module.compiled_function(ca.Function("f1", [x], [x**2]), cache_dir=tmp_path) is None
+    assert not list(tmp_path.glob("*.so")) and not list(tmp_path.iterdir())  # no partial file, no temporary folder
+
+
+def test_compiled_copies_are_keyed_on_what_changes_the_code(tmp_path, monkeypatch):
+    """A constant of the expression or the Hessian model changes the derivative function: each gets its
+    own cached copy, and each copy gives its own virtual machine's outputs; the same NLP built again
+    loads its copy (no new file)."""
+    import shutil
+
+    from p2popt.problems.solver import NLP
+
+    if shutil.which("cc") is None and shutil.which("gcc") is None:
+        pytest.skip("no C compiler")
+    monkeypatch.setenv("P2POPT_CACHE_DIR", str(tmp_path))
+
+    def nlp(shift: float):
+        x = ca.SX.sym("x", 2)
+        r = ca.vertcat(x[0] - shift, 10.0 * (x[1] - x[0] ** 2))
+        return NLP("ls2", x, ca.SX(0, 1), ca.sumsqr(r), ca.vertcat(x[0] * x[1]), residual=r)
+
+    variants = [(nlp(1.0), "exact"), (nlp(1.0), "gauss-newton"), (nlp(2.0), "exact")]
+    rng = np.random.default_rng(1)
+    for problem, hessian in variants:
+        built = SqpSolver(problem, SqpSettings(hessian=hessian, compile="yes"))
+        vm = SqpSolver(problem, SqpSettings(hessian=hessian))
+        assert built.compiled
+        for _ in range(5):
+            args = (rng.normal(size=2), np.zeros(0), rng.normal(size=1))
+            for a, b in zip(built._eval_derivatives(*args), vm._eval_derivatives(*args), strict=True):
+                assert np.array_equal(a, b)
+    libs = set((tmp_path / "casadi").glob("*.so"))
+    assert len(libs) == 3
+    again = SqpSolver(nlp(1.0), SqpSettings(hessian="gauss-newton", compile="cached"))
+    assert again.compiled and set((tmp_path / "casadi").glob("*.so")) == libs
