@@ -79,17 +79,15 @@ class MeshWarning(UserWarning):
 
 @dataclass(frozen=True, eq=False)
 class _MeshQuery:
-    """What the closest-point queries of a mesh need, made once: ``(F, 3, 3)`` triangles, ``(F, 3)``
-    face normals and vertex indices, ``(V, 3)`` vertex normals, the faces' r-tree and the k-d tree of
-    the referenced vertices, and whether the mesh is a closed outward-oriented volume.
+    """What the normal and inside queries of a mesh need, made once: ``(F, 3, 3)`` triangles,
+    ``(F, 3)`` face normals and vertex indices, ``(V, 3)`` vertex normals, and whether the mesh is a
+    closed outward-oriented volume.
     """
 
     triangles: np.ndarray
     face_normals: np.ndarray
     faces: np.ndarray
     vertex_normals: np.ndarray
-    rtree: object
-    kdtree: object
     is_volume: bool
 
 
@@ -257,47 +255,21 @@ class GraspObject:
         return np.asarray(closest, dtype=float), np.asarray(signed, dtype=float), normals
 
     def _closest_points(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``trimesh.proximity.closest_point`` on the smooth-shaded mesh (the same candidate faces,
-        the same arithmetic and tie rule, so the same answers), with its k-d tree, r-tree and arrays
-        made once per object instead of on every call.
+        """Closest points ``(k, 3)``, unsigned distances ``(k,)`` and face indices ``(k,)`` on the
+        smooth-shaded mesh: ``trimesh.proximity.closest_point`` (its r-tree and k-d tree are cached on
+        that mesh).
         """
-        q = self._smooth_query
-        distance = q.kdtree.query(points)[0].reshape((-1, 1)) + trimesh.tol.merge
-        # the candidate faces of all points in one array, ``counts`` per point
-        all_candidates, counts = q.rtree.intersection_v(points - distance, points + distance)
-        num = counts.astype(np.int64)
-        query_point = points[np.repeat(np.arange(len(points)), num), :]
-        query_close = trimesh.triangles.closest_point(q.triangles[all_candidates], query_point)
-        group = np.cumsum(num)[:-1]
-        vector = query_point - query_close
-        dist2 = trimesh.util.diagonal_dot(vector, vector)
-        idxs = np.int32([qd.argsort()[:2] if len(qd) > 1 else [0, 0] for qd in np.array_split(dist2, group)])
-        idxs[1:] += group.reshape(-1, 1)
-        two_points, two_dists, two_candidates = query_close[idxs], dist2[idxs], all_candidates[idxs]
-        close, tid, dist = query_close[idxs[:, 0]], two_candidates[:, 0], two_dists[:, 0]
-        # the same closest point on two faces: the face whose normal points most toward the query
-        mask = (np.ptp(two_dists, axis=1) < trimesh.tol.merge) & np.all(np.abs(two_dists) > trimesh.tol.merge, axis=1)
-        if np.any(mask):
-            unit = vector[idxs[mask]] / two_dists[mask].reshape(-1, 2, 1) ** 0.5
-            dots = (q.face_normals[two_candidates[mask]] * unit).sum(axis=2)
-            pick = dots.argmax(axis=1)
-            tid[mask] = two_candidates[mask, pick]
-            dist[mask] = two_dists[mask, pick]
-            close[mask] = two_points[mask, pick]
-        return close, dist**0.5, tid
+        close, dist, tid = trimesh.proximity.closest_point(self._smooth_mesh, points)
+        return np.asarray(close, dtype=float), np.asarray(dist, dtype=float), np.asarray(tid)
 
     @cached_property
     def _smooth_query(self) -> _MeshQuery:
-        from scipy.spatial import cKDTree
-
         smooth = self._smooth_mesh
         return _MeshQuery(
             triangles=np.array(smooth.triangles, dtype=float),
             face_normals=np.array(smooth.face_normals, dtype=float),
             faces=np.array(smooth.faces),
             vertex_normals=np.array(smooth.vertex_normals, dtype=float),
-            rtree=smooth.triangles_tree,
-            kdtree=cKDTree(smooth.vertices[smooth.referenced_vertices]),
             is_volume=bool(self.watertight and self.mesh.is_volume),
         )
 
