@@ -151,3 +151,26 @@ def test_console_script_exit_code(tmp_path):
     )
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr and "does not exist" in proc.stderr
+
+
+def test_warnings_print_as_one_line_and_the_blas_limit_ends_with_the_command(tmp_path, capsys):
+    """A command's warnings reach stderr as one ``warning: ...`` line each (no source line), and the
+    one-thread BLAS limit it runs under is lifted when ``main`` returns (callers in-process keep theirs)."""
+    import trimesh
+    from threadpoolctl import threadpool_info
+
+    from p2popt.objects import make_builtin
+
+    box = make_builtin("cube-20mm")
+    path = tmp_path / "open_box.obj"
+    trimesh.Trimesh(box.vertices, box.faces[:-1], process=False).export(path)
+    before = {p["filepath"]: p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"}
+    assert before and max(before.values()) > 1, "the test needs a multi-threaded BLAS before the command"
+    code = main(["solve", "precise", "--object", str(path), "--starts", "1", "--out", str(tmp_path / "r.json")])
+    err = capsys.readouterr().err
+    assert code in (0, 1)
+    lines = [ln for ln in err.splitlines() if "not watertight" in ln]
+    assert len(lines) == 1 and lines[0].startswith("warning: "), err
+    assert "warnings.warn" not in err and "MeshWarning" not in err
+    after = {p["filepath"]: p["num_threads"] for p in threadpool_info() if p["filepath"] in before}
+    assert after == before

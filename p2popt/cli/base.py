@@ -39,14 +39,30 @@ def main(argv: list[str] | None = None) -> int:
     document, a ``p2popt.cli.error/1`` one (see :mod:`p2popt.cli.output`).
     """
     import sys
+    import warnings
 
     from threadpoolctl import threadpool_limits
 
-    # one BLAS thread: the commands work on small dense matrices (QPs of a few hundred rows), where
-    # OpenBLAS' threads only spin on shared cores (measured: the quickstart 8.5 -> 6.2 CPU s on a
-    # loaded 2-core machine); batch and design workers already run one thread each
-    threadpool_limits(limits=1, user_api="blas")
     args = list(sys.argv[1:] if argv is None else argv)
+    # one BLAS thread while the command runs (restored after it, for callers of main() in-process): the
+    # commands work on small dense matrices (QPs of a few hundred rows), where OpenBLAS' threads only
+    # spin on shared cores (measured: the quickstart 8.5 -> 6.2 CPU s on a loaded 2-core machine); batch
+    # and design workers already run one thread each. Warnings print as one line each.
+    with threadpool_limits(limits=1, user_api="blas"), warnings.catch_warnings():
+        warnings.showwarning = _one_line_warning
+        return _run(args)
+
+
+def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:  # noqa: ANN001
+    """Print a warning as ``warning: <message>`` on one line of standard error."""
+    from rich.markup import escape
+
+    text = escape(" ".join(str(message).split()))
+    Console(stderr=True, highlight=False, soft_wrap=True).print(f"[yellow]warning:[/yellow] {text}")
+
+
+def _run(args: list[str]) -> int:
+    """Run the command line ``args``; every failure becomes a one-line error and an exit code."""
     state: dict = {}  # per run: did the command take --json, was its document written
     try:
         cli.main(args=args, prog_name="p2popt", standalone_mode=False, obj=state)
