@@ -22,24 +22,14 @@ MU = 0.5
 MAX_STARTS = 6
 
 
-def _first_valid(problem, seed=0):
-    tried = []
-    for k in range(MAX_STARTS):
-        g = problem.solve_start(k, seed)
-        tried.append(g)
-        if g.valid:
-            return g, tried
-    return None, tried
-
-
 @pytest.fixture(scope="module")
-def power_grasps(hands):
+def power_grasps(hands, first_valid_start):
     out = {}
     for hand_name in ("xhand", "allegro"):
         for obj_name in ("sphere-60mm", "box-50x50x120mm"):
             hand, obj = hands(hand_name), load_object(obj_name)
             problem = PowerGraspProblem(hand, obj)
-            out[(hand_name, obj_name)] = (hand, obj, problem, *_first_valid(problem))
+            out[(hand_name, obj_name)] = (hand, obj, problem, *first_valid_start(problem, MAX_STARTS))
     return out
 
 
