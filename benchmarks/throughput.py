@@ -46,6 +46,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -61,16 +62,27 @@ def _cpu() -> float:
     return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
 
 
-def run(
-    problem: str,
-    hand: str,
-    objects: list[str],
-    seeds: list[int],
-    starts: int,
-    solver: str,
-    workers: int,
-    trajectories: bool = False,
-) -> dict:
+@dataclass(frozen=True)
+class JobSet:
+    """The jobs of one benchmark row: ``problem`` on ``hand`` x ``objects`` x ``seeds``, ``starts`` each,
+    solved by ``solver`` on ``workers`` processes, with or without approach trajectories."""
+
+    problem: str
+    hand: str
+    objects: list[str]
+    seeds: list[int]
+    starts: int
+    solver: str
+    workers: int
+    trajectories: bool = False
+
+
+def _compiled_copies(cache: Path) -> set[Path]:
+    """The compiled function libraries in the disk cache folder ``cache``."""
+    return set(cache.glob("*.so")) if cache.is_dir() else set()
+
+
+def run(js: JobSet) -> dict:
     """One batch in this process; CPU counted from the process start (imports included)."""
     from p2popt.batch import plan, run_batch
     from p2popt.results import SolveResult
@@ -81,11 +93,12 @@ def run(
         cache = function_cache_dir()
     except ImportError:  # a tree without compiled functions
         cache = Path(tempfile.gettempdir()) / "p2popt-no-cache"
-    cached = set(cache.glob("*.so")) if cache.is_dir() else set()
-    jobs = plan(problem, [hand], objects, seeds, starts=starts, trajectories=trajectories, solver=solver)
+    cached = _compiled_copies(cache)
+    jobs = plan(js.problem, [js.hand], js.objects, js.seeds, starts=js.starts, trajectories=js.trajectories,
+                solver=js.solver)
     with tempfile.TemporaryDirectory() as out:
         t0 = time.perf_counter()
-        summary = run_batch(jobs, out, workers=workers)
+        summary = run_batch(jobs, out, workers=js.workers)
         batch_wall, cpu = time.perf_counter() - t0, _cpu()
         errors = [o.message for o in summary.outcomes if o.status == "error"]
         results = [SolveResult.load(p) for p in sorted(Path(out).rglob("seed*.json"))]
@@ -100,21 +113,21 @@ def run(
         v, n = per_object.get(name, (0, 0))
         per_object[name] = (v + len(r.valid), n + len(r.grasps))
     return {
-        "problem": problem,
-        "solver": solver,
+        "problem": js.problem,
+        "solver": js.solver,
         "jobs": len(jobs),
         "starts": len(grasps),
         "valid": int(n_valid),
         "batch_wall_s": batch_wall,
         "cpu_s": cpu,
-        "compiled_now": len((set(cache.glob("*.so")) if cache.is_dir() else set()) - cached),
+        "compiled_now": len(_compiled_copies(cache) - cached),
         "cached_copies": len(cached),
         "ms_per_start_median": float(np.median(ms)),
         "ms_per_start_p90": float(np.percentile(ms, 90)),
         "iterations_median": float(np.median(iters)),
         "valid_rate": n_valid / max(len(grasps), 1),
         "per_object": {k: {"valid": v, "starts": n} for k, (v, n) in per_object.items()},
-        "trajectories": trajectories,
+        "trajectories": js.trajectories,
         "trajectory_attempts": len(attempts),
         "trajectories_found": sum(bool(t["success"]) for t in attempts),
         "with_trajectory": sum(g.trajectory is not None for g in grasps if g.valid),
@@ -122,23 +135,14 @@ def run(
     }
 
 
-def run_fresh(
-    problem: str,
-    hand: str,
-    objects: list[str],
-    seeds: list[int],
-    starts: int,
-    solver: str,
-    workers: int,
-    trajectories: bool = False,
-) -> dict:
+def run_fresh(js: JobSet) -> dict:
     """:func:`run` in a fresh Python process; adds the process's wall time and the rates."""
-    spec = json.dumps([problem, hand, objects, seeds, starts, solver, workers, trajectories])
+    spec = json.dumps(asdict(js))
     t0 = time.perf_counter()
     proc = subprocess.run([sys.executable, __file__, "--one", spec], capture_output=True, text=True, check=False)
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
-        raise SystemExit(f"{problem} {solver} failed:\n{proc.stderr[-2000:]}")
+        raise SystemExit(f"{js.problem} {js.solver} failed:\n{proc.stderr[-2000:]}")
     r = json.loads(proc.stdout.strip().splitlines()[-1])
     r["wall_s"] = wall
     r["valid_per_s"] = r["valid"] / wall
@@ -148,7 +152,7 @@ def run_fresh(
 
 def main() -> None:
     if len(sys.argv) == 3 and sys.argv[1] == "--one":  # the child process of run_fresh
-        print(json.dumps(run(*json.loads(sys.argv[2]))))
+        print(json.dumps(run(JobSet(**json.loads(sys.argv[2])))))
         return
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="two precise objects x one seed, one power object, 8 starts")
@@ -176,11 +180,12 @@ def main() -> None:
     for problem in problems:
         hand, objects, seeds, starts = cases[problem]
         for solver in solvers:
-            r = run_fresh(problem, hand, objects, seeds, starts, solver, args.workers)
+            js = JobSet(problem, hand, objects, seeds, starts, solver, args.workers)
+            r = run_fresh(js)
             rows.append(r)
             _print_run(r)
             if args.trajectories:
-                t = run_fresh(problem, hand, objects, seeds, starts, solver, args.workers, trajectories=True)
+                t = run_fresh(replace(js, trajectories=True))
                 _print_run(t)
                 traj_rows.append((r, t))
     print()
