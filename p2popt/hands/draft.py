@@ -297,6 +297,16 @@ def _shape_mesh(go: pin.GeometryObject) -> trimesh.Trimesh:
     return trimesh.Trimesh(verts).convex_hull
 
 
+def _place(model: pin.Model, data: pin.Data, q_fingers: np.ndarray) -> None:
+    """Place ``data``'s frames with the wrist (free flyer) at the world origin and the fingers at
+    ``q_fingers`` (rad).
+    """
+    q = pin.neutral(model)
+    q[:7] = [0, 0, 0, 0, 0, 0, 1]
+    q[7:] = q_fingers
+    pin.framesForwardKinematics(model, data, q)
+
+
 def _workspace(model: pin.Model, chains: list[_Chain], seed: int) -> dict:
     """Tip-centre samples ``(N, 3)`` (wrist frame) and base points of every chain."""
     rng = np.random.default_rng(seed)
@@ -439,10 +449,7 @@ def _palmar(model, c: _Chain, q_fingers, lower, upper, qidx) -> np.ndarray:
     centre = np.mean(np.vstack([m.vertices for m in c.tip_shapes]), axis=0)
 
     def at(qf):
-        q = pin.neutral(model)
-        q[:7] = [0, 0, 0, 0, 0, 0, 1]
-        q[7:] = qf
-        pin.framesForwardKinematics(model, data, q)
+        _place(model, data, qf)
         M = data.oMf[c.tip_frame]
         return M.act(centre), np.asarray(M.rotation).copy()
 
@@ -483,11 +490,9 @@ def _pinch(model, thumb: _Chain, index: _Chain, q0, lower, upper, qidx, seed) ->
     scale = 0.5 * float(np.ptp(np.vstack([m.vertices for m in index.tip_shapes]), axis=0).max())
 
     def evaluate(x):
-        q = pin.neutral(model)
-        q[:7] = [0, 0, 0, 0, 0, 0, 1]
-        q[7:] = q0
-        q[7 + idx] = x
-        pin.framesForwardKinematics(model, data, q)
+        qf = np.array(q0, dtype=float)
+        qf[idx] = x
+        _place(model, data, qf)
         Mt, Mi = data.oMf[thumb.tip_frame], data.oMf[index.tip_frame]
         gap = pair.distance(Mt, Mi)
         ct, pt = Mt.act(centres[id(thumb)]), Mt.rotation @ palm[id(thumb)]
@@ -524,10 +529,7 @@ def _pulp(model, c: _Chain, q_open, lower, upper, qidx) -> tuple[np.ndarray, np.
     face, two on an edge, the cone's on a vertex).
     """
     data = model.createData()
-    q = pin.neutral(model)
-    q[:7] = [0, 0, 0, 0, 0, 0, 1]
-    q[7:] = q_open
-    pin.framesForwardKinematics(model, data, q)
+    _place(model, data, q_open)
     M = data.oMf[c.tip_frame]
     jid = model.getJointId(c.actuated[-1])
     a = M.rotation.T @ (data.oMi[jid].rotation @ _joint_axis(model, jid))
@@ -563,10 +565,7 @@ def _best_pair(model, thumb: _Chain, index: _Chain, q_fingers, pads, pulp) -> tu
         The reordered thumb and index candidates and a sentence saying what was done.
     """
     data = model.createData()
-    q = pin.neutral(model)
-    q[:7] = [0, 0, 0, 0, 0, 0, 1]
-    q[7:] = q_fingers
-    pin.framesForwardKinematics(model, data, q)
+    _place(model, data, q_fingers)
     Mt, Mi = data.oMf[thumb.tip_frame], data.oMf[index.tip_frame]
     s = 0.5 * float(np.ptp(np.vstack([m.vertices for m in index.tip_shapes]), axis=0).max())
     T = [(Mt.act(p), Mt.rotation @ n) for p, n in pads["thumb"]]
@@ -597,10 +596,7 @@ def _pads(
 ) -> list[tuple[np.ndarray, np.ndarray]]:
     """Pad candidates on ``c``'s tip (tip-link frame): ray hits facing ``other`` at ``q_fingers``."""
     data = model.createData()
-    q = pin.neutral(model)
-    q[:7] = [0, 0, 0, 0, 0, 0, 1]
-    q[7:] = q_fingers
-    pin.framesForwardKinematics(model, data, q)
+    _place(model, data, q_fingers)
     M, Mo = data.oMf[c.tip_frame], data.oMf[other.tip_frame]
     mesh = trimesh.util.concatenate(c.tip_shapes).convex_hull
     other_c = Mo.act(np.mean(np.vstack([m.vertices for m in other.tip_shapes]), axis=0) if target is None else target)
