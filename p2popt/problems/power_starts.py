@@ -290,14 +290,19 @@ class PowerStarts:
         if s.snap <= 0:
             return q
         world = self.world
+
+        def nearest(tips):
+            """The tips' nearest object witness within ``snap``, or None."""
+            ws = [w for w in world.witnesses(shapes=tips, activation=s.snap, table=False, self_collision=False)
+                  if w.other.startswith("object")]
+            return min(ws, key=lambda w: w.distance) if ws else None
+
         world.set_frame_poses(hand.frame_poses(T, q))
         for f in hand.fingers.values():
             tips, shapes, idx = self._tip_of[f.name], hand.shapes_of([f.name]), np.asarray(f.q_indices)
-            ws = [w for w in world.witnesses(shapes=tips, activation=s.snap, table=False, self_collision=False)
-                  if w.other.startswith("object")]
-            if not ws:
+            w = nearest(tips)
+            if w is None:
                 continue
-            w = min(ws, key=lambda w: w.distance)
             if not (s.touch < w.distance <= s.snap or w.distance < -SNAP_DEPTH):
                 continue
             qf = q.copy()
@@ -314,14 +319,10 @@ class PowerStarts:
                 dq = np.linalg.lstsq(J, target, rcond=1e-6)[0]
                 qf[idx] = np.clip(qf[idx] + dq, hand.lower[idx], hand.upper[idx])
                 world.place_shapes(hand.frame_poses(T, qf), shapes)
-                ws = [w for w in world.witnesses(shapes=tips, activation=s.snap, table=False, self_collision=False)
-                      if w.other.startswith("object")]
-                if not ws:
+                w = nearest(tips)
+                if w is None or -s.touch <= w.distance <= s.touch:
                     break
-                w = min(ws, key=lambda w: w.distance)
-                if -s.touch <= w.distance <= s.touch:
-                    break
-            ok = bool(ws) and -s.touch <= w.distance <= s.touch
+            ok = w is not None and -s.touch <= w.distance <= s.touch
             ok = ok and world.min_distance(shapes, activation=s.touch, table=self.table) >= -s.touch
             if ok:
                 q = qf
