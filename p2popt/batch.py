@@ -278,10 +278,17 @@ def _built(problem: str, hand_spec: str, object_spec: str, scale: float | None, 
         warnings.simplefilter("always")
         obj = load_object(object_spec, scale=scale, table=table)
     problem_ = get_problem(problem, kind="grasp").build(hand, obj, settings=settings)
-    compile_ = getattr(getattr(problem_, "solver", None), "compile", None)
-    if compile_ is not None:
-        compile_(build=False)  # a C-compiled copy of the SQP derivatives when the disk cache has one
+    _compile_solver(problem_, build=False)  # a C-compiled copy of the SQP derivatives when the disk cache has one
     return hand, obj, problem_, tuple(dict.fromkeys(hand_notes + _notes(caught)))
+
+
+def _compile_solver(problem: Any, build: bool) -> None:
+    """Give ``problem``'s solver its compiled derivatives when it has them (the SQP): a cached copy, or
+    with ``build`` one compiled now when the cache has none; other solvers are left as they are.
+    """
+    compile_ = getattr(getattr(problem, "solver", None), "compile", None)
+    if compile_ is not None:
+        compile_(build=build)
 
 
 def run_job(job: BatchJob, out_dir: str | os.PathLike) -> JobOutcome:
@@ -475,9 +482,8 @@ def _prebuild(todo: Sequence[BatchJob]) -> None:
             problem = _built(*key)[2]
         except Exception:  # noqa: BLE001, S112 - the worker running the job records the error
             continue
-        compile_ = getattr(getattr(problem, "solver", None), "compile", None)
-        if compile_ is not None and starts[key] >= COMPILE_MIN_STARTS:
-            compile_(build=True)
+        if starts[key] >= COMPILE_MIN_STARTS:
+            _compile_solver(problem, build=True)
 
 
 def _run_processes(todo, out: Path, workers: int, done) -> bool:
