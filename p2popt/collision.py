@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import fcl
@@ -128,16 +128,8 @@ class CollisionWorld:
 
     def set_frame_poses(self, frame_poses: Sequence[np.ndarray]) -> None:
         """Place every hand shape from world poses ``(4, 4)`` of all model frames."""
-        poses = []
-        for i, s in enumerate(self.hand.shapes):
-            T = frame_poses[s.frame_id] @ s.link_T_shape
-            obj = self._shape_objs[i]
-            obj.setRotation(T[:3, :3])  # half the cost of building an fcl.Transform
-            obj.setTranslation(T[:3, 3])
-            self._shape_center[i] = T[:3, 3]
-            poses.append(T)
-        self._poses = poses
-        self._shape_box = None
+        self._poses = [None] * len(self.hand.shapes)
+        self._place(frame_poses, range(len(self.hand.shapes)))
 
     def place_shapes(self, frame_poses: Sequence[np.ndarray], shapes: Sequence[int]) -> None:
         """Move only the hand shapes ``shapes`` to world poses ``(4, 4)`` of all model frames; the other
@@ -147,11 +139,15 @@ class CollisionWorld:
         if self._poses is None:
             self.set_frame_poses(frame_poses)
             return
+        self._place(frame_poses, shapes)
+
+    def _place(self, frame_poses: Sequence[np.ndarray], shapes: Iterable[int]) -> None:
+        """Place the hand shapes ``shapes`` (FCL objects, centres, poses) from the model frames' poses."""
         for i in shapes:
             s = self.hand.shapes[i]
             T = frame_poses[s.frame_id] @ s.link_T_shape
             obj = self._shape_objs[i]
-            obj.setRotation(T[:3, :3])
+            obj.setRotation(T[:3, :3])  # half the cost of building an fcl.Transform
             obj.setTranslation(T[:3, 3])
             self._shape_center[i] = T[:3, 3]
             self._poses[i] = T
