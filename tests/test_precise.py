@@ -175,3 +175,56 @@ def test_lazy_round_check_gives_the_same_verdicts(hands):
             else:
                 assert a.metrics == b.metrics and a.reasons == b.reasons
     assert skipped > 0
+
+
+def _pinch_starts(hand, obj, world: bool):
+    from p2popt.collision import default_self_pairs
+    from p2popt.problems.pinch_starts import PinchStarts
+
+    pieces = [(np.asarray(p.vertices), np.asarray(p.faces)) for p in obj.pieces]
+    w = CollisionWorld(hand, pieces, table=False, self_pairs=default_self_pairs(hand)) if world else None
+    var_idx = np.concatenate([hand.thumb.q_indices, hand.index.q_indices]).astype(int)
+    return PinchStarts(hand, obj, hand.posture("tucked"), var_idx, False, 1, 6e-3, "auto", w)
+
+
+def test_penetrating_start_is_placed_clear_of_the_object(hands):
+    """A drawn pinch across the 12 mm of a 100 mm toast, at its centre, has the palm and the tucked
+    fingers deep inside; the start is placed again (other rolls, the pinch moved toward the hand) with
+    the same pinch axis and aperture, and a fresh FCL world measures it clear."""
+    from p2popt.problems.pinch_starts import START_PENETRATION
+
+    hand = hands("xhand")
+    obj = load_object("toast")
+    drawn, placed = _pinch_starts(hand, obj, False), _pinch_starts(hand, obj, True)
+    pieces = [(np.asarray(p.vertices), np.asarray(p.faces)) for p in obj.pieces]
+    check = CollisionWorld(hand, pieces, table=False)
+    moved = 0
+    for k in range(6):
+        a, b = drawn.guess(k, 0), placed.guess(k, 0)
+        check.set_configuration(a.world_T_wrist, a.q)
+        pen_a = check.penetration()["object"]
+        check.set_configuration(b.world_T_wrist, b.q)
+        pen_b = check.penetration()["object"]
+        assert pen_b <= START_PENETRATION + 1e-9
+        np.testing.assert_array_equal(a.q, b.q)
+        # the pad line is along the same pinch axis
+        pads = [hand.pad_points_world(g.world_T_wrist, g.q, f, [0])[0][0] for g in (a, b) for f in ("thumb", "index")]
+        ua, ub = pads[1] - pads[0], pads[3] - pads[2]
+        assert ua @ ub / np.linalg.norm(ua) / np.linalg.norm(ub) > 1 - 1e-9
+        if pen_a > START_PENETRATION:
+            moved += 1
+            assert not np.allclose(a.world_T_wrist, b.world_T_wrist)
+        else:
+            np.testing.assert_array_equal(a.world_T_wrist, b.world_T_wrist)
+    assert moved >= 3  # most toast starts pinch its thickness at the centre
+
+
+def test_clear_start_is_the_drawn_start(hands):
+    """The search leaves a start alone when the drawn pose is clear (the nut's starts)."""
+    hand = hands("xhand")
+    obj = load_object("m4-nut")
+    drawn, placed = _pinch_starts(hand, obj, False), _pinch_starts(hand, obj, True)
+    for k in range(4):
+        a, b = drawn.guess(k, 1), placed.guess(k, 1)
+        np.testing.assert_array_equal(a.world_T_wrist, b.world_T_wrist)
+        assert a.pads_thumb == b.pads_thumb and a.pads_index == b.pads_index

@@ -6,6 +6,17 @@ A start draws a pinch axis ``u`` (a hull face normal, by area), opens the apertu
 width along ``u`` plus a clearance, and places the wrist so that the pad midpoint sits on the
 object's centre along ``u``, rolled about ``u`` (randomly when free; with a table among the rolls
 that keep the hand highest).
+
+A free start whose hand penetrates the object by more than :data:`START_PENETRATION` (FCL, every
+hand shape against the object's pieces) is placed again: the other rolls about ``u`` (of
+:data:`START_ROLLS`), then with the pinch midpoint moved toward the hand, along the approach
+direction, to :data:`START_SHIFTS` points between the centre and :data:`START_DEPTH` inside the
+object's hand-side edge (a large flat object is pinched near its edge, the palm and the tucked
+fingers outside). The first clear candidate is taken (the drawn roll at the centre when it is
+clear, as without the search), else the least penetrating. Rounds seldom recover a start whose
+palm or tucked fingers sit millimetres inside the object (on the throughput benchmark's objects,
+starts with more than 3 mm of initial penetration end valid in a quarter of cases, against 96 %
+for the others; ``docs/precise.md``).
 """
 
 from __future__ import annotations
@@ -14,10 +25,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from p2popt.collision import CollisionWorld
 from p2popt.hands.model import Hand
 from p2popt.objects import GraspObject
 
-__all__ = ["PinchStarts", "StartGuess", "pad_clearance"]
+__all__ = ["START_DEPTH", "START_PENETRATION", "START_ROLLS", "START_SHIFTS", "PinchStarts", "StartGuess",
+           "pad_clearance"]
+
+#: Deepest hand-object penetration [m] (FCL) of a start taken as it is drawn.
+START_PENETRATION = 1e-3
+#: Rolls about the pinch axis tried for a start that penetrates (evenly spaced from the drawn one).
+START_ROLLS = 8
+#: Pinch midpoints tried per roll between the centre and the hand-side edge (the centre excluded).
+START_SHIFTS = 3
+#: Least depth [m] of the moved pinch midpoint inside the object's hand-side extent.
+START_DEPTH = 5e-3
 
 
 @dataclass(frozen=True)
@@ -43,6 +65,10 @@ class PinchStarts:
         contacts_per_finger: pads per finger.
         clearance: extra aperture over the object's width [m].
         pad_sampling: ``primary``, ``random`` or ``auto`` (see :class:`~p2popt.problems.precise.PreciseSettings`).
+        world: the problem's collision world (its hand and object pieces); with it, a free start that
+            penetrates the object is placed again (module docstring); its placement is left at the
+            last candidate (a round places it again).
+        tries: most candidate placements of such a start (1: the drawn one only).
     """
 
     def __init__(
@@ -55,8 +81,11 @@ class PinchStarts:
         contacts_per_finger: int,
         clearance: float,
         pad_sampling: str,
+        world: CollisionWorld | None = None,
+        tries: int = 1 + START_ROLLS * (1 + START_SHIFTS),
     ) -> None:
         self.hand, self.obj, self.table = hand, obj, table
+        self.world, self.tries = world, int(tries)
         self.q_base, self.var_idx = q_base, var_idx
         self.n, self.clearance, self.pad_sampling = contacts_per_finger, clearance, pad_sampling
         self._hull = obj.mesh.convex_hull
@@ -113,7 +142,7 @@ class PinchStarts:
             m_world = T[:3, :3] @ (0.5 * (self._lam_pt[li] + self._lam_pi[li])) + T[:3, 3]
             T[2, 3] += min(max(0.0, top - 1e-3 - m_world[2]), max(0.0, 1e-3 - self.lowest_point(T, q)))
         else:
-            T = self.pinch_pose(u, w0, li, centre)
+            T = self._clear_pose(u, w0, li, centre, q, verts)
         v = T[:3, :3] @ self.approach(li)
         sampling = self.pad_sampling
         if sampling == "auto":
@@ -125,6 +154,48 @@ class PinchStarts:
             pads_t = tuple(range(n))
             pads_i = tuple(range(n))
         return StartGuess(T, q, pads_t, pads_i, v)
+
+    def penetration(self, world_T_wrist: np.ndarray, q: np.ndarray) -> float:
+        """Deepest penetration [m, >= 0] of the hand's shapes into the object's pieces (FCL, ``world``)."""
+        assert self.world is not None
+        self.world.set_frame_poses(self.hand.frame_poses(world_T_wrist, q))
+        d = self.world.min_distance(range(len(self.hand.shapes)), activation=0.0, table=False)
+        return max(0.0, -d) if np.isfinite(d) else 0.0
+
+    def _clear_pose(
+        self, u: np.ndarray, w0: np.ndarray, li: int, centre: np.ndarray, q: np.ndarray, verts: np.ndarray
+    ) -> np.ndarray:
+        """Wrist pose ``(4, 4)`` of a free start: the drawn roll ``w0`` at ``centre`` when the hand is
+        clear of the object there, else the first clear (or least penetrating) of the other rolls and
+        pinch midpoints moved toward the hand (module docstring).
+        """
+        T = self.pinch_pose(u, w0, li, centre)
+        if self.world is None or self.tries <= 1:
+            return T
+        best, best_pen = T, self.penetration(T, q)
+        if best_pen <= START_PENETRATION:
+            return T
+        tried = 1
+        w1 = np.cross(u, w0)
+        rolls = 2 * np.pi * np.arange(START_ROLLS) / START_ROLLS
+        for m in range(START_SHIFTS + 1):
+            for j, a in enumerate(rolls):
+                if (m == 0 and j == 0) or tried >= self.tries:
+                    continue
+                v = np.cos(a) * w0 + np.sin(a) * w1
+                # the object's extent on the hand side (-v) of the centre, less the least depth
+                reach = max(0.0, float(np.max((centre - verts) @ v)) - START_DEPTH)
+                if m > 0 and reach <= 0.0:
+                    continue
+                c = centre - v * (reach * m / START_SHIFTS)
+                T = self.pinch_pose(u, v, li, c)
+                pen = self.penetration(T, q)
+                tried += 1
+                if pen <= START_PENETRATION:
+                    return T
+                if pen < best_pen:
+                    best, best_pen = T, pen
+        return best
 
     def approach(self, li: int) -> np.ndarray:
         """Wrist-frame approach direction (wrist -> pinch midpoint, normal to the pinch axis).

@@ -237,7 +237,7 @@ class PreciseGraspProblem:
         )
         s = self.settings
         self.starts = PinchStarts(
-            hand, obj, self.q_base, self.var_idx, self.table, n, s.clearance, s.pad_sampling
+            hand, obj, self.q_base, self.var_idx, self.table, n, s.clearance, s.pad_sampling, self.world
         )
         self.apertures = self.starts.apertures
         self.max_aperture = self.starts.max_aperture
