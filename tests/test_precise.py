@@ -228,3 +228,53 @@ def test_clear_start_is_the_drawn_start(hands):
         a, b = drawn.guess(k, 1), placed.guess(k, 1)
         np.testing.assert_array_equal(a.world_T_wrist, b.world_T_wrist)
         assert a.pads_thumb == b.pads_thumb and a.pads_index == b.pads_index
+
+
+def test_flush_pad_is_the_one_fcl_finds_flush(hands):
+    """The XHand primary pads' rounded normals leave part of the tip beyond them: a tip put with its
+    primary pad flush on a flat face (pad on the face, normal into it) enters it by the pad overhang,
+    more than the validity allowance, as FCL measures; the flush candidate enters it by nothing.
+    Allegro and Inspire keep their primary pads."""
+    from trimesh.geometry import align_vectors
+
+    from p2popt.problems.pinch_starts import flush_pad, pad_overhang
+
+    hand = hands("xhand")
+    obj = load_object("box-100x100x12mm")
+    pieces = [(np.asarray(p.vertices), np.asarray(p.faces)) for p in obj.pieces]
+    world = CollisionWorld(hand, pieces, table=False)
+    q = hand.posture("open")
+    wrist_T = hand.frame_poses(np.eye(4), q)
+    for finger in ("thumb", "index"):
+        f = hand.fingers[finger]
+        k = flush_pad(hand, finger)
+        assert k != 0
+        tip_shapes = [i for i, s in enumerate(hand.shapes) if s.frame_id == f.tip_frame_id]
+        for pad, expect in ((0, pad_overhang(hand, finger, 0)), (k, 0.0)):
+            p, n = f.pads[pad], f.pad_normals[pad]
+            # world_T_tip: the pad at the top face's centre (z = 6 mm), its outward normal along -z
+            T_tip = align_vectors(n, [0.0, 0.0, -1.0])
+            T_tip[:3, 3] = np.array([0.0, 0.0, 6e-3]) - T_tip[:3, :3] @ p
+            world.set_configuration(T_tip @ np.linalg.inv(wrist_T[f.tip_frame_id]), q)
+            pen = max(0.0, -world.min_distance(tip_shapes, activation=0.0, table=False))
+            assert pen == pytest.approx(expect, abs=0.05e-3), (finger, pad)
+        assert pad_overhang(hand, finger, 0) > tol.PENETRATION_MAX
+    for name in ("allegro", "inspire"):
+        assert (flush_pad(hands(name), "thumb"), flush_pad(hands(name), "index")) == (0, 0)
+
+
+def test_starts_on_faces_wider_than_the_tip_use_the_flush_pads(hands):
+    """Toast starts pinching its 12 mm thickness (faces 100 mm wide) use the flush pads; those across
+    its narrow 12 mm sides and every nut start keep the primary pads."""
+    hand = hands("xhand")
+    toast = _pinch_starts(hand, load_object("toast"), True)
+    seen = set()
+    for k in range(12):
+        g = toast.guess(k, 0)
+        pts = [hand.pad_points_world(g.world_T_wrist, g.q, f, [0])[0][0] for f in ("thumb", "index")]
+        across_z = abs((pts[1] - pts[0])[2]) > 0.9 * np.linalg.norm(pts[1] - pts[0])
+        assert (g.pads_thumb, g.pads_index) == (((2,), (2,)) if across_z else ((0,), (0,)))
+        seen.add(across_z)
+    assert seen == {True, False}
+    nut = _pinch_starts(hand, load_object("m4-nut"), True)
+    assert all(nut.guess(k, 0).pads_thumb == (0,) for k in range(8))

@@ -25,12 +25,24 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from p2popt import tol
 from p2popt.collision import CollisionWorld
 from p2popt.hands.model import Hand
 from p2popt.objects import GraspObject
 
-__all__ = ["START_DEPTH", "START_PENETRATION", "START_ROLLS", "START_SHIFTS", "PinchStarts", "StartGuess",
-           "pad_clearance"]
+__all__ = [
+    "FLUSH_NORMAL_ANGLE",
+    "START_DEPTH",
+    "START_PENETRATION",
+    "START_ROLLS",
+    "START_SHIFTS",
+    "PinchStarts",
+    "StartGuess",
+    "flush_pad",
+    "pad_clearance",
+    "pad_overhang",
+    "tip_width",
+]
 
 #: Deepest hand-object penetration [m] (FCL) of a start taken as it is drawn.
 START_PENETRATION = 1e-3
@@ -40,6 +52,8 @@ START_ROLLS = 8
 START_SHIFTS = 3
 #: Least depth [m] of the moved pinch midpoint inside the object's hand-side extent.
 START_DEPTH = 5e-3
+#: Largest angle [rad] between a flush pad candidate's normal and the primary pad's.
+FLUSH_NORMAL_ANGLE = np.radians(15.0)
 
 
 @dataclass(frozen=True)
@@ -90,6 +104,9 @@ class PinchStarts:
         self.n, self.clearance, self.pad_sampling = contacts_per_finger, clearance, pad_sampling
         self._hull = obj.mesh.convex_hull
         self._pinch_geometry()
+        self.flush_pads = (flush_pad(hand, "thumb"), flush_pad(hand, "index"))
+        self.tip_width = min(tip_width(hand, "thumb"), tip_width(hand, "index"))
+        self._facet_width: np.ndarray | None = None
 
     def _pinch_geometry(self) -> None:
         """Pad geometry in the wrist frame along the pinch -> open interpolation of thumb/index."""
@@ -118,7 +135,7 @@ class PinchStarts:
         rng = np.random.default_rng([int(seed), int(start)])
         n = self.n
         verts = np.asarray(self._hull.vertices)
-        u = self._sample_axis(rng)
+        u, face = self._sample_axis(rng)
         proj = verts @ u
         width = float(proj.max() - proj.min())
         ok = np.nonzero(self.apertures >= width + self.clearance)[0]
@@ -150,6 +167,13 @@ class PinchStarts:
         if sampling == "random" and n == 1 and start % 2 == 1:
             pads_t = (int(rng.integers(len(self.hand.thumb.pads))),)
             pads_i = (int(rng.integers(len(self.hand.index.pads))),)
+        elif (
+            self.pad_sampling == "auto" and n == 1 and self.flush_pads != (0, 0)
+            and self.face_width(face) > self.tip_width
+        ):
+            # faces wider than the fingertip: the tip cannot overhang an edge, so a pad its hull
+            # sticks out beyond would enter the face when flush (flush_pad)
+            pads_t, pads_i = (self.flush_pads[0],), (self.flush_pads[1],)
         else:
             pads_t = tuple(range(n))
             pads_i = tuple(range(n))
@@ -246,7 +270,7 @@ class PinchStarts:
             low = min(low, float(np.min(sh.vertices @ T[2, :3] + T[2, 3])))
         return low
 
-    def _sample_axis(self, rng: np.random.Generator) -> np.ndarray:
+    def _sample_axis(self, rng: np.random.Generator) -> tuple[np.ndarray, int]:
         """A pinch axis: the normal of a hull face drawn with probability proportional to its area
         (restricted to near-horizontal faces with a table), jittered by about 5 degrees.
 
@@ -260,13 +284,90 @@ class PinchStarts:
             if areas.sum() <= 0:
                 areas = np.ones(len(normals)) * (np.abs(normals[:, 2]) < 0.9)
         if areas.sum() <= 0:
-            u = rng.normal(size=3)
+            u, face = rng.normal(size=3), -1
         else:
-            u = -normals[rng.choice(len(normals), p=areas / areas.sum())]
+            face = int(rng.choice(len(normals), p=areas / areas.sum()))
+            u = -normals[face]
             u = u + rng.normal(size=3) * 0.08
         if self.table:
             u[2] = np.clip(u[2], -0.3, 0.3)
-        return u / np.linalg.norm(u)
+        return u / np.linalg.norm(u), face
+
+    def face_width(self, face: int) -> float:
+        """Smallest width [m] of the flat face (the hull's coplanar facet) that hull face ``face``
+        belongs to, across directions in its plane (0 for ``face < 0``).
+        """
+        if face < 0:
+            return 0.0
+        if self._facet_width is None:
+            hull = self._hull
+            widths = np.array([_cross_width(hull.triangles[[k]].reshape(-1, 3), hull.face_normals[k])
+                               for k in range(len(hull.faces))])
+            for faces, normal in zip(hull.facets, hull.facets_normal, strict=True):
+                widths[faces] = _cross_width(hull.triangles[faces].reshape(-1, 3), normal)
+            self._facet_width = widths
+        return float(self._facet_width[face])
+
+
+def _cross_width(points: np.ndarray, u: np.ndarray, samples: int = 12) -> float:
+    """Smallest width [m] of ``points`` ``(n, 3)`` across directions normal to the unit ``u``."""
+    t1 = np.cross(u, [1.0, 0.0, 0.0] if abs(u[0]) < 0.9 else [0.0, 1.0, 0.0])
+    t1 /= np.linalg.norm(t1)
+    t2 = np.cross(u, t1)
+    a = np.linspace(0.0, np.pi, samples, endpoint=False)
+    proj = points @ (np.outer(np.cos(a), t1) + np.outer(np.sin(a), t2)).T
+    return float(np.min(proj.max(axis=0) - proj.min(axis=0)))
+
+
+def _tip_vertices(hand: Hand, finger: str) -> np.ndarray:
+    f = hand.fingers[finger]
+    verts = [s.vertices_in_link() for s in hand.shapes if s.frame_id == f.tip_frame_id]
+    return np.vstack(verts) if verts else np.zeros((0, 3))
+
+
+def pad_overhang(hand: Hand, finger: str, pad: int) -> float:
+    """How far [m] the finger's tip link reaches beyond its pad along the pad's outward normal,
+    ``max over the tip link's collision vertices v of (v - p) . n`` (0 for a pad on the tip's hull
+    with the hull's normal): the penetration of a flat face that the pad touches flush.
+    """
+    f = hand.fingers[finger]
+    verts = _tip_vertices(hand, finger)
+    if len(verts) == 0:
+        return 0.0
+    return max(0.0, float(np.max((verts - f.pads[pad]) @ f.pad_normals[pad])))
+
+
+def flush_pad(hand: Hand, finger: str) -> int:
+    """The pad candidate a start uses on a face wider than the fingertip.
+
+    The primary pad (0) when the tip link does not reach beyond it by more than the validity
+    check's penetration allowance (:func:`pad_overhang`, ``tol.PENETRATION_MAX``); else the
+    candidate nearest to it, its normal within :data:`FLUSH_NORMAL_ANGLE` of the primary's, that
+    the tip does not overhang (XHand: the primary pads' rounded normals leave 0.95 mm (thumb) and
+    0.65 mm (index) of the tip beyond them; the candidates 6 and 5 mm further toward the tips
+    are flush). The primary pad when there is no such candidate.
+    """
+    f = hand.fingers[finger]
+    if pad_overhang(hand, finger, 0) <= tol.PENETRATION_MAX:
+        return 0
+    best, best_d = 0, np.inf
+    for k in range(1, len(f.pads)):
+        if f.pad_normals[k] @ f.pad_normals[0] < np.cos(FLUSH_NORMAL_ANGLE):
+            continue
+        if pad_overhang(hand, finger, k) > 1e-5:
+            continue
+        d = float(np.linalg.norm(f.pads[k] - f.pads[0]))
+        if d < best_d:
+            best, best_d = k, d
+    return best
+
+
+def tip_width(hand: Hand, finger: str) -> float:
+    """Smallest width [m] of the finger's tip link across directions normal to its primary pad's normal."""
+    verts = _tip_vertices(hand, finger)
+    if len(verts) == 0:
+        return 0.0
+    return _cross_width(verts, hand.fingers[finger].pad_normals[0])
 
 
 def pad_clearance(hand: Hand, finger: str, pad: int = 0, samples: int = 72) -> float:
