@@ -107,6 +107,7 @@ class PinchStarts:
         self.flush_pads = (flush_pad(hand, "thumb"), flush_pad(hand, "index"))
         self.tip_width = min(tip_width(hand, "thumb"), tip_width(hand, "index"))
         self._facet_width: np.ndarray | None = None
+        self._frames: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     def _pinch_geometry(self) -> None:
         """Pad geometry in the wrist frame along the pinch -> open interpolation of thumb/index."""
@@ -251,15 +252,25 @@ class PinchStarts:
         """Wrist pose ``(4, 4)`` putting the pinch axis (at interpolation ``li``) along ``u``, the
         approach along ``v`` (unit, normal to ``u``) and the pinch midpoint at ``centre``.
         """
-        pt, pi = self._lam_pt[li], self._lam_pi[li]
-        a = (pi - pt) / np.linalg.norm(pi - pt)
-        b = self.approach(li)
-        src = np.stack([a, b, np.cross(a, b)], axis=1)
-        dst = np.stack([u, v, np.cross(u, v)], axis=1)
+        src, mid = self._pinch_frame(li)
+        dst = np.empty((3, 3))
+        dst[:, 0], dst[:, 1] = u, v
+        dst[:, 2] = (u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0])
         T = np.eye(4)
         T[:3, :3] = dst @ src.T
-        T[:3, 3] = centre - T[:3, :3] @ (0.5 * (pt + pi))
+        T[:3, 3] = centre - T[:3, :3] @ mid
         return T
+
+    def _pinch_frame(self, li: int) -> tuple[np.ndarray, np.ndarray]:
+        """Wrist-frame pinch frame ``(3, 3)`` (columns: pinch axis, approach, their cross product) and
+        pad midpoint ``(3,)`` at interpolation ``li`` (computed once per ``li``).
+        """
+        if li not in self._frames:
+            pt, pi = self._lam_pt[li], self._lam_pi[li]
+            a = (pi - pt) / np.linalg.norm(pi - pt)
+            b = self.approach(li)
+            self._frames[li] = (np.stack([a, b, np.cross(a, b)], axis=1), 0.5 * (pt + pi))
+        return self._frames[li]
 
     def lowest_point(self, world_T_wrist: np.ndarray, q: np.ndarray) -> float:
         """Lowest z [m] of the hand's collision shapes at a configuration."""
