@@ -17,6 +17,11 @@ clear, as without the search), else the least penetrating. Rounds seldom recover
 palm or tucked fingers sit millimetres inside the object (on the throughput benchmark's objects,
 starts with more than 3 mm of initial penetration end valid in a quarter of cases, against 96 %
 for the others; ``docs/precise.md``).
+
+Pads: the first ``n`` candidates of each finger, random ones on odd starts with ``pad_sampling``
+``random`` (``auto`` with a table); with ``auto``, a start whose pinch axis comes from a flat hull
+facet wider than the fingertip (:func:`tip_width`) takes each finger's :func:`flush_pad` (a pad the
+tip's hull overhangs would leave the tip inside such a face, which no edge lets it overhang).
 """
 
 from __future__ import annotations
