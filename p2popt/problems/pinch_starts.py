@@ -12,11 +12,11 @@ hand shape against the object's pieces) is placed again: the other rolls about `
 :data:`START_ROLLS`), then with the pinch midpoint moved toward the hand, along the approach
 direction, to :data:`START_SHIFTS` points between the centre and :data:`START_DEPTH` inside the
 object's hand-side edge (a large flat object is pinched near its edge, the palm and the tucked
-fingers outside). The first clear candidate is taken (the drawn roll at the centre when it is
-clear, as without the search), else the least penetrating. Rounds seldom recover a start whose
-palm or tucked fingers sit millimetres inside the object (on the throughput benchmark's objects,
-starts with more than 3 mm of initial penetration end valid in a quarter of cases, against 96 %
-for the others; ``docs/precise.md``).
+fingers outside). The first candidate within the bound is taken (the drawn roll at the centre
+when it is, as without the search), else the least penetrating. Rounds seldom recover a start
+whose palm or tucked fingers sit millimetres inside the object (on the throughput benchmark's
+objects, starts entering it by more than 5 mm end valid in a fifth of cases; those entering it by
+1-5 mm mostly end valid, and hold: ``docs/precise.md``).
 
 Pads: the first ``n`` candidates of each finger, random ones on odd starts with ``pad_sampling``
 ``random`` (``auto`` with a table); with ``auto``, a start whose pinch axis comes from a flat hull
@@ -50,7 +50,7 @@ __all__ = [
 ]
 
 #: Deepest hand-object penetration [m] (FCL) of a start taken as it is drawn.
-START_PENETRATION = 1e-3
+START_PENETRATION = 5e-3
 #: Rolls about the pinch axis tried for a start that penetrates (evenly spaced from the drawn one).
 START_ROLLS = 8
 #: Pinch midpoints tried per roll between the centre and the hand-side edge (the centre excluded).
