@@ -367,3 +367,42 @@ def test_compiled_copies_are_keyed_on_what_changes_the_code(tmp_path, monkeypatc
     assert len(libs) == 3
     again = SqpSolver(nlp(1.0), SqpSettings(hessian="gauss-newton", compile="cached"))
     assert again.compiled and set((tmp_path / "casadi").glob("*.so")) == libs
+
+
+def test_compiled_copies_are_keyed_on_the_platform(tmp_path, monkeypatch):
+    """A cache folder shared between machines (an NFS home, a Dask cluster) never serves a library
+    built for another machine architecture or by another compiler: each gets its own copy, and the
+    copy built here still loads here."""
+    import os
+    import platform
+    import shutil
+
+    from p2popt.problems.sqp import compiled_function
+
+    real = shutil.which("cc") or shutil.which("gcc")
+    if real is None:
+        pytest.skip("no C compiler")
+    x = ca.SX.sym("x", 2)
+    F = ca.Function("plat", [x], [ca.cos(x[0]) + x[1] ** 3])
+    cache = tmp_path / "cache"
+    assert compiled_function(F, cache_dir=cache) is not None
+    (here,) = cache.glob("*.so")
+    assert compiled_function(F, build=False, cache_dir=cache) is not None  # same platform: the copy serves
+
+    machine = platform.machine()
+    monkeypatch.setattr(platform, "machine", lambda: "aarch64" if machine != "aarch64" else "x86_64")
+    assert compiled_function(F, build=False, cache_dir=cache) is None  # another architecture: no copy
+    monkeypatch.undo()
+
+    # another compiler (a wrapper of this one, first on PATH): its own copy, built beside the first
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    wrapper = bin_dir / "cc"
+    wrapper.write_text(f'#!/bin/sh\nexec "{real}" "$@"\n')
+    wrapper.chmod(0o755)
+    monkeypatch.setenv("PATH", f"{bin_dir}{os.pathsep}{os.environ.get('PATH', '')}")
+    assert compiled_function(F, build=False, cache_dir=cache) is None
+    other = compiled_function(F, cache_dir=cache)
+    assert other is not None and set(cache.glob("*.so")) - {here}
+    v = np.array([0.4, -1.5])
+    assert float(other(v)) == float(F(v))

@@ -32,8 +32,10 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import os
+import platform
 import shutil
 import subprocess
+import sys
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -225,6 +227,31 @@ def function_cache_dir() -> Path:
     return Path(root) / "casadi"
 
 
+def _compiler() -> str | None:
+    """Path of the system C compiler (``cc``, else ``gcc`` on ``PATH``), or ``None``."""
+    return shutil.which("cc") or shutil.which("gcc")
+
+
+def _platform_tag(compiler: str | None) -> str:
+    """The platform a compiled copy is built for and by, part of its cache key: the machine
+    architecture, the operating system and its C library, and the compiler's identity (its resolved
+    path, size and modification time, so that another compiler, or an upgraded one, builds its own
+    copy). A pure function of the environment (a few system calls, no subprocess): a cache folder
+    shared between machines (an NFS home, a Dask cluster) never serves a library built elsewhere.
+    """
+    libc = "-".join(platform.libc_ver()) or "unknown-libc"
+    if compiler is None:
+        identity = "no-compiler"
+    else:
+        real = os.path.realpath(compiler)
+        try:
+            st = os.stat(real)
+            identity = f"{real} {st.st_size} {st.st_mtime_ns}"
+        except OSError:
+            identity = real
+    return " | ".join([platform.machine() or "unknown-machine", sys.platform, libc, identity])
+
+
 class CompileWarning(UserWarning):
     """A C-compiled copy of a CasADi function could not be made or loaded (the virtual machine serves)."""
 
@@ -233,7 +260,8 @@ def compiled_function(
     function: ca.Function, build: bool = True, cache_dir: Path | None = None, key: str | None = None
 ) -> ca.Function | None:
     """A C-compiled copy of a CasADi function, cached on disk by the hash of its serialised
-    expression (with the CasADi version and the compiler flags), or ``None``.
+    expression (with the CasADi version, the compiler flags and the platform, :func:`_platform_tag`),
+    or ``None``.
 
     ``key`` replaces the serialised expression in the hash by a text that determines it (cheaper
     for large functions derived from a small one, see :meth:`SqpSolver.compile`).
@@ -250,9 +278,13 @@ def compiled_function(
     import warnings
 
     cache = Path(cache_dir) if cache_dir is not None else function_cache_dir()
+    compiler = _compiler()
     key = hashlib.sha256(
-        "\n".join([ca.__version__, " ".join(COMPILE_FLAGS), function.serialize() if key is None else key]).encode()
-    ).hexdigest()[:20]
+        "\n".join([
+            ca.__version__, " ".join(COMPILE_FLAGS), _platform_tag(compiler),
+            function.serialize() if key is None else key,
+        ]).encode()
+    ).hexdigest()[:20]  # fmt: skip
     name = function.name()
     lib = cache / f"{name}_{key}.so"
 
@@ -279,7 +311,6 @@ def compiled_function(
             return None
     elif not build:
         return None
-    compiler = shutil.which("cc") or shutil.which("gcc")
     if compiler is None:
         fail("no C compiler: neither cc nor gcc is on PATH")
         return None
