@@ -326,6 +326,48 @@ def test_pulp_of_a_sphere_tip_is_its_most_palmar_point(hands):
         np.testing.assert_allclose(n, p, atol=1e-3)
 
 
+def test_pulp_on_a_hull_vertex_lying_on_the_flexion_plane(tmp_path):
+    """Analytic case: a bipyramid tip (a regular hexagon of circumradius 8 mm in the flexion plane, one
+    corner in the closing direction ``+y``, apexes 6 mm above and below) on a two-joint finger flexing
+    about ``z``. The section by the flexion plane is the hexagon itself, so the pulp is that corner -- a
+    hull vertex exactly on the plane, its edges ending on it -- with normal ``+y`` (the mean of its four
+    faces' normals), whatever the hull's vertex order."""
+    import trimesh
+
+    from p2popt.hands import draft as D
+
+    limit = '<limit lower="0" upper="1.5" effort="1" velocity="1"/>'
+    urdf = tmp_path / "finger.urdf"
+    urdf.write_text(
+        f'<robot name="finger"><link name="palm"/><link name="l1"/><link name="tip"/>'
+        f'<joint name="j1" type="revolute"><parent link="palm"/><child link="l1"/><axis xyz="0 0 1"/>{limit}</joint>'
+        f'<joint name="j2" type="revolute"><parent link="l1"/><child link="tip"/><origin xyz="0.04 0 0"/>'
+        f'<axis xyz="0 0 1"/>{limit}</joint></robot>'
+    )
+    model = pin.buildModelFromUrdf(str(urdf), pin.JointModelFreeFlyer(), True)
+    lo, hi = model.lowerPositionLimit[7:], model.upperPositionLimit[7:]
+    qidx = {model.names[j]: model.idx_qs[j] - 7 for j in range(2, model.njoints) if model.nqs[j] > 0}
+    q = D._open_posture(lo, hi)
+    centre, r, h = np.array([0.02, 0.0, 0.0]), 0.008, 0.006
+    corners = np.pi / 2 + np.arange(6) * np.pi / 3
+    hexagon = centre + r * np.c_[np.cos(corners), np.sin(corners), np.zeros(6)]
+    points = np.vstack([hexagon, centre + [0, 0, h], centre - [0, 0, h]])
+    chain = D._Chain(
+        leaf=model.getJointId("j2"), joints=[model.getJointId("j1"), model.getJointId("j2")], actuated=["j1", "j2"],
+        tip_link="tip", tip_frame=model.getFrameId("tip"), tip_shapes=[trimesh.Trimesh(points).convex_hull],
+    )  # fmt: skip
+    p = D._palmar(model, chain, q, lo, hi, qidx)
+    assert p[1] > 0.999 and p[2] == 0.0  # closing along +y, in the flexion plane z = 0
+    rng = np.random.default_rng(0)
+    for _ in range(24):  # the hull's vertex (and so edge) order follows the input's
+        chain.tip_shapes = [trimesh.Trimesh(points[rng.permutation(len(points))]).convex_hull]
+        hull = chain.tip_shapes[0].convex_hull
+        assert np.any(hull.vertices[:, 2] - hull.centroid[2] == 0.0)  # vertices exactly on the plane
+        x, n = D._pulp(model, chain, q, lo, hi, qidx)
+        np.testing.assert_allclose(x, centre + [0, r, 0], atol=1e-12)
+        np.testing.assert_allclose(n, [0, 1, 0], atol=1e-12)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("fmt", ["urdf", "mjcf"])
 @pytest.mark.parametrize("name", BUILTIN)

@@ -524,7 +524,8 @@ def _pulp(model, c: _Chain, q_open, lower, upper, qidx) -> tuple[np.ndarray, np.
     With ``p`` the closing direction (:func:`_palmar`, at the open posture) and ``a`` the axis of the
     finger's last actuated joint (tip-link frame; ``p`` made orthogonal to it), the pulp is the
     support point ``argmax_x p . x`` of the section of the tip's convex collision hull by the flexion
-    plane ``a . (x - centroid) = 0`` (a vertex of that section: where a hull edge crosses the plane). Its
+    plane ``a . (x - centroid) = 0`` (a vertex of that section: where a hull edge crosses the plane, or
+    a hull vertex on the plane, within ``1e-12`` of the hull's size). Its
     normal is the mean of the distinct outward normals of the hull faces the point lies on (one on a
     face, two on an edge, the cone's on a vertex).
     """
@@ -539,11 +540,13 @@ def _pulp(model, c: _Chain, q_open, lower, upper, qidx) -> tuple[np.ndarray, np.
     mesh = trimesh.util.concatenate(c.tip_shapes).convex_hull
     edges = mesh.edges_unique
     h = (mesh.vertices - mesh.centroid) @ a
+    on = np.abs(h) <= 1e-12 * max(float(np.ptp(mesh.vertices, axis=0).max()), 1e-9)  # hull vertices on the plane
+    h = np.where(on, 0.0, h)
     h0, h1 = h[edges[:, 0]], h[edges[:, 1]]
-    cross = (h0 * h1 < 0) | (h0 == 0)
-    lam = np.where(h1 != h0, h0 / np.where(h1 != h0, h0 - h1, 1.0), 0.0)[cross]
+    cross = h0 * h1 < 0  # edges crossing the plane strictly between their ends
+    lam = h0[cross] / (h0[cross] - h1[cross])
     v0, v1 = mesh.vertices[edges[cross, 0]], mesh.vertices[edges[cross, 1]]
-    x = v0 + lam[:, None] * (v1 - v0)
+    x = np.vstack([v0 + lam[:, None] * (v1 - v0), mesh.vertices[on]])  # the section's vertices
     x = x[int(np.argmax(x @ p))]
     normals = mesh.face_normals
     offset = np.einsum("ij,ij->i", normals, mesh.triangles[:, 0])
