@@ -92,6 +92,36 @@ def test_plain_mode_lines_advance_and_hold_no_control_characters():
     no_controls(text)
 
 
+@pytest.mark.parametrize(("word", "errors"), [("held", True), ("valid", False)])
+@pytest.mark.parametrize("verbose", [False, True])
+def test_job_progress_counts_and_logs_jobs(word, errors, verbose, capsys):
+    """The dataset commands' one progress callback: ``design``/``learn`` count ``held`` grasps and log a
+    failed job always; ``batch`` counts ``valid`` ones and logs failures only with ``--verbose`` (it lists
+    them at the end). A skipped job leaves the total; ``--verbose`` logs every job in the tally's word."""
+    from p2popt.batch import BatchJob, JobOutcome
+    from p2popt.cli.output import CommandReport
+
+    job = BatchJob("precise", "xhand", "m4-nut", 3)
+    outcomes = [
+        JobOutcome(job, "skipped", "a.json", valid=2),
+        JobOutcome(job, "solved", "b.json", valid=3, seconds=1.25),
+        JobOutcome(job, "error", None, seconds=0.5, message="mesh not found"),
+    ]
+    rep = CommandReport("p2popt test", verbose=verbose)
+    with rep.task("batch", total=3, unit="jobs") as t:
+        report = rep.job_progress(t, word=word, errors=errors)
+        for o in outcomes:
+            report(o)
+    assert t.total == 2 and t.completed == 2
+    assert t.counts == {"skipped": 1, "solved": 1, word: 3, "error": 1}
+    err = capsys.readouterr().err
+    logged = [ln.strip() for ln in err.splitlines() if ln.startswith(f"  {job.key}: ")]
+    lines = [f"{job.key}: skipped, 2 {word} (0.0 s)", f"{job.key}: solved, 3 {word} (1.2 s)",
+             f"{job.key}: error, 0 {word} (0.5 s): mesh not found"]
+    assert logged == (lines if verbose else lines[2:] if errors else [])
+    assert f"batch: 2/2 jobs, 1 skipped, 1 solved, 3 {word}, 1 error" in err
+
+
 def test_plain_mode_throttles_to_one_line_per_interval():
     buf = io.StringIO()
     rep = Reporter(mode="plain", stream=buf, interval=3600.0)

@@ -137,17 +137,7 @@ def batch_cmd(problem, auto, learned, objects, objects_dir, hands, seeds, starts
     rep.log(f"batch: {len(jobs)} {'auto-chosen' if auto else problem} jobs ({len(hand_specs)} hands x "
             f"{len(jobs) // len(hand_specs)} object-seeds) into {out_dir}, {workers} {backend} workers")
     with rep.task("batch", total=len(jobs), unit="jobs") as t:
-
-        def report(o) -> None:
-            if o.status == "skipped":  # already done: out of the total, so rate and ETA are this run's
-                t.update(total=t.total - 1)
-                t.advance(0, skipped=1)
-            else:
-                t.advance(1, **{o.status: 1}, valid=o.valid)
-            if rep.verbose:
-                msg = f": {o.message}" if o.status == "error" else ""
-                rep.log(f"  {o.job.key}: {o.status}, {o.valid} valid ({o.seconds:.1f} s){msg}")
-
+        report = rep.job_progress(t, word="valid", errors=False)  # the failures are listed below
         summary = run_batch(jobs, out_dir, workers=workers, backend=backend, scheduler=scheduler, progress=report)
     counts = {k: summary.count(k) for k in ("solved", "no-solution", "skipped", "error")}
     ran = [o for o in summary.outcomes if o.status != "skipped"]

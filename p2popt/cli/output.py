@@ -173,10 +173,12 @@ class CommandReport(Reporter):
         """Seconds since the command started."""
         return time.perf_counter() - self.t0
 
-    def job_progress(self, task) -> Callable[[Any], None]:
+    def job_progress(self, task, word: str = "held", errors: bool = True) -> Callable[[Any], None]:
         """A :func:`p2popt.batch.run_batch` progress callback for a dataset command: advances ``task`` by
-        each finished job (counting its status and its ``held`` grasps; a job an earlier run finished leaves
-        the total, so rate and ETA are this run's) and logs every job with ``--verbose``, errors always.
+        each finished job (counting its status and its good grasps as the tally ``word``, e.g. ``held`` or
+        ``valid``; a job an earlier run finished leaves the total, so rate and ETA are this run's) and logs
+        every job with ``--verbose``, a failed one always when ``errors`` (else only with ``--verbose``:
+        for a command that lists its failures at the end).
         """
 
         def report(o) -> None:
@@ -184,10 +186,10 @@ class CommandReport(Reporter):
                 task.update(total=task.total - 1)
                 task.advance(0, skipped=1)
             else:
-                task.advance(1, **{o.status: 1}, held=o.valid)
-            if self.verbose or o.status == "error":
+                task.advance(1, **{o.status: 1, word: o.valid})
+            if self.verbose or (errors and o.status == "error"):
                 msg = f": {o.message}" if o.status == "error" else ""
-                self.log(f"  {o.job.key}: {o.status}, {o.valid} held ({o.seconds:.1f} s){msg}")
+                self.log(f"  {o.job.key}: {o.status}, {o.valid} {word} ({o.seconds:.1f} s){msg}")
 
         return report
 
