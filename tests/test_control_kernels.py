@@ -78,6 +78,27 @@ def test_operator_frame_kernel_is_a_rotation_and_flags_degenerate_palms():
     assert not K.operator_frame_into(kp, R) and np.isnan(R).all()
 
 
+def test_finger_extension_of_an_mcp_on_the_wrist_is_nan_and_the_controller_keeps_ticking():
+    """A ring MCP keypoint on the wrist (a tracker glitch the range checks let through) gives NaN, not a
+    ZeroDivisionError out of the tick: with the tips pinched the controller does not switch to pinch on
+    it, and keeps commanding within the limits with no fault."""
+    from p2popt.control import Fault
+
+    kp = SyntheticHand().open_keypoints()
+    ext = K.finger_extension(kp)
+    assert ext > 1.5 and ext == pytest.approx(K.finger_extension.py_func(kp), rel=1e-14)  # an open hand
+    bad = kp.copy()
+    bad[13] = bad[0]
+    bad[8] = bad[4] + [0.005, 0.0, 0.0]  # thumb and index tips 5 mm apart: close enough to pinch
+    assert math.isnan(K.finger_extension(bad)) and math.isnan(K.finger_extension.py_func(bad))
+    c = TeleopController(load_hand("xhand"))
+    q = c.hand.posture("open")
+    for _ in range(5):
+        q = c.step(bad, q)
+        assert c.fault == Fault.NONE and c.mode == Mode.RETARGET
+        assert np.all(q >= c.lower) and np.all(q <= c.upper)
+
+
 def test_integrate_clips_and_refuses_non_finite_steps():
     q = np.array([0.0, 0.5, 1.0])
     lower, upper = np.zeros(3), np.ones(3)
@@ -125,17 +146,16 @@ def test_qp_builders_compiled_equal_python_and_normal_equations(name):
             assert np.allclose(outs[0][6][: len(c._ip)], c.path.q_at(c.target_opening), atol=1e-12)
             assert np.allclose(outs[0][6][len(c._ip):], np.concatenate(c.path.targets(c.target_opening)), atol=1e-12)
         else:
-            jac = tuple(c.kin.jacobian(f) for f in c._tip_fids)
-            pos = tuple(c.kin.position(f).copy() for f in c._tip_fids)
+            J_tips = np.vstack([c.kin.jacobian(f)[:3] for f in c._tip_fids])
+            P_tips = np.concatenate([c.kin.position(f) for f in c._tip_fids])
             outs = []
             for fn in (K.retarget_qp, K.retarget_qp.py_func):
-                o = [np.zeros_like(a) for a in (c._R_op, c._T_vec, c._J_tips, c._P_tips, c._A_r, c._r_r, c._H_r,
-                                                c._g_r, c._lb_r, c._ub_r)]
-                o[4][:] = c._A_r
-                assert fn(c._kp, jac, pos, c._q, c._dq_prev, c._vec_D, c._S_w, c._offset_w, c._W_scaled_T, c._w_k3,
-                          c._neg_sw, c._all_idx, c._limits_r, c.velocity_step, *o[:6], c._H_low_r, *o[6:])
+                o = [np.zeros_like(a) for a in (c._R_op, c._T_vec, c._A_r, c._r_r, c._H_r, c._g_r, c._lb_r, c._ub_r)]
+                o[2][:] = c._A_r
+                assert fn(c._kp, J_tips, P_tips, c._q, c._dq_prev, c._vec_D, c._S_w, c._offset_w, c._W_scaled_T,
+                          c._w_k3, c._neg_sw, c._all_idx, c._limits_r, c.velocity_step, *o[:4], c._H_low_r, *o[4:])
                 outs.append(o)
-            A, r, H, g = outs[0][4:8]
+            A, r, H, g = outs[0][2:6]
         for a, b in zip(*outs, strict=True):
             assert np.allclose(a, b, rtol=1e-12, atol=1e-15)
         assert np.allclose(H, A.T @ A, rtol=1e-12, atol=1e-14) and np.allclose(g, A.T @ r, rtol=1e-12, atol=1e-14)
@@ -147,7 +167,7 @@ def test_qp_builders_compiled_equal_python_and_normal_equations(name):
 def _box_qp(H, g, lb, ub, impl=K.box_qp):
     n = len(g)
     x = np.zeros(n)
-    it = impl(H, g, lb, ub, x, np.zeros(n), np.zeros(n, np.int8), np.zeros((n, n)), np.zeros(n, np.int64), 4 * n + 20)
+    it = impl(H, g, lb, ub, x, np.zeros(n), np.zeros(n, np.int64), np.zeros((n, n)), np.zeros(n, np.int64), 4 * n + 20)
     return it, x
 
 
@@ -191,7 +211,7 @@ def test_box_qp_refuses_unusable_problems():
     n = 12
     x = np.zeros(n)
     assert K.box_qp(A.T @ A, np.full(n, 5.0), -0.01 * np.ones(n), 0.01 * np.ones(n), x, np.zeros(n),
-                    np.zeros(n, np.int8), np.zeros((n, n)), np.zeros(n, np.int64), 1) == -1  # iteration cap
+                    np.zeros(n, np.int64), np.zeros((n, n)), np.zeros(n, np.int64), 1) == -1  # iteration cap
 
 
 @pytest.mark.slow
@@ -249,3 +269,22 @@ def test_compiled_chain_kinematics_equal_pinocchio(name):
     from p2popt.control.fingers import FingerKinematics
 
     assert FingerKinematics(load_hand("inspire")).chain_points([0]) is None
+
+
+def test_one_compiled_version_of_each_kernel_serves_both_paths_and_every_hand():
+    """A cold numba cache (CI, a new machine) compiles each kernel once per signature: the fused ticks
+    and the per-kernel path (either QP method), on hands with different finger counts (5 and 4 tips),
+    share one compiled version of every kernel; only ``point_jacobians`` (tuples of Pinocchio's live
+    views) compiles one per point count."""
+    from numba.core.registry import CPUDispatcher
+
+    from p2popt.control import ControllerSettings
+
+    for name in ("xhand", "allegro"):
+        for method in ("active_set", "proxsuite"):
+            c = TeleopController(load_hand(name), settings=ControllerSettings(qp_method=method))
+            c._fused_p = c._fused_r = None  # the per-kernel path, after the fused warm-up ticks
+            c._warm_up()
+    kernels = {k: v for k, v in vars(K).items() if isinstance(v, CPUDispatcher) and k != "point_jacobians"}
+    assert {"box_qp", "chain_points", "pinch_qp", "retarget_qp", "integrate"} <= set(kernels)
+    assert {k: len(v.signatures) for k, v in kernels.items() if len(v.signatures) > 1} == {}

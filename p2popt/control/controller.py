@@ -348,11 +348,12 @@ class TeleopController:
         self._vstep_p = self.velocity_step[ip].copy()
         self._pos_t = kin.live_position(self._f_pinch_t)  # live views of the pinch points (or None)
         self._pos_i = kin.live_position(self._f_pinch_i)
-        views = tuple(kin.live_position(fid) for fid in self._tip_fids)
-        self._tip_views = None if any(v is None for v in views) else views  # live fingertip positions
         # one compiled call for all tracked points after computeJointJacobians (None with mimic joints)
         self._pinch_points = kin.point_set([self._f_pinch_t, self._f_pinch_i])
         self._tip_points = kin.point_set(list(self._tip_fids))
+        if self._tip_points is not None:  # the point set's arrays as the retarget QP's stacked (3 n_f, n) / (3 n_f,)
+            self._tip_J = self._tip_points.J.reshape(-1, self._tip_points.J.shape[2])
+            self._tip_P = self._tip_points.P.reshape(-1)
         #: constant Gram matrix of the pinch rows below the tip rows, and the pinch coefficients
         self._H_low_p = np.ascontiguousarray(self._A_p[6:].T @ self._A_p[6:])
         self._coef_p = np.array([-swp / c_p, pw / c_p, 0.0, st.max_tip_step])
@@ -816,7 +817,9 @@ class TeleopController:
 
     # ------------------------------------------------------------------ retarget tick
     def _fill_retarget_jacobian(self, q: np.ndarray) -> None:
-        """Fill ``_J_tips`` (stacked fingertip Jacobians, rows 3f..3f+2) and ``_P_tips`` at ``q`` (set-up only)."""
+        """Fill ``_J_tips`` (stacked fingertip Jacobians, rows 3f..3f+2) and ``_P_tips`` at ``q`` (set-up, and
+        the retarget tick of a hand without a :class:`~p2popt.control.fingers.PointSet`).
+        """
         kin = self.kin
         kin.compute(q)
         J, P = self._J_tips, self._P_tips
@@ -843,23 +846,19 @@ class TeleopController:
                 return _QP_FAILED
             self._x_tick, self._idx_tick = self._x_r, self._all_idx
             return _NONE
-        kin = self.kin
-        kin.compute(self._q)
         points = self._tip_points
         if points is not None:
+            self.kin.compute(self._q)
             points.update()
-            jacobians, positions = points.jacobians, points.positions
+            J_tips, P_tips = self._tip_J, self._tip_P
         else:
-            jac = kin.jacobian
-            jacobians = tuple([jac(fid) for fid in self._tip_fids])
-            positions = self._tip_views
-            if positions is None:
-                positions = tuple([kin.position(fid).copy() for fid in self._tip_fids])
+            self._fill_retarget_jacobian(self._q)
+            J_tips, P_tips = self._J_tips, self._P_tips
         ok = _retarget_qp(
-            self._kp, jacobians, positions, self._q, self._dq_prev, self._vec_D, self._S_w, self._offset_w,
+            self._kp, J_tips, P_tips, self._q, self._dq_prev, self._vec_D, self._S_w, self._offset_w,
             self._W_scaled_T, self._w_k3, self._neg_sw, self._all_idx, self._limits_r, self.velocity_step,
-            self._R_op, self._T_vec, self._J_tips, self._P_tips, self._A_r, self._r_r, self._H_low_r,
-            self._H_r, self._g_r, self._lb_r, self._ub_r,
+            self._R_op, self._T_vec, self._A_r, self._r_r, self._H_low_r, self._H_r, self._g_r, self._lb_r,
+            self._ub_r,
         )
         if not ok:
             return _OUT_OF_RANGE  # collinear palm keypoints: no hand frame

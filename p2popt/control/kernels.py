@@ -86,7 +86,10 @@ def finger_extension(kp: np.ndarray) -> float:
     for mcp in (9, 13, 17):
         t0, t1, t2 = kp[mcp + 3, 0] - kp[0, 0], kp[mcp + 3, 1] - kp[0, 1], kp[mcp + 3, 2] - kp[0, 2]
         m0, m1, m2 = kp[mcp, 0] - kp[0, 0], kp[mcp, 1] - kp[0, 1], kp[mcp, 2] - kp[0, 2]
-        total += math.sqrt(t0 * t0 + t1 * t1 + t2 * t2) / math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
+        m = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
+        if not m > 0.0:  # an MCP on the wrist (not a division by zero)
+            return math.nan
+        total += math.sqrt(t0 * t0 + t1 * t1 + t2 * t2) / m
     return total / 3.0
 
 
@@ -229,15 +232,16 @@ def pinch_qp(
         r[6 + j] = coef[0] * dq_prev[c]
         r[6 + npv + j] = coef[1] * (q[c] - point[j])
         r[6 + 2 * npv + j] = 0.0
-    _normal_equations(A, r, 6, H_low, H, g)
+    # the 6 tip rows on top, as a run-time count (a literal 6 would compile a second _normal_equations)
+    _normal_equations(A, r, r.shape[0] - 3 * npv, H_low, H, g)
     _box(limits, q, ip, vstep, lb, ub)
 
 
 @_jit
 def retarget_qp(
     kp: np.ndarray,
-    jacobians: tuple,
-    positions: tuple,
+    J_tips: np.ndarray,
+    P_tips: np.ndarray,
     q: np.ndarray,
     dq_prev: np.ndarray,
     D: np.ndarray,
@@ -251,8 +255,6 @@ def retarget_qp(
     vstep: np.ndarray,
     R: np.ndarray,
     T: np.ndarray,
-    J_tips: np.ndarray,
-    P_tips: np.ndarray,
     A: np.ndarray,
     r: np.ndarray,
     H_low: np.ndarray,
@@ -264,23 +266,15 @@ def retarget_qp(
     """Build the vector-retargeting QP of a tick; ``False`` when the operator palm is degenerate.
 
     Operator vectors ``V = D kp`` ``(k, 3)`` (tracker frame) become robot-frame targets
-    ``T = w ∘ (V R W_T)`` with ``R = operator_frame(kp)`` and ``W_T = (scale wrist_R_hand)^T``. Robot
-    fingertip Jacobians (``jacobians[f][:3]``, ``(6, n)`` each) and positions (``positions[f]``, ``(3,)``)
-    stack into ``J_tips`` ``(3 n_f, n)`` and ``P_tips`` ``(3 n_f,)``; ``A[:3k] = S_w J_tips``,
+    ``T = w ∘ (V R W_T)`` with ``R = operator_frame(kp)`` and ``W_T = (scale wrist_R_hand)^T``. The robot
+    fingertips' stacked translational Jacobians ``J_tips`` ``(3 n_f, n)`` (rows ``3f..3f+2``: finger ``f``)
+    and positions ``P_tips`` ``(3 n_f,)`` give ``A[:3k] = S_w J_tips``,
     ``r[:3k] = S_w P_tips - offset_w - vec(T)``, ``r[3k:3k+n] = neg_sw dq_prev``, the rest zero. Then the
-    normal equations (:func:`_normal_equations`) and the bounds (:func:`_box`).
+    normal equations (:func:`_normal_equations`) and the bounds (:func:`_box`). Arrays, not tuples of
+    per-finger arrays, so one compiled version serves every hand.
     """
     if not retarget_targets(kp, D, W_T, w_k3, R, T):
         return False
-    n = q.shape[0]
-    nf = len(jacobians)
-    for f in range(nf):
-        J = jacobians[f]
-        p = positions[f]
-        for a in range(3):
-            P_tips[3 * f + a] = p[a]
-            for c in range(n):
-                J_tips[3 * f + a, c] = J[a, c]
     _retarget_rows(q, dq_prev, S_w, offset_w, T, neg_sw, all_idx, limits, vstep, J_tips, P_tips, A, r, H_low, H, g,
                    lb, ub)
     return True
@@ -423,7 +417,7 @@ def box_qp(H: np.ndarray, g: np.ndarray, lb: np.ndarray, ub: np.ndarray, x: np.n
     pulls it into the box), release the worst one; else ``x`` satisfies the KKT conditions and is the
     solution. The cost decreases strictly every iteration, so the method terminates.
 
-    Workspace: ``xn`` ``(n,)``, ``state`` int8 ``(n,)``, ``L`` ``(n, n)``, ``free`` int64 ``(n,)``.
+    Workspace: ``xn`` ``(n,)``, ``state`` int64 ``(n,)``, ``L`` ``(n, n)``, ``free`` int64 ``(n,)``.
 
     Returns:
         The iterations (>= 1) on success; -1 when ``max_iter`` was reached, -2 when ``H`` is not

@@ -82,7 +82,7 @@ class BoxQP:
         self._as_iter = 4 * int(n) + 20
         self._xa = np.zeros(n)
         self._xn = np.zeros(n)
-        self._state = np.zeros(n, dtype=np.int8)
+        self._state = np.zeros(n, dtype=np.int64)  # the fused ticks' dtype: one compiled box_qp
         self._L = np.zeros((n, n))
         self._free = np.zeros(n, dtype=np.int64)
         #: solves the active-set kernel handed to proxsuite
