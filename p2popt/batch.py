@@ -21,14 +21,17 @@ import re
 import time
 import warnings
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from p2popt.errors import BadInputError, P2POptError
 from p2popt.problems import get_problem, problem_names
 
-__all__ = ["BatchJob", "BatchSummary", "JobOutcome", "check_inputs", "job_record", "plan", "run_batch", "run_job"]
+__all__ = [
+    "BatchJob", "BatchSummary", "ChunkOutcome", "JobOutcome", "check_inputs", "chunk_plan", "finish_job", "job_record",
+    "plan", "run_batch", "run_job", "solve_chunk",
+]
 #: Name of the per-batch log of finished jobs (one JSON object per line).
 MANIFEST = "manifest.jsonl"
 
@@ -259,6 +262,11 @@ def _hand(hand_spec: str):
 #: Distinct problems a process batch builds in the parent before forking its workers (more: the
 #: workers build their own, keeping the last few).
 PREBUILD_MAX = 16
+#: A process batch with few jobs splits each job's starts into chunks solved as separate tasks, so that
+#: every worker stays busy to the end: about this many tasks per worker (more jobs: no split) ...
+TASKS_PER_WORKER = 8
+#: ... and chunks of at least this many starts.
+MIN_CHUNK_STARTS = 4
 #: Starts of one problem in a batch from which the batch compiles its SQP derivative function when the
 #: disk cache has no copy (3-12 s of compiling once per expression against ~7-25 ms saved per start).
 COMPILE_MIN_STARTS = 256
@@ -296,16 +304,29 @@ def run_job(job: BatchJob, out_dir: str | os.PathLike) -> JobOutcome:
     input, solver trouble and unexpected errors become an ``error`` outcome naming the exception, so one
     job cannot end a long batch. Runs in worker processes.
     """
+    return _run_job(job, out_dir)
+
+
+def _run_job(job: BatchJob, out_dir: str | os.PathLike, chunks: Sequence[ChunkOutcome] = ()) -> JobOutcome:
+    """:func:`run_job`, taking the records of the starts ``chunks`` solved instead of solving them again
+    (their warnings go to the result, their seconds to the outcome's).
+    """
     t0 = time.perf_counter()
     path = job.path(out_dir)
     caught: list = []
+    solved = {g.start: g for c in chunks for g in c.grasps}
+    chunk_notes = tuple(n for c in chunks for n in c.warnings)
+    chunk_seconds = sum(c.seconds for c in chunks)
     try:
         spec = get_problem(job.problem, kind="grasp")
         hand, obj, problem, load_notes = _built(job.problem, job.hand, job.object, job.scale, job.table,
                                                 job.problem_settings())
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")  # kept in the result and the manifest, not lost in a worker
-            result = problem.solve(starts=job.starts, seed=job.seed)
+            if solved:
+                result = problem.solve(starts=job.starts, seed=job.seed, solved=solved)
+            else:
+                result = problem.solve(starts=job.starts, seed=job.seed)
             from p2popt.forces import ForceSettings, attach_squeeze
 
             squeeze = ForceSettings(mass=job.mass, protocol="table" if job.table else "free")
@@ -321,7 +342,7 @@ def run_job(job: BatchJob, out_dir: str | os.PathLike) -> JobOutcome:
                 from p2popt.sim.validate import validate_result
 
                 result, _ = validate_result(result, hand, obj, "table" if job.table else "free", job.mass)
-        notes = tuple(dict.fromkeys(load_notes + _notes(caught)))
+        notes = tuple(dict.fromkeys(load_notes + chunk_notes + _notes(caught)))
         extra = {**result.extra, "batch": {"key": job.key, "job": job_record(job)}}
         if notes:
             extra["warnings"] = list(notes)
@@ -329,10 +350,58 @@ def run_job(job: BatchJob, out_dir: str | os.PathLike) -> JobOutcome:
         path.parent.mkdir(parents=True, exist_ok=True)
         result.save(path)
     except Exception as exc:  # noqa: BLE001 - one job's failure (even a bug) must not end a long batch
-        notes = _notes(caught)
-        return JobOutcome(job, "error", None, 0, time.perf_counter() - t0, f"{type(exc).__name__}: {exc}", notes)
+        notes = tuple(dict.fromkeys(chunk_notes + _notes(caught)))
+        seconds = chunk_seconds + time.perf_counter() - t0
+        return JobOutcome(job, "error", None, 0, seconds, f"{type(exc).__name__}: {exc}", notes)
     status = "solved" if result.success else "no-solution"
-    return JobOutcome(job, status, str(path), len(result.valid), time.perf_counter() - t0, result.reason, notes)
+    seconds = chunk_seconds + time.perf_counter() - t0
+    return JobOutcome(job, status, str(path), len(result.valid), seconds, result.reason, notes)
+
+
+@dataclass(frozen=True)
+class ChunkOutcome:
+    """The records of starts ``lo .. hi - 1`` of a job, solved by :func:`solve_chunk` in a worker.
+
+    Attributes:
+        job: the job.
+        lo, hi: the starts solved, ``range(lo, hi)``.
+        grasps: their records (empty when ``error``).
+        seconds: wall time of the chunk [s].
+        error: why the chunk could not run (the job is then an ``error`` outcome), else ``""``.
+        warnings: user-facing warnings raised while solving.
+    """
+
+    job: BatchJob
+    lo: int
+    hi: int
+    grasps: tuple = ()
+    seconds: float = 0.0
+    error: str = ""
+    warnings: tuple[str, ...] = ()
+
+
+def solve_chunk(job: BatchJob, lo: int, hi: int) -> ChunkOutcome:
+    """Solve starts ``lo .. hi - 1`` of ``job`` (on the problem :func:`run_job` would build) without
+    writing anything; never raises (except ``KeyboardInterrupt``). Runs in worker processes.
+    """
+    t0 = time.perf_counter()
+    caught: list = []
+    try:
+        problem = _built(job.problem, job.hand, job.object, job.scale, job.table, job.problem_settings())[2]
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            grasps = tuple(problem.solve_start(k, job.seed) for k in range(lo, hi))
+    except Exception as exc:  # noqa: BLE001 - recorded as the job's error, the batch goes on
+        return ChunkOutcome(job, lo, hi, (), time.perf_counter() - t0, f"{type(exc).__name__}: {exc}", _notes(caught))
+    return ChunkOutcome(job, lo, hi, grasps, time.perf_counter() - t0, "", _notes(caught))
+
+
+def finish_job(job: BatchJob, out_dir: str | os.PathLike, chunks: Sequence[ChunkOutcome]) -> JobOutcome:
+    """Write ``job``'s result from the chunks that solved its starts (:func:`solve_chunk`): the records
+    are merged, ranked and post-processed (squeeze, trajectories, validation) exactly as :func:`run_job`
+    does, so the file has the same content as an unsplit job's (timings aside). Runs in worker processes.
+    """
+    return _run_job(job, out_dir, chunks)
 
 
 def _notes(caught: Sequence[warnings.WarningMessage]) -> tuple[str, ...]:
@@ -391,6 +460,7 @@ def run_batch(
     backend: str = "processes",
     scheduler: str | None = None,
     progress: Callable[[JobOutcome], None] | None = None,
+    chunk_starts: int | None = None,
 ) -> BatchSummary:
     """Run a batch, skipping jobs whose result file is already complete.
 
@@ -402,6 +472,11 @@ def run_batch(
             ``dask`` (``dask.distributed``; a local cluster, or ``scheduler``).
         scheduler: address of a running dask scheduler (``tcp://host:8786``) to grow to a cluster.
         progress: called with every outcome as it arrives.
+        chunk_starts: with worker processes, solve a job's starts in chunks of at most this many, each
+            chunk a task of its own, merged into the job's file by a last task (the same content as
+            solving the job in one task); ``None``: chunks only when the batch has fewer than
+            :data:`TASKS_PER_WORKER` jobs per worker (:func:`chunk_plan`). Ignored by ``dask``
+            and ``workers=1``.
 
     Returns:
         The summary; ``interrupted`` when a ``KeyboardInterrupt`` stopped it. Finished jobs are kept;
@@ -409,12 +484,15 @@ def run_batch(
         dropped (a rerun does them).
 
     Raises:
-        BadInputError: bad ``workers``/``backend``, dask missing for ``backend="dask"``, or a result
+        BadInputError: bad ``workers``/``backend``/``chunk_starts``, dask missing for ``backend="dask"``, or a result
             file in ``out_dir`` made by a job with other settings (nothing is run then).
     """
     from p2popt.parallel import check_backend
 
     check_backend(backend, workers)
+    if chunk_starts is not None and (isinstance(chunk_starts, bool) or not isinstance(chunk_starts, int)
+                                     or chunk_starts < 1):
+        raise BadInputError(f"chunk_starts must be an integer >= 1, got {chunk_starts!r}")
     t0 = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -446,7 +524,7 @@ def run_batch(
             for job in todo:
                 done(run_job(job, out))
         else:
-            interrupted = _run_processes(todo, out, workers, done)
+            interrupted = _run_processes(todo, out, workers, done, chunk_starts)
     except KeyboardInterrupt:
         interrupted = True
     return BatchSummary(tuple(outcomes), interrupted, time.perf_counter() - t0)
@@ -486,15 +564,141 @@ def _prebuild(todo: Sequence[BatchJob]) -> None:
             _compile_solver(problem, build=True)
 
 
-def _run_processes(todo, out: Path, workers: int, done) -> bool:
-    """Run the jobs on forked worker processes (:func:`p2popt.parallel.interruptible_map`), after
-    :func:`_prebuild`; ``True`` when interrupted.
+def _splits(job: BatchJob) -> bool:
+    """Whether the job's problem takes start records solved elsewhere (``solve(..., solved=...)``)."""
+    import inspect
+
+    solve = getattr(get_problem(job.problem, kind="grasp").problem_class(), "solve", None)
+    return solve is not None and "solved" in inspect.signature(solve).parameters
+
+
+def chunk_plan(
+    jobs: Sequence[BatchJob], workers: int, chunk_starts: int | None = None
+) -> dict[BatchJob, list[tuple[int, int]]]:
+    """The start ranges ``(lo, hi)`` each job of a process batch is solved in (one range: unsplit).
+
+    With ``chunk_starts`` a job is split into the fewest chunks of at most that many starts. Without,
+    only a batch of fewer than :data:`TASKS_PER_WORKER` jobs per worker is split, into chunks of at most
+    ``ceil(total starts / (TASKS_PER_WORKER * workers))`` starts and no fewer than
+    :data:`MIN_CHUNK_STARTS`. A job's chunk sizes differ by at most one. Jobs of problems whose ``solve``
+    takes no ``solved`` records are not split.
+    """
+    size = chunk_starts
+    if size is None:
+        if len(jobs) >= TASKS_PER_WORKER * workers:
+            return {job: [(0, int(job.starts))] for job in jobs}
+        total = sum(int(j.starts) for j in jobs)
+        size = max(MIN_CHUNK_STARTS, -(-total // (TASKS_PER_WORKER * workers)))
+    out: dict[BatchJob, list[tuple[int, int]]] = {}
+    splits: dict[str, bool] = {}
+    for job in jobs:
+        n = int(job.starts)
+        k = -(-n // size)
+        if k > 1 and job.problem not in splits:
+            splits[job.problem] = _splits(job)
+        if k > 1 and splits[job.problem]:
+            edges = [n * i // k for i in range(k + 1)]
+            out[job] = list(zip(edges[:-1], edges[1:], strict=True))
+        else:
+            out[job] = [(0, n)]
+    return out
+
+
+@dataclass
+class _Open:
+    """A started job of a split batch: its chunks not yet submitted, running and arrived."""
+
+    left: list[tuple[int, int]]
+    running: int = 0
+    arrived: list[ChunkOutcome] = field(default_factory=list)
+    failed: bool = False
+
+
+def _run_processes(todo, out: Path, workers: int, done, chunk_starts: int | None = None) -> bool:
+    """Run the jobs on forked worker processes after :func:`_prebuild`; ``True`` when interrupted.
+
+    An unsplit batch (:func:`chunk_plan`) goes through :func:`p2popt.parallel.interruptible_map`; a split
+    one through :func:`_run_split`.
     """
     from p2popt.parallel import can_fork, interruptible_map
 
     if can_fork():
         _prebuild(todo)
-    return interruptible_map(run_job, [(job, out) for job in todo], workers, done)
+    ranges = chunk_plan(todo, workers, chunk_starts)
+    if all(len(r) == 1 for r in ranges.values()):
+        return interruptible_map(run_job, [(job, out) for job in todo], workers, done)
+    return _run_split(todo, ranges, out, workers, done)
+
+
+def _run_split(todo: Sequence[BatchJob], ranges: dict, out: Path, workers: int, done) -> bool:
+    """Run a split batch: ``workers`` tasks at a time, each one :func:`finish_job` for a job whose chunks
+    have all arrived, else the next chunk (:func:`solve_chunk`) of the earliest started job, else a new
+    job (its first chunk, or :func:`run_job` when unsplit). A chunk that fails makes its job an ``error``
+    outcome (its other chunks are dropped). On Ctrl-C no new job starts, but the started jobs' chunks
+    and last tasks still run, so every started job is written and recorded; ``True`` then.
+    """
+    from concurrent.futures import FIRST_COMPLETED, wait
+
+    from p2popt.parallel import worker_pool
+
+    queue = list(reversed(todo))  # jobs not started, the next one last
+    opened: dict[BatchJob, _Open] = {}
+    finishing: list[BatchJob] = []
+    interrupted = False
+
+    def next_task(pool):
+        if finishing:
+            job = finishing.pop(0)
+            return pool.submit(finish_job, job, out, sorted(opened.pop(job).arrived, key=lambda c: c.lo))
+        for job, st in opened.items():
+            if st.left and not st.failed:
+                st.running += 1
+                return pool.submit(solve_chunk, job, *st.left.pop(0))
+        if queue and not interrupted:
+            job = queue.pop()
+            if len(ranges[job]) == 1:
+                return pool.submit(run_job, job, out)
+            opened[job] = _Open(list(ranges[job]))
+            return next_task(pool)
+        return None
+
+    def arrive(result) -> None:
+        if isinstance(result, JobOutcome):
+            done(result)
+            return
+        st = opened[result.job]
+        st.running -= 1
+        if st.failed or result.error:
+            if st.running == 0:
+                del opened[result.job]
+            if not st.failed:
+                st.failed = True
+                msg = f"starts {result.lo}-{result.hi - 1}: {result.error}"
+                done(JobOutcome(result.job, "error", None, 0, result.seconds, msg, result.warnings))
+            return
+        st.arrived.append(result)
+        if not st.left and st.running == 0:
+            finishing.append(result.job)
+
+    tasks = sum(len(r) for r in ranges.values())
+    with worker_pool(min(workers, tasks)) as pool:
+        live: set = set()  # submitted, not yet handled
+        while True:
+            try:
+                for f in [f for f in live if f.done()]:  # also those an interrupt skipped over
+                    live.discard(f)
+                    arrive(f.result())
+                while len(live) < workers:
+                    f = next_task(pool)
+                    if f is None:
+                        break
+                    live.add(f)
+                if not live:
+                    break
+                wait(live, return_when=FIRST_COMPLETED)
+            except KeyboardInterrupt:
+                interrupted = True
+    return interrupted
 
 
 def _run_dask(todo, out: Path, workers: int, scheduler: str | None, done) -> None:

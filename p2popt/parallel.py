@@ -24,7 +24,16 @@ from typing import Any
 
 from p2popt.errors import BadInputError
 
-__all__ = ["BACKENDS", "can_fork", "check_backend", "dask_client", "fork_map", "interruptible_map", "limit_threads"]
+__all__ = [
+    "BACKENDS",
+    "can_fork",
+    "check_backend",
+    "dask_client",
+    "fork_map",
+    "interruptible_map",
+    "limit_threads",
+    "worker_pool",
+]
 
 #: Parallel backends.
 BACKENDS = ("processes", "dask")
@@ -61,6 +70,16 @@ def _worker_init() -> None:
     limit_threads(1)
 
 
+def worker_pool(workers: int) -> ProcessPoolExecutor:
+    """A ``concurrent.futures`` pool of ``workers`` processes that ignore Ctrl-C (the parent decides what
+    an interrupt means) and run one native thread each; forked where :func:`can_fork` (they inherit
+    what the parent loaded and built), else the platform's default start method. Use it as a context
+    manager.
+    """
+    ctx = mp.get_context("fork") if can_fork() else None
+    return ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init)
+
+
 def _star(func: Callable, args: tuple) -> Any:
     return func(*args)
 
@@ -93,8 +112,7 @@ def interruptible_map(
             recorded.add(f)
             done(f.result())
 
-    ctx = mp.get_context("fork") if can_fork() else None  # forked workers inherit what the parent loaded
-    with ProcessPoolExecutor(max_workers=min(workers, len(items)), mp_context=ctx, initializer=_worker_init) as pool:
+    with worker_pool(min(workers, len(items))) as pool:
         running = submit(workers)
         while running:
             try:

@@ -39,7 +39,7 @@ opposition) until it first touches the object (FCL).
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 
 import casadi as ca
@@ -491,10 +491,18 @@ class PowerGraspProblem(PowerStarts):
         return Evaluation(not reasons, tuple(reasons), contacts, metrics)
 
     def solve(
-        self, starts: int = 8, seed: int = 0, progress: Callable[[int, Grasp], None] | None = None
+        self,
+        starts: int = 8,
+        seed: int = 0,
+        progress: Callable[[int, Grasp], None] | None = None,
+        solved: Mapping[int, Grasp] | None = None,
     ) -> SolveResult:
-        """Solve ``starts`` starts; every start's record, valid grasps first by increasing energy."""
-        result = solve_starts(self, starts, seed, _rank, progress)
+        """Solve ``starts`` starts; every start's record, valid grasps first by increasing energy.
+
+        ``solved``: records of starts solved elsewhere, taken instead of solving them again
+        (:func:`~p2popt.problems.starts.solve_starts`).
+        """
+        result = solve_starts(self, starts, seed, _rank, progress, solved)
         if not result.success:
             common = failure_summary(result.grasps, starts)
             result = replace(result, reason=f"no valid power grasp in {starts} starts ({common})")

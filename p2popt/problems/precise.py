@@ -29,7 +29,7 @@ The final grasp is re-checked with FCL and the real mesh (:func:`evaluate_grasp`
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 
 import casadi as ca
@@ -470,10 +470,18 @@ class PreciseGraspProblem:
         )
 
     def solve(
-        self, starts: int = 16, seed: int = 0, progress: Callable[[int, Grasp], None] | None = None
+        self,
+        starts: int = 16,
+        seed: int = 0,
+        progress: Callable[[int, Grasp], None] | None = None,
+        solved: Mapping[int, Grasp] | None = None,
     ) -> SolveResult:
-        """Solve ``starts`` starts and return every start's record, best valid grasps first."""
-        result = solve_starts(self, starts, seed, _rank, progress)
+        """Solve ``starts`` starts and return every start's record, best valid grasps first.
+
+        ``solved``: records of starts solved elsewhere, taken instead of solving them again
+        (:func:`~p2popt.problems.starts.solve_starts`).
+        """
+        result = solve_starts(self, starts, seed, _rank, progress, solved)
         if not result.success:
             result = replace(result, reason=self.diagnose(result))
         return result

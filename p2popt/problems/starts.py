@@ -8,7 +8,7 @@ that names the hand, the object and every setting, so a result file says how it 
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import asdict
 from typing import Any, Protocol
 
@@ -36,17 +36,28 @@ def solve_starts(
     seed: int,
     rank: Callable[[Grasp], Any],
     progress: Callable[[int, Grasp], None] | None = None,
+    solved: Mapping[int, Grasp] | None = None,
 ) -> SolveResult:
     """Solve ``starts`` starts of ``problem`` and return every start's record sorted by ``rank``.
 
+    ``solved`` holds records of starts already solved elsewhere (a batch solves the starts of one job
+    in chunks on several processes, :mod:`p2popt.batch`): those starts are taken as they are instead of
+    being solved again. A start's record depends only on its index and the seed, so the result is the
+    same as solving every start here.
+
     Raises:
-        BadInputError: ``starts < 1``.
+        BadInputError: ``starts < 1``, or a record of ``solved`` that is not start ``k`` of this seed.
     """
     if starts < 1:
         raise BadInputError(f"starts must be >= 1, got {starts}")
+    solved = solved or {}
     grasps = []
     for k in range(starts):
-        g = problem.solve_start(k, seed)
+        g = solved.get(k)
+        if g is None:
+            g = problem.solve_start(k, seed)
+        elif g.start != k:
+            raise BadInputError(f"the record given for start {k} is start {g.start}'s")
         grasps.append(g)
         if progress is not None:
             progress(k, g)
