@@ -250,3 +250,89 @@ def test_prebuild_builds_each_problem_once_and_compiles_only_large_ones(monkeypa
         assert batch._built.cache_info().currsize == 0
     finally:
         batch._built.cache_clear()
+
+
+def _content(path) -> dict:
+    """A result file's content without the per-start timings (which differ from run to run)."""
+
+    def strip(d):
+        if isinstance(d, dict):
+            return {k: strip(v) for k, v in d.items() if k != "solve_time"}
+        if isinstance(d, list):
+            return [strip(v) for v in d]
+        return d
+
+    return strip(SolveResult.load(path).to_dict())
+
+
+def test_chunk_plan_splits_only_batches_with_few_jobs_per_worker():
+    """Few jobs: chunks of about total / (TASKS_PER_WORKER * workers) starts, at least MIN_CHUNK_STARTS;
+    many jobs: whole jobs; an explicit chunk size splits into the fewest near-equal chunks."""
+    power = plan("power", ["allegro"], ["cube-40mm", "sphere-60mm", "cylinder-30x80mm"], [0], starts=16)
+    ranges = batch.chunk_plan(power, 2)  # 48 starts, 3 jobs on 2 workers: chunks of max(4, 48 / 16)
+    assert all(r == [(0, 4), (4, 8), (8, 12), (12, 16)] for r in ranges.values())
+    many = plan("precise", ["xhand"], OBJECTS, range(8), starts=16)  # 16 jobs = 8 per worker: unsplit
+    assert all(r == [(0, 16)] for r in batch.chunk_plan(many, 2).values())
+    assert all(r == [(0, 8), (8, 16)] for r in batch.chunk_plan(many, 4).values())  # 4 per worker: 256 / 32
+    odd = plan("precise", ["xhand"], OBJECTS[:1], [0], starts=7)
+    assert batch.chunk_plan(odd, 2, chunk_starts=3)[odd[0]] == [(0, 2), (2, 4), (4, 7)]
+    assert batch.chunk_plan(odd, 2, chunk_starts=7)[odd[0]] == [(0, 7)]
+    with pytest.raises(BadInputError, match="chunk_starts"):
+        run_batch(odd, "unused", workers=2, chunk_starts=0)
+
+
+@pytest.mark.slow
+def test_split_jobs_write_the_same_files_as_unsplit_ones(tmp_path):
+    """Chunks of starts solved as separate tasks on two workers and merged give the job's file the same
+    content (records, order, squeeze, reasons, settings) as one task solving every start; precise and power."""
+    jobs = plan("precise", ["xhand"], OBJECTS, [0], starts=3, trajectories=False)
+    jobs += plan("power", ["allegro"], ["cube-40mm"], [0], starts=2, trajectories=False)
+    whole = run_batch(jobs, tmp_path / "whole", workers=1)
+    split = run_batch(jobs, tmp_path / "split", workers=2, chunk_starts=1)
+    assert whole.count("error") == split.count("error") == 0
+    assert sorted(o.valid for o in whole.outcomes) == sorted(o.valid for o in split.outcomes)
+    for job in jobs:
+        assert _content(job.path(tmp_path / "split")) == _content(job.path(tmp_path / "whole")), job.key
+    lines = [json.loads(x) for x in (tmp_path / "split" / "manifest.jsonl").read_text().splitlines()]
+    assert sorted(x["key"] for x in lines) == sorted(j.key for j in jobs)  # one line per job, not per chunk
+    again = run_batch(jobs, tmp_path / "split", workers=2, chunk_starts=1)
+    assert again.count("skipped") == len(jobs)
+
+
+@pytest.mark.slow
+def test_ctrl_c_in_a_split_batch_finishes_the_started_jobs_and_a_rerun_does_the_rest(tmp_path):
+    """Ctrl-C while chunks run: no new job starts, every started job's chunks finish and its file is
+    written and recorded, nothing half-done is left; the rerun gives the same files as an uninterrupted run."""
+    jobs = plan("precise", ["xhand"], OBJECTS + ["sphere-20mm"], [0], starts=4, trajectories=False)
+    seen = []
+
+    def ctrl_c_once(outcome):
+        seen.append(outcome)
+        if len(seen) == 1:
+            raise KeyboardInterrupt
+
+    first = run_batch(jobs, tmp_path / "a", workers=2, progress=ctrl_c_once, chunk_starts=2)
+    assert first.interrupted and 1 <= len(first.outcomes) < len(jobs)
+    files = sorted(str(p) for p in (tmp_path / "a").rglob("seed*.json"))
+    manifest = [json.loads(x) for x in (tmp_path / "a" / "manifest.jsonl").read_text().splitlines()]
+    assert sorted(x["path"] for x in manifest) == files and len(files) == len(first.outcomes)
+    assert not list((tmp_path / "a").rglob("*.tmp"))
+    second = run_batch(jobs, tmp_path / "a", workers=2, chunk_starts=2)
+    assert not second.interrupted and second.count("skipped") == len(files)
+    assert second.count("solved") + second.count("no-solution") == len(jobs) - len(files)
+    whole = run_batch(jobs, tmp_path / "b", workers=1)
+    assert whole.count("error") == 0
+    for job in jobs:
+        assert _content(job.path(tmp_path / "a")) == _content(job.path(tmp_path / "b")), job.key
+
+
+@pytest.mark.slow
+def test_a_failing_chunk_makes_its_job_an_error_and_the_batch_goes_on(tmp_path):
+    jobs = _jobs() + [BatchJob("precise", "xhand", str(tmp_path / "missing.obj"), 0, 2, trajectories=False)]
+    summary = run_batch(jobs, tmp_path, workers=2, chunk_starts=1)
+    status = {o.job.key: o for o in summary.outcomes}
+    bad = status[jobs[-1].key]
+    assert bad.status == "error" and bad.message.startswith("starts 0-0: ") and "missing.obj" in bad.message
+    assert [status[j.key].status for j in jobs[:-1]] == ["solved", "solved"] and not summary.interrupted
+    lines = [json.loads(x) for x in (tmp_path / "manifest.jsonl").read_text().splitlines()]
+    assert sorted(x["status"] for x in lines) == ["error", "solved", "solved"]
