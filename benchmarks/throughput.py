@@ -2,34 +2,43 @@
 
 Usage::
 
-    python benchmarks/throughput.py                 # the full job set below, both solvers, 2 workers
+    python benchmarks/throughput.py                 # the issue's jobs (both solvers) and the dataset set, 2 workers
     python benchmarks/throughput.py --quick         # fewer objects/starts (a smoke run)
+    python benchmarks/throughput.py --scales dataset --compare-split   # chunks of starts against whole jobs
     python benchmarks/throughput.py --seed 3 --json out.json
     python benchmarks/throughput.py --problems precise --trajectories   # also what trajectories cost
 
-Both solver paths run the same jobs in the same run, end to end through
+Every solver path runs the same jobs in the same run, end to end through
 :func:`p2popt.batch.run_batch` (what ``p2popt batch ... --no-trajectories --workers 2`` calls): worker
 processes, hand/object loading, problem building, every start's rounds, the FCL + real-mesh validity
-check and the result files. Jobs:
+check and the result files. Two job sets (``--scales``):
 
-* precise: xhand; m4-nut, pen, aa-battery, toast, asparagus; seeds ``seed, seed + 1``; 16 starts;
-* power: allegro; cube-40mm, sphere-60mm, cylinder-30x80mm; seed ``seed``; 16 starts.
+* ``issue``, the issue's own jobs, every solver of ``--solvers``:
+  precise: xhand; m4-nut, pen, aa-battery, toast, asparagus; seeds ``seed, seed + 1``; 16 starts (160);
+  power: allegro; cube-40mm, sphere-60mm, cylinder-30x80mm; seed ``seed``; 16 starts (48);
+* ``dataset``, the same hands, objects and 16 starts per job over more seeds (``--dataset-seeds``,
+  default 10 precise seeds = 800 starts, 4 power seeds = 192 starts), solvers ``--dataset-solvers``
+  (default the new path only).
 
-Each (problem, solver) runs in a fresh Python process, so each path pays its own interpreter start,
+Each (set, problem, solver) runs in a fresh Python process, so each pays its own interpreter start,
 imports, hand loading, problem building and (SQP) compiled-function loading or compiling: the
-figures are end to end. Printed per problem and solver: wall time of that process, valid grasps per
-second (valid grasps of all jobs / that wall time), valid grasps per CPU second (CPU of the process
-and all its children: the batch's worker processes and a C compiler if it ran; less sensitive to
-other load on a shared machine), the wall time of the batch call alone, the compiled SQP derivative
-functions in the disk cache at the start (``p2popt.problems.sqp.function_cache_dir``; a batch uses a
-cached copy of its problems' expression, and compiles one only for a problem with at least
-``p2popt.batch.COMPILE_MIN_STARTS`` starts, which these job sets do not reach; set
-``P2POPT_CACHE_DIR`` to an empty folder to measure without), ms per start (median and p90 of the starts' own
-``solve_time``: rounds + re-check, without building), NLP iterations per start (median), the
-valid-start rate, and the ratios of the new path to IPOPT's (grasps/s, grasps per CPU-s and median ms
-per start, measured in this run). The machine may be
-shared: compare ratios, not absolute figures, across runs. Every figure comes from the result files
-the batch wrote.
+figures are end to end. Printed per row: wall time of that process, valid grasps per second (valid
+grasps of all jobs / that wall time), valid grasps per CPU second (CPU of the process and all its
+children: the batch's worker processes and a C compiler if it ran; less sensitive to other load on a
+shared machine), ms per start (median and p90 of the starts' own ``solve_time``: rounds + re-check,
+without building), NLP iterations per start (median), the valid-start rate and the ratios of each path
+to the first solver's in this run; then where the wall time went (interpreter start, imports, the
+batch's setup in the parent: loading, building, compiled copies; the solve phase) and the **steady
+state**: valid grasps per second of the solve phase alone (startup excluded; labelled so, never mixed
+with the end-to-end figure the targets are judged by), valid grasps per CPU second of the solve phase,
+and the share of worker time the scheduling left idle (``BatchSummary.idle_worker_seconds``). Compiled
+SQP derivative functions: the copies in the disk cache at the start (``function_cache_dir``) and the
+copies that appeared during the run ("made now"; on a shared cache other processes' count too); a batch
+compiles a missing copy only for a problem whose SQP iteration budget reaches
+``p2popt.batch.COMPILE_MIN_ITERATIONS`` (neither set does); ``--cold-cache`` runs every row with an
+empty cache. ``--compare-split`` also runs the new path with every job in one task (no chunks of
+starts). The machine may be shared: compare ratios within a run, not absolute figures across runs.
+Every figure comes from the result files the batch wrote.
 
 With ``--trajectories`` every solver's jobs run a second time with trajectories on (what ``p2popt batch``
 does by default: the approach trajectory of every valid grasp, then the squeeze again), right after the
@@ -41,6 +50,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -75,6 +85,8 @@ class JobSet:
     solver: str
     workers: int
     trajectories: bool = False
+    scale: str = "issue"
+    chunk_starts: int | None = None
 
 
 def _compiled_copies(cache: Path) -> set[Path]:
@@ -82,9 +94,18 @@ def _compiled_copies(cache: Path) -> set[Path]:
     return set(cache.glob("*.so")) if cache.is_dir() else set()
 
 
-def run(js: JobSet) -> dict:
-    """One batch in this process; CPU counted from the process start (imports included)."""
+def run(js: JobSet, t_start: float) -> dict:
+    """One batch in this process; CPU counted from the process start (imports included).
+
+    Phases (wall, from ``t_start``, this process's start): ``startup`` = interpreter, imports and the
+    batch's setup in the parent (hands, objects, problem builds, compiled copies loaded or compiled:
+    :func:`p2popt.batch._prebuild`, which :func:`~p2popt.batch.run_batch` would otherwise do first),
+    ``solve`` = the rest of the batch call (the workers solving, checking and writing every job).
+    """
+    t_imports = time.perf_counter()
+    from p2popt import batch
     from p2popt.batch import plan, run_batch
+    from p2popt.parallel import can_fork
     from p2popt.results import SolveResult
 
     try:
@@ -95,13 +116,26 @@ def run(js: JobSet) -> dict:
         cache = Path(tempfile.gettempdir()) / "p2popt-no-cache"
     cached = _compiled_copies(cache)
     jobs = plan(js.problem, [js.hand], js.objects, js.seeds, starts=js.starts, trajectories=js.trajectories,
-                solver=js.solver)
+                solver=js.solver)  # imports the problem's modules
+    t_setup, cpu_setup0 = time.perf_counter(), _cpu()
+    if js.workers > 1 and can_fork():
+        batch._prebuild(jobs)  # what run_batch does first; timed apart (run_batch finds it all cached)
+    t_solve, cpu_solve0 = time.perf_counter(), _cpu()
     with tempfile.TemporaryDirectory() as out:
-        t0 = time.perf_counter()
-        summary = run_batch(jobs, out, workers=js.workers)
-        batch_wall, cpu = time.perf_counter() - t0, _cpu()
+        summary = run_batch(jobs, out, workers=js.workers, chunk_starts=js.chunk_starts)
+        t_end, cpu = time.perf_counter(), _cpu()
         errors = [o.message for o in summary.outcomes if o.status == "error"]
         results = [SolveResult.load(p) for p in sorted(Path(out).rglob("seed*.json"))]
+    phases = {
+        "interpreter_s": t_imports - t_start,
+        "imports_s": t_setup - t_imports,
+        "setup_s": t_solve - t_setup,
+        "setup_cpu_s": cpu_solve0 - cpu_setup0,
+        "startup_s": t_solve - t_start,
+        "startup_cpu_s": cpu_solve0,
+        "solve_s": t_end - t_solve,
+        "solve_cpu_s": cpu - cpu_solve0,
+    }
     grasps = [g for r in results for g in r.grasps]
     n_valid = sum(g.valid for g in grasps)
     attempts = [t for r in results for t in (r.extra.get("trajectories") or {}).values()]
@@ -115,11 +149,16 @@ def run(js: JobSet) -> dict:
     return {
         "problem": js.problem,
         "solver": js.solver,
+        "scale": js.scale,
+        "split": js.chunk_starts is None,
         "jobs": len(jobs),
         "starts": len(grasps),
         "valid": int(n_valid),
-        "batch_wall_s": batch_wall,
+        "batch_wall_s": phases["setup_s"] + phases["solve_s"],
         "cpu_s": cpu,
+        **phases,
+        "steady_valid_per_s": n_valid / phases["solve_s"],
+        "idle_worker_s": summary.idle_worker_seconds,
         "compiled_now": len(_compiled_copies(cache) - cached),
         "cached_copies": len(cached),
         "ms_per_start_median": float(np.median(ms)),
@@ -128,6 +167,7 @@ def run(js: JobSet) -> dict:
         "valid_rate": n_valid / max(len(grasps), 1),
         "per_object": {k: {"valid": v, "starts": n} for k, (v, n) in per_object.items()},
         "trajectories": js.trajectories,
+        "workers": js.workers,
         "trajectory_attempts": len(attempts),
         "trajectories_found": sum(bool(t["success"]) for t in attempts),
         "with_trajectory": sum(g.trajectory is not None for g in grasps if g.valid),
@@ -135,11 +175,14 @@ def run(js: JobSet) -> dict:
     }
 
 
-def run_fresh(js: JobSet) -> dict:
-    """:func:`run` in a fresh Python process; adds the process's wall time and the rates."""
+def run_fresh(js: JobSet, cache_dir: str | None = None) -> dict:
+    """:func:`run` in a fresh Python process (with ``P2POPT_CACHE_DIR=cache_dir`` when given); adds the
+    process's wall time and the rates."""
     spec = json.dumps(asdict(js))
     t0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, __file__, "--one", spec], capture_output=True, text=True, check=False)
+    env = dict(os.environ, **({"P2POPT_CACHE_DIR": cache_dir} if cache_dir else {}))
+    proc = subprocess.run([sys.executable, __file__, "--one", spec, repr(time.time())], capture_output=True, text=True,
+                          check=False, env=env)
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
         raise SystemExit(f"{js.problem} {js.solver} failed:\n{proc.stderr[-2000:]}")
@@ -151,8 +194,9 @@ def run_fresh(js: JobSet) -> dict:
 
 
 def main() -> None:
-    if len(sys.argv) == 3 and sys.argv[1] == "--one":  # the child process of run_fresh
-        print(json.dumps(run(JobSet(**json.loads(sys.argv[2])))))
+    if len(sys.argv) == 4 and sys.argv[1] == "--one":  # the child process of run_fresh
+        t_start = time.perf_counter() - max(time.time() - float(sys.argv[3]), 0.0)  # when it was launched
+        print(json.dumps(run(JobSet(**json.loads(sys.argv[2])), t_start)))
         return
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="two precise objects x one seed, one power object, 8 starts")
@@ -160,59 +204,110 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--solvers", default="ipopt,sqp", help="comma-separated; the first is the baseline")
     ap.add_argument("--problems", default="precise,power")
+    ap.add_argument("--scales", default="issue,dataset",
+                    help="job sets: 'issue' (the issue's) and/or 'dataset' (the same jobs over more seeds)")
+    ap.add_argument("--dataset-solvers", default="sqp",
+                    help="solvers of the dataset-scale set (default: the new path; IPOPT's power set takes minutes)")
+    ap.add_argument("--dataset-seeds", default="10,4", metavar="PRECISE,POWER",
+                    help="seeds of the dataset-scale set per problem (from --seed)")
+    ap.add_argument("--compare-split", action="store_true",
+                    help="also run the new path with every job in one task (no chunks of starts)")
+    ap.add_argument("--cold-cache", action="store_true",
+                    help="every run with an empty compiled-function cache (P2POPT_CACHE_DIR: a new folder each)")
     ap.add_argument("--json", default=None, help="also write the figures here")
     ap.add_argument("--trajectories", action="store_true",
                     help="also run every solver's jobs with trajectories on and print what they cost")
     args = ap.parse_args()
     solvers = [s.strip() for s in args.solvers.split(",") if s.strip()]
     problems = [p.strip() for p in args.problems.split(",") if p.strip()]
+    scales = [s.strip() for s in args.scales.split(",") if s.strip()]
+    n_precise, n_power = (int(x) for x in args.dataset_seeds.split(","))
+    s0 = args.seed
     if args.quick:
         cases = {
-            "precise": ("xhand", PRECISE[:2], [args.seed], 8),
-            "power": ("allegro", POWER[:1], [args.seed], 4),
+            ("issue", "precise"): ("xhand", PRECISE[:2], [s0], 8),
+            ("issue", "power"): ("allegro", POWER[:1], [s0], 4),
+            ("dataset", "precise"): ("xhand", PRECISE[:2], list(range(s0, s0 + 3)), 8),
+            ("dataset", "power"): ("allegro", POWER[:1], list(range(s0, s0 + 2)), 4),
         }
     else:
         cases = {
-            "precise": ("xhand", PRECISE, [args.seed, args.seed + 1], 16),
-            "power": ("allegro", POWER, [args.seed], 16),
+            ("issue", "precise"): ("xhand", PRECISE, [s0, s0 + 1], 16),
+            ("issue", "power"): ("allegro", POWER, [s0], 16),
+            ("dataset", "precise"): ("xhand", PRECISE, list(range(s0, s0 + n_precise)), 16),
+            ("dataset", "power"): ("allegro", POWER, list(range(s0, s0 + n_power)), 16),
         }
+    dataset_solvers = [s.strip() for s in args.dataset_solvers.split(",") if s.strip()]
     rows, traj_rows = [], []
-    for problem in problems:
-        hand, objects, seeds, starts = cases[problem]
-        for solver in solvers:
-            js = JobSet(problem, hand, objects, seeds, starts, solver, args.workers)
-            r = run_fresh(js)
-            rows.append(r)
+    with tempfile.TemporaryDirectory() as caches:
+        runs = 0
+
+        def fresh(js: JobSet) -> dict:
+            nonlocal runs
+            runs += 1
+            r = run_fresh(js, str(Path(caches) / f"run{runs}") if args.cold_cache else None)
             _print_run(r)
-            if args.trajectories:
-                t = run_fresh(replace(js, trajectories=True))
-                _print_run(t)
-                traj_rows.append((r, t))
+            return r
+
+        for scale in scales:
+            for problem in problems:
+                hand, objects, seeds, starts = cases[(scale, problem)]
+                for solver in solvers if scale == "issue" else dataset_solvers:
+                    js = JobSet(problem, hand, objects, seeds, starts, solver, args.workers, scale=scale)
+                    r = fresh(js)
+                    rows.append(r)
+                    if args.compare_split and solver == (solvers[-1] if scale == "issue" else dataset_solvers[-1]):
+                        rows.append(fresh(replace(js, chunk_starts=starts)))
+                    if args.trajectories:
+                        traj_rows.append((r, fresh(replace(js, trajectories=True))))
+    print()
+    print("Whole process (interpreter start, imports, loading, building, solving, result files), 2 workers:")
     print()
     print(
-        "| problem | solver | starts | valid | rate | wall s | CPU s | valid grasps/s | per CPU-s "
+        "| set | problem | solver | chunks | starts | valid | rate | wall s | CPU s | valid grasps/s | per CPU-s "
         "| ms/start median | p90 "
         f"| x {solvers[0]} (grasps/s) | x {solvers[0]} (per CPU-s) | x {solvers[0]} (ms/start) | target |"
     )
-    print("|---" * 15 + "|")
+    print("|---" * 17 + "|")
     for r in rows:
-        base = next(b for b in rows if b["problem"] == r["problem"] and b["solver"] == solvers[0])
-        ratio_rate = r["valid_per_s"] / base["valid_per_s"] if base["valid_per_s"] > 0 else float("nan")
-        ratio_cpu = r["valid_per_cpu_s"] / base["valid_per_cpu_s"] if base["valid_per_cpu_s"] > 0 else float("nan")
-        ratio_ms = base["ms_per_start_median"] / r["ms_per_start_median"]
+        base = next((b for b in rows if b["problem"] == r["problem"] and b["solver"] == solvers[0]
+                     and b["scale"] == r["scale"] and b["split"]), None)
+
+        def ratio(a: float, b: float, known: bool = base is not None) -> str:
+            return f"{a / b:.2f}" if known and b > 0 else "-"
+
         target = TARGETS[r["problem"]]
         print(
-            f"| {r['problem']} | {r['solver']} | {r['starts']} | {r['valid']} | {r['valid_rate']:.1%} | "
+            f"| {r['scale']} | {r['problem']} | {r['solver']} | {'auto' if r['split'] else 'none'} | "
+            f"{r['starts']} | {r['valid']} | {r['valid_rate']:.1%} | "
             f"{r['wall_s']:.1f} | {r['cpu_s']:.1f} | {r['valid_per_s']:.2f} | {r['valid_per_cpu_s']:.2f} | "
             f"{r['ms_per_start_median']:.1f} | "
             f"{r['ms_per_start_p90']:.1f} | "
-            f"{ratio_rate:.2f} | {ratio_cpu:.2f} | {ratio_ms:.2f} | "
+            f"{ratio(r['valid_per_s'], base['valid_per_s'] if base else 0)} | "
+            f"{ratio(r['valid_per_cpu_s'], base['valid_per_cpu_s'] if base else 0)} | "
+            f"{ratio(base['ms_per_start_median'] if base else 0, r['ms_per_start_median'])} | "
             f">= {target:g}: {'met' if r['valid_per_s'] >= target else 'not met'} |"
+        )
+    print()
+    print("Where the wall time goes, and the steady state (valid grasps per second of the solve phase: the")
+    print("batch call after its setup, i.e. without interpreter start, imports, loading, building, compiling):")
+    print()
+    print("| set | problem | solver | chunks | interpreter s | imports s | setup s (CPU s) | compiled now "
+          "| startup s | solve s | solve CPU s | steady valid grasps/s | steady per CPU-s | workers idle |")
+    print("|---" * 14 + "|")
+    for r in rows:
+        idle = r["idle_worker_s"]
+        share = idle / (r["solve_s"] * r["workers"]) if idle is not None and r["solve_s"] > 0 else float("nan")
+        print(
+            f"| {r['scale']} | {r['problem']} | {r['solver']} | {'auto' if r['split'] else 'none'} | "
+            f"{r['interpreter_s']:.2f} | {r['imports_s']:.2f} | {r['setup_s']:.2f} ({r['setup_cpu_s']:.2f}) | "
+            f"{r['compiled_now']} | {r['startup_s']:.2f} | {r['solve_s']:.2f} | {r['solve_cpu_s']:.1f} | "
+            f"{r['steady_valid_per_s']:.2f} | {r['valid'] / max(r['solve_cpu_s'], 1e-9):.2f} | {share:.0%} |"
         )
     print()
     for r in rows:
         objs = ", ".join(f"{k} {v['valid']}/{v['starts']}" for k, v in r["per_object"].items())
-        print(f"{r['problem']} {r['solver']}: {objs}")
+        print(f"{r['scale']} {r['problem']} {r['solver']}{'' if r['split'] else ' (no chunks)'}: {objs}")
     if traj_rows:
         print()
         print(
@@ -235,9 +330,11 @@ def main() -> None:
 
 def _print_run(r: dict) -> None:
     print(
-        f"{r['problem']:8s} {r['solver']:6s} {'traj ' if r['trajectories'] else ''}"
+        f"{r['scale']:7s} {r['problem']:8s} {r['solver']:6s} {'' if r['split'] else 'no chunks '}"
+        f"{'traj ' if r['trajectories'] else ''}"
         f"{r['valid']:4d}/{r['starts']:<4d} valid in {r['wall_s']:6.1f} s "
-        f"(batch {r['batch_wall_s']:.1f} s; compiled copies: {r['cached_copies']} cached, "
+        f"(startup {r['startup_s']:.1f} s, solving {r['solve_s']:.1f} s: {r['steady_valid_per_s']:.2f} valid/s steady; "
+        f"compiled copies: {r['cached_copies']} cached, "
         f"{r['compiled_now']} made now): "
         f"{r['valid_per_s']:6.2f} valid grasps/s ({r['valid_per_cpu_s']:.2f} per CPU-s), "
         f"{r['ms_per_start_median']:7.1f} ms/start median, "

@@ -150,11 +150,16 @@ class BatchSummary:
         outcomes: per job, in completion order (skipped jobs first).
         interrupted: the batch was stopped before every job ran (rerun it to resume).
         seconds: wall time [s].
+        idle_worker_seconds: with worker processes, the worker-seconds during which a worker had no
+            task to run (the batch's tail, once fewer tasks than workers are left) [s]; ``None`` for
+            the other backends. ``idle_worker_seconds / (workers * seconds)`` is the share of the
+            workers left idle by the scheduling (not by other load on the machine).
     """
 
     outcomes: tuple[JobOutcome, ...]
     interrupted: bool = False
     seconds: float = 0.0
+    idle_worker_seconds: float | None = None
 
     def count(self, status: str) -> int:
         """Number of outcomes with this status."""
@@ -267,9 +272,14 @@ PREBUILD_MAX = 16
 TASKS_PER_WORKER = 8
 #: ... and chunks of at least this many starts.
 MIN_CHUNK_STARTS = 4
-#: Starts of one problem in a batch from which the batch compiles its SQP derivative function when the
-#: disk cache has no copy (3-12 s of compiling once per expression against ~7-25 ms saved per start).
-COMPILE_MIN_STARTS = 256
+#: SQP iteration budget of one problem in a batch (its starts x rounds x SQP iterations per round) from
+#: which the batch compiles the problem's SQP derivative function when the disk cache has no copy.
+#: Measured (xhand precise, allegro power): a compile costs ~80 us of CPU per CasADi instruction of the
+#: function (1.6 s for 19,000, 4.4 s for 58,000) and saves ~5-13 ns per instruction per SQP iteration
+#: (1.8-9 ms per precise start, ~30 ms per power start), so it pays after ~10,000 iterations taken; it runs
+#: in the parent before the workers start, so on 2 workers its wall time counts double, and starts take
+#: 1.5-3.5x fewer iterations than their budget: ~1,100 precise or ~400 power starts.
+COMPILE_MIN_ITERATIONS = 40_000
 
 
 @functools.lru_cache(maxsize=PREBUILD_MAX)
@@ -517,17 +527,19 @@ def run_batch(
     for o in skipped:
         done(o)
     interrupted = False
+    idle: list[float] = []
     try:
         if backend == "dask":
             _run_dask(todo, out, workers, scheduler, done)
-        elif workers == 1 or len(todo) <= 1:
+        elif workers == 1 or not todo:
+            idle.append(0.0)
             for job in todo:
                 done(run_job(job, out))
         else:
-            interrupted = _run_processes(todo, out, workers, done, chunk_starts)
+            interrupted = _run_processes(todo, out, workers, done, chunk_starts, idle)
     except KeyboardInterrupt:
         interrupted = True
-    return BatchSummary(tuple(outcomes), interrupted, time.perf_counter() - t0)
+    return BatchSummary(tuple(outcomes), interrupted, time.perf_counter() - t0, sum(idle) if idle else None)
 
 
 def _prebuild(todo: Sequence[BatchJob]) -> None:
@@ -536,15 +548,16 @@ def _prebuild(todo: Sequence[BatchJob]) -> None:
     Forked workers inherit the modules, the hands and the built problems (the :func:`_built` cache),
     so each is paid once per batch instead of once per worker, and a problem used by jobs on both
     workers is not built twice. Only up to :data:`PREBUILD_MAX` distinct problems; a job whose
-    building fails is left to its worker, which records the error. A problem with at least
-    :data:`COMPILE_MIN_STARTS` starts in the batch gets its SQP derivatives compiled when the disk
-    cache has no copy (every built problem uses a cached copy; the outputs are the same).
+    building fails is left to its worker, which records the error. A problem whose SQP iteration
+    budget in the batch (:func:`iteration_budget`) is at least :data:`COMPILE_MIN_ITERATIONS` gets its
+    SQP derivatives compiled when the disk cache has no copy (every built problem uses a cached copy;
+    the outputs are the same).
     """
-    starts: dict[tuple, int] = {}
+    budget: dict[tuple, int] = {}
     for j in todo:
         key = (j.problem, j.hand, j.object, j.scale, j.table, j.problem_settings())
-        starts[key] = starts.get(key, 0) + int(j.starts)
-    keys = list(starts) if len(starts) <= PREBUILD_MAX else []
+        budget[key] = budget.get(key, 0) + iteration_budget(j)
+    keys = list(budget) if len(budget) <= PREBUILD_MAX else []
     for job in todo[:1]:
         spec = get_problem(job.problem, kind="grasp")
         if spec.squeeze:
@@ -560,8 +573,17 @@ def _prebuild(todo: Sequence[BatchJob]) -> None:
             problem = _built(*key)[2]
         except Exception:  # noqa: BLE001, S112 - the worker running the job records the error
             continue
-        if starts[key] >= COMPILE_MIN_STARTS:
+        if budget[key] >= COMPILE_MIN_ITERATIONS:
             _compile_solver(problem, build=True)
+
+
+def iteration_budget(job: BatchJob) -> int:
+    """The most SQP iterations the job's starts may take: ``starts x rounds x sqp_max_iter`` of its
+    settings (a problem without rounds counts one; a solver without ``sqp_max_iter`` one per round).
+    """
+    s = job.problem_settings()
+    per_round = getattr(getattr(s, "solver", None), "sqp_max_iter", 1)
+    return int(job.starts) * int(getattr(s, "rounds", 1)) * int(per_round)
 
 
 def _splits(job: BatchJob) -> bool:
@@ -614,33 +636,28 @@ class _Open:
     failed: bool = False
 
 
-def _run_processes(todo, out: Path, workers: int, done, chunk_starts: int | None = None) -> bool:
-    """Run the jobs on forked worker processes after :func:`_prebuild`; ``True`` when interrupted.
+def _run_processes(
+    todo: Sequence[BatchJob], out: Path, workers: int, done, chunk_starts: int | None, idle: list[float]
+) -> bool:
+    """Run the jobs on worker processes, forked after :func:`_prebuild`; ``True`` when interrupted.
 
-    An unsplit batch (:func:`chunk_plan`) goes through :func:`p2popt.parallel.interruptible_map`; a split
-    one through :func:`_run_split`.
-    """
-    from p2popt.parallel import can_fork, interruptible_map
-
-    if can_fork():
-        _prebuild(todo)
-    ranges = chunk_plan(todo, workers, chunk_starts)
-    if all(len(r) == 1 for r in ranges.values()):
-        return interruptible_map(run_job, [(job, out) for job in todo], workers, done)
-    return _run_split(todo, ranges, out, workers, done)
-
-
-def _run_split(todo: Sequence[BatchJob], ranges: dict, out: Path, workers: int, done) -> bool:
-    """Run a split batch: ``workers`` tasks at a time, each one :func:`finish_job` for a job whose chunks
-    have all arrived, else the next chunk (:func:`solve_chunk`) of the earliest started job, else a new
-    job (its first chunk, or :func:`run_job` when unsplit). A chunk that fails makes its job an ``error``
-    outcome (its other chunks are dropped). On Ctrl-C no new job starts, but the started jobs' chunks
-    and last tasks still run, so every started job is written and recorded; ``True`` then.
+    ``workers`` tasks run at a time: the last task (:func:`finish_job`) of a job whose chunks have all
+    arrived first, else the next chunk (:func:`solve_chunk`) of the earliest started job, else a new job
+    (its first chunk, or the whole job by :func:`run_job` when :func:`chunk_plan` leaves it unsplit). A
+    chunk that fails makes its job an ``error`` outcome (its other chunks are dropped). On Ctrl-C no new
+    job starts, but the started jobs' chunks and last tasks still run, so every started job is written
+    and recorded. The worker-seconds without a task are appended to ``idle``.
     """
     from concurrent.futures import FIRST_COMPLETED, wait
 
-    from p2popt.parallel import worker_pool
+    from p2popt.parallel import can_fork, worker_pool
 
+    ranges = chunk_plan(todo, workers, chunk_starts)
+    if len(todo) == 1 and len(ranges[todo[0]]) == 1:  # one task: no worker processes
+        idle.append((workers - 1) * _timed(lambda: done(run_job(todo[0], out))))
+        return False
+    if can_fork():
+        _prebuild(todo)
     queue = list(reversed(todo))  # jobs not started, the next one last
     opened: dict[BatchJob, _Open] = {}
     finishing: list[BatchJob] = []
@@ -680,25 +697,37 @@ def _run_split(todo: Sequence[BatchJob], ranges: dict, out: Path, workers: int, 
         if not st.left and st.running == 0:
             finishing.append(result.job)
 
-    tasks = sum(len(r) for r in ranges.values())
-    with worker_pool(min(workers, tasks)) as pool:
+    n = min(workers, sum(len(r) for r in ranges.values()))
+    with worker_pool(n) as pool:
         live: set = set()  # submitted, not yet handled
+        t = time.perf_counter()
         while True:
             try:
                 for f in [f for f in live if f.done()]:  # also those an interrupt skipped over
                     live.discard(f)
                     arrive(f.result())
-                while len(live) < workers:
+                while len(live) < n:
                     f = next_task(pool)
                     if f is None:
                         break
                     live.add(f)
                 if not live:
                     break
+                busy = len(live)
                 wait(live, return_when=FIRST_COMPLETED)
+                now = time.perf_counter()
+                idle.append((workers - busy) * (now - t))
+                t = now
             except KeyboardInterrupt:
                 interrupted = True
     return interrupted
+
+
+def _timed(call: Callable[[], Any]) -> float:
+    """Wall seconds of ``call()``."""
+    t0 = time.perf_counter()
+    call()
+    return time.perf_counter() - t0
 
 
 def _run_dask(todo, out: Path, workers: int, scheduler: str | None, done) -> None:

@@ -228,12 +228,12 @@ def test_a_job_without_a_solver_records_its_problems_default():
 def test_prebuild_builds_each_problem_once_and_compiles_only_large_ones(monkeypatch):
     """Before forking, the batch builds each distinct (problem, hand, object, settings) once in the parent
     (the workers inherit it); every build looks for a cached compiled copy, and only a problem with at
-    least ``COMPILE_MIN_STARTS`` starts in the batch compiles a missing one."""
+    least ``COMPILE_MIN_ITERATIONS`` SQP iterations budgeted in the batch compiles a missing one."""
     from p2popt.problems.sqp import SqpSolver
 
     calls = []
     monkeypatch.setattr(SqpSolver, "compile", lambda self, build=True: calls.append((self.nlp.name, build)) or False)
-    monkeypatch.setattr(batch, "COMPILE_MIN_STARTS", 4)
+    monkeypatch.setattr(batch, "COMPILE_MIN_ITERATIONS", 4 * 6 * 6)  # 4 starts x 6 rounds x 6
     batch._built.cache_clear()
     try:
         jobs = plan("precise", ["xhand"], ["cube-20mm"], [0, 1], starts=2, trajectories=False)  # 4 starts
@@ -290,6 +290,7 @@ def test_split_jobs_write_the_same_files_as_unsplit_ones(tmp_path):
     whole = run_batch(jobs, tmp_path / "whole", workers=1)
     split = run_batch(jobs, tmp_path / "split", workers=2, chunk_starts=1)
     assert whole.count("error") == split.count("error") == 0
+    assert whole.idle_worker_seconds == 0.0 and 0.0 <= split.idle_worker_seconds < 2 * split.seconds
     assert sorted(o.valid for o in whole.outcomes) == sorted(o.valid for o in split.outcomes)
     for job in jobs:
         assert _content(job.path(tmp_path / "split")) == _content(job.path(tmp_path / "whole")), job.key
@@ -303,7 +304,7 @@ def test_split_jobs_write_the_same_files_as_unsplit_ones(tmp_path):
 def test_ctrl_c_in_a_split_batch_finishes_the_started_jobs_and_a_rerun_does_the_rest(tmp_path):
     """Ctrl-C while chunks run: no new job starts, every started job's chunks finish and its file is
     written and recorded, nothing half-done is left; the rerun gives the same files as an uninterrupted run."""
-    jobs = plan("precise", ["xhand"], OBJECTS + ["sphere-20mm"], [0], starts=4, trajectories=False)
+    jobs = plan("precise", ["xhand"], OBJECTS + ["sphere-20mm"], [0, 1], starts=2, trajectories=False)
     seen = []
 
     def ctrl_c_once(outcome):
@@ -311,13 +312,13 @@ def test_ctrl_c_in_a_split_batch_finishes_the_started_jobs_and_a_rerun_does_the_
         if len(seen) == 1:
             raise KeyboardInterrupt
 
-    first = run_batch(jobs, tmp_path / "a", workers=2, progress=ctrl_c_once, chunk_starts=2)
+    first = run_batch(jobs, tmp_path / "a", workers=2, progress=ctrl_c_once, chunk_starts=1)
     assert first.interrupted and 1 <= len(first.outcomes) < len(jobs)
     files = sorted(str(p) for p in (tmp_path / "a").rglob("seed*.json"))
     manifest = [json.loads(x) for x in (tmp_path / "a" / "manifest.jsonl").read_text().splitlines()]
     assert sorted(x["path"] for x in manifest) == files and len(files) == len(first.outcomes)
     assert not list((tmp_path / "a").rglob("*.tmp"))
-    second = run_batch(jobs, tmp_path / "a", workers=2, chunk_starts=2)
+    second = run_batch(jobs, tmp_path / "a", workers=2, chunk_starts=1)
     assert not second.interrupted and second.count("skipped") == len(files)
     assert second.count("solved") + second.count("no-solution") == len(jobs) - len(files)
     whole = run_batch(jobs, tmp_path / "b", workers=1)
@@ -336,3 +337,16 @@ def test_a_failing_chunk_makes_its_job_an_error_and_the_batch_goes_on(tmp_path):
     assert [status[j.key].status for j in jobs[:-1]] == ["solved", "solved"] and not summary.interrupted
     lines = [json.loads(x) for x in (tmp_path / "manifest.jsonl").read_text().splitlines()]
     assert sorted(x["status"] for x in lines) == ["error", "solved", "solved"]
+
+
+def test_compiling_is_left_to_problems_with_a_dataset_of_work():
+    """The compile rule counts a problem's SQP iteration budget (starts x rounds x iterations per round):
+    the benchmark's job sets (160 precise or 64 power starts per problem) compile nothing, a problem with
+    ~1,100 precise or ~420 power starts in the batch does (the measured break-even)."""
+    precise = plan("precise", ["xhand"], ["m4-nut"], [0], starts=16)[0]
+    power = plan("power", ["allegro"], ["cube-40mm"], [0], starts=16)[0]
+    assert batch.iteration_budget(precise) == 16 * 6 * 6 and batch.iteration_budget(power) == 16 * 12 * 8
+    assert 10 * batch.iteration_budget(precise) < batch.COMPILE_MIN_ITERATIONS  # seeds 0-9 of one object
+    assert 4 * batch.iteration_budget(power) < batch.COMPILE_MIN_ITERATIONS  # seeds 0-3
+    assert 70 * batch.iteration_budget(precise) >= batch.COMPILE_MIN_ITERATIONS  # 1,120 starts
+    assert 27 * batch.iteration_budget(power) >= batch.COMPILE_MIN_ITERATIONS  # 432 starts

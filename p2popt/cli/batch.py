@@ -105,6 +105,9 @@ def _auto_jobs(hands: list[str], objects: list[str], seeds: list[int], learned: 
               help="Output folder: <problem>/<hand>/<object>/seed<k>.json and manifest.jsonl.")
 @click.option("--workers", default=min(2, os.cpu_count() or 1), show_default=True, type=click.IntRange(1, 4096),
               help="Parallel jobs.")
+@click.option("--chunk-starts", default=None, type=click.IntRange(1, 100000), metavar="N",
+              help="With worker processes: solve each job's starts in chunks of at most N as separate tasks, merged "
+              "into the job's file, the same content (default: chunks only when the batch has few jobs per worker).")
 @click.option("--backend", default="processes", show_default=True, type=click.Choice(list(PARALLEL_BACKENDS)),
               help="Local worker processes, or dask.distributed (pip install 'p2popt[dist]').")
 @click.option("--scheduler", default=None, metavar="ADDRESS",
@@ -113,7 +116,7 @@ def _auto_jobs(hands: list[str], objects: list[str], seeds: list[int], learned: 
 @sim_options
 @report_options(json=True)
 def batch_cmd(problem, auto, learned, objects, objects_dir, hands, seeds, starts, table, scale, trajectories, out_dir,
-              workers, backend, scheduler, solver, validate, mass, rep):
+              workers, chunk_starts, backend, scheduler, solver, validate, mass, rep):
     """Solve many hand x object x seed jobs into a dataset folder; rerun the same command to resume.
 
     Every finished job's result is written atomically, so an interrupted batch keeps everything it
@@ -148,7 +151,8 @@ def batch_cmd(problem, auto, learned, objects, objects_dir, hands, seeds, starts
                 msg = f": {o.message}" if o.status == "error" else ""
                 rep.log(f"  {o.job.key}: {o.status}, {o.valid} valid ({o.seconds:.1f} s){msg}")
 
-        summary = run_batch(jobs, out_dir, workers=workers, backend=backend, scheduler=scheduler, progress=report)
+        summary = run_batch(jobs, out_dir, workers=workers, backend=backend, scheduler=scheduler, progress=report,
+                            chunk_starts=chunk_starts)
     counts = {k: summary.count(k) for k in ("solved", "no-solution", "skipped", "error")}
     ran = [o for o in summary.outcomes if o.status != "skipped"]
     manifest = Path(out_dir) / "manifest.jsonl"
