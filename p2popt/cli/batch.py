@@ -195,6 +195,7 @@ def batch_cmd(problem, auto, learned, objects, objects_dir, hands, seeds, starts
             "batch_s": summary.seconds,
             "job_median_s": float(statistics.median(seconds)) if seconds else None,
             "jobs_per_s": len(ran) / summary.seconds if ran and summary.seconds > 0 else None,
+            "idle_worker_s": summary.idle_worker_seconds,
             "workers": workers,
             "backend": backend,
         },
