@@ -21,14 +21,17 @@ import re
 import time
 import warnings
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from p2popt.errors import BadInputError, P2POptError
 from p2popt.problems import get_problem, problem_names
 
-__all__ = ["BatchJob", "BatchSummary", "JobOutcome", "check_inputs", "job_record", "plan", "run_batch", "run_job"]
+__all__ = [
+    "BatchJob", "BatchSummary", "ChunkOutcome", "JobOutcome", "check_inputs", "chunk_plan", "finish_job", "job_record",
+    "plan", "run_batch", "run_job", "solve_chunk",
+]
 #: Name of the per-batch log of finished jobs (one JSON object per line).
 MANIFEST = "manifest.jsonl"
 
@@ -147,11 +150,16 @@ class BatchSummary:
         outcomes: per job, in completion order (skipped jobs first).
         interrupted: the batch was stopped before every job ran (rerun it to resume).
         seconds: wall time [s].
+        idle_worker_seconds: with worker processes, the worker-seconds during which a worker had no
+            task to run (the batch's tail, once fewer tasks than workers are left) [s]; ``None`` for
+            the other backends. ``idle_worker_seconds / (workers * seconds)`` is the share of the
+            workers left idle by the scheduling (not by other load on the machine).
     """
 
     outcomes: tuple[JobOutcome, ...]
     interrupted: bool = False
     seconds: float = 0.0
+    idle_worker_seconds: float | None = None
 
     def count(self, status: str) -> int:
         """Number of outcomes with this status."""
@@ -259,9 +267,19 @@ def _hand(hand_spec: str):
 #: Distinct problems a process batch builds in the parent before forking its workers (more: the
 #: workers build their own, keeping the last few).
 PREBUILD_MAX = 16
-#: Starts of one problem in a batch from which the batch compiles its SQP derivative function when the
-#: disk cache has no copy (3-12 s of compiling once per expression against ~7-25 ms saved per start).
-COMPILE_MIN_STARTS = 256
+#: A process batch with few jobs splits each job's starts into chunks solved as separate tasks, so that
+#: every worker stays busy to the end: about this many tasks per worker (more jobs: no split) ...
+TASKS_PER_WORKER = 8
+#: ... and chunks of at least this many starts.
+MIN_CHUNK_STARTS = 4
+#: SQP iteration budget of one problem in a batch (its starts x rounds x SQP iterations per round) from
+#: which the batch compiles the problem's SQP derivative function when the disk cache has no copy.
+#: Measured (xhand precise, allegro power): a compile costs ~80 us of CPU per CasADi instruction of the
+#: function (1.6 s for 19,000, 4.4 s for 58,000) and saves ~5-13 ns per instruction per SQP iteration
+#: (1.8-9 ms per precise start, ~30 ms per power start), so it pays after ~10,000 iterations taken; it runs
+#: in the parent before the workers start, so on 2 workers its wall time counts double, and starts take
+#: 1.5-3.5x fewer iterations than their budget: ~1,100 precise or ~400 power starts.
+COMPILE_MIN_ITERATIONS = 40_000
 
 
 @functools.lru_cache(maxsize=PREBUILD_MAX)
@@ -296,16 +314,29 @@ def run_job(job: BatchJob, out_dir: str | os.PathLike) -> JobOutcome:
     input, solver trouble and unexpected errors become an ``error`` outcome naming the exception, so one
     job cannot end a long batch. Runs in worker processes.
     """
+    return _run_job(job, out_dir)
+
+
+def _run_job(job: BatchJob, out_dir: str | os.PathLike, chunks: Sequence[ChunkOutcome] = ()) -> JobOutcome:
+    """:func:`run_job`, taking the records of the starts ``chunks`` solved instead of solving them again
+    (their warnings go to the result, their seconds to the outcome's).
+    """
     t0 = time.perf_counter()
     path = job.path(out_dir)
     caught: list = []
+    solved = {g.start: g for c in chunks for g in c.grasps}
+    chunk_notes = tuple(n for c in chunks for n in c.warnings)
+    chunk_seconds = sum(c.seconds for c in chunks)
     try:
         spec = get_problem(job.problem, kind="grasp")
         hand, obj, problem, load_notes = _built(job.problem, job.hand, job.object, job.scale, job.table,
                                                 job.problem_settings())
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")  # kept in the result and the manifest, not lost in a worker
-            result = problem.solve(starts=job.starts, seed=job.seed)
+            if solved:
+                result = problem.solve(starts=job.starts, seed=job.seed, solved=solved)
+            else:
+                result = problem.solve(starts=job.starts, seed=job.seed)
             from p2popt.forces import ForceSettings, attach_squeeze
 
             squeeze = ForceSettings(mass=job.mass, protocol="table" if job.table else "free")
@@ -321,7 +352,7 @@ def run_job(job: BatchJob, out_dir: str | os.PathLike) -> JobOutcome:
                 from p2popt.sim.validate import validate_result
 
                 result, _ = validate_result(result, hand, obj, "table" if job.table else "free", job.mass)
-        notes = tuple(dict.fromkeys(load_notes + _notes(caught)))
+        notes = tuple(dict.fromkeys(load_notes + chunk_notes + _notes(caught)))
         extra = {**result.extra, "batch": {"key": job.key, "job": job_record(job)}}
         if notes:
             extra["warnings"] = list(notes)
@@ -329,10 +360,58 @@ def run_job(job: BatchJob, out_dir: str | os.PathLike) -> JobOutcome:
         path.parent.mkdir(parents=True, exist_ok=True)
         result.save(path)
     except Exception as exc:  # noqa: BLE001 - one job's failure (even a bug) must not end a long batch
-        notes = _notes(caught)
-        return JobOutcome(job, "error", None, 0, time.perf_counter() - t0, f"{type(exc).__name__}: {exc}", notes)
+        notes = tuple(dict.fromkeys(chunk_notes + _notes(caught)))
+        seconds = chunk_seconds + time.perf_counter() - t0
+        return JobOutcome(job, "error", None, 0, seconds, f"{type(exc).__name__}: {exc}", notes)
     status = "solved" if result.success else "no-solution"
-    return JobOutcome(job, status, str(path), len(result.valid), time.perf_counter() - t0, result.reason, notes)
+    seconds = chunk_seconds + time.perf_counter() - t0
+    return JobOutcome(job, status, str(path), len(result.valid), seconds, result.reason, notes)
+
+
+@dataclass(frozen=True)
+class ChunkOutcome:
+    """The records of starts ``lo .. hi - 1`` of a job, solved by :func:`solve_chunk` in a worker.
+
+    Attributes:
+        job: the job.
+        lo, hi: the starts solved, ``range(lo, hi)``.
+        grasps: their records (empty when ``error``).
+        seconds: wall time of the chunk [s].
+        error: why the chunk could not run (the job is then an ``error`` outcome), else ``""``.
+        warnings: user-facing warnings raised while solving.
+    """
+
+    job: BatchJob
+    lo: int
+    hi: int
+    grasps: tuple = ()
+    seconds: float = 0.0
+    error: str = ""
+    warnings: tuple[str, ...] = ()
+
+
+def solve_chunk(job: BatchJob, lo: int, hi: int) -> ChunkOutcome:
+    """Solve starts ``lo .. hi - 1`` of ``job`` (on the problem :func:`run_job` would build) without
+    writing anything; never raises (except ``KeyboardInterrupt``). Runs in worker processes.
+    """
+    t0 = time.perf_counter()
+    caught: list = []
+    try:
+        problem = _built(job.problem, job.hand, job.object, job.scale, job.table, job.problem_settings())[2]
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            grasps = tuple(problem.solve_start(k, job.seed) for k in range(lo, hi))
+    except Exception as exc:  # noqa: BLE001 - recorded as the job's error, the batch goes on
+        return ChunkOutcome(job, lo, hi, (), time.perf_counter() - t0, f"{type(exc).__name__}: {exc}", _notes(caught))
+    return ChunkOutcome(job, lo, hi, grasps, time.perf_counter() - t0, "", _notes(caught))
+
+
+def finish_job(job: BatchJob, out_dir: str | os.PathLike, chunks: Sequence[ChunkOutcome]) -> JobOutcome:
+    """Write ``job``'s result from the chunks that solved its starts (:func:`solve_chunk`): the records
+    are merged, ranked and post-processed (squeeze, trajectories, validation) exactly as :func:`run_job`
+    does, so the file has the same content as an unsplit job's (timings aside). Runs in worker processes.
+    """
+    return _run_job(job, out_dir, chunks)
 
 
 def _notes(caught: Sequence[warnings.WarningMessage]) -> tuple[str, ...]:
@@ -391,6 +470,7 @@ def run_batch(
     backend: str = "processes",
     scheduler: str | None = None,
     progress: Callable[[JobOutcome], None] | None = None,
+    chunk_starts: int | None = None,
 ) -> BatchSummary:
     """Run a batch, skipping jobs whose result file is already complete.
 
@@ -402,6 +482,11 @@ def run_batch(
             ``dask`` (``dask.distributed``; a local cluster, or ``scheduler``).
         scheduler: address of a running dask scheduler (``tcp://host:8786``) to grow to a cluster.
         progress: called with every outcome as it arrives.
+        chunk_starts: with worker processes, solve a job's starts in chunks of at most this many, each
+            chunk a task of its own, merged into the job's file by a last task (the same content as
+            solving the job in one task); ``None``: chunks only when the batch has fewer than
+            :data:`TASKS_PER_WORKER` jobs per worker (:func:`chunk_plan`). Ignored by ``dask``
+            and ``workers=1``.
 
     Returns:
         The summary; ``interrupted`` when a ``KeyboardInterrupt`` stopped it. Finished jobs are kept;
@@ -409,12 +494,15 @@ def run_batch(
         dropped (a rerun does them).
 
     Raises:
-        BadInputError: bad ``workers``/``backend``, dask missing for ``backend="dask"``, or a result
+        BadInputError: bad ``workers``/``backend``/``chunk_starts``, dask missing for ``backend="dask"``, or a result
             file in ``out_dir`` made by a job with other settings (nothing is run then).
     """
     from p2popt.parallel import check_backend
 
     check_backend(backend, workers)
+    if chunk_starts is not None and (isinstance(chunk_starts, bool) or not isinstance(chunk_starts, int)
+                                     or chunk_starts < 1):
+        raise BadInputError(f"chunk_starts must be an integer >= 1, got {chunk_starts!r}")
     t0 = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -439,17 +527,19 @@ def run_batch(
     for o in skipped:
         done(o)
     interrupted = False
+    idle: list[float] = []
     try:
         if backend == "dask":
             _run_dask(todo, out, workers, scheduler, done)
-        elif workers == 1 or len(todo) <= 1:
+        elif workers == 1 or not todo:
+            idle.append(0.0)
             for job in todo:
                 done(run_job(job, out))
         else:
-            interrupted = _run_processes(todo, out, workers, done)
+            interrupted = _run_processes(todo, out, workers, done, chunk_starts, idle)
     except KeyboardInterrupt:
         interrupted = True
-    return BatchSummary(tuple(outcomes), interrupted, time.perf_counter() - t0)
+    return BatchSummary(tuple(outcomes), interrupted, time.perf_counter() - t0, sum(idle) if idle else None)
 
 
 def _prebuild(todo: Sequence[BatchJob]) -> None:
@@ -458,15 +548,16 @@ def _prebuild(todo: Sequence[BatchJob]) -> None:
     Forked workers inherit the modules, the hands and the built problems (the :func:`_built` cache),
     so each is paid once per batch instead of once per worker, and a problem used by jobs on both
     workers is not built twice. Only up to :data:`PREBUILD_MAX` distinct problems; a job whose
-    building fails is left to its worker, which records the error. A problem with at least
-    :data:`COMPILE_MIN_STARTS` starts in the batch gets its SQP derivatives compiled when the disk
-    cache has no copy (every built problem uses a cached copy; the outputs are the same).
+    building fails is left to its worker, which records the error. A problem whose SQP iteration
+    budget in the batch (:func:`iteration_budget`) is at least :data:`COMPILE_MIN_ITERATIONS` gets its
+    SQP derivatives compiled when the disk cache has no copy (every built problem uses a cached copy;
+    the outputs are the same).
     """
-    starts: dict[tuple, int] = {}
+    budget: dict[tuple, int] = {}
     for j in todo:
         key = (j.problem, j.hand, j.object, j.scale, j.table, j.problem_settings())
-        starts[key] = starts.get(key, 0) + int(j.starts)
-    keys = list(starts) if len(starts) <= PREBUILD_MAX else []
+        budget[key] = budget.get(key, 0) + iteration_budget(j)
+    keys = list(budget) if len(budget) <= PREBUILD_MAX else []
     for job in todo[:1]:
         spec = get_problem(job.problem, kind="grasp")
         if spec.squeeze:
@@ -482,19 +573,161 @@ def _prebuild(todo: Sequence[BatchJob]) -> None:
             problem = _built(*key)[2]
         except Exception:  # noqa: BLE001, S112 - the worker running the job records the error
             continue
-        if starts[key] >= COMPILE_MIN_STARTS:
+        if budget[key] >= COMPILE_MIN_ITERATIONS:
             _compile_solver(problem, build=True)
 
 
-def _run_processes(todo, out: Path, workers: int, done) -> bool:
-    """Run the jobs on forked worker processes (:func:`p2popt.parallel.interruptible_map`), after
-    :func:`_prebuild`; ``True`` when interrupted.
+def iteration_budget(job: BatchJob) -> int:
+    """The most SQP iterations the job's starts may take: ``starts x rounds x sqp_max_iter`` of its
+    settings (a problem without rounds counts one; a solver without ``sqp_max_iter`` one per round).
     """
-    from p2popt.parallel import can_fork, interruptible_map
+    s = job.problem_settings()
+    per_round = getattr(getattr(s, "solver", None), "sqp_max_iter", 1)
+    return int(job.starts) * int(getattr(s, "rounds", 1)) * int(per_round)
 
+
+def _splits(job: BatchJob) -> bool:
+    """Whether the job's problem takes start records solved elsewhere (``solve(..., solved=...)``)."""
+    import inspect
+
+    solve = getattr(get_problem(job.problem, kind="grasp").problem_class(), "solve", None)
+    return solve is not None and "solved" in inspect.signature(solve).parameters
+
+
+def chunk_plan(
+    jobs: Sequence[BatchJob], workers: int, chunk_starts: int | None = None
+) -> dict[BatchJob, list[tuple[int, int]]]:
+    """The start ranges ``(lo, hi)`` each job of a process batch is solved in (one range: unsplit).
+
+    With ``chunk_starts`` a job is split into the fewest chunks of at most that many starts. Without,
+    only a batch of fewer than :data:`TASKS_PER_WORKER` jobs per worker is split, into chunks of at most
+    ``ceil(total starts / (TASKS_PER_WORKER * workers))`` starts and no fewer than
+    :data:`MIN_CHUNK_STARTS`. A job's chunk sizes differ by at most one. Jobs of problems whose ``solve``
+    takes no ``solved`` records are not split.
+    """
+    size = chunk_starts
+    if size is None:
+        if len(jobs) >= TASKS_PER_WORKER * workers:
+            return {job: [(0, int(job.starts))] for job in jobs}
+        total = sum(int(j.starts) for j in jobs)
+        size = max(MIN_CHUNK_STARTS, -(-total // (TASKS_PER_WORKER * workers)))
+    out: dict[BatchJob, list[tuple[int, int]]] = {}
+    splits: dict[str, bool] = {}
+    for job in jobs:
+        n = int(job.starts)
+        k = -(-n // size)
+        if k > 1 and job.problem not in splits:
+            splits[job.problem] = _splits(job)
+        if k > 1 and splits[job.problem]:
+            edges = [n * i // k for i in range(k + 1)]
+            out[job] = list(zip(edges[:-1], edges[1:], strict=True))
+        else:
+            out[job] = [(0, n)]
+    return out
+
+
+@dataclass
+class _Open:
+    """A started job of a split batch: its chunks not yet submitted, running and arrived."""
+
+    left: list[tuple[int, int]]
+    running: int = 0
+    arrived: list[ChunkOutcome] = field(default_factory=list)
+    failed: bool = False
+
+
+def _run_processes(
+    todo: Sequence[BatchJob], out: Path, workers: int, done, chunk_starts: int | None, idle: list[float]
+) -> bool:
+    """Run the jobs on worker processes, forked after :func:`_prebuild`; ``True`` when interrupted.
+
+    ``workers`` tasks run at a time: the last task (:func:`finish_job`) of a job whose chunks have all
+    arrived first, else the next chunk (:func:`solve_chunk`) of the earliest started job, else a new job
+    (its first chunk, or the whole job by :func:`run_job` when :func:`chunk_plan` leaves it unsplit). A
+    chunk that fails makes its job an ``error`` outcome (its other chunks are dropped). On Ctrl-C no new
+    job starts, but the started jobs' chunks and last tasks still run, so every started job is written
+    and recorded. The worker-seconds without a task are appended to ``idle``.
+    """
+    from concurrent.futures import FIRST_COMPLETED, wait
+
+    from p2popt.parallel import can_fork, worker_pool
+
+    ranges = chunk_plan(todo, workers, chunk_starts)
+    if len(todo) == 1 and len(ranges[todo[0]]) == 1:  # one task: no worker processes
+        idle.append((workers - 1) * _timed(lambda: done(run_job(todo[0], out))))
+        return False
     if can_fork():
         _prebuild(todo)
-    return interruptible_map(run_job, [(job, out) for job in todo], workers, done)
+    queue = list(reversed(todo))  # jobs not started, the next one last
+    opened: dict[BatchJob, _Open] = {}
+    finishing: list[BatchJob] = []
+    interrupted = False
+
+    def next_task(pool):
+        if finishing:
+            job = finishing.pop(0)
+            return pool.submit(finish_job, job, out, sorted(opened.pop(job).arrived, key=lambda c: c.lo))
+        for job, st in opened.items():
+            if st.left and not st.failed:
+                st.running += 1
+                return pool.submit(solve_chunk, job, *st.left.pop(0))
+        if queue and not interrupted:
+            job = queue.pop()
+            if len(ranges[job]) == 1:
+                return pool.submit(run_job, job, out)
+            opened[job] = _Open(list(ranges[job]))
+            return next_task(pool)
+        return None
+
+    def arrive(result) -> None:
+        if isinstance(result, JobOutcome):
+            done(result)
+            return
+        st = opened[result.job]
+        st.running -= 1
+        if st.failed or result.error:
+            if st.running == 0:
+                del opened[result.job]
+            if not st.failed:
+                st.failed = True
+                msg = f"starts {result.lo}-{result.hi - 1}: {result.error}"
+                done(JobOutcome(result.job, "error", None, 0, result.seconds, msg, result.warnings))
+            return
+        st.arrived.append(result)
+        if not st.left and st.running == 0:
+            finishing.append(result.job)
+
+    n = min(workers, sum(len(r) for r in ranges.values()))
+    with worker_pool(n) as pool:
+        live: set = set()  # submitted, not yet handled
+        t = time.perf_counter()
+        while True:
+            try:
+                for f in [f for f in live if f.done()]:  # also those an interrupt skipped over
+                    live.discard(f)
+                    arrive(f.result())
+                while len(live) < n:
+                    f = next_task(pool)
+                    if f is None:
+                        break
+                    live.add(f)
+                if not live:
+                    break
+                busy = len(live)
+                wait(live, return_when=FIRST_COMPLETED)
+                now = time.perf_counter()
+                idle.append((workers - busy) * (now - t))
+                t = now
+            except KeyboardInterrupt:
+                interrupted = True
+    return interrupted
+
+
+def _timed(call: Callable[[], Any]) -> float:
+    """Wall seconds of ``call()``."""
+    t0 = time.perf_counter()
+    call()
+    return time.perf_counter() - t0
 
 
 def _run_dask(todo, out: Path, workers: int, scheduler: str | None, done) -> None:
