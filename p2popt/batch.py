@@ -579,10 +579,12 @@ def _prebuild(todo: Sequence[BatchJob]) -> None:
 
 def iteration_budget(job: BatchJob) -> int:
     """The most SQP iterations the job's starts may take: ``starts x rounds x sqp_max_iter`` of its
-    settings (a problem without rounds counts one; a solver without ``sqp_max_iter`` one per round).
+    settings (a problem without rounds counts one; ``sqp_max_iter=None`` means ``max_iter``, as the SQP
+    reads it; a solver with neither, one per round).
     """
     s = job.problem_settings()
-    per_round = getattr(getattr(s, "solver", None), "sqp_max_iter", 1)
+    solver = getattr(s, "solver", None)
+    per_round = getattr(solver, "sqp_max_iter", None) or getattr(solver, "max_iter", None) or 1
     return int(job.starts) * int(getattr(s, "rounds", 1)) * int(per_round)
 
 

@@ -350,3 +350,12 @@ def test_compiling_is_left_to_problems_with_a_dataset_of_work():
     assert 4 * batch.iteration_budget(power) < batch.COMPILE_MIN_ITERATIONS  # seeds 0-3
     assert 70 * batch.iteration_budget(precise) >= batch.COMPILE_MIN_ITERATIONS  # 1,120 starts
     assert 27 * batch.iteration_budget(power) >= batch.COMPILE_MIN_ITERATIONS  # 432 starts
+
+
+def test_the_iteration_budget_reads_sqp_max_iter_none_as_max_iter():
+    """``sqp_max_iter=None`` (the solver options' default: the SQP takes ``max_iter`` per call) counts
+    ``max_iter`` per round, instead of a TypeError that ended the whole process batch before any job."""
+    job = plan("precise", ["xhand"], ["m4-nut"], [0], starts=3, settings={"sqp_max_iter": None, "max_iter": 11})[0]
+    s = job.problem_settings()
+    assert s.solver.sqp_max_iter is None
+    assert batch.iteration_budget(job) == 3 * s.rounds * 11
