@@ -273,18 +273,28 @@ def test_compiled_chain_kinematics_equal_pinocchio(name):
 
 def test_one_compiled_version_of_each_kernel_serves_both_paths_and_every_hand():
     """A cold numba cache (CI, a new machine) compiles each kernel once per signature: the fused ticks
-    and the per-kernel path (either QP method), on hands with different finger counts (5 and 4 tips),
-    share one compiled version of every kernel; only ``point_jacobians`` (tuples of Pinocchio's live
-    views) compiles one per point count."""
+    and the per-kernel path (either QP method: the active-set one calls ``box_qp`` too), on hands with
+    different finger counts (5 and 4 tips), share one compiled version of every kernel; only
+    ``point_jacobians`` (tuples of Pinocchio's live views) compiles one per point count."""
+    from numba import types
     from numba.core.registry import CPUDispatcher
 
     from p2popt.control import ControllerSettings
 
-    for name in ("xhand", "allegro"):
-        for method in ("active_set", "proxsuite"):
-            c = TeleopController(load_hand(name), settings=ControllerSettings(qp_method=method))
-            c._fused_p = c._fused_r = None  # the per-kernel path, after the fused warm-up ticks
-            c._warm_up()
+    for name, method in (("xhand", "active_set"), ("allegro", "proxsuite")):
+        c = TeleopController(load_hand(name), settings=ControllerSettings(qp_method=method))
+        c._fused_p = c._fused_r = None  # the per-kernel path (after xhand's fused warm-up ticks)
+        c._warm_up()
     kernels = {k: v for k, v in vars(K).items() if isinstance(v, CPUDispatcher) and k != "point_jacobians"}
     assert {"box_qp", "chain_points", "pinch_qp", "retarget_qp", "integrate"} <= set(kernels)
     assert {k: len(v.signatures) for k, v in kernels.items() if len(v.signatures) > 1} == {}
+
+    # and with the fused ticks' argument types (C-contiguous float64/int64 arrays, float64/int64 numbers:
+    # what their carrays give), so a warm cache holding the fused ticks hides no second version
+    def fused_kind(t) -> bool:
+        if isinstance(t, types.Array):
+            return t.layout == "C" and t.dtype in (types.float64, types.int64)
+        return t in (types.float64, types.int64)
+
+    odd = {k: [str(t) for sig in v.signatures for t in sig if not fused_kind(t)] for k, v in kernels.items()}
+    assert {k: v for k, v in odd.items() if v} == {}
