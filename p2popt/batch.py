@@ -409,8 +409,14 @@ def solve_chunk(job: BatchJob, lo: int, hi: int) -> ChunkOutcome:
 def finish_job(job: BatchJob, out_dir: str | os.PathLike, chunks: Sequence[ChunkOutcome]) -> JobOutcome:
     """Write ``job``'s result from the chunks that solved its starts (:func:`solve_chunk`): the records
     are merged, ranked and post-processed (squeeze, trajectories, validation) exactly as :func:`run_job`
-    does, so the file has the same content as an unsplit job's (timings aside). Runs in worker processes.
+    does, so the file has the same content as an unsplit job's (timings aside). A chunk that failed
+    makes the job an ``error`` outcome naming its starts (nothing is written). Runs in worker processes.
     """
+    failed = next((c for c in chunks if c.error), None)
+    if failed is not None:
+        msg = f"starts {failed.lo}-{failed.hi - 1}: {failed.error}"
+        notes = tuple(dict.fromkeys(n for c in chunks for n in c.warnings))
+        return JobOutcome(job, "error", None, 0, sum(c.seconds for c in chunks), msg, notes)
     return _run_job(job, out_dir, chunks)
 
 
@@ -485,8 +491,8 @@ def run_batch(
         chunk_starts: with worker processes, solve a job's starts in chunks of at most this many, each
             chunk a task of its own, merged into the job's file by a last task (the same content as
             solving the job in one task); ``None``: chunks only when the batch has fewer than
-            :data:`TASKS_PER_WORKER` jobs per worker (:func:`chunk_plan`). Ignored by ``dask``
-            and ``workers=1``.
+            :data:`TASKS_PER_WORKER` jobs per worker (:func:`chunk_plan`; with ``dask``, per worker
+            of ``workers``). Ignored by worker processes with ``workers=1``.
 
     Returns:
         The summary; ``interrupted`` when a ``KeyboardInterrupt`` stopped it. Finished jobs are kept;
@@ -530,7 +536,7 @@ def run_batch(
     idle: list[float] = []
     try:
         if backend == "dask":
-            _run_dask(todo, out, workers, scheduler, done)
+            _run_dask(todo, out, workers, scheduler, done, chunk_starts)
         elif workers == 1 or not todo:
             idle.append(0.0)
             for job in todo:
@@ -730,14 +736,25 @@ def _timed(call: Callable[[], Any]) -> float:
     return time.perf_counter() - t0
 
 
-def _run_dask(todo, out: Path, workers: int, scheduler: str | None, done) -> None:
+def _run_dask(todo, out: Path, workers: int, scheduler: str | None, done, chunk_starts: int | None) -> None:
+    """Run the jobs on a dask cluster: a whole job is one task (:func:`run_job`); a split one
+    (:func:`chunk_plan`) is its chunks (:func:`solve_chunk`) and a last task (:func:`finish_job`) that
+    dask starts once they are all done.
+    """
     from p2popt.parallel import dask_client
 
     if not todo:
         return
+    ranges = chunk_plan(todo, workers, chunk_starts)
     with dask_client(workers, scheduler) as client:
         from distributed import as_completed
 
-        futures = [client.submit(run_job, job, out, pure=False) for job in todo]
+        futures = []
+        for job in todo:
+            if len(ranges[job]) == 1:
+                futures.append(client.submit(run_job, job, out, pure=False))
+            else:
+                chunks = [client.submit(solve_chunk, job, lo, hi, pure=False) for lo, hi in ranges[job]]
+                futures.append(client.submit(finish_job, job, out, chunks, pure=False))
         for f in as_completed(futures):
             done(f.result())

@@ -117,16 +117,21 @@ def test_save_is_atomic(tmp_path):
 
 @pytest.mark.slow
 def test_dask_backend_on_a_running_scheduler(tmp_path):
-    """The jobs go to a running dask scheduler (as on a cluster) and give the same files."""
+    """The jobs go to a running dask scheduler (as on a cluster) and give the same files, also with each
+    job split into chunks of starts (dask runs a job's last task once its chunks are done)."""
     distributed = pytest.importorskip("distributed", reason="dask[distributed] is in the test extra")
     jobs = _jobs()
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as c:
         summary = run_batch(jobs, tmp_path / "dask", backend="dask", scheduler=c.scheduler_address)
-    assert summary.count("solved") == 2 and not summary.interrupted
-    local = run_batch(jobs[:1], tmp_path / "local", workers=1)
+        split = run_batch(jobs, tmp_path / "split", backend="dask", scheduler=c.scheduler_address, chunk_starts=1)
+    assert summary.count("solved") == split.count("solved") == 2 and not summary.interrupted
+    assert summary.idle_worker_seconds is None
+    local = run_batch(jobs, tmp_path / "local", workers=1)
     a = SolveResult.load(jobs[0].path(tmp_path / "dask"))
     b = SolveResult.load(local.outcomes[0].path)
     assert np.allclose(a.best.q, b.best.q, atol=1e-12)
+    for job in jobs:
+        assert _content(job.path(tmp_path / "split")) == _content(job.path(tmp_path / "local")), job.key
 
 
 @pytest.mark.slow
