@@ -16,6 +16,18 @@ from p2popt.results import SolveResult
 OBJECTS = ["builtin:sphere-30mm", "cube-20mm"]
 
 
+def _ctrl_c_at_first_outcome():
+    """A progress callback that raises ``KeyboardInterrupt`` (as Ctrl-C would) when the first outcome arrives."""
+    seen = []
+
+    def callback(outcome):
+        seen.append(outcome)
+        if len(seen) == 1:
+            raise KeyboardInterrupt
+
+    return callback
+
+
 def _jobs(**kw):
     return plan("precise", ["xhand"], OBJECTS, [0], starts=2, trajectories=False, **kw)
 
@@ -139,14 +151,7 @@ def test_ctrl_c_with_worker_processes_records_every_finished_job(tmp_path):
     """Ctrl-C (here: raised as the first outcome arrives) stops a process batch: queued jobs are
     dropped, running ones finish, and every result file on disk is in the manifest; a rerun does the rest."""
     jobs = plan("precise", ["xhand"], OBJECTS + ["sphere-20mm"], [0, 1], starts=2, trajectories=False)
-    seen = []
-
-    def ctrl_c_once(outcome):
-        seen.append(outcome)
-        if len(seen) == 1:
-            raise KeyboardInterrupt
-
-    first = run_batch(jobs, tmp_path, workers=2, progress=ctrl_c_once)
+    first = run_batch(jobs, tmp_path, workers=2, progress=_ctrl_c_at_first_outcome())
     assert first.interrupted and 1 <= len(first.outcomes) < len(jobs)
     files = sorted(str(p) for p in tmp_path.rglob("seed*.json"))
     manifest = [json.loads(x) for x in (tmp_path / "manifest.jsonl").read_text().splitlines()]
@@ -310,14 +315,7 @@ def test_ctrl_c_in_a_split_batch_finishes_the_started_jobs_and_a_rerun_does_the_
     """Ctrl-C while chunks run: no new job starts, every started job's chunks finish and its file is
     written and recorded, nothing half-done is left; the rerun gives the same files as an uninterrupted run."""
     jobs = plan("precise", ["xhand"], OBJECTS + ["sphere-20mm"], [0, 1], starts=2, trajectories=False)
-    seen = []
-
-    def ctrl_c_once(outcome):
-        seen.append(outcome)
-        if len(seen) == 1:
-            raise KeyboardInterrupt
-
-    first = run_batch(jobs, tmp_path / "a", workers=2, progress=ctrl_c_once, chunk_starts=1)
+    first = run_batch(jobs, tmp_path / "a", workers=2, progress=_ctrl_c_at_first_outcome(), chunk_starts=1)
     assert first.interrupted and 1 <= len(first.outcomes) < len(jobs)
     files = sorted(str(p) for p in (tmp_path / "a").rglob("seed*.json"))
     manifest = [json.loads(x) for x in (tmp_path / "a" / "manifest.jsonl").read_text().splitlines()]
