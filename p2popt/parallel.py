@@ -8,17 +8,17 @@ they are set, and dask workers are started with ``threads_per_worker=1``.
 
 :func:`fork_map` runs ``func(state, item)`` over items in ``workers`` forked processes that inherit
 ``state`` (a built NLP, say: nothing is pickled but the items and results); results arrive as they
-finish (unordered) with the item they belong to.
+finish (unordered) with the item they belong to. :func:`worker_pool` is a ``concurrent.futures`` pool of
+such workers for callers that schedule their own tasks (the batch's chunks of starts).
 """
 
 from __future__ import annotations
 
-import itertools
 import multiprocessing as mp
 import signal
 import sys
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
 from typing import Any
 
@@ -30,7 +30,6 @@ __all__ = [
     "check_backend",
     "dask_client",
     "fork_map",
-    "interruptible_map",
     "limit_threads",
     "worker_pool",
 ]
@@ -65,7 +64,7 @@ def limit_threads(n: int = 1) -> None:
 
 
 def _worker_init() -> None:
-    """Initializer of :func:`interruptible_map`'s workers: Ctrl-C stops the parent, one thread each."""
+    """Initializer of :func:`worker_pool`'s workers: Ctrl-C stops the parent, one thread each."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     limit_threads(1)
 
@@ -78,54 +77,6 @@ def worker_pool(workers: int) -> ProcessPoolExecutor:
     """
     ctx = mp.get_context("fork") if can_fork() else None
     return ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init)
-
-
-def _star(func: Callable, args: tuple) -> Any:
-    return func(*args)
-
-
-def interruptible_map(
-    func: Callable[..., Any], arg_tuples: Iterable[tuple], workers: int, done: Callable[[Any], None]
-) -> bool:
-    """Call ``func(*args)`` for every tuple on ``workers`` processes, ``done(result)`` as each finishes.
-
-    At most ``workers`` calls are submitted at a time (a run of any length holds a handful of
-    futures). On Ctrl-C no further call starts; the running ones finish and are passed to ``done``;
-    returns ``True`` (interrupted). Every finished call reaches ``done`` exactly once, wherever the
-    interrupt lands. ``func`` must be picklable (a module-level function).
-    """
-    items = list(arg_tuples)
-    if not items:
-        return False
-    interrupted = False
-    recorded: set = set()
-    queue = iter(items)
-    submitted: list = []
-
-    def submit(n: int) -> set:
-        new = [pool.submit(_star, func, args) for args in itertools.islice(queue, n)]
-        submitted.extend(new)
-        return set(new)
-
-    def record(f) -> None:
-        if f.done() and not f.cancelled() and f not in recorded:
-            recorded.add(f)
-            done(f.result())
-
-    with worker_pool(min(workers, len(items))) as pool:
-        running = submit(workers)
-        while running:
-            try:
-                finished, running = wait(running, return_when=FIRST_COMPLETED)
-                for f in finished:
-                    record(f)
-                    if not interrupted:
-                        running |= submit(1)
-            except KeyboardInterrupt:
-                interrupted = True
-        for f in submitted:  # finished futures an interrupt skipped over
-            record(f)
-    return interrupted
 
 
 def _init(func: Callable, state: Any, ignore_sigint: bool) -> None:
