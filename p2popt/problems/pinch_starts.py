@@ -87,7 +87,7 @@ class PinchStarts:
         world: the problem's collision world (its hand and object pieces); with it, a free start that
             penetrates the object is placed again (module docstring); its placement is left at the
             last candidate (a round places it again).
-        tries: most candidate placements of such a start (1: the drawn one only).
+        tries: at most this many placements of such a start, the drawn one included (1: the drawn one only).
     """
 
     def __init__(
@@ -101,7 +101,7 @@ class PinchStarts:
         clearance: float,
         pad_sampling: str,
         world: CollisionWorld | None = None,
-        tries: int = 1 + START_ROLLS * (1 + START_SHIFTS),
+        tries: int = START_ROLLS * (1 + START_SHIFTS),
     ) -> None:
         self.hand, self.obj, self.table = hand, obj, table
         self.world, self.tries = world, int(tries)
