@@ -278,3 +278,19 @@ def test_starts_on_faces_wider_than_the_tip_use_the_flush_pads(hands):
     assert seen == {True, False}
     nut = _pinch_starts(hand, load_object("m4-nut"), True)
     assert all(nut.guess(k, 0).pads_thumb == (0,) for k in range(8))
+
+
+@pytest.mark.slow
+def test_toast_starts_end_valid(hands):
+    """The toast's first six starts (seed 0) all failed before the start placement and the flush pads
+    (the tucked fingers inside, then the tips 1-2 mm inside its faces); now each ends valid, and a fresh
+    FCL world and the real mesh agree."""
+    hand = hands("xhand")
+    obj = load_object("toast")
+    pb = PreciseGraspProblem(hand, obj)
+    for k in range(6):
+        g = pb.solve_start(k, 0)
+        assert g.valid, (k, g.reason)
+        pen, sd = _independent_check(hand, obj, g, table=False)
+        assert pen["object"] <= tol.PENETRATION_MAX
+        assert np.all(np.abs(sd) <= tol.CONTACT_DISTANCE_MAX)
