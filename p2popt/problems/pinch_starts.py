@@ -40,6 +40,7 @@ __all__ = [
     "START_DEPTH",
     "START_PENETRATION",
     "START_ROLLS",
+    "START_SHIFT_ROLLS",
     "START_SHIFTS",
     "PinchStarts",
     "StartGuess",
@@ -51,8 +52,11 @@ __all__ = [
 
 #: Deepest hand-object penetration [m] (FCL) of a start taken as it is drawn.
 START_PENETRATION = 5e-3
-#: Rolls about the pinch axis tried for a start that penetrates (evenly spaced from the drawn one).
-START_ROLLS = 8
+#: Rolls about the pinch axis tried for a start that penetrates, the pinch at the centre (evenly
+#: spaced from the drawn one, nearest first).
+START_ROLLS = 16
+#: Rolls tried at each moved pinch midpoint.
+START_SHIFT_ROLLS = 8
 #: Pinch midpoints tried per roll between the centre and the hand-side edge (the centre excluded).
 START_SHIFTS = 3
 #: Least depth [m] of the moved pinch midpoint inside the object's hand-side extent.
@@ -101,7 +105,7 @@ class PinchStarts:
         clearance: float,
         pad_sampling: str,
         world: CollisionWorld | None = None,
-        tries: int = START_ROLLS * (1 + START_SHIFTS),
+        tries: int = START_ROLLS + START_SHIFT_ROLLS * START_SHIFTS,
     ) -> None:
         self.hand, self.obj, self.table = hand, obj, table
         self.world, self.tries = world, int(tries)
@@ -111,7 +115,12 @@ class PinchStarts:
         self._pinch_geometry()
         self.flush_pads = (flush_pad(hand, "thumb"), flush_pad(hand, "index"))
         self.tip_width = min(tip_width(hand, "thumb"), tip_width(hand, "index"))
-        self._facet_width: np.ndarray | None = None
+        # hull face -> its coplanar facet (-1: a lone triangle), made with the problem (a batch's
+        # workers inherit it); the facets' widths are measured when a start first draws them
+        self._facet_of = np.full(len(self._hull.faces), -1, dtype=int)
+        for i, faces in enumerate(self._hull.facets):
+            self._facet_of[faces] = i
+        self._widths: dict[tuple[str, int], float] = {}
         self._frames: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     def _pinch_geometry(self) -> None:
@@ -207,11 +216,14 @@ class PinchStarts:
             return T
         tried = 1
         w1 = np.cross(u, w0)
-        rolls = 2 * np.pi * np.arange(START_ROLLS) / START_ROLLS
         for m in range(START_SHIFTS + 1):
-            for j, a in enumerate(rolls):
+            n_rolls = START_ROLLS if m == 0 else START_SHIFT_ROLLS
+            # the drawn roll, then the others nearest it first (+1 step, -1 step, +2 steps, ...)
+            steps = sorted(range(n_rolls), key=lambda j, n=n_rolls: (min(j, n - j), j > n // 2))
+            for j in steps:
                 if (m == 0 and j == 0) or tried >= self.tries:
                     continue
+                a = 2 * np.pi * j / n_rolls
                 v = np.cos(a) * w0 + np.sin(a) * w1
                 # the object's extent on the hand side (-v) of the centre, less the least depth
                 reach = max(0.0, float(np.max((centre - verts) @ v)) - START_DEPTH)
@@ -311,18 +323,20 @@ class PinchStarts:
 
     def face_width(self, face: int) -> float:
         """Smallest width [m] of the flat face (the hull's coplanar facet) that hull face ``face``
-        belongs to, across directions in its plane (0 for ``face < 0``).
+        belongs to, across directions in its plane (0 for ``face < 0``; computed once per facet).
         """
         if face < 0:
             return 0.0
-        if self._facet_width is None:
-            hull = self._hull
-            widths = np.array([_cross_width(hull.triangles[[k]].reshape(-1, 3), hull.face_normals[k])
-                               for k in range(len(hull.faces))])
-            for faces, normal in zip(hull.facets, hull.facets_normal, strict=True):
-                widths[faces] = _cross_width(hull.triangles[faces].reshape(-1, 3), normal)
-            self._facet_width = widths
-        return float(self._facet_width[face])
+        hull = self._hull
+        i = int(self._facet_of[face])
+        key = ("facet", i) if i >= 0 else ("face", face)
+        if key not in self._widths:
+            if i >= 0:
+                pts, normal = hull.triangles[hull.facets[i]].reshape(-1, 3), hull.facets_normal[i]
+            else:
+                pts, normal = hull.triangles[face], hull.face_normals[face]
+            self._widths[key] = _cross_width(pts, normal)
+        return self._widths[key]
 
 
 def _cross_width(points: np.ndarray, u: np.ndarray, samples: int = 12) -> float:
