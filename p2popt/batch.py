@@ -195,26 +195,19 @@ def plan(
 
 def check_inputs(jobs: Sequence[BatchJob]) -> list[str]:
     """Load every hand and object of a batch once, so bad input fails before any solve (raises
-    :class:`~p2popt.errors.BadInputError` / :class:`~p2popt.errors.P2POptError` naming the spec).
+    :class:`~p2popt.errors.BadInputError` / :class:`~p2popt.errors.P2POptError` naming the spec). The
+    loaded hands and objects are kept for the batch's problem builds in this process (:func:`_hand`,
+    :func:`_object`), so checking costs no second load.
 
     Returns:
         The warnings loading raised (a non-watertight mesh, say), once per spec, as
         ``"<spec>: <message>"``.
     """
-    from p2popt.hands import load_hand
-    from p2popt.objects import load_object
-
     out = []
     for spec in dict.fromkeys(j.hand for j in jobs):
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            load_hand(spec)
-        out += [f"{spec}: {w.message}" for w in caught]
+        out += [f"{spec}: {w.message}" for w in _hand(spec)[1]]
     for spec, scale, table in dict.fromkeys((j.object, j.scale, j.table) for j in jobs):
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            load_object(spec, scale=scale, table=table)
-        out += [f"{spec}: {w.message}" for w in caught]
+        out += [f"{spec}: {w.message}" for w in _object(spec, scale, table)[1]]
     return list(dict.fromkeys(out))
 
 
@@ -252,8 +245,8 @@ def _complete(job: BatchJob, path: Path) -> int | None:
 
 
 @functools.lru_cache(maxsize=4)
-def _hand(hand_spec: str):
-    """``(hand, loading warnings)``, loaded once per worker process (a hand is not changed by the
+def _hand(hand_spec: str) -> tuple[Any, tuple[warnings.WarningMessage, ...]]:
+    """``(hand, warnings loading raised)``, loaded once per process (a hand is not changed by the
     problems built on it; loading parses its URDF, YAML and collision meshes, ~0.2-0.8 s).
     """
     from p2popt.hands import load_hand
@@ -261,7 +254,7 @@ def _hand(hand_spec: str):
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         hand = load_hand(hand_spec)
-    return hand, _notes(caught)
+    return hand, tuple(caught)
 
 
 #: Distinct problems a process batch builds in the parent before forking its workers (more: the
@@ -282,6 +275,29 @@ MIN_CHUNK_STARTS = 4
 COMPILE_MIN_ITERATIONS = 40_000
 
 
+def _object(object_spec: str, scale: float | None, table: bool) -> tuple[Any, tuple[warnings.WarningMessage, ...]]:
+    """``(object, warnings loading raised)``, loaded once per process and shared by the problems built on
+    it (an object is read-only; its query structures are caches derived from its mesh); a mesh file
+    changed on disk since (size or modification time) is loaded again.
+    """
+    try:
+        st = os.stat(object_spec)
+        stamp = (st.st_size, st.st_mtime_ns)
+    except OSError:  # a built-in name, or a missing file (its load raises)
+        stamp = None
+    return _object_stamped(object_spec, scale, table, stamp)
+
+
+@functools.lru_cache(maxsize=PREBUILD_MAX)
+def _object_stamped(object_spec: str, scale: float | None, table: bool, stamp: Any):
+    from p2popt.objects import load_object
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        obj = load_object(object_spec, scale=scale, table=table)
+    return obj, tuple(caught)
+
+
 @functools.lru_cache(maxsize=PREBUILD_MAX)
 def _built(problem: str, hand_spec: str, object_spec: str, scale: float | None, table: bool, settings: Any):
     """``(hand, object, problem, loading warnings)`` of a job, built once per worker process and reused by
@@ -289,15 +305,11 @@ def _built(problem: str, hand_spec: str, object_spec: str, scale: float | None, 
     with parameters many times", and a start's result depends only on its seed and index (the problem
     resets its collision world every round), so reuse gives the same result as a fresh build.
     """
-    from p2popt.objects import load_object
-
-    hand, hand_notes = _hand(hand_spec)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        obj = load_object(object_spec, scale=scale, table=table)
+    hand, hand_caught = _hand(hand_spec)
+    obj, obj_caught = _object(object_spec, scale, table)
     problem_ = get_problem(problem, kind="grasp").build(hand, obj, settings=settings)
     _compile_solver(problem_, build=False)  # a C-compiled copy of the SQP derivatives when the disk cache has one
-    return hand, obj, problem_, tuple(dict.fromkeys(hand_notes + _notes(caught)))
+    return hand, obj, problem_, _notes(hand_caught + obj_caught)
 
 
 def _compile_solver(problem: Any, build: bool) -> None:

@@ -362,3 +362,25 @@ def test_the_iteration_budget_reads_sqp_max_iter_none_as_max_iter():
     s = job.problem_settings()
     assert s.solver.sqp_max_iter is None
     assert batch.iteration_budget(job) == 3 * s.rounds * 11
+
+
+def test_checking_the_inputs_loads_what_the_builds_then_use(monkeypatch):
+    """``check_inputs`` (the CLI's early bad-input check) and the batch's problem builds share one load of
+    each hand and object in the process, warnings included."""
+    import p2popt.hands
+    import p2popt.objects
+
+    loads = []
+    real_object, real_hand = p2popt.objects.load_object, p2popt.hands.load_hand
+    monkeypatch.setattr(p2popt.objects, "load_object", lambda *a, **k: loads.append(a[0]) or real_object(*a, **k))
+    monkeypatch.setattr(p2popt.hands, "load_hand", lambda *a, **k: loads.append(a[0]) or real_hand(*a, **k))
+    for cache in (batch._hand, batch._object_stamped, batch._built):
+        cache.cache_clear()
+    try:
+        jobs = plan("precise", ["xhand"], ["cube-20mm"], [0, 1], starts=2, trajectories=False)
+        assert batch.check_inputs(jobs) == []
+        batch._prebuild(jobs)
+        assert loads == ["xhand", "cube-20mm"] and batch._built.cache_info().currsize == 1
+    finally:
+        for cache in (batch._hand, batch._object_stamped, batch._built):
+            cache.cache_clear()
