@@ -93,6 +93,8 @@ class CollisionWorld:
         self._shape_radius = np.array([np.max(np.linalg.norm(s.vertices, axis=1)) for s in hand.shapes])
         self._shape_center = np.zeros((len(hand.shapes), 3))
         self._pieces = [fcl.CollisionObject(convex_geometry(v, f), fcl.Transform()) for v, f in pieces]
+        self._piece_ids = {id(o) for o in self._pieces}
+        self._sphere_ids = {id(o) for o, s in zip(self._shape_objs, hand.shapes, strict=True) if s.kind == "sphere"}
         self._piece_center = np.array([np.mean(v, axis=0) for v, _ in pieces]).reshape(-1, 3)
         self._piece_radius = np.array(
             [np.max(np.linalg.norm(v - np.mean(v, axis=0), axis=1)) for v, _ in pieces]
@@ -211,6 +213,16 @@ class CollisionWorld:
         self, a: fcl.CollisionObject, b: fcl.CollisionObject
     ) -> tuple[float, np.ndarray, np.ndarray]:
         res = fcl.DistanceResult()
+        if id(b) in self._sphere_ids and id(a) in self._piece_ids:
+            # python-fcl 0.7's signed distance of a convex piece to a sphere, in that order, can crash
+            # the process (a segfault: an Allegro tip sphere 0.2 mm into the rim of a 30 mm cylinder's
+            # hull); the same query with the sphere first does not
+            d = fcl.distance(b, a, self._request, res)
+            return (
+                float(d),
+                np.array(res.nearest_points[1], dtype=float),
+                np.array(res.nearest_points[0], dtype=float),
+            )
         d = fcl.distance(a, b, self._request, res)
         return (
             float(d),

@@ -238,3 +238,41 @@ def test_trimesh_box_sanity():
     assert np.allclose(np.linalg.norm(A, axis=1), 1.0)
     assert np.all(obj.mesh.vertices @ A.T <= b + 1e-12)
     assert isinstance(obj.mesh, trimesh.Trimesh)
+
+
+_SPHERE_RIM_CASE = """
+import numpy as np
+from p2popt.collision import CollisionWorld
+from p2popt.hands import load_hand
+from p2popt.objects import load_object
+
+hand, obj = load_hand("allegro"), load_object("cylinder-30x80mm")
+pieces = [(np.asarray(p.vertices), np.asarray(p.faces)) for p in obj.pieces]
+world = CollisionWorld(hand, pieces)
+i = next(k for k, s in enumerate(hand.shapes) if s.kind == "sphere")
+pose = np.eye(4)
+pose[:3, :3] = [[-0.271195248725319, 0.85985245185157, 0.43255854876959243],
+                [-0.9397773200782846, -0.33366491836432555, 0.07406963561004792],
+                [0.2080185706500493, -0.38642138048737884, 0.8985581733905376]]
+pose[:3, 3] = [0.01944043428821062, 0.010759811252726941, -0.04934564232890967]
+frames = [np.eye(4) for _ in range(hand.model.nframes)]
+frames[hand.shapes[i].frame_id] = pose @ np.linalg.inv(hand.shapes[i].link_T_shape)
+world.set_frame_poses(frames)
+(w,) = world.witnesses(shapes=[i], table=False, self_collision=False)
+print(w.distance, world.min_distance([i], table=False), world.penetration()["object"] >= -w.distance)
+"""
+
+
+def test_a_tip_sphere_at_a_cylinder_rim_is_measured_not_crashed():
+    """python-fcl's signed distance of a convex piece to a sphere (that order) segfaults for an Allegro tip
+    sphere (r 12 mm) 0.2 mm into the rim of the 30 mm cylinder's hull; the world asks it sphere first. The
+    distance is the analytic one to the rim circle (radial 22.2 mm, 9.3 mm past the cap: 11.81 - 12 mm)
+    up to the hull's polygon."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", _SPHERE_RIM_CASE], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, (out.returncode, out.stderr[-2000:])
+    d, d_min, deeper = out.stdout.split()
+    rim = np.hypot(np.hypot(0.01944043428821062, 0.010759811252726941) - 0.015, 0.04934564232890967 - 0.04)
+    assert float(d) == pytest.approx(rim - 0.012, abs=5e-5) and float(d_min) == float(d) and deeper == "True"

@@ -9,9 +9,15 @@ import numpy as np
 import pytest
 
 from p2popt.collision import CollisionWorld, deepest_self_penetration, power_self_pairs, validity_self_pairs
-from p2popt.grasp import q1_epsilon
+from p2popt.grasp import hull_epsilon, primitive_wrenches, q1_epsilon
 from p2popt.objects import load_object
-from p2popt.problems.power import POWER_PENETRATION_MAX, PowerGraspProblem, PowerSettings, force_closure
+from p2popt.problems.power import (
+    POWER_PENETRATION_MAX,
+    PowerGraspProblem,
+    PowerSettings,
+    closure_refuted,
+    force_closure,
+)
 from p2popt.problems.settings import with_options
 from p2popt.problems.trajectories import attach_trajectories
 from p2popt.results import SolveResult
@@ -68,6 +74,124 @@ def test_force_closure_known_answers():
     assert fc["q1"] > 0.05 and fc["sigma_min"] > 0.1
     # frictionless, pure normal forces through the centre resist no torque at all
     assert force_closure(tet, -tet, 1e-9, np.zeros(3))["q1"] < 1e-6
+
+
+def test_a_refuted_closure_has_q1_below_the_bound():
+    """``closure_refuted(W, b)`` only says yes where the 6-D hull's Q1 is below ``b`` (random contacts on a
+    sphere and on a plane, 3-6 of them, mu 0.2-0.8), and it refutes most of the grasps whose origin is
+    outside the hull (what the rounds meet most: Q1 = 0), so the hull is built far less often."""
+    rng = np.random.default_rng(0)
+    refuted = zero = 0
+    for _ in range(300):
+        k = int(rng.integers(3, 7))
+        pts = rng.normal(size=(k, 3))
+        if rng.uniform() < 0.3:
+            pts[:, 2] = 0.0  # all on one plane, normals alike: no closure
+            n_in = np.tile([0.0, 0.0, -1.0], (k, 1))
+        else:
+            pts /= np.linalg.norm(pts, axis=1, keepdims=True)
+            n_in = -pts + rng.normal(size=(k, 3)) * 0.3
+            n_in /= np.linalg.norm(n_in, axis=1, keepdims=True)
+        mu = float(rng.uniform(0.2, 0.8))
+        scale = float(np.max(np.linalg.norm(pts, axis=1)))
+        W = primitive_wrenches(pts, n_in, mu, np.zeros(3), 8, torque_scale=scale)
+        q1 = hull_epsilon(W.T)
+        for bound in (1e-3, 0.05):
+            if closure_refuted(W, bound):
+                assert q1 < bound, (q1, bound)
+                refuted += bound == 1e-3
+        zero += q1 == 0.0
+    assert zero > 50 and refuted >= 0.9 * zero, (refuted, zero)
+    tet = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], dtype=float) / np.sqrt(3)
+    W = primitive_wrenches(tet, -tet, MU, np.zeros(3), 8, torque_scale=1.0)
+    assert not closure_refuted(W, 1e-3)  # force closure: never refuted
+    fc = force_closure(tet, -tet, MU, np.zeros(3), refute_below=1e-3)
+    assert fc == force_closure(tet, -tet, MU, np.zeros(3))
+    p2 = np.array([[1.0, 0, 0], [-1.0, 0, 0]])
+    assert np.isnan(force_closure(p2, -p2, MU, np.zeros(3), refute_below=1e-3)["q1"])
+
+
+def test_quick_round_checks_give_the_full_checks_verdicts(allegro_sphere_paths):
+    """The rounds' quick check (closure refuted by a direction before any hull, Q1 left out where the
+    touching fingers or penetration already reject) gives the full check's verdict at every start and
+    solved state of 3 starts."""
+    _, _, paths = allegro_sphere_paths
+    pb = paths["sqp"]
+    for k in range(3):
+        gs = pb.initial_guess(k, 0)
+        g = pb.solve_start(k, 0)
+        for T, q in ((gs.world_T_wrist, gs.q), (g.world_T_wrist, np.array(g.q))):
+            full, quick = pb.evaluate(T, q), pb.evaluate(T, q, quick=True)
+            assert quick.valid == full.valid, (k, full.reasons, quick.reasons)
+            assert {r.split(" (")[0] for r in quick.reasons} <= {r.split(" (")[0] for r in full.reasons}
+
+
+def test_snap_point_jacobian_is_the_kinematics_derivative(allegro_sphere_paths):
+    """The snap's analytic point Jacobian equals central differences of the forward kinematics (a point
+    fixed to each fingertip frame), and only the finger's own joints move it."""
+    hand, _, paths = allegro_sphere_paths
+    pb = paths["sqp"]
+    gs = pb.initial_guess(0, 0)
+    T, q = gs.world_T_wrist, gs.q
+    for f in hand.fingers.values():
+        R, t = hand.frame_pose(T, q, f.tip_frame_id)
+        local = np.array([0.004, -0.003, 0.01])
+        J = pb._point_jacobian(T, q, f.tip_frame_id, R @ local + t)
+        fd = np.zeros_like(J)
+        for j in range(len(q)):
+            dq = np.zeros(len(q))
+            dq[j] = 1e-6
+            (Rp, tp), (Rm, tm) = hand.frame_pose(T, q + dq, f.tip_frame_id), hand.frame_pose(T, q - dq, f.tip_frame_id)
+            fd[:, j] = (Rp @ local + tp - Rm @ local - tm) / 2e-6
+        np.testing.assert_allclose(J, fd, atol=1e-8)
+        others = np.setdiff1d(np.arange(len(q)), f.q_indices)
+        assert np.all(J[:, others] == 0.0)
+
+
+def test_aimed_candidates_are_the_kinematics_at_the_start(allegro_sphere_paths):
+    """The aimed candidates' pad points, made once per problem with the root at the origin and moved by a
+    start's root pose, are the forward kinematics at that pose (to round-off)."""
+    hand, _, paths = allegro_sphere_paths
+    pb = paths["sqp"]
+    T = pb.initial_guess(2, 1).world_T_wrist
+    q_open = hand.posture("open")
+    for f in hand.fingers.values():
+        for k, qc in enumerate(pb._aims[f.name]):
+            qq = q_open.copy()
+            qq[np.asarray(f.q_indices)] = qc
+            R, p = hand.frame_pose(T, qq, f.tip_frame_id)
+            np.testing.assert_allclose(pb._aim_pads[f.name][k] @ T[:3, :3].T + T[:3, 3], R @ f.pads[0] + p,
+                                       atol=1e-12)
+
+
+def test_closing_distance_bounds_are_below_fcl_and_change_no_start(allegro_sphere_paths):
+    """The closing's distance bounds at its grid postures are never above FCL's distance of the finger to
+    the sphere (every finger, its aimed target, 3 starts), and starts made with them are the starts made
+    by asking FCL at every grid posture, bit for bit (sphere and cube)."""
+    from p2popt.problems import power_starts
+
+    hand, _, paths = allegro_sphere_paths
+    pb = paths["sqp"]
+    for k in range(3):
+        T = pb.initial_guess(k, 0).world_T_wrist
+        target = pb._aimed_targets(T)
+        q_open = hand.posture("open")
+        for f in hand.fingers.values():
+            path = pb._path(f, target)
+            low = pb._path_bounds(T, path, (), q_open)
+            idx = np.asarray(f.q_indices)
+            for j, lam in enumerate(np.linspace(0.0, 1.0, power_starts.CLOSING_GRID)):
+                qq = q_open.copy()
+                qq[idx] = q_open[idx] + lam * (target[idx] - q_open[idx])
+                pb.world.set_configuration(T, qq)
+                assert low[j] <= pb.world.min_distance(hand.shapes_of([f.name])) + 1e-9, (f.name, j)
+    for problem in (pb, PowerGraspProblem(hand, load_object("cube-40mm"))):
+        with_bounds = [problem.initial_guess(k, 1) for k in range(4)]
+        plain = copy.copy(problem)
+        plain._path_bounds = lambda *a, **kw: np.full(power_starts.CLOSING_GRID, -np.inf)
+        for k, g in enumerate(with_bounds):
+            h = plain.initial_guess(k, 1)
+            assert np.array_equal(g.q, h.q) and np.array_equal(g.world_T_wrist, h.world_T_wrist), k
 
 
 def test_power_self_pairs_skip_overlaps_in_open_posture(hands):

@@ -76,6 +76,11 @@ from p2popt.surface import SmoothPolytopeSDF, local_sdf_expr, select_planes
 POWER_PENETRATION_MAX = tol.POWER_PENETRATION_MAX
 #: Default lower bound of a force-closure grasp's Q1 (torques scaled by the largest contact radius).
 Q1_MIN = 1e-3
+#: The NLP keeps this many of each finger's most distal shapes apart from those of the other fingers and
+#: the palm (Allegro: 66 pairs). With the two most distal (32 pairs) the rounds' most common rejection was a
+#: pair the rows did not see (a middle finger's distal link in the ring's middle link, the index's middle
+#: link in the thumb): 125 of 192 starts valid before the squeeze on seeds 0-3 against 145 with three.
+SELF_SHAPES = 3
 #: NLP settings of the power grasp. Default ``solver="sqp"``: rounds of 8 Gauss-Newton SQP iterations
 #: (residuals of the force-closure energy, the alignment and the regulariser; the slack cost is linear)
 #: with the QP in variables scaled to the trust region (unscaled, the model's eigenvalue floor lets the
@@ -227,7 +232,7 @@ class PowerGraspProblem(PowerStarts):
         self.pads = tuple((sp[0], sp[1]) for sp in specs)
         self.origin = np.asarray(obj.mesh.centroid, dtype=float)
         self.torque_length = max(0.5 * float(obj.max_extent), 1e-3)
-        self.self_pairs = power_self_pairs(hand)
+        self.self_pairs = power_self_pairs(hand, distal=SELF_SHAPES)
         pieces = [(np.asarray(p.vertices), np.asarray(p.faces)) for p in obj.pieces]
         self.world = CollisionWorld(hand, pieces, table=self.table, self_pairs=self.self_pairs)
         # the validity check measures every link pair of different fingers (and the palm) that can collide
@@ -247,6 +252,10 @@ class PowerGraspProblem(PowerStarts):
         P_R0 = P.add("R0", 3, 3)
         P_qref = P.add("q_ref", nqf)
         P_origin = P.add("origin", 3)
+        # the torque scale as parameters (its values in _values), so every object with the same plane
+        # count shares one expression and one compiled derivative function
+        P_L2 = P.add("torque_length_sq", 1)
+        P_rL = P.add("torque_weight", 1)
         K = min(s.surface.max_planes, max(len(b) for _, b in self.planes))
         self.n_planes = K
         P_A = [P.add(f"A{k}", K, 3) for k in range(n_c)]
@@ -277,7 +286,7 @@ class PowerGraspProblem(PowerStarts):
         force = sum(cs[1:], cs[0])
         torque = sum((ca.cross(xk - P_origin, ck) for xk, ck in zip(xs, cs, strict=True)), ca.SX.zeros(3))
         f = (
-            s.w_energy * (ca.sumsqr(force) + ca.sumsqr(torque) / self.torque_length**2)
+            s.w_energy * (ca.sumsqr(force) + ca.sumsqr(torque) / P_L2)
             + s.w_align * align
             + s.w_reg * (ca.sumsqr(q - P_qref) + ca.sumsqr(w))
             + s.w_slack * ca.sum1(slack)
@@ -286,7 +295,7 @@ class PowerGraspProblem(PowerStarts):
         # unit n, c; the slack cost is linear): the SQP backend's Gauss-Newton model
         residual = ca.vertcat(
             np.sqrt(s.w_energy) * force,
-            np.sqrt(s.w_energy) / self.torque_length * torque,
+            P_rL * torque,
             *align_r,
             np.sqrt(s.w_reg) * (q - P_qref),
             np.sqrt(s.w_reg) * w,
@@ -318,7 +327,13 @@ class PowerGraspProblem(PowerStarts):
     def _values(self, R0: np.ndarray, q_ref: np.ndarray, frames: list[np.ndarray]) -> tuple[dict, np.ndarray]:
         """Parameter values and witness lower bounds [m] at the current configuration."""
         s = self.settings
-        values = {"R0": R0, "q_ref": q_ref, "origin": self.origin}
+        values = {
+            "R0": R0,
+            "q_ref": q_ref,
+            "origin": self.origin,
+            "torque_length_sq": self.torque_length**2,
+            "torque_weight": np.sqrt(s.w_energy) / self.torque_length,
+        }
         for k, (_, _, fid, point, _) in enumerate(self.specs):
             Tf = frames[fid]
             A, b = select_planes(self.planes, Tf[:3, :3] @ point + Tf[:3, 3], self.n_planes)
@@ -451,7 +466,8 @@ class PowerGraspProblem(PowerStarts):
         elif rows:
             pts = np.array([r[2] for r in rows])
             n_in = np.array([r[3] for r in rows])
-            fc = force_closure(pts, n_in, s.mu, self.origin)
+            # quick: a direction whose wrench support is below q1_min refutes closure without the 6-D hull
+            fc = force_closure(pts, n_in, s.mu, self.origin, refute_below=s.q1_min if quick else None)
             e = e_precise(pts, n_in, self.origin)
             wr = wrench_residual(pts, n_in, self.origin)
         else:
@@ -502,7 +518,12 @@ class PowerGraspProblem(PowerStarts):
 
 
 def force_closure(
-    points: np.ndarray, normals_inward: np.ndarray, mu: float, origin: np.ndarray, edges: int = 8
+    points: np.ndarray,
+    normals_inward: np.ndarray,
+    mu: float,
+    origin: np.ndarray,
+    edges: int = 8,
+    refute_below: float | None = None,
 ) -> dict[str, float]:
     """Force-closure figures of point contacts with Coulomb friction.
 
@@ -512,6 +533,9 @@ def force_closure(
         mu: friction coefficient.
         origin: ``(3,)`` torque reference [m].
         edges: friction-cone edges per contact.
+        refute_below: when given, first look for a unit direction ``u`` whose support
+            ``max_i u^T w_i`` over the edge wrenches is below it (:func:`closure_refuted`); if one is
+            found ``Q1`` is below it too and both figures are NaN (the 6-D hull is not built).
 
     Returns:
         ``q1``: Ferrari-Canny epsilon of the edge wrenches (torques divided by the largest contact
@@ -521,8 +545,50 @@ def force_closure(
     points = np.atleast_2d(points)
     scale = max(float(np.max(np.linalg.norm(points - origin, axis=1))), 1e-6)
     W = primitive_wrenches(points, normals_inward, mu, origin, edges, torque_scale=scale)
+    if refute_below is not None and closure_refuted(W, refute_below):
+        return {"q1": float("nan"), "sigma_min": float("nan")}
     sigma = float(np.linalg.svd(W, compute_uv=False)[-1]) if W.shape[1] >= 6 else 0.0
     return {"q1": hull_epsilon(W.T), "sigma_min": sigma}
+
+
+#: A direction refutes ``Q1 >= bound`` when its support is below ``bound`` by more than this
+#: (the hull's own round-off is far smaller).
+REFUTE_MARGIN = 1e-9
+
+
+def closure_refuted(W: np.ndarray, bound: float) -> bool:
+    """Whether the edge wrenches ``W (6, n)`` certainly have ``Q1 < bound``.
+
+    ``Q1`` is the radius of the largest origin-centred ball inside the hull of the columns, so every
+    unit direction ``u`` has support ``h(u) = max_i u^T w_i >= Q1``: one direction with ``h(u) <
+    bound`` refutes ``Q1 >= bound``. Tried: the 12 axis directions, both smallest left singular
+    vectors (a rank-deficient ``W`` has ``h = 0`` along them) and, when the origin is outside the
+    hull, the direction from the hull's nearest point to the origin (``h(u) = -distance``; the
+    nearest point from non-negative least squares with the convexity row ``sum lambda = 1`` weighted
+    by 1e3). Fewer than 7 columns span no 6-D interior: ``Q1 = 0``. ``False`` means undecided.
+    """
+    n = W.shape[1]
+    if n < 7:
+        return True
+    lim = bound - REFUTE_MARGIN
+    if W.max(axis=1).min() < lim or (-W.min(axis=1)).min() < lim:
+        return True
+    u = np.linalg.svd(W, full_matrices=False)[0][:, -1]
+    h = u @ W
+    if h.max() < lim or -h.min() < lim:
+        return True
+    from scipy.optimize import nnls
+
+    rho = 1e3
+    lam = nnls(np.vstack([W, np.full((1, n), rho)]), np.concatenate([np.zeros(6), [rho]]))[0]
+    total = float(lam.sum())
+    if total <= 0:
+        return False
+    p = W @ lam / total
+    norm = float(np.sqrt(p @ p))
+    if norm < 1e-9:
+        return False
+    return bool(np.max(-(p / norm) @ W) < lim)
 
 
 def _rank(g: Grasp) -> tuple:
@@ -566,9 +632,11 @@ __all__: Sequence[str] = [
     "POWER_PENETRATION_MAX",
     "POWER_SOLVER",
     "Q1_MIN",
+    "SELF_SHAPES",
     "PowerGraspProblem",
     "PowerGuess",
     "PowerSettings",
+    "closure_refuted",
     "force_closure",
     "power_self_pairs",
     "solve_power",

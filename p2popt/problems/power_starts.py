@@ -12,8 +12,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import pinocchio as pin
 
-__all__ = ["AIM_DEPTH", "AIM_FRACTIONS", "SNAP_DEPTH", "PowerGuess", "PowerStarts"]
+__all__ = ["AIM_DEPTH", "AIM_FRACTIONS", "BOUND_MARGIN", "CLOSING_GRID", "SNAP_DEPTH", "PowerGuess", "PowerStarts"]
 
 #: Fractions of the way to the flexion limits of the aimed closing targets.
 AIM_FRACTIONS = (0.15, 0.4, 0.65, 0.9)
@@ -25,6 +26,47 @@ THUMB_FLEXION = (0.15, 0.5, 0.85)
 SNAP_DEPTH = 0.25e-3
 #: Depth [m] inside the object's smooth signed distance that an aimed target puts the first pad at.
 AIM_DEPTH = 2e-3
+
+
+#: Closing steps of a finger: its posture at ``CLOSING_GRID`` evenly spaced fractions of the way from
+#: ``open`` to the target is tested in turn for the first touch, which is then bisected.
+CLOSING_GRID = 17
+#: A lower bound of the distances this far [m] above the closing's ``touch`` decides "no touch" without
+#: FCL (FCL's signed distances agree with the exact ones far closer than this).
+BOUND_MARGIN = 1e-6
+#: Planes of a piece with more faces used for its separation bound (those facing the finger most).
+BOUND_PLANES = 32
+
+
+def _support(shape) -> tuple[np.ndarray, float]:
+    """Points ``(m, 3)`` in the shape frame and a radius [m] whose Minkowski sum contains the shape (its
+    vertices; a sphere's centre, a cylinder's or capsule's axis ends, with their radius).
+    """
+    if shape.kind == "sphere":
+        return np.zeros((1, 3)), float(shape.size[0])
+    if shape.kind in ("cylinder", "capsule"):
+        half = 0.5 * float(shape.size[1])
+        return np.array([[0.0, 0.0, -half], [0.0, 0.0, half]]), float(shape.size[0])
+    return np.asarray(shape.vertices, dtype=float), 0.0
+
+
+@dataclass(frozen=True, eq=False)
+class _ClosingPath:
+    """A finger's shapes along its closing path with the root at the origin (:meth:`PowerStarts._path`).
+
+    Attributes:
+        points: ``(CLOSING_GRID, m, 3)`` support points of the finger's shapes at each grid posture [m].
+        radius: ``(m,)`` the points' radii [m].
+        starts: ``(n_shapes,)`` first point of each shape in ``points``.
+        centres: ``(CLOSING_GRID, n_shapes, 3)`` shape-frame origins [m].
+        reach: ``(n_shapes,)`` radius of each shape's bounding sphere about its origin [m].
+    """
+
+    points: np.ndarray
+    radius: np.ndarray
+    starts: np.ndarray
+    centres: np.ndarray
+    reach: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -90,6 +132,7 @@ class PowerStarts:
         self.finger_span = float(lat.max() - lat.min())
         self.q_closed = self._closed_posture(q, n_palm)
         self._aims = self._aim_postures(q, n_palm)
+        self._aim_pads = self._aim_pad_points()
 
     def _root_at_wrist(self) -> np.ndarray:
         """Root pose ``(4, 4)`` putting the wrist frame at the origin in the ``open`` posture: the identity
@@ -164,9 +207,21 @@ class PowerStarts:
         :meth:`_aim_postures` whose first pad lands nearest ``AIM_DEPTH`` inside the object's smooth
         signed distance (the finger then closes toward it until its first touch).
         """
-        hand = self.hand
         q = self.q_closed.copy()
+        for f in self.hand.fingers.values():
+            cands, local = self._aims[f.name], self._aim_pads[f.name]
+            sd = self.sdf.value(local @ T[:3, :3].T + T[:3, 3])
+            q[np.asarray(f.q_indices)] = cands[int(np.argmin(np.abs(sd + AIM_DEPTH)))]
+        return q
+
+    def _aim_pad_points(self) -> dict[str, np.ndarray]:
+        """First-pad positions ``(k, 3)`` [m] of every finger's aimed candidates (:meth:`_aim_postures`, the
+        other joints open) with the root at the origin: a start's pads are these moved by its root pose
+        (the candidates do not depend on the start, so their kinematics run once per problem).
+        """
+        hand = self.hand
         q_open = hand.posture("open")
+        out = {}
         for f in hand.fingers.values():
             idx = np.asarray(f.q_indices)
             cands = self._aims[f.name]
@@ -174,11 +229,10 @@ class PowerStarts:
             for k, qc in enumerate(cands):
                 qq = q_open.copy()
                 qq[idx] = qc
-                R, p = hand.frame_pose(T, qq, f.tip_frame_id)
+                R, p = hand.frame_pose(np.eye(4), qq, f.tip_frame_id)
                 pts[k] = R @ f.pads[0] + p
-            sd = self.sdf.value(pts)
-            q[idx] = cands[int(np.argmin(np.abs(sd + AIM_DEPTH)))]
-        return q
+            out[f.name] = pts
+        return out
 
     def initial_guess(self, start: int, seed: int) -> PowerGuess:
         """Deterministic initial guess of start ``start`` for ``seed`` (module docstring)."""
@@ -262,8 +316,10 @@ class PowerStarts:
                 d = self.world.min_distance(shapes, activation=0.05)
                 return min(d, self.world.min_pair_distance(pairs, activation=s.touch)) if pairs else d
 
-            lams = np.linspace(0.0, 1.0, 17)
-            hit = next((k for k, lv in enumerate(lams) if gap(lv) < s.touch), None)  # the first touch
+            lams = np.linspace(0.0, 1.0, CLOSING_GRID)
+            # the first touch; a grid posture whose distance bound clears ``touch`` is no touch without FCL
+            clear = self._path_bounds(T, self._path(f, q_closed), pairs, q) >= s.touch + BOUND_MARGIN
+            hit = next((k for k, lv in enumerate(lams) if not clear[k] and gap(lv) < s.touch), None)
             if hit is None:
                 lam = 1.0
             elif hit == 0:
@@ -277,11 +333,111 @@ class PowerStarts:
             q[idx] = q_open[idx] + lam * (q_closed[idx] - q_open[idx])
         return q
 
+    def _point_jacobian(self, T: np.ndarray, q: np.ndarray, frame_id: int, point: np.ndarray) -> np.ndarray:
+        """Jacobian ``(3, nq_fingers)`` [m/rad] of the world position of the point fixed to frame
+        ``frame_id`` that is at ``point`` [m] (world) for root pose ``T`` and finger joints ``q``:
+        ``J_v - [point - o]_x J_w`` of the frame's Jacobian in world-aligned axes (Pinocchio).
+        """
+        hand = self.hand
+        data = self.__dict__.get("_jacobian_data")
+        if data is None:
+            data = self._jacobian_data = hand.model.createData()
+        J = pin.computeFrameJacobian(
+            hand.model, data, hand.q_model(T, q), int(frame_id), pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        )[:, 6:]
+        r = np.asarray(point, dtype=float) - data.oMf[int(frame_id)].translation
+        return J[:3] - np.cross(r, J[3:], axis=0)
+
+    def _path(self, f, q_closed: np.ndarray) -> _ClosingPath:
+        """The shapes of finger ``f`` at the closing grid toward ``q_closed`` (its joints; the rest open)
+        with the root at the origin, made once per finger and target (the aimed targets are a fixed set)
+        and kept by the problem.
+        """
+        hand = self.hand
+        idx = np.asarray(f.q_indices)
+        cache = self.__dict__.setdefault("_paths", {})
+        key = (f.name, np.asarray(q_closed, dtype=float)[idx].tobytes())
+        path = cache.get(key)
+        if path is not None:
+            return path
+        q_open = hand.posture("open")
+        shapes = hand.shapes_of([f.name])
+        support = [_support(hand.shapes[i]) for i in shapes]
+        sizes = [len(p) for p, _ in support]
+        points = np.empty((CLOSING_GRID, sum(sizes), 3))
+        centres = np.empty((CLOSING_GRID, len(shapes), 3))
+        for k, lam in enumerate(np.linspace(0.0, 1.0, CLOSING_GRID)):
+            qq = q_open.copy()
+            qq[idx] = q_open[idx] + lam * (q_closed[idx] - q_open[idx])
+            frames = hand.frame_poses_view(np.eye(4), qq)
+            row = 0
+            for n, i in enumerate(shapes):
+                S = frames[hand.shapes[i].frame_id] @ hand.shapes[i].link_T_shape
+                pts = support[n][0]
+                points[k, row : row + len(pts)] = pts @ S[:3, :3].T + S[:3, 3]
+                centres[k, n] = S[:3, 3]
+                row += len(pts)
+        radius = np.concatenate([np.full(len(p), r) for p, r in support])
+        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(int)
+        reach = np.array([float(np.max(np.linalg.norm(p, axis=1))) + r for p, r in support])
+        path = cache[key] = _ClosingPath(points, radius, starts, centres, reach)
+        return path
+
+    def _path_bounds(self, T: np.ndarray, path: _ClosingPath, pairs, q: np.ndarray) -> np.ndarray:
+        """Lower bounds ``(CLOSING_GRID,)`` [m] of the closing finger's distance to the object pieces and
+        the table, and of its ``pairs`` with the other fingers' shapes (at joints ``q``), at the grid
+        postures of ``path`` for root pose ``T``.
+
+        A piece ``{x : A x <= b}`` (``b`` the largest ``A v`` over its vertices) is at least
+        ``max_k (min_{p in P} a_k^T p - b_k) - r`` from a shape ``hull(P) + ball(r)`` and at least the gap
+        of the two bounding spheres; the table ``z <= 0`` at least ``min_p p_z - r``; two shapes at least
+        their bounding spheres' gap.
+        """
+        R, t = T[:3, :3], T[:3, 3]
+        W = path.points @ R.T + t
+        C = path.centres @ R.T + t
+        best = np.full(CLOSING_GRID, np.inf)
+        for A, b, pc, pr in self._piece_bounds():
+            sphere = np.linalg.norm(C - pc, axis=2) - path.reach - pr
+            if len(b) > BOUND_PLANES:
+                k = np.argpartition(A @ (C.mean(axis=(0, 1)) - pc), -BOUND_PLANES)[-BOUND_PLANES:]
+                A, b = A[k], b[k]
+            S = np.minimum.reduceat(W @ A.T - b, path.starts, axis=1)
+            r = np.minimum.reduceat(path.radius, path.starts)
+            planes = S.max(axis=2) - r
+            best = np.minimum(best, np.maximum(sphere, planes).min(axis=1))
+        if self.table:
+            best = np.minimum(best, (W[:, :, 2] - path.radius).min(axis=1))
+        if pairs:
+            hand = self.hand
+            frames = hand.frame_poses_view(T, q)
+            others = sorted({b for _, b in pairs})
+            Co = np.array([(frames[hand.shapes[i].frame_id] @ hand.shapes[i].link_T_shape)[:3, 3] for i in others])
+            ro = np.array([float(np.max(np.linalg.norm(_support(hand.shapes[i])[0], axis=1)))
+                           + _support(hand.shapes[i])[1] for i in others])
+            gaps = np.linalg.norm(C[:, :, None, :] - Co[None, None], axis=3) - path.reach[None, :, None] - ro
+            best = np.minimum(best, gaps.min(axis=(1, 2)))
+        return best
+
+    def _piece_bounds(self) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, float]]:
+        """Per object piece: its half-spaces ``A (k, 3)``, ``b (k,)`` with every vertex inside, the centre
+        and radius [m] of a ball containing it (made once, kept by the problem).
+        """
+        out = self.__dict__.get("_pieces_b")
+        if out is None:
+            out = []
+            for piece, (A, _) in zip(self.obj.pieces, self.obj.planes(), strict=True):
+                v = np.asarray(piece.vertices, dtype=float)
+                c = v.mean(axis=0)
+                out.append((A, np.max(v @ A.T, axis=0), c, float(np.max(np.linalg.norm(v - c, axis=1)))))
+            self._pieces_b = out
+        return out
+
     def snap_fingers(self, T: np.ndarray, q: np.ndarray) -> np.ndarray:
         """Finger joints ``(nq_fingers,)`` with every fingertip that is between ``touch`` and
         ``settings.snap`` [m] from the object (FCL), or more than ``SNAP_DEPTH`` inside it (no room left
         to squeeze), moved to ``touch / 2`` from its surface: a Gauss-Newton step of the finger's
-        joints along the tip's witness normal (finite-difference point Jacobian, least squares), kept
+        joints along the tip's witness normal (the analytic point Jacobian, least squares), kept
         when the tip then lies within ``touch`` of the surface, no shape of the finger penetrates the
         object by more than ``touch`` and the joints stay within their limits (up to 3 steps).
         """
@@ -307,14 +463,7 @@ class PowerStarts:
                 continue
             qf = q.copy()
             for _ in range(3):
-                R, t = hand.frame_pose(T, qf, f.tip_frame_id)
-                local = R.T @ (w.p_hand - t)
-                J = np.empty((3, len(idx)))
-                for k, j in enumerate(idx):
-                    qh = qf.copy()
-                    qh[j] += 1e-6
-                    Rh, th = hand.frame_pose(T, qh, f.tip_frame_id)
-                    J[:, k] = (Rh @ local + th - w.p_hand) / 1e-6
+                J = self._point_jacobian(T, qf, f.tip_frame_id, w.p_hand)[:, idx]
                 target = -w.normal * (w.distance - 0.5 * s.touch)
                 dq = np.linalg.lstsq(J, target, rcond=1e-6)[0]
                 qf[idx] = np.clip(qf[idx] + dq, hand.lower[idx], hand.upper[idx])
