@@ -105,6 +105,9 @@ def _auto_jobs(hands: list[str], objects: list[str], seeds: list[int], learned: 
               help="Output folder: <problem>/<hand>/<object>/seed<k>.json and manifest.jsonl.")
 @click.option("--workers", default=min(2, os.cpu_count() or 1), show_default=True, type=click.IntRange(1, 4096),
               help="Parallel jobs.")
+@click.option("--chunk-starts", default=None, type=click.IntRange(1, 100000), metavar="N",
+              help="With worker processes: solve each job's starts in chunks of at most N as separate tasks, merged "
+              "into the job's file, the same content (default: chunks only when the batch has few jobs per worker).")
 @click.option("--backend", default="processes", show_default=True, type=click.Choice(list(PARALLEL_BACKENDS)),
               help="Local worker processes, or dask.distributed (pip install 'p2popt[dist]').")
 @click.option("--scheduler", default=None, metavar="ADDRESS",
@@ -113,7 +116,7 @@ def _auto_jobs(hands: list[str], objects: list[str], seeds: list[int], learned: 
 @sim_options
 @report_options(json=True)
 def batch_cmd(problem, auto, learned, objects, objects_dir, hands, seeds, starts, table, scale, trajectories, out_dir,
-              workers, backend, scheduler, solver, validate, mass, rep):
+              workers, chunk_starts, backend, scheduler, solver, validate, mass, rep):
     """Solve many hand x object x seed jobs into a dataset folder; rerun the same command to resume.
 
     Every finished job's result is written atomically, so an interrupted batch keeps everything it
@@ -137,18 +140,9 @@ def batch_cmd(problem, auto, learned, objects, objects_dir, hands, seeds, starts
     rep.log(f"batch: {len(jobs)} {'auto-chosen' if auto else problem} jobs ({len(hand_specs)} hands x "
             f"{len(jobs) // len(hand_specs)} object-seeds) into {out_dir}, {workers} {backend} workers")
     with rep.task("batch", total=len(jobs), unit="jobs") as t:
-
-        def report(o) -> None:
-            if o.status == "skipped":  # already done: out of the total, so rate and ETA are this run's
-                t.update(total=t.total - 1)
-                t.advance(0, skipped=1)
-            else:
-                t.advance(1, **{o.status: 1}, valid=o.valid)
-            if rep.verbose:
-                msg = f": {o.message}" if o.status == "error" else ""
-                rep.log(f"  {o.job.key}: {o.status}, {o.valid} valid ({o.seconds:.1f} s){msg}")
-
-        summary = run_batch(jobs, out_dir, workers=workers, backend=backend, scheduler=scheduler, progress=report)
+        report = rep.job_progress(t, word="valid", errors=False)  # the failures are listed below
+        summary = run_batch(jobs, out_dir, workers=workers, backend=backend, scheduler=scheduler, progress=report,
+                            chunk_starts=chunk_starts)
     counts = {k: summary.count(k) for k in ("solved", "no-solution", "skipped", "error")}
     ran = [o for o in summary.outcomes if o.status != "skipped"]
     manifest = Path(out_dir) / "manifest.jsonl"
@@ -191,6 +185,7 @@ def batch_cmd(problem, auto, learned, objects, objects_dir, hands, seeds, starts
             "batch_s": summary.seconds,
             "job_median_s": float(statistics.median(seconds)) if seconds else None,
             "jobs_per_s": len(ran) / summary.seconds if ran and summary.seconds > 0 else None,
+            "idle_worker_s": summary.idle_worker_seconds,
             "workers": workers,
             "backend": backend,
         },
