@@ -127,6 +127,10 @@ class PowerSettings:
             finger toward a fist, the thumb toward its pinch posture).
         snap: after every round (and at the start) a fingertip up to this far from the object [m] is
             moved onto it (:meth:`~p2popt.problems.power_starts.PowerStarts.snap_fingers`); 0: off.
+        joint_margin: the NLP and the snap keep the finger joints this far [rad] inside their limits (joints
+            whose range is under 4 margins keep their limits), so that the force squeeze can close a grasp
+            further (a joint at its limit cannot). Off by default: 0.05 rad gave 135 instead of 131 of 192
+            benchmark starts valid after the squeeze, at the same valid grasps per CPU second.
         solver: NLP solver options (:data:`POWER_SOLVER`).
         trust: per-round trust region.
         margins: lower bounds of the linearised distances.
@@ -149,6 +153,7 @@ class PowerSettings:
     touch: float = 1e-3
     closing: str = "aimed"
     snap: float = 5e-3
+    joint_margin: float = 0.0
     solver: SolverOptions = POWER_SOLVER
     trust: TrustRegion = TrustRegion(translation=8e-3, rotation=0.15, joint=0.3)
     margins: Margins = Margins(object=-0.2e-3, table=0.0, self_collision=0.0, activation=0.02)
@@ -178,6 +183,7 @@ class PowerSettings:
         check_number(o, "touch", self.touch, 0.0, 0.05, low_open=True, unit="m")
         check_choice(o, "closing", self.closing, ("aimed", "fist"))
         check_number(o, "snap", self.snap, 0.0, 0.05, unit="m")
+        check_number(o, "joint_margin", self.joint_margin, 0.0, 0.5, unit="rad")
         for name, kind in (
             ("solver", SolverOptions), ("trust", TrustRegion), ("margins", Margins), ("surface", SurfaceModel)
         ):
@@ -237,6 +243,7 @@ class PowerGraspProblem(PowerStarts):
         self.world = CollisionWorld(hand, pieces, table=self.table, self_pairs=self.self_pairs)
         # the validity check measures every link pair of different fingers (and the palm) that can collide
         self.check_world = CollisionWorld(hand, self_pairs=validity_self_pairs(hand))
+        self._world_at: list[np.ndarray] | None = None  # the frame poses the world was last fully placed at
         self._build()
 
     # ------------------------------------------------------------------ building
@@ -311,7 +318,11 @@ class PowerGraspProblem(PowerStarts):
         self.solver = make_solver(self.nlp, s.solver)
         self._g_fn = ca.Function("power_g", [x, P.vector()], [g])
         self.nx = 6 + nqf + n_c
-        lower, upper = hand.lower, hand.upper
+        # the finger joints keep joint_margin from their limits (where the range allows 4 margins): a grasp
+        # with a joint at its limit cannot be squeezed further (the squeeze's command would pass the limit)
+        m = np.where(hand.upper - hand.lower > 4 * s.joint_margin, s.joint_margin, 0.0)
+        lower, upper = hand.lower + m, hand.upper - m
+        self.q_lower, self.q_upper = lower, upper
         reach = 0.5
         self.lbx = np.concatenate([self.origin - reach, -np.full(3, 2.0), lower, np.zeros(n_c)])
         self.ubx = np.concatenate([self.origin + reach, np.full(3, 2.0), upper, np.full(n_c, np.inf)])
@@ -377,8 +388,8 @@ class PowerGraspProblem(PowerStarts):
 
         class Hooks:
             def linearise(self, st: _State) -> RoundInput:
-                frames = problem.hand.frame_poses(_pose(st.R0, st.t), st.q)
-                problem.world.set_frame_poses(frames)
+                frames = problem._state_frames(st)
+                problem._place_world(frames)  # the round check of this state placed it already
                 values, lb_slots = problem._values(st.R0, q_ref, frames)
                 lbg = np.concatenate([np.full(nc, lo * MM), np.full(nc, -np.inf), lb_slots * MM])
                 ubg = np.concatenate([np.full(nc, np.inf), np.full(nc, hi * MM), np.full(len(lb_slots), np.inf)])
@@ -393,7 +404,7 @@ class PowerGraspProblem(PowerStarts):
                 return _State(R, t, problem.snap_fingers(_pose(R, t), xs[6 : 6 + nq]))
 
             def evaluate(self, st: _State) -> Evaluation:
-                return problem.evaluate(_pose(st.R0, st.t), st.q, quick=True)
+                return problem.evaluate(_pose(st.R0, st.t), st.q, quick=True, frames=problem._state_frames(st))
 
             def stop(self, index: int, ev: Evaluation, call: SolverCall, at_trust: bool) -> bool:
                 return ev.valid
@@ -424,13 +435,32 @@ class PowerGraspProblem(PowerStarts):
             rounds=out.rounds,
         )
 
-    def evaluate(self, world_T_wrist: np.ndarray, q: np.ndarray, quick: bool = False) -> Evaluation:
+    def _state_frames(self, st: _State) -> list[np.ndarray]:
+        """World poses ``(4, 4)`` of every model frame at a round's state (computed once per state: its
+        linearisation and its check share them).
+        """
+        if st.frames is None:
+            object.__setattr__(st, "frames", self.hand.frame_poses(_pose(st.R0, st.t), st.q))
+        return st.frames
+
+    def _place_world(self, frames: list[np.ndarray]) -> None:
+        """Place the NLP world's shapes at ``frames`` unless it was fully placed at these same poses last
+        (every other placement of the world resets :attr:`_world_at`).
+        """
+        if self._world_at is not frames:
+            self.world.set_frame_poses(frames)
+            self._world_at = frames
+
+    def evaluate(
+        self, world_T_wrist: np.ndarray, q: np.ndarray, quick: bool = False, frames: list[np.ndarray] | None = None
+    ) -> Evaluation:
         """Check a power grasp with FCL and the real mesh (module docstring for the rule).
 
         With ``quick`` the force-closure figures (Q1, the singular value; a 6-D hull) are left out
         (NaN) when penetration or the touching fingers already make the grasp invalid: the verdict is
         the same, the figures and the reason are not complete (the rounds use it; a start's record is
-        always a full evaluation).
+        always a full evaluation). ``frames``: the world poses of every model frame at this configuration
+        when the caller has them (:meth:`Hand.frame_poses`).
 
         A finger's contact is the FCL witness of its tip shapes against the object (point on the
         tip, inward normal, signed distance), counted when within ``tol.CONTACT_DISTANCE_MAX``; valid
@@ -439,8 +469,9 @@ class PowerGraspProblem(PowerStarts):
         ``q1_min`` and no penetration exceeds ``penetration_max``.
         """
         s = self.settings
-        frames = self.hand.frame_poses(world_T_wrist, q)
-        self.world.set_frame_poses(frames)
+        if frames is None:
+            frames = self.hand.frame_poses(world_T_wrist, q)
+        self._place_world(frames)
         pen = self.world.penetration()
         self.check_world.set_frame_poses(frames)
         depth, pair = deepest_self_penetration(self.check_world)
@@ -607,11 +638,14 @@ def _rank(g: Grasp) -> tuple:
 
 @dataclass(frozen=True, eq=False)
 class _State:
-    """A round's state: nominal wrist rotation, wrist position and all finger joints."""
+    """A round's state: nominal wrist rotation, wrist position and all finger joints (and, once computed,
+    the world poses of every model frame there).
+    """
 
     R0: np.ndarray
     t: np.ndarray
     q: np.ndarray
+    frames: list[np.ndarray] | None = None
 
 
 def _worst(m: GraspMetrics) -> float:

@@ -285,6 +285,7 @@ class PowerStarts:
         return base / np.linalg.norm(base)
 
     def _table_lift(self, T: np.ndarray, q: np.ndarray) -> float:
+        self._world_at = None
         self.world.set_configuration(T, q)
         low = min(w.p_hand[2] for w in self.world.witnesses(object_=False, self_collision=False)) if self.table else 0.0
         return max(0.0, self.settings.standoffs[0] - low)
@@ -294,6 +295,7 @@ class PowerStarts:
         with ``aimed`` closing the thumb closes last and also stops ``touch`` from the closed fingers.
         """
         hand, s = self.hand, self.settings
+        self._world_at = None
         q_open = hand.posture("open")
         q = q_open.copy()
         aimed = s.closing == "aimed"
@@ -439,13 +441,15 @@ class PowerStarts:
         to squeeze), moved to ``touch / 2`` from its surface: a Gauss-Newton step of the finger's
         joints along the tip's witness normal (the analytic point Jacobian, least squares), kept
         when the tip then lies within ``touch`` of the surface, no shape of the finger penetrates the
-        object by more than ``touch`` and the joints stay within their limits (up to 3 steps).
+        object by more than ``touch`` and the joints stay within the problem's bounds (their limits less
+        ``settings.joint_margin``; up to 3 steps).
         """
         hand, s = self.hand, self.settings
         q = np.asarray(q, dtype=float).copy()
         if s.snap <= 0:
             return q
         world = self.world
+        self._world_at = None
 
         def nearest(tips):
             """The tips' nearest object witness within ``snap``, or None."""
@@ -453,7 +457,8 @@ class PowerStarts:
                   if w.other.startswith("object")]
             return min(ws, key=lambda w: w.distance) if ws else None
 
-        world.set_frame_poses(hand.frame_poses(T, q))
+        # the tips are what is asked first; a finger that moves places all its shapes
+        world.place_shapes(hand.frame_poses(T, q), [i for f in hand.fingers.values() for i in self._tip_of[f.name]])
         for f in hand.fingers.values():
             tips, shapes, idx = self._tip_of[f.name], hand.shapes_of([f.name]), np.asarray(f.q_indices)
             w = nearest(tips)
@@ -466,7 +471,7 @@ class PowerStarts:
                 J = self._point_jacobian(T, qf, f.tip_frame_id, w.p_hand)[:, idx]
                 target = -w.normal * (w.distance - 0.5 * s.touch)
                 dq = np.linalg.lstsq(J, target, rcond=1e-6)[0]
-                qf[idx] = np.clip(qf[idx] + dq, hand.lower[idx], hand.upper[idx])
+                qf[idx] = np.clip(qf[idx] + dq, self.q_lower[idx], self.q_upper[idx])
                 world.place_shapes(hand.frame_poses(T, qf), shapes)
                 w = nearest(tips)
                 if w is None or -s.touch <= w.distance <= s.touch:
