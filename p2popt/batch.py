@@ -262,7 +262,7 @@ def _hand(hand_spec: str) -> tuple[Any, tuple[warnings.WarningMessage, ...]]:
 PREBUILD_MAX = 16
 #: A process batch with few jobs splits each job's starts into chunks solved as separate tasks, so that
 #: every worker stays busy to the end: about this many tasks per worker (more jobs: no split) ...
-TASKS_PER_WORKER = 8
+TASKS_PER_WORKER = 4
 #: ... and chunks of at least this many starts.
 MIN_CHUNK_STARTS = 4
 #: SQP iteration budget of one problem in a batch (its starts x rounds x SQP iterations per round) from
@@ -661,12 +661,13 @@ def _run_processes(
 ) -> bool:
     """Run the jobs on worker processes, forked after :func:`_prebuild`; ``True`` when interrupted.
 
-    ``workers`` tasks run at a time: the last task (:func:`finish_job`) of a job whose chunks have all
-    arrived first, else the next chunk (:func:`solve_chunk`) of the earliest started job, else a new job
-    (its first chunk, or the whole job by :func:`run_job` when :func:`chunk_plan` leaves it unsplit). A
-    chunk that fails makes its job an ``error`` outcome (its other chunks are dropped). On Ctrl-C no new
-    job starts, but the started jobs' chunks and last tasks still run, so every started job is written
-    and recorded. The worker-seconds without a task are appended to ``idle``.
+    ``workers`` tasks run at a time (and one more per worker waits in the pool's queue): the last task
+    (:func:`finish_job`) of a job whose chunks have all arrived first, else the next chunk
+    (:func:`solve_chunk`) of the earliest started job, else a new job (its first chunk, or the whole job
+    by :func:`run_job` when :func:`chunk_plan` leaves it unsplit). A chunk that fails makes its job an
+    ``error`` outcome (its other chunks are dropped). On Ctrl-C no new job starts, but the started jobs'
+    chunks and last tasks still run, so every started job is written and recorded. The worker-seconds
+    without a task are appended to ``idle``.
     """
     from concurrent.futures import FIRST_COMPLETED, wait
 
@@ -726,14 +727,16 @@ def _run_processes(
                 for f in [f for f in live if f.done()]:  # also those an interrupt skipped over
                     live.discard(f)
                     arrive(f.result())
-                while len(live) < n:
+                # one task queued per worker beyond the running ones: a worker that finishes takes the
+                # next task at once instead of waiting for this process to be scheduled and submit it
+                while len(live) < 2 * n:
                     f = next_task(pool)
                     if f is None:
                         break
                     live.add(f)
                 if not live:
                     break
-                busy = len(live)
+                busy = min(len(live), workers)
                 wait(live, return_when=FIRST_COMPLETED)
                 now = time.perf_counter()
                 idle.append((workers - busy) * (now - t))
