@@ -29,8 +29,8 @@ otherwise ``max_iter`` ends it. The record's fields mirror :class:`p2popt.proble
 
 from __future__ import annotations
 
-import ctypes
 import hashlib
+import math
 import os
 import shutil
 import subprocess
@@ -42,6 +42,12 @@ import casadi as ca
 import daqp
 import numpy as np
 import proxsuite
+from numpy.linalg import _umath_linalg
+
+try:
+    from numpy._core import umath as _umath
+except ImportError:  # numpy < 2
+    from numpy.core import umath as _umath
 
 from p2popt.errors import BadInputError
 
@@ -54,6 +60,26 @@ __all__ = [
 SOLVERS = ("ipopt", "sqp")
 
 _SOLVED = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+#: ``np.clip``'s ufunc itself: ``np.clip`` checks its arguments in Python first (~3x the ufunc's
+#: time on the solver's small arrays); the same values.
+_clip = _umath.clip
+#: ``ndarray.max`` and ``ndarray.sum`` without their Python-level wrappers (the same reductions).
+_max = np.maximum.reduce
+_sum = np.add.reduce
+
+
+def _eigh(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.linalg.eigh(a)`` of a real symmetric ``(n, n)`` matrix (its lower triangle) through its
+    gufunc, without the wrapper's argument checks and error-state context: the same eigenvalues
+    (ascending) and vectors. LAPACK trouble leaves NaNs (the gufunc clears every floating-point flag
+    but ``invalid``): then ``np.linalg.eigh`` runs again for its own outcome (its ``LinAlgError``).
+    """
+    ev, V = _umath_linalg.eigh_lo(a, signature="d->dd")
+    if len(ev) and ev[0] != ev[0]:
+        return np.linalg.eigh(a)
+    return ev, V
+
+
 _DAQP_INF = 1e30  # DAQP's infinite bound
 #: QP solvers of the subproblems.
 QP_SOLVERS = ("daqp", "proxsuite")
@@ -204,10 +230,16 @@ def sqp_settings(options=None, row_unit: float = 1.0) -> SqpSettings:
     )
 
 
-#: Flags of the compiled CasADi functions: ``-O0`` compiles the ~19,000-instruction derivative
-#: function of the precision grasp in ~3 s and evaluates it ~6x faster than CasADi's virtual machine
-#: (``-O1``: ~3x the compile time for another ~3x).
-COMPILE_FLAGS = ("-O0", "-shared", "-fPIC")
+#: Flags of the compiled CasADi functions. ``-O1`` compiles the ~19,000-instruction derivative
+#: function of the precision grasp in ~4 s of compiler CPU (``-O0``: ~1.4 s) and, inside the SQP
+#: loop, evaluates it in ~22 us instead of ~80 us (``-O0``'s long code leaves the CPU caches between
+#: two calls; ~7 us against ~23 us in a tight loop); ``-O2`` is no faster at 2.4x the compile time.
+#: Both keep IEEE arithmetic (no contraction into fused multiply-adds on the default x86-64 target,
+#: no fast-math): the outputs are the virtual machine's bit for bit.
+COMPILE_FLAGS = ("-O1", "-shared", "-fPIC")
+#: Flags of copies made by earlier versions: loaded from the cache when it has no copy with
+#: :data:`COMPILE_FLAGS` and nothing is to be compiled (the same outputs, slower).
+EARLIER_COMPILE_FLAGS = (("-O0", "-shared", "-fPIC"),)
 
 
 #: Version of the way :class:`SqpSolver` forms its derivative function (part of the compiled
@@ -245,23 +277,27 @@ def compiled_function(
     there is no copy and ``build`` is off, or (with a one-line :class:`CompileWarning` naming the
     cause) when there is no compiler, the cache folder is not writable, compiling fails or the
     cached copy cannot be loaded (with ``build``, a copy that does not load is compiled again): the
-    caller keeps CasADi's virtual machine (same outputs, slower).
+    caller keeps CasADi's virtual machine (same outputs, slower). With ``build`` off and no copy
+    with :data:`COMPILE_FLAGS`, a copy with one of :data:`EARLIER_COMPILE_FLAGS` serves.
     """
     import warnings
 
     cache = Path(cache_dir) if cache_dir is not None else function_cache_dir()
-    key = hashlib.sha256(
-        "\n".join([ca.__version__, " ".join(COMPILE_FLAGS), function.serialize() if key is None else key]).encode()
-    ).hexdigest()[:20]
+    text = function.serialize() if key is None else key
     name = function.name()
-    lib = cache / f"{name}_{key}.so"
 
-    def load() -> tuple[ca.Function | None, str]:
+    def lib_for(flags: tuple[str, ...]) -> Path:
+        digest = hashlib.sha256("\n".join([ca.__version__, " ".join(flags), text]).encode()).hexdigest()[:20]
+        return cache / f"{name}_{digest}.so"
+
+    lib = lib_for(COMPILE_FLAGS)
+
+    def load(path: Path = lib) -> tuple[ca.Function | None, str]:
         try:
-            return ca.external(name, str(lib)), ""
+            return ca.external(name, str(path)), ""
         except RuntimeError as exc:
             # CasADi lists every folder it tried; the loader's message for the path itself says why
-            said = [ln.split(f"{lib}:", 1)[1].strip() for ln in str(exc).splitlines() if f"Error code: {lib}:" in ln]
+            said = [ln.split(f"{path}:", 1)[1].strip() for ln in str(exc).splitlines() if f"Error code: {path}:" in ln]
             return None, said[0] if said else "the loader refused it"
 
     def fail(why: str) -> None:
@@ -278,6 +314,12 @@ def compiled_function(
             fail(f"the cached copy {lib} does not load: {why}; delete it or compile again")
             return None
     elif not build:
+        for flags in EARLIER_COMPILE_FLAGS:
+            older = lib_for(flags)
+            if older.is_file():
+                fn, _ = load(older)
+                if fn is not None:
+                    return fn
         return None
     compiler = shutil.which("cc") or shutil.which("gcc")
     if compiler is None:
@@ -286,7 +328,7 @@ def compiled_function(
     try:
         cache.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(dir=cache) as tmp:
-            source = f"{name}_{key}.c"
+            source = f"{lib.stem}.c"
             gen = ca.CodeGenerator(source, {"with_header": False})
             gen.add(function)
             gen.generate(tmp + os.sep)
@@ -330,6 +372,8 @@ class _Buffered:
             self.buffer.set_arg(i, memoryview(a))
         for i, r in enumerate(self.outputs):
             self.buffer.set_res(i, memoryview(r))
+        #: the outputs as column-major views of the buffer (no copy; overwritten by the next evaluation)
+        self.views = [r.reshape(shape, order="F") for r, shape in zip(self.outputs, self.shapes, strict=True)]
 
     def __call__(self, *args: np.ndarray) -> list[np.ndarray]:
         """Outputs (copies, column-major reshaped to the output shapes) at the inputs."""
@@ -420,73 +464,83 @@ class SqpSolver:
         return self.compiled
 
     @staticmethod
-    def _kkt(x, lbx, ubx, gr, lg, ug, grad, jac, lam, lam_x) -> float:
+    def _kkt(x, lbx, ubx, lo, hi, grad, C, lam, lam_x) -> float:
         """Scaled KKT residual: stationarity and complementarity, divided by the mean multiplier
-        magnitude (at least 1), as IPOPT scales its error.
+        magnitude (at least 1), as IPOPT scales its error. ``lo = lbg - g``, ``hi = ubg - g`` and ``C``
+        (the Jacobian) are of the QP's rows, ``lam`` their multipliers.
         """
-        stat = grad + jac.T @ lam + lam_x
-        scale = max(1.0, float(np.abs(lam).sum() + np.abs(lam_x).sum()) / max(len(lam) + len(x), 1))
-        comp_g = np.minimum(np.abs(lam), np.minimum(np.abs(gr - lg), np.abs(gr - ug)))
-        comp_x = np.minimum(np.abs(lam_x), np.minimum(np.abs(x - lbx), np.abs(x - ubx)))
+        stat = grad + C.T @ lam + lam_x
+        abs_lam, abs_lam_x = np.abs(lam), np.abs(lam_x)
+        scale = max(1.0, float(_sum(abs_lam) + _sum(abs_lam_x)) / max(len(lam) + len(x), 1))
+        # |g - lbg| = |lo| and |g - ubg| = |hi| bit for bit (a - b = -(b - a) in IEEE arithmetic)
+        comp_g = np.minimum(abs_lam, np.minimum(np.abs(lo), np.abs(hi)))
+        comp_x = np.minimum(abs_lam_x, np.minimum(np.abs(x - lbx), np.abs(x - ubx)))
         worst = max(
-            float(np.abs(stat).max(initial=0.0)), float(comp_g.max(initial=0.0)), float(comp_x.max(initial=0.0))
+            float(_max(np.abs(stat), initial=0.0)), float(_max(comp_g, initial=0.0)), float(_max(comp_x, initial=0.0))
         )
         return worst / scale
 
-    def _convexified(self, hess: np.ndarray, D: np.ndarray) -> np.ndarray:
-        """The QP Hessian in the variables ``y = d / D``: ``hess`` symmetrised, scaled and projected
-        onto the positive-definite cone (eigenvalues clipped, module docstring).
+    def _convexified(self, hess: np.ndarray, D: np.ndarray | None) -> np.ndarray:
+        """The QP Hessian in the variables ``y = d / D`` (``D`` ``None``: unscaled): ``hess``
+        symmetrised, scaled and projected onto the positive-definite cone (eigenvalues clipped,
+        module docstring).
         """
         s = self.settings
         Hs = 0.5 * (hess + hess.T)
-        if s.scale_variables:
+        if D is not None:
             Hs = D[:, None] * Hs * D[None, :]
         if s.projection == "shift":
             floor = max(s.hessian_min, s.hessian_floor * float(np.abs(np.diag(Hs)).max(initial=0.0)))
             Hs[np.diag_indices_from(Hs)] += floor
             return Hs
-        ev, V = np.linalg.eigh(Hs)
-        floor = max(s.hessian_min, s.hessian_floor * float(np.abs(ev).max(initial=0.0)))
+        ev, V = _eigh(Hs)
+        # eigenvalues ascend: the largest magnitude is -ev[0] or ev[-1]
+        floor = max(s.hessian_min, s.hessian_floor * float(max(-ev[0], ev[-1]))) if len(ev) else s.hessian_min
         return (V * np.maximum(ev, floor)) @ V.T
 
     def _step(
-        self, qp, Hs, grad, C, lo, hi, blo, bhi, D, warm: dict | None = None, kind: str = ""
+        self, qp, Hs, g, Cs, r, lo, hi, blo, bhi, D, bounds, warm: dict | None = None, kind: str = ""
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
-        """Solve the QP with the convexified Hessian ``Hs`` (:meth:`_convexified`; in the variables
-        ``y = d / D``, rows scaled to unit largest coefficient); returns ``(d, row multipliers, bound
-        multipliers, solved)`` in the original units. ``warm``: DAQP's last dual solution per
-        ``kind`` (read and updated).
+        """Solve the QP with the convexified Hessian ``Hs`` (:meth:`_convexified`), the linear term
+        ``g`` and the rows ``Cs`` (in the variables ``y = d / D``, ``D`` ``None``: unscaled; rows
+        scaled by ``r`` to unit largest coefficient), row bounds ``lo <= C d <= hi``; returns ``(d,
+        row multipliers, bound multipliers, solved)`` in the original units.
+
+        DAQP: ``bounds = (upper, lower)``, the solver's bound vectors (variables then rows) whose
+        variable part the caller has filled (in ``y``); ``blo``, ``bhi`` are unused. proxsuite:
+        ``blo <= d <= bhi`` (original units). ``warm``: DAQP's last dual solution per ``kind`` (read
+        and updated).
         """
-        s = self.settings
-        scaled = s.scale_variables  # else D is all ones: the products and quotients below are exact no-ops
-        Cs = C * D[None, :] if scaled else C
-        r = np.abs(Cs).max(axis=1, initial=0.0) if len(C) else np.zeros(0)
-        r = np.where(r > 0, 1.0 / np.where(r > 0, r, 1.0), 1.0)
-        Cs, lo_s, hi_s = Cs * r[:, None], lo * r, hi * r
-        blo_s, bhi_s = (blo / D, bhi / D) if scaled else (blo, bhi)
-        m = len(lo)
-        if s.qp_solver == "daqp":
-            upper = np.clip(np.concatenate([bhi_s, hi_s]), -_DAQP_INF, _DAQP_INF)
-            lower = np.clip(np.concatenate([blo_s, lo_s]), -_DAQP_INF, _DAQP_INF)
-            sense = np.where(upper == lower, 5, 0).astype(ctypes.c_int)  # 5: an equality row
+        if qp is None:  # DAQP
+            upper, lower = bounds
+            n = len(Hs)
+            np.multiply(hi, r, out=upper[n:])
+            np.multiply(lo, r, out=lower[n:])
+            _clip(upper, -_DAQP_INF, _DAQP_INF, out=upper)
+            _clip(lower, -_DAQP_INF, _DAQP_INF, out=lower)
+            sense = np.multiply(upper == lower, 5, dtype=np.intc)  # 5: an equality row
             start = warm.get(kind) if warm is not None else None
-            g_qp = grad * D if scaled else grad
             if start is not None:
-                y, _, flag, info = daqp.solve(Hs, g_qp, Cs, upper, lower, sense, dual_start=start)
+                y, _, flag, info = daqp.solve(Hs, g, Cs, upper, lower, sense, dual_start=start)
             else:
-                y, _, flag, info = daqp.solve(Hs, g_qp, Cs, upper, lower, sense)
+                y, _, flag, info = daqp.solve(Hs, g, Cs, upper, lower, sense)
             lam = np.asarray(info["lam"], dtype=float)
             if warm is not None and flag > 0:
                 warm[kind] = lam.copy()
-            n = len(D)
             y = np.asarray(y, dtype=float)
-            if scaled:
+            if D is not None:
                 return y * D, lam[n:] * r, lam[:n] / D, flag > 0
-            return y, lam[n:] * r, lam[:n].copy(), flag > 0
-        qp.init(Hs, grad * D, None, None, Cs, lo_s, hi_s, blo_s, bhi_s)
+            return y, lam[n:] * r, lam[:n], flag > 0
+        m = len(lo)
+        if D is None:
+            qp.init(Hs, g, None, None, Cs, lo * r, hi * r, blo, bhi)
+        else:
+            qp.init(Hs, g * D, None, None, Cs, lo * r, hi * r, blo / D, bhi / D)
         qp.solve()
-        y = np.asarray(qp.results.x, dtype=float)
-        z = np.asarray(qp.results.z, dtype=float)
+        y = np.array(qp.results.x, dtype=float)
+        z = np.array(qp.results.z, dtype=float)
+        if D is None:
+            return y, z[:m] * r, z[m:], qp.results.info.status == _SOLVED
         return y * D, z[:m] * r, z[m:] / D, qp.results.info.status == _SOLVED
 
     def _qp(self, n_in: int) -> proxsuite.proxqp.dense.QP:
@@ -530,6 +584,12 @@ class SqpSolver:
             lam_x0: ``(n_x,)`` initial bound multipliers (the first KKT test uses them).
             lam_g0: ``(n_g,)`` initial constraint multipliers (the first Hessian uses them).
         """
+        # The loop is written for few numpy calls per iteration (each costs about a microsecond on
+        # these ~12-variable, ~25-row problems, more than its arithmetic): the derivative and value
+        # functions are read through their buffers' views, p is copied into them once per call,
+        # the KKT residual is only formed when a test or the record needs it, the QP's bound
+        # vectors are filled in place. Every float operation is the one of the plain formulation
+        # (module docstring), in the same order, so the iterates are the same bit for bit.
         s = self.settings
         nx, ng = self.nx, self.ng
         lbx = np.full(nx, -np.inf) if lbx is None else np.asarray(lbx, dtype=float).ravel()
@@ -537,39 +597,83 @@ class SqpSolver:
         lbg = np.full(ng, -np.inf) if lbg is None else np.asarray(lbg, dtype=float).ravel()
         ubg = np.full(ng, np.inf) if ubg is None else np.asarray(ubg, dtype=float).ravel()
         p = np.zeros(self.np) if p is None else np.asarray(p, dtype=float).ravel()
-        x = np.clip(np.asarray(x0, dtype=float).ravel(), lbx, ubx)
+        x = _clip(np.asarray(x0, dtype=float).ravel(), lbx, ubx)
         rows = np.nonzero(np.isfinite(lbg) | np.isfinite(ubg))[0]
         lg, ug = lbg[rows], ubg[rows]
         lam = np.zeros(ng) if lam_g0 is None else np.asarray(lam_g0, dtype=float).ravel().copy()
+        lam_rows = lam[rows]  # the QP rows' multipliers (the other rows keep theirs)
         lam_x = np.zeros(nx) if lam_x0 is None else np.asarray(lam_x0, dtype=float).ravel().copy()
-        free = ~(lbx == ubx) if s.eliminate_fixed else np.ones(nx, dtype=bool)
-        fixed = ~free
-        qp = self._qp(len(rows)) if s.qp_solver == "proxsuite" and np.all(free) else None
+        free = ~(lbx == ubx) if s.eliminate_fixed else None
+        if free is not None and free.all():
+            free = None  # nothing pinned: the full QP
+        fixed = None if free is None else ~free
+        n_free = nx if free is None else int(free.sum())
+        qp = self._qp_for(n_free, len(rows))  # proxsuite's persistent QP; None with DAQP
         warm: dict | None = {} if s.warm_qp else None
         # variables scaled to their box (the trust region): a well-conditioned QP for proxsuite
-        width = 0.5 * (ubx - lbx)
-        scale_x = np.where(np.isfinite(width) & (width > 0), width, 1.0) if s.scale_variables else np.ones(nx)
+        D = None
+        if s.scale_variables:
+            width = 0.5 * (ubx - lbx)
+            D = np.where(np.isfinite(width) & (width > 0), width, 1.0)
+            D = D if free is None else D[free]
+        bounds = None
+        if qp is None:  # DAQP's bound vectors: variables then rows
+            bounds = (np.empty(n_free + len(rows)), np.empty(n_free + len(rows)))
+            bx_up, bx_lo = bounds[0][:n_free], bounds[1][:n_free]
+        # the functions' buffers: p once per call, x (and the multipliers when the Hessian uses
+        # them) per evaluation; outputs read in place
+        deriv, values = self._eval_derivatives, self._eval_values
+        deriv.inputs[1][:] = p
+        values.inputs[1][:] = p
+        x_in, lam_in, xv_in = deriv.inputs[0], deriv.inputs[2], values.inputs[0]
+        f_out, grad_out, g_out = deriv.outputs[0], deriv.outputs[1], deriv.outputs[2]
+        jac_out, hess_out = deriv.views[3], deriv.views[4]
+        fv_out, gv_out = values.outputs
+        uses_lam = not self.gauss_newton and ng > 0  # the Gauss-Newton model has no multipliers
+        if uses_lam:
+            lam_in[:] = lam
+        # a shortened step is tried with the values function, unless the derivatives are compiled
+        # (then as cheap) and do not depend on the multipliers: its derivatives are then at hand
+        # if it is taken (f and g are the same expressions, so the same values bit for bit)
+        trial_derivatives = self.compiled and not uses_lam
+        zero_x, zero_g = np.zeros(nx), np.zeros(len(rows))  # v @ 0 is finite iff every entry of v is
+        if not (lg > ug).any():
+
+            def violation(v: np.ndarray) -> np.ndarray:
+                """Each row's violation ``max(lbg - v, 0) + max(v - ubg, 0)`` (the same value)."""
+                return np.abs(v - _clip(v, lg, ug))
+
+        else:  # crossed bounds: the sum itself
+
+            def violation(v: np.ndarray) -> np.ndarray:
+                return np.maximum(lg - v, 0.0) + np.maximum(v - ug, 0.0)
+
         nu = 1.0
-        stalled, crawling, it, status, kkt = 0, 0, 0, "Maximum_Iterations_Exceeded", float("nan")
+        stalled, crawling, it, status, kkt = 0, 0, 0, "Maximum_Iterations_Exceeded", None
         try:
-            merit, ahead = None, None
+            merit, fresh = None, False  # fresh: the derivative buffers hold the values at x
             while True:
-                if ahead is None:
-                    ahead = self._eval_derivatives(x, p, lam)
-                fx, grad, gx, jac, hess = ahead
-                if self.gauss_newton:
-                    hess = 2.0 * (hess.T @ hess)
-                ahead = None
-                fx, grad, gr = float(fx.ravel()[0]), grad.ravel(), gx.ravel()[rows]
-                if not (np.isfinite(fx) and np.all(np.isfinite(grad)) and np.all(np.isfinite(gr))):
+                if not fresh:
+                    x_in[:] = x
+                    if uses_lam:
+                        lam_in[rows] = lam_rows
+                    deriv.trigger()
+                fresh = False
+                fx, grad, gr = float(f_out[0]), grad_out.copy(), g_out[rows]
+                if not (math.isfinite(fx) and math.isfinite(grad @ zero_x) and math.isfinite(gr @ zero_g)):
                     return SqpCall(False, "non-finite iterate", it, None)
-                viol_rows = np.maximum(lg - gr, 0.0) + np.maximum(gr - ug, 0.0)
-                viol = float(viol_rows.max(initial=0.0))
-                kkt = self._kkt(x, lbx, ubx, gr, lg, ug, grad, jac[rows], lam[rows], lam_x)
-                if it > 0 and kkt <= s.tol and viol <= s.constr_tol:
-                    status = "Solve_Succeeded"
-                    break
-                merit_now = fx + nu * float(viol_rows.sum())
+                C = jac_out[rows]
+                lo, hi = lg - gr, ug - gr
+                viol_rows = violation(gr)
+                viol = float(_max(viol_rows, initial=0.0))
+                viol_sum = float(_sum(viol_rows))
+                kkt = None  # formed below only when a test needs it (after the loop: for the record)
+                if it > 0 and viol <= s.constr_tol:
+                    kkt = self._kkt(x, lbx, ubx, lo, hi, grad, C, lam_rows, lam_x)
+                    if kkt <= s.tol:
+                        status = "Solve_Succeeded"
+                        break
+                merit_now = fx + nu * viol_sum
                 ref = abs(merit) if merit is not None else 0.0
                 change = abs(merit_now - merit) if merit is not None else np.inf
                 stalled = stalled + 1 if change <= s.acceptable_obj_change_tol * max(1.0, ref) else 0
@@ -578,26 +682,49 @@ class SqpSolver:
                 if s.stall_iter and crawling >= s.stall_iter and viol <= s.acceptable_constr_viol_tol:
                     status = "Solved_To_Acceptable_Level"  # the merit no longer moves (relative to itself)
                     break
-                if (
-                    s.acceptable_iter
-                    and stalled >= s.acceptable_iter
-                    and viol <= s.acceptable_constr_viol_tol
-                    and kkt <= s.acceptable_tol
-                ):
-                    status = "Solved_To_Acceptable_Level"
-                    break
+                if s.acceptable_iter and stalled >= s.acceptable_iter and viol <= s.acceptable_constr_viol_tol:
+                    if kkt is None:
+                        kkt = self._kkt(x, lbx, ubx, lo, hi, grad, C, lam_rows, lam_x)
+                    if kkt <= s.acceptable_tol:
+                        status = "Solved_To_Acceptable_Level"
+                        break
                 if it >= s.max_iter:
                     break
                 # ---- QP subproblem with the convexified Lagrangian Hessian
-                C = jac[rows]
-                lo, hi = lg - gr, ug - gr
-                Cf, sf = C[:, free], scale_x[free]
-                qp = qp if qp is not None else self._qp_for(int(free.sum()), len(rows))
-                # once: the elastic re-solve below uses it too
-                Hs = self._convexified(hess[np.ix_(free, free)], sf)
-                blo, bhi = (lbx - x)[free], (ubx - x)[free]
+                if self.gauss_newton:
+                    J = hess_out.copy()  # C-ordered, as the product below has always been formed
+                    hess = 2.0 * (J.T @ J)
+                else:
+                    hess = hess_out.copy()
+                if free is None:
+                    Hf, Cf, grad_f = hess, C, grad
+                else:
+                    Hf, Cf, grad_f = hess[np.ix_(free, free)], C[:, free], grad[free]
+                Hs = self._convexified(Hf, D)  # once: the elastic re-solve below uses it too
+                blo = bhi = None
+                if qp is None:  # DAQP: the variables' part of its bounds, shared by both QPs below
+                    if free is None:
+                        np.subtract(ubx, x, out=bx_up)
+                        np.subtract(lbx, x, out=bx_lo)
+                    else:
+                        bx_up[:] = (ubx - x)[free]
+                        bx_lo[:] = (lbx - x)[free]
+                    if D is not None:
+                        bx_up /= D
+                        bx_lo /= D
+                elif free is None:
+                    blo, bhi = lbx - x, ubx - x
+                else:
+                    blo, bhi = (lbx - x)[free], (ubx - x)[free]
+                Cs = Cf * D[None, :] if D is not None else Cf
+                r = _max(np.abs(Cs), axis=1, initial=0.0)  # each row scaled to unit largest coefficient
+                r = 1.0 / np.where(r > 0.0, r, 1.0)
+                Cs = Cs * r[:, None]
                 cost = grad  # the QP's linear term (the elastic step below adds its penalty)
-                d_f, lam_qp, lamx_f, solved = self._step(qp, Hs, grad[free], Cf, lo, hi, blo, bhi, sf, warm, "plain")
+                d_f, lam_qp, lamx_f, solved = self._step(
+                    qp, Hs, grad_f if D is None or qp is not None else grad_f * D, Cs, r, lo, hi, blo, bhi, D,
+                    bounds, warm, "plain",
+                )  # fmt: skip
                 if not solved:
                     # inconsistent linearisation: a row that d = 0 violates is relaxed to the part
                     # between d = 0 and its bound, with the L1 penalty of its violation as a linear
@@ -606,51 +733,64 @@ class SqpSolver:
                     lo_r = np.where(below, 0.0, np.where(above, hi, lo))
                     hi_r = np.where(above, 0.0, np.where(below, lo, hi))
                     cost = grad + nu * (C.T @ (above.astype(float) - below.astype(float)))
+                    cost_f = cost if free is None else cost[free]
                     d_f, lam_qp, lamx_f, _ = self._step(
-                        qp, Hs, cost[free], Cf, lo_r, hi_r, blo, bhi, sf, warm, "elastic"
-                    )
-                d, lamx_qp = np.zeros(nx), np.zeros(nx)
-                d[free], lamx_qp[free] = d_f, lamx_f
-                if fixed.any():  # pinned variables: their bound multipliers close stationarity
+                        qp, Hs, cost_f if D is None or qp is not None else cost_f * D, Cs, r, lo_r, hi_r, blo, bhi,
+                        D, bounds, warm, "elastic",
+                    )  # fmt: skip
+                if free is None:
+                    d, lamx_qp = d_f, lamx_f
+                else:  # pinned variables: their bound multipliers close stationarity
+                    d, lamx_qp = np.zeros(nx), np.zeros(nx)
+                    d[free], lamx_qp[free] = d_f, lamx_f
                     lamx_qp[fixed] = -(hess[np.ix_(fixed, free)] @ d_f + cost[fixed] + C[:, fixed].T @ lam_qp)
                 it += 1
-                if not np.all(np.isfinite(d)):
+                if not math.isfinite(d @ zero_x):
+                    if kkt is None:
+                        kkt = self._kkt(x, lbx, ubx, lo, hi, grad, C, lam_rows, lam_x)
+                    lam[rows] = lam_rows
                     return SqpCall(False, "error: QP subproblem failed", it, x, lam_x, lam, kkt)
                 # ---- backtracking on the L1 merit
-                nu = max(nu, 1.1 * float(np.abs(lam_qp).max(initial=0.0)))
-                viol_sum = float(viol_rows.sum())
+                nu = max(nu, 1.1 * float(_max(np.abs(lam_qp), initial=0.0)))
                 phi0 = fx + nu * viol_sum
-                lin = gr + C @ d
-                lin_viol = float((np.maximum(lg - lin, 0.0) + np.maximum(lin - ug, 0.0)).sum())
+                lin_viol = float(_sum(violation(gr + C @ d)))
                 slope = min(float(grad @ d) - nu * (viol_sum - lin_viol), 0.0)
                 alpha, accepted, phit, xt = 1.0, False, np.inf, x
                 roundoff = 1e-13 * max(1.0, abs(phi0))  # near a solution the merit is flat to round-off
-                lam_full = lam.copy()
-                lam_full[rows] = lam_qp
                 for _ in range(s.backtracks + 1):
-                    xt = np.clip(x + alpha * d, lbx, ubx)
-                    if alpha == 1.0:  # usually accepted: evaluate everything the next iteration needs
-                        ahead = self._eval_derivatives(xt, p, lam_full)
-                        ft, gt = ahead[0], ahead[2]
+                    xt = _clip(x + d if alpha == 1.0 else x + alpha * d, lbx, ubx)  # (1.0 * d is d)
+                    if alpha == 1.0 or trial_derivatives:  # the derivatives the next iteration needs
+                        x_in[:] = xt
+                        if uses_lam:
+                            lam_in[rows] = lam_qp
+                        deriv.trigger()
+                        fresh, ft, gtr = True, f_out[0], g_out[rows]
                     else:
-                        ahead = None
-                        ft, gt = self._eval_values(xt, p)
-                    gtr = np.asarray(gt, dtype=float).ravel()[rows]
-                    viol_t = float((np.maximum(lg - gtr, 0.0) + np.maximum(gtr - ug, 0.0)).sum())
-                    phit = float(np.ravel(ft)[0]) + nu * viol_t
-                    if np.isfinite(phit) and phit <= phi0 + s.armijo * alpha * slope + roundoff:
+                        xv_in[:] = xt
+                        values.trigger()
+                        fresh, ft, gtr = False, fv_out[0], gv_out[rows]
+                    viol_t = float(_sum(violation(gtr)))
+                    phit = float(ft) + nu * viol_t
+                    if math.isfinite(phit) and phit <= phi0 + s.armijo * alpha * slope + roundoff:
                         accepted = True
                         break
                     alpha *= 0.5
-                if not accepted and not (np.isfinite(phit) and phit < phi0):
+                if not accepted and not (math.isfinite(phit) and phit < phi0):
                     status = "Search_Direction_Becomes_Too_Small"
                     break
                 x = xt
-                lam[rows] = lam[rows] + alpha * (lam_qp - lam[rows])
-                lam_x = lam_x + alpha * (lamx_qp - lam_x)
+                if alpha == 1.0:
+                    lam_rows = lam_rows + (lam_qp - lam_rows)
+                    lam_x = lam_x + (lamx_qp - lam_x)
+                else:
+                    lam_rows = lam_rows + alpha * (lam_qp - lam_rows)
+                    lam_x = lam_x + alpha * (lamx_qp - lam_x)
         except RuntimeError as exc:  # CasADi evaluation errors
             return SqpCall(False, f"error: {exc}", it, None)
-        if not np.all(np.isfinite(x)):
+        if not math.isfinite(x @ zero_x):
             return SqpCall(False, "non-finite iterate", it, None)
+        if kkt is None:  # the record's residual at the final iterate (the loop's last top)
+            kkt = self._kkt(x, lbx, ubx, lo, hi, grad, C, lam_rows, lam_x)
+        lam[rows] = lam_rows
         success = status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
         return SqpCall(success, status, it, x, lam_x, lam, kkt)
