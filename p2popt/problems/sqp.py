@@ -652,21 +652,26 @@ class SqpSolver:
         stalled, crawling, it, status, kkt = 0, 0, 0, "Maximum_Iterations_Exceeded", None
         try:
             merit, fresh = None, False  # fresh: the derivative buffers hold the values at x
+            ft, gtr, viol_rows_t, viol_t = 0.0, zero_g, zero_g, 0.0  # a trial's f, g and violation
             while True:
-                if not fresh:
+                if fresh:  # the accepted trial evaluated f and g here (finite: its merit was)
+                    fx, grad, gr, viol_rows, viol_sum = float(ft), grad_out.copy(), gtr, viol_rows_t, viol_t
+                    if not math.isfinite(grad @ zero_x):
+                        return SqpCall(False, "non-finite iterate", it, None)
+                else:
                     x_in[:] = x
                     if uses_lam:
                         lam_in[rows] = lam_rows
                     deriv.trigger()
+                    fx, grad, gr = float(f_out[0]), grad_out.copy(), g_out[rows]
+                    if not (math.isfinite(fx) and math.isfinite(grad @ zero_x) and math.isfinite(gr @ zero_g)):
+                        return SqpCall(False, "non-finite iterate", it, None)
+                    viol_rows = violation(gr)
+                    viol_sum = float(_sum(viol_rows))
                 fresh = False
-                fx, grad, gr = float(f_out[0]), grad_out.copy(), g_out[rows]
-                if not (math.isfinite(fx) and math.isfinite(grad @ zero_x) and math.isfinite(gr @ zero_g)):
-                    return SqpCall(False, "non-finite iterate", it, None)
                 C = jac_out[rows]
                 lo, hi = lg - gr, ug - gr
-                viol_rows = violation(gr)
                 viol = float(_max(viol_rows, initial=0.0))
-                viol_sum = float(_sum(viol_rows))
                 kkt = None  # formed below only when a test needs it (after the loop: for the record)
                 if it > 0 and viol <= s.constr_tol:
                     kkt = self._kkt(x, lbx, ubx, lo, hi, grad, C, lam_rows, lam_x)
@@ -769,7 +774,8 @@ class SqpSolver:
                         xv_in[:] = xt
                         values.trigger()
                         fresh, ft, gtr = False, fv_out[0], gv_out[rows]
-                    viol_t = float(_sum(violation(gtr)))
+                    viol_rows_t = violation(gtr)
+                    viol_t = float(_sum(viol_rows_t))
                     phit = float(ft) + nu * viol_t
                     if math.isfinite(phit) and phit <= phi0 + s.armijo * alpha * slope + roundoff:
                         accepted = True
