@@ -6,6 +6,22 @@ A start draws a pinch axis ``u`` (a hull face normal, by area), opens the apertu
 width along ``u`` plus a clearance, and places the wrist so that the pad midpoint sits on the
 object's centre along ``u``, rolled about ``u`` (randomly when free; with a table among the rolls
 that keep the hand highest).
+
+A free start whose hand penetrates the object by more than :data:`START_PENETRATION` (FCL, every
+hand shape against the object's pieces) is placed again: the other rolls about ``u`` (of
+:data:`START_ROLLS`), then with the pinch midpoint moved toward the hand, along the approach
+direction, to :data:`START_SHIFTS` points between the centre and :data:`START_DEPTH` inside the
+object's hand-side edge (a large flat object is pinched near its edge, the palm and the tucked
+fingers outside). The first candidate within the bound is taken (the drawn roll at the centre
+when it is, as without the search), else the least penetrating. Rounds seldom recover a start
+whose palm or tucked fingers sit millimetres inside the object (on the throughput benchmark's
+objects, starts entering it by more than 5 mm end valid in a fifth of cases; those entering it by
+1-5 mm mostly end valid, and hold: ``docs/precise.md``).
+
+Pads: the first ``n`` candidates of each finger, random ones on odd starts with ``pad_sampling``
+``random`` (``auto`` with a table); with ``auto``, a start whose pinch axis comes from a flat hull
+facet wider than the fingertip (:func:`tip_width`) takes each finger's :func:`flush_pad` (a pad the
+tip's hull overhangs would leave the tip inside such a face, which no edge lets it overhang).
 """
 
 from __future__ import annotations
@@ -14,10 +30,35 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from p2popt import tol
+from p2popt.collision import CollisionWorld
 from p2popt.hands.model import Hand
 from p2popt.objects import GraspObject
 
-__all__ = ["PinchStarts", "StartGuess", "pad_clearance"]
+__all__ = [
+    "FLUSH_NORMAL_ANGLE",
+    "START_DEPTH",
+    "START_PENETRATION",
+    "START_ROLLS",
+    "START_SHIFTS",
+    "PinchStarts",
+    "StartGuess",
+    "flush_pad",
+    "pad_clearance",
+    "pad_overhang",
+    "tip_width",
+]
+
+#: Deepest hand-object penetration [m] (FCL) of a start taken as it is drawn.
+START_PENETRATION = 5e-3
+#: Rolls about the pinch axis tried for a start that penetrates (evenly spaced from the drawn one).
+START_ROLLS = 8
+#: Pinch midpoints tried per roll between the centre and the hand-side edge (the centre excluded).
+START_SHIFTS = 3
+#: Least depth [m] of the moved pinch midpoint inside the object's hand-side extent.
+START_DEPTH = 5e-3
+#: Largest angle [rad] between a flush pad candidate's normal and the primary pad's.
+FLUSH_NORMAL_ANGLE = np.radians(15.0)
 
 
 @dataclass(frozen=True)
@@ -43,6 +84,10 @@ class PinchStarts:
         contacts_per_finger: pads per finger.
         clearance: extra aperture over the object's width [m].
         pad_sampling: ``primary``, ``random`` or ``auto`` (see :class:`~p2popt.problems.precise.PreciseSettings`).
+        world: the problem's collision world (its hand and object pieces); with it, a free start that
+            penetrates the object is placed again (module docstring); its placement is left at the
+            last candidate (a round places it again).
+        tries: most candidate placements of such a start (1: the drawn one only).
     """
 
     def __init__(
@@ -55,12 +100,19 @@ class PinchStarts:
         contacts_per_finger: int,
         clearance: float,
         pad_sampling: str,
+        world: CollisionWorld | None = None,
+        tries: int = 1 + START_ROLLS * (1 + START_SHIFTS),
     ) -> None:
         self.hand, self.obj, self.table = hand, obj, table
+        self.world, self.tries = world, int(tries)
         self.q_base, self.var_idx = q_base, var_idx
         self.n, self.clearance, self.pad_sampling = contacts_per_finger, clearance, pad_sampling
         self._hull = obj.mesh.convex_hull
         self._pinch_geometry()
+        self.flush_pads = (flush_pad(hand, "thumb"), flush_pad(hand, "index"))
+        self.tip_width = min(tip_width(hand, "thumb"), tip_width(hand, "index"))
+        self._facet_width: np.ndarray | None = None
+        self._frames: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     def _pinch_geometry(self) -> None:
         """Pad geometry in the wrist frame along the pinch -> open interpolation of thumb/index."""
@@ -89,7 +141,7 @@ class PinchStarts:
         rng = np.random.default_rng([int(seed), int(start)])
         n = self.n
         verts = np.asarray(self._hull.vertices)
-        u = self._sample_axis(rng)
+        u, face = self._sample_axis(rng)
         proj = verts @ u
         width = float(proj.max() - proj.min())
         ok = np.nonzero(self.apertures >= width + self.clearance)[0]
@@ -113,7 +165,7 @@ class PinchStarts:
             m_world = T[:3, :3] @ (0.5 * (self._lam_pt[li] + self._lam_pi[li])) + T[:3, 3]
             T[2, 3] += min(max(0.0, top - 1e-3 - m_world[2]), max(0.0, 1e-3 - self.lowest_point(T, q)))
         else:
-            T = self.pinch_pose(u, w0, li, centre)
+            T = self._clear_pose(u, w0, li, centre, q, verts)
         v = T[:3, :3] @ self.approach(li)
         sampling = self.pad_sampling
         if sampling == "auto":
@@ -121,10 +173,59 @@ class PinchStarts:
         if sampling == "random" and n == 1 and start % 2 == 1:
             pads_t = (int(rng.integers(len(self.hand.thumb.pads))),)
             pads_i = (int(rng.integers(len(self.hand.index.pads))),)
+        elif (
+            self.pad_sampling == "auto" and n == 1 and self.flush_pads != (0, 0)
+            and self.face_width(face) > self.tip_width
+        ):
+            # faces wider than the fingertip: the tip cannot overhang an edge, so a pad its hull
+            # sticks out beyond would enter the face when flush (flush_pad)
+            pads_t, pads_i = (self.flush_pads[0],), (self.flush_pads[1],)
         else:
             pads_t = tuple(range(n))
             pads_i = tuple(range(n))
         return StartGuess(T, q, pads_t, pads_i, v)
+
+    def penetration(self, world_T_wrist: np.ndarray, q: np.ndarray) -> float:
+        """Deepest penetration [m, >= 0] of the hand's shapes into the object's pieces (FCL, ``world``)."""
+        assert self.world is not None
+        self.world.set_frame_poses(self.hand.frame_poses(world_T_wrist, q))
+        d = self.world.min_distance(range(len(self.hand.shapes)), activation=0.0, table=False)
+        return max(0.0, -d) if np.isfinite(d) else 0.0
+
+    def _clear_pose(
+        self, u: np.ndarray, w0: np.ndarray, li: int, centre: np.ndarray, q: np.ndarray, verts: np.ndarray
+    ) -> np.ndarray:
+        """Wrist pose ``(4, 4)`` of a free start: the drawn roll ``w0`` at ``centre`` when the hand is
+        clear of the object there, else the first clear (or least penetrating) of the other rolls and
+        pinch midpoints moved toward the hand (module docstring).
+        """
+        T = self.pinch_pose(u, w0, li, centre)
+        if self.world is None or self.tries <= 1:
+            return T
+        best, best_pen = T, self.penetration(T, q)
+        if best_pen <= START_PENETRATION:
+            return T
+        tried = 1
+        w1 = np.cross(u, w0)
+        rolls = 2 * np.pi * np.arange(START_ROLLS) / START_ROLLS
+        for m in range(START_SHIFTS + 1):
+            for j, a in enumerate(rolls):
+                if (m == 0 and j == 0) or tried >= self.tries:
+                    continue
+                v = np.cos(a) * w0 + np.sin(a) * w1
+                # the object's extent on the hand side (-v) of the centre, less the least depth
+                reach = max(0.0, float(np.max((centre - verts) @ v)) - START_DEPTH)
+                if m > 0 and reach <= 0.0:
+                    continue
+                c = centre - v * (reach * m / START_SHIFTS)
+                T = self.pinch_pose(u, v, li, c)
+                pen = self.penetration(T, q)
+                tried += 1
+                if pen <= START_PENETRATION:
+                    return T
+                if pen < best_pen:
+                    best, best_pen = T, pen
+        return best
 
     def approach(self, li: int) -> np.ndarray:
         """Wrist-frame approach direction (wrist -> pinch midpoint, normal to the pinch axis).
@@ -156,15 +257,25 @@ class PinchStarts:
         """Wrist pose ``(4, 4)`` putting the pinch axis (at interpolation ``li``) along ``u``, the
         approach along ``v`` (unit, normal to ``u``) and the pinch midpoint at ``centre``.
         """
-        pt, pi = self._lam_pt[li], self._lam_pi[li]
-        a = (pi - pt) / np.linalg.norm(pi - pt)
-        b = self.approach(li)
-        src = np.stack([a, b, np.cross(a, b)], axis=1)
-        dst = np.stack([u, v, np.cross(u, v)], axis=1)
+        src, mid = self._pinch_frame(li)
+        dst = np.empty((3, 3))
+        dst[:, 0], dst[:, 1] = u, v
+        dst[:, 2] = (u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0])
         T = np.eye(4)
         T[:3, :3] = dst @ src.T
-        T[:3, 3] = centre - T[:3, :3] @ (0.5 * (pt + pi))
+        T[:3, 3] = centre - T[:3, :3] @ mid
         return T
+
+    def _pinch_frame(self, li: int) -> tuple[np.ndarray, np.ndarray]:
+        """Wrist-frame pinch frame ``(3, 3)`` (columns: pinch axis, approach, their cross product) and
+        pad midpoint ``(3,)`` at interpolation ``li`` (computed once per ``li``).
+        """
+        if li not in self._frames:
+            pt, pi = self._lam_pt[li], self._lam_pi[li]
+            a = (pi - pt) / np.linalg.norm(pi - pt)
+            b = self.approach(li)
+            self._frames[li] = (np.stack([a, b, np.cross(a, b)], axis=1), 0.5 * (pt + pi))
+        return self._frames[li]
 
     def lowest_point(self, world_T_wrist: np.ndarray, q: np.ndarray) -> float:
         """Lowest z [m] of the hand's collision shapes at a configuration."""
@@ -175,7 +286,7 @@ class PinchStarts:
             low = min(low, float(np.min(sh.vertices @ T[2, :3] + T[2, 3])))
         return low
 
-    def _sample_axis(self, rng: np.random.Generator) -> np.ndarray:
+    def _sample_axis(self, rng: np.random.Generator) -> tuple[np.ndarray, int]:
         """A pinch axis: the normal of a hull face drawn with probability proportional to its area
         (restricted to near-horizontal faces with a table), jittered by about 5 degrees.
 
@@ -189,13 +300,90 @@ class PinchStarts:
             if areas.sum() <= 0:
                 areas = np.ones(len(normals)) * (np.abs(normals[:, 2]) < 0.9)
         if areas.sum() <= 0:
-            u = rng.normal(size=3)
+            u, face = rng.normal(size=3), -1
         else:
-            u = -normals[rng.choice(len(normals), p=areas / areas.sum())]
+            face = int(rng.choice(len(normals), p=areas / areas.sum()))
+            u = -normals[face]
             u = u + rng.normal(size=3) * 0.08
         if self.table:
             u[2] = np.clip(u[2], -0.3, 0.3)
-        return u / np.linalg.norm(u)
+        return u / np.linalg.norm(u), face
+
+    def face_width(self, face: int) -> float:
+        """Smallest width [m] of the flat face (the hull's coplanar facet) that hull face ``face``
+        belongs to, across directions in its plane (0 for ``face < 0``).
+        """
+        if face < 0:
+            return 0.0
+        if self._facet_width is None:
+            hull = self._hull
+            widths = np.array([_cross_width(hull.triangles[[k]].reshape(-1, 3), hull.face_normals[k])
+                               for k in range(len(hull.faces))])
+            for faces, normal in zip(hull.facets, hull.facets_normal, strict=True):
+                widths[faces] = _cross_width(hull.triangles[faces].reshape(-1, 3), normal)
+            self._facet_width = widths
+        return float(self._facet_width[face])
+
+
+def _cross_width(points: np.ndarray, u: np.ndarray, samples: int = 12) -> float:
+    """Smallest width [m] of ``points`` ``(n, 3)`` across directions normal to the unit ``u``."""
+    t1 = np.cross(u, [1.0, 0.0, 0.0] if abs(u[0]) < 0.9 else [0.0, 1.0, 0.0])
+    t1 /= np.linalg.norm(t1)
+    t2 = np.cross(u, t1)
+    a = np.linspace(0.0, np.pi, samples, endpoint=False)
+    proj = points @ (np.outer(np.cos(a), t1) + np.outer(np.sin(a), t2)).T
+    return float(np.min(proj.max(axis=0) - proj.min(axis=0)))
+
+
+def _tip_vertices(hand: Hand, finger: str) -> np.ndarray:
+    f = hand.fingers[finger]
+    verts = [s.vertices_in_link() for s in hand.shapes if s.frame_id == f.tip_frame_id]
+    return np.vstack(verts) if verts else np.zeros((0, 3))
+
+
+def pad_overhang(hand: Hand, finger: str, pad: int) -> float:
+    """How far [m] the finger's tip link reaches beyond its pad along the pad's outward normal,
+    ``max over the tip link's collision vertices v of (v - p) . n`` (0 for a pad on the tip's hull
+    with the hull's normal): the penetration of a flat face that the pad touches flush.
+    """
+    f = hand.fingers[finger]
+    verts = _tip_vertices(hand, finger)
+    if len(verts) == 0:
+        return 0.0
+    return max(0.0, float(np.max((verts - f.pads[pad]) @ f.pad_normals[pad])))
+
+
+def flush_pad(hand: Hand, finger: str) -> int:
+    """The pad candidate a start uses on a face wider than the fingertip.
+
+    The primary pad (0) when the tip link does not reach beyond it by more than the validity
+    check's penetration allowance (:func:`pad_overhang`, ``tol.PENETRATION_MAX``); else the
+    candidate nearest to it, its normal within :data:`FLUSH_NORMAL_ANGLE` of the primary's, that
+    the tip does not overhang (XHand: the primary pads' rounded normals leave 0.95 mm (thumb) and
+    0.65 mm (index) of the tip beyond them; the candidates 6 and 5 mm further toward the tips
+    are flush). The primary pad when there is no such candidate.
+    """
+    f = hand.fingers[finger]
+    if pad_overhang(hand, finger, 0) <= tol.PENETRATION_MAX:
+        return 0
+    best, best_d = 0, np.inf
+    for k in range(1, len(f.pads)):
+        if f.pad_normals[k] @ f.pad_normals[0] < np.cos(FLUSH_NORMAL_ANGLE):
+            continue
+        if pad_overhang(hand, finger, k) > 1e-5:
+            continue
+        d = float(np.linalg.norm(f.pads[k] - f.pads[0]))
+        if d < best_d:
+            best, best_d = k, d
+    return best
+
+
+def tip_width(hand: Hand, finger: str) -> float:
+    """Smallest width [m] of the finger's tip link across directions normal to its primary pad's normal."""
+    verts = _tip_vertices(hand, finger)
+    if len(verts) == 0:
+        return 0.0
+    return _cross_width(verts, hand.fingers[finger].pad_normals[0])
 
 
 def pad_clearance(hand: Hand, finger: str, pad: int = 0, samples: int = 72) -> float:
