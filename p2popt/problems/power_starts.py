@@ -14,6 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
+from p2popt.collision import _support_points
+
 __all__ = ["AIM_DEPTH", "AIM_FRACTIONS", "BOUND_MARGIN", "CLOSING_GRID", "SNAP_DEPTH", "PowerGuess", "PowerStarts"]
 
 #: Fractions of the way to the flexion limits of the aimed closing targets.
@@ -36,18 +38,6 @@ CLOSING_GRID = 17
 BOUND_MARGIN = 1e-6
 #: Planes of a piece with more faces used for its separation bound (those facing the finger most).
 BOUND_PLANES = 32
-
-
-def _support(shape) -> tuple[np.ndarray, float]:
-    """Points ``(m, 3)`` in the shape frame and a radius [m] whose Minkowski sum contains the shape (its
-    vertices; a sphere's centre, a cylinder's or capsule's axis ends, with their radius).
-    """
-    if shape.kind == "sphere":
-        return np.zeros((1, 3)), float(shape.size[0])
-    if shape.kind in ("cylinder", "capsule"):
-        half = 0.5 * float(shape.size[1])
-        return np.array([[0.0, 0.0, -half], [0.0, 0.0, half]]), float(shape.size[0])
-    return np.asarray(shape.vertices, dtype=float), 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -364,7 +354,7 @@ class PowerStarts:
             return path
         q_open = hand.posture("open")
         shapes = hand.shapes_of([f.name])
-        support = [_support(hand.shapes[i]) for i in shapes]
+        support = [_support_points(hand.shapes[i]) for i in shapes]
         sizes = [len(p) for p, _ in support]
         points = np.empty((CLOSING_GRID, sum(sizes), 3))
         centres = np.empty((CLOSING_GRID, len(shapes), 3))
@@ -415,8 +405,8 @@ class PowerStarts:
             frames = hand.frame_poses_view(T, q)
             others = sorted({b for _, b in pairs})
             Co = np.array([(frames[hand.shapes[i].frame_id] @ hand.shapes[i].link_T_shape)[:3, 3] for i in others])
-            ro = np.array([float(np.max(np.linalg.norm(_support(hand.shapes[i])[0], axis=1)))
-                           + _support(hand.shapes[i])[1] for i in others])
+            ro = np.array([float(np.max(np.linalg.norm(_support_points(hand.shapes[i])[0], axis=1)))
+                           + _support_points(hand.shapes[i])[1] for i in others])
             gaps = np.linalg.norm(C[:, :, None, :] - Co[None, None], axis=3) - path.reach[None, :, None] - ro
             best = np.minimum(best, gaps.min(axis=(1, 2)))
         return best
