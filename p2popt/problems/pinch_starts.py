@@ -9,10 +9,11 @@ that keep the hand highest).
 
 A free start whose hand penetrates the object by more than :data:`START_PENETRATION` (FCL, every
 hand shape against the object's pieces) is placed again: the other rolls about ``u`` (of
-:data:`START_ROLLS`), then with the pinch midpoint moved toward the hand, along the approach
-direction, to :data:`START_SHIFTS` points between the centre and :data:`START_DEPTH` inside the
-object's hand-side edge (a large flat object is pinched near its edge, the palm and the tucked
-fingers outside). The first candidate within the bound is taken (the drawn roll at the centre
+:data:`START_ROLLS`, the ones nearest the drawn roll first: re-placed starts on long objects hold
+more often so), then with the pinch midpoint moved toward the hand, along the approach direction,
+to :data:`START_SHIFTS` points between the centre and :data:`START_DEPTH` inside the object's
+hand-side edge (:data:`START_SHIFT_ROLLS` rolls each; a large flat object is pinched near its edge,
+the palm and the tucked fingers outside). The first candidate within the bound is taken (the drawn roll at the centre
 when it is, as without the search), else the least penetrating. Rounds seldom recover a start
 whose palm or tucked fingers sit millimetres inside the object (on the throughput benchmark's
 objects, starts entering it by more than 5 mm end valid in a fifth of cases; those entering it by
