@@ -279,11 +279,12 @@ def test_chunk_plan_splits_only_batches_with_few_jobs_per_worker():
     """Few jobs: chunks of about total / (TASKS_PER_WORKER * workers) starts, at least MIN_CHUNK_STARTS;
     many jobs: whole jobs; an explicit chunk size splits into the fewest near-equal chunks."""
     power = plan("power", ["allegro"], ["cube-40mm", "sphere-60mm", "cylinder-30x80mm"], [0], starts=16)
-    ranges = batch.chunk_plan(power, 2)  # 48 starts, 3 jobs on 2 workers: chunks of max(4, 48 / 16)
-    assert all(r == [(0, 4), (4, 8), (8, 12), (12, 16)] for r in ranges.values())
-    many = plan("precise", ["xhand"], OBJECTS, range(8), starts=16)  # 16 jobs = 8 per worker: unsplit
-    assert all(r == [(0, 16)] for r in batch.chunk_plan(many, 2).values())
-    assert all(r == [(0, 8), (8, 16)] for r in batch.chunk_plan(many, 4).values())  # 4 per worker: 256 / 32
+    assert batch.TASKS_PER_WORKER == 4 and batch.MIN_CHUNK_STARTS == 4
+    ranges = batch.chunk_plan(power, 2)  # 48 starts, 3 jobs on 2 workers: chunks of max(4, 48 / 8) = 6
+    assert all(r == [(0, 5), (5, 10), (10, 16)] for r in ranges.values())
+    ten = plan("precise", ["xhand"], OBJECTS, range(5), starts=16)  # 10 jobs = 5 per worker: unsplit
+    assert all(r == [(0, 16)] for r in batch.chunk_plan(ten, 2).values())
+    assert all(r == [(0, 8), (8, 16)] for r in batch.chunk_plan(ten, 4).values())  # 2.5 per worker: 160 / 16
     odd = plan("precise", ["xhand"], OBJECTS[:1], [0], starts=7)
     assert batch.chunk_plan(odd, 2, chunk_starts=3)[odd[0]] == [(0, 2), (2, 4), (4, 7)]
     assert batch.chunk_plan(odd, 2, chunk_starts=7)[odd[0]] == [(0, 7)]
@@ -362,3 +363,25 @@ def test_the_iteration_budget_reads_sqp_max_iter_none_as_max_iter():
     s = job.problem_settings()
     assert s.solver.sqp_max_iter is None
     assert batch.iteration_budget(job) == 3 * s.rounds * 11
+
+
+def test_checking_the_inputs_loads_what_the_builds_then_use(monkeypatch):
+    """``check_inputs`` (the CLI's early bad-input check) and the batch's problem builds share one load of
+    each hand and object in the process, warnings included."""
+    import p2popt.hands
+    import p2popt.objects
+
+    loads = []
+    real_object, real_hand = p2popt.objects.load_object, p2popt.hands.load_hand
+    monkeypatch.setattr(p2popt.objects, "load_object", lambda *a, **k: loads.append(a[0]) or real_object(*a, **k))
+    monkeypatch.setattr(p2popt.hands, "load_hand", lambda *a, **k: loads.append(a[0]) or real_hand(*a, **k))
+    for cache in (batch._hand, batch._object_stamped, batch._built):
+        cache.cache_clear()
+    try:
+        jobs = plan("precise", ["xhand"], ["cube-20mm"], [0, 1], starts=2, trajectories=False)
+        assert batch.check_inputs(jobs) == []
+        batch._prebuild(jobs)
+        assert loads == ["xhand", "cube-20mm"] and batch._built.cache_info().currsize == 1
+    finally:
+        for cache in (batch._hand, batch._object_stamped, batch._built):
+            cache.cache_clear()
