@@ -202,27 +202,41 @@ class PinchStarts:
         d = self.world.min_distance(range(len(self.hand.shapes)), activation=0.0, table=False)
         return max(0.0, -d) if np.isfinite(d) else 0.0
 
+    def _enters(self, world_T_wrist: np.ndarray, q: np.ndarray, first: int) -> int | None:
+        """A hand shape that enters the object by more than :data:`START_PENETRATION` (FCL, ``world``),
+        shape ``first`` asked first, or ``None`` (then :meth:`penetration` is at most the bound).
+        """
+        assert self.world is not None
+        self.world.set_frame_poses(self.hand.frame_poses(world_T_wrist, q))
+        n = len(self.hand.shapes)
+        for i in (first, *(k for k in range(n) if k != first)):
+            if self.world.min_distance((i,), activation=0.0, table=False) < -START_PENETRATION:
+                return i
+        return None
+
     def _clear_pose(
         self, u: np.ndarray, w0: np.ndarray, li: int, centre: np.ndarray, q: np.ndarray, verts: np.ndarray
     ) -> np.ndarray:
         """Wrist pose ``(4, 4)`` of a free start: the drawn roll ``w0`` at ``centre`` when the hand is
         clear of the object there, else the first clear (or least penetrating) of the other rolls and
-        pinch midpoints moved toward the hand (module docstring).
+        pinch midpoints moved toward the hand (module docstring). A candidate is refuted by the first
+        shape found deeper than the bound (the one that refuted the last candidate asked first); the
+        penetrations are measured in full only when no candidate is clear.
         """
         T = self.pinch_pose(u, w0, li, centre)
         if self.world is None or self.tries <= 1:
             return T
-        best, best_pen = T, self.penetration(T, q)
-        if best_pen <= START_PENETRATION:
+        suspect = self._enters(T, q, 0)
+        if suspect is None:
             return T
-        tried = 1
+        refuted = [T]
         w1 = np.cross(u, w0)
         for m in range(START_SHIFTS + 1):
             n_rolls = START_ROLLS if m == 0 else START_SHIFT_ROLLS
             # the drawn roll, then the others nearest it first (+1 step, -1 step, +2 steps, ...)
             steps = sorted(range(n_rolls), key=lambda j, n=n_rolls: (min(j, n - j), j > n // 2))
             for j in steps:
-                if (m == 0 and j == 0) or tried >= self.tries:
+                if (m == 0 and j == 0) or len(refuted) >= self.tries:
                     continue
                 a = 2 * np.pi * j / n_rolls
                 v = np.cos(a) * w0 + np.sin(a) * w1
@@ -232,13 +246,13 @@ class PinchStarts:
                     continue
                 c = centre - v * (reach * m / START_SHIFTS)
                 T = self.pinch_pose(u, v, li, c)
-                pen = self.penetration(T, q)
-                tried += 1
-                if pen <= START_PENETRATION:
+                shape = self._enters(T, q, suspect)
+                if shape is None:
                     return T
-                if pen < best_pen:
-                    best, best_pen = T, pen
-        return best
+                suspect = shape
+                refuted.append(T)
+        pens = [self.penetration(T, q) for T in refuted]
+        return refuted[int(np.argmin(pens))]
 
     def approach(self, li: int) -> np.ndarray:
         """Wrist-frame approach direction (wrist -> pinch midpoint, normal to the pinch axis).
