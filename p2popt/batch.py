@@ -260,9 +260,11 @@ def _hand(hand_spec: str) -> tuple[Any, tuple[warnings.WarningMessage, ...]]:
 #: Distinct problems a process batch builds in the parent before forking its workers (more: the
 #: workers build their own, keeping the last few).
 PREBUILD_MAX = 16
-#: A process batch with few jobs splits each job's starts into chunks solved as separate tasks, so that
-#: every worker stays busy to the end: about this many tasks per worker (more jobs: no split) ...
-TASKS_PER_WORKER = 4
+#: A process batch with fewer jobs than this per worker splits each job's starts into chunks solved as
+#: separate tasks, so that every worker stays busy to the end (with more, the tail is one job) ...
+SPLIT_BELOW_JOBS_PER_WORKER = 4
+#: ... into about this many tasks per worker ...
+TASKS_PER_WORKER = 8
 #: ... and chunks of at least this many starts.
 MIN_CHUNK_STARTS = 4
 #: SQP iteration budget of one problem in a batch (its starts x rounds x SQP iterations per round) from
@@ -503,7 +505,7 @@ def run_batch(
         chunk_starts: with worker processes, solve a job's starts in chunks of at most this many, each
             chunk a task of its own, merged into the job's file by a last task (the same content as
             solving the job in one task); ``None``: chunks only when the batch has fewer than
-            :data:`TASKS_PER_WORKER` jobs per worker (:func:`chunk_plan`; with ``dask``, per worker
+            :data:`SPLIT_BELOW_JOBS_PER_WORKER` jobs per worker (:func:`chunk_plan`; with ``dask``, per worker
             of ``workers``). Ignored by worker processes with ``workers=1``.
 
     Returns:
@@ -620,14 +622,14 @@ def chunk_plan(
     """The start ranges ``(lo, hi)`` each job of a process batch is solved in (one range: unsplit).
 
     With ``chunk_starts`` a job is split into the fewest chunks of at most that many starts. Without,
-    only a batch of fewer than :data:`TASKS_PER_WORKER` jobs per worker is split, into chunks of at most
+    only a batch of fewer than :data:`SPLIT_BELOW_JOBS_PER_WORKER` jobs per worker is split, into chunks of at most
     ``ceil(total starts / (TASKS_PER_WORKER * workers))`` starts and no fewer than
     :data:`MIN_CHUNK_STARTS`. A job's chunk sizes differ by at most one. Jobs of problems whose ``solve``
     takes no ``solved`` records are not split.
     """
     size = chunk_starts
     if size is None:
-        if len(jobs) >= TASKS_PER_WORKER * workers:
+        if len(jobs) >= SPLIT_BELOW_JOBS_PER_WORKER * workers:
             return {job: [(0, int(job.starts))] for job in jobs}
         total = sum(int(j.starts) for j in jobs)
         size = max(MIN_CHUNK_STARTS, -(-total // (TASKS_PER_WORKER * workers)))

@@ -276,15 +276,16 @@ def _content(path) -> dict:
 
 
 def test_chunk_plan_splits_only_batches_with_few_jobs_per_worker():
-    """Few jobs: chunks of about total / (TASKS_PER_WORKER * workers) starts, at least MIN_CHUNK_STARTS;
-    many jobs: whole jobs; an explicit chunk size splits into the fewest near-equal chunks."""
+    """Fewer than SPLIT_BELOW_JOBS_PER_WORKER jobs per worker: chunks of about total / (TASKS_PER_WORKER *
+    workers) starts, at least MIN_CHUNK_STARTS; more jobs: whole jobs; an explicit chunk size splits into the
+    fewest near-equal chunks."""
     power = plan("power", ["allegro"], ["cube-40mm", "sphere-60mm", "cylinder-30x80mm"], [0], starts=16)
-    assert batch.TASKS_PER_WORKER == 4 and batch.MIN_CHUNK_STARTS == 4
-    ranges = batch.chunk_plan(power, 2)  # 48 starts, 3 jobs on 2 workers: chunks of max(4, 48 / 8) = 6
-    assert all(r == [(0, 5), (5, 10), (10, 16)] for r in ranges.values())
+    assert (batch.SPLIT_BELOW_JOBS_PER_WORKER, batch.TASKS_PER_WORKER, batch.MIN_CHUNK_STARTS) == (4, 8, 4)
+    ranges = batch.chunk_plan(power, 2)  # 48 starts, 3 jobs on 2 workers: chunks of max(4, 48 / 16)
+    assert all(r == [(0, 4), (4, 8), (8, 12), (12, 16)] for r in ranges.values())
     ten = plan("precise", ["xhand"], OBJECTS, range(5), starts=16)  # 10 jobs = 5 per worker: unsplit
     assert all(r == [(0, 16)] for r in batch.chunk_plan(ten, 2).values())
-    assert all(r == [(0, 8), (8, 16)] for r in batch.chunk_plan(ten, 4).values())  # 2.5 per worker: 160 / 16
+    assert all(r == [(0, 4), (4, 8), (8, 12), (12, 16)] for r in batch.chunk_plan(ten, 4).values())  # 160 / 32 = 5
     odd = plan("precise", ["xhand"], OBJECTS[:1], [0], starts=7)
     assert batch.chunk_plan(odd, 2, chunk_starts=3)[odd[0]] == [(0, 2), (2, 4), (4, 7)]
     assert batch.chunk_plan(odd, 2, chunk_starts=7)[odd[0]] == [(0, 7)]
