@@ -566,7 +566,7 @@ class ApproachProblem(ApproachSchedule):
         """
         fingers = [tp.finger for tp in tracked]
         local = [tp.point_tip for tp in tracked]
-        pts = np.array([self.kin.points(P, q, fingers, local)[0] for P, q in zip(poses, Q, strict=True)])
+        pts = np.array([self.kin.positions(P, q, fingers, local) for P, q in zip(poses, Q, strict=True)])
         a = np.array([tp.anchor for tp in tracked])
         u = np.array([tp.direction for tp in tracked])
         rel = pts - a[None]

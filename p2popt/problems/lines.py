@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import casadi as ca
 import numpy as np
 
 from p2popt.errors import BadInputError, HandError
@@ -44,7 +45,10 @@ class PointKinematics:
 
     Uses :class:`~p2popt.kinematics.CasadiKinematics` (``LOCAL_WORLD_ALIGNED`` frame Jacobians, equal
     to Pinocchio's ``computeFrameJacobian``); the Jacobian of a point ``p = p_f + R_f v`` of frame
-    ``f`` is ``J_p = J_lin - [p - p_f]x J_ang``, shape ``(3, nv)``.
+    ``f`` is ``J_p = J_lin - [p - p_f]x J_ang``, shape ``(3, nv)``. One CasADi function per set of
+    tip frames asked (with or without the Jacobians), built on first use and evaluated through its
+    zero-copy buffer: one flat output read as arrays instead of a ``DM`` conversion per frame and
+    matrix (~0.35 of a ~0.5 ms call for the five XHand tips).
 
     Args:
         hand: the hand (all finger joints one-degree-of-freedom).
@@ -57,10 +61,18 @@ class PointKinematics:
                 f"(nv - 6 = {hand.model.nv - 6}, nq_fingers = {hand.nq_fingers})"
             )
         self.hand = hand
-        kin = CasadiKinematics(hand.model)
-        self._fids = sorted({f.tip_frame_id for f in hand.fingers.values()})
-        self._fk = kin.functions(self._fids)
-        self._jac = kin.jacobian_function(self._fids)
+        self._kin = CasadiKinematics(hand.model)
+        self._evaluators: dict[tuple[tuple[int, ...], bool], _FlatEvaluator] = {}
+
+    def _evaluator(self, fingers: Sequence[str], jacobians: bool) -> tuple[_FlatEvaluator, list[int]]:
+        """The evaluator of the distinct tip frames of ``fingers`` and each finger's slot in it."""
+        tips = [self.hand.fingers[name].tip_frame_id for name in fingers]
+        fids = tuple(sorted(set(tips)))
+        key = (fids, jacobians)
+        ev = self._evaluators.get(key)
+        if ev is None:
+            ev = self._evaluators[key] = _FlatEvaluator(self._kin, fids, jacobians)
+        return ev, [fids.index(t) for t in tips]
 
     def points(
         self, world_T_wrist: np.ndarray, q: np.ndarray, fingers: Sequence[str], local: Sequence[np.ndarray]
@@ -73,20 +85,66 @@ class PointKinematics:
             fingers: finger of each point.
             local: ``(3,)`` point in that finger's tip frame [m], one per finger.
         """
-        qm = self.hand.q_model(world_T_wrist, q)
-        fk = self._fk(qm)
-        jac = self._jac(qm)
+        ev, slots = self._evaluator(fingers, True)
+        ev(self.hand.q_model(world_T_wrist, q))
         pts, jacs = [], []
-        for name, v in zip(fingers, local, strict=True):
-            k = self._fids.index(self.hand.fingers[name].tip_frame_id)
-            R, pf = np.asarray(fk[2 * k]), np.asarray(fk[2 * k + 1]).ravel()
-            J = np.asarray(jac[k])
+        for k, v in zip(slots, local, strict=True):
+            R, pf = ev.placement(k)
+            J = ev.jacobian(k)
             p = pf + R @ np.asarray(v, dtype=float)
             r = p - pf
             skew = np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
             pts.append(p)
             jacs.append((J[:3] - skew @ J[3:])[:, 6:])
         return np.array(pts), jacs
+
+    def positions(
+        self, world_T_wrist: np.ndarray, q: np.ndarray, fingers: Sequence[str], local: Sequence[np.ndarray]
+    ) -> np.ndarray:
+        """World points ``(n, 3)`` [m] of :meth:`points` (the same values), without the Jacobians."""
+        ev, slots = self._evaluator(fingers, False)
+        ev(self.hand.q_model(world_T_wrist, q))
+        pts = []
+        for k, v in zip(slots, local, strict=True):
+            R, pf = ev.placement(k)
+            pts.append(pf + R @ np.asarray(v, dtype=float))
+        return np.array(pts)
+
+
+class _FlatEvaluator:
+    """``q (nq,) ->`` the placements ``(R (3, 3), p (3,))`` of frames ``fids`` (and, with
+    ``jacobians``, their ``(6, nv)`` frame Jacobians) as one dense CasADi output evaluated through
+    ``Function.buffer``; :meth:`placement` and :meth:`jacobian` return C-ordered copies of the last
+    evaluation (the same values as the per-frame functions of
+    :class:`~p2popt.kinematics.CasadiKinematics`: the same expression graph).
+    """
+
+    def __init__(self, kin: CasadiKinematics, fids: tuple[int, ...], jacobians: bool) -> None:
+        q = ca.SX.sym("q", kin.nq)
+        outs = []
+        for R, p in kin.frame_placements(list(fids), q):
+            outs += [ca.vec(ca.densify(R)), ca.densify(p)]
+        if jacobians:
+            outs += [ca.vec(ca.densify(kin.frame_jacobian(fid, q))) for fid in fids]
+        f = ca.Function("tip_points", [q], [ca.densify(ca.vertcat(*outs))])
+        self.n, self.nv = len(fids), kin.nv
+        self._in, self._out = np.zeros(kin.nq), np.zeros(f.sparsity_out(0).nnz())
+        self._buffer, self._trigger = f.buffer()
+        self._buffer.set_arg(0, memoryview(self._in))
+        self._buffer.set_res(0, memoryview(self._out))
+
+    def __call__(self, q: np.ndarray) -> None:
+        self._in[:] = q
+        self._trigger()
+
+    def placement(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        o = 12 * k
+        return self._out[o : o + 9].reshape(3, 3, order="F").copy(), self._out[o + 9 : o + 12].copy()
+
+    def jacobian(self, k: int) -> np.ndarray:
+        size = 6 * self.nv
+        o = 12 * self.n + size * k
+        return self._out[o : o + size].reshape(6, self.nv, order="F").copy()
 
 
 def damped_pinv(J: np.ndarray, damping: float) -> np.ndarray:
