@@ -12,6 +12,7 @@ normal ``n`` (unit, from the other body toward the hand), the linearised signed 
 
 from __future__ import annotations
 
+import copy
 import functools
 import math
 from collections.abc import Iterable, Sequence
@@ -71,6 +72,27 @@ def _transform(T: np.ndarray) -> fcl.Transform:
     return fcl.Transform(np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]))
 
 
+class _Placement:
+    """What one placement of the hand shapes determines, shared by the worlds made with
+    :meth:`CollisionWorld.sharing`: the shapes' world poses ``(4, 4)`` and centres, their enclosing boxes
+    and the two kinds of enclosing boxes (made when first needed), the key the placement was made with, and the FCL
+    distance queries answered at it (``(shape, body kind, body index) -> (d, p_other, p_hand)``).
+    Placing any shape clears what depends on the poses.
+    """
+
+    __slots__ = ("poses", "centre", "box", "loose", "key", "distances")
+
+    def __init__(self, n_shapes: int) -> None:
+        self.poses: list[np.ndarray] | None = None
+        self.centre = np.zeros((n_shapes, 3))
+        self.box: tuple[np.ndarray, np.ndarray] | None = None
+        self.loose: tuple[np.ndarray, np.ndarray] | None = None
+        self.key: object = None
+        self.distances: dict[tuple[int, int, int], tuple[float, np.ndarray, np.ndarray]] = {}
+
+
+_OBJECT, _TABLE_BODY, _SHAPE = 0, 1, 2
+
 class CollisionWorld:
     """FCL scene of a hand, an optional object (convex pieces) and an optional table.
 
@@ -91,30 +113,56 @@ class CollisionWorld:
         self.hand = hand
         self._shape_objs = [fcl.CollisionObject(fcl_geometry(s), fcl.Transform()) for s in hand.shapes]
         self._shape_radius = np.array([np.max(np.linalg.norm(s.vertices, axis=1)) for s in hand.shapes])
-        self._shape_center = np.zeros((len(hand.shapes), 3))
         self._pieces = [fcl.CollisionObject(convex_geometry(v, f), fcl.Transform()) for v, f in pieces]
         self._piece_center = np.array([np.mean(v, axis=0) for v, _ in pieces]).reshape(-1, 3)
         self._piece_radius = np.array(
             [np.max(np.linalg.norm(v - np.mean(v, axis=0), axis=1)) for v, _ in pieces]
         )
         self._piece_planes = [_face_planes(np.asarray(v, float), np.asarray(f, int)) for v, f in pieces]
+        self._piece_vertices = [np.asarray(v, dtype=float) for v, _ in pieces]
         self._piece_lo = np.array([np.min(v, axis=0) for v, _ in pieces]).reshape(-1, 3)
         self._piece_hi = np.array([np.max(v, axis=0) for v, _ in pieces]).reshape(-1, 3)
         self._shape_support = [_support_points(s) for s in hand.shapes]
-        self._shape_box: tuple[np.ndarray, np.ndarray] | None = None
+        rounded = [_rounded_box(s) for s in hand.shapes]
+        self._rounded_centre = np.array([c for c, _, _ in rounded]).reshape(-1, 3)
+        self._rounded_half = np.array([h for _, h, _ in rounded]).reshape(-1, 3)
+        self._rounded_radius = np.array([r for _, _, r in rounded], dtype=float)
         self.table = table
         self._table_obj = None
         if table:
             T = np.eye(4)
             T[2, 3] = -_TABLE_HALF[2]
             self._table_obj = fcl.CollisionObject(fcl.Box(*(2 * _TABLE_HALF)), _transform(T))
+        self._set_pairs(self_pairs)
+        self._request = fcl.DistanceRequest(enable_nearest_points=True, enable_signed_distance=True)
+        self._at = _Placement(len(hand.shapes))
+
+    def _set_pairs(self, self_pairs: Sequence[tuple[int, int]]) -> None:
         self.self_pairs = tuple((int(a), int(b)) for a, b in self_pairs)
         self._pair_index = (
             np.array([a for a, _ in self.self_pairs], dtype=int),
             np.array([b for _, b in self.self_pairs], dtype=int),
         )
-        self._request = fcl.DistanceRequest(enable_nearest_points=True, enable_signed_distance=True)
-        self._poses: list[np.ndarray] | None = None
+
+    def sharing(self, self_pairs: Sequence[tuple[int, int]]) -> CollisionWorld:
+        """A world with the same hand shapes, object pieces, table and placement but other self pairs.
+
+        Both worlds use the same FCL objects, so placing one places the other, and an FCL query answered
+        in one at a placement is answered in the other from the same result (the same objects and
+        transforms give the same distance and points): e.g. a problem's NLP world and its validity check's
+        world, which checks more self pairs.
+        """
+        other = copy.copy(self)
+        other._set_pairs(self_pairs)
+        return other
+
+    @property
+    def _poses(self) -> list[np.ndarray] | None:
+        return self._at.poses
+
+    @property
+    def _shape_center(self) -> np.ndarray:
+        return self._at.centre
 
     @property
     def n_pieces(self) -> int:
@@ -126,10 +174,20 @@ class CollisionWorld:
         frames = self.hand.frame_poses(world_T_wrist, q_fingers)
         self.set_frame_poses(frames)
 
-    def set_frame_poses(self, frame_poses: Sequence[np.ndarray]) -> None:
-        """Place every hand shape from world poses ``(4, 4)`` of all model frames."""
-        self._poses = [None] * len(self.hand.shapes)
+    def set_frame_poses(self, frame_poses: Sequence[np.ndarray], key: object = None) -> None:
+        """Place every hand shape from world poses ``(4, 4)`` of all model frames.
+
+        With a ``key`` (any object, compared by identity), placing again with the key of the current
+        placement keeps it and the FCL queries already answered at it (the caller promises the poses
+        are the same: e.g. the pose list of one configuration, placed by its check and by the next
+        round's linearisation). Without a key the shapes are always placed again.
+        """
+        at = self._at
+        if key is not None and at.key is key and at.poses is not None:
+            return
+        at.poses = [None] * len(self.hand.shapes)
         self._place(frame_poses, range(len(self.hand.shapes)))
+        at.key = key
 
     def place_shapes(self, frame_poses: Sequence[np.ndarray], shapes: Sequence[int]) -> None:
         """Move only the hand shapes ``shapes`` to world poses ``(4, 4)`` of all model frames; the other
@@ -143,15 +201,19 @@ class CollisionWorld:
 
     def _place(self, frame_poses: Sequence[np.ndarray], shapes: Iterable[int]) -> None:
         """Place the hand shapes ``shapes`` (FCL objects, centres, poses) from the model frames' poses."""
+        at = self._at
+        centre, poses = at.centre, at.poses
         for i in shapes:
             s = self.hand.shapes[i]
             T = frame_poses[s.frame_id] @ s.link_T_shape
             obj = self._shape_objs[i]
             obj.setRotation(T[:3, :3])  # half the cost of building an fcl.Transform
             obj.setTranslation(T[:3, 3])
-            self._shape_center[i] = T[:3, 3]
-            self._poses[i] = T
-        self._shape_box = None
+            centre[i] = T[:3, 3]
+            poses[i] = T
+        at.box = at.loose = at.key = None
+        if at.distances:
+            at.distances = {}
 
     def min_distance(self, shapes: Sequence[int], activation: float = np.inf, table: bool = True) -> float:
         """Smallest signed distance [m] of the hand shapes ``shapes`` to the object pieces (and the table),
@@ -199,13 +261,28 @@ class CollisionWorld:
         at the last configuration (from :func:`_support_points`, so they contain the exact round
         shapes).
         """
-        if self._shape_box is None:
-            lo, hi = np.empty((len(self._poses), 3)), np.empty((len(self._poses), 3))
-            for i, ((pts, r), T) in enumerate(zip(self._shape_support, self._poses, strict=True)):
+        at = self._at
+        if at.box is None:
+            lo, hi = np.empty((len(at.poses), 3)), np.empty((len(at.poses), 3))
+            for i, ((pts, r), T) in enumerate(zip(self._shape_support, at.poses, strict=True)):
                 w = pts @ T[:3, :3].T + T[:3, 3]
                 lo[i], hi[i] = w.min(axis=0) - r, w.max(axis=0) + r
-            self._shape_box = (lo, hi)
-        return self._shape_box
+            at.box = (lo, hi)
+        return at.box
+
+    def _loose_boxes(self) -> tuple[np.ndarray, np.ndarray]:
+        """World axis-aligned boxes ``(low (n_shapes, 3), high (n_shapes, 3))`` enclosing every shape at
+        the last configuration, from its rounded box (:func:`_rounded_box`): looser than
+        :meth:`_boxes` for rotated shapes, all shapes at once.
+        """
+        at = self._at
+        if at.loose is None:
+            P = np.array(at.poses)
+            R = P[:, :3, :3]
+            c = np.einsum("nij,nj->ni", R, self._rounded_centre) + P[:, :3, 3]
+            h = np.einsum("nij,nj->ni", np.abs(R), self._rounded_half) + self._rounded_radius[:, None]
+            at.loose = (c - h, c + h)
+        return at.loose
 
     def _distance(
         self, a: fcl.CollisionObject, b: fcl.CollisionObject
@@ -218,15 +295,27 @@ class CollisionWorld:
             np.array(res.nearest_points[1], dtype=float),
         )
 
+    def _query(self, i: int, kind: int, j: int, other_obj: fcl.CollisionObject) -> tuple[float, np.ndarray, np.ndarray]:
+        """FCL's ``(d, p_other, p_hand)`` of hand shape ``i`` against a body (``kind`` object piece,
+        table or hand shape, index ``j``) at the current placement, measured once per placement.
+        """
+        done = self._at.distances
+        key = (i, kind, j)
+        out = done.get(key)
+        if out is None:
+            out = done[key] = self._distance(other_obj, self._shape_objs[i])
+        return out
+
     def _witness(
-        self, i: int, other_obj: fcl.CollisionObject, other: str, fallback: np.ndarray, piece: int | None = None
+        self, i: int, other_obj: fcl.CollisionObject, other: str, fallback: np.ndarray, piece: int | None = None,
+        kind: int = _OBJECT, j: int = 0,
     ) -> Witness:
         """The witness of shape ``i`` against a body. When the two touch (``|d| <= 1e-6`` m) FCL's
         points coincide and give no direction: the normal is then the outward normal of the object
         piece's face at the witness point (the face, of those through the point, most facing the
         shape), and ``fallback`` (normalised) for the table and hand pairs.
         """
-        d, p_other, p_hand = self._distance(other_obj, self._shape_objs[i])
+        d, p_other, p_hand = self._query(i, kind, j, other_obj)
         diff = p_hand - p_other
         # sqrt(v . v) is what np.linalg.norm computes for a vector, without its per-call overhead
         if abs(d) > 1e-6 and math.sqrt(diff.dot(diff)) > 1e-7:
@@ -286,11 +375,13 @@ class CollisionWorld:
             c = self._shape_center[i]
             if piece_gaps is not None:
                 for j in (j for j, ok in enumerate(near_rows[i]) if ok):
-                    out.append(self._witness(i, self._pieces[j], f"object:{j}", c - self._piece_center[j], piece=j))
+                    out.append(
+                        self._witness(i, self._pieces[j], f"object:{j}", c - self._piece_center[j], piece=j, j=j)
+                    )
             if table and self._table_obj is not None:
                 low = np.min(self._poses[i][:3, :3] @ self.hand.shapes[i].vertices.T, axis=1)[2] + c[2]
                 if low <= activation:
-                    out.append(self._witness(i, self._table_obj, TABLE, np.array([0.0, 0.0, 1.0])))
+                    out.append(self._witness(i, self._table_obj, TABLE, np.array([0.0, 0.0, 1.0]), kind=_TABLE_BODY))
         if self_collision and self.self_pairs:
             pa, pb = self._pair_index
             gaps = (
@@ -308,21 +399,70 @@ class CollisionWorld:
             for k in np.flatnonzero(take).tolist():
                 a, b = self.self_pairs[k]
                 out.append(
-                    self._witness(a, self._shape_objs[b], f"shape:{b}", self._shape_center[a] - self._shape_center[b])
+                    self._witness(
+                        a, self._shape_objs[b], f"shape:{b}", self._shape_center[a] - self._shape_center[b],
+                        kind=_SHAPE, j=b,
+                    )
                 )
         return out
 
     def penetration(self) -> dict[str, float]:
         """Deepest penetration [m, >= 0] of the hand into the object, the table and itself.
 
+        Only penetrating pairs count, so pairs proven apart are not measured: those whose bounding
+        spheres are apart (the candidates of :meth:`witnesses` at ``activation=0``) or whose enclosing
+        axis-aligned boxes (:meth:`_loose_boxes`, grown by 1 um) are; every other pair gets FCL's signed
+        distance (once per placement, :meth:`_query`).
+
         Returns:
             ``{"object": d_obj, "table": d_table, "self": d_self}`` (0 when not in contact).
         """
-        ws = self.witnesses(activation=0.0, boxes=True)  # pairs with boxes apart do not penetrate
         out = {"object": 0.0, "table": 0.0, "self": 0.0}
-        for w in ws:
-            key = "object" if w.other.startswith("object") else ("table" if w.other == TABLE else "self")
-            out[key] = max(out[key], -w.distance)
+        for key, _, _, d in self._penetrating(self_only=False):
+            out[key] = max(out[key], -d)
+        return out
+
+    def _penetrating(self, self_only: bool) -> list[tuple[str, int, int, float]]:
+        """``(kind, shape, other index, signed distance)`` of the pairs that may penetrate at the
+        current placement (see :meth:`penetration`), in the order of :meth:`witnesses`: object pieces
+        (``"object"``) and the table (``"table"``) per shape unless ``self_only``, then the self pairs
+        (``"self"``, other index = the second shape).
+        """
+        if self._poses is None:
+            raise RuntimeError("set_configuration() must be called before queries")
+        out: list[tuple[str, int, int, float]] = []
+        grow = 1e-6
+        lo, hi = self._loose_boxes()
+        centre = self._shape_center
+        if not self_only:
+            if self._pieces:
+                gaps = (
+                    np.linalg.norm(centre[:, None, :] - self._piece_center[None], axis=2)
+                    - self._shape_radius[:, None]
+                    - self._piece_radius[None]
+                )
+                near = (gaps <= 0.0) & np.all(
+                    (lo[:, None, :] <= self._piece_hi[None] + grow) & (self._piece_lo[None] <= hi[:, None, :] + grow),
+                    axis=2,
+                )
+                for i, j in zip(*np.nonzero(near), strict=True):
+                    out.append(("object", int(i), int(j), self._query(int(i), _OBJECT, int(j), self._pieces[j])[0]))
+            if self._table_obj is not None:
+                for i in np.flatnonzero(lo[:, 2] <= grow).tolist():
+                    low = np.min(self._poses[i][:3, :3] @ self.hand.shapes[i].vertices.T, axis=1)[2] + centre[i][2]
+                    if low <= 0.0:
+                        out.append(("table", i, 0, self._query(i, _TABLE_BODY, 0, self._table_obj)[0]))
+            if self._pieces and self._table_obj is not None:  # the order of witnesses(): per shape
+                out.sort(key=lambda e: e[1])
+        if self.self_pairs:
+            pa, pb = self._pair_index
+            gaps = (
+                np.linalg.norm(centre[pa] - centre[pb], axis=1) - self._shape_radius[pa] - self._shape_radius[pb]
+            )
+            take = (gaps <= 0.0) & np.all((lo[pa] <= hi[pb] + grow) & (lo[pb] <= hi[pa] + grow), axis=1)
+            for k in np.flatnonzero(take).tolist():
+                a, b = self.self_pairs[k]
+                out.append(("self", a, b, self._query(a, _SHAPE, b, self._shape_objs[b])[0]))
         return out
 
 
@@ -431,12 +571,13 @@ def validity_self_pairs(
 
 def deepest_self_penetration(world: CollisionWorld) -> tuple[float, tuple[int, int] | None]:
     """Deepest penetration [m, >= 0] among ``world.self_pairs`` at its last configuration and the
-    pair ``(a, b)`` of shape indices that has it (``None`` when no pair penetrates).
+    pair ``(a, b)`` of shape indices that has it (``None`` when no pair penetrates); the pairs proven
+    apart are not measured (:meth:`CollisionWorld.penetration`).
     """
     depth, pair = 0.0, None
-    for w in world.witnesses(activation=0.0, object_=False, table=False, boxes=True):
-        if w.other.startswith("shape:") and -w.distance > depth:
-            depth, pair = -w.distance, (w.shape, int(w.other.split(":")[1]))
+    for _, a, b, d in world._penetrating(self_only=True):
+        if -d > depth:
+            depth, pair = -d, (a, b)
     return depth, pair
 
 
@@ -464,6 +605,23 @@ def _support_points(shape: CollisionShape) -> tuple[np.ndarray, float]:
         half = 0.5 * float(shape.size[1])
         return np.array([[0.0, 0.0, -half], [0.0, 0.0, half]]), float(shape.size[0])
     return np.asarray(shape.vertices, dtype=float), 0.0
+
+
+def _rounded_box(shape: CollisionShape) -> tuple[np.ndarray, np.ndarray, float]:
+    """A box aligned with the shape frame, grown by a radius (Minkowski sum with a ball), that contains
+    the shape: ``(centre (3,), half extents (3,), radius)`` in the shape frame [m]. Exact for boxes,
+    spheres, cylinders and capsules (their axis segment grown by the radius); for a convex mesh the
+    axis-aligned box of its vertices in the shape frame.
+    """
+    if shape.kind == "box":
+        return np.zeros(3), 0.5 * np.asarray(shape.size, dtype=float), 0.0
+    if shape.kind == "sphere":
+        return np.zeros(3), np.zeros(3), float(shape.size[0])
+    if shape.kind in ("cylinder", "capsule"):
+        return np.zeros(3), np.array([0.0, 0.0, 0.5 * float(shape.size[1])]), float(shape.size[0])
+    v = np.asarray(shape.vertices, dtype=float)
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    return 0.5 * (lo + hi), 0.5 * (hi - lo), 0.0
 
 
 def _face_planes(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

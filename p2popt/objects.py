@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
+from scipy.spatial import cKDTree
 
 from p2popt import tol
 from p2popt.errors import BadInputError, MeshError
@@ -89,6 +90,25 @@ class _MeshQuery:
     faces: np.ndarray
     vertex_normals: np.ndarray
     is_volume: bool
+
+
+#: Largest ``points x faces`` of one box test in :meth:`GraspObject.closest` (beyond: trimesh's r-tree).
+_BOX_TEST_MAX = 4_000_000
+
+
+@dataclass(frozen=True, eq=False)
+class _NearestFaces:
+    """The closest-point query's set-up on the smooth-shaded mesh, made once: a k-d tree of the
+    referenced vertices, the faces in the order trimesh's r-tree reports them with their bounding
+    boxes ``(F, 3)`` in that order, the triangles ``(F, 3, 3)`` and face normals ``(F, 3)``.
+    """
+
+    vertex_tree: cKDTree
+    order: np.ndarray
+    box_low: np.ndarray
+    box_high: np.ndarray
+    triangles: np.ndarray
+    face_normals: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
@@ -256,11 +276,60 @@ class GraspObject:
 
     def _closest_points(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Closest points ``(k, 3)``, unsigned distances ``(k,)`` and face indices ``(k,)`` on the
-        smooth-shaded mesh: ``trimesh.proximity.closest_point`` (its r-tree and k-d tree are cached on
-        that mesh).
+        smooth-shaded mesh: what ``trimesh.proximity.closest_point`` answers, bit for bit.
+
+        The same algorithm with its per-call set-up made once (:class:`_NearestFaces`): the distance
+        ``r`` to the nearest vertex (plus trimesh's merge tolerance) bounds the distance to the surface;
+        the candidate faces are those whose bounding boxes meet the box ``q +- r``, listed in the order
+        trimesh's r-tree reports them (a depth-first walk reports any query's hits in one fixed order,
+        the order of a query that hits every face); the closest point on each candidate is trimesh's
+        ``triangles.closest_point``; of the two nearest candidates (trimesh's ``argsort``), the one whose
+        face normal faces the query better wins when their squared distances are within the merge
+        tolerance. Many points on a large mesh at once go through trimesh itself (same answers).
         """
-        close, dist, tid = trimesh.proximity.closest_point(self._smooth_mesh, points)
-        return np.asarray(close, dtype=float), np.asarray(dist, dtype=float), np.asarray(tid)
+        nf = self._nearest_faces
+        k = len(points)
+        if k * len(nf.order) > _BOX_TEST_MAX:
+            close, dist, tid = trimesh.proximity.closest_point(self._smooth_mesh, points)
+            return np.asarray(close, dtype=float), np.asarray(dist, dtype=float), np.asarray(tid)
+        reach = nf.vertex_tree.query(points)[0].reshape((-1, 1)) + trimesh.tol.merge
+        low, high = points - reach, points + reach
+        hit = np.all((nf.box_low <= high[:, None, :]) & (nf.box_high >= low[:, None, :]), axis=2)
+        counts = hit.sum(axis=1)
+        cand = np.broadcast_to(nf.order, hit.shape)[hit]  # per point, in the r-tree's order
+        query = np.repeat(points, counts, axis=0)
+        on_face = trimesh.triangles.closest_point(nf.triangles[cand], query)
+        vec = query - on_face
+        d2 = trimesh.util.diagonal_dot(vec, vec)
+        first = np.cumsum(counts) - counts
+        two = np.empty((k, 2), dtype=np.int64)
+        for i in range(k):
+            s, n = int(first[i]), int(counts[i])
+            two[i] = s + (d2[s : s + n].argsort()[:2] if n > 1 else 0)
+        two_d, two_f = d2[two], cand[two]
+        dist, tid, close = two_d[:, 0].copy(), two_f[:, 0].copy(), on_face[two[:, 0]]
+        tie = (np.ptp(two_d, axis=1) < trimesh.tol.merge) & np.all(np.abs(two_d) > trimesh.tol.merge, axis=1)
+        if tie.any():
+            facing = (nf.face_normals[two_f[tie]] * (vec[two[tie]] / two_d[tie].reshape(-1, 2, 1) ** 0.5)).sum(axis=2)
+            pick = facing.argmax(axis=1)
+            tid[tie], dist[tie], close[tie] = two_f[tie, pick], two_d[tie, pick], on_face[two[tie, pick]]
+        dist **= 0.5
+        return close, dist, tid
+
+    @cached_property
+    def _nearest_faces(self) -> _NearestFaces:
+        smooth = self._smooth_mesh
+        big = np.finfo(float).max
+        order = np.fromiter(smooth.triangles_tree.intersection((-big, -big, -big, big, big, big)), dtype=np.int64)
+        tri = np.asarray(smooth.triangles.view(np.ndarray), dtype=float)
+        return _NearestFaces(
+            vertex_tree=cKDTree(smooth.vertices[smooth.referenced_vertices]),
+            order=order,
+            box_low=tri.min(axis=1)[order],
+            box_high=tri.max(axis=1)[order],
+            triangles=tri,
+            face_normals=np.asarray(smooth.face_normals, dtype=float),
+        )
 
     @cached_property
     def _smooth_query(self) -> _MeshQuery:

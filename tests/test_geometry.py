@@ -127,6 +127,68 @@ def test_penetration_box_pruning_changes_no_figure(hands):
         assert pruned > 0
 
 
+def test_shared_worlds_answer_like_fresh_ones(hands):
+    """A world made with ``sharing`` (the validity check's, more self pairs) and the NLP world it shares FCL
+    objects, placement and answered queries with: in either order of queries, at a kept placement (same
+    key) and after moving, the penetration figures, the deepest self pair and every witness equal those of
+    fresh independent worlds at the same configuration, and the penetration check measures fewer pairs
+    than every candidate."""
+    from p2popt.collision import deepest_self_penetration
+
+    rng = np.random.default_rng(7)
+    obj = load_object("cube-40mm")
+    pieces = [(np.asarray(p.vertices), np.asarray(p.faces)) for p in obj.pieces]
+    for name in ("xhand", "allegro"):
+        hand = hands(name)
+        few, every_pair = default_self_pairs(hand), default_self_pairs(hand, distal=None, other_fingers=None)
+        nlp = CollisionWorld(hand, pieces, table=True, self_pairs=few)
+        check = nlp.sharing(every_pair)
+        assert check.self_pairs == tuple(every_pair) and nlp.self_pairs == tuple(few)
+        skipped = 0
+        for trial in range(30):
+            T = np.eye(4)
+            T[:3, 3] = obj.mesh.centroid + rng.normal(0.0, 0.04, 3)
+            T[2, 3] = max(T[2, 3], 0.0)
+            frames = hand.frame_poses(T, rng.uniform(hand.lower, hand.upper))
+            fresh_nlp = CollisionWorld(hand, pieces, table=True, self_pairs=few)
+            fresh_check = CollisionWorld(hand, pieces, table=True, self_pairs=every_pair)
+            fresh_nlp.set_frame_poses(frames)
+            fresh_check.set_frame_poses(frames)
+            if trial % 2:  # the NLP world's witnesses first, then the check at the same placement
+                nlp.set_frame_poses(frames, key=frames)
+                ws = nlp.witnesses(activation=0.03)
+                check.set_frame_poses(frames, key=frames)
+            else:  # the check first (as a round's check before the next round's witnesses)
+                check.set_frame_poses(frames, key=frames)
+            pen, deep = check.penetration(), deepest_self_penetration(check)
+            nlp.set_frame_poses(frames, key=frames)
+            ws = nlp.witnesses(activation=0.03)
+            want = {"object": 0.0, "table": 0.0, "self": 0.0}
+            every = fresh_check.witnesses(activation=0.0)
+            for w in every:
+                key = "object" if w.other.startswith("object") else ("table" if w.other == "table" else "self")
+                want[key] = max(want[key], -w.distance)
+            assert pen == want == fresh_check.penetration()
+            assert deep == deepest_self_penetration(fresh_check)
+            skipped += len(every) - len(check._penetrating(self_only=False))
+            ref = fresh_nlp.witnesses(activation=0.03)
+            assert [(w.shape, w.other, w.distance) for w in ws] == [(w.shape, w.other, w.distance) for w in ref]
+            for a, b in zip(ws, ref, strict=True):
+                assert all(np.array_equal(x, y) for x, y in ((a.p_hand, b.p_hand), (a.p_other, b.p_other),
+                                                             (a.normal, b.normal)))  # fmt: skip
+        assert skipped > 0
+        # a kept key keeps the placement; another key (or none) places again
+        def pose0(fr, shape=hand.shapes[0]):
+            return fr[shape.frame_id] @ shape.link_T_shape
+
+        frames2 = hand.frame_poses(np.eye(4), hand.posture("open"))
+        check.set_frame_poses(frames2, key=frames)
+        assert np.array_equal(check.shape_pose(0), pose0(frames)) and check._at.distances
+        nlp.set_frame_poses(frames2)
+        assert not check._at.distances
+        assert np.array_equal(check.shape_pose(0), pose0(frames2)) and not np.array_equal(pose0(frames2), pose0(frames))
+
+
 def _pairs_one_at_a_time(world: CollisionWorld, hand, pieces, shapes, activation: float) -> list[tuple]:
     """The (shape, body) pairs ``witnesses`` must measure, found one shape and one pair at a time: object
     pieces whose bounding sphere (vertex mean, farthest vertex) is within ``activation`` of the shape's

@@ -232,9 +232,8 @@ class PreciseGraspProblem:
         self.self_pairs = default_self_pairs(hand)
         self.world = CollisionWorld(hand, pieces, table=self.table, self_pairs=self.self_pairs)
         # the validity check measures every thumb/index link against every other finger
-        self.check_world = CollisionWorld(
-            hand, pieces, table=self.table, self_pairs=default_self_pairs(hand, distal=None, other_fingers=None)
-        )
+        # (the same FCL scene and placement: a round's check and the next round's witnesses share queries)
+        self.check_world = self.world.sharing(default_self_pairs(hand, distal=None, other_fingers=None))
         s = self.settings
         self.starts = PinchStarts(
             hand, obj, self.q_base, self.var_idx, self.table, n, s.clearance, s.pad_sampling
@@ -424,7 +423,7 @@ class PreciseGraspProblem:
         class Hooks:
             def linearise(self, st: _State) -> RoundInput:
                 frames = problem._frames(st)
-                problem.world.set_frame_poses(frames)
+                problem.world.set_frame_poses(frames, key=frames)  # placed already when the check ran here
                 p, lb_slots = problem._params_at(st, guess, frames)
                 lbg = np.concatenate([np.full(problem.n_contacts, lo), lb_slots])
                 ubg = np.concatenate([np.full(problem.n_contacts, hi), np.full(problem.n_slots, np.inf)])
@@ -575,7 +574,7 @@ def _evaluate(
     if skip:
         pen = {"object": np.nan, "table": np.nan, "self": np.nan}
     else:
-        problem.check_world.set_frame_poses(frames)
+        problem.check_world.set_frame_poses(frames, key=frames)
         pen = problem.check_world.penetration()
     metrics = GraspMetrics(
         e_precise=e,
