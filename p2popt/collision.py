@@ -306,24 +306,34 @@ class CollisionWorld:
             out = done[key] = self._distance(other_obj, self._shape_objs[i])
         return out
 
-    def _witness(
-        self, i: int, other_obj: fcl.CollisionObject, other: str, fallback: np.ndarray, piece: int | None = None,
-        kind: int = _OBJECT, j: int = 0,
-    ) -> Witness:
-        """The witness of shape ``i`` against a body. When the two touch (``|d| <= 1e-6`` m) FCL's
-        points coincide and give no direction: the normal is then the outward normal of the object
-        piece's face at the witness point (the face, of those through the point, most facing the
-        shape), and ``fallback`` (normalised) for the table and hand pairs.
+    def _witness(self, i: int, kind: int, j: int) -> Witness:
+        """The witness of shape ``i`` against a body (``kind`` object piece, table or hand shape, index
+        ``j``). When the two touch (``|d| <= 1e-6`` m) FCL's points coincide and give no direction: the
+        normal is then the outward normal of the object piece's face at the witness point (the face, of
+        those through the point, most facing the shape), for the table ``+z`` and for a hand pair the
+        direction between the shape origins (normalised).
         """
+        if kind == _OBJECT:
+            other_obj, other = self._pieces[j], f"object:{j}"
+        elif kind == _SHAPE:
+            other_obj, other = self._shape_objs[j], f"shape:{j}"
+        else:
+            other_obj, other = self._table_obj, TABLE
         d, p_other, p_hand = self._query(i, kind, j, other_obj)
         diff = p_hand - p_other
         # sqrt(v . v) is what np.linalg.norm computes for a vector, without its per-call overhead
         if abs(d) > 1e-6 and math.sqrt(diff.dot(diff)) > 1e-7:
             normal = diff / d
             normal /= math.sqrt(normal.dot(normal))
-        elif piece is not None and len(self._piece_planes[piece][0]):
-            normal = _touching_normal(*self._piece_planes[piece], p_other, self._shape_center[i])
+        elif kind == _OBJECT and len(self._piece_planes[j][0]):
+            normal = _touching_normal(*self._piece_planes[j], p_other, self._at.centre[i])
         else:
+            if kind == _OBJECT:
+                fallback = self._at.centre[i] - self._piece_center[j]
+            elif kind == _SHAPE:
+                fallback = self._at.centre[i] - self._at.centre[j]
+            else:
+                fallback = np.array([0.0, 0.0, 1.0])
             normal = fallback / max(math.sqrt(fallback.dot(fallback)), 1e-12)
         return Witness(i, other, d, p_hand, p_other, normal)
 
@@ -363,7 +373,7 @@ class CollisionWorld:
             # (n_shapes, n_pieces) bounding-sphere gaps of every shape at once (the same arithmetic as
             # one shape at a time: the norm of each difference, minus the two radii)
             piece_gaps = (
-                np.linalg.norm(self._shape_center[:, None, :] - self._piece_center[None], axis=2)
+                np.linalg.norm(self._at.centre[:, None, :] - self._piece_center[None], axis=2)
                 - self._shape_radius[:, None]
                 - self._piece_radius[None]
             )
@@ -371,24 +381,19 @@ class CollisionWorld:
             if near_piece is not None:
                 near &= near_piece
             near_rows = near.tolist()
+        centre = self._at.centre
         for i in idx:
-            c = self._shape_center[i]
             if piece_gaps is not None:
-                for j in (j for j, ok in enumerate(near_rows[i]) if ok):
-                    out.append(
-                        self._witness(i, self._pieces[j], f"object:{j}", c - self._piece_center[j], piece=j, j=j)
-                    )
+                for j, ok in enumerate(near_rows[i]):
+                    if ok:
+                        out.append(self._witness(i, _OBJECT, j))
             if table and self._table_obj is not None:
-                low = np.min(self._poses[i][:3, :3] @ self.hand.shapes[i].vertices.T, axis=1)[2] + c[2]
+                low = np.min(self._poses[i][:3, :3] @ self.hand.shapes[i].vertices.T, axis=1)[2] + centre[i][2]
                 if low <= activation:
-                    out.append(self._witness(i, self._table_obj, TABLE, np.array([0.0, 0.0, 1.0]), kind=_TABLE_BODY))
+                    out.append(self._witness(i, _TABLE_BODY, 0))
         if self_collision and self.self_pairs:
             pa, pb = self._pair_index
-            gaps = (
-                np.linalg.norm(self._shape_center[pa] - self._shape_center[pb], axis=1)
-                - self._shape_radius[pa]
-                - self._shape_radius[pb]
-            )
+            gaps = np.linalg.norm(centre[pa] - centre[pb], axis=1) - self._shape_radius[pa] - self._shape_radius[pb]
             take = gaps <= activation
             if near_pair is not None:
                 take &= near_pair
@@ -398,12 +403,7 @@ class CollisionWorld:
                 take &= chosen[pa] | chosen[pb]
             for k in np.flatnonzero(take).tolist():
                 a, b = self.self_pairs[k]
-                out.append(
-                    self._witness(
-                        a, self._shape_objs[b], f"shape:{b}", self._shape_center[a] - self._shape_center[b],
-                        kind=_SHAPE, j=b,
-                    )
-                )
+                out.append(self._witness(a, _SHAPE, b))
         return out
 
     def penetration(self) -> dict[str, float]:

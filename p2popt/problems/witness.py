@@ -91,9 +91,14 @@ class WitnessRows:
         selfv = np.zeros((9, max(len(self.pairs), 1)))
         lb = np.full(self.n_rows, -np.inf)
 
+        views: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
         def local(shape: int, p: np.ndarray) -> np.ndarray:
-            T = frames[shapes[shape].frame_id]
-            return T[:3, :3].T @ (p - T[:3, 3])
+            v = views.get(shape)
+            if v is None:  # the transposed rotation and the position of the shape's frame, once per fill
+                T = frames[shapes[shape].frame_id]
+                v = views[shape] = (T[:3, :3].T, T[:3, 3])
+            return v[0] @ (p - v[1])
 
         for w in self.world.witnesses(activation=activation):
             if w.other.startswith("shape:"):
