@@ -9,6 +9,8 @@ unit normal forces balance in force and torque (e.g. an antipodal pinch).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.optimize import nnls
 
@@ -20,11 +22,21 @@ def skew(v: np.ndarray) -> np.ndarray:
 
 
 def grasp_map(points: np.ndarray, origin: np.ndarray | None = None) -> np.ndarray:
-    """Grasp map ``G`` ``(6, 3k)`` of contact points ``(k, 3)`` with torques about ``origin``."""
+    """Grasp map ``G`` ``(6, 3k)`` of contact points ``(k, 3)`` with torques about ``origin``: block ``i``
+    is ``[I; [x_i - o]x]`` (:func:`skew`).
+    """
     points = np.atleast_2d(np.asarray(points, dtype=float))
     o = np.zeros(3) if origin is None else np.asarray(origin, dtype=float)
-    blocks = [np.vstack([np.eye(3), skew(p - o)]) for p in points]
-    return np.hstack(blocks)
+    r = points - o
+    k = len(points)
+    G = np.zeros((6, 3 * k))
+    x, y, z = r[:, 0], r[:, 1], r[:, 2]
+    for d in range(3):
+        G[d, d::3] = 1.0
+    G[3, 1::3], G[3, 2::3] = -z, y
+    G[4, 0::3], G[4, 2::3] = z, -x
+    G[5, 0::3], G[5, 1::3] = -y, x
+    return G
 
 
 def e_precise(points: np.ndarray, normals_inward: np.ndarray, origin: np.ndarray | None = None) -> float:
@@ -46,11 +58,20 @@ def wrench_residual(
     o = np.zeros(3) if origin is None else np.asarray(origin, dtype=float)
     if points.shape != normals.shape:
         raise ValueError(f"wrench_residual: points {points.shape} and normals {normals.shape} differ")
-    W = np.vstack([normals.T, np.cross(points - o, normals).T])  # column i: [c_i; (x_i - o) x c_i]
-    k = W.shape[1]
+    k = len(points)
     weight = 1e3  # enforces sum f = k strongly in the NNLS
-    A = np.vstack([W, weight * np.ones((1, k))])
-    b = np.concatenate([np.zeros(6), [weight * k]])
+    # column i: [c_i; (x_i - o) x c_i], the cross product as np.cross computes it, in the memory order
+    # np.vstack of the transposes gives (a product's rounding depends on it)
+    W = np.empty((6, k), order="F")
+    W[:3] = normals.T
+    r = points - o
+    W[3] = r[:, 1] * normals[:, 2] - r[:, 2] * normals[:, 1]
+    W[4] = r[:, 2] * normals[:, 0] - r[:, 0] * normals[:, 2]
+    W[5] = r[:, 0] * normals[:, 1] - r[:, 1] * normals[:, 0]
+    A = np.empty((7, k), order="F")
+    A[:6], A[6] = W, weight
+    b = np.zeros(7)
+    b[6] = weight * k
     f, _ = nnls(A, b)
     return float(np.linalg.norm(W @ f))
 
@@ -64,18 +85,18 @@ def antipodal_angles(
     inside the friction cones when both are below ``atan(mu)``.
     """
     line = np.asarray(p_index, dtype=float) - np.asarray(p_thumb, dtype=float)
-    n = np.linalg.norm(line)
+    n = math.sqrt(line.dot(line))  # what np.linalg.norm computes for a vector
     if n < 1e-12:
         return float(np.pi), float(np.pi)
     line /= n
-    a_t = np.arccos(np.clip(np.dot(_unit(n_thumb_inward), line), -1.0, 1.0))
-    a_i = np.arccos(np.clip(np.dot(_unit(n_index_inward), -line), -1.0, 1.0))
+    a_t = np.arccos(_clip1(np.dot(_unit(n_thumb_inward), line)))
+    a_i = np.arccos(_clip1(np.dot(_unit(n_index_inward), -line)))
     return float(a_t), float(a_i)
 
 
 def normals_angle(n_a: np.ndarray, n_b: np.ndarray) -> float:
     """Angle [rad] between two normals (pi for an exactly antipodal pair)."""
-    return float(np.arccos(np.clip(np.dot(_unit(n_a), _unit(n_b)), -1.0, 1.0)))
+    return float(np.arccos(_clip1(np.dot(_unit(n_a), _unit(n_b)))))
 
 
 def friction_cone_edges(normal_inward: np.ndarray, mu: float, m: int = 8) -> np.ndarray:
@@ -148,4 +169,11 @@ def hull_epsilon(W: np.ndarray) -> float:
 
 def _unit(v: np.ndarray) -> np.ndarray:
     v = np.asarray(v, dtype=float)
+    if v.ndim == 1:  # sqrt(v . v) is np.linalg.norm of a vector
+        return v / max(math.sqrt(v.dot(v)), 1e-15)
     return v / max(float(np.linalg.norm(v)), 1e-15)
+
+
+def _clip1(c: float) -> np.float64:
+    """``c`` clipped to ``[-1, 1]`` (what ``np.clip`` gives for a scalar)."""
+    return np.float64(min(max(c, -1.0), 1.0))

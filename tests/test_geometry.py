@@ -42,6 +42,31 @@ def test_antipodal_pinch_has_zero_energy_and_offset_pinch_does_not():
     assert a_t == pytest.approx(th / 2, abs=1e-9) and a_i == pytest.approx(th / 2, abs=1e-9)
 
 
+def test_grasp_metrics_equal_their_definitions_bit_for_bit():
+    """``grasp_map``, ``E_precise`` and the wrench residual, built without per-contact blocks and
+    ``np.cross``, give exactly the numbers of their definitions (blocks ``[I; [x - o]x]``, ``np.cross``,
+    NNLS), also for contacts on the axes (signed zeros)."""
+    from scipy.optimize import nnls
+
+    from p2popt.grasp import skew
+
+    rng = np.random.default_rng(2)
+    for trial in range(2000):
+        k = int(rng.integers(1, 6))
+        pts = rng.normal(size=(k, 3)) * 10.0 ** rng.uniform(-3, 0)
+        if trial % 5 == 0:
+            pts[:, rng.integers(3)] = 0.0
+        n = rng.normal(size=(k, 3))
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        o = rng.normal(size=3) * 0.01
+        G = np.hstack([np.vstack([np.eye(3), skew(p - o)]) for p in pts])
+        assert np.array_equal(grasp_map(pts, o), G) and np.array_equal(np.signbit(grasp_map(pts, o)), np.signbit(G))
+        assert e_precise(pts, n, o) == float(np.linalg.norm(G @ n.reshape(-1)))
+        W = np.vstack([n.T, np.cross(pts - o, n).T])
+        f, _ = nnls(np.vstack([W, 1e3 * np.ones((1, k))]), np.concatenate([np.zeros(6), [1e3 * k]]))
+        assert wrench_residual(pts, n, o) == float(np.linalg.norm(W @ f))
+
+
 def test_q1_force_closure():
     r = 0.02
     # three contacts 120 degrees apart in a plane with friction: not closure out of plane torques...
