@@ -645,8 +645,9 @@ def test_closest_is_trimesh_closest_point_with_an_exact_sign(name):
 
 @pytest.mark.parametrize("name", ["m4-nut", "pen", "asparagus", "sphere-60mm"])
 def test_closest_points_are_trimeshs_at_vertices_edges_and_ties(name):
-    """The closest-point query (set-up made once, candidate faces from a box test in the r-tree's order)
-    answers exactly what ``trimesh.proximity.closest_point`` answers, including the ties: points at
+    """The closest-point query (set-up made once, candidate faces from a box test in the r-tree's order,
+    the closest point on each and the barycentric coordinates by trimesh's operations) answers exactly
+    what ``trimesh.proximity.closest_point`` answers, including the ties: points at
     vertices and edge midpoints (several faces at the same distance), on and near the surface, far
     away, one, two or many at a time."""
     obj = load_object(name)
@@ -666,6 +667,8 @@ def test_closest_points_are_trimeshs_at_vertices_edges_and_ties(name):
         ref = trimesh.proximity.closest_point(mesh, chunk)
         for a, b in zip(mine, ref, strict=True):
             assert a.dtype == b.dtype and np.array_equal(a, b)
+        bary = trimesh.triangles.points_to_barycentric(mesh.triangles[ref[2]], ref[0])
+        assert np.array_equal(obj._nearest_faces.barycentric(ref[2], ref[0]), bary)
 
 
 def test_a_pickled_object_answers_like_the_original():
