@@ -38,9 +38,12 @@ the actuators (naming the joint and the torque it would need) or the contact geo
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -404,6 +407,45 @@ def _min_grip(A: np.ndarray, D: np.ndarray, b: np.ndarray, s: float, mdl: _Model
     return np.asarray(x[:nv], dtype=float)
 
 
+#: The HiGHS instance the LPs of one squeeze (or of every grasp of one :func:`attach_squeeze`) share,
+#: inside :func:`_one_highs` (``None`` outside: each LP makes its own).
+_SHARED_HIGHS: contextvars.ContextVar[Any] = contextvars.ContextVar("p2popt_squeeze_highs", default=None)
+
+
+def _new_highs() -> Any:
+    """A HiGHS instance with the squeeze's options (presolve on, dual simplex strategy, no output), or
+    ``None`` when HiGHS refuses the options.
+    """
+    from scipy.optimize._highspy import _core as h
+
+    highs = h._Highs()
+    opts = h.HighsOptions()
+    opts.presolve = "on"
+    opts.highs_debug_level = h.HighsDebugLevel.kHighsDebugLevelNone
+    opts.log_to_console = False
+    opts.output_flag = False
+    opts.simplex_strategy = h.simplex_constants.SimplexStrategy.kSimplexStrategyDual
+    if highs.passOptions(opts) == h.HighsStatus.kError:
+        return None
+    return highs
+
+
+@contextlib.contextmanager
+def _one_highs() -> Iterator[None]:
+    """Inside the block the squeeze's LPs are solved one after the other by one HiGHS instance (its model
+    cleared before each: the same solutions as fresh instances, ~0.6 ms less per LP); nested blocks use
+    the outer instance.
+    """
+    if _SHARED_HIGHS.get() is not None:
+        yield
+        return
+    token = _SHARED_HIGHS.set(_new_highs())
+    try:
+        yield
+    finally:
+        _SHARED_HIGHS.reset(token)
+
+
 def _highs_lp(
     c: np.ndarray, A_ub: np.ndarray, b_ub: np.ndarray, A_eq: np.ndarray, lb: np.ndarray, ub: np.ndarray
 ) -> np.ndarray | None:
@@ -417,6 +459,11 @@ def _highs_lp(
     """
     from scipy.optimize._highspy import _core as h
 
+    highs = _SHARED_HIGHS.get()
+    if highs is None:
+        highs = _new_highs()
+    else:
+        highs.clearModel()  # model, basis and solution cleared, options kept: a fresh instance's solutions
     n_ub = len(A_ub)
     M = np.vstack((A_ub, A_eq)).T  # row j: column j of the constraint matrix
     col, row = np.nonzero(M)
@@ -432,14 +479,7 @@ def _highs_lp(
 
     rhs = np.concatenate([finite(b_ub), np.zeros(len(A_eq))])
     lhs = np.concatenate([np.full(n_ub, -big), np.zeros(len(A_eq))])
-    highs = h._Highs()
-    opts = h.HighsOptions()
-    opts.presolve = "on"
-    opts.highs_debug_level = h.HighsDebugLevel.kHighsDebugLevelNone
-    opts.log_to_console = False
-    opts.output_flag = False
-    opts.simplex_strategy = h.simplex_constants.SimplexStrategy.kSimplexStrategyDual
-    if highs.passOptions(opts) == h.HighsStatus.kError:
+    if highs is None:
         return None
     # the model from arrays (no element-wise copies into a HighsLp); no integer columns
     status = highs.passModel(
@@ -531,15 +571,16 @@ def squeeze_forces(
     com = np.asarray(com, dtype=float).reshape(3)
     Jv, Jw = contact_jacobians(hand, world_T_wrist, q, contacts)
     base = _build(points, normals, com, Jv, Jw, s)
-    out = _solve(hand, q, kp, limit, s, base, frozenset())
-    fingers = [f for f in dict.fromkeys(c.finger for c in contacts) if f in hand.fingers]
-    if not out.valid and len(fingers) > 2:
-        # a finger that cannot push (e.g. a joint at its limit) may just touch: try each finger unloaded
-        for f in fingers:
-            idx = frozenset(i for i, c in enumerate(contacts) if c.finger == f)
-            alt = _solve(hand, q, kp, limit, s, base, idx, unloaded=(f,))
-            if alt.margin > out.margin + 1e-9:
-                out = alt if alt.valid or not out.valid else out
+    with _one_highs():
+        out = _solve(hand, q, kp, limit, s, base, frozenset())
+        fingers = [f for f in dict.fromkeys(c.finger for c in contacts) if f in hand.fingers]
+        if not out.valid and len(fingers) > 2:
+            # a finger that cannot push (e.g. a joint at its limit) may just touch: try each finger unloaded
+            for f in fingers:
+                idx = frozenset(i for i, c in enumerate(contacts) if c.finger == f)
+                alt = _solve(hand, q, kp, limit, s, base, idx, unloaded=(f,))
+                if alt.margin > out.margin + 1e-9:
+                    out = alt if alt.valid or not out.valid else out
     return out
 
 
@@ -719,22 +760,23 @@ def attach_squeeze(
     com = object_com(obj)
     grasps = []
     n_ok = n = 0
-    for g in result.grasps:
-        if not g.valid or not g.contacts:
-            grasps.append(g)
-            continue
-        if g.squeeze is not None and g.squeeze.get("settings") == _settings_dict(s) and g.squeeze["valid"]:
-            n += 1  # computed before (e.g. ahead of the trajectories): only the squeeze knots to update
-            n_ok += 1
-            grasps.append(_with_squeeze_knots(g, np.asarray(g.squeeze["q_squeeze"], dtype=float)))
-            continue
-        sq = squeeze_of_grasp(hand, g, com, s)
-        n += 1
-        n_ok += sq.valid
-        g2 = replace(_with_squeeze_knots(g, sq.q_squeeze), squeeze=sq.to_dict())
-        if mark_invalid and not sq.valid:
-            g2 = replace(g2, valid=False, reason=f"squeeze: {sq.reason}")
-        grasps.append(g2)
+    with _one_highs():  # one HiGHS instance for the LPs of every grasp
+        for g in result.grasps:
+            if not g.valid or not g.contacts:
+                grasps.append(g)
+                continue
+            if g.squeeze is not None and g.squeeze.get("settings") == _settings_dict(s) and g.squeeze["valid"]:
+                n += 1  # computed before (e.g. ahead of the trajectories): only the squeeze knots to update
+                n_ok += 1
+                grasps.append(_with_squeeze_knots(g, np.asarray(g.squeeze["q_squeeze"], dtype=float)))
+                continue
+            sq = squeeze_of_grasp(hand, g, com, s)
+            n += 1
+            n_ok += sq.valid
+            g2 = replace(_with_squeeze_knots(g, sq.q_squeeze), squeeze=sq.to_dict())
+            if mark_invalid and not sq.valid:
+                g2 = replace(g2, valid=False, reason=f"squeeze: {sq.reason}")
+            grasps.append(g2)
     if mark_invalid:
         grasps.sort(key=lambda g: not g.valid)
     extra = {**result.extra, "squeeze": {"computed": n, "force_valid": n_ok, "com": com.tolist(), **_settings_dict(s)}}

@@ -138,6 +138,44 @@ def test_the_squeeze_lps_give_linprogs_solutions(gripper, monkeypatch):
             np.testing.assert_array_equal(mine, ref)
 
 
+def test_lps_sharing_one_highs_instance_give_fresh_instances_solutions(gripper, monkeypatch):
+    """The LPs of several squeezes solved one after the other by one HiGHS instance (``_one_highs``, as
+    ``squeeze_forces`` and ``attach_squeeze`` do), in two orders, give exactly the solutions of a fresh
+    instance per LP, and the squeeze records are the same inside and outside a shared block."""
+    import p2popt.forces as F
+
+    seen = []
+    real = F._highs_lp
+
+    def recording(*args):
+        seen.append([np.array(a, dtype=float) for a in args])
+        return real(*args)
+
+    monkeypatch.setattr(F, "_highs_lp", recording)
+    cases = [
+        (np.full(2, TOUCH), pads(), ForceSettings()),
+        (np.full(2, TOUCH), pads(0.005), ForceSettings(torsion=0.0)),
+        (np.full(2, TOUCH), pads(), ForceSettings(mass=2.0)),
+        (np.full(2, 0.029), pads(0.003), ForceSettings(protocol="table")),
+    ]
+    alone = [squeeze_forces(gripper, EYE, q, c, np.zeros(3), s).to_dict() for q, c, s in cases]
+    with F._one_highs():
+        shared = [squeeze_forces(gripper, EYE, q, c, np.zeros(3), s).to_dict() for q, c, s in cases]
+    assert shared == alone
+    monkeypatch.setattr(F, "_highs_lp", real)
+    assert len(seen) >= 16
+    fresh = [real(*case) for case in seen]
+    for order in (range(len(seen)), reversed(range(len(seen)))):
+        with F._one_highs():
+            assert F._SHARED_HIGHS.get() is not None
+            for k in order:
+                x = real(*seen[k])
+                assert (x is None) == (fresh[k] is None)
+                if x is not None:
+                    np.testing.assert_array_equal(x, fresh[k])
+    assert F._SHARED_HIGHS.get() is None
+
+
 def test_test_wrenches_of_both_protocols():
     free = protocol_wrenches(ForceSettings(mass=0.1))
     assert list(free) == ["+x", "-x", "+y", "-y", "+z", "-z"]
