@@ -16,6 +16,18 @@ from p2popt.results import SolveResult
 OBJECTS = ["builtin:sphere-30mm", "cube-20mm"]
 
 
+def _ctrl_c_at_first_outcome():
+    """A progress callback that raises ``KeyboardInterrupt`` (as Ctrl-C would) when the first outcome arrives."""
+    seen = []
+
+    def callback(outcome):
+        seen.append(outcome)
+        if len(seen) == 1:
+            raise KeyboardInterrupt
+
+    return callback
+
+
 def _jobs(**kw):
     return plan("precise", ["xhand"], OBJECTS, [0], starts=2, trajectories=False, **kw)
 
@@ -117,16 +129,21 @@ def test_save_is_atomic(tmp_path):
 
 @pytest.mark.slow
 def test_dask_backend_on_a_running_scheduler(tmp_path):
-    """The jobs go to a running dask scheduler (as on a cluster) and give the same files."""
+    """The jobs go to a running dask scheduler (as on a cluster) and give the same files, also with each
+    job split into chunks of starts (dask runs a job's last task once its chunks are done)."""
     distributed = pytest.importorskip("distributed", reason="dask[distributed] is in the test extra")
     jobs = _jobs()
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as c:
         summary = run_batch(jobs, tmp_path / "dask", backend="dask", scheduler=c.scheduler_address)
-    assert summary.count("solved") == 2 and not summary.interrupted
-    local = run_batch(jobs[:1], tmp_path / "local", workers=1)
+        split = run_batch(jobs, tmp_path / "split", backend="dask", scheduler=c.scheduler_address, chunk_starts=1)
+    assert summary.count("solved") == split.count("solved") == 2 and not summary.interrupted
+    assert summary.idle_worker_seconds is None
+    local = run_batch(jobs, tmp_path / "local", workers=1)
     a = SolveResult.load(jobs[0].path(tmp_path / "dask"))
     b = SolveResult.load(local.outcomes[0].path)
     assert np.allclose(a.best.q, b.best.q, atol=1e-12)
+    for job in jobs:
+        assert _content(job.path(tmp_path / "split")) == _content(job.path(tmp_path / "local")), job.key
 
 
 @pytest.mark.slow
@@ -134,14 +151,7 @@ def test_ctrl_c_with_worker_processes_records_every_finished_job(tmp_path):
     """Ctrl-C (here: raised as the first outcome arrives) stops a process batch: queued jobs are
     dropped, running ones finish, and every result file on disk is in the manifest; a rerun does the rest."""
     jobs = plan("precise", ["xhand"], OBJECTS + ["sphere-20mm"], [0, 1], starts=2, trajectories=False)
-    seen = []
-
-    def ctrl_c_once(outcome):
-        seen.append(outcome)
-        if len(seen) == 1:
-            raise KeyboardInterrupt
-
-    first = run_batch(jobs, tmp_path, workers=2, progress=ctrl_c_once)
+    first = run_batch(jobs, tmp_path, workers=2, progress=_ctrl_c_at_first_outcome())
     assert first.interrupted and 1 <= len(first.outcomes) < len(jobs)
     files = sorted(str(p) for p in tmp_path.rglob("seed*.json"))
     manifest = [json.loads(x) for x in (tmp_path / "manifest.jsonl").read_text().splitlines()]
@@ -228,12 +238,12 @@ def test_a_job_without_a_solver_records_its_problems_default():
 def test_prebuild_builds_each_problem_once_and_compiles_only_large_ones(monkeypatch):
     """Before forking, the batch builds each distinct (problem, hand, object, settings) once in the parent
     (the workers inherit it); every build looks for a cached compiled copy, and only a problem with at
-    least ``COMPILE_MIN_STARTS`` starts in the batch compiles a missing one."""
+    least ``COMPILE_MIN_ITERATIONS`` SQP iterations budgeted in the batch compiles a missing one."""
     from p2popt.problems.sqp import SqpSolver
 
     calls = []
     monkeypatch.setattr(SqpSolver, "compile", lambda self, build=True: calls.append((self.nlp.name, build)) or False)
-    monkeypatch.setattr(batch, "COMPILE_MIN_STARTS", 4)
+    monkeypatch.setattr(batch, "COMPILE_MIN_ITERATIONS", 4 * 6 * 6)  # 4 starts x 6 rounds x 6
     batch._built.cache_clear()
     try:
         jobs = plan("precise", ["xhand"], ["cube-20mm"], [0, 1], starts=2, trajectories=False)  # 4 starts
@@ -250,3 +260,105 @@ def test_prebuild_builds_each_problem_once_and_compiles_only_large_ones(monkeypa
         assert batch._built.cache_info().currsize == 0
     finally:
         batch._built.cache_clear()
+
+
+def _content(path) -> dict:
+    """A result file's content without the per-start timings (which differ from run to run)."""
+
+    def strip(d):
+        if isinstance(d, dict):
+            return {k: strip(v) for k, v in d.items() if k != "solve_time"}
+        if isinstance(d, list):
+            return [strip(v) for v in d]
+        return d
+
+    return strip(SolveResult.load(path).to_dict())
+
+
+def test_chunk_plan_splits_only_batches_with_few_jobs_per_worker():
+    """Few jobs: chunks of about total / (TASKS_PER_WORKER * workers) starts, at least MIN_CHUNK_STARTS;
+    many jobs: whole jobs; an explicit chunk size splits into the fewest near-equal chunks."""
+    power = plan("power", ["allegro"], ["cube-40mm", "sphere-60mm", "cylinder-30x80mm"], [0], starts=16)
+    ranges = batch.chunk_plan(power, 2)  # 48 starts, 3 jobs on 2 workers: chunks of max(4, 48 / 16)
+    assert all(r == [(0, 4), (4, 8), (8, 12), (12, 16)] for r in ranges.values())
+    many = plan("precise", ["xhand"], OBJECTS, range(8), starts=16)  # 16 jobs = 8 per worker: unsplit
+    assert all(r == [(0, 16)] for r in batch.chunk_plan(many, 2).values())
+    assert all(r == [(0, 8), (8, 16)] for r in batch.chunk_plan(many, 4).values())  # 4 per worker: 256 / 32
+    odd = plan("precise", ["xhand"], OBJECTS[:1], [0], starts=7)
+    assert batch.chunk_plan(odd, 2, chunk_starts=3)[odd[0]] == [(0, 2), (2, 4), (4, 7)]
+    assert batch.chunk_plan(odd, 2, chunk_starts=7)[odd[0]] == [(0, 7)]
+    with pytest.raises(BadInputError, match="chunk_starts"):
+        run_batch(odd, "unused", workers=2, chunk_starts=0)
+
+
+@pytest.mark.slow
+def test_split_jobs_write_the_same_files_as_unsplit_ones(tmp_path):
+    """Chunks of starts solved as separate tasks on two workers and merged give the job's file the same
+    content (records, order, squeeze, reasons, settings) as one task solving every start; precise and power."""
+    jobs = plan("precise", ["xhand"], OBJECTS, [0], starts=3, trajectories=False)
+    jobs += plan("power", ["allegro"], ["cube-40mm"], [0], starts=2, trajectories=False)
+    whole = run_batch(jobs, tmp_path / "whole", workers=1)
+    split = run_batch(jobs, tmp_path / "split", workers=2, chunk_starts=1)
+    assert whole.count("error") == split.count("error") == 0
+    assert whole.idle_worker_seconds == 0.0 and 0.0 <= split.idle_worker_seconds < 2 * split.seconds
+    assert sorted(o.valid for o in whole.outcomes) == sorted(o.valid for o in split.outcomes)
+    for job in jobs:
+        assert _content(job.path(tmp_path / "split")) == _content(job.path(tmp_path / "whole")), job.key
+    lines = [json.loads(x) for x in (tmp_path / "split" / "manifest.jsonl").read_text().splitlines()]
+    assert sorted(x["key"] for x in lines) == sorted(j.key for j in jobs)  # one line per job, not per chunk
+    again = run_batch(jobs, tmp_path / "split", workers=2, chunk_starts=1)
+    assert again.count("skipped") == len(jobs)
+
+
+@pytest.mark.slow
+def test_ctrl_c_in_a_split_batch_finishes_the_started_jobs_and_a_rerun_does_the_rest(tmp_path):
+    """Ctrl-C while chunks run: no new job starts, every started job's chunks finish and its file is
+    written and recorded, nothing half-done is left; the rerun gives the same files as an uninterrupted run."""
+    jobs = plan("precise", ["xhand"], OBJECTS + ["sphere-20mm"], [0, 1], starts=2, trajectories=False)
+    first = run_batch(jobs, tmp_path / "a", workers=2, progress=_ctrl_c_at_first_outcome(), chunk_starts=1)
+    assert first.interrupted and 1 <= len(first.outcomes) < len(jobs)
+    files = sorted(str(p) for p in (tmp_path / "a").rglob("seed*.json"))
+    manifest = [json.loads(x) for x in (tmp_path / "a" / "manifest.jsonl").read_text().splitlines()]
+    assert sorted(x["path"] for x in manifest) == files and len(files) == len(first.outcomes)
+    assert not list((tmp_path / "a").rglob("*.tmp"))
+    second = run_batch(jobs, tmp_path / "a", workers=2, chunk_starts=1)
+    assert not second.interrupted and second.count("skipped") == len(files)
+    assert second.count("solved") + second.count("no-solution") == len(jobs) - len(files)
+    whole = run_batch(jobs, tmp_path / "b", workers=1)
+    assert whole.count("error") == 0
+    for job in jobs:
+        assert _content(job.path(tmp_path / "a")) == _content(job.path(tmp_path / "b")), job.key
+
+
+@pytest.mark.slow
+def test_a_failing_chunk_makes_its_job_an_error_and_the_batch_goes_on(tmp_path):
+    jobs = _jobs() + [BatchJob("precise", "xhand", str(tmp_path / "missing.obj"), 0, 2, trajectories=False)]
+    summary = run_batch(jobs, tmp_path, workers=2, chunk_starts=1)
+    status = {o.job.key: o for o in summary.outcomes}
+    bad = status[jobs[-1].key]
+    assert bad.status == "error" and bad.message.startswith("starts 0-0: ") and "missing.obj" in bad.message
+    assert [status[j.key].status for j in jobs[:-1]] == ["solved", "solved"] and not summary.interrupted
+    lines = [json.loads(x) for x in (tmp_path / "manifest.jsonl").read_text().splitlines()]
+    assert sorted(x["status"] for x in lines) == ["error", "solved", "solved"]
+
+
+def test_compiling_is_left_to_problems_with_a_dataset_of_work():
+    """The compile rule counts a problem's SQP iteration budget (starts x rounds x iterations per round):
+    the benchmark's job sets (160 precise or 64 power starts per problem) compile nothing, a problem with
+    ~1,100 precise or ~420 power starts in the batch does (the measured break-even)."""
+    precise = plan("precise", ["xhand"], ["m4-nut"], [0], starts=16)[0]
+    power = plan("power", ["allegro"], ["cube-40mm"], [0], starts=16)[0]
+    assert batch.iteration_budget(precise) == 16 * 6 * 6 and batch.iteration_budget(power) == 16 * 12 * 8
+    assert 10 * batch.iteration_budget(precise) < batch.COMPILE_MIN_ITERATIONS  # seeds 0-9 of one object
+    assert 4 * batch.iteration_budget(power) < batch.COMPILE_MIN_ITERATIONS  # seeds 0-3
+    assert 70 * batch.iteration_budget(precise) >= batch.COMPILE_MIN_ITERATIONS  # 1,120 starts
+    assert 27 * batch.iteration_budget(power) >= batch.COMPILE_MIN_ITERATIONS  # 432 starts
+
+
+def test_the_iteration_budget_reads_sqp_max_iter_none_as_max_iter():
+    """``sqp_max_iter=None`` (the solver options' default: the SQP takes ``max_iter`` per call) counts
+    ``max_iter`` per round, instead of a TypeError that ended the whole process batch before any job."""
+    job = plan("precise", ["xhand"], ["m4-nut"], [0], starts=3, settings={"sqp_max_iter": None, "max_iter": 11})[0]
+    s = job.problem_settings()
+    assert s.solver.sqp_max_iter is None
+    assert batch.iteration_budget(job) == 3 * s.rounds * 11

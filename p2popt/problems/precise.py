@@ -29,7 +29,7 @@ The final grasp is re-checked with FCL and the real mesh (:func:`evaluate_grasp`
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 
 import casadi as ca
@@ -105,7 +105,9 @@ class PreciseSettings:
             E_precise is at most this.
         pad_sampling: ``primary`` uses the first ``n`` pad candidates of each finger in every
             start; ``random`` gives odd starts (n = 1) a random candidate of each pad; ``auto`` is
-            ``primary`` for a free object and ``random`` with a table (see ``docs/precise.md``).
+            ``random`` with a table and ``primary`` otherwise, except that a start (n = 1, pads not
+            drawn at random) pinching a flat face wider than the fingertip takes each finger's flush
+            pad (:func:`~p2popt.problems.pinch_starts.flush_pad`, see ``docs/precise.md``).
         abandon_after: rounds after which a start still far from an antipodal pinch is given up.
         solver: NLP solver options (:data:`PRECISE_SOLVER`).
         trust: per-round trust region.
@@ -236,7 +238,7 @@ class PreciseGraspProblem:
         self.check_world = self.world.sharing(default_self_pairs(hand, distal=None, other_fingers=None))
         s = self.settings
         self.starts = PinchStarts(
-            hand, obj, self.q_base, self.var_idx, self.table, n, s.clearance, s.pad_sampling
+            hand, obj, self.q_base, self.var_idx, self.table, n, s.clearance, s.pad_sampling, self.world
         )
         self.apertures = self.starts.apertures
         self.max_aperture = self.starts.max_aperture
@@ -469,10 +471,18 @@ class PreciseGraspProblem:
         )
 
     def solve(
-        self, starts: int = 16, seed: int = 0, progress: Callable[[int, Grasp], None] | None = None
+        self,
+        starts: int = 16,
+        seed: int = 0,
+        progress: Callable[[int, Grasp], None] | None = None,
+        solved: Mapping[int, Grasp] | None = None,
     ) -> SolveResult:
-        """Solve ``starts`` starts and return every start's record, best valid grasps first."""
-        result = solve_starts(self, starts, seed, _rank, progress)
+        """Solve ``starts`` starts and return every start's record, best valid grasps first.
+
+        ``solved``: records of starts solved elsewhere, taken instead of solving them again
+        (:func:`~p2popt.problems.starts.solve_starts`).
+        """
+        result = solve_starts(self, starts, seed, _rank, progress, solved)
         if not result.success:
             result = replace(result, reason=self.diagnose(result))
         return result
