@@ -434,7 +434,17 @@ class CollisionWorld:
             out[key] = max(out[key], -d)
         return out
 
-    def _penetrating(self, self_only: bool) -> list[tuple[str, int, int, float]]:
+    def object_penetration(self) -> float:
+        """Deepest penetration [m, >= 0] of the hand's shapes into the object pieces (the ``"object"`` figure
+        of :meth:`penetration`, without the table and self queries): ``max(0, -min_distance(all shapes,
+        activation=0, table=False))``.
+        """
+        out = 0.0
+        for _, _, _, d in self._penetrating(self_only=False, object_only=True):
+            out = max(out, -d)
+        return out
+
+    def _penetrating(self, self_only: bool, object_only: bool = False) -> list[tuple[str, int, int, float]]:
         """``(kind, shape, other index, signed distance)`` of the pairs that may penetrate at the
         current placement (see :meth:`penetration`), in the order of :meth:`witnesses`: object pieces
         (``"object"``) and the table (``"table"``) per shape unless ``self_only``, then the self pairs
@@ -459,13 +469,15 @@ class CollisionWorld:
                 )
                 for i, j in zip(*np.nonzero(near), strict=True):
                     out.append(("object", int(i), int(j), self._query(int(i), _OBJECT, int(j), self._pieces[j])[0]))
-            if self._table_obj is not None:
+            if self._table_obj is not None and not object_only:
                 for i in np.flatnonzero(lo[:, 2] <= grow).tolist():
                     low = np.min(self._poses[i][:3, :3] @ self.hand.shapes[i].vertices.T, axis=1)[2] + centre[i][2]
                     if low <= 0.0:
                         out.append(("table", i, 0, self._query(i, _TABLE_BODY, 0, self._table_obj)[0]))
-            if self._pieces and self._table_obj is not None:  # the order of witnesses(): per shape
+            if self._pieces and self._table_obj is not None and not object_only:  # witnesses()' order: per shape
                 out.sort(key=lambda e: e[1])
+            if object_only:
+                return out
         if self.self_pairs:
             pa, pb = self._pair_index
             gaps = (

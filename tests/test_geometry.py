@@ -214,6 +214,28 @@ def test_shared_worlds_answer_like_fresh_ones(hands):
         assert np.array_equal(check.shape_pose(0), pose0(frames2)) and not np.array_equal(pose0(frames2), pose0(frames))
 
 
+def test_object_penetration_is_the_deepest_object_pair(hands):
+    """``object_penetration`` (only pairs whose spheres and loose boxes meet are measured) equals
+    ``max(0, -min_distance(every shape, activation=0))`` and the ``"object"`` figure of ``penetration``,
+    on random xhand and allegro configurations around a cube, many of them inside it."""
+    rng = np.random.default_rng(4)
+    obj = load_object("cube-40mm")
+    pieces = [(np.asarray(p.vertices), np.asarray(p.faces)) for p in obj.pieces]
+    inside = 0
+    for name in ("xhand", "allegro"):
+        hand = hands(name)
+        world = CollisionWorld(hand, pieces, table=True, self_pairs=default_self_pairs(hand))
+        for _ in range(60):
+            T = np.eye(4)
+            T[:3, 3] = obj.mesh.centroid + rng.normal(0.0, 0.05, 3)
+            world.set_configuration(T, rng.uniform(hand.lower, hand.upper))
+            d = world.min_distance(range(len(hand.shapes)), activation=0.0, table=False)
+            want = max(0.0, -d) if np.isfinite(d) else 0.0
+            assert world.object_penetration() == want == world.penetration()["object"]
+            inside += want > 0
+    assert inside > 10
+
+
 def _pairs_one_at_a_time(world: CollisionWorld, hand, pieces, shapes, activation: float) -> list[tuple]:
     """The (shape, body) pairs ``witnesses`` must measure, found one shape and one pair at a time: object
     pieces whose bounding sphere (vertex mean, farthest vertex) is within ``activation`` of the shape's

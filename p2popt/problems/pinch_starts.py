@@ -113,6 +113,7 @@ class PinchStarts:
         self.tip_width = min(tip_width(hand, "thumb"), tip_width(hand, "index"))
         self._facet_width: np.ndarray | None = None
         self._frames: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self.facet_widths()
 
     def _pinch_geometry(self) -> None:
         """Pad geometry in the wrist frame along the pinch -> open interpolation of thumb/index."""
@@ -189,8 +190,7 @@ class PinchStarts:
         """Deepest penetration [m, >= 0] of the hand's shapes into the object's pieces (FCL, ``world``)."""
         assert self.world is not None
         self.world.set_frame_poses(self.hand.frame_poses(world_T_wrist, q))
-        d = self.world.min_distance(range(len(self.hand.shapes)), activation=0.0, table=False)
-        return max(0.0, -d) if np.isfinite(d) else 0.0
+        return self.world.object_penetration()  # only the pairs that can overlap are measured
 
     def _clear_pose(
         self, u: np.ndarray, w0: np.ndarray, li: int, centre: np.ndarray, q: np.ndarray, verts: np.ndarray
@@ -315,14 +315,24 @@ class PinchStarts:
         """
         if face < 0:
             return 0.0
+        return float(self.facet_widths()[face])
+
+    def facet_widths(self) -> np.ndarray:
+        """``(n_faces,)`` smallest width [m] of the flat face each hull face belongs to (:meth:`face_width`),
+        made once (the problem makes them when it is built, so a batch's workers inherit them).
+        """
         if self._facet_width is None:
             hull = self._hull
-            widths = np.array([_cross_width(hull.triangles[[k]].reshape(-1, 3), hull.face_normals[k])
-                               for k in range(len(hull.faces))])
+            triangles, face_normals = hull.triangles, hull.face_normals
+            widths = np.zeros(len(hull.faces))
+            in_facet = np.zeros(len(hull.faces), dtype=bool)
             for faces, normal in zip(hull.facets, hull.facets_normal, strict=True):
-                widths[faces] = _cross_width(hull.triangles[faces].reshape(-1, 3), normal)
+                widths[faces] = _cross_width(triangles[faces].reshape(-1, 3), normal)
+                in_facet[faces] = True
+            for k in np.flatnonzero(~in_facet).tolist():  # a face alone in its plane
+                widths[k] = _cross_width(triangles[[k]].reshape(-1, 3), face_normals[k])
             self._facet_width = widths
-        return float(self._facet_width[face])
+        return self._facet_width
 
 
 def _cross_width(points: np.ndarray, u: np.ndarray, samples: int = 12) -> float:
