@@ -113,6 +113,8 @@ def test_batch_cli_exit_codes(tmp_path, capsys):
     assert main(["batch", "precise", "--out", str(out)]) == 2
     assert "--objects" in capsys.readouterr().err
     assert main(["batch", "precise", "--objects", "cube-20mm", "--seeds", "3-1", "--out", str(out)]) == 2
+    assert main(["batch", "precise", "--objects", "cube-20mm", "--chunk-starts", "0", "--out", str(out)]) == 2
+    assert "--chunk-starts" in capsys.readouterr().err
     (tmp_path / "meshes").mkdir()
     assert main(["batch", "precise", "--objects-dir", str(tmp_path / "meshes"), "--out", str(out)]) == 2
     assert "no mesh files" in capsys.readouterr().err
@@ -386,3 +388,17 @@ def test_checking_the_inputs_loads_what_the_builds_then_use(monkeypatch):
     finally:
         for cache in (batch._hand, batch._object_stamped, batch._built):
             cache.cache_clear()
+
+
+@pytest.mark.slow
+def test_batch_cli_splits_with_chunk_starts_and_reports_idle_workers(tmp_path, capsys):
+    """``p2popt batch --workers 2 --chunk-starts 1``: the job's two starts run as two chunks; the file is
+    the same as an unsplit run's, and the JSON timings name the worker-seconds left idle."""
+    base = ["batch", "precise", "--objects", "cube-20mm", "--starts", "2", "--no-trajectories", "--json"]
+    assert main([*base, "--workers", "2", "--chunk-starts", "1", "--out", str(tmp_path / "split")]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["counts"]["solved"] == 1 and doc["timings"]["idle_worker_s"] >= 0.0
+    assert main([*base, "--workers", "1", "--out", str(tmp_path / "whole")]) == 0
+    assert json.loads(capsys.readouterr().out)["timings"]["idle_worker_s"] == 0.0
+    job = plan("precise", ["xhand"], ["cube-20mm"], [0], starts=2, trajectories=False)[0]
+    assert _content(job.path(tmp_path / "split")) == _content(job.path(tmp_path / "whole"))
