@@ -673,7 +673,7 @@ def _run_processes(
     """
     from concurrent.futures import FIRST_COMPLETED, wait
 
-    from p2popt.parallel import can_fork, worker_pool
+    from p2popt.parallel import can_fork, deferred_interrupt, worker_pool
 
     ranges = chunk_plan(todo, workers, chunk_starts)
     if len(todo) == 1 and len(ranges[todo[0]]) == 1:  # one task: no worker processes
@@ -694,7 +694,7 @@ def _run_processes(
             if st.left and not st.failed:
                 st.running += 1
                 return pool.submit(solve_chunk, job, *st.left.pop(0))
-        if queue and not interrupted:
+        if queue and not (interrupted or asked):
             job = queue.pop()
             if len(ranges[job]) == 1:
                 return pool.submit(run_job, job, out)
@@ -721,11 +721,14 @@ def _run_processes(
             finishing.append(result.job)
 
     n = min(workers, sum(len(r) for r in ranges.values()))
-    with worker_pool(n) as pool:
+    # a Ctrl-C only sets `asked` while the loop runs, so it never lands between taking a finished task
+    # off `live` and recording it (its file written, its outcome lost to the summary and the manifest)
+    with deferred_interrupt() as asked, worker_pool(n) as pool:
         live: set = set()  # submitted, not yet handled
         t = time.perf_counter()
         while True:
             try:
+                interrupted = interrupted or bool(asked)
                 for f in [f for f in live if f.done()]:  # also those an interrupt skipped over
                     live.discard(f)
                     arrive(f.result())
@@ -743,9 +746,9 @@ def _run_processes(
                 now = time.perf_counter()
                 idle.append((workers - busy) * (now - t))
                 t = now
-            except KeyboardInterrupt:
+            except KeyboardInterrupt:  # raised by the progress callback (a Ctrl-C itself only sets `asked`)
                 interrupted = True
-    return interrupted
+    return interrupted or bool(asked)
 
 
 def _timed(call: Callable[[], Any]) -> float:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import signal
 import sys
+import threading
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
@@ -29,6 +30,7 @@ __all__ = [
     "can_fork",
     "check_backend",
     "dask_client",
+    "deferred_interrupt",
     "fork_map",
     "limit_threads",
     "worker_pool",
@@ -77,6 +79,27 @@ def worker_pool(workers: int) -> ProcessPoolExecutor:
     """
     ctx = mp.get_context("fork") if can_fork() else None
     return ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init)
+
+
+@contextmanager
+def deferred_interrupt() -> Iterator[list[int]]:
+    """Within the block a Ctrl-C (SIGINT) is recorded instead of raising ``KeyboardInterrupt``: yields a
+    list that is non-empty once one arrived. For a loop whose bookkeeping must never be cut between two
+    statements (a finished task taken off the running set but not yet recorded): it checks the list
+    where stopping is safe. The previous handler is restored on exit. Outside the main thread (no
+    signal handlers there), or when SIGINT is ignored or handled by someone else, nothing changes.
+    """
+    asked: list[int] = []
+    if threading.current_thread() is not threading.main_thread() or (
+        signal.getsignal(signal.SIGINT) is not signal.default_int_handler
+    ):
+        yield asked
+        return
+    signal.signal(signal.SIGINT, lambda signum, frame: asked.append(signum))
+    try:
+        yield asked
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def _init(func: Callable, state: Any, ignore_sigint: bool) -> None:

@@ -402,3 +402,49 @@ def test_batch_cli_splits_with_chunk_starts_and_reports_idle_workers(tmp_path, c
     assert json.loads(capsys.readouterr().out)["timings"]["idle_worker_s"] == 0.0
     job = plan("precise", ["xhand"], ["cube-20mm"], [0], starts=2, trajectories=False)[0]
     assert _content(job.path(tmp_path / "split")) == _content(job.path(tmp_path / "whole"))
+
+
+@pytest.mark.slow
+def test_a_ctrl_c_as_a_finished_task_is_taken_loses_no_outcome(tmp_path):
+    """A real SIGINT arriving just as the process batch takes a finished task (the future off the running
+    set, its outcome not yet recorded: where a Ctrl-C between two bytecodes can land) stops the batch
+    without losing that job: the result files on disk, the manifest and the summary list the same jobs."""
+    import signal
+    import sys
+
+    jobs = plan("precise", ["xhand"], OBJECTS + ["sphere-20mm"], [0, 1, 2], starts=1, trajectories=False)
+    sent = []
+
+    def ctrl_c_at_arrive(frame, event, arg):
+        if event == "call" and frame.f_code.co_name == "arrive" and frame.f_code.co_filename == batch.__file__:
+            if not sent:
+                sent.append(1)
+                signal.raise_signal(signal.SIGINT)
+        return None
+
+    before = sys.gettrace()
+    sys.settrace(ctrl_c_at_arrive)
+    try:
+        summary = run_batch(jobs, tmp_path, workers=2)
+    finally:
+        sys.settrace(before)
+    assert sent and summary.interrupted
+    files = sorted(str(p) for p in tmp_path.rglob("seed*.json"))
+    manifest = sorted(json.loads(x)["path"] for x in (tmp_path / "manifest.jsonl").read_text().splitlines())
+    assert manifest == files == sorted(o.path for o in summary.outcomes) and 1 <= len(files) < len(jobs)
+
+
+def test_deferred_interrupt_records_a_ctrl_c_and_restores_the_handler():
+    """Inside ``deferred_interrupt`` a SIGINT is recorded, not raised; outside it raises again."""
+    import signal
+
+    from p2popt.parallel import deferred_interrupt
+
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    with deferred_interrupt() as asked:
+        assert not asked
+        signal.raise_signal(signal.SIGINT)
+        assert asked == [signal.SIGINT]
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    with pytest.raises(KeyboardInterrupt):
+        signal.raise_signal(signal.SIGINT)
