@@ -269,14 +269,23 @@ def _skew(v: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a x b`` of two ``(3,)`` vectors: ``np.cross``'s products and differences, without its per-call
+    axis handling (the same values).
+    """
+    a0, a1, a2 = a
+    b0, b1, b2 = b
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def _tangents(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Deterministic tangent basis of a unit normal: ``t1 = n x e / |n x e|`` with ``e`` the world axis least
     aligned with ``n`` (the first on ties), ``t2 = n x t1``.
     """
     e = np.eye(3)[int(np.argmin(np.abs(n)))]
-    t1 = np.cross(n, e)
+    t1 = _cross(n, e)
     t1 /= np.linalg.norm(t1)
-    return t1, np.cross(n, t1)
+    return t1, _cross(n, t1)
 
 
 # ---------------------------------------------------------------------------------------------- problem
@@ -319,7 +328,7 @@ def _build(
         B[i] = np.column_stack([n, t1, t2, np.zeros(3)])
         cols = slice(4 * i, 4 * i + 4)
         G[:3, cols] = B[i][:, :3] @ np.eye(3, 4)
-        G[3:, cols] = np.column_stack([np.cross(r, n), np.cross(r, t1), np.cross(r, t2), n])
+        G[3:, cols] = np.column_stack([_cross(r, n), _cross(r, t1), _cross(r, t2), n])
         T[:, cols] = np.column_stack([Jv[i].T @ n, Jv[i].T @ t1, Jv[i].T @ t2, Jw[i].T @ n])
         C[nb * i : nb * (i + 1), cols] = block
         if s.torsion <= 0:

@@ -176,6 +176,21 @@ def test_lps_sharing_one_highs_instance_give_fresh_instances_solutions(gripper, 
     assert F._SHARED_HIGHS.get() is None
 
 
+def test_the_squeeze_cross_product_is_numpys():
+    """``forces._cross`` gives ``np.cross``'s values bit for bit (signed zeros too), axes and zeros included."""
+    import p2popt.forces as F
+
+    rng = np.random.default_rng(1)
+    for trial in range(5000):
+        a, b = rng.normal(size=3) * 10.0 ** rng.uniform(-6, 2), rng.normal(size=3) * 10.0 ** rng.uniform(-6, 2)
+        if trial % 5 == 0:
+            b = np.eye(3)[trial % 3]
+        if trial % 7 == 0:
+            a[trial % 3] = 0.0
+        x, y = np.cross(a, b), F._cross(a, b)
+        assert np.array_equal(x, y) and np.array_equal(np.signbit(x), np.signbit(y))
+
+
 def test_test_wrenches_of_both_protocols():
     free = protocol_wrenches(ForceSettings(mass=0.1))
     assert list(free) == ["+x", "-x", "+y", "-y", "+z", "-z"]
