@@ -113,6 +113,8 @@ def test_batch_cli_exit_codes(tmp_path, capsys):
     assert main(["batch", "precise", "--out", str(out)]) == 2
     assert "--objects" in capsys.readouterr().err
     assert main(["batch", "precise", "--objects", "cube-20mm", "--seeds", "3-1", "--out", str(out)]) == 2
+    assert main(["batch", "precise", "--objects", "cube-20mm", "--chunk-starts", "0", "--out", str(out)]) == 2
+    assert "--chunk-starts" in capsys.readouterr().err
     (tmp_path / "meshes").mkdir()
     assert main(["batch", "precise", "--objects-dir", str(tmp_path / "meshes"), "--out", str(out)]) == 2
     assert "no mesh files" in capsys.readouterr().err
@@ -386,3 +388,63 @@ def test_checking_the_inputs_loads_what_the_builds_then_use(monkeypatch):
     finally:
         for cache in (batch._hand, batch._object_stamped, batch._built):
             cache.cache_clear()
+
+
+@pytest.mark.slow
+def test_batch_cli_splits_with_chunk_starts_and_reports_idle_workers(tmp_path, capsys):
+    """``p2popt batch --workers 2 --chunk-starts 1``: the job's two starts run as two chunks; the file is
+    the same as an unsplit run's, and the JSON timings name the worker-seconds left idle."""
+    base = ["batch", "precise", "--objects", "cube-20mm", "--starts", "2", "--no-trajectories", "--json"]
+    assert main([*base, "--workers", "2", "--chunk-starts", "1", "--out", str(tmp_path / "split")]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["counts"]["solved"] == 1 and doc["timings"]["idle_worker_s"] >= 0.0
+    assert main([*base, "--workers", "1", "--out", str(tmp_path / "whole")]) == 0
+    assert json.loads(capsys.readouterr().out)["timings"]["idle_worker_s"] == 0.0
+    job = plan("precise", ["xhand"], ["cube-20mm"], [0], starts=2, trajectories=False)[0]
+    assert _content(job.path(tmp_path / "split")) == _content(job.path(tmp_path / "whole"))
+
+
+@pytest.mark.slow
+def test_a_ctrl_c_as_a_finished_task_is_taken_loses_no_outcome(tmp_path):
+    """A real SIGINT arriving just as the process batch takes a finished task (the future off the running
+    set, its outcome not yet recorded: where a Ctrl-C between two bytecodes can land) stops the batch
+    without losing that job: the result files on disk, the manifest and the summary list the same jobs."""
+    import signal
+    import sys
+
+    jobs = plan("precise", ["xhand"], OBJECTS + ["sphere-20mm"], [0, 1, 2], starts=1, trajectories=False)
+    sent = []
+
+    def ctrl_c_at_arrive(frame, event, arg):
+        if event == "call" and frame.f_code.co_name == "arrive" and frame.f_code.co_filename == batch.__file__:
+            if not sent:
+                sent.append(1)
+                signal.raise_signal(signal.SIGINT)
+        return None
+
+    before = sys.gettrace()
+    sys.settrace(ctrl_c_at_arrive)
+    try:
+        summary = run_batch(jobs, tmp_path, workers=2)
+    finally:
+        sys.settrace(before)
+    assert sent and summary.interrupted
+    files = sorted(str(p) for p in tmp_path.rglob("seed*.json"))
+    manifest = sorted(json.loads(x)["path"] for x in (tmp_path / "manifest.jsonl").read_text().splitlines())
+    assert manifest == files == sorted(o.path for o in summary.outcomes) and 1 <= len(files) < len(jobs)
+
+
+def test_deferred_interrupt_records_a_ctrl_c_and_restores_the_handler():
+    """Inside ``deferred_interrupt`` a SIGINT is recorded, not raised; outside it raises again."""
+    import signal
+
+    from p2popt.parallel import deferred_interrupt
+
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    with deferred_interrupt() as asked:
+        assert not asked
+        signal.raise_signal(signal.SIGINT)
+        assert asked == [signal.SIGINT]
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    with pytest.raises(KeyboardInterrupt):
+        signal.raise_signal(signal.SIGINT)

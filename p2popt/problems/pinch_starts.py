@@ -199,8 +199,7 @@ class PinchStarts:
         """Deepest penetration [m, >= 0] of the hand's shapes into the object's pieces (FCL, ``world``)."""
         assert self.world is not None
         self.world.set_frame_poses(self.hand.frame_poses(world_T_wrist, q))
-        d = self.world.min_distance(range(len(self.hand.shapes)), activation=0.0, table=False)
-        return max(0.0, -d) if np.isfinite(d) else 0.0
+        return self.world.object_penetration()  # only the pairs that can overlap are measured
 
     def _enters(self, world_T_wrist: np.ndarray, q: np.ndarray, first: int) -> int | None:
         """A hand shape that enters the object by more than :data:`START_PENETRATION` (FCL, ``world``),
