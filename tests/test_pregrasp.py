@@ -11,6 +11,7 @@ import pytest
 
 from p2popt import tol
 from p2popt.collision import CollisionWorld, default_self_pairs
+from p2popt.kinematics import CasadiKinematics
 from p2popt.objects import load_object
 from p2popt.problems.approach_settings import ApproachSettings
 from p2popt.problems.lines import PointKinematics, damped_pinv, parallel_motion, pinch_tracks
@@ -171,6 +172,37 @@ def test_point_jacobian_matches_pinocchio_and_finite_differences(hands):
             fd = (kin.points(T, q + e, ["thumb"], [v])[0] - kin.points(T, q - e, ["thumb"], [v])[0])[0] / (2 * h)
             np.testing.assert_allclose(J[:, j], fd, atol=1e-7)
         np.testing.assert_allclose(p[0], hand.pad_points_world(T, q, "thumb", [0])[0][0], atol=1e-12)
+
+
+def test_point_kinematics_equals_the_per_frame_functions_bit_for_bit(hands):
+    """points/positions (one flat buffered function per set of tips) give exactly the values of
+    CasadiKinematics' per-frame placement and Jacobian functions, for any fingers, order and repeats."""
+    hand = hands("xhand")
+    kin = PointKinematics(hand)
+    ck = CasadiKinematics(hand.model)
+    fids = sorted({f.tip_frame_id for f in hand.fingers.values()})
+    fk, jf = ck.functions(fids), ck.jacobian_function(fids)
+    rng = np.random.default_rng(5)
+    names = list(hand.fingers)
+    for _ in range(20):
+        q = rng.uniform(hand.lower, hand.upper)
+        T = np.eye(4)
+        T[:3, :3] = pin.exp3(rng.normal(size=3))
+        T[:3, 3] = rng.normal(size=3) * 0.1
+        fingers = list(rng.choice(names, size=int(rng.integers(1, 7))))
+        local = [rng.normal(size=3) * 0.01 for _ in fingers]
+        qm = hand.q_model(T, q)
+        F, Js = fk(qm), jf(qm)
+        pts, jacs = kin.points(T, q, fingers, local)
+        np.testing.assert_array_equal(kin.positions(T, q, fingers, local), pts)
+        for name, v, p, J in zip(fingers, local, pts, jacs, strict=True):
+            k = fids.index(hand.fingers[name].tip_frame_id)
+            R, pf, Jf = np.asarray(F[2 * k]), np.asarray(F[2 * k + 1]).ravel(), np.asarray(Js[k])
+            p_ref = pf + R @ v
+            r = p_ref - pf
+            skew = np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
+            np.testing.assert_array_equal(p, p_ref)
+            np.testing.assert_array_equal(J, (Jf[:3] - skew @ Jf[3:])[:, 6:])
 
 
 def test_damped_pinv():
