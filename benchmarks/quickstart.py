@@ -74,6 +74,7 @@ S.run_solve = run_solve_timed
 code = C.main(["solve", "precise", "--object", sys.argv[1], "--out", sys.argv[2], "--quiet"])
 T["total"] = time.process_time()
 T["exit"] = code
+T["module"] = C.__file__
 print(json.dumps(T))
 """
 
@@ -83,12 +84,17 @@ def run_once(tree: Path, out: Path) -> dict:
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tree), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep))
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-c", CHILD, str(NUT), str(out)], env=env, capture_output=True, text=True)
+    # run from the output's folder: ``python -c`` puts the working directory first on sys.path
+    proc = subprocess.run(
+        [sys.executable, "-c", CHILD, str(NUT), str(out)], env=env, capture_output=True, text=True, cwd=out.parent
+    )
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if proc.returncode != 0:
         raise SystemExit(f"the quickstart from {tree} failed (rc {proc.returncode}):\n{proc.stderr[-2000:]}")
     stages = json.loads(proc.stdout.strip().splitlines()[-1])
+    if not Path(stages.pop("module")).resolve().is_relative_to(tree.resolve()):
+        raise SystemExit(f"the child imported p2popt from outside {tree}")
     stages["cpu"] = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     stages["wall"] = wall
     return stages
