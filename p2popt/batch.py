@@ -282,12 +282,18 @@ def _object(object_spec: str, scale: float | None, table: bool) -> tuple[Any, tu
     it (an object is read-only; its query structures are caches derived from its mesh); a mesh file
     changed on disk since (size or modification time) is loaded again.
     """
+    return _object_stamped(object_spec, scale, table, _file_stamp(object_spec))
+
+
+def _file_stamp(spec: str) -> tuple[int, int] | None:
+    """``(size [bytes], modification time [ns])`` of a mesh file; ``None`` for a built-in name or a
+    missing file (its load raises).
+    """
     try:
-        st = os.stat(object_spec)
-        stamp = (st.st_size, st.st_mtime_ns)
-    except OSError:  # a built-in name, or a missing file (its load raises)
-        stamp = None
-    return _object_stamped(object_spec, scale, table, stamp)
+        st = os.stat(spec)
+    except OSError:
+        return None
+    return st.st_size, st.st_mtime_ns
 
 
 @functools.lru_cache(maxsize=PREBUILD_MAX)
@@ -301,11 +307,16 @@ def _object_stamped(object_spec: str, scale: float | None, table: bool, stamp: A
 
 
 @functools.lru_cache(maxsize=PREBUILD_MAX)
-def _built(problem: str, hand_spec: str, object_spec: str, scale: float | None, table: bool, settings: Any):
+def _built(
+    problem: str, hand_spec: str, object_spec: str, scale: float | None, table: bool, settings: Any,
+    stamp: tuple[int, int] | None = None,
+):
     """``(hand, object, problem, loading warnings)`` of a job, built once per worker process and reused by
     its later jobs with the same hand, object and settings (other seeds): a problem is "build once, solve
     with parameters many times", and a start's result depends only on its seed and index (the problem
-    resets its collision world every round), so reuse gives the same result as a fresh build.
+    resets its collision world every round), so reuse gives the same result as a fresh build. ``stamp``:
+    the object file's :func:`_file_stamp`, part of the cache key, so a mesh file changed on disk gets a
+    problem built on it (as :func:`_object` loads it again).
     """
     hand, hand_caught = _hand(hand_spec)
     obj, obj_caught = _object(object_spec, scale, table)
@@ -344,7 +355,7 @@ def _run_job(job: BatchJob, out_dir: str | os.PathLike, chunks: Sequence[ChunkOu
     try:
         spec = get_problem(job.problem, kind="grasp")
         hand, obj, problem, load_notes = _built(job.problem, job.hand, job.object, job.scale, job.table,
-                                                job.problem_settings())
+                                                job.problem_settings(), _file_stamp(job.object))
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")  # kept in the result and the manifest, not lost in a worker
             if solved:
@@ -411,7 +422,8 @@ def solve_chunk(job: BatchJob, lo: int, hi: int) -> ChunkOutcome:
     t0 = time.perf_counter()
     caught: list = []
     try:
-        problem = _built(job.problem, job.hand, job.object, job.scale, job.table, job.problem_settings())[2]
+        problem = _built(job.problem, job.hand, job.object, job.scale, job.table, job.problem_settings(),
+                         _file_stamp(job.object))[2]
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             grasps = tuple(problem.solve_start(k, job.seed) for k in range(lo, hi))
@@ -590,7 +602,7 @@ def _prebuild(todo: Sequence[BatchJob]) -> None:
             import p2popt.sim.validate  # noqa: F401
     for key in keys:
         try:
-            problem = _built(*key)[2]
+            problem = _built(*key, _file_stamp(key[2]))[2]
         except Exception:  # noqa: BLE001, S112 - the worker running the job records the error
             continue
         if budget[key] >= COMPILE_MIN_ITERATIONS:

@@ -448,3 +448,27 @@ def test_deferred_interrupt_records_a_ctrl_c_and_restores_the_handler():
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
     with pytest.raises(KeyboardInterrupt):
         signal.raise_signal(signal.SIGINT)
+
+
+def test_a_mesh_file_changed_on_disk_is_solved_as_it_is_now(tmp_path):
+    """In one process (a notebook running two batches), a job whose mesh file was rewritten in between is
+    solved on the new mesh, not on the problem built on the old one (the builds are keyed on the file's
+    size and modification time, like the loaded objects)."""
+    import os
+
+    import trimesh
+
+    mesh = tmp_path / "part.obj"
+    trimesh.creation.box((0.02, 0.02, 0.02)).export(mesh)
+    job = plan("precise", ["xhand"], [str(mesh)], [0], starts=1, trajectories=False)[0]
+    batch._built.cache_clear()
+    try:
+        first = batch.run_job(job, tmp_path / "a")
+        trimesh.creation.box((0.04, 0.04, 0.04)).export(mesh)
+        st = os.stat(mesh)
+        os.utime(mesh, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))  # a coarse clock: make the change visible
+        second = batch.run_job(job, tmp_path / "b")
+        extents = [SolveResult.load(o.path).object["extent"] for o in (first, second)]
+        assert np.allclose(extents[0], 0.02) and np.allclose(extents[1], 0.04), extents
+    finally:
+        batch._built.cache_clear()
