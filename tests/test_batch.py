@@ -422,12 +422,13 @@ def test_a_ctrl_c_as_a_finished_task_is_taken_loses_no_outcome(tmp_path):
                 signal.raise_signal(signal.SIGINT)
         return None
 
-    before = sys.gettrace()
+    before, handler = sys.gettrace(), signal.signal(signal.SIGINT, signal.default_int_handler)  # as a terminal's
     sys.settrace(ctrl_c_at_arrive)
     try:
         summary = run_batch(jobs, tmp_path, workers=2)
     finally:
         sys.settrace(before)
+        signal.signal(signal.SIGINT, handler)
     assert sent and summary.interrupted
     files = sorted(str(p) for p in tmp_path.rglob("seed*.json"))
     manifest = sorted(json.loads(x)["path"] for x in (tmp_path / "manifest.jsonl").read_text().splitlines())
@@ -440,14 +441,17 @@ def test_deferred_interrupt_records_a_ctrl_c_and_restores_the_handler():
 
     from p2popt.parallel import deferred_interrupt
 
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
-    with deferred_interrupt() as asked:
-        assert not asked
-        signal.raise_signal(signal.SIGINT)
-        assert asked == [signal.SIGINT]
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
-    with pytest.raises(KeyboardInterrupt):
-        signal.raise_signal(signal.SIGINT)
+    handler = signal.signal(signal.SIGINT, signal.default_int_handler)  # as in a terminal (a CI runner may ignore it)
+    try:
+        with deferred_interrupt() as asked:
+            assert not asked
+            signal.raise_signal(signal.SIGINT)
+            assert asked == [signal.SIGINT]
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+        with pytest.raises(KeyboardInterrupt):
+            signal.raise_signal(signal.SIGINT)
+    finally:
+        signal.signal(signal.SIGINT, handler)
 
 
 def test_a_mesh_file_changed_on_disk_is_solved_as_it_is_now(tmp_path):
