@@ -402,3 +402,77 @@ def test_batch_cli_splits_with_chunk_starts_and_reports_idle_workers(tmp_path, c
     assert json.loads(capsys.readouterr().out)["timings"]["idle_worker_s"] == 0.0
     job = plan("precise", ["xhand"], ["cube-20mm"], [0], starts=2, trajectories=False)[0]
     assert _content(job.path(tmp_path / "split")) == _content(job.path(tmp_path / "whole"))
+
+
+@pytest.mark.slow
+def test_a_ctrl_c_as_a_finished_task_is_taken_loses_no_outcome(tmp_path):
+    """A real SIGINT arriving just as the process batch takes a finished task (the future off the running
+    set, its outcome not yet recorded: where a Ctrl-C between two bytecodes can land) stops the batch
+    without losing that job: the result files on disk, the manifest and the summary list the same jobs."""
+    import signal
+    import sys
+
+    jobs = plan("precise", ["xhand"], OBJECTS + ["sphere-20mm"], [0, 1, 2], starts=1, trajectories=False)
+    sent = []
+
+    def ctrl_c_at_arrive(frame, event, arg):
+        if event == "call" and frame.f_code.co_name == "arrive" and frame.f_code.co_filename == batch.__file__:
+            if not sent:
+                sent.append(1)
+                signal.raise_signal(signal.SIGINT)
+        return None
+
+    before, handler = sys.gettrace(), signal.signal(signal.SIGINT, signal.default_int_handler)  # as a terminal's
+    sys.settrace(ctrl_c_at_arrive)
+    try:
+        summary = run_batch(jobs, tmp_path, workers=2)
+    finally:
+        sys.settrace(before)
+        signal.signal(signal.SIGINT, handler)
+    assert sent and summary.interrupted
+    files = sorted(str(p) for p in tmp_path.rglob("seed*.json"))
+    manifest = sorted(json.loads(x)["path"] for x in (tmp_path / "manifest.jsonl").read_text().splitlines())
+    assert manifest == files == sorted(o.path for o in summary.outcomes) and 1 <= len(files) < len(jobs)
+
+
+def test_deferred_interrupt_records_a_ctrl_c_and_restores_the_handler():
+    """Inside ``deferred_interrupt`` a SIGINT is recorded, not raised; outside it raises again."""
+    import signal
+
+    from p2popt.parallel import deferred_interrupt
+
+    handler = signal.signal(signal.SIGINT, signal.default_int_handler)  # as in a terminal (a CI runner may ignore it)
+    try:
+        with deferred_interrupt() as asked:
+            assert not asked
+            signal.raise_signal(signal.SIGINT)
+            assert asked == [signal.SIGINT]
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+        with pytest.raises(KeyboardInterrupt):
+            signal.raise_signal(signal.SIGINT)
+    finally:
+        signal.signal(signal.SIGINT, handler)
+
+
+def test_a_mesh_file_changed_on_disk_is_solved_as_it_is_now(tmp_path):
+    """In one process (a notebook running two batches), a job whose mesh file was rewritten in between is
+    solved on the new mesh, not on the problem built on the old one (the builds are keyed on the file's
+    size and modification time, like the loaded objects)."""
+    import os
+
+    import trimesh
+
+    mesh = tmp_path / "part.obj"
+    trimesh.creation.box((0.02, 0.02, 0.02)).export(mesh)
+    job = plan("precise", ["xhand"], [str(mesh)], [0], starts=1, trajectories=False)[0]
+    batch._built.cache_clear()
+    try:
+        first = batch.run_job(job, tmp_path / "a")
+        trimesh.creation.box((0.04, 0.04, 0.04)).export(mesh)
+        st = os.stat(mesh)
+        os.utime(mesh, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))  # a coarse clock: make the change visible
+        second = batch.run_job(job, tmp_path / "b")
+        extents = [SolveResult.load(o.path).object["extent"] for o in (first, second)]
+        assert np.allclose(extents[0], 0.02) and np.allclose(extents[1], 0.04), extents
+    finally:
+        batch._built.cache_clear()
