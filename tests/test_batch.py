@@ -422,12 +422,13 @@ def test_a_ctrl_c_as_a_finished_task_is_taken_loses_no_outcome(tmp_path):
                 signal.raise_signal(signal.SIGINT)
         return None
 
-    before = sys.gettrace()
+    before, handler = sys.gettrace(), signal.signal(signal.SIGINT, signal.default_int_handler)  # as a terminal's
     sys.settrace(ctrl_c_at_arrive)
     try:
         summary = run_batch(jobs, tmp_path, workers=2)
     finally:
         sys.settrace(before)
+        signal.signal(signal.SIGINT, handler)
     assert sent and summary.interrupted
     files = sorted(str(p) for p in tmp_path.rglob("seed*.json"))
     manifest = sorted(json.loads(x)["path"] for x in (tmp_path / "manifest.jsonl").read_text().splitlines())
@@ -440,11 +441,38 @@ def test_deferred_interrupt_records_a_ctrl_c_and_restores_the_handler():
 
     from p2popt.parallel import deferred_interrupt
 
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
-    with deferred_interrupt() as asked:
-        assert not asked
-        signal.raise_signal(signal.SIGINT)
-        assert asked == [signal.SIGINT]
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
-    with pytest.raises(KeyboardInterrupt):
-        signal.raise_signal(signal.SIGINT)
+    handler = signal.signal(signal.SIGINT, signal.default_int_handler)  # as in a terminal (a CI runner may ignore it)
+    try:
+        with deferred_interrupt() as asked:
+            assert not asked
+            signal.raise_signal(signal.SIGINT)
+            assert asked == [signal.SIGINT]
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+        with pytest.raises(KeyboardInterrupt):
+            signal.raise_signal(signal.SIGINT)
+    finally:
+        signal.signal(signal.SIGINT, handler)
+
+
+def test_a_mesh_file_changed_on_disk_is_solved_as_it_is_now(tmp_path):
+    """In one process (a notebook running two batches), a job whose mesh file was rewritten in between is
+    solved on the new mesh, not on the problem built on the old one (the builds are keyed on the file's
+    size and modification time, like the loaded objects)."""
+    import os
+
+    import trimesh
+
+    mesh = tmp_path / "part.obj"
+    trimesh.creation.box((0.02, 0.02, 0.02)).export(mesh)
+    job = plan("precise", ["xhand"], [str(mesh)], [0], starts=1, trajectories=False)[0]
+    batch._built.cache_clear()
+    try:
+        first = batch.run_job(job, tmp_path / "a")
+        trimesh.creation.box((0.04, 0.04, 0.04)).export(mesh)
+        st = os.stat(mesh)
+        os.utime(mesh, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))  # a coarse clock: make the change visible
+        second = batch.run_job(job, tmp_path / "b")
+        extents = [SolveResult.load(o.path).object["extent"] for o in (first, second)]
+        assert np.allclose(extents[0], 0.02) and np.allclose(extents[1], 0.04), extents
+    finally:
+        batch._built.cache_clear()
