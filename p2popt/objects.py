@@ -33,7 +33,6 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
-from scipy.spatial import cKDTree
 
 from p2popt import tol
 from p2popt.errors import BadInputError, MeshError
@@ -90,100 +89,6 @@ class _MeshQuery:
     faces: np.ndarray
     vertex_normals: np.ndarray
     is_volume: bool
-
-
-_ONES3 = np.ones(3)
-
-#: Largest ``points x faces`` of one box test in :meth:`GraspObject.closest` (beyond: trimesh's r-tree).
-_BOX_TEST_MAX = 4_000_000
-
-
-@dataclass(frozen=True, eq=False)
-class _NearestFaces:
-    """The closest-point query's set-up on the smooth-shaded mesh, made once: a k-d tree of the
-    referenced vertices, the faces in the order trimesh's r-tree reports them with their bounding
-    boxes ``(F, 3)`` in that order, the triangles ``(F, 3, 3)`` and face normals ``(F, 3)``.
-    """
-
-    vertex_tree: cKDTree
-    order: np.ndarray
-    box_low: np.ndarray
-    box_high: np.ndarray
-    triangles: np.ndarray
-    face_normals: np.ndarray
-    corners: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
-    collapsed: np.ndarray
-
-    def closest_on_faces(self, faces: np.ndarray, points: np.ndarray) -> np.ndarray:
-        """Closest points ``(n, 3)`` on faces ``faces (n,)`` to ``points (n, 3)``, one pair per row:
-        Ericson's ``ClosestPtPointTriangle`` (vertex, edge and face regions in turn) with the operations of
-        ``trimesh.triangles.closest_point`` (the same values bit for bit), the edge vectors made once.
-        """
-        if self.collapsed[faces].any():  # a face with two equal corners: trimesh's own treatment
-            return trimesh.triangles.closest_point(self.triangles[faces], points)
-        a, b, c, ab, ac = (v[faces] for v in self.corners)
-        ones = _ONES3
-        result = np.zeros_like(points)
-        remain = np.ones(len(points), dtype=bool)
-        ap = points - a
-        d1, d2 = np.dot(ab * ap, ones), np.dot(ac * ap, ones)
-        is_a = (d1 <= 0.0) & (d2 <= 0.0)
-        if is_a.any():
-            result[is_a] = a[is_a]
-            remain[is_a] = False
-        bp = points - b
-        d3, d4 = np.dot(ab * bp, ones), np.dot(ac * bp, ones)
-        is_b = (d3 >= 0.0) & (d4 <= d3) & remain
-        if is_b.any():
-            result[is_b] = b[is_b]
-            remain[is_b] = False
-        vc = (d1 * d4) - (d3 * d2)
-        is_ab = (vc <= 0.0) & (d1 >= 0.0) & (d3 <= 0.0) & remain
-        if is_ab.any():
-            v = (d1[is_ab] / (d1[is_ab] - d3[is_ab])).reshape((-1, 1))
-            result[is_ab] = a[is_ab] + (v * ab[is_ab])
-            remain[is_ab] = False
-        cp = points - c
-        d5, d6 = np.dot(ab * cp, ones), np.dot(ac * cp, ones)
-        is_c = (d6 >= 0.0) & (d5 <= d6) & remain
-        if is_c.any():
-            result[is_c] = c[is_c]
-            remain[is_c] = False
-        vb = (d5 * d2) - (d1 * d6)
-        is_ac = (vb <= 0.0) & (d2 >= 0.0) & (d6 <= 0.0) & remain
-        if is_ac.any():
-            w = (d2[is_ac] / (d2[is_ac] - d6[is_ac])).reshape((-1, 1))
-            result[is_ac] = a[is_ac] + w * ac[is_ac]
-            remain[is_ac] = False
-        va = (d3 * d6) - (d5 * d4)
-        is_bc = (va <= 0.0) & ((d4 - d3) >= 0.0) & ((d5 - d6) >= 0.0) & remain
-        if is_bc.any():
-            d43 = d4[is_bc] - d3[is_bc]
-            w = (d43 / (d43 + (d5[is_bc] - d6[is_bc]))).reshape((-1, 1))
-            result[is_bc] = b[is_bc] + w * (c[is_bc] - b[is_bc])
-            remain[is_bc] = False
-        if remain.any():  # inside the face
-            denom = 1.0 / (va[remain] + vb[remain] + vc[remain])
-            v = (vb[remain] * denom).reshape((-1, 1))
-            w = (vc[remain] * denom).reshape((-1, 1))
-            result[remain] = a[remain] + (ab[remain] * v) + (ac[remain] * w)
-        return result
-
-    def barycentric(self, faces: np.ndarray, points: np.ndarray) -> np.ndarray:
-        """Barycentric coordinates ``(n, 3)`` of ``points (n, 3)`` on faces ``faces (n,)``: Cramer's rule
-        with the operations of ``trimesh.triangles.points_to_barycentric`` (the same values bit for bit).
-        """
-        a, _, _, ab, ac = (v[faces] for v in self.corners)
-        ones = _ONES3
-        w = points - a
-        dot00, dot01, dot02 = np.dot(ab * ab, ones), np.dot(ab * ac, ones), np.dot(ab * w, ones)
-        dot11, dot12 = np.dot(ac * ac, ones), np.dot(ac * w, ones)
-        inverse_denominator = 1.0 / (dot00 * dot11 - dot01 * dot01)
-        bary = np.zeros((len(faces), 3), dtype=np.float64)
-        bary[:, 2] = (dot00 * dot12 - dot01 * dot02) * inverse_denominator
-        bary[:, 1] = (dot11 * dot02 - dot01 * dot12) * inverse_denominator
-        bary[:, 0] = 1 - bary[:, 1] - bary[:, 2]
-        return bary
 
 
 @dataclass(frozen=True, eq=False)
@@ -332,7 +237,8 @@ class GraspObject:
         closest, distance, face_id = self._closest_points(query)
         smooth = self._smooth_query
         face_normals = smooth.face_normals[face_id]
-        bary = self._nearest_faces.barycentric(face_id, closest)
+        tri = smooth.triangles[face_id]
+        bary = trimesh.triangles.points_to_barycentric(tri, closest)
         normals = self._interpolated_normals(face_id, bary)
         side = np.einsum("ij,ij->i", query - closest, face_normals)
         if self.watertight:
@@ -350,64 +256,11 @@ class GraspObject:
 
     def _closest_points(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Closest points ``(k, 3)``, unsigned distances ``(k,)`` and face indices ``(k,)`` on the
-        smooth-shaded mesh: what ``trimesh.proximity.closest_point`` answers, bit for bit.
-
-        The same algorithm with its per-call set-up made once (:class:`_NearestFaces`): the distance
-        ``r`` to the nearest vertex (plus trimesh's merge tolerance) bounds the distance to the surface;
-        the candidate faces are those whose bounding boxes meet the box ``q +- r``, listed in the order
-        trimesh's r-tree reports them (a depth-first walk reports any query's hits in one fixed order,
-        the order of a query that hits every face); the closest point on each candidate is trimesh's
-        ``triangles.closest_point``; of the two nearest candidates (trimesh's ``argsort``), the one whose
-        face normal faces the query better wins when their squared distances are within the merge
-        tolerance. Many points on a large mesh at once go through trimesh itself (same answers).
+        smooth-shaded mesh: ``trimesh.proximity.closest_point`` (its r-tree and k-d tree are cached on
+        that mesh).
         """
-        nf = self._nearest_faces
-        k = len(points)
-        if k * len(nf.order) > _BOX_TEST_MAX:
-            close, dist, tid = trimesh.proximity.closest_point(self._smooth_mesh, points)
-            return np.asarray(close, dtype=float), np.asarray(dist, dtype=float), np.asarray(tid)
-        reach = nf.vertex_tree.query(points)[0].reshape((-1, 1)) + trimesh.tol.merge
-        low, high = points - reach, points + reach
-        hit = np.all((nf.box_low <= high[:, None, :]) & (nf.box_high >= low[:, None, :]), axis=2)
-        counts = hit.sum(axis=1)
-        cand = np.broadcast_to(nf.order, hit.shape)[hit]  # per point, in the r-tree's order
-        query = np.repeat(points, counts, axis=0)
-        on_face = nf.closest_on_faces(cand, query)
-        vec = query - on_face
-        d2 = trimesh.util.diagonal_dot(vec, vec)
-        first = np.cumsum(counts) - counts
-        two = np.empty((k, 2), dtype=np.int64)
-        for i in range(k):
-            s, n = int(first[i]), int(counts[i])
-            two[i] = s + (d2[s : s + n].argsort()[:2] if n > 1 else 0)
-        two_d, two_f = d2[two], cand[two]
-        dist, tid, close = two_d[:, 0].copy(), two_f[:, 0].copy(), on_face[two[:, 0]]
-        tie = (np.ptp(two_d, axis=1) < trimesh.tol.merge) & np.all(np.abs(two_d) > trimesh.tol.merge, axis=1)
-        if tie.any():
-            facing = (nf.face_normals[two_f[tie]] * (vec[two[tie]] / two_d[tie].reshape(-1, 2, 1) ** 0.5)).sum(axis=2)
-            pick = facing.argmax(axis=1)
-            tid[tie], dist[tie], close[tie] = two_f[tie, pick], two_d[tie, pick], on_face[two[tie, pick]]
-        dist **= 0.5
-        return close, dist, tid
-
-    @cached_property
-    def _nearest_faces(self) -> _NearestFaces:
-        smooth = self._smooth_mesh
-        big = np.finfo(float).max
-        order = np.fromiter(smooth.triangles_tree.intersection((-big, -big, -big, big, big, big)), dtype=np.int64)
-        tri = np.asarray(smooth.triangles.view(np.ndarray), dtype=float)
-        a, b, c = (np.ascontiguousarray(tri[:, k, :]) for k in range(3))
-        ab, ac = b - a, c - a
-        return _NearestFaces(
-            vertex_tree=cKDTree(smooth.vertices[smooth.referenced_vertices]),
-            order=order,
-            box_low=tri.min(axis=1)[order],
-            box_high=tri.max(axis=1)[order],
-            triangles=tri,
-            face_normals=np.asarray(smooth.face_normals, dtype=float),
-            corners=(a, b, c, ab, ac),
-            collapsed=np.all(ab == 0.0, axis=1),
-        )
+        close, dist, tid = trimesh.proximity.closest_point(self._smooth_mesh, points)
+        return np.asarray(close, dtype=float), np.asarray(dist, dtype=float), np.asarray(tid)
 
     @cached_property
     def _smooth_query(self) -> _MeshQuery:

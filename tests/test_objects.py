@@ -643,34 +643,6 @@ def test_closest_is_trimesh_closest_point_with_an_exact_sign(name):
     assert all(inside[k] == _winding_inside(obj.mesh, pts[k]) for k in np.nonzero(far)[0])
 
 
-@pytest.mark.parametrize("name", ["m4-nut", "pen", "asparagus", "sphere-60mm"])
-def test_closest_points_are_trimeshs_at_vertices_edges_and_ties(name):
-    """The closest-point query (set-up made once, candidate faces from a box test in the r-tree's order,
-    the closest point on each and the barycentric coordinates by trimesh's operations) answers exactly
-    what ``trimesh.proximity.closest_point`` answers, including the ties: points at
-    vertices and edge midpoints (several faces at the same distance), on and near the surface, far
-    away, one, two or many at a time."""
-    obj = load_object(name)
-    mesh = obj._smooth_mesh
-    rng = np.random.default_rng(11)
-    surface, _ = trimesh.sample.sample_surface(mesh, 150, seed=2)
-    vertices = mesh.vertices[rng.integers(len(mesh.vertices), size=150)]
-    edges = mesh.vertices[mesh.edges_unique[rng.integers(len(mesh.edges_unique), size=150)]].mean(axis=1)
-    def near(p, scale):
-        return p + rng.normal(scale=scale, size=p.shape)
-
-    far = rng.uniform(mesh.bounds[0] - 0.02, mesh.bounds[1] + 0.02, (150, 3))
-    pts = np.vstack([surface, near(surface, 1e-9), near(surface, 3e-4), vertices, near(vertices, 1e-4), edges,
-                     near(edges, 1e-5), far])  # fmt: skip
-    for chunk in [*np.array_split(pts[:600], 300), pts[600:601], pts]:
-        mine = obj._closest_points(chunk)
-        ref = trimesh.proximity.closest_point(mesh, chunk)
-        for a, b in zip(mine, ref, strict=True):
-            assert a.dtype == b.dtype and np.array_equal(a, b)
-        bary = trimesh.triangles.points_to_barycentric(mesh.triangles[ref[2]], ref[0])
-        assert np.array_equal(obj._nearest_faces.barycentric(ref[2], ref[0]), bary)
-
-
 def test_a_pickled_object_answers_like_the_original():
     """An object pickled after its queries ran (a dask worker receives such copies) gives the same inside
     test and closest points: its cached r-trees are not pickled, they are made again."""

@@ -37,6 +37,22 @@ def test_eigh_is_numpys_eigh():
         assert np.array_equal(ev, ref.eigenvalues, equal_nan=True)
 
 
+def test_eigh_without_numpys_private_gufunc_is_the_public_call(monkeypatch):
+    """A numpy without the private ``eigh_lo`` gufunc: the public ``np.linalg.eigh`` serves."""
+    monkeypatch.setattr(sqp_module, "_EIGH_LO", None)
+    H = np.array([[2.0, 1.0], [1.0, 3.0]])
+    ev, V = sqp_module._eigh(H)
+    ref = np.linalg.eigh(H)
+    assert np.array_equal(ev, ref.eigenvalues) and np.array_equal(V, ref.eigenvectors)
+
+
+def test_compiled_copies_never_fuse_multiply_adds():
+    """The compile flags forbid contracting ``a * b + c`` (clang does it by default): the copies are the
+    virtual machine's bit for bit with any compiler."""
+    assert "-ffp-contract=off" in sqp_module.COMPILE_FLAGS
+    assert not any("fast-math" in f or f.startswith("-Ofast") for f in sqp_module.COMPILE_FLAGS)
+
+
 def _curved_least_squares() -> NLP:
     """A Gauss-Newton NLP whose full steps overshoot (the line search shortens them)."""
     x, p = ca.SX.sym("x", 3), ca.SX.sym("p", 1)

@@ -44,7 +44,13 @@ import casadi as ca
 import daqp
 import numpy as np
 import proxsuite
-from numpy.linalg import _umath_linalg
+
+try:  # numpy's eigh gufunc (private): np.linalg.eigh without its wrapper; absent, the public call serves
+    from numpy.linalg import _umath_linalg
+
+    _EIGH_LO = getattr(_umath_linalg, "eigh_lo", None)
+except ImportError:
+    _EIGH_LO = None
 
 try:
     from numpy._core import umath as _umath
@@ -76,7 +82,9 @@ def _eigh(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     (ascending) and vectors. LAPACK trouble leaves NaNs (the gufunc clears every floating-point flag
     but ``invalid``): then ``np.linalg.eigh`` runs again for its own outcome (its ``LinAlgError``).
     """
-    ev, V = _umath_linalg.eigh_lo(a, signature="d->dd")
+    if _EIGH_LO is None:
+        return np.linalg.eigh(a)
+    ev, V = _EIGH_LO(a, signature="d->dd")
     if len(ev) and ev[0] != ev[0]:
         return np.linalg.eigh(a)
     return ev, V
@@ -236,12 +244,14 @@ def sqp_settings(options=None, row_unit: float = 1.0) -> SqpSettings:
 #: function of the precision grasp in ~4 s of compiler CPU (``-O0``: ~1.4 s) and, inside the SQP
 #: loop, evaluates it in ~22 us instead of ~80 us (``-O0``'s long code leaves the CPU caches between
 #: two calls; ~7 us against ~23 us in a tight loop); ``-O2`` is no faster at 2.4x the compile time.
-#: Both keep IEEE arithmetic (no contraction into fused multiply-adds on the default x86-64 target,
-#: no fast-math): the outputs are the virtual machine's bit for bit.
-COMPILE_FLAGS = ("-O1", "-shared", "-fPIC")
+#: IEEE arithmetic is kept: no fast-math, and ``-ffp-contract=off`` forbids fusing ``a * b + c`` into
+#: one multiply-add (clang does it at any ``-O`` by default, GCC from ``-O2`` on targets with FMA), so
+#: the outputs are the virtual machine's bit for bit with any C compiler.
+COMPILE_FLAGS = ("-O1", "-ffp-contract=off", "-shared", "-fPIC")
 #: Flags of copies made by earlier versions: loaded from the cache when it has no copy with
-#: :data:`COMPILE_FLAGS` and nothing is to be compiled (the same outputs, slower).
-EARLIER_COMPILE_FLAGS = (("-O0", "-shared", "-fPIC"),)
+#: :data:`COMPILE_FLAGS` and nothing is to be compiled (the same outputs with GCC, which does not
+#: contract at these levels; slower at ``-O0``).
+EARLIER_COMPILE_FLAGS = (("-O1", "-shared", "-fPIC"), ("-O0", "-shared", "-fPIC"))
 
 
 #: Version of the way :class:`SqpSolver` forms its derivative function (part of the compiled
