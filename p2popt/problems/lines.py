@@ -214,6 +214,11 @@ def _clamped_step(
     A joint whose step would leave ``[lower, upper]`` is put on that limit and its column removed;
     the remaining joints re-solve for the rest of ``err`` (joint clamping).
     """
+    # the usual case first: no joint driven past a limit (the loop's first pass, the same arithmetic:
+    # with every joint free its correction term is err - 0)
+    trial = q + damped_pinv(J, damping) @ err
+    if not ((trial < lower) | (trial > upper)).any():
+        return trial
     free = np.ones(len(q), dtype=bool)
     out = q.copy()
     for _ in range(len(q)):
