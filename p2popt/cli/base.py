@@ -25,8 +25,37 @@ def error(msg: str) -> None:
     Console(stderr=True, highlight=False).print(f"[bold red]error:[/] {msg}", soft_wrap=True)
 
 
+#: The module of ``p2popt.cli`` that registers each top-level command: a command's module is imported
+#: when the command is asked for (``p2popt solve ...`` imports only ``p2popt.cli.solve`` and what it
+#: uses), every module when the commands are listed (``p2popt --help``).
+COMMAND_MODULES = {
+    "batch": "batch", "classify": "info", "design": "design", "export": "export", "hand": "hand",
+    "hands": "info", "learn": "learn", "objects": "info", "show": "view", "solve": "solve",
+    "teleop": "teleop", "validate": "sim",
+}  # fmt: skip
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+
+class _LazyGroup(click.Group):
+    """The top-level group: imports a command's module (:data:`COMMAND_MODULES`) on first use."""
+
+    def _load(self, name: str) -> None:
+        module = COMMAND_MODULES.get(name)
+        if module is not None and name not in self.commands:
+            import importlib
+
+            importlib.import_module(f"p2popt.cli.{module}")
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        for name in COMMAND_MODULES:
+            self._load(name)
+        return super().list_commands(ctx)
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        self._load(cmd_name)
+        return super().get_command(ctx, cmd_name)
+
+
+@click.group(cls=_LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="p2popt")
 def cli() -> None:
     """p2popt: precision and power grasps, pre-grasp motion, fingertip design and pinch control."""
