@@ -14,6 +14,7 @@ on; a job whose solve finds no valid grasp is a normal outcome (its result file 
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import os
@@ -275,6 +276,12 @@ MIN_CHUNK_STARTS = 4
 #: in the parent before the workers start, so on 2 workers its wall time counts double, and starts take
 #: 1.5-3.5x fewer iterations than their budget: ~1,100 precise or ~400 power starts.
 COMPILE_MIN_ITERATIONS = 40_000
+#: The error of a job whose task was running (or queued) in a process pool when one of its worker
+#: processes died.
+WORKER_DIED = (
+    "a worker process died while this job ran (a crash in native code or the system killing it; the pool's"
+    " other tasks in flight are lost with it); rerun the batch to solve it again"
+)
 
 
 def _object(object_spec: str, scale: float | None, table: bool) -> tuple[Any, tuple[warnings.WarningMessage, ...]]:
@@ -680,10 +687,14 @@ def _run_processes(
     (:func:`solve_chunk`) of the earliest started job, else a new job (its first chunk, or the whole job
     by :func:`run_job` when :func:`chunk_plan` leaves it unsplit). A chunk that fails makes its job an
     ``error`` outcome (its other chunks are dropped). On Ctrl-C no new job starts, but the started jobs'
-    chunks and last tasks still run, so every started job is written and recorded. The worker-seconds
-    without a task are appended to ``idle``.
+    chunks and last tasks still run, so every started job is written and recorded (tasks already queued
+    in the pool, at most one per worker, still start). A worker process that dies (a crash in native
+    code, the system killing it) breaks the pool: every task then in flight becomes its job's ``error``
+    outcome (:data:`WORKER_DIED`; no file, so a rerun solves it again), a new pool takes the rest.
+    The worker-seconds without a task are appended to ``idle``.
     """
     from concurrent.futures import FIRST_COMPLETED, wait
+    from concurrent.futures.process import BrokenProcessPool
 
     from p2popt.parallel import can_fork, deferred_interrupt, worker_pool
 
@@ -698,23 +709,58 @@ def _run_processes(
     finishing: list[BatchJob] = []
     interrupted = False
 
+    task_of: dict = {}  # submitted future -> (its job, the task's function and arguments)
+    suspects: list = []  # tasks in flight when a worker died, run again one at a time
+    dead: set = set()  # jobs whose task killed a worker: an error; their other tasks are dropped
+
+    def submit(pool, job, fn, *args):
+        f = pool.submit(fn, *args)
+        task_of[f] = (job, fn, args)
+        return f
+
     def next_task(pool):
+        while suspects and suspects[0][0] in dead:
+            suspects.pop(0)
+        if suspects:
+            return submit(pool, *suspects.pop(0)) if not live else None
         if finishing:
             job = finishing.pop(0)
-            return pool.submit(finish_job, job, out, sorted(opened.pop(job).arrived, key=lambda c: c.lo))
+            arrived = sorted(opened.pop(job).arrived, key=lambda c: c.lo)
+            return submit(pool, job, finish_job, job, out, arrived)
         for job, st in opened.items():
             if st.left and not st.failed:
                 st.running += 1
-                return pool.submit(solve_chunk, job, *st.left.pop(0))
+                lo, hi = st.left.pop(0)
+                return submit(pool, job, solve_chunk, job, lo, hi)
         if queue and not (interrupted or asked):
             job = queue.pop()
             if len(ranges[job]) == 1:
-                return pool.submit(run_job, job, out)
+                return submit(pool, job, run_job, job, out)
             opened[job] = _Open(list(ranges[job]))
             return next_task(pool)
         return None
 
+    def broken(futures, alone: bool) -> None:
+        """The pool broke (a worker died): of the tasks in ``futures``, those that finished arrive; the
+        others ran with the one that killed it or waited behind it. Run together with others they are
+        run again one at a time; the one that breaks a pool alone is its job's error.
+        """
+        for f in futures:
+            job, fn, args = task_of.pop(f)
+            if f.done() and not f.cancelled() and f.exception() is None:
+                arrive(f.result())
+            elif not alone:
+                suspects.append((job, fn, *args))
+            elif job not in dead:
+                dead.add(job)
+                opened.pop(job, None)
+                if job in finishing:
+                    finishing.remove(job)
+                done(JobOutcome(job, "error", None, 0, 0.0, WORKER_DIED, ()))
+
     def arrive(result) -> None:
+        if result.job in dead:  # a chunk of a job that already ended as an error
+            return
         if isinstance(result, JobOutcome):
             done(result)
             return
@@ -735,15 +781,26 @@ def _run_processes(
     n = min(workers, sum(len(r) for r in ranges.values()))
     # a Ctrl-C only sets `asked` while the loop runs, so it never lands between taking a finished task
     # off `live` and recording it (its file written, its outcome lost to the summary and the manifest)
-    with deferred_interrupt() as asked, worker_pool(n) as pool:
+    with deferred_interrupt() as asked, contextlib.ExitStack() as stack:
+        pool = stack.enter_context(worker_pool(n))
         live: set = set()  # submitted, not yet handled
         t = time.perf_counter()
         while True:
             try:
                 interrupted = interrupted or bool(asked)
-                for f in [f for f in live if f.done()]:  # also those an interrupt skipped over
-                    live.discard(f)
-                    arrive(f.result())
+                try:
+                    for f in [f for f in live if f.done()]:  # also those an interrupt skipped over
+                        result = f.result()
+                        live.discard(f)
+                        task_of.pop(f, None)
+                        arrive(result)
+                except BrokenProcessPool:  # a worker died: the pool and every task in it are gone
+                    flight = list(live)
+                    live.clear()
+                    broken(flight, alone=len(flight) == 1)
+                    pool.shutdown(wait=True, cancel_futures=True)
+                    pool = stack.enter_context(worker_pool(n))
+                    continue
                 # one task queued per worker beyond the running ones: a worker that finishes takes the
                 # next task at once instead of waiting for this process to be scheduled and submit it
                 while len(live) < 2 * n:

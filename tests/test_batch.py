@@ -476,3 +476,65 @@ def test_a_mesh_file_changed_on_disk_is_solved_as_it_is_now(tmp_path):
         assert np.allclose(extents[0], 0.02) and np.allclose(extents[1], 0.04), extents
     finally:
         batch._built.cache_clear()
+
+
+def _dies_on_the_doomed_job(job, out):
+    """``run_job``, except that the job named by ``$P2POPT_TEST_DOOMED_JOB`` kills its worker process."""
+    import os
+    import signal
+
+    if job.key == os.environ.get("P2POPT_TEST_DOOMED_JOB"):
+        os.kill(os.getpid(), signal.SIGKILL)
+    return batch._real_run_job(job, out)
+
+
+@pytest.mark.slow
+def test_a_worker_that_dies_costs_only_the_tasks_in_flight_and_a_rerun_solves_them(tmp_path, monkeypatch):
+    """A worker process killed by the system (a real SIGKILL, as the OOM killer sends; a segfault in native
+    code ends a worker the same way) breaks the pool: the jobs then in flight become errors naming it, a
+    new pool solves the rest, every file on disk is in the manifest, and a rerun solves the lost ones."""
+    jobs = plan("precise", ["xhand"], OBJECTS, [0, 1, 2], starts=2, trajectories=False)
+    doomed = jobs[2].key
+    real = batch.run_job
+    monkeypatch.setenv("P2POPT_TEST_DOOMED_JOB", doomed)
+    monkeypatch.setattr(batch, "_real_run_job", real, raising=False)
+    monkeypatch.setattr(batch, "run_job", _dies_on_the_doomed_job)  # the forked workers inherit it
+    first = run_batch(jobs, tmp_path, workers=2, chunk_starts=2)
+    status = {o.job.key: o for o in first.outcomes}
+    assert not first.interrupted and set(status) == {j.key for j in jobs}
+    assert status[doomed].status == "error" and status[doomed].message == batch.WORKER_DIED
+    errors = {k for k, o in status.items() if o.status == "error"}
+    assert errors == {doomed}  # the tasks in flight with it were run again, one at a time
+    files = sorted(str(p) for p in tmp_path.rglob("seed*.json"))
+    assert len(files) == len(jobs) - len(errors)
+    monkeypatch.setattr(batch, "run_job", real)
+    second = run_batch(jobs, tmp_path, workers=2, chunk_starts=2)
+    assert second.count("skipped") == len(files)
+    assert {o.job.key for o in second.outcomes if o.status in ("solved", "no-solution")} == errors
+
+
+def _chunk_dies_on_the_doomed_job(job, lo, hi):
+    """``solve_chunk``, except that the second chunk of the job named by ``$P2POPT_TEST_DOOMED_JOB`` kills
+    its worker process."""
+    import os
+    import signal
+
+    if job.key == os.environ.get("P2POPT_TEST_DOOMED_JOB") and lo == 1:
+        os.kill(os.getpid(), signal.SIGKILL)
+    return batch._real_solve_chunk(job, lo, hi)
+
+
+@pytest.mark.slow
+def test_a_chunk_that_kills_its_worker_makes_only_its_job_an_error(tmp_path, monkeypatch):
+    jobs = _jobs()
+    doomed = jobs[0].key
+    monkeypatch.setenv("P2POPT_TEST_DOOMED_JOB", doomed)
+    monkeypatch.setattr(batch, "_real_solve_chunk", batch.solve_chunk, raising=False)
+    monkeypatch.setattr(batch, "solve_chunk", _chunk_dies_on_the_doomed_job)
+    summary = run_batch(jobs, tmp_path, workers=2, chunk_starts=1)
+    status = {o.job.key: o for o in summary.outcomes}
+    assert status[doomed].status == "error" and status[doomed].message == batch.WORKER_DIED
+    assert status[jobs[1].key].status == "solved" and not summary.interrupted
+    assert [p.name for p in tmp_path.rglob("seed*.json")] == ["seed0.json"]
+    lines = [json.loads(x) for x in (tmp_path / "manifest.jsonl").read_text().splitlines()]
+    assert sorted(x["status"] for x in lines) == ["error", "solved"]
