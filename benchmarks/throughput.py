@@ -35,7 +35,7 @@ and the share of worker time the scheduling left idle (``BatchSummary.idle_worke
 SQP derivative functions: the copies in the disk cache at the start (``function_cache_dir``) and the
 copies that appeared during the run ("made now"; on a shared cache other processes' count too); a batch
 compiles a missing copy only for a problem whose SQP iteration budget reaches
-``p2popt.batch.COMPILE_MIN_ITERATIONS`` (neither set does); ``--cold-cache`` runs every row with an
+its kind's ``p2popt.batch.COMPILE_MIN_ITERATIONS`` (neither set does); ``--cold-cache`` runs every row with an
 empty cache. ``--compare-split`` also runs the new path with every job in one task (no chunks of
 starts). The machine may be shared: compare ratios within a run, not absolute figures across runs.
 Every figure comes from the result files the batch wrote.

@@ -268,14 +268,15 @@ SPLIT_BELOW_JOBS_PER_WORKER = 4
 TASKS_PER_WORKER = 8
 #: ... and chunks of at least this many starts.
 MIN_CHUNK_STARTS = 4
-#: SQP iteration budget of one problem in a batch (its starts x rounds x SQP iterations per round) from
-#: which the batch compiles the problem's SQP derivative function when the disk cache has no copy.
-#: Measured (xhand precise, allegro power): a compile costs ~80 us of CPU per CasADi instruction of the
-#: function (1.6 s for 19,000, 4.4 s for 58,000) and saves ~5-13 ns per instruction per SQP iteration
-#: (1.8-9 ms per precise start, ~30 ms per power start), so it pays after ~10,000 iterations taken; it runs
-#: in the parent before the workers start, so on 2 workers its wall time counts double, and starts take
-#: 1.5-3.5x fewer iterations than their budget: ~1,100 precise or ~400 power starts.
-COMPILE_MIN_ITERATIONS = 40_000
+#: SQP iteration budget of one problem in a batch (its starts x rounds x SQP iterations per round), per
+#: problem kind, from which the batch compiles the problem's SQP derivative function when the disk cache
+#: has no copy. Measured with the ``-O1`` copies (one process, 8-16 seeded starts, CPU): a precise start
+#: saves 2.4 ms (m4-nut, 19,000 instructions: 22.3 -> 19.9 ms) to 18 ms (pen, 58,000: 51.0 -> 33.0 ms)
+#: for a compile of 4.1 or 23.6 CPU-s; a power start saves 79-132 ms (cube-40mm 236 -> 157 ms,
+#: cylinder-30x80mm 320 -> 189 ms) for ~9.5 CPU-s. The compile runs in the parent before the workers
+#: start, so on 2 workers its wall time counts double against savings spread over both: break-even
+#: ~2,600-3,300 precise starts (budget 36 each) and ~150-240 power starts (budget 96 each).
+COMPILE_MIN_ITERATIONS = {"precise": 100_000, "power": 20_000}
 #: The error of a job whose task was running (or queued) in a process pool when one of its worker
 #: processes died.
 WORKER_DIED = (
@@ -588,7 +589,7 @@ def _prebuild(todo: Sequence[BatchJob]) -> None:
     so each is paid once per batch instead of once per worker, and a problem used by jobs on both
     workers is not built twice. Only up to :data:`PREBUILD_MAX` distinct problems; a job whose
     building fails is left to its worker, which records the error. A problem whose SQP iteration
-    budget in the batch (:func:`iteration_budget`) is at least :data:`COMPILE_MIN_ITERATIONS` gets its
+    budget in the batch (:func:`iteration_budget`) is at least its kind's :data:`COMPILE_MIN_ITERATIONS` gets its
     SQP derivatives compiled when the disk cache has no copy (every built problem uses a cached copy;
     the outputs are the same).
     """
@@ -612,7 +613,7 @@ def _prebuild(todo: Sequence[BatchJob]) -> None:
             problem = _built(*key, _file_stamp(key[2]))[2]
         except Exception:  # noqa: BLE001, S112 - the worker running the job records the error
             continue
-        if budget[key] >= COMPILE_MIN_ITERATIONS:
+        if budget[key] >= COMPILE_MIN_ITERATIONS.get(key[0], min(COMPILE_MIN_ITERATIONS.values())):
             _compile_solver(problem, build=True)
 
 

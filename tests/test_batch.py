@@ -245,7 +245,7 @@ def test_prebuild_builds_each_problem_once_and_compiles_only_large_ones(monkeypa
 
     calls = []
     monkeypatch.setattr(SqpSolver, "compile", lambda self, build=True: calls.append((self.nlp.name, build)) or False)
-    monkeypatch.setattr(batch, "COMPILE_MIN_ITERATIONS", 4 * 6 * 6)  # 4 starts x 6 rounds x 6
+    monkeypatch.setattr(batch, "COMPILE_MIN_ITERATIONS", {"precise": 4 * 6 * 6})  # 4 starts x 6 rounds x 6
     batch._built.cache_clear()
     try:
         jobs = plan("precise", ["xhand"], ["cube-20mm"], [0, 1], starts=2, trajectories=False)  # 4 starts
@@ -347,16 +347,18 @@ def test_a_failing_chunk_makes_its_job_an_error_and_the_batch_goes_on(tmp_path):
 
 
 def test_compiling_is_left_to_problems_with_a_dataset_of_work():
-    """The compile rule counts a problem's SQP iteration budget (starts x rounds x iterations per round):
-    the benchmark's job sets (160 precise or 64 power starts per problem) compile nothing, a problem with
-    ~1,100 precise or ~420 power starts in the batch does (the measured break-even)."""
+    """The compile rule counts a problem's SQP iteration budget (starts x rounds x iterations per round)
+    against its kind's measured break-even: the benchmark's job sets (160 precise or 64 power starts per
+    problem) compile nothing, ~2,800 precise or ~220 power starts of one problem in the batch do."""
     precise = plan("precise", ["xhand"], ["m4-nut"], [0], starts=16)[0]
     power = plan("power", ["allegro"], ["cube-40mm"], [0], starts=16)[0]
+    limit = batch.COMPILE_MIN_ITERATIONS
     assert batch.iteration_budget(precise) == 16 * 6 * 6 and batch.iteration_budget(power) == 16 * 12 * 8
-    assert 10 * batch.iteration_budget(precise) < batch.COMPILE_MIN_ITERATIONS  # seeds 0-9 of one object
-    assert 4 * batch.iteration_budget(power) < batch.COMPILE_MIN_ITERATIONS  # seeds 0-3
-    assert 70 * batch.iteration_budget(precise) >= batch.COMPILE_MIN_ITERATIONS  # 1,120 starts
-    assert 27 * batch.iteration_budget(power) >= batch.COMPILE_MIN_ITERATIONS  # 432 starts
+    assert 10 * batch.iteration_budget(precise) < limit["precise"]  # seeds 0-9 of one object
+    assert 4 * batch.iteration_budget(power) < limit["power"]  # seeds 0-3
+    assert 175 * batch.iteration_budget(precise) >= limit["precise"]  # 2,800 starts
+    assert 14 * batch.iteration_budget(power) >= limit["power"]  # 224 starts
+    assert limit["power"] < limit["precise"]  # a power start saves 30-50x a precise one's time
 
 
 def test_the_iteration_budget_reads_sqp_max_iter_none_as_max_iter():
