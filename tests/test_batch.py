@@ -245,7 +245,7 @@ def test_prebuild_builds_each_problem_once_and_compiles_only_large_ones(monkeypa
 
     calls = []
     monkeypatch.setattr(SqpSolver, "compile", lambda self, build=True: calls.append((self.nlp.name, build)) or False)
-    monkeypatch.setattr(batch, "COMPILE_MIN_ITERATIONS", 4 * 6 * 6)  # 4 starts x 6 rounds x 6
+    monkeypatch.setattr(batch, "COMPILE_MIN_ITERATIONS", {"precise": 4 * 6 * 6})  # 4 starts x 6 rounds x 6
     batch._built.cache_clear()
     try:
         jobs = plan("precise", ["xhand"], ["cube-20mm"], [0, 1], starts=2, trajectories=False)  # 4 starts
@@ -347,16 +347,18 @@ def test_a_failing_chunk_makes_its_job_an_error_and_the_batch_goes_on(tmp_path):
 
 
 def test_compiling_is_left_to_problems_with_a_dataset_of_work():
-    """The compile rule counts a problem's SQP iteration budget (starts x rounds x iterations per round):
-    the benchmark's job sets (160 precise or 64 power starts per problem) compile nothing, a problem with
-    ~1,100 precise or ~420 power starts in the batch does (the measured break-even)."""
+    """The compile rule counts a problem's SQP iteration budget (starts x rounds x iterations per round)
+    against its kind's measured break-even: the benchmark's job sets (160 precise or 64 power starts per
+    problem) compile nothing, ~2,800 precise or ~220 power starts of one problem in the batch do."""
     precise = plan("precise", ["xhand"], ["m4-nut"], [0], starts=16)[0]
     power = plan("power", ["allegro"], ["cube-40mm"], [0], starts=16)[0]
+    limit = batch.COMPILE_MIN_ITERATIONS
     assert batch.iteration_budget(precise) == 16 * 6 * 6 and batch.iteration_budget(power) == 16 * 12 * 8
-    assert 10 * batch.iteration_budget(precise) < batch.COMPILE_MIN_ITERATIONS  # seeds 0-9 of one object
-    assert 4 * batch.iteration_budget(power) < batch.COMPILE_MIN_ITERATIONS  # seeds 0-3
-    assert 70 * batch.iteration_budget(precise) >= batch.COMPILE_MIN_ITERATIONS  # 1,120 starts
-    assert 27 * batch.iteration_budget(power) >= batch.COMPILE_MIN_ITERATIONS  # 432 starts
+    assert 10 * batch.iteration_budget(precise) < limit["precise"]  # seeds 0-9 of one object
+    assert 4 * batch.iteration_budget(power) < limit["power"]  # seeds 0-3
+    assert 175 * batch.iteration_budget(precise) >= limit["precise"]  # 2,800 starts
+    assert 14 * batch.iteration_budget(power) >= limit["power"]  # 224 starts
+    assert limit["power"] < limit["precise"]  # a power start saves 30-50x a precise one's time
 
 
 def test_the_iteration_budget_reads_sqp_max_iter_none_as_max_iter():
@@ -476,3 +478,65 @@ def test_a_mesh_file_changed_on_disk_is_solved_as_it_is_now(tmp_path):
         assert np.allclose(extents[0], 0.02) and np.allclose(extents[1], 0.04), extents
     finally:
         batch._built.cache_clear()
+
+
+def _dies_on_the_doomed_job(job, out):
+    """``run_job``, except that the job named by ``$P2POPT_TEST_DOOMED_JOB`` kills its worker process."""
+    import os
+    import signal
+
+    if job.key == os.environ.get("P2POPT_TEST_DOOMED_JOB"):
+        os.kill(os.getpid(), signal.SIGKILL)
+    return batch._real_run_job(job, out)
+
+
+@pytest.mark.slow
+def test_a_worker_that_dies_costs_only_the_tasks_in_flight_and_a_rerun_solves_them(tmp_path, monkeypatch):
+    """A worker process killed by the system (a real SIGKILL, as the OOM killer sends; a segfault in native
+    code ends a worker the same way) breaks the pool: the jobs then in flight become errors naming it, a
+    new pool solves the rest, every file on disk is in the manifest, and a rerun solves the lost ones."""
+    jobs = plan("precise", ["xhand"], OBJECTS, [0, 1, 2], starts=2, trajectories=False)
+    doomed = jobs[2].key
+    real = batch.run_job
+    monkeypatch.setenv("P2POPT_TEST_DOOMED_JOB", doomed)
+    monkeypatch.setattr(batch, "_real_run_job", real, raising=False)
+    monkeypatch.setattr(batch, "run_job", _dies_on_the_doomed_job)  # the forked workers inherit it
+    first = run_batch(jobs, tmp_path, workers=2, chunk_starts=2)
+    status = {o.job.key: o for o in first.outcomes}
+    assert not first.interrupted and set(status) == {j.key for j in jobs}
+    assert status[doomed].status == "error" and status[doomed].message == batch.WORKER_DIED
+    errors = {k for k, o in status.items() if o.status == "error"}
+    assert errors == {doomed}  # the tasks in flight with it were run again, one at a time
+    files = sorted(str(p) for p in tmp_path.rglob("seed*.json"))
+    assert len(files) == len(jobs) - len(errors)
+    monkeypatch.setattr(batch, "run_job", real)
+    second = run_batch(jobs, tmp_path, workers=2, chunk_starts=2)
+    assert second.count("skipped") == len(files)
+    assert {o.job.key for o in second.outcomes if o.status in ("solved", "no-solution")} == errors
+
+
+def _chunk_dies_on_the_doomed_job(job, lo, hi):
+    """``solve_chunk``, except that the second chunk of the job named by ``$P2POPT_TEST_DOOMED_JOB`` kills
+    its worker process."""
+    import os
+    import signal
+
+    if job.key == os.environ.get("P2POPT_TEST_DOOMED_JOB") and lo == 1:
+        os.kill(os.getpid(), signal.SIGKILL)
+    return batch._real_solve_chunk(job, lo, hi)
+
+
+@pytest.mark.slow
+def test_a_chunk_that_kills_its_worker_makes_only_its_job_an_error(tmp_path, monkeypatch):
+    jobs = _jobs()
+    doomed = jobs[0].key
+    monkeypatch.setenv("P2POPT_TEST_DOOMED_JOB", doomed)
+    monkeypatch.setattr(batch, "_real_solve_chunk", batch.solve_chunk, raising=False)
+    monkeypatch.setattr(batch, "solve_chunk", _chunk_dies_on_the_doomed_job)
+    summary = run_batch(jobs, tmp_path, workers=2, chunk_starts=1)
+    status = {o.job.key: o for o in summary.outcomes}
+    assert status[doomed].status == "error" and status[doomed].message == batch.WORKER_DIED
+    assert status[jobs[1].key].status == "solved" and not summary.interrupted
+    assert [p.name for p in tmp_path.rglob("seed*.json")] == ["seed0.json"]
+    lines = [json.loads(x) for x in (tmp_path / "manifest.jsonl").read_text().splitlines()]
+    assert sorted(x["status"] for x in lines) == ["error", "solved"]
