@@ -77,6 +77,35 @@ class MeshWarning(UserWarning):
 # --------------------------------------------------------------------------------------------------
 
 
+
+def winding_inside(triangles: np.ndarray, points: np.ndarray, chunk: int = 200_000) -> np.ndarray:
+    """Inside test ``(k,)`` of points ``(k, 3)`` [m] against a closed, consistently oriented triangle mesh
+    ``(F, 3, 3)`` [m] by its generalised winding number ``w(p) = sum_f Omega_f(p) / (4 pi)``, ``Omega_f``
+    the signed solid angle of face ``f`` seen from ``p`` (van Oosterom and Strackee:
+    ``tan(Omega / 2) = a . (b x c) / (|a||b||c| + (a . b)|c| + (b . c)|a| + (c . a)|b|)`` with ``a, b, c``
+    the corners relative to ``p``). ``|w|`` is 1 inside and 0 outside whatever the orientation; inside is
+    ``|w| > 1/2``. Unlike a ray test it draws nothing at random: a point on the surface (``|w| ~ 1/2``) gets
+    the same answer on every run. ``chunk`` bounds ``k x F`` per vectorised pass.
+    """
+    pts = np.asarray(points, dtype=float).reshape(-1, 3)
+    tri = np.asarray(triangles, dtype=float)
+    out = np.zeros(len(pts), dtype=bool)
+    step = max(1, chunk // max(len(tri), 1))
+    for lo in range(0, len(pts), step):
+        rel = tri[None, :, :, :] - pts[lo : lo + step, None, None, :]  # (m, F, 3, 3)
+        a, b, c = rel[:, :, 0], rel[:, :, 1], rel[:, :, 2]
+        la, lb, lc = (np.sqrt(np.einsum("mfi,mfi->mf", v, v)) for v in (a, b, c))
+        det = np.einsum("mfi,mfi->mf", a, np.cross(b, c))
+        den = (
+            la * lb * lc
+            + np.einsum("mfi,mfi->mf", a, b) * lc
+            + np.einsum("mfi,mfi->mf", b, c) * la
+            + np.einsum("mfi,mfi->mf", c, a) * lb
+        )
+        w = np.sum(np.arctan2(det, den), axis=1) / (2.0 * np.pi)
+        out[lo : lo + step] = np.abs(w) > 0.5
+    return out
+
 @dataclass(frozen=True, eq=False)
 class _MeshQuery:
     """What the normal and inside queries of a mesh need, made once: ``(F, 3, 3)`` triangles,
@@ -244,11 +273,15 @@ class GraspObject:
         if self.watertight:
             # The nearest surface point in a face's interior is reached along the face normal, so on
             # a closed outward-oriented surface the side of that face is the inside test; points
-            # whose nearest point is on an edge or vertex, or within 1 um of the surface, take the ray test.
+            # whose nearest point is on an edge or vertex, or within 1 um of the surface, take the
+            # winding number (a closed, consistently oriented mesh) or else trimesh's ray test.
             inside = side < 0.0
             unsure = np.any(bary <= 1e-6, axis=1) | (np.abs(side) <= 1e-6) | (not smooth.is_volume)
             if np.any(unsure):
-                inside[unsure] = np.asarray(self.mesh.contains(query[unsure]), dtype=bool)
+                if smooth.is_volume:
+                    inside[unsure] = winding_inside(self._mesh_triangles, query[unsure])
+                else:
+                    inside[unsure] = np.asarray(self.mesh.contains(query[unsure]), dtype=bool)
         else:
             inside = side < 0.0
         signed = np.where(inside, -distance, distance)
@@ -261,6 +294,11 @@ class GraspObject:
         """
         close, dist, tid = trimesh.proximity.closest_point(self._smooth_mesh, points)
         return np.asarray(close, dtype=float), np.asarray(dist, dtype=float), np.asarray(tid)
+
+    @cached_property
+    def _mesh_triangles(self) -> np.ndarray:
+        """The real mesh's triangles ``(F, 3, 3)`` [m] (the inside test's winding number)."""
+        return np.array(self.mesh.triangles, dtype=float)
 
     @cached_property
     def _smooth_query(self) -> _MeshQuery:

@@ -657,3 +657,46 @@ def test_a_pickled_object_answers_like_the_original():
     for a, b in zip(back.closest(pts), (close, signed, normals), strict=True):
         assert np.array_equal(a, b)
     assert back.name == obj.name and np.array_equal(back.world_T_source, obj.world_T_source)
+
+
+def test_winding_inside_is_exact_on_a_box_and_agrees_with_the_ray_test_off_the_surface():
+    """The winding-number inside test: a 20 mm box's inside is ``|x|, |y|, |z| < 10 mm`` (points more
+    than 1 um from a face), and on the nut it answers what trimesh's ray test answers for points off the
+    surface, whichever way the faces are wound."""
+    from p2popt.objects import winding_inside
+
+    box = trimesh.creation.box(extents=(0.02, 0.02, 0.02))
+    rng = np.random.default_rng(5)
+    pts = rng.uniform(-0.015, 0.015, (400, 3))
+    margin = np.abs(np.abs(pts) - 0.01).min(axis=1)
+    pts = pts[margin > 1e-6]
+    truth = np.all(np.abs(pts) < 0.01, axis=1)
+    assert 50 < truth.sum() < len(pts) - 50
+    assert np.array_equal(winding_inside(box.triangles, pts), truth)
+    assert np.array_equal(winding_inside(box.triangles[:, ::-1], pts), truth)  # inward-wound faces
+    nut = load_object("m4-nut")
+    q = rng.uniform(nut.mesh.bounds[0] - 1e-3, nut.mesh.bounds[1] + 1e-3, (300, 3))
+    _, d, _ = trimesh.proximity.closest_point(nut.mesh, q)
+    q = q[d > 1e-5]
+    assert np.array_equal(winding_inside(nut.mesh.triangles, q, chunk=1000), nut.mesh.contains(q))
+
+
+def test_the_sign_at_vertices_and_edges_is_the_same_in_every_run():
+    """Points at the mesh's vertices and edge midpoints (and 1e-9 m off them) take the inside test that
+    draws no random ray: fresh objects give the same signed distances, and the sign is the winding
+    number's."""
+    from p2popt.objects import winding_inside
+
+    signs = []
+    for _ in range(2):
+        obj = load_object("m4-nut")
+        m = obj.mesh
+        rng = np.random.default_rng(8)
+        edges = m.vertices[m.edges_unique[rng.integers(len(m.edges_unique), size=60)]].mean(axis=1)
+        pts = np.vstack([m.vertices[rng.integers(len(m.vertices), size=60)], edges])
+        pts = np.vstack([pts, pts + rng.normal(scale=1e-9, size=pts.shape)])
+        _, signed, _ = obj.closest(pts)
+        signs.append(signed)
+    assert np.array_equal(signs[0], signs[1])
+    off = np.abs(signs[0]) > 0  # exactly on the surface the distance is 0 whatever the sign
+    assert np.array_equal((signs[0] < 0)[off], winding_inside(m.triangles, pts)[off])
