@@ -233,8 +233,7 @@ class CollisionWorld:
                     if gaps[j] <= activation:
                         best = min(best, self._distance(obj, self._shape_objs[i])[0])
             if table and self._table_obj is not None:
-                low = np.min(self._poses[i][:3, :3] @ self.hand.shapes[i].vertices.T, axis=1)[2] + c[2]
-                if low <= activation:
+                if self._lowest(i) <= activation:
                     best = min(best, self._distance(self._table_obj, self._shape_objs[i])[0])
         return float(best)
 
@@ -373,40 +372,26 @@ class CollisionWorld:
         if boxes:  # (n_shapes, n_pieces) and (n_pairs,) masks of boxes that overlap (grown)
             grow = max(activation, 0.0) + 1e-6
             lo, hi = self._boxes()
-            near_piece = np.all(
-                (lo[:, None, :] <= self._piece_hi[None] + grow) & (self._piece_lo[None] <= hi[:, None, :] + grow),
-                axis=2,
-            )
+            near_piece = self._boxes_meet_pieces(lo, hi, grow)
             if self.self_pairs:
-                a_, b_ = np.array(self.self_pairs).T
-                near_pair = np.all((lo[a_] <= hi[b_] + grow) & (lo[b_] <= hi[a_] + grow), axis=1)
+                near_pair = self._boxes_meet_pairs(lo, hi, grow)
         piece_gaps = None
         if object_ and self._pieces:
-            # (n_shapes, n_pieces) bounding-sphere gaps of every shape at once (the same arithmetic as
-            # one shape at a time: the norm of each difference, minus the two radii)
-            piece_gaps = (
-                np.linalg.norm(self._at.centre[:, None, :] - self._piece_center[None], axis=2)
-                - self._shape_radius[:, None]
-                - self._piece_radius[None]
-            )
+            piece_gaps = self._piece_gaps()
             near = piece_gaps <= activation
             if near_piece is not None:
                 near &= near_piece
             near_rows = near.tolist()
-        centre = self._at.centre
         for i in idx:
             if piece_gaps is not None:
                 for j, ok in enumerate(near_rows[i]):
                     if ok:
                         out.append(self._witness(i, _OBJECT, j))
-            if table and self._table_obj is not None:
-                low = np.min(self._poses[i][:3, :3] @ self.hand.shapes[i].vertices.T, axis=1)[2] + centre[i][2]
-                if low <= activation:
-                    out.append(self._witness(i, _TABLE_BODY, 0))
+            if table and self._table_obj is not None and self._lowest(i) <= activation:
+                out.append(self._witness(i, _TABLE_BODY, 0))
         if self_collision and self.self_pairs:
             pa, pb = self._pair_index
-            gaps = np.linalg.norm(centre[pa] - centre[pb], axis=1) - self._shape_radius[pa] - self._shape_radius[pb]
-            take = gaps <= activation
+            take = self._pair_gaps() <= activation
             if near_pair is not None:
                 take &= near_pair
             if shapes is not None:
@@ -444,6 +429,39 @@ class CollisionWorld:
             out = max(out, -d)
         return out
 
+    def _piece_gaps(self) -> np.ndarray:
+        """Bounding-sphere gaps [m] ``(n_shapes, n_pieces)`` of every hand shape to every object piece at the
+        current placement: the distance of the centres minus the two radii (the same arithmetic as one
+        shape at a time).
+        """
+        return (
+            np.linalg.norm(self._at.centre[:, None, :] - self._piece_center[None], axis=2)
+            - self._shape_radius[:, None]
+            - self._piece_radius[None]
+        )
+
+    def _pair_gaps(self) -> np.ndarray:
+        """Bounding-sphere gaps [m] ``(n_pairs,)`` of the self pairs at the current placement."""
+        centre, (pa, pb) = self._at.centre, self._pair_index
+        return np.linalg.norm(centre[pa] - centre[pb], axis=1) - self._shape_radius[pa] - self._shape_radius[pb]
+
+    def _boxes_meet_pieces(self, lo: np.ndarray, hi: np.ndarray, grow: float) -> np.ndarray:
+        """``(n_shapes, n_pieces)``: the shapes' world boxes ``lo, hi (n_shapes, 3)`` and the pieces' boxes
+        overlap once grown by ``grow`` [m].
+        """
+        return np.all(
+            (lo[:, None, :] <= self._piece_hi[None] + grow) & (self._piece_lo[None] <= hi[:, None, :] + grow), axis=2
+        )
+
+    def _boxes_meet_pairs(self, lo: np.ndarray, hi: np.ndarray, grow: float) -> np.ndarray:
+        """``(n_pairs,)``: the two shapes' world boxes of each self pair overlap once grown by ``grow`` [m]."""
+        pa, pb = self._pair_index
+        return np.all((lo[pa] <= hi[pb] + grow) & (lo[pb] <= hi[pa] + grow), axis=1)
+
+    def _lowest(self, i: int) -> float:
+        """Height [m] of hand shape ``i``'s lowest vertex at the current placement (the table test)."""
+        return np.min(self._poses[i][:3, :3] @ self.hand.shapes[i].vertices.T, axis=1)[2] + self._at.centre[i][2]
+
     def _penetrating(self, self_only: bool, object_only: bool = False) -> list[tuple[str, int, int, float]]:
         """``(kind, shape, other index, signed distance)`` of the pairs that may penetrate at the
         current placement (see :meth:`penetration`), in the order of :meth:`witnesses`: object pieces
@@ -455,35 +473,21 @@ class CollisionWorld:
         out: list[tuple[str, int, int, float]] = []
         grow = 1e-6
         lo, hi = self._loose_boxes()
-        centre = self._shape_center
         if not self_only:
             if self._pieces:
-                gaps = (
-                    np.linalg.norm(centre[:, None, :] - self._piece_center[None], axis=2)
-                    - self._shape_radius[:, None]
-                    - self._piece_radius[None]
-                )
-                near = (gaps <= 0.0) & np.all(
-                    (lo[:, None, :] <= self._piece_hi[None] + grow) & (self._piece_lo[None] <= hi[:, None, :] + grow),
-                    axis=2,
-                )
+                near = (self._piece_gaps() <= 0.0) & self._boxes_meet_pieces(lo, hi, grow)
                 for i, j in zip(*np.nonzero(near), strict=True):
                     out.append(("object", int(i), int(j), self._query(int(i), _OBJECT, int(j), self._pieces[j])[0]))
             if self._table_obj is not None and not object_only:
                 for i in np.flatnonzero(lo[:, 2] <= grow).tolist():
-                    low = np.min(self._poses[i][:3, :3] @ self.hand.shapes[i].vertices.T, axis=1)[2] + centre[i][2]
-                    if low <= 0.0:
+                    if self._lowest(i) <= 0.0:
                         out.append(("table", i, 0, self._query(i, _TABLE_BODY, 0, self._table_obj)[0]))
             if self._pieces and self._table_obj is not None and not object_only:  # witnesses()' order: per shape
                 out.sort(key=lambda e: e[1])
             if object_only:
                 return out
         if self.self_pairs:
-            pa, pb = self._pair_index
-            gaps = (
-                np.linalg.norm(centre[pa] - centre[pb], axis=1) - self._shape_radius[pa] - self._shape_radius[pb]
-            )
-            take = (gaps <= 0.0) & np.all((lo[pa] <= hi[pb] + grow) & (lo[pb] <= hi[pa] + grow), axis=1)
+            take = (self._pair_gaps() <= 0.0) & self._boxes_meet_pairs(lo, hi, grow)
             for k in np.flatnonzero(take).tolist():
                 a, b = self.self_pairs[k]
                 out.append(("self", a, b, self._query(a, _SHAPE, b, self._shape_objs[b])[0]))
