@@ -277,11 +277,11 @@ MIN_CHUNK_STARTS = 4
 #: start, so on 2 workers its wall time counts double against savings spread over both: break-even
 #: ~2,600-3,300 precise starts (budget 36 each) and ~150-240 power starts (budget 96 each).
 COMPILE_MIN_ITERATIONS = {"precise": 100_000, "power": 20_000}
-#: The error of a job whose task was running (or queued) in a process pool when one of its worker
-#: processes died.
+#: The error of a job whose task killed its worker process when run alone (the tasks in flight with it
+#: when a worker died are run again one at a time to find it).
 WORKER_DIED = (
-    "a worker process died while this job ran (a crash in native code or the system killing it; the pool's"
-    " other tasks in flight are lost with it); rerun the batch to solve it again"
+    "a worker process died running this job, alone in its pool (a crash in native code or the system"
+    " killing it); rerun the batch to solve it again"
 )
 
 
@@ -333,6 +333,16 @@ def _built(
     return hand, obj, problem_, _notes(hand_caught + obj_caught)
 
 
+def _build_key(job: BatchJob) -> tuple:
+    """What a job's problem is built from: ``(problem, hand, object, scale, table, settings)``."""
+    return (job.problem, job.hand, job.object, job.scale, job.table, job.problem_settings())
+
+
+def _job_problem(job: BatchJob):
+    """:func:`_built` for a job: ``(hand, object, problem, loading warnings)``."""
+    return _built(*_build_key(job), _file_stamp(job.object))
+
+
 def _compile_solver(problem: Any, build: bool) -> None:
     """Give ``problem``'s solver its compiled derivatives when it has them (the SQP): a cached copy, or
     with ``build`` one compiled now when the cache has none; other solvers are left as they are.
@@ -362,8 +372,7 @@ def _run_job(job: BatchJob, out_dir: str | os.PathLike, chunks: Sequence[ChunkOu
     chunk_seconds = sum(c.seconds for c in chunks)
     try:
         spec = get_problem(job.problem, kind="grasp")
-        hand, obj, problem, load_notes = _built(job.problem, job.hand, job.object, job.scale, job.table,
-                                                job.problem_settings(), _file_stamp(job.object))
+        hand, obj, problem, load_notes = _job_problem(job)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")  # kept in the result and the manifest, not lost in a worker
             if solved:
@@ -430,8 +439,7 @@ def solve_chunk(job: BatchJob, lo: int, hi: int) -> ChunkOutcome:
     t0 = time.perf_counter()
     caught: list = []
     try:
-        problem = _built(job.problem, job.hand, job.object, job.scale, job.table, job.problem_settings(),
-                         _file_stamp(job.object))[2]
+        problem = _job_problem(job)[2]
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             grasps = tuple(problem.solve_start(k, job.seed) for k in range(lo, hi))
@@ -595,7 +603,7 @@ def _prebuild(todo: Sequence[BatchJob]) -> None:
     """
     budget: dict[tuple, int] = {}
     for j in todo:
-        key = (j.problem, j.hand, j.object, j.scale, j.table, j.problem_settings())
+        key = _build_key(j)
         budget[key] = budget.get(key, 0) + iteration_budget(j)
     keys = list(budget) if len(budget) <= PREBUILD_MAX else []
     for job in todo[:1]:
@@ -690,8 +698,9 @@ def _run_processes(
     ``error`` outcome (its other chunks are dropped). On Ctrl-C no new job starts, but the started jobs'
     chunks and last tasks still run, so every started job is written and recorded (tasks already queued
     in the pool, at most one per worker, still start). A worker process that dies (a crash in native
-    code, the system killing it) breaks the pool: every task then in flight becomes its job's ``error``
-    outcome (:data:`WORKER_DIED`; no file, so a rerun solves it again), a new pool takes the rest.
+    code, the system killing it) breaks the pool: a new pool runs the tasks then in flight again one at
+    a time, and the one that kills its worker alone becomes its job's ``error`` outcome
+    (:data:`WORKER_DIED`; no file, so a rerun solves it again).
     The worker-seconds without a task are appended to ``idle``.
     """
     from concurrent.futures import FIRST_COMPLETED, wait
