@@ -703,7 +703,7 @@ def _run_processes(
     (:data:`WORKER_DIED`; no file, so a rerun solves it again).
     The worker-seconds without a task are appended to ``idle``.
     """
-    from concurrent.futures import FIRST_COMPLETED, wait
+    from concurrent.futures import FIRST_COMPLETED, Future, wait
     from concurrent.futures.process import BrokenProcessPool
 
     from p2popt.parallel import can_fork, deferred_interrupt, worker_pool
@@ -724,7 +724,11 @@ def _run_processes(
     dead: set = set()  # jobs whose task killed a worker: an error; their other tasks are dropped
 
     def submit(pool, job, fn, *args):
-        f = pool.submit(fn, *args)
+        try:
+            f = pool.submit(fn, *args)
+        except BrokenProcessPool as exc:  # the pool broke since the last look: the task joins those in flight
+            f = Future()
+            f.set_exception(exc)
         task_of[f] = (job, fn, args)
         return f
 
