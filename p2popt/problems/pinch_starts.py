@@ -355,12 +355,17 @@ class PinchStarts:
 
 def _cross_width(points: np.ndarray, u: np.ndarray, samples: int = 12) -> float:
     """Smallest width [m] of ``points`` ``(n, 3)`` across directions normal to the unit ``u``."""
-    t1 = np.cross(u, [1.0, 0.0, 0.0] if abs(u[0]) < 0.9 else [0.0, 1.0, 0.0])
-    t1 /= np.linalg.norm(t1)
-    t2 = np.cross(u, t1)
+    t1, t2 = _tangents(u)
     a = np.linspace(0.0, np.pi, samples, endpoint=False)
     proj = points @ (np.outer(np.cos(a), t1) + np.outer(np.sin(a), t2)).T
     return float(np.min(proj.max(axis=0) - proj.min(axis=0)))
+
+
+def _tangents(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors ``(3,)`` that make a right-handed orthonormal frame with the unit ``n``."""
+    t1 = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    t1 /= np.linalg.norm(t1)
+    return t1, np.cross(n, t1)
 
 
 def _tip_vertices(hand: Hand, finger: str) -> np.ndarray:
@@ -425,12 +430,10 @@ def pad_clearance(hand: Hand, finger: str, pad: int = 0, samples: int = 72) -> f
     """
     f = hand.fingers[finger]
     p, n = f.pads[pad], f.pad_normals[pad]
-    verts = np.vstack([s.vertices_in_link() for s in hand.shapes if s.frame_id == f.tip_frame_id])
+    verts = _tip_vertices(hand, finger)
     if len(verts) == 0:
         return 0.0
-    t1 = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
-    t1 /= np.linalg.norm(t1)
-    t2 = np.cross(n, t1)
+    t1, t2 = _tangents(n)
     best = np.inf
     for a in np.linspace(0.0, 2 * np.pi, samples, endpoint=False):
         down = np.cos(a) * t1 + np.sin(a) * t2
