@@ -583,9 +583,6 @@ class SqpSolver:
             return y, z[:m] * r, z[m:], qp.results.info.status == _SOLVED
         return y * D, z[:m] * r, z[m:] / D, qp.results.info.status == _SOLVED
 
-    def _qp(self, n_in: int) -> proxsuite.proxqp.dense.QP:
-        return self._qp_for(self.nx, n_in)
-
     def _qp_for(self, n: int, n_in: int) -> proxsuite.proxqp.dense.QP | None:
         """The persistent proxsuite QP of ``n`` variables and ``n_in`` rows (``None`` with DAQP)."""
         if self.settings.qp_solver != "proxsuite":
