@@ -684,6 +684,7 @@ class _Open:
     running: int = 0
     arrived: list[ChunkOutcome] = field(default_factory=list)
     failed: bool = False
+    errors: list[ChunkOutcome] = field(default_factory=list)
 
 
 def _run_processes(
@@ -695,7 +696,8 @@ def _run_processes(
     (:func:`finish_job`) of a job whose chunks have all arrived first, else the next chunk
     (:func:`solve_chunk`) of the earliest started job, else a new job (its first chunk, or the whole job
     by :func:`run_job` when :func:`chunk_plan` leaves it unsplit). A chunk that fails makes its job an
-    ``error`` outcome (its other chunks are dropped). On Ctrl-C no new job starts, but the started jobs'
+    ``error`` outcome naming the first of its chunks that failed, once its running chunks are back (its
+    other chunks are dropped). On Ctrl-C no new job starts, but the started jobs'
     chunks and last tasks still run, so every started job is written and recorded (tasks already queued
     in the pool, at most one per worker, still start). A worker process that dies (a crash in native
     code, the system killing it) breaks the pool: a new pool runs the tasks then in flight again one at
@@ -781,12 +783,16 @@ def _run_processes(
         st = opened[result.job]
         st.running -= 1
         if st.failed or result.error:
+            # no further chunk starts; once the running ones are back, the job's error names the first
+            # of its failed chunks (the same whichever arrived first)
+            st.failed = True
+            if result.error:
+                st.errors.append(result)
             if st.running == 0:
                 del opened[result.job]
-            if not st.failed:
-                st.failed = True
-                msg = f"starts {result.lo}-{result.hi - 1}: {result.error}"
-                done(JobOutcome(result.job, "error", None, 0, result.seconds, msg, result.warnings))
+                first = min(st.errors, key=lambda c: c.lo)
+                msg = f"starts {first.lo}-{first.hi - 1}: {first.error}"
+                done(JobOutcome(result.job, "error", None, 0, first.seconds, msg, first.warnings))
             return
         st.arrived.append(result)
         if not st.left and st.running == 0:
