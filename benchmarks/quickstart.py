@@ -6,16 +6,19 @@ Usage::
     python benchmarks/quickstart.py --runs 5 --baseline ../p2popt-before   # interleaved with another tree
 
 Each run is a fresh ``python`` process doing what ``p2popt solve precise --object
-examples/objects/nut.obj`` does (the CLI's own ``main``, default settings: xhand, 16 starts, the force
-squeeze, approach trajectories of the best 3 valid grasps), with ``time.process_time`` read around its
-stages: ``import`` (interpreter start-up and the CLI's imports), ``load`` (hand and object, with the
-imports they pull in: trimesh, pinocchio...), ``build`` (the precision problem), ``solve`` (16 starts),
-``squeeze`` (both force squeezes) and ``trajectories`` (the approach problem and its solves), and
-``total``; the parent also reads each child's user + system CPU and wall time. With ``--baseline`` the
-command runs alternately from this tree and from another source tree (each process gets that tree first
-on ``PYTHONPATH``), so both see the same machine load; printed: medians per tree, the baseline / this
-ratio, and whether both trees wrote the same result (every field but ``solve_time``). Timings are CPU
-seconds on a machine that may be shared: compare trees only within one run.
+examples/objects/nut.obj`` does (the CLI's own ``main``, default settings: xhand, 16 starts on
+``--workers`` processes (default 2), the force squeeze, approach trajectories of the best 3 valid grasps),
+with the CPU time (this process and its finished children, i.e. the forked workers) and the wall time
+read around its stages: ``import`` (interpreter start-up and the CLI's imports), ``load`` (hand and
+object, with the imports they pull in: trimesh, pinocchio...), ``build`` (the precision problem),
+``solve`` (16 starts; with workers also the approach problem's build, which this process does while they
+solve), ``squeeze`` (both force squeezes) and ``trajectories`` (the approach solves, and the approach
+problem's build where it was not made during the solve), and ``total``; the parent also reads each
+child's user + system CPU and wall time. With ``--baseline`` the command runs alternately from this tree
+and from another source tree (each process gets that tree first on ``PYTHONPATH``), so both see the same
+machine load; printed: medians per tree (CPU seconds per stage, then wall seconds per stage), the
+baseline / this ratio, and whether both trees wrote the same result (every field but ``solve_time``).
+The machine may be shared: compare trees only within one run.
 """
 
 from __future__ import annotations
@@ -35,58 +38,70 @@ ROOT = Path(__file__).resolve().parents[1]
 NUT = ROOT / "examples" / "objects" / "nut.obj"
 STAGES = ("import", "load", "build", "solve", "squeeze", "trajectories", "total")
 
-# the child: the CLI's main with process_time around its stages (one JSON line on stdout)
+# the child: the CLI's main with CPU (this process and its finished children) and wall time around its
+# stages (one JSON line on stdout)
 CHILD = r"""
-import json, sys, time
-T = {}
+import json, resource, sys, time
+def cpu():  # this process and its finished children (the forked workers of --workers)
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+T, W = {}, {}
+T0 = time.perf_counter() - time.process_time()  # about the process start
 import p2popt.cli as C
 import p2popt.cli.solve as S
-T["import"] = time.process_time()
+T["import"], W["import"] = cpu(), time.perf_counter() - T0
 
 def timed(mod, name, key):
     f = getattr(mod, name)
     def g(*a, **k):
-        t = time.process_time()
+        t, w = cpu(), time.perf_counter()
         try:
             return f(*a, **k)
         finally:
-            T[key] = T.get(key, 0.0) + time.process_time() - t
+            T[key] = T.get(key, 0.0) + cpu() - t
+            W[key] = W.get(key, 0.0) + time.perf_counter() - w
     setattr(mod, name, g)
 
 timed(S, "load_inputs", "load")
 timed(S, "build_grasp_problem", "build")
 timed(S, "with_squeeze", "squeeze")
 timed(S, "with_trajectories", "trajectories")
-run_solve = S.run_solve
+if hasattr(S, "solve_forked"):  # the starts (on the workers when there are several)
+    timed(S, "solve_forked", "solve")
+else:  # a tree that solves them in this process: problem.solve inside run_solve
+    run_solve = S.run_solve
 
-def run_solve_timed(rep, name, problem, *a, **k):
-    solve = problem.solve
-    def g(*aa, **kk):
-        t = time.process_time()
-        try:
-            return solve(*aa, **kk)
-        finally:
-            T["solve"] = time.process_time() - t
-    problem.solve = g
-    return run_solve(rep, name, problem, *a, **k)
+    def run_solve_timed(rep, name, problem, *a, **k):
+        solve = problem.solve
+        def g(*aa, **kk):
+            t, w = cpu(), time.perf_counter()
+            try:
+                return solve(*aa, **kk)
+            finally:
+                T["solve"], W["solve"] = cpu() - t, time.perf_counter() - w
+        problem.solve = g
+        return run_solve(rep, name, problem, *a, **k)
 
-S.run_solve = run_solve_timed
-code = C.main(["solve", "precise", "--object", sys.argv[1], "--out", sys.argv[2], "--quiet"])
-T["total"] = time.process_time()
+    S.run_solve = run_solve_timed
+code = C.main(["solve", "precise", "--object", sys.argv[1], "--out", sys.argv[2], "--quiet", *sys.argv[3:]])
+T["total"], W["total"] = cpu(), time.perf_counter() - T0
 T["exit"] = code
 T["module"] = C.__file__
+T["wall_stages"] = W
 print(json.dumps(T))
 """
 
 
-def run_once(tree: Path, out: Path) -> dict:
-    """One child process of the quickstart from source tree ``tree``; its stage CPU, CPU and wall."""
+def run_once(tree: Path, out: Path, extra: tuple[str, ...] = ()) -> dict:
+    """One child process of the quickstart from source tree ``tree`` (``extra``: more command options);
+    its stage CPU, CPU and wall."""
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tree), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep))
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     # run from the output's folder: ``python -c`` puts the working directory first on sys.path
     proc = subprocess.run(
-        [sys.executable, "-c", CHILD, str(NUT), str(out)], env=env, capture_output=True, text=True, cwd=out.parent
+        [sys.executable, "-c", CHILD, str(NUT), str(out), *extra], env=env, capture_output=True, text=True,
+        cwd=out.parent,
     )
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -122,26 +137,33 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=3, help="processes per tree (medians are printed)")
     ap.add_argument("--baseline", default=None, help="another source tree (a checkout of p2popt) run alternately")
     ap.add_argument("--json", default=None, help="write every run's figures here")
+    ap.add_argument("--one-worker", action="store_true",
+                    help="also run this tree with --workers 1 (its starts and trajectories in one process)")
     args = ap.parse_args()
     trees = {"this": ROOT}
     if args.baseline:
         trees = {"baseline": Path(args.baseline).resolve(), "this": ROOT}
+    extra = {name: () for name in trees}
+    if args.one_worker:
+        trees["this --workers 1"], extra["this --workers 1"] = ROOT, ("--workers", "1")
     runs: dict[str, list[dict]] = {name: [] for name in trees}
     with tempfile.TemporaryDirectory() as tmp:
         outs = {name: Path(tmp) / f"{name}.json" for name in trees}
         for _ in range(args.runs):
             for name, tree in trees.items():
-                runs[name].append(run_once(tree, outs[name]))
+                runs[name].append(run_once(tree, outs[name], extra[name]))
         same = None
-        if args.baseline:
-            a, b = (_strip(json.loads(outs[n].read_text())) for n in trees)
-            same = a == b
+        if len(trees) > 1:
+            first, *others = (_strip(json.loads(outs[n].read_text())) for n in trees)
+            same = all(o == first for o in others)
         results = {name: _summary(outs[name]) for name in trees}
     try:
         load = os.getloadavg()[0]
     except OSError:
         load = float("nan")
-    cols = (*STAGES, "cpu", "wall")
+    for r in (r for rs in runs.values() for r in rs):
+        r.update({f"{k} wall": v for k, v in r.pop("wall_stages").items()})
+    cols = (*STAGES, "cpu", "wall", *(f"{s} wall" for s in STAGES))
     print(f"quickstart: p2popt solve precise --object examples/objects/nut.obj ({args.runs} runs per tree, "
           f"load average {load:.1f} at the end)")
     print("| tree | " + " | ".join(f"{c} s" for c in cols) + " | result |")
@@ -152,7 +174,8 @@ def main() -> None:
     if args.baseline:
         print("| baseline / this | " + " | ".join(
             f"{med['baseline'][c] / med['this'][c]:.2f}x" if med["this"][c] > 0 else "-" for c in cols) + " | |")
-        print(f"same result (every field but solve_time): {'yes' if same else 'NO'}")
+    if same is not None:
+        print(f"same result in every variant (every field but solve_time): {'yes' if same else 'NO'}")
     if args.json:
         Path(args.json).write_text(json.dumps({"runs": runs, "same_result": same, "results": results}, indent=1))
 

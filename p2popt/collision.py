@@ -61,6 +61,16 @@ def fcl_geometry(shape: CollisionShape) -> fcl.CollisionGeometry:
     return convex_geometry(shape.vertices, shape.faces)
 
 
+@functools.lru_cache(maxsize=16)
+def hand_geometries(hand: Hand) -> tuple[fcl.CollisionGeometry, ...]:
+    """The python-fcl geometries of ``hand.shapes`` (:func:`fcl_geometry`), made once per hand and
+    shared by every :class:`CollisionWorld` of it: a python-fcl collision object keeps a reference to
+    its geometry and FCL only reads it, so worlds sharing one answer every query as with their own
+    copies (making an ``fcl.Convex`` loops over its vertices in Python: ~4 ms per 648-vertex shape).
+    """
+    return tuple(fcl_geometry(s) for s in hand.shapes)
+
+
 def convex_geometry(vertices: np.ndarray, faces: np.ndarray) -> fcl.Convex:
     """An ``fcl.Convex`` from hull vertices ``(m, 3)`` and triangles ``(f, 3)``."""
     faces = np.asarray(faces, dtype=np.int64)
@@ -111,7 +121,7 @@ class CollisionWorld:
         self_pairs: Sequence[tuple[int, int]] = (),
     ) -> None:
         self.hand = hand
-        self._shape_objs = [fcl.CollisionObject(fcl_geometry(s), fcl.Transform()) for s in hand.shapes]
+        self._shape_objs = [fcl.CollisionObject(g, fcl.Transform()) for g in hand_geometries(hand)]
         self._shape_radius = np.array([np.max(np.linalg.norm(s.vertices, axis=1)) for s in hand.shapes])
         self._pieces = [fcl.CollisionObject(convex_geometry(v, f), fcl.Transform()) for v, f in pieces]
         self._piece_ids = {id(o) for o in self._pieces}

@@ -119,6 +119,7 @@ def fork_map(
     items: Iterable[Any],
     workers: int,
     ignore_sigint: bool = False,
+    meanwhile: Callable[[], Any] | None = None,
 ) -> Iterator[tuple[Any, Any]]:
     """``(item, func(state, item))`` for every item, computed in ``workers`` forked processes.
 
@@ -128,6 +129,9 @@ def fork_map(
         items: the work items (pickled to the children).
         workers: processes.
         ignore_sigint: children ignore Ctrl-C (the parent decides what an interrupt means).
+        meanwhile: called in this process once the children are forked and the items handed to them,
+            before the first result is taken: work of the parent that overlaps theirs (what it makes
+            is not seen by the children).
 
     Raises:
         BadInputError: this platform cannot fork.
@@ -137,7 +141,10 @@ def fork_map(
     items = list(items)
     ctx = mp.get_context("fork")
     with ctx.Pool(min(workers, max(len(items), 1)), initializer=_init, initargs=(func, state, ignore_sigint)) as pool:
-        yield from pool.imap_unordered(_call, items)
+        results = pool.imap_unordered(_call, items)
+        if meanwhile is not None:
+            meanwhile()
+        yield from results
 
 
 @contextmanager

@@ -174,3 +174,41 @@ def test_warnings_print_as_one_line_and_the_blas_limit_ends_with_the_command(tmp
     assert "warnings.warn" not in err and "MeshWarning" not in err
     after = {p["filepath"]: p["num_threads"] for p in threadpool_info() if p["filepath"] in before}
     assert after == before
+
+
+def _no_timings(d):
+    if isinstance(d, dict):
+        return {k: _no_timings(v) for k, v in d.items() if k != "solve_time"}
+    if isinstance(d, list):
+        return [_no_timings(v) for v in d]
+    return d
+
+
+@pytest.mark.slow
+def test_forked_starts_and_trajectories_give_the_in_process_result(hands):
+    """`p2popt solve --workers 2`: the starts solved in forked workers (while this process builds the
+    approach problem) and the trajectories solved there on that problem give the result of one process
+    (timings aside); every start reports its progress once."""
+    import os
+
+    from p2popt.cli.solve import solve_forked
+    from p2popt.objects import load_object
+    from p2popt.problems.precise import PreciseGraspProblem
+    from p2popt.problems.trajectories import _fits, approach_problem_for, attach_trajectories
+
+    hand, obj = hands("xhand"), load_object("m4-nut")
+    problem = PreciseGraspProblem(hand, obj)
+    here = problem.solve(starts=8, seed=1)
+    arrived, built = [], []
+
+    def build():
+        built.append((os.getpid(), approach_problem_for("precise", hand, obj, table=problem.table)))
+
+    forked = solve_forked(problem, 8, 1, workers=2, progress=lambda k, g: arrived.append(k), meanwhile=build)
+    assert _no_timings(forked.to_dict()) == _no_timings(here.to_dict())
+    assert sorted(arrived) == list(range(8)) and [pid for pid, _ in built] == [os.getpid()]
+    assert len(here.valid) >= 2 and _fits(built[0][1], hand, obj, problem.table, ("thumb", "index"), None, "precise")
+    one = attach_trajectories(here, hand, obj, max_grasps=2)
+    two = attach_trajectories(forked, hand, obj, max_grasps=2, workers=2, approach=[built[0][1]])
+    assert _no_timings(two.to_dict()) == _no_timings(one.to_dict())
+    assert len(two.extra["trajectories"]) == 2

@@ -214,6 +214,36 @@ def test_shared_worlds_answer_like_fresh_ones(hands):
         assert np.array_equal(check.shape_pose(0), pose0(frames2)) and not np.array_equal(pose0(frames2), pose0(frames))
 
 
+def test_worlds_of_a_hand_share_its_fcl_geometries_with_the_same_answers(hands):
+    """Every world of a hand uses the hand's FCL geometries made once (``hand_geometries``), and a world
+    whose shapes have geometries of their own gives the same witnesses bit for bit; a world outliving the
+    others that shared its geometries still answers (python-fcl objects hold their geometry)."""
+    import fcl
+
+    from p2popt.collision import fcl_geometry, hand_geometries
+
+    hand = hands("xhand")
+    obj = load_object("m4-nut")
+    pieces = [(np.asarray(p.vertices), np.asarray(p.faces)) for p in obj.pieces]
+    a = CollisionWorld(hand, pieces, table=True, self_pairs=default_self_pairs(hand))
+    b = CollisionWorld(hand, pieces, table=True, self_pairs=default_self_pairs(hand))
+    own = CollisionWorld(hand, pieces, table=True, self_pairs=default_self_pairs(hand))
+    own._shape_objs = [fcl.CollisionObject(fcl_geometry(s), fcl.Transform()) for s in hand.shapes]
+    assert hand_geometries(hand) is hand_geometries(hand) and len(hand_geometries(hand)) == len(hand.shapes)
+    del b
+    rng = np.random.default_rng(3)
+    for _ in range(10):
+        T = np.eye(4)
+        T[:3, 3] = obj.mesh.centroid + rng.normal(0.0, 0.03, 3)
+        frames = hand.frame_poses(T, rng.uniform(hand.lower, hand.upper))
+        got, want = [], []
+        for world, out in ((a, got), (own, want)):
+            world.set_frame_poses(frames)
+            out += [(w.shape, w.other, w.distance, *w.p_hand, *w.p_other) for w in world.witnesses(activation=0.05)]
+            out.append(tuple(world.penetration().values()))
+        assert got == want and len(got) > 1
+
+
 def test_object_penetration_is_the_deepest_object_pair(hands):
     """``object_penetration`` (only pairs whose spheres and loose boxes meet are measured) equals
     ``max(0, -min_distance(every shape, activation=0))`` and the ``"object"`` figure of ``penetration``,

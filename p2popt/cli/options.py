@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import os
 import warnings
 from pathlib import Path
 
@@ -212,6 +213,14 @@ solver_option = click.option(
 )
 
 
+#: ``--workers``: processes a solve's starts and trajectories run on (the same result with any number).
+workers_option = click.option(
+    "--workers", default=min(2, os.cpu_count() or 1), show_default=True, type=click.IntRange(1, 4096),
+    help="Processes solving the starts and the approach trajectories (forked; 1: this process only). "
+    "The result is the same with any number.",
+)
+
+
 def solve_options(mu_check: str, rounds: int, starts: int = 16):
     """Options shared by the ``solve`` commands (starts, seed, output, friction, contacts, rounds, Hessian);
     ``rounds`` and ``starts`` are the problem's defaults (its settings and its registry entry).
@@ -246,6 +255,7 @@ def solve_options(mu_check: str, rounds: int, starts: int = 16):
                     help="IPOPT Hessian.",
                 ),
                 solver_option,
+                workers_option,
             ]
         ):
             f = opt(f)

@@ -48,7 +48,7 @@ def solve() -> None:
 def solve_precise_cmd(
     object_, table, scale, hand, hand_config, starts, seed, out, mu, contacts, rounds, hessian, solver, rep,
     show_viewer=False, html_path=None, validate=False, mass=0.1, design=None, phys=None, phys_weight=1e-3,
-    arm=None, base="-0.45,0,0", mount=None,
+    arm=None, base="-0.45,0,0", mount=None, workers=1,
 ):
     """Thumb-index precision grasps minimising E_precise = ||G c|| (plus w E_phys with --phys)."""
     if phys and not design:
@@ -78,7 +78,7 @@ def solve_precise_cmd(
         else:
             problem = build_grasp_problem("precise", h, obj, arm_hand=ah, **options)
     run_solve(rep, "precise", problem, h, obj, starts, seed, out, table, validate, mass, show_viewer, html_path,
-              t.elapsed, arm_hand=ah)
+              t.elapsed, arm_hand=ah, workers=workers)
 
 
 @solve.command("power")
@@ -91,7 +91,7 @@ def solve_precise_cmd(
 @report_options(json=True)
 def solve_power_cmd(
     object_, table, scale, hand, hand_config, starts, seed, out, mu, contacts, rounds, hessian, solver, rep,
-    show_viewer=False, html_path=None, validate=False, mass=0.1, arm=None, base="-0.45,0,0", mount=None,
+    show_viewer=False, html_path=None, validate=False, mass=0.1, arm=None, base="-0.45,0,0", mount=None, workers=1,
 ):
     """All-finger power grasps: DFC force-closure energy ||G c|| (Liu et al. 2021), palm included."""
     table = table or arm is not None
@@ -101,7 +101,7 @@ def solve_power_cmd(
         problem = build_grasp_problem("power", h, obj, arm_hand=ah, contacts_per_finger=contacts, mu=mu,
                                       rounds=rounds, hessian=hessian, solver=solver)
     run_solve(rep, "power", problem, h, obj, starts, seed, out, table, validate, mass, show_viewer, html_path,
-              t.elapsed, arm_hand=ah)
+              t.elapsed, arm_hand=ah, workers=workers)
 
 
 def arm_hand_or_none(arm, base, mount, hand, obj):
@@ -137,19 +137,35 @@ def build_grasp_problem(name: str, hand, obj, arm_hand=None, **options):
 
 
 def run_solve(rep, name, problem, hand, obj, starts, seed, out, table, validate, mass, show_viewer, html_path,
-              build_s: float = 0.0, arm_hand=None):
-    """Solve (progress: starts done, valid so far), attach trajectories, validate when asked, report."""
+              build_s: float = 0.0, arm_hand=None, workers: int = 1):
+    """Solve (progress: starts done, valid so far), attach trajectories, validate when asked, report.
+
+    With ``workers > 1`` the starts are solved in forked processes (:func:`solve_forked`) while this one
+    builds the approach problem of a precision grasp's trajectories, which then run on the workers too.
+    """
     timings = {"build_s": build_s}
+    approach: list = []  # built while the workers solve the starts
+    # on an arm every valid grasp gets its motion (the arm executes it); a free hand: the best three
+    n_traj = None if arm_hand is not None else TRAJECTORY_GRASPS
+
+    def build_approach() -> None:
+        from p2popt.problems.trajectories import approach_problem_for
+
+        approach.append(approach_problem_for(name, hand, obj, table=problem.table))
+
+    pinch = arm_hand is None and get_problem(name, kind="grasp").tracks == "pinch"
     with rep.task(f"solve {name}", total=starts, unit="starts") as t:
-        result = problem.solve(starts=starts, seed=seed, progress=lambda k, g: t.advance(valid=int(g.valid)))
+        result = solve_forked(problem, starts, seed, workers, progress=lambda k, g: t.advance(valid=int(g.valid)),
+                              meanwhile=build_approach if pinch else None)
     timings["solve_s"] = t.elapsed
     t0 = rep.elapsed
     result = with_squeeze(result, hand, obj, mass)
     timings["squeeze_s"] = rep.elapsed - t0
     t0 = rep.elapsed
-    # on an arm every valid grasp gets its motion (the arm executes it); a free hand: the best three
-    n_traj = len(result.valid) if arm_hand is not None else TRAJECTORY_GRASPS
-    result = with_squeeze(with_trajectories(result, hand, obj, rep, max_grasps=n_traj), hand, obj, mass)
+    if n_traj is None:
+        n_traj = len(result.valid)
+    result = with_squeeze(with_trajectories(result, hand, obj, rep, max_grasps=n_traj, workers=workers,
+                                            approach=approach), hand, obj, mass)
     timings["trajectories_s"] = rep.elapsed - t0
     if arm_hand is not None:
         t0 = rep.elapsed
@@ -179,9 +195,11 @@ def with_squeeze(result, hand, obj, mass: float):
     return attach_squeeze(result, hand, obj, ForceSettings(mass=mass, protocol="table" if obj.on_table else "free"))
 
 
-def with_trajectories(result, hand, obj, rep, max_grasps: int = TRAJECTORY_GRASPS):
+def with_trajectories(result, hand, obj, rep, max_grasps: int = TRAJECTORY_GRASPS, workers: int = 1,
+                      approach=()):
     """Attach the approach trajectories (open -> pre-grasp -> grasp -> squeeze) of the best valid grasps,
-    with a progress line (grasps done, trajectories found).
+    with a progress line (grasps done, trajectories found); on ``workers`` forked processes, with the
+    approach problems already built in ``approach`` (:func:`p2popt.problems.trajectories.attach_trajectories`).
     """
     from p2popt.problems.trajectories import attach_trajectories
 
@@ -190,9 +208,44 @@ def with_trajectories(result, hand, obj, rep, max_grasps: int = TRAJECTORY_GRASP
         return result
     with rep.task("approach trajectories", total=n, unit="grasps") as t:
         result = attach_trajectories(
-            result, hand, obj, max_grasps=max_grasps, progress=lambda g, res: t.advance(ok=int(res.success))
+            result, hand, obj, max_grasps=max_grasps, progress=lambda g, res: t.advance(ok=int(res.success)),
+            workers=workers, approach=approach,
         )
     return result
+
+
+#: Fewest starts per worker process of a forked solve (fewer: fewer workers; one: no fork).
+MIN_STARTS_PER_WORKER = 4
+
+
+def solve_forked(problem, starts: int, seed: int, workers: int, progress=None, meanwhile=None):
+    """``problem.solve(starts=starts, seed=seed)`` with its starts solved in up to ``workers`` forked
+    processes (at least :data:`MIN_STARTS_PER_WORKER` starts each), which inherit the built problem; the
+    records are then ranked here as one solve ranks them (``solve(..., solved=records)``). A start's record
+    depends only on its index and the seed, so the result is the same as solving in this process (timings
+    aside). ``progress(k, grasp)`` is called as starts finish; ``meanwhile()`` runs in this process while
+    the workers solve (without workers it is not called). A problem whose ``solve`` takes no ``solved``
+    records, fewer starts or a platform that cannot fork: solved here.
+    """
+    import inspect
+
+    from p2popt.parallel import can_fork, fork_map
+
+    n = min(int(workers), starts // MIN_STARTS_PER_WORKER)
+    if n <= 1 or not can_fork() or "solved" not in inspect.signature(problem.solve).parameters:
+        return problem.solve(starts=starts, seed=seed, progress=progress)
+    solved = {}
+    for k, g in fork_map(_solve_start, (problem, seed), range(starts), n, ignore_sigint=True, meanwhile=meanwhile):
+        solved[k] = g
+        if progress is not None:
+            progress(k, g)
+    return problem.solve(starts=starts, seed=seed, solved=solved)
+
+
+def _solve_start(state, k: int):
+    """Start ``k`` of a forked solve (:func:`solve_forked`), in a worker."""
+    problem, seed = state
+    return problem.solve_start(k, seed)
 
 
 def with_arm_motions(result, arm_hand, obj, rep):

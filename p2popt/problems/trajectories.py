@@ -72,6 +72,8 @@ def attach_trajectories(
     settings: ApproachSettings | None = None,
     max_grasps: int | None = None,
     progress: Callable[[Grasp, ApproachResult], None] | None = None,
+    workers: int = 1,
+    approach: Sequence[ApproachProblem] = (),
 ) -> SolveResult:
     """Compute the approach trajectory of the valid grasps of a solve and return the new result.
 
@@ -86,7 +88,13 @@ def attach_trajectories(
         settings: approach settings (default: :class:`ApproachSettings`, and for power grasps
             lateral deviation as a cost and a 1 mm penetration bound).
         max_grasps: only the best ``max_grasps`` valid grasps (default all).
-        progress: called after each grasp.
+        progress: called after each grasp (in the order they finish).
+        workers: solve the trajectories in this many forked processes (:func:`p2popt.parallel.fork_map`;
+            where processes cannot be forked, or with one grasp, in this one). A trajectory depends only
+            on its grasp and the approach problem, so the result is the same.
+        approach: approach problems already built (:func:`approach_problem_for`) for this hand, object
+            and table: one whose tracked fingers and settings are the ones a grasp needs is used instead
+            of building it again.
     """
     valid = [g for g in result.grasps if g.valid]
     if max_grasps is not None:
@@ -96,26 +104,65 @@ def attach_trajectories(
     table = bool(result.settings.get("table", obj.on_table))
     tracks_kind = get_problem(result.problem, kind="grasp").tracks
     problems: dict[tuple[str, ...], ApproachProblem] = {}  # one NLP per set of tracked fingers
-    done: dict[int, ApproachResult] = {}
+    tasks = []  # (grasp, its problem's fingers, its tracked points)
     for g in valid:
         fingers = tuple(f for f in hand.fingers if any(c.finger == f for c in g.contacts))
         if tracks_kind == "pinch":
             fingers = ("thumb", "index")
         if fingers not in problems:
-            problems[fingers] = approach_problem_for(result.problem, hand, obj, settings, table, fingers)
+            problems[fingers] = next(
+                (a for a in approach if _fits(a, hand, obj, table, fingers, settings, result.problem)), None
+            ) or approach_problem_for(result.problem, hand, obj, settings, table, fingers)
         problem = problems[fingers]
-        tracked = tracks_for(result.problem, hand, g, problem.settings)
-        res = problem.solve(g.world_T_wrist, np.asarray(g.q), tracked)
-        done[g.start] = res
-        if progress is not None:
-            progress(g, res)
+        tasks.append((g, fingers, tracks_for(result.problem, hand, g, problem.settings)))
+    done: dict[int, ApproachResult] = {}
+    by_start = {g.start: g for g, _, _ in tasks}
+    from p2popt.parallel import can_fork, fork_map
+
+    if workers > 1 and len(tasks) > 1 and can_fork():
+        items = [(g.start, np.asarray(g.world_T_wrist), np.asarray(g.q), fingers, tracked)
+                 for g, fingers, tracked in tasks]
+        for _, (start, res) in fork_map(_solve_approach, problems, items, workers, ignore_sigint=True):
+            done[start] = res
+            if progress is not None:
+                progress(by_start[start], res)
+    else:
+        for g, fingers, tracked in tasks:
+            res = problems[fingers].solve(g.world_T_wrist, np.asarray(g.q), tracked)
+            done[g.start] = res
+            if progress is not None:
+                progress(g, res)
+    problem = problems[tasks[-1][1]]  # the settings of the last grasp's problem, as before
     grasps = tuple(
         replace(g, trajectory=done[g.start].trajectory) if g.start in done and done[g.start].success else g
         for g in result.grasps
     )
     extra = {
         **result.extra,
-        "trajectories": {str(k): v.summary() for k, v in done.items()},
+        "trajectories": {str(g.start): done[g.start].summary() for g, _, _ in tasks},
         "trajectory_settings": asdict(problem.settings),
     }
     return replace(result, grasps=grasps, extra=extra)
+
+
+def _solve_approach(problems: dict, item: tuple) -> tuple[int, ApproachResult]:
+    """One grasp's approach in a forked process: ``(start, result)``."""
+    start, world_T_wrist, q, fingers, tracked = item
+    return start, problems[fingers].solve(world_T_wrist, q, tracked)
+
+
+def _fits(
+    problem: ApproachProblem, hand: Hand, obj: GraspObject, table: bool, fingers: tuple[str, ...],
+    settings: ApproachSettings | None, kind: str,
+) -> bool:
+    """Whether an already built approach problem is the one :func:`approach_problem_for` would build for
+    grasps of problem ``kind`` tracking ``fingers`` (same hand, object, table, fingers and settings).
+    """
+    normal = get_problem(kind, kind="grasp").tracks == "normal"
+    if settings is None:
+        settings = (ApproachSettings(lateral_hard=False, penetration_max=POWER_PENETRATION_MAX) if normal
+                    else ApproachSettings())
+    moving = tuple(hand.fingers) if normal else fingers
+    return (problem.hand is hand and problem.obj is obj and problem.table == table
+            and problem.tracked_fingers == fingers and problem.moving_fingers == moving
+            and problem.settings == settings)
