@@ -98,9 +98,11 @@ def run(js: JobSet, t_start: float) -> dict:
     """One batch in this process; CPU counted from the process start (imports included).
 
     Phases (wall, from ``t_start``, this process's start): ``startup`` = interpreter, imports and the
-    batch's setup in the parent (hands, objects, problem builds, compiled copies loaded or compiled:
-    :func:`p2popt.batch._prebuild`, which :func:`~p2popt.batch.run_batch` would otherwise do first),
-    ``solve`` = the rest of the batch call (the workers solving, checking and writing every job).
+    batch's setup in the parent before its first worker is forked (``BatchSummary.setup_seconds``: the
+    hand, the objects and the first problem's build with its compiled copy; the other builds overlap the
+    first worker's solves, :data:`p2popt.batch.OVERLAP_BUILDS`; in a tree without it, every build,
+    :func:`p2popt.batch._prebuild`, timed apart), ``solve`` = the rest of the batch call (the workers
+    solving, checking and writing every job).
     """
     t_imports = time.perf_counter()
     from p2popt import batch
@@ -118,7 +120,8 @@ def run(js: JobSet, t_start: float) -> dict:
     jobs = plan(js.problem, [js.hand], js.objects, js.seeds, starts=js.starts, trajectories=js.trajectories,
                 solver=js.solver)  # imports the problem's modules
     t_setup, cpu_setup0 = time.perf_counter(), _cpu()
-    if js.workers > 1 and can_fork():
+    overlap = hasattr(batch, "OVERLAP_BUILDS")  # run_batch reports its setup (the part before any worker)
+    if js.workers > 1 and can_fork() and not overlap:
         batch._prebuild(jobs)  # what run_batch does first; timed apart (run_batch finds it all cached)
     t_solve, cpu_solve0 = time.perf_counter(), _cpu()
     with tempfile.TemporaryDirectory() as out:
@@ -126,6 +129,9 @@ def run(js: JobSet, t_start: float) -> dict:
         t_end, cpu = time.perf_counter(), _cpu()
         errors = [o.message for o in summary.outcomes if o.status == "error"]
         results = [SolveResult.load(p) for p in sorted(Path(out).rglob("seed*.json"))]
+    if overlap and summary.setup_seconds is not None:  # the batch's serial part: until its first worker
+        t_solve += summary.setup_seconds
+        cpu_solve0 += summary.setup_cpu_seconds
     phases = {
         "interpreter_s": t_imports - t_start,
         "imports_s": t_setup - t_imports,

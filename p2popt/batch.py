@@ -14,7 +14,6 @@ on; a job whose solve finds no valid grasp is a normal outcome (its result file 
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import json
 import os
@@ -155,12 +154,18 @@ class BatchSummary:
             task to run (the batch's tail, once fewer tasks than workers are left) [s]; ``None`` for
             the other backends. ``idle_worker_seconds / (workers * seconds)`` is the share of the
             workers left idle by the scheduling (not by other load on the machine).
+        setup_seconds: with worker processes, the wall time [s] before the first worker was forked
+            (checking the result files, the imports the jobs need, the first problem's build; with
+            :data:`OVERLAP_BUILDS` off, every build), during which no worker runs; ``None`` otherwise.
+        setup_cpu_seconds: this process's CPU time [s] over the same span.
     """
 
     outcomes: tuple[JobOutcome, ...]
     interrupted: bool = False
     seconds: float = 0.0
     idle_worker_seconds: float | None = None
+    setup_seconds: float | None = None
+    setup_cpu_seconds: float | None = None
 
     def count(self, status: str) -> int:
         """Number of outcomes with this status."""
@@ -576,6 +581,13 @@ def run_batch(
         done(o)
     interrupted = False
     idle: list[float] = []
+    setup: list[float] = []  # the first fork's (wall, this process's CPU) since the start
+    cpu0 = time.process_time()
+
+    def forking() -> None:
+        if not setup:
+            setup.extend((time.perf_counter() - t0, time.process_time() - cpu0))
+
     try:
         if backend == "dask":
             _run_dask(todo, out, workers, scheduler, done, chunk_starts)
@@ -584,10 +596,11 @@ def run_batch(
             for job in todo:
                 done(run_job(job, out))
         else:
-            interrupted = _run_processes(todo, out, workers, done, chunk_starts, idle)
+            interrupted = _run_processes(todo, out, workers, done, chunk_starts, idle, forking)
     except KeyboardInterrupt:
         interrupted = True
-    return BatchSummary(tuple(outcomes), interrupted, time.perf_counter() - t0, sum(idle) if idle else None)
+    return BatchSummary(tuple(outcomes), interrupted, time.perf_counter() - t0, sum(idle) if idle else None,
+                        *(setup or (None, None)))
 
 
 def _prebuild(todo: Sequence[BatchJob]) -> None:
@@ -599,13 +612,22 @@ def _prebuild(todo: Sequence[BatchJob]) -> None:
     building fails is left to its worker, which records the error. A problem whose SQP iteration
     budget in the batch (:func:`iteration_budget`) is at least its kind's :data:`COMPILE_MIN_ITERATIONS` gets its
     SQP derivatives compiled when the disk cache has no copy (every built problem uses a cached copy;
-    the outputs are the same).
+    the outputs are the same). A process batch does the same one problem at a time
+    (:func:`_prebuild_plan`, :func:`_prebuild_one`), its first workers solving meanwhile.
+    """
+    for key, compile_ in _prebuild_plan(todo).items():
+        _prebuild_one(key, compile_)
+
+
+def _prebuild_plan(todo: Sequence[BatchJob]) -> dict[tuple, bool]:
+    """Import what the jobs' post-processing needs (the squeeze, trajectories, validation) and return the
+    problems to build here, ``{build key: compile its SQP derivatives when the cache has none}``, in the
+    order the jobs first need them (none when there are more than :data:`PREBUILD_MAX`).
     """
     budget: dict[tuple, int] = {}
     for j in todo:
         key = _build_key(j)
         budget[key] = budget.get(key, 0) + iteration_budget(j)
-    keys = list(budget) if len(budget) <= PREBUILD_MAX else []
     for job in todo[:1]:
         spec = get_problem(job.problem, kind="grasp")
         if spec.squeeze:
@@ -616,13 +638,23 @@ def _prebuild(todo: Sequence[BatchJob]) -> None:
             import p2popt.problems.trajectories  # noqa: F401
         if job.validate:
             import p2popt.sim.validate  # noqa: F401
-    for key in keys:
-        try:
-            problem = _built(*key, _file_stamp(key[2]))[2]
-        except Exception:  # noqa: BLE001, S112 - the worker running the job records the error
-            continue
-        if budget[key] >= COMPILE_MIN_ITERATIONS.get(key[0], min(COMPILE_MIN_ITERATIONS.values())):
-            _compile_solver(problem, build=True)
+    if len(budget) > PREBUILD_MAX:
+        return {}
+    floor = min(COMPILE_MIN_ITERATIONS.values())
+    return {key: n >= COMPILE_MIN_ITERATIONS.get(key[0], floor) for key, n in budget.items()}
+
+
+def _prebuild_one(key: tuple, compile_: bool) -> None:
+    """Build the problem of build key ``key`` into the :func:`_built` cache (compiling its SQP derivatives
+    with ``compile_`` when the disk cache has no copy); a build that fails is left to the worker running
+    the job, which records the error.
+    """
+    try:
+        problem = _built(*key, _file_stamp(key[2]))[2]
+    except Exception:  # noqa: BLE001 - the worker running the job records the error
+        return
+    if compile_:
+        _compile_solver(problem, build=True)
 
 
 def iteration_budget(job: BatchJob) -> int:
@@ -687,23 +719,52 @@ class _Open:
     errors: list[ChunkOutcome] = field(default_factory=list)
 
 
-def _run_processes(
-    todo: Sequence[BatchJob], out: Path, workers: int, done, chunk_starts: int | None, idle: list[float]
-) -> bool:
-    """Run the jobs on worker processes, forked after :func:`_prebuild`; ``True`` when interrupted.
+#: A process batch forks its first ``workers - 1`` workers as soon as the first job's problem is built and
+#: builds the others while they solve (``False``: every problem is built before any worker is forked).
+OVERLAP_BUILDS = True
 
-    ``workers`` tasks run at a time (and one more per worker waits in the pool's queue): the last task
-    (:func:`finish_job`) of a job whose chunks have all arrived first, else the next chunk
-    (:func:`solve_chunk`) of the earliest started job, else a new job (its first chunk, or the whole job
-    by :func:`run_job` when :func:`chunk_plan` leaves it unsplit). A chunk that fails makes its job an
+
+@dataclass
+class _Slot:
+    """One worker process of a process batch: a pool of one process, forked at its first task, that
+    inherits the problems built in this process by then (``have``; ``None`` before it is forked), the
+    tasks submitted to it and not yet handled (``live``), and whether it takes no more tasks (``retiring``:
+    no task left that it has the problem of; once its tasks are back it is replaced by a fresh fork).
+    """
+
+    pool: Any = None
+    have: frozenset | None = None
+    live: set = field(default_factory=set)
+    retiring: bool = False
+
+
+def _run_processes(
+    todo: Sequence[BatchJob], out: Path, workers: int, done, chunk_starts: int | None, idle: list[float],
+    forking: Callable[[], None] = lambda: None,
+) -> bool:
+    """Run the jobs on worker processes forked from this one; ``True`` when interrupted.
+
+    Each worker is a pool of one process (:class:`_Slot`), so a task goes to a worker that inherited its
+    problem. This process builds the jobs' problems (:func:`_prebuild_plan`) one at a time in the order the
+    jobs need them; with :data:`OVERLAP_BUILDS` it forks ``workers - 1`` workers once the first is built,
+    which solve its jobs while it builds the rest (one core each), and the last worker once every problem is
+    built. A worker that has no task left whose problem it has takes no more and is replaced by a fresh
+    fork (which has every problem built by then) once its tasks are back. A problem is built once in this
+    process whichever worker solves it, and a result depends only on its job, seed and start, so the
+    files are the same whichever worker ran what.
+
+    Two tasks are kept per worker (one running, one queued): the last task (:func:`finish_job`) of a job
+    whose chunks have all arrived first, else the next chunk (:func:`solve_chunk`) of the earliest started
+    job, else a new job (its first chunk, or the whole job by :func:`run_job` when :func:`chunk_plan`
+    leaves it unsplit), among the tasks whose problem the worker has. A chunk that fails makes its job an
     ``error`` outcome naming the first of its chunks that failed, once its running chunks are back (its
-    other chunks are dropped). On Ctrl-C no new job starts, but the started jobs'
-    chunks and last tasks still run, so every started job is written and recorded (tasks already queued
-    in the pool, at most one per worker, still start). A worker process that dies (a crash in native
-    code, the system killing it) breaks the pool: a new pool runs the tasks then in flight again one at
-    a time, and the one that kills its worker alone becomes its job's ``error`` outcome
-    (:data:`WORKER_DIED`; no file, so a rerun solves it again).
-    The worker-seconds without a task are appended to ``idle``.
+    other chunks are dropped). On Ctrl-C no new job starts, but the started jobs' chunks and last tasks
+    still run, so every started job is written and recorded. A worker process that dies (a crash in
+    native code, the system killing it) breaks its pool: a new one runs the tasks then in flight on it
+    again one at a time (with no other task running), and the one that kills its worker alone becomes
+    its job's ``error`` outcome (:data:`WORKER_DIED`; no file, so a rerun solves it again).
+    The worker-seconds without a task (a worker not yet forked counts) are appended to ``idle``;
+    ``forking()`` is called before each worker is forked.
     """
     from concurrent.futures import FIRST_COMPLETED, Future, wait
     from concurrent.futures.process import BrokenProcessPool
@@ -714,8 +775,10 @@ def _run_processes(
     if len(todo) == 1 and len(ranges[todo[0]]) == 1:  # one task: no worker processes
         idle.append((workers - 1) * _timed(lambda: done(run_job(todo[0], out))))
         return False
-    if can_fork():
-        _prebuild(todo)
+    builds = _prebuild_plan(todo) if can_fork() else {}  # build key -> compile
+    key_of = {job: _build_key(job) for job in todo}
+    pending = [k for k in dict.fromkeys(key_of[j] for j in todo) if k in builds]  # not built yet, in order
+    built: set = set()
     queue = list(reversed(todo))  # jobs not started, the next one last
     opened: dict[BatchJob, _Open] = {}
     finishing: list[BatchJob] = []
@@ -725,40 +788,73 @@ def _run_processes(
     suspects: list = []  # tasks in flight when a worker died, run again one at a time
     dead: set = set()  # jobs whose task killed a worker: an error; their other tasks are dropped
 
-    def submit(pool, job, fn, *args):
+    def has(slot: _Slot, job: BatchJob) -> bool:
+        """Whether the slot's worker inherited the job's problem (or will build it itself: not prebuilt)."""
+        return key_of[job] not in builds or key_of[job] in (slot.have if slot.have is not None else built)
+
+    def submit(slot: _Slot, job, fn, *args):
+        if slot.pool is None:
+            forking()
+            if clock[0] is None:  # idle worker time is counted from the first fork
+                clock[0] = time.perf_counter()
+            slot.pool, slot.have = worker_pool(1), frozenset(built)
         try:
-            f = pool.submit(fn, *args)
+            f = slot.pool.submit(fn, *args)
         except BrokenProcessPool as exc:  # the pool broke since the last look: the task joins those in flight
             f = Future()
             f.set_exception(exc)
         task_of[f] = (job, fn, args)
+        slot.live.add(f)
         return f
 
-    def next_task(pool):
+    def any_live() -> bool:
+        return any(sl.live for sl in slots)
+
+    def next_task(slot: _Slot):
+        """Submit the next task this slot's worker can run; ``None`` when there is none (then a worker that
+        lacks the problem of a task left is retired).
+        """
         while suspects and suspects[0][0] in dead:
             suspects.pop(0)
         if suspects:
-            return submit(pool, *suspects.pop(0)) if not live else None
-        if finishing:
-            job = finishing.pop(0)
+            if any_live():
+                return None
+            pick = next((t for t in suspects if has(slot, t[0])), None)
+            if pick is None:
+                slot.retiring = True
+                return None
+            suspects.remove(pick)
+            return submit(slot, *pick)
+        job = next((j for j in finishing if has(slot, j)), None)
+        if job is not None:
+            finishing.remove(job)
             arrived = sorted(opened.pop(job).arrived, key=lambda c: c.lo)
-            return submit(pool, job, finish_job, job, out, arrived)
+            return submit(slot, job, finish_job, job, out, arrived)
+        left = False
         for job, st in opened.items():
             if st.left and not st.failed:
+                if not has(slot, job):
+                    left = True
+                    continue
                 st.running += 1
                 lo, hi = st.left.pop(0)
-                return submit(pool, job, solve_chunk, job, lo, hi)
+                return submit(slot, job, solve_chunk, job, lo, hi)
         if queue and not (interrupted or asked):
-            job = queue.pop()
-            if len(ranges[job]) == 1:
-                return submit(pool, job, run_job, job, out)
-            opened[job] = _Open(list(ranges[job]))
-            return next_task(pool)
+            i = next((i for i in range(len(queue) - 1, -1, -1) if has(slot, queue[i])), None)
+            if i is not None:
+                job = queue.pop(i)
+                if len(ranges[job]) == 1:
+                    return submit(slot, job, run_job, job, out)
+                opened[job] = _Open(list(ranges[job]))
+                return next_task(slot)
+            left = True
+        if (left or finishing) and slot.have is not None and not slot.have >= built:
+            slot.retiring = True  # a fresh fork would have the problems it lacks
         return None
 
-    def broken(futures, alone: bool) -> None:
-        """The pool broke (a worker died): of the tasks in ``futures``, those that finished arrive; the
-        others ran with the one that killed it or waited behind it. Run together with others they are
+    def broken(slot: _Slot, futures, alone: bool) -> None:
+        """The slot's pool broke (its worker died): of the tasks in ``futures``, those that finished arrive;
+        the others ran with the one that killed it or waited behind it. Run together with others they are
         run again one at a time; the one that breaks a pool alone is its job's error.
         """
         for f in futures:
@@ -798,45 +894,64 @@ def _run_processes(
         if not st.left and st.running == 0:
             finishing.append(result.job)
 
+    def close(slot: _Slot) -> None:
+        if slot.pool is not None:
+            slot.pool.shutdown(wait=True, cancel_futures=True)
+        slot.pool, slot.have, slot.live, slot.retiring = None, None, set(), False
+
     n = min(workers, sum(len(r) for r in ranges.values()))
+    early = n - 1 if OVERLAP_BUILDS else 0  # workers forked before every problem is built
+    slots = [_Slot() for _ in range(n)]
     # a Ctrl-C only sets `asked` while the loop runs, so it never lands between taking a finished task
     # off `live` and recording it (its file written, its outcome lost to the summary and the manifest)
-    with deferred_interrupt() as asked, contextlib.ExitStack() as stack:
-        pool = stack.enter_context(worker_pool(n))
-        live: set = set()  # submitted, not yet handled
-        t = time.perf_counter()
-        while True:
-            try:
-                interrupted = interrupted or bool(asked)
+    clock: list[float | None] = [None]  # the end of the last interval counted in `idle`
+    with deferred_interrupt() as asked:
+        try:
+            while True:
                 try:
-                    for f in [f for f in live if f.done()]:  # also those an interrupt skipped over
-                        result = f.result()
-                        live.discard(f)
-                        task_of.pop(f, None)
-                        arrive(result)
-                except BrokenProcessPool:  # a worker died: the pool and every task in it are gone
-                    flight = list(live)
-                    live.clear()
-                    broken(flight, alone=len(flight) == 1)
-                    pool.shutdown(wait=True, cancel_futures=True)
-                    pool = stack.enter_context(worker_pool(n))
-                    continue
-                # one task queued per worker beyond the running ones: a worker that finishes takes the
-                # next task at once instead of waiting for this process to be scheduled and submit it
-                while len(live) < 2 * n:
-                    f = next_task(pool)
-                    if f is None:
-                        break
-                    live.add(f)
-                if not live:
-                    break
-                busy = min(len(live), workers)
-                wait(live, return_when=FIRST_COMPLETED)
-                now = time.perf_counter()
-                idle.append((workers - busy) * (now - t))
-                t = now
-            except KeyboardInterrupt:  # raised by the progress callback (a Ctrl-C itself only sets `asked`)
-                interrupted = True
+                    interrupted = interrupted or bool(asked)
+                    for slot in slots:
+                        try:
+                            for f in [f for f in slot.live if f.done()]:  # also those an interrupt skipped over
+                                result = f.result()
+                                slot.live.discard(f)
+                                task_of.pop(f, None)
+                                arrive(result)
+                        except BrokenProcessPool:  # its worker died: the pool and every task in it are gone
+                            flight = list(slot.live)
+                            slot.live.clear()
+                            broken(slot, flight, alone=len(flight) == 1)
+                            close(slot)
+                    for i, slot in enumerate(slots):
+                        if slot.retiring and not slot.live:
+                            close(slot)
+                        if slot.pool is None and pending and (i >= early or not built):
+                            continue  # forked once every problem is built (or, early, the first one)
+                        # one task queued beyond the running one: the worker takes the next at once
+                        # instead of waiting for this process to be scheduled and submit it
+                        while not slot.retiring and len(slot.live) < 2 and next_task(slot) is not None:
+                            pass
+                    busy = sum(1 for sl in slots if sl.live)
+                    if pending and not (interrupted or asked):
+                        key = pending.pop(0)
+                        _prebuild_one(key, builds[key])
+                        built.add(key)
+                    else:
+                        pending.clear()
+                        if not any_live():
+                            if any(sl.retiring for sl in slots):
+                                continue
+                            break
+                        wait([f for sl in slots for f in sl.live], return_when=FIRST_COMPLETED)
+                    if clock[0] is not None:
+                        now = time.perf_counter()
+                        idle.append((workers - busy) * (now - clock[0]))
+                        clock[0] = now
+                except KeyboardInterrupt:  # raised by the progress callback (a Ctrl-C itself only sets `asked`)
+                    interrupted = True
+        finally:
+            for slot in slots:
+                close(slot)
     return interrupted or bool(asked)
 
 

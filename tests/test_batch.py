@@ -540,3 +540,45 @@ def test_a_chunk_that_kills_its_worker_makes_only_its_job_an_error(tmp_path, mon
     assert [p.name for p in tmp_path.rglob("seed*.json")] == ["seed0.json"]
     lines = [json.loads(x) for x in (tmp_path / "manifest.jsonl").read_text().splitlines()]
     assert sorted(x["status"] for x in lines) == ["error", "solved"]
+
+
+@pytest.mark.slow
+def test_the_first_worker_solves_while_the_other_problems_are_built(tmp_path, monkeypatch):
+    """With OVERLAP_BUILDS the first worker is forked once the first job's problem is built and solves its
+    jobs while this process builds the others (each once, in the order the jobs need them); the last
+    worker (and a replacement of the first, if it ran out of tasks it has the problem of) is forked after
+    every build; the files are those of a batch
+    that builds everything first, and of one process."""
+    import p2popt.parallel as parallel
+
+    jobs = plan("precise", ["xhand"], OBJECTS, [0, 1], starts=2, trajectories=False)
+    events: list = []
+    real_build, real_pool = batch._prebuild_one, parallel.worker_pool
+
+    def build(key, compile_):
+        events.append(("build", key[2]))
+        real_build(key, compile_)
+
+    def pool(n):
+        events.append(("fork", n))
+        return real_pool(n)
+
+    monkeypatch.setattr(batch, "_prebuild_one", build)
+    monkeypatch.setattr(parallel, "worker_pool", pool)
+    batch._built.cache_clear()
+    overlapped = run_batch(jobs, tmp_path / "overlap", workers=2)
+    assert events[:3] == [("build", OBJECTS[0]), ("fork", 1), ("build", OBJECTS[1])]
+    assert [e for e in events if e[0] == "build"] == [("build", o) for o in OBJECTS]
+    later = [e for e in events[3:] if e[0] == "fork"]  # the last worker, and the first one's replacement if
+    assert later[0] == ("fork", 1) and len(later) <= 2  # it was out of work while tasks it lacked were left
+    assert 0 < overlapped.setup_seconds < overlapped.seconds and overlapped.setup_cpu_seconds > 0
+    monkeypatch.setattr(batch, "OVERLAP_BUILDS", False)
+    events.clear()
+    batch._built.cache_clear()
+    first = run_batch(jobs, tmp_path / "first", workers=2)
+    assert [e[0] for e in events] == ["build", "build", "fork", "fork"]
+    one = run_batch(jobs, tmp_path / "one", workers=1)
+    assert overlapped.count("solved") == first.count("solved") == one.count("solved") == len(jobs)
+    for job in jobs:
+        want = _content(job.path(tmp_path / "one"))
+        assert _content(job.path(tmp_path / "overlap")) == want == _content(job.path(tmp_path / "first")), job.key
