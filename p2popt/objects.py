@@ -106,11 +106,22 @@ def winding_inside(triangles: np.ndarray, points: np.ndarray, chunk: int = 200_0
         out[lo : lo + step] = np.abs(w) > 0.5
     return out
 
+#: Two candidate faces are equally close to a point when their distances differ by at most this [m]
+#: (round-off: the same edge or vertex reached from two faces); the face facing the point wins.
+_TIE_DISTANCE = 1e-12
+#: Meshes with at most this many faces test every face for each closest-point query; larger ones cull.
+_DENSE_FACES = 4096
+#: Point x face pairs per vectorised pass of the closest-point test.
+_DENSE_CHUNK = 200_000
+
+
 @dataclass(frozen=True, eq=False)
 class _MeshQuery:
-    """What the normal and inside queries of a mesh need, made once: ``(F, 3, 3)`` triangles,
-    ``(F, 3)`` face normals and vertex indices, ``(V, 3)`` vertex normals, and whether the mesh is a
-    closed outward-oriented volume.
+    """What the closest-point, normal and inside queries of a mesh need, made once: ``(F, 3, 3)``
+    triangles ``(a, b, c)``, ``(F, 3)`` face normals and vertex indices, ``(V, 3)`` vertex normals,
+    whether the mesh is a closed outward-oriented volume, and per face the edge vectors
+    ``ab = b - a``, ``ac = c - a`` ``(F, 3)``, their Gram entries ``ab.ab, ab.ac, ac.ac`` ``(F,)``
+    [m^2], the centroid ``(F, 3)`` [m] and the largest corner distance from it ``(F,)`` [m].
     """
 
     triangles: np.ndarray
@@ -118,6 +129,121 @@ class _MeshQuery:
     faces: np.ndarray
     vertex_normals: np.ndarray
     is_volume: bool
+    ab: np.ndarray
+    ac: np.ndarray
+    gram: np.ndarray
+    centre: np.ndarray
+    radius: np.ndarray
+
+    @classmethod
+    def of(cls, triangles, face_normals, faces, vertex_normals, is_volume: bool) -> _MeshQuery:
+        tri = np.ascontiguousarray(triangles, dtype=float)
+        ab, ac = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+        centre = tri.mean(axis=1)
+        return cls(
+            triangles=tri,
+            face_normals=np.ascontiguousarray(face_normals, dtype=float),
+            faces=np.asarray(faces),
+            vertex_normals=np.ascontiguousarray(vertex_normals, dtype=float),
+            is_volume=bool(is_volume),
+            ab=ab,
+            ac=ac,
+            gram=np.stack([np.einsum("ij,ij->i", u, v) for u, v in ((ab, ab), (ab, ac), (ac, ac))]),
+            centre=centre,
+            radius=np.sqrt(np.max(np.einsum("fki,fki->fk", tri - centre[:, None], tri - centre[:, None]), axis=1)),
+        )
+
+
+def closest_on_triangles(
+    query: _MeshQuery, points: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Closest points of ``points`` ``(k, 3)`` [m] on a triangle set ``query`` (exact, every face).
+
+    Per face ``(a, b, c)`` the closest point of the triangle is found from the Voronoi region of ``p``
+    (Ericson, *Real-Time Collision Detection*, 5.1.5): with ``d1 = ab.ap``, ``d2 = ac.ap`` and the
+    same products taken from ``b`` and ``c`` (``d3 = d1 - ab.ab``, ``d4 = d2 - ab.ac``,
+    ``d5 = d1 - ab.ac``, ``d6 = d2 - ac.ac``), the regions are, first match first: vertex ``a``
+    (``d1 <= 0, d2 <= 0``), vertex ``b`` (``d3 >= 0, d4 <= d3``), edge ``ab`` (``vc = d1 d4 - d3 d2
+    <= 0, d1 >= 0, d3 <= 0``), vertex ``c`` (``d6 >= 0, d5 <= d6``), edge ``ac`` (``vb = d5 d2 - d1 d6
+    <= 0, d2 >= 0, d6 <= 0``), edge ``bc`` (``va = d3 d6 - d5 d4 <= 0, d4 - d3 >= 0, d5 - d6 >= 0``),
+    else the face's interior (``v = vb / (va + vb + vc)``, ``w = vc / (va + vb + vc)``); the closest
+    point is ``a + v ab + w ac``.
+
+    Faces within ``_TIE_DISTANCE`` of the smallest distance share the closest point (an edge or a
+    vertex): the one whose normal is most aligned with ``p - closest`` is reported (the face the
+    point is in front of), the first such face on a tie of that too; a point on the surface takes
+    the first closest face.
+
+    Small meshes test every face at once; on meshes over ``_DENSE_FACES`` faces each point tests only
+    the faces a bound leaves: a face's centroid ``m_f`` lies on it, so ``U = min_f |p - m_f|`` bounds
+    the distance from above, and ``|p - m_f| - r_f`` (``r_f`` the largest corner distance from
+    ``m_f``) bounds the distance to face ``f`` from below.
+
+    Returns:
+        ``(closest (k, 3) [m], distance (k,) [m], face (k,) int, barycentric (k, 3))``, the
+        barycentric coordinates of ``closest`` on ``triangles[face]``.
+    """
+    pts = np.asarray(points, dtype=float).reshape(-1, 3)
+    n_faces = len(query.radius)
+    if n_faces <= _DENSE_FACES:
+        step = max(1, _DENSE_CHUNK // n_faces)
+        parts = [_closest_among(query, pts[lo : lo + step], slice(None)) for lo in range(0, len(pts), step)]
+    else:
+        parts = []
+        for p in pts:
+            dc = np.linalg.norm(query.centre - p, axis=1)
+            parts.append(_closest_among(query, p[None], np.flatnonzero(dc - query.radius <= dc.min())))
+    if len(parts) == 1:
+        return parts[0]
+    return tuple(np.concatenate(col) for col in zip(*parts, strict=True))  # type: ignore[return-value]
+
+
+def _closest_among(
+    query: _MeshQuery, pts: np.ndarray, faces: slice | np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`closest_on_triangles` of ``pts`` ``(k, 3)`` over the faces ``faces`` (a slice or indices)."""
+    a, ab, ac = query.triangles[faces, 0], query.ab[faces], query.ac[faces]
+    g00, g01, g11 = query.gram[0, faces], query.gram[1, faces], query.gram[2, faces]
+    ap = pts[:, None, :] - a[None]  # (k, F, 3)
+    d1 = np.einsum("kfi,fi->kf", ap, ab)
+    d2 = np.einsum("kfi,fi->kf", ap, ac)
+    d3, d4 = d1 - g00, d2 - g01
+    d5, d6 = d1 - g01, d2 - g11
+    va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2
+    e, f = d4 - d3, d5 - d6
+    with np.errstate(divide="ignore", invalid="ignore"):
+        den = va + vb + vc
+        v, w = vb / den, vc / den  # the face's interior
+        # regions in reverse order of precedence: a later assignment overrides an earlier one
+        m = (va <= 0.0) & (e >= 0.0) & (f >= 0.0)  # edge bc
+        t = e / (e + f)
+        v, w = np.where(m, 1.0 - t, v), np.where(m, t, w)
+        m = (vb <= 0.0) & (d2 >= 0.0) & (d6 <= 0.0)  # edge ac
+        v, w = np.where(m, 0.0, v), np.where(m, d2 / g11, w)
+        m = (d6 >= 0.0) & (d5 <= d6)  # vertex c
+        v, w = np.where(m, 0.0, v), np.where(m, 1.0, w)
+        m = (vc <= 0.0) & (d1 >= 0.0) & (d3 <= 0.0)  # edge ab
+        v, w = np.where(m, d1 / g00, v), np.where(m, 0.0, w)
+        m = (d3 >= 0.0) & (d4 <= d3)  # vertex b
+        v, w = np.where(m, 1.0, v), np.where(m, 0.0, w)
+        m = (d1 <= 0.0) & (d2 <= 0.0)  # vertex a
+        v, w = np.where(m, 0.0, v), np.where(m, 0.0, w)
+    diff = ap - v[..., None] * ab - w[..., None] * ac  # p - closest
+    d = np.sqrt(np.einsum("kfi,kfi->kf", diff, diff))
+    d[~np.isfinite(d)] = np.inf  # a degenerate (zero-area) face whose interior formula failed
+    best = d.min(axis=1, keepdims=True)
+    rows = np.arange(len(pts))
+    pick = np.argmin(d, axis=1)
+    tied = d <= best + _TIE_DISTANCE
+    several = np.count_nonzero(tied, axis=1) > 1
+    if np.any(several & (best[:, 0] > _TIE_DISTANCE)):
+        facing = np.einsum("kfi,fi->kf", diff, query.face_normals[faces]) / np.maximum(d, _TIE_DISTANCE)
+        facing = np.where(tied, facing, -np.inf)
+        pick = np.where(several & (best[:, 0] > _TIE_DISTANCE), np.argmax(facing, axis=1), pick)
+    vp, wp = v[rows, pick], w[rows, pick]
+    face = np.arange(len(query.radius))[faces][pick]
+    closest = query.triangles[face, 0] + vp[:, None] * query.ab[face] + wp[:, None] * query.ac[face]
+    return closest, d[rows, pick], face, np.column_stack([1.0 - vp - wp, vp, wp])
 
 
 @dataclass(frozen=True, eq=False)
@@ -241,8 +367,11 @@ class GraspObject:
     def closest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Closest points on the real (non-convexified) mesh surface, with signed distances.
 
-        The sign comes from an inside test (ray casting) for watertight meshes and, for meshes with
-        holes, from the side of the closest face the query point is on.
+        The closest point is the exact nearest point over every face (:func:`closest_on_triangles`;
+        where an edge or vertex is shared, the face the point is in front of). The sign is the side of
+        that face for watertight meshes, with the winding number (:func:`winding_inside`) where the
+        closest point is on an edge or vertex or within 1 um; for meshes with holes, the side of the
+        closest face.
 
         Args:
             points: (k, 3) float query points in the world frame [m].
@@ -263,11 +392,9 @@ class GraspObject:
             raise BadInputError(f"closest() needs a finite (k, 3) array of points, got shape {query.shape}")
         if len(query) == 0:
             return np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3))
-        closest, distance, face_id = self._closest_points(query)
         smooth = self._smooth_query
+        closest, distance, face_id, bary = closest_on_triangles(smooth, query)
         face_normals = smooth.face_normals[face_id]
-        tri = smooth.triangles[face_id]
-        bary = trimesh.triangles.points_to_barycentric(tri, closest)
         normals = self._interpolated_normals(face_id, bary)
         side = np.einsum("ij,ij->i", query - closest, face_normals)
         if self.watertight:
@@ -285,15 +412,7 @@ class GraspObject:
         else:
             inside = side < 0.0
         signed = np.where(inside, -distance, distance)
-        return np.asarray(closest, dtype=float), np.asarray(signed, dtype=float), normals
-
-    def _closest_points(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Closest points ``(k, 3)``, unsigned distances ``(k,)`` and face indices ``(k,)`` on the
-        smooth-shaded mesh: ``trimesh.proximity.closest_point`` (its r-tree and k-d tree are cached on
-        that mesh).
-        """
-        close, dist, tid = trimesh.proximity.closest_point(self._smooth_mesh, points)
-        return np.asarray(close, dtype=float), np.asarray(dist, dtype=float), np.asarray(tid)
+        return closest, signed, normals
 
     @cached_property
     def _mesh_triangles(self) -> np.ndarray:
@@ -303,12 +422,9 @@ class GraspObject:
     @cached_property
     def _smooth_query(self) -> _MeshQuery:
         smooth = self._smooth_mesh
-        return _MeshQuery(
-            triangles=np.array(smooth.triangles, dtype=float),
-            face_normals=np.array(smooth.face_normals, dtype=float),
-            faces=np.array(smooth.faces),
-            vertex_normals=np.array(smooth.vertex_normals, dtype=float),
-            is_volume=bool(self.watertight and self.mesh.is_volume),
+        return _MeshQuery.of(
+            smooth.triangles, smooth.face_normals, smooth.faces, smooth.vertex_normals,
+            self.watertight and self.mesh.is_volume,
         )
 
     def _interpolated_normals(self, face_id: np.ndarray, bary: np.ndarray) -> np.ndarray:

@@ -619,28 +619,126 @@ def _winding_inside(mesh: trimesh.Trimesh, p: np.ndarray) -> bool:
     return bool(np.sum(2.0 * np.arctan2(det, den)) / (4.0 * np.pi) > 0.5)
 
 
-@pytest.mark.parametrize("name", ["m4-nut", "pen", "toast", "cylinder-30x80mm"])
-def test_closest_is_trimesh_closest_point_with_an_exact_sign(name):
-    """``closest`` answers what ``trimesh.proximity.closest_point`` answers on the smooth-shaded mesh
-    (points, distances, face choice and so the normals, bit for bit), and its inside test agrees
-    with the winding number and with the ray test for points more than 1 um off the surface.
+def _segment_closest(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Closest points ``(k, F, 3)`` of points ``(k, 1, 3)`` on segments ``a b`` ``(F, 3)`` (clamped projection)."""
+    ab = b - a
+    t = np.clip(np.einsum("kfi,fi->kf", p - a, ab) / np.einsum("fi,fi->f", ab, ab), 0.0, 1.0)
+    return a + t[..., None] * ab
+
+
+def _face_distances(triangles: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Distances ``(k, F)`` [m] of points to every triangle, an independent construction: the distance to
+    the face's plane when the point lies over the face (inside its three edges' in-plane half-planes),
+    else the nearest of the three clamped edge projections."""
+    a, b, c = triangles[:, 0], triangles[:, 1], triangles[:, 2]
+    n = np.cross(b - a, c - a)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    p = pts[:, None, :]
+    over = np.ones((len(pts), len(triangles)), dtype=bool)
+    edge = np.full(over.shape, np.inf)
+    for y, z in ((a, b), (b, c), (c, a)):
+        over &= np.einsum("kfi,fi->kf", p - y, np.cross(n, z - y)) >= 0.0
+        edge = np.minimum(edge, np.linalg.norm(p - _segment_closest(p, y, z), axis=2))
+    return np.where(over, np.abs(np.einsum("kfi,fi->kf", p - a, n)), edge)
+
+
+def _query_points(obj: GraspObject, seed: int, n: int) -> np.ndarray:
+    """``9 n`` points near, on and inside the surface, next to and on vertices and edges, and far away."""
+    rng = np.random.default_rng(seed)
+    m = obj.mesh
+    surface, _ = trimesh.sample.sample_surface(m, 2 * n, seed=seed)
+    corners = m.vertices[rng.integers(len(m.vertices), size=n)]
+    e = m.vertices[m.edges_unique[rng.integers(len(m.edges_unique), size=n)]]
+    t = rng.uniform(size=(n, 1))
+    edges = t * e[:, 0] + (1.0 - t) * e[:, 1]
+    size = obj.max_extent
+    return np.vstack([
+        surface, corners, edges,
+        surface + rng.normal(scale=1e-3, size=surface.shape),
+        surface + rng.normal(scale=1e-5, size=surface.shape),
+        corners + rng.normal(scale=3e-4, size=corners.shape),
+        edges + rng.normal(scale=3e-4, size=edges.shape),
+        rng.uniform(m.bounds[0], m.bounds[1], (n, 3)),  # inside and out, across the box
+        rng.normal(scale=2.0 * size, size=(n // 3, 3)),  # far away
+    ])
+
+
+@pytest.mark.parametrize(
+    "name",
+    ["m4-nut", "pen", "aa-battery", "toast", "asparagus", "sphere-30mm", "cube-40mm", "box-30x20x10mm",
+     "cylinder-30x80mm", "nut-10x5x6mm", "large-sphere"],
+)
+def test_closest_points_are_the_nearest_surface_points(name, tmp_path):
+    """``closest`` on every built-in (and a 5120-face sphere, which takes the culled path), at points near,
+    on, inside and far from the surface, next to and on edges and vertices:
+
+    * the distance is the smallest distance to any face (an independent per-face construction), and the
+      point lies on the face reported, at that distance, with the barycentric coordinates returned;
+    * against ``trimesh.proximity.closest_point``: never farther; the same distance where trimesh's own tie
+      rule does not apply (it swaps to the second-nearest face when the two squared distances differ by
+      less than 1e-8 m^2, i.e. up to tens of um apart at 0.1 mm, if that face faces the point better); the
+      same point and face where the nearest face is unique (runner-up 1e-9 m farther);
+    * the normals are the interpolated normals of the face reported; the sign is the winding number's and
+      trimesh's ray test's for points more than 1 um off the surface.
     """
-    obj = load_object(name)
-    rng = np.random.default_rng(3)
-    surface, _ = trimesh.sample.sample_surface(obj.mesh, 40, seed=4)
-    corners = obj.mesh.vertices[rng.integers(len(obj.mesh.vertices), size=20)]
-    pts = np.vstack(
-        [surface + rng.normal(scale=1e-3, size=surface.shape), corners + rng.normal(scale=2e-4, size=corners.shape)]
-    )
+    from p2popt.objects import closest_on_triangles
+
+    if name == "large-sphere":
+        path = tmp_path / "sphere.obj"
+        trimesh.creation.icosphere(subdivisions=4, radius=0.02).export(path)
+        obj = load_object(path)
+        assert len(obj.mesh.faces) > 4096
+    else:
+        obj = load_object(name)
+    pts = _query_points(obj, seed=len(name), n=12 if len(obj.mesh.faces) > 1000 else 30)
     close, signed, normals = obj.closest(pts)
+    query = obj._smooth_query
+    own, dist, face, bary = closest_on_triangles(query, pts)
+    assert np.array_equal(own, close) and np.array_equal(dist, np.abs(signed))
+    per_face = _face_distances(query.triangles, pts)
+    order = np.sort(per_face, axis=1)
+    np.testing.assert_allclose(dist, order[:, 0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(pts - close, axis=1), dist, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(np.einsum("ij,ijk->ik", bary, query.triangles[face]), close, rtol=0, atol=1e-15)
+    assert np.all(bary >= -1e-12) and np.allclose(bary.sum(axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(per_face[np.arange(len(pts)), face], dist, rtol=0, atol=1e-12)
+
     ref_close, ref_dist, ref_face = trimesh.proximity.closest_point(obj._smooth_mesh, pts)
-    assert np.array_equal(close, ref_close) and np.array_equal(np.abs(signed), ref_dist)
-    assert np.array_equal(normals, obj.surface_normals(ref_close, ref_face))
+    assert np.all(dist <= ref_dist + 1e-12)
+    sq = order[:, :2] ** 2
+    trimesh_rule = (sq[:, 1] - sq[:, 0] < trimesh.tol.merge) & (sq[:, 0] > trimesh.tol.merge)
+    assert (~trimesh_rule).sum() > len(pts) / 2
+    np.testing.assert_allclose(dist[~trimesh_rule], ref_dist[~trimesh_rule], rtol=0, atol=1e-12)
+    unique = ~trimesh_rule & (order[:, 1] - order[:, 0] > 1e-9)
+    assert unique.sum() > len(pts) / 3
+    np.testing.assert_array_equal(face[unique], ref_face[unique])
+    np.testing.assert_allclose(close[unique], ref_close[unique], rtol=0, atol=1e-12)
+
+    np.testing.assert_allclose(normals, obj.surface_normals(close, face), rtol=0, atol=1e-9)
     far = np.abs(signed) > 1e-6
-    assert far.sum() > 50
+    assert far.sum() > len(pts) / 3
     inside = signed < 0
+    assert 0 < inside[far].sum() < far.sum()
     assert np.array_equal(inside[far], obj.mesh.contains(pts[far]))
-    assert all(inside[k] == _winding_inside(obj.mesh, pts[k]) for k in np.nonzero(far)[0])
+    assert all(inside[k] == _winding_inside(obj.mesh, pts[k]) for k in np.nonzero(far)[0][::4])
+
+
+def test_closest_at_a_shared_edge_or_vertex_reports_the_face_the_point_is_in_front_of():
+    """Off a cube's edge or corner every face through it is equally near; the face reported is the one
+    whose outward normal is closest to the direction from the surface point to the query, so the
+    normal is that face's."""
+    obj = load_object("cube-20mm")
+    h = 0.01
+    pts = np.array([
+        [h + 3e-4, h + 1e-4, 0.0],  # off the +x/+y edge, more along +x
+        [h + 1e-4, h + 3e-4, 0.0],  # ... more along +y
+        [h + 1e-4, h + 2e-4, h + 5e-4],  # off the corner, most along +z
+        [h + 5e-4, -h - 1e-4, -h - 2e-4],  # off the corner, most along +x
+    ])
+    close, signed, normals = obj.closest(pts)
+    np.testing.assert_allclose(close, [[h, h, 0.0], [h, h, 0.0], [h, h, h], [h, -h, -h]], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(signed, np.linalg.norm(pts - close, axis=1), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(normals, np.eye(3)[[0, 1, 2, 0]], rtol=0, atol=1e-12)
 
 
 def test_a_pickled_object_answers_like_the_original():

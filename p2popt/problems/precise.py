@@ -242,8 +242,8 @@ class PreciseGraspProblem:
         )
         self.apertures = self.starts.apertures
         self.max_aperture = self.starts.max_aperture
-        # the validity check's mesh queries (smooth-shaded copy, k-d tree, r-tree) are made once here, with
-        # the problem: a batch builds in the parent process, so its workers inherit them
+        # the validity check's mesh queries (smooth-shaded copy, per-face edge vectors and bounds) are made
+        # once here, with the problem: a batch builds in the parent process, so its workers inherit them
         obj.closest(np.asarray(obj.mesh.vertices[:1], dtype=float))
         self._build()
 
