@@ -72,6 +72,9 @@ DEFAULT_KP_PRISMATIC = 500.0
 _S_CAP = 1.0e3
 #: Feasibility tolerance of the checks on the LP solutions [N or N m].
 _TOL = 1e-7
+#: Relative excess over the safety factor that a grip's closed-form margin must show before the
+#: largest-factor LP is skipped (far above the LP's tolerances, so that LP would also say ``s* > S``).
+_SURE = 1e-4
 
 
 @dataclass(frozen=True)
@@ -515,14 +518,32 @@ def _highs_lp(
 
 
 def _margin(A: np.ndarray, D: np.ndarray, b: np.ndarray, y: np.ndarray, tags: list[str]) -> tuple[float, str]:
-    """Largest factor ``s`` with ``A y + s D <= b`` for the fixed grip ``y``, and the tag of the binding row."""
-    slack = b - A @ y
-    best, tag = _S_CAP, ""
-    for i in np.nonzero(D > 1e-15)[0]:
-        v = max(slack[i], 0.0) / D[i]
-        if v < best:
-            best, tag = v, tags[i]
-    return float(best), tag
+    """Largest factor ``s <= _S_CAP`` with ``A y + s D <= b`` for the fixed grip ``y`` (over the rows with
+    ``D > 1e-15``: ``min max(b - A y, 0) / D``), and the tag of the binding row (the first on ties; ``""``
+    when no row binds below the cap).
+    """
+    rows = np.flatnonzero(D > 1e-15)
+    if len(rows) == 0:
+        return _S_CAP, ""
+    v = np.maximum((b - A @ y)[rows], 0.0) / D[rows]
+    i = int(np.argmin(v))
+    if not v[i] < _S_CAP:
+        return _S_CAP, ""
+    return float(v[i]), tags[rows[i]]
+
+
+def _room(A: np.ndarray, D: np.ndarray, b: np.ndarray, y: np.ndarray, s: float) -> float:
+    """Largest scale ``l`` with ``l (A y + s D) <= b`` on the rows with ``b > 0`` (``inf`` when none binds);
+    rows with ``b = 0`` keep their sign under any ``l >= 0``.
+    """
+    val = A @ y + s * D
+    rows = (b > 0.0) & (val > 0.0)
+    return float(np.min(b[rows] / val[rows])) if np.any(rows) else math.inf
+
+
+def _fits(A: np.ndarray, D: np.ndarray, b: np.ndarray, y: np.ndarray, s: float) -> bool:
+    """Whether the grip ``y`` meets ``A y + s D <= b`` within ``_TOL`` (relative to the largest ``|b|``)."""
+    return not np.max(A @ y + s * D - b) > _TOL * max(1.0, np.abs(b).max())
 
 
 def _row_tags(mdl: _Model, names: list[str], actuators: bool, limit: np.ndarray, nq: int) -> list[str]:
@@ -619,11 +640,25 @@ def _solve(
     unbalanced = [n for n, w, r in zip(names, wrenches.values(), responses, strict=True)
                   if np.linalg.norm(mdl.G @ r + w) > 1e-6 * max(1.0, np.linalg.norm(w))]  # fmt: skip
 
-    s_star, y_lp = _max_factor(A, D, b, mdl)
-    design = min(s.safety, s_star)
-    y = _min_grip(A, D, b, design * (1.0 - 1e-6), mdl, s.torsion) if y_lp is not None else None
-    if y is None or np.max(A @ y + design * (1.0 - 1e-6) * D - b) > _TOL * max(1.0, np.abs(b).max()):
-        y = y_lp if y_lp is not None else np.zeros(mdl.G.shape[1])
+    # The grip LP at the full safety factor first. Every row is A y + s D <= b with b >= 0 and G y = 0 is
+    # homogeneous, so when that grip y meets the rows at s it also meets them at (l y, l s) for the room
+    # l = min b_i / (A y + s D)_i over the rows with b_i > 0 (closed form): when l s is clearly beyond S,
+    # the largest factor s* is above S, the design factor min(S, s*) is S and this grip is the design's own
+    # LP solution; the largest-factor LP, whose grip is only a failed design's fallback, is not solved.
+    shrink = 1.0 - 1e-6
+    y_full = _min_grip(A, D, b, s.safety * shrink, mdl, s.torsion)
+    if y_full is not None and _fits(A, D, b, y_full, s.safety * shrink) and (
+        _room(A, D, b, y_full, s.safety * shrink) * shrink >= 1.0 + _SURE
+    ):
+        design, y = s.safety, y_full
+    else:
+        s_star, y_lp = _max_factor(A, D, b, mdl)
+        design = min(s.safety, s_star)
+        y = None
+        if y_lp is not None:
+            y = y_full if design == s.safety else _min_grip(A, D, b, design * shrink, mdl, s.torsion)
+        if y is None or not _fits(A, D, b, y, design * shrink):
+            y = y_lp if y_lp is not None else np.zeros(mdl.G.shape[1])
     margin, limiting = _margin(A, D, b, y, tags)
     if unbalanced:
         margin, limiting = 0.0, unbalanced[0]

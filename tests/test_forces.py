@@ -176,6 +176,44 @@ def test_lps_sharing_one_highs_instance_give_fresh_instances_solutions(gripper, 
     assert F._SHARED_HIGHS.get() is None
 
 
+def test_the_largest_factor_lp_is_skipped_only_where_the_design_grip_proves_it(gripper, monkeypatch):
+    """The squeeze solves the design LP at the safety factor first and skips the largest-factor LP when
+    that grip, scaled, resists beyond S (so s* > S). Across safety factors on both sides of s* (and the
+    infeasible, actuator-limited and table cases) every record is the one of both LPs solved, and the
+    skip happens where s* is clearly above S and nowhere else."""
+    import p2popt.forces as F
+
+    cases = [
+        (np.full(2, TOUCH), pads(), ForceSettings(safety=safety))
+        for safety in (0.5, 1.5, 2.0, 3.0, 10.0)
+    ] + [
+        (np.full(2, TOUCH), pads(0.005), ForceSettings()),
+        (np.full(2, TOUCH), pads(0.005), ForceSettings(torsion=0.0)),
+        (np.full(2, TOUCH), pads(), ForceSettings(mass=2.0)),
+        (np.full(2, 0.029), pads(0.003), ForceSettings(protocol="table")),
+    ]
+    calls = []
+    real_max = F._max_factor
+
+    def counted(*args):
+        calls.append(1)
+        return real_max(*args)
+
+    monkeypatch.setattr(F, "_max_factor", counted)
+    fast, skipped = [], []
+    for q, c, s in cases:
+        calls.clear()
+        fast.append(squeeze_forces(gripper, EYE, q, c, np.zeros(3), s).to_dict())
+        skipped.append(not calls)
+    monkeypatch.setattr(F, "_room", lambda *args: 0.0)  # never skip: both LPs, as before the shortcut
+    both = [squeeze_forces(gripper, EYE, q, c, np.zeros(3), s).to_dict() for q, c, s in cases]
+    assert fast == both
+    # the cube pinch resists up to s* = 6.67 at 100 g (the slides' travel, see the actuator test), so S = 1.5,
+    # 2 and 3 skip and S = 10 does not; at S = 0.5 the margin is below 1 and the reason's own LP runs
+    assert skipped[1:5] == [True, True, True, False] and both[4]["safety"] < 10.0
+    assert not skipped[7]  # 2 kg: s* = 0.333
+
+
 def test_the_squeeze_cross_product_is_numpys():
     """``forces._cross`` gives ``np.cross``'s values bit for bit (signed zeros too), axes and zeros included."""
     import p2popt.forces as F
