@@ -134,3 +134,54 @@ def test_plane_witness_rows_equal_the_exact_vertex_distance(hands):
                 assert zk == pytest.approx(exact, abs=1e-9)
             k += 1
     assert k == pb.n_chunks
+
+
+def test_fill_is_the_per_witness_formula_bit_for_bit(hands):
+    """``WitnessRows.fill`` (all witnesses in one numpy pass) gives the per-witness formula's values bit
+    for bit: link-local points ``R^T (p - t)`` as the 3x3 matrix-vector product, ``n^T w`` as the dot
+    product, the table's ``+z`` normal, and each kind's margin as the lower bound (object, table and
+    self pairs all present)."""
+    from p2popt.collision import TABLE, default_self_pairs
+    from p2popt.problems.witness import WitnessRows, margin_bound
+
+    hand = hands("xhand")
+    obj = load_object("cube-40mm")
+    world = CollisionWorld(hand, _pieces(obj), table=True, self_pairs=default_self_pairs(hand))
+    rows = WitnessRows(hand, world, range(len(hand.shapes)))
+    bound = margin_bound(0.001, 0.002, 0.003)
+    rng = np.random.default_rng(4)
+    kinds = set()
+    for _ in range(4):
+        T = np.eye(4)
+        T[:3, 3] = [0.0, -0.09, 0.03] + rng.normal(scale=0.01, size=3)
+        q = rng.uniform(hand.lower, hand.upper)
+        world.set_configuration(T, q)
+        frames = hand.frame_poses(T, q)
+        plain, selfv, lb = rows.fill(frames, 0.5, bound)
+        ref_plain, ref_self, ref_lb = np.zeros_like(plain), np.zeros_like(selfv), np.full(rows.n_rows, -np.inf)
+
+        def local(i, p):
+            F = frames[hand.shapes[i].frame_id]
+            return F[:3, :3].T @ (p - F[:3, 3])
+
+        for w in world.witnesses(activation=0.5):
+            if w.other.startswith("shape:"):
+                b = int(w.other[6:])
+                c = rows.pairs[(w.shape, b)]
+                ref_self[:, c] = np.concatenate([local(w.shape, w.p_hand), local(b, w.p_other), w.normal])
+                ref_lb[len(rows.plain) + c] = 0.003
+                kinds.add("self")
+                continue
+            c = rows.plain[(w.shape, w.other)]
+            ref_plain[0:3, c] = local(w.shape, w.p_hand)
+            if w.other == TABLE:
+                ref_plain[5, c], ref_lb[c] = 1.0, 0.002
+                kinds.add("table")
+            else:
+                ref_plain[3:6, c], ref_plain[6, c], ref_lb[c] = w.normal, w.normal @ w.p_other, 0.001
+                kinds.add("object")
+        assert np.array_equal(plain, ref_plain) and np.array_equal(selfv, ref_self) and np.array_equal(lb, ref_lb)
+        # a bound without margins is called per witness: the same values
+        called = rows.fill(frames, 0.5, lambda w, b=bound: b(w))
+        assert all(np.array_equal(a, b) for a, b in zip(called, (plain, selfv, lb), strict=True))
+    assert kinds == {"self", "table", "object"}

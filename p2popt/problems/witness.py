@@ -48,6 +48,7 @@ class WitnessRows:
                 self.plain[(i, TABLE)] = len(self.plain)
         self.pairs = {pair: k for k, pair in enumerate(world.self_pairs)}
         self.n_rows = len(self.plain) + len(self.pairs)
+        self._frame_of = [s.frame_id for s in hand.shapes]  # each shape's model frame
 
     def parameters(self, add: Callable[[str, int, int], ca.SX], tag: str = "") -> tuple[ca.SX, ca.SX]:
         """Declare the parameter blocks through ``add(name, rows, cols)``: ``(7, n_plain)`` link
@@ -86,39 +87,69 @@ class WitnessRows:
         Returns:
             ``(plain (7, n_plain), self (9, n_self), lower bounds (n_rows,))``.
         """
-        shapes = self.hand.shapes
-        plain = np.zeros((7, max(len(self.plain), 1)))
+        n_plain = len(self.plain)
+        plain = np.zeros((7, max(n_plain, 1)))
         selfv = np.zeros((9, max(len(self.pairs), 1)))
         lb = np.full(self.n_rows, -np.inf)
-
-        views: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-
-        def local(shape: int, p: np.ndarray) -> np.ndarray:
-            v = views.get(shape)
-            if v is None:  # the transposed rotation and the position of the shape's frame, once per fill
-                T = frames[shapes[shape].frame_id]
-                v = views[shape] = (T[:3, :3].T, T[:3, 3])
-            return v[0] @ (p - v[1])
-
+        margins = getattr(bound, "margins", None)  # margin_bound's (object, table, self): no call per witness
+        # one pass over the witnesses sorts them into columns; the arithmetic is then one numpy pass
+        # over all of them (the same operations, in the same order, as one 3-vector at a time)
+        plain_slot, pair_slot, frame_of = self.plain, self.pairs, self._frame_of
+        p_col, p_frame, p_point = [], [], []  # plain slots: column, hand frame, world hand point
+        o_col, o_normal, o_point = [], [], []  # object slots: column, normal, world object point
+        t_col = []  # table slots
+        s_col, s_frame_a, s_frame_b, s_a, s_b, s_normal = [], [], [], [], [], []  # self pairs
+        rows, bounds = [], []
         for w in self.world.witnesses(activation=activation):
-            if w.other.startswith("shape:"):
-                b = int(w.other[6:])
-                c = self.pairs[(w.shape, b)]
-                selfv[0:3, c] = local(w.shape, w.p_hand)
-                selfv[3:6, c] = local(b, w.p_other)
-                selfv[6:9, c] = w.normal
-                lb[len(self.plain) + c] = bound(w)
+            other = w.other
+            if other.startswith("shape:"):
+                b = int(other[6:])
+                c = pair_slot[(w.shape, b)]
+                s_col.append(c)
+                s_frame_a.append(frame_of[w.shape])
+                s_frame_b.append(frame_of[b])
+                s_a.append(w.p_hand)
+                s_b.append(w.p_other)
+                s_normal.append(w.normal)
+                rows.append(n_plain + c)
+                bounds.append(bound(w) if margins is None else margins[2])
                 continue
-            c = self.plain.get((w.shape, w.other))
+            c = plain_slot.get((w.shape, other))
             if c is None:
                 continue
-            plain[0:3, c] = local(w.shape, w.p_hand)
-            if w.other == TABLE:
-                plain[5, c] = 1.0  # normal +z, offset 0
+            p_col.append(c)
+            p_frame.append(frame_of[w.shape])
+            p_point.append(w.p_hand)
+            if other == TABLE:
+                t_col.append(c)  # normal +z, offset 0
             else:
-                plain[3:6, c] = w.normal
-                plain[6, c] = w.normal @ w.p_other
-            lb[c] = bound(w)
+                o_col.append(c)
+                o_normal.append(w.normal)
+                o_point.append(w.p_other)
+            rows.append(c)
+            bounds.append(bound(w) if margins is None else margins[0 if other != TABLE else 1])
+        if not rows:
+            return plain, selfv, lb
+        # link-local points v = R^T (p - t) of the frames' world poses (R, t), every point at once:
+        # v_i = (R_0i d_0 + R_1i d_1) + R_2i d_2 with d = p - t, the sum a 3x3 matrix-vector product forms
+        n_p, n_s = len(p_point), len(s_a)
+        T = np.array([frames[f] for f in p_frame + s_frame_a + s_frame_b])
+        d = np.array(p_point + s_a + s_b) - T[:, :3, 3]
+        R = T[:, :3, :3]
+        v = (R[:, 0] * d[:, 0:1] + R[:, 1] * d[:, 1:2]) + R[:, 2] * d[:, 2:3]
+        if n_p:
+            plain[0:3, p_col] = v[:n_p].T
+        if t_col:
+            plain[5, t_col] = 1.0
+        if o_col:
+            nrm, w_other = np.array(o_normal), np.array(o_point)
+            plain[3:6, o_col] = nrm.T
+            plain[6, o_col] = (nrm[:, 0] * w_other[:, 0] + nrm[:, 1] * w_other[:, 1]) + nrm[:, 2] * w_other[:, 2]
+        if n_s:
+            selfv[0:3, s_col] = v[n_p : n_p + n_s].T
+            selfv[3:6, s_col] = v[n_p + n_s :].T
+            selfv[6:9, s_col] = np.array(s_normal).T
+        lb[rows] = bounds
         return plain, selfv, lb
 
 
@@ -130,6 +161,7 @@ def margin_bound(object_margin: float, table_margin: float, self_margin: float) 
             return table_margin
         return self_margin if w.other.startswith("shape:") else object_margin
 
+    bound.margins = (object_margin, table_margin, self_margin)  # WitnessRows.fill reads them directly
     return bound
 
 
