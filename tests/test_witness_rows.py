@@ -160,7 +160,7 @@ def test_fill_is_the_per_witness_formula_bit_for_bit(hands):
         plain, selfv, lb = rows.fill(frames, 0.5, bound)
         ref_plain, ref_self, ref_lb = np.zeros_like(plain), np.zeros_like(selfv), np.full(rows.n_rows, -np.inf)
 
-        def local(i, p):
+        def local(i, p, frames=frames):
             F = frames[hand.shapes[i].frame_id]
             return F[:3, :3].T @ (p - F[:3, 3])
 
