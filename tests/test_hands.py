@@ -142,3 +142,48 @@ def test_resolve_mesh_uri_forms(tmp_path):
     assert resolve_mesh_uri("../meshes/a.stl", urdf_dir) == mesh.resolve()
     assert resolve_mesh_uri("package://pkg/meshes/missing.stl", urdf_dir, (tmp_path,)) is None
     assert resolve_mesh_uri("missing.stl", urdf_dir) is None
+
+
+def test_hulls_come_from_the_disk_cache_bit_for_bit_and_a_changed_input_is_computed(tmp_path, monkeypatch):
+    """`hands.hulls.convex_hull`: the first call computes trimesh's hull and stores it, the next reads it
+    (trimesh not called) with the same arrays; another input, another library version or a torn file
+    computes it again; hands loaded with a cold and a warm cache have the same shapes bit for bit."""
+    import trimesh
+
+    import p2popt.hands.hulls as hulls
+
+    monkeypatch.setenv("P2POPT_CACHE_DIR", str(tmp_path))
+    v = np.random.default_rng(0).normal(size=(60, 3))
+    want = trimesh.Trimesh(v).convex_hull
+    hv, hf = hulls.convex_hull(v)
+    assert np.array_equal(hv, want.vertices) and np.array_equal(hf, want.faces)
+    files = sorted((tmp_path / "hulls").glob("*.npz"))
+    assert len(files) == 1
+
+    def no_trimesh(*a, **k):
+        raise AssertionError("computed instead of read from the cache")
+
+    with monkeypatch.context() as m:
+        m.setattr(trimesh, "Trimesh", no_trimesh)
+        cv, cf = hulls.convex_hull(v)
+    assert np.array_equal(cv, hv) and np.array_equal(cf, hf) and cv.dtype == hv.dtype and cf.dtype == hf.dtype
+    w = v.copy()
+    w[0] *= 3.0  # a changed input: its own hull
+    wv, _ = hulls.convex_hull(w)
+    assert np.array_equal(wv, trimesh.Trimesh(w).convex_hull.vertices)
+    assert len(list((tmp_path / "hulls").glob("*"))) == 2
+    monkeypatch.setattr(trimesh, "__version__", "0.0-other")  # another library version: another key
+    hulls.convex_hull(v)
+    assert len(list((tmp_path / "hulls").glob("*.npz"))) == 3
+    monkeypatch.undo()
+    monkeypatch.setenv("P2POPT_CACHE_DIR", str(tmp_path))
+    files[0].write_bytes(b"torn")
+    tv, tf = hulls.convex_hull(v)
+    assert np.array_equal(tv, hv) and np.array_equal(tf, hf) and files[0].stat().st_size > 4  # written again
+    cold = load_hand("allegro")
+    warm = load_hand("allegro")
+    monkeypatch.setenv("P2POPT_CACHE_DIR", str(tmp_path / "other"))
+    fresh = load_hand("allegro")
+    for a, b, c in zip(cold.shapes, warm.shapes, fresh.shapes, strict=True):
+        assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.faces, b.faces)
+        assert np.array_equal(a.vertices, c.vertices) and np.array_equal(a.faces, c.faces)

@@ -86,8 +86,10 @@ class CollisionShape:
         """The shape of Pinocchio geometry object ``go`` on ``model``: placed in its parent frame, with
         the convex hull of ``vertices`` (``(m, 3)``, shape frame) and the given ``kind`` and ``size``.
         """
+        from p2popt.hands.hulls import convex_hull
+
         frame = model.frames[go.parentFrame]
-        hull = trimesh.Trimesh(vertices).convex_hull
+        hull_vertices, hull_faces = convex_hull(vertices)  # trimesh's hull, cached on disk
         return cls(
             name=go.name,
             link=frame.name,
@@ -95,8 +97,8 @@ class CollisionShape:
             link_T_shape=np.asarray((frame.placement.inverse() * go.placement).homogeneous),
             kind=kind,
             size=np.asarray(size, dtype=float),
-            vertices=np.asarray(hull.vertices, dtype=float),
-            faces=np.asarray(hull.faces, dtype=int),
+            vertices=hull_vertices,
+            faces=hull_faces,
             finger=finger,
         )
 
