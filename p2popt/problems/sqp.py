@@ -530,8 +530,11 @@ class SqpSolver:
         if D is not None:
             Hs = D[:, None] * Hs * D[None, :]
         if s.projection == "shift":
-            floor = max(s.hessian_min, s.hessian_floor * float(np.abs(np.diag(Hs)).max(initial=0.0)))
-            Hs[np.diag_indices_from(Hs)] += floor
+            if not Hs.flags.c_contiguous:
+                Hs = np.ascontiguousarray(Hs)
+            diag = Hs.reshape(-1)[:: len(Hs) + 1]  # a view of the diagonal
+            floor = max(s.hessian_min, s.hessian_floor * float(_max(np.abs(diag), initial=0.0)))
+            diag += floor
             return Hs
         ev, V = _eigh(Hs)
         # eigenvalues ascend: the largest magnitude is -ev[0] or ev[-1]
