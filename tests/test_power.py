@@ -339,6 +339,26 @@ def test_power_residuals_are_the_objective(allegro_sphere_paths):
         assert f == pytest.approx(rr + slack_w * x[-pb.n_contacts:].sum(), rel=1e-9)
 
 
+def test_round_start_distances_are_the_nlp_contact_rows(allegro_sphere_paths):
+    """``_phi`` (the contact rows alone, through their function's buffer) gives the NLP's own contact rows
+    (millimetres) divided by 1000, bit for bit, at the round's point with zero slacks."""
+    _, _, paths = allegro_sphere_paths
+    pb = paths["sqp"]
+    import casadi as ca
+
+    g = ca.Function("g", [pb.nlp.x, pb.nlp.p], [pb.nlp.g])
+    guess = pb.initial_guess(0, 0)
+    frames = pb.hand.frame_poses(guess.world_T_wrist, guess.q)
+    pb.world.set_frame_poses(frames)
+    p = pb._params.pack(pb._values(guess.world_T_wrist[:3, :3], guess.q, frames)[0])
+    rng = np.random.default_rng(2)
+    for _ in range(3):
+        x = np.concatenate([guess.world_T_wrist[:3, 3] + rng.normal(size=3) * 0.01, rng.normal(size=3) * 0.1,
+                            guess.q + rng.normal(size=len(guess.q)) * 0.1])
+        rows = np.asarray(g(np.concatenate([x, np.zeros(pb.n_contacts)]), p)).ravel()[: pb.n_contacts]
+        assert np.array_equal(pb._phi(p, x), rows / 1000.0)
+
+
 def test_aimed_starts_put_the_fingertips_nearer_the_object(allegro_sphere_paths):
     """Aimed closing (each finger toward the candidate posture whose pad lands nearest the surface, the
     thumb last and stopped by the closed fingers) leaves the fingertips nearer the sphere than closing

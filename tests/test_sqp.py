@@ -179,12 +179,12 @@ def test_gauss_newton_sqp_matches_ipopt_on_a_constrained_least_squares():
 
 
 def test_buffered_evaluation_equals_a_plain_call():
-    from p2popt.problems.sqp import _Buffered
+    from p2popt.problems.sqp import Buffered
 
     x, p = ca.SX.sym("x", 3), ca.SX.sym("p", 2)
     F = ca.Function("F", [x, p], [ca.sumsqr(x) * p[0], ca.densify(ca.jacobian(ca.sin(x * p[1]), x))])
     xv, pv = np.array([0.1, -0.4, 2.0]), np.array([1.5, 0.7])
-    got = _Buffered(F)(xv, pv)
+    got = Buffered(F)(xv, pv)
     want = [np.asarray(v, dtype=float) for v in F(xv, pv)]
     for g, w in zip(got, want, strict=True):
         assert g.shape == w.shape and np.array_equal(g, w)

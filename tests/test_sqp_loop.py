@@ -105,3 +105,28 @@ def test_a_copy_of_earlier_flags_serves_until_one_is_compiled(tmp_path, monkeypa
     assert set(cache.glob("*.so")) == older
     assert SqpSolver(nlp, SqpSettings(compile="yes")).compiled  # compiling makes the current flags' copy
     assert len(set(cache.glob("*.so")) - older) == 1
+
+
+def test_shift_projection_is_the_plain_formula():
+    """The diagonal shift (a strided view of the diagonal) gives ``H_s + floor I`` of the plain formula
+    bit for bit, scaled or not: ``H_s`` symmetrised (and scaled by ``D``), ``floor`` the relative floor
+    of its largest diagonal magnitude (at least the absolute one)."""
+    rng = np.random.default_rng(5)
+    for n in (1, 4, 27):
+        solver = SqpSolver(_shift_nlp(n), SqpSettings(projection="shift"))
+        for scaled in (False, True):
+            A = rng.normal(size=(n, n))
+            H = A @ A.T + rng.normal(scale=1e-3, size=(n, n))  # not exactly symmetric
+            D = rng.uniform(0.01, 1.0, n) if scaled else None
+            ref = 0.5 * (H + H.T)
+            if D is not None:
+                ref = D[:, None] * ref * D[None, :]
+            floor = max(solver.settings.hessian_min, solver.settings.hessian_floor * float(np.abs(np.diag(ref)).max()))
+            ref[np.diag_indices_from(ref)] += floor
+            assert np.array_equal(solver._convexified(H, D), ref)
+            assert np.array_equal(solver._convexified(np.asfortranarray(H), D), ref)
+
+
+def _shift_nlp(n: int) -> NLP:
+    x = ca.SX.sym("x", n)
+    return NLP("shift", x, ca.SX(0, 1), ca.sumsqr(x), ca.SX(0, 1), residual=x)

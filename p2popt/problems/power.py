@@ -67,6 +67,7 @@ from p2popt.problems.settings import (
     check_number,
 )
 from p2popt.problems.solver import NLP, SolverCall, make_solver
+from p2popt.problems.sqp import Buffered
 from p2popt.problems.starts import failure_summary, solve_starts
 from p2popt.problems.witness import MM, WitnessRows, margin_bound
 from p2popt.results import Contact, Grasp, GraspMetrics, SolveResult, quat_wxyz_from_matrix
@@ -316,7 +317,9 @@ class PowerGraspProblem(PowerStarts):
         g = ca.vertcat(*[p * MM for p in phis], *[p * MM - slack[k] for k, p in enumerate(phis)], *g_slots)
         self.nlp = NLP("power", x, P.vector(), f, g, row_unit=MM, residual=residual)
         self.solver = make_solver(self.nlp, s.solver)
-        self._g_fn = ca.Function("power_g", [x, P.vector()], [g])
+        # the contact rows alone, through the function's zero-copy buffer (a round's start slacks)
+        phi_rows = ca.vertcat(*[p * MM for p in phis])
+        self._phi_fn = Buffered(ca.Function("power_phi", [x, P.vector()], [phi_rows]))
         self.nx = 6 + nqf + n_c
         # the finger joints keep joint_margin from their limits (where the range allows 4 margins): a grasp
         # with a joint at its limit cannot be squeezed further (the squeeze's command would pass the limit)
@@ -354,11 +357,12 @@ class PowerGraspProblem(PowerStarts):
         values["slots"], values["self"], lb = self.witness_rows.fill(frames, m.activation, bound)
         return values, lb
 
-    def _phi(self, values: dict, x: np.ndarray) -> np.ndarray:
-        """Smooth signed distances ``(n_contacts,)`` [m] of the contacts at ``x`` (no slacks)."""
+    def _phi(self, p: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """Smooth signed distances ``(n_contacts,)`` [m] of the contacts at ``x`` (no slacks), with the
+        packed parameters ``p``.
+        """
         full = np.concatenate([x, np.zeros(self.n_contacts)])
-        g = np.asarray(self._g_fn(full, self._params.pack(values))).ravel()
-        return g[: self.n_contacts] / MM
+        return self._phi_fn(full, p)[0].ravel() / MM
 
     def solve_start(self, start: int, seed: int = 0, guess: PowerGuess | None = None) -> Grasp:
         """Solve one start (all rounds) and evaluate it; never raises on solver failure.
@@ -394,9 +398,10 @@ class PowerGraspProblem(PowerStarts):
                 lbg = np.concatenate([np.full(nc, lo * MM), np.full(nc, -np.inf), lb_slots * MM])
                 ubg = np.concatenate([np.full(nc, np.inf), np.full(nc, hi * MM), np.full(len(lb_slots), np.inf)])
                 x0_q = np.concatenate([st.t, np.zeros(3), st.q])
-                phi0 = problem._phi(values, x0_q)
+                p = problem._params.pack(values)
+                phi0 = problem._phi(p, x0_q)
                 x0 = np.concatenate([x0_q, np.maximum(phi0 - hi, 0.0) * MM + 1e-3])
-                return RoundInput(x0, problem._params.pack(values), problem.lbx, problem.ubx, lbg, ubg, radius)
+                return RoundInput(x0, p, problem.lbx, problem.ubx, lbg, ubg, radius)
 
             def advance(self, st: _State, x: np.ndarray) -> _State:
                 xs = np.clip(x, problem.lbx, problem.ubx)

@@ -60,8 +60,8 @@ except ImportError:  # numpy < 2
 from p2popt.errors import BadInputError
 
 __all__ = [
-    "SOLVERS", "CompileWarning", "SqpCall", "SqpSettings", "SqpSolver", "compiled_function", "function_cache_dir",
-    "sqp_settings",
+    "SOLVERS", "Buffered", "CompileWarning", "SqpCall", "SqpSettings", "SqpSolver", "compiled_function",
+    "function_cache_dir", "sqp_settings",
 ]
 
 #: NLP solvers the grasp problems offer: IPOPT (the reference path) and this SQP.
@@ -397,7 +397,7 @@ def compiled_function(
     return fn
 
 
-class _Buffered:
+class Buffered:
     """A CasADi function evaluated through its zero-copy buffer (``Function.buffer``): the inputs
     are copied into fixed float arrays and the dense outputs read back as arrays, skipping the
     ``DM`` conversions of a Python call (~150 us of a ~170 us call of the grasp NLPs' values).
@@ -473,8 +473,8 @@ class SqpSolver:
         )
         self.values = ca.Function(f"{name}_values", [x, p], [f, g], ["x", "p"], ["f", "g"], opts)
         self._source = (x, p, f, g, residual)
-        self._eval_derivatives = _Buffered(self.derivatives)
-        self._eval_values = _Buffered(self.values)
+        self._eval_derivatives = Buffered(self.derivatives)
+        self._eval_values = Buffered(self.values)
         self._qps: dict[tuple[int, int], proxsuite.proxqp.dense.QP] = {}
         self.compiled = False
         if self.settings.compile != "no":
@@ -499,7 +499,7 @@ class SqpSolver:
             ])  # fmt: skip
             fn = compiled_function(d, build=build, key=key)
             if fn is not None:
-                self._eval_derivatives = _Buffered(fn)
+                self._eval_derivatives = Buffered(fn)
                 self.compiled = True
         return self.compiled
 
