@@ -338,6 +338,16 @@ def _built(
     return hand, obj, problem_, _notes(hand_caught + obj_caught)
 
 
+@functools.lru_cache(maxsize=PREBUILD_MAX)
+def _approach_problems(hand_spec: str, object_spec: str, scale: float | None, table: bool) -> list:
+    """The approach problems built so far for trajectories on this hand and object (a list that
+    :func:`~p2popt.problems.trajectories.attach_trajectories` extends), one per process: an approach
+    problem is built once and solved for every grasp, and a trajectory depends only on its grasp and the
+    problem, so jobs sharing it get the trajectories they would get alone.
+    """
+    return []
+
+
 def _build_key(job: BatchJob) -> tuple:
     """What a job's problem is built from: ``(problem, hand, object, scale, table, settings)``."""
     return (job.problem, job.hand, job.object, job.scale, job.table, job.problem_settings())
@@ -392,7 +402,8 @@ def _run_job(job: BatchJob, out_dir: str | os.PathLike, chunks: Sequence[ChunkOu
             if job.trajectories and spec.tracks is not None:
                 from p2popt.problems.trajectories import attach_trajectories
 
-                result = attach_trajectories(result, hand, obj)
+                # the approach problems of this hand and object, built once per process (or inherited)
+                result = attach_trajectories(result, hand, obj, approach=_approach_problems(*_build_key(job)[1:5]))
                 if spec.squeeze:
                     result = attach_squeeze(result, hand, obj, squeeze)
             if job.validate:
@@ -644,6 +655,34 @@ def _prebuild_plan(todo: Sequence[BatchJob]) -> dict[tuple, bool]:
     return {key: n >= COMPILE_MIN_ITERATIONS.get(key[0], floor) for key, n in budget.items()}
 
 
+def _approach_plan(todo: Sequence[BatchJob]) -> list[tuple]:
+    """The ``(problem, hand, object, scale, table)`` of the jobs whose trajectories track a pinch (one
+    approach problem per hand and object, built in a process batch's parent with the grasp problem;
+    power grasps' depend on the fingers in contact and are built by the workers as needed): none when
+    there are more than :data:`PREBUILD_MAX`.
+    """
+    out = list(dict.fromkeys(
+        _build_key(j)[:5] for j in todo if j.trajectories and get_problem(j.problem, kind="grasp").tracks == "pinch"
+    ))
+    return out if len(out) <= PREBUILD_MAX else []
+
+
+def _prebuild_approach(entry: tuple) -> None:
+    """Build the approach problem of ``(problem, hand, object, scale, table)`` into
+    :func:`_approach_problems` (a failure is left to the job, which records it).
+    """
+    problem, hand_spec, object_spec, scale, table = entry
+    try:
+        from p2popt.problems.trajectories import approach_problem_for
+
+        hand, obj = _hand(hand_spec)[0], _object(object_spec, scale, table)[0]
+        kept = _approach_problems(hand_spec, object_spec, scale, table)
+        if not kept:  # the grasp problem's table: the object's (a batch builds with table=None)
+            kept.append(approach_problem_for(problem, hand, obj, table=obj.on_table))
+    except Exception:  # noqa: BLE001, S110 - the job builds it again and records the error
+        pass
+
+
 def _prebuild_one(key: tuple, compile_: bool) -> None:
     """Build the problem of build key ``key`` into the :func:`_built` cache (compiling its SQP derivatives
     with ``compile_`` when the disk cache has no copy); a build that fails is left to the worker running
@@ -777,7 +816,10 @@ def _run_processes(
         return False
     builds = _prebuild_plan(todo) if can_fork() else {}  # build key -> compile
     key_of = {job: _build_key(job) for job in todo}
-    pending = [k for k in dict.fromkeys(key_of[j] for j in todo) if k in builds]  # not built yet, in order
+    # what this process builds, in order: each job's problem, with the approach problem of its
+    # trajectories when they track a pinch (so a worker that has the one has the other)
+    approach = set(_approach_plan(todo)) if builds else set()
+    pending = [k for k in dict.fromkeys(key_of[j] for j in todo) if k in builds]
     built: set = set()
     queue = list(reversed(todo))  # jobs not started, the next one last
     opened: dict[BatchJob, _Open] = {}
@@ -935,6 +977,8 @@ def _run_processes(
                     if pending and not (interrupted or asked):
                         key = pending.pop(0)
                         _prebuild_one(key, builds[key])
+                        if key[:5] in approach:
+                            _prebuild_approach(key[:5])
                         built.add(key)
                     else:
                         pending.clear()

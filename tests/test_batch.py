@@ -582,3 +582,24 @@ def test_the_first_worker_solves_while_the_other_problems_are_built(tmp_path, mo
     for job in jobs:
         want = _content(job.path(tmp_path / "one"))
         assert _content(job.path(tmp_path / "overlap")) == want == _content(job.path(tmp_path / "first")), job.key
+
+
+@pytest.mark.slow
+def test_jobs_of_one_object_share_its_approach_problem_with_the_same_trajectories(tmp_path, monkeypatch):
+    """Trajectories: a process's jobs on one hand and object share one approach problem (built with the
+    grasp problem in a process batch's parent, inherited by the workers), and the files are those of jobs
+    that each build their own."""
+    jobs = plan("precise", ["xhand"], OBJECTS[:1], [0, 1], starts=2)
+    batch._approach_problems.cache_clear()
+    forked = run_batch(jobs, tmp_path / "forked", workers=2)
+    kept = batch._approach_problems(*batch._build_key(jobs[0])[1:5])
+    assert len(kept) == 1 and kept[0].obj is batch._object(OBJECTS[0], None, False)[0]
+    monkeypatch.setattr(batch, "_approach_problems", lambda *key: [])  # every job builds its own
+    alone = run_batch(jobs, tmp_path / "alone", workers=1)
+    assert forked.count("solved") == alone.count("solved") == len(jobs)
+    n = 0
+    for job in jobs:
+        want = _content(job.path(tmp_path / "alone"))
+        n += len(want["extra"].get("trajectories", {}))
+        assert _content(job.path(tmp_path / "forked")) == want, job.key
+    assert n >= 2

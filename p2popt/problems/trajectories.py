@@ -94,7 +94,8 @@ def attach_trajectories(
             on its grasp and the approach problem, so the result is the same.
         approach: approach problems already built (:func:`approach_problem_for`) for this hand, object
             and table: one whose tracked fingers and settings are the ones a grasp needs is used instead
-            of building it again.
+            of building it again; when it is a ``list``, the problems built here are appended to it (a
+            caller solving more results of this hand and object keeps them).
     """
     valid = [g for g in result.grasps if g.valid]
     if max_grasps is not None:
@@ -110,9 +111,12 @@ def attach_trajectories(
         if tracks_kind == "pinch":
             fingers = ("thumb", "index")
         if fingers not in problems:
-            problems[fingers] = next(
-                (a for a in approach if _fits(a, hand, obj, table, fingers, settings, result.problem)), None
-            ) or approach_problem_for(result.problem, hand, obj, settings, table, fingers)
+            known = next((a for a in approach if _fits(a, hand, obj, table, fingers, settings, result.problem)), None)
+            if known is None:
+                known = approach_problem_for(result.problem, hand, obj, settings, table, fingers)
+                if isinstance(approach, list):
+                    approach.append(known)
+            problems[fingers] = known
         problem = problems[fingers]
         tasks.append((g, fingers, tracks_for(result.problem, hand, g, problem.settings)))
     done: dict[int, ApproachResult] = {}
