@@ -241,8 +241,9 @@ class PowerGraspProblem(PowerStarts):
         self.self_pairs = power_self_pairs(hand, distal=SELF_SHAPES)
         pieces = [(np.asarray(p.vertices), np.asarray(p.faces)) for p in obj.pieces]
         self.world = CollisionWorld(hand, pieces, table=self.table, self_pairs=self.self_pairs)
-        # the validity check measures every link pair of different fingers (and the palm) that can collide
-        self.check_world = CollisionWorld(hand, self_pairs=validity_self_pairs(hand))
+        # the validity check measures every link pair of different fingers (and the palm) that can collide; it
+        # shares the NLP world's shapes and placement, so the pairs both measure are measured once
+        self.check_world = self.world.sharing(validity_self_pairs(hand))
         self._world_at: list[np.ndarray] | None = None  # the frame poses the world was last fully placed at
         self._build()
 
@@ -401,7 +402,8 @@ class PowerGraspProblem(PowerStarts):
             def advance(self, st: _State, x: np.ndarray) -> _State:
                 xs = np.clip(x, problem.lbx, problem.ubx)
                 R, t = st.R0 @ cayley_np(xs[3:6]), xs[0:3]
-                return _State(R, t, problem.snap_fingers(_pose(R, t), xs[6 : 6 + nq]))
+                q, frames = problem._snap(_pose(R, t), xs[6 : 6 + nq])  # frames: where the world is placed
+                return _State(R, t, q, frames)
 
             def evaluate(self, st: _State) -> Evaluation:
                 return problem.evaluate(_pose(st.R0, st.t), st.q, quick=True, frames=problem._state_frames(st))
@@ -413,8 +415,8 @@ class PowerGraspProblem(PowerStarts):
             pen_now, pen1 = _worst(current.metrics), _worst(candidate.metrics)
             return not (pen1 > s.penetration_max and pen1 > pen_now + 1e-4)
 
-        q0 = self.snap_fingers(guess.world_T_wrist, guess.q)
-        state0 = _State(guess.world_T_wrist[:3, :3].copy(), guess.world_T_wrist[:3, 3].copy(), q0)
+        q0, frames0 = self._snap(guess.world_T_wrist, guess.q)
+        state0 = _State(guess.world_T_wrist[:3, :3].copy(), guess.world_T_wrist[:3, 3].copy(), q0, frames0)
         out = run_rounds(self.solver, Hooks(), state0, s.rounds, accept=accept, evaluate_start=True)
         st, ev = out.state, out.evaluation
         if not ev.valid:  # the record's figures are complete (a valid quick evaluation already is)
@@ -473,7 +475,6 @@ class PowerGraspProblem(PowerStarts):
             frames = self.hand.frame_poses(world_T_wrist, q)
         self._place_world(frames)
         pen = self.world.penetration()
-        self.check_world.set_frame_poses(frames)
         depth, pair = deepest_self_penetration(self.check_world)
         pen["self"] = max(pen["self"], depth)
         # contact of a finger = FCL witness of its tip shapes vs the object: for a rounded tip on a

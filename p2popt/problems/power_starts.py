@@ -434,10 +434,17 @@ class PowerStarts:
         object by more than ``touch`` and the joints stay within the problem's bounds (their limits less
         ``settings.joint_margin``; up to 3 steps).
         """
+        return self._snap(T, q)[0]
+
+    def _snap(self, T: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, list[np.ndarray] | None]:
+        """:meth:`snap_fingers`, and the world poses ``(4, 4)`` of every model frame at the joints returned,
+        at which the problem's world is then placed (every shape; ``None`` and not placed when the snap is
+        off): the check of the snapped configuration reuses that placement and its FCL queries.
+        """
         hand, s = self.hand, self.settings
         q = np.asarray(q, dtype=float).copy()
         if s.snap <= 0:
-            return q
+            return q, None
         world = self.world
         self._world_at = None
 
@@ -447,8 +454,9 @@ class PowerStarts:
                   if w.other.startswith("object")]
             return min(ws, key=lambda w: w.distance) if ws else None
 
-        # the tips are what is asked first; a finger that moves places all its shapes
-        world.place_shapes(hand.frame_poses(T, q), [i for f in hand.fingers.values() for i in self._tip_of[f.name]])
+        # every shape at q; a finger that moves places its shapes again (where it ends or back at q), so the
+        # world ends placed at the joints returned
+        world.set_frame_poses(hand.frame_poses_view(T, q))
         for f in hand.fingers.values():
             tips, shapes, idx = self._tip_of[f.name], hand.shapes_of([f.name]), np.asarray(f.q_indices)
             w = nearest(tips)
@@ -462,7 +470,7 @@ class PowerStarts:
                 target = -w.normal * (w.distance - 0.5 * s.touch)
                 dq = np.linalg.lstsq(J, target, rcond=1e-6)[0]
                 qf[idx] = np.clip(qf[idx] + dq, self.q_lower[idx], self.q_upper[idx])
-                world.place_shapes(hand.frame_poses(T, qf), shapes)
+                world.place_shapes(hand.frame_poses_view(T, qf), shapes)
                 w = nearest(tips)
                 if w is None or -s.touch <= w.distance <= s.touch:
                     break
@@ -471,6 +479,8 @@ class PowerStarts:
             if ok:
                 q = qf
             else:  # put the finger back
-                world.place_shapes(hand.frame_poses(T, q), shapes)
-        return q
+                world.place_shapes(hand.frame_poses_view(T, q), shapes)
+        frames = hand.frame_poses(T, q)
+        self._world_at = frames
+        return q, frames
 
