@@ -187,8 +187,8 @@ def _no_timings(d):
 @pytest.mark.slow
 def test_forked_starts_and_trajectories_give_the_in_process_result(hands):
     """`p2popt solve --workers 2`: the starts solved in forked workers (while this process builds the
-    approach problem) and the trajectories solved there on that problem give the result of one process
-    (timings aside); every start reports its progress once."""
+    approach problem) and the trajectories solved there and here (one of three) on that problem give the
+    result of one process (timings aside); every start reports its progress once."""
     import os
 
     from p2popt.cli.solve import solve_forked
@@ -207,8 +207,8 @@ def test_forked_starts_and_trajectories_give_the_in_process_result(hands):
     forked = solve_forked(problem, 8, 1, workers=2, progress=lambda k, g: arrived.append(k), meanwhile=build)
     assert _no_timings(forked.to_dict()) == _no_timings(here.to_dict())
     assert sorted(arrived) == list(range(8)) and [pid for pid, _ in built] == [os.getpid()]
-    assert len(here.valid) >= 2 and _fits(built[0][1], hand, obj, problem.table, ("thumb", "index"), None, "precise")
-    one = attach_trajectories(here, hand, obj, max_grasps=2)
-    two = attach_trajectories(forked, hand, obj, max_grasps=2, workers=2, approach=[built[0][1]])
+    assert len(here.valid) >= 3 and _fits(built[0][1], hand, obj, problem.table, ("thumb", "index"), None, "precise")
+    one = attach_trajectories(here, hand, obj, max_grasps=3)
+    two = attach_trajectories(forked, hand, obj, max_grasps=3, workers=2, approach=[built[0][1]])  # one here
     assert _no_timings(two.to_dict()) == _no_timings(one.to_dict())
-    assert len(two.extra["trajectories"]) == 2
+    assert len(two.extra["trajectories"]) == 3

@@ -89,9 +89,10 @@ def attach_trajectories(
             lateral deviation as a cost and a 1 mm penetration bound).
         max_grasps: only the best ``max_grasps`` valid grasps (default all).
         progress: called after each grasp (in the order they finish).
-        workers: solve the trajectories in this many forked processes (:func:`p2popt.parallel.fork_map`;
-            where processes cannot be forked, or with one grasp, in this one). A trajectory depends only
-            on its grasp and the approach problem, so the result is the same.
+        workers: solve the trajectories in this many forked processes (:func:`p2popt.parallel.fork_map`)
+            and this one, which takes ``1 / (workers + 1)`` of them (where processes cannot be forked,
+            or with one grasp, all here). A trajectory depends only on its grasp and the approach
+            problem, so the result is the same.
         approach: approach problems already built (:func:`approach_problem_for`) for this hand, object
             and table: one whose tracked fingers and settings are the ones a grasp needs is used instead
             of building it again; when it is a ``list``, the problems built here are appended to it (a
@@ -123,19 +124,26 @@ def attach_trajectories(
     by_start = {g.start: g for g, _, _ in tasks}
     from p2popt.parallel import can_fork, fork_map
 
-    if workers > 1 and len(tasks) > 1 and can_fork():
-        items = [(g.start, np.asarray(g.world_T_wrist), np.asarray(g.q), fingers, tracked)
-                 for g, fingers, tracked in tasks]
-        for _, (start, res) in fork_map(_solve_approach, problems, items, workers, ignore_sigint=True):
-            done[start] = res
-            if progress is not None:
-                progress(by_start[start], res)
-    else:
-        for g, fingers, tracked in tasks:
+    def here(some) -> None:
+        for g, fingers, tracked in some:
             res = problems[fingers].solve(g.world_T_wrist, np.asarray(g.q), tracked)
             done[g.start] = res
             if progress is not None:
                 progress(g, res)
+
+    if workers > 1 and len(tasks) > 1 and can_fork():
+        # this process solves a share of them too, while the workers solve the rest (3 grasps on 2
+        # workers: one each and one here, instead of two on one worker)
+        mine = len(tasks) // (workers + 1)
+        items = [(g.start, np.asarray(g.world_T_wrist), np.asarray(g.q), fingers, tracked)
+                 for g, fingers, tracked in tasks[: len(tasks) - mine]]
+        for _, (start, res) in fork_map(_solve_approach, problems, items, workers, ignore_sigint=True,
+                                        meanwhile=lambda: here(tasks[len(tasks) - mine:])):
+            done[start] = res
+            if progress is not None:
+                progress(by_start[start], res)
+    else:
+        here(tasks)
     problem = problems[tasks[-1][1]]  # the settings of the last grasp's problem, as before
     grasps = tuple(
         replace(g, trajectory=done[g.start].trajectory) if g.start in done and done[g.start].success else g
