@@ -15,6 +15,7 @@ from __future__ import annotations
 import copy
 import functools
 import math
+import sys
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
@@ -80,10 +81,14 @@ class _Placement:
     Placing any shape clears what depends on the poses.
     """
 
-    __slots__ = ("poses", "centre", "box", "loose", "key", "distances")
+    __slots__ = ("poses", "centre", "box", "loose", "key", "distances", "bodies", "stale")
 
-    def __init__(self, n_shapes: int) -> None:
+    def __init__(self, n_shapes: int, n_pieces: int = 0, kernels: bool = False) -> None:
         self.poses: list[np.ndarray] | None = None
+        #: with the kernels: the world poses ``(n_shapes + n_pieces, 4, 4)`` of the kernel bodies (the
+        #: pieces' identity) and the shapes whose FCL objects are not yet at their pose
+        self.bodies = np.tile(np.eye(4), (n_shapes + n_pieces, 1, 1)) if kernels else None
+        self.stale: set[int] = set()
         self.centre = np.zeros((n_shapes, 3))
         self.box: tuple[np.ndarray, np.ndarray] | None = None
         self.loose: tuple[np.ndarray, np.ndarray] | None = None
@@ -93,6 +98,68 @@ class _Placement:
 
 _OBJECT, _TABLE_BODY, _SHAPE = 0, 1, 2
 
+#: :mod:`p2popt.convex_distance`'s status of a pair whose cores are apart (its distance is exact)
+_KERNEL_OK = 0
+#: With the kernels, FCL is asked about every pair of a smallest-distance query whose kernel distance is
+#: within this [m] of the smallest (FCL's own GJK answers may be off by micrometres; the kernels' by
+#: round-off) ...
+KERNEL_MIN_MARGIN = 1e-5
+#: ... and a pair of a penetration query is measured by FCL unless the kernels put it farther apart than
+#: this [m] (it is then not penetrating, which is all those queries keep).
+KERNEL_CLEAR = 1e-6
+
+
+def kernels_loaded() -> bool:
+    """Whether this process has imported the compiled kernels (:mod:`p2popt.convex_distance`)."""
+    return "p2popt.convex_distance" in sys.modules
+
+
+def _kernel_bodies(
+    shapes: Sequence[CollisionShape], pieces: Sequence[tuple[np.ndarray, np.ndarray]]
+) -> tuple[np.ndarray, ...]:
+    """The kernel body tables (:func:`p2popt.convex_distance.pair_distances`'s ``kind, radius, half,
+    vstart, vend, V, nstart, nbr``) of the hand shapes (bodies ``0..n_shapes - 1``, in their shape frames)
+    and the object pieces (the next ones, in the world frame): boxes, spheres, capsules and cylinders
+    exact, convex meshes and pieces by their hull vertices, walked on their edge graphs when larger than
+    32 vertices.
+    """
+    from p2popt import convex_distance as cd
+
+    n = len(shapes) + len(pieces)
+    kind = np.zeros(n, dtype=np.int64)
+    radius, half = np.zeros(n), np.zeros((n, 3))
+    vstart, vend = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64)
+    verts: list[np.ndarray] = []
+    faces: list[np.ndarray] = []
+    count = 0
+
+    def polytope(b: int, v: np.ndarray, f: np.ndarray) -> None:
+        nonlocal count
+        kind[b], vstart[b] = cd.POLYTOPE, count
+        verts.append(np.asarray(v, dtype=float))
+        if len(v) > 32:
+            faces.append(np.asarray(f, dtype=np.int64) + count)
+        count += len(v)
+        vend[b] = count
+
+    for b, s in enumerate(shapes):
+        size = np.asarray(s.size, dtype=float)
+        if s.kind == "box":
+            kind[b], half[b] = cd.BOX, 0.5 * size
+        elif s.kind == "sphere":
+            kind[b], radius[b] = cd.SPHERE, size[0]
+        elif s.kind == "capsule":
+            kind[b], radius[b], half[b, 2] = cd.CAPSULE, size[0], 0.5 * size[1]
+        elif s.kind == "cylinder":
+            kind[b], half[b] = cd.CYLINDER, (size[0], size[0], 0.5 * size[1])
+        else:
+            polytope(b, s.vertices, s.faces)
+    for j, (v, f) in enumerate(pieces):
+        polytope(len(shapes) + j, v, f)
+    V = np.vstack(verts) if verts else np.zeros((0, 3))
+    nstart, nbr = cd.edge_graph(np.vstack(faces) if faces else np.zeros((0, 3), dtype=np.int64), len(V))
+    return kind, radius, half, vstart, vend, np.ascontiguousarray(V), nstart, nbr
+
 class CollisionWorld:
     """FCL scene of a hand, an optional object (convex pieces) and an optional table.
 
@@ -101,6 +168,11 @@ class CollisionWorld:
         pieces: convex object pieces as ``(vertices (m, 3), faces (f, 3))`` in the world frame.
         table: add the support half-space ``z <= 0``.
         self_pairs: pairs of shape indices checked against each other.
+        kernels: screen the pairs with the compiled convex-distance kernels
+            (:mod:`p2popt.convex_distance`) before asking FCL: the answers are FCL's (see
+            :meth:`min_distance`, :meth:`penetration`); ``None``: when that module is already imported in
+            this process (a batch imports and compiles it before its workers start; a single solve never
+            does, as numba's import alone costs more than the kernels save there).
     """
 
     def __init__(
@@ -109,6 +181,7 @@ class CollisionWorld:
         pieces: Sequence[tuple[np.ndarray, np.ndarray]] = (),
         table: bool = False,
         self_pairs: Sequence[tuple[int, int]] = (),
+        kernels: bool | None = None,
     ) -> None:
         self.hand = hand
         self._shape_objs = [fcl.CollisionObject(fcl_geometry(s), fcl.Transform()) for s in hand.shapes]
@@ -137,7 +210,9 @@ class CollisionWorld:
             self._table_obj = fcl.CollisionObject(fcl.Box(*(2 * _TABLE_HALF)), _transform(T))
         self._set_pairs(self_pairs)
         self._request = fcl.DistanceRequest(enable_nearest_points=True, enable_signed_distance=True)
-        self._at = _Placement(len(hand.shapes))
+        self.kernels = kernels_loaded() if kernels is None else bool(kernels)
+        self._bodies = _kernel_bodies(hand.shapes, pieces) if self.kernels else None
+        self._at = _Placement(len(hand.shapes), len(pieces), self.kernels)
 
     def _set_pairs(self, self_pairs: Sequence[tuple[int, int]]) -> None:
         self.self_pairs = tuple((int(a), int(b)) for a, b in self_pairs)
@@ -204,13 +279,17 @@ class CollisionWorld:
     def _place(self, frame_poses: Sequence[np.ndarray], shapes: Iterable[int]) -> None:
         """Place the hand shapes ``shapes`` (FCL objects, centres, poses) from the model frames' poses."""
         at = self._at
-        centre, poses = at.centre, at.poses
+        centre, poses, bodies = at.centre, at.poses, at.bodies
         for i in shapes:
             s = self.hand.shapes[i]
             T = frame_poses[s.frame_id] @ s.link_T_shape
-            obj = self._shape_objs[i]
-            obj.setRotation(T[:3, :3])  # half the cost of building an fcl.Transform
-            obj.setTranslation(T[:3, 3])
+            if bodies is None:
+                obj = self._shape_objs[i]
+                obj.setRotation(T[:3, :3])  # half the cost of building an fcl.Transform
+                obj.setTranslation(T[:3, 3])
+            else:  # the FCL object is placed when FCL is asked about it (_sync)
+                bodies[i] = T
+                at.stale.add(i)
             centre[i] = T[:3, 3]
             poses[i] = T
         at.box = at.loose = at.key = None
@@ -224,6 +303,8 @@ class CollisionWorld:
         """
         if self._poses is None:
             raise RuntimeError("set_configuration() must be called before queries")
+        if self.kernels:
+            return self._kernel_min_distance(shapes, activation, table)
         best = np.inf
         for i in shapes:
             c, r = self._shape_center[i], self._shape_radius[i]
@@ -244,6 +325,8 @@ class CollisionWorld:
         """
         if self._poses is None:
             raise RuntimeError("set_configuration() must be called before queries")
+        if self.kernels:
+            return self._kernel_min_pair_distance(pairs, activation)
         best = np.inf
         for a, b in pairs:
             gap = np.linalg.norm(self._shape_center[a] - self._shape_center[b]) - self._shape_radius[a]
@@ -285,6 +368,76 @@ class CollisionWorld:
             at.loose = (c - h, c + h)
         return at.loose
 
+    def _kernel_min_distance(self, shapes: Sequence[int], activation: float, table: bool) -> float:
+        """:meth:`min_distance` through the kernels: the same candidate pairs, FCL asked only about those
+        the kernels cannot rule out as the nearest (:meth:`_fcl_min`).
+        """
+        idx = np.asarray(list(shapes), dtype=np.int64)
+        sh, other, kinds = [], [], []
+        if len(idx) and self._pieces:
+            gaps = np.linalg.norm(self._at.centre[idx, None, :] - self._piece_center[None], axis=2)
+            gaps -= self._shape_radius[idx, None] + self._piece_radius[None]
+            ii, jj = np.nonzero(gaps <= activation)
+            sh, other, kinds = idx[ii].tolist(), jj.tolist(), [_OBJECT] * len(ii)
+        if table and self._table_obj is not None:
+            low = [i for i in idx.tolist() if self._lowest(i) <= activation]
+            sh, other, kinds = sh + low, other + [0] * len(low), kinds + [_TABLE_BODY] * len(low)
+        return self._fcl_min(sh, kinds, other)
+
+    def _kernel_min_pair_distance(self, pairs: Sequence[tuple[int, int]], activation: float) -> float:
+        """:meth:`min_pair_distance` through the kernels (:meth:`_fcl_min`)."""
+        if not len(pairs):
+            return float(np.inf)
+        pa = np.array([a for a, _ in pairs], dtype=np.int64)
+        pb = np.array([b for _, b in pairs], dtype=np.int64)
+        c = self._at.centre
+        gap = np.linalg.norm(c[pa] - c[pb], axis=1) - self._shape_radius[pa] - self._shape_radius[pb]
+        take = np.flatnonzero(gap <= activation)
+        return self._fcl_min(pa[take].tolist(), [_SHAPE] * len(take), pb[take].tolist())
+
+    def _fcl_min(self, shapes: list[int], kinds: list[int], others: list[int]) -> float:
+        """FCL's smallest signed distance over the pairs ``(shapes[k], kinds[k], others[k])`` (``inf`` for
+        none), asking FCL only about the pairs whose kernel distance (:meth:`_kernel_distances`) is within
+        :data:`KERNEL_MIN_MARGIN` of the smallest kernel distance, or that may touch or penetrate (FCL's
+        penetration depth is the definition there): the others are apart and farther than the nearest
+        pair by more than FCL's and the kernels' errors.
+        """
+        if not shapes:
+            return float(np.inf)
+        d, _, _, status = self._kernel_distances(shapes, kinds, others)
+        lower = np.where((status == _KERNEL_OK) & (d > KERNEL_CLEAR), d, -np.inf)
+        ask = np.flatnonzero(lower <= d.min() + KERNEL_MIN_MARGIN).tolist()
+        return float(min(self._query(shapes[k], kinds[k], others[k])[0] for k in ask))
+
+    def _kernel_distances(
+        self, shapes: list[int], kinds: list[int], others: list[int]
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The kernels' ``(signed distance (n,), hand point (n, 3), other point (n, 3), status (n,))`` of the
+        pairs ``(shapes[k], kinds[k], others[k])`` at the current placement, in one call
+        (:func:`p2popt.convex_distance.pair_distances`).
+        """
+        from p2popt import convex_distance as cd
+
+        n_shapes = len(self.hand.shapes)
+        k = np.asarray(kinds, dtype=np.int64)
+        pb = np.asarray(others, dtype=np.int64)
+        pb = np.where(k == _OBJECT, pb + n_shapes, np.where(k == _TABLE_BODY, cd.TABLE, pb))
+        pa = np.asarray(shapes, dtype=np.int64)
+        n = len(pa)
+        d, wa, wb, status = np.empty(n), np.empty((n, 3)), np.empty((n, 3)), np.empty(n, dtype=np.int64)
+        cd.pair_distances(*self._bodies, self._at.bodies, pa, pb, d, wa, wb, status)
+        return d, wa, wb, status
+
+    def _sync(self, i: int) -> None:
+        """Place shape ``i``'s FCL object at its pose when the kernels left it behind."""
+        at = self._at
+        if i in at.stale:
+            T = at.bodies[i]
+            obj = self._shape_objs[i]
+            obj.setRotation(T[:3, :3])
+            obj.setTranslation(T[:3, 3])
+            at.stale.discard(i)
+
     def _distance(
         self, a: fcl.CollisionObject, b: fcl.CollisionObject
     ) -> tuple[float, np.ndarray, np.ndarray]:
@@ -306,7 +459,9 @@ class CollisionWorld:
             np.array(res.nearest_points[1], dtype=float),
         )
 
-    def _query(self, i: int, kind: int, j: int, other_obj: fcl.CollisionObject) -> tuple[float, np.ndarray, np.ndarray]:
+    def _query(
+        self, i: int, kind: int, j: int, other_obj: fcl.CollisionObject | None = None
+    ) -> tuple[float, np.ndarray, np.ndarray]:
         """FCL's ``(d, p_other, p_hand)`` of hand shape ``i`` against a body (``kind`` object piece,
         table or hand shape, index ``j``) at the current placement, measured once per placement.
         """
@@ -314,6 +469,13 @@ class CollisionWorld:
         key = (i, kind, j)
         out = done.get(key)
         if out is None:
+            if other_obj is None:
+                other_obj = (self._pieces[j] if kind == _OBJECT else self._shape_objs[j] if kind == _SHAPE
+                             else self._table_obj)
+            if self._at.stale:
+                self._sync(i)
+                if kind == _SHAPE:
+                    self._sync(j)
             out = done[key] = self._distance(other_obj, self._shape_objs[i])
         return out
 
@@ -466,7 +628,8 @@ class CollisionWorld:
         """``(kind, shape, other index, signed distance)`` of the pairs that may penetrate at the
         current placement (see :meth:`penetration`), in the order of :meth:`witnesses`: object pieces
         (``"object"``) and the table (``"table"``) per shape unless ``self_only``, then the self pairs
-        (``"self"``, other index = the second shape).
+        (``"self"``, other index = the second shape). The distance is FCL's, except, with the kernels, of
+        a pair they put more than :data:`KERNEL_CLEAR` apart (theirs: positive, not penetrating).
         """
         if self._poses is None:
             raise RuntimeError("set_configuration() must be called before queries")
@@ -477,21 +640,34 @@ class CollisionWorld:
             if self._pieces:
                 near = (self._piece_gaps() <= 0.0) & self._boxes_meet_pieces(lo, hi, grow)
                 for i, j in zip(*np.nonzero(near), strict=True):
-                    out.append(("object", int(i), int(j), self._query(int(i), _OBJECT, int(j), self._pieces[j])[0]))
+                    out.append(("object", int(i), int(j), _OBJECT))
             if self._table_obj is not None and not object_only:
                 for i in np.flatnonzero(lo[:, 2] <= grow).tolist():
                     if self._lowest(i) <= 0.0:
-                        out.append(("table", i, 0, self._query(i, _TABLE_BODY, 0, self._table_obj)[0]))
+                        out.append(("table", i, 0, _TABLE_BODY))
             if self._pieces and self._table_obj is not None and not object_only:  # witnesses()' order: per shape
                 out.sort(key=lambda e: e[1])
-            if object_only:
-                return out
-        if self.self_pairs:
+        if self.self_pairs and not object_only:
             take = (self._pair_gaps() <= 0.0) & self._boxes_meet_pairs(lo, hi, grow)
             for k in np.flatnonzero(take).tolist():
                 a, b = self.self_pairs[k]
-                out.append(("self", a, b, self._query(a, _SHAPE, b, self._shape_objs[b])[0]))
-        return out
+                out.append(("self", a, b, _SHAPE))
+        if not out:
+            return []
+        clear = None
+        if self.kernels:  # pairs the kernels put apart are not penetrating: no FCL for them
+            done = self._at.distances
+            ask = [k for k, (_, i, j, kind) in enumerate(out) if (i, kind, j) not in done]
+            if ask:
+                d = self._kernel_distances([out[k][1] for k in ask], [out[k][3] for k in ask],
+                                           [out[k][2] for k in ask])
+                clear = dict(zip(ask, np.where((d[3] == _KERNEL_OK) & (d[0] > KERNEL_CLEAR), d[0], np.nan).tolist(),
+                                 strict=True))
+        res = []
+        for k, (name, i, j, kind) in enumerate(out):
+            d = clear.get(k, math.nan) if clear is not None else math.nan
+            res.append((name, i, j, d if d == d else self._query(i, kind, j)[0]))
+        return res
 
 
 def default_self_pairs(

@@ -36,6 +36,7 @@ LAYERS: dict[str, int] = {
     "p2popt.hands": 1,
     "p2popt.kinematics": 2,
     "p2popt.collision": 2,
+    "p2popt.convex_distance": 2,
     "p2popt.objects": 2,
     "p2popt.arms": 2,
     "p2popt.problems": 3,
