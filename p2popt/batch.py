@@ -16,9 +16,11 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import importlib
 import json
 import os
 import re
+import sys
 import time
 import warnings
 from collections.abc import Callable, Iterable, Sequence
@@ -277,6 +279,14 @@ MIN_CHUNK_STARTS = 4
 #: start, so on 2 workers its wall time counts double against savings spread over both: break-even
 #: ~2,600-3,300 precise starts (budget 36 each) and ~150-240 power starts (budget 96 each).
 COMPILE_MIN_ITERATIONS = {"precise": 100_000, "power": 20_000}
+#: Starts of problems with a ``use_collision_kernels`` method (power grasps) from which a process batch loads
+#: the compiled convex-distance kernels (:mod:`p2popt.convex_distance`) in the parent before forking, and
+#: every problem built in the batch's processes then screens its collision queries with them (the results
+#: are the same). Measured (one process, allegro, 24 starts, alternated, CPU): a power start 206 -> 186 ms
+#: (collision 80 -> 67 ms); loading costs ~1.3 CPU-s (numba's import and the cached kernels; a cold
+#: compile ~30 CPU-s once per machine), paid once in the parent: break-even ~65 power starts. The precise
+#: problem's few queries per call cost more through the kernels than through FCL, so it has no such method.
+KERNEL_MIN_STARTS = 64
 #: The error of a job whose task killed its worker process when run alone (the tasks in flight with it
 #: when a worker died are run again one at a time to find it).
 WORKER_DIED = (
@@ -330,6 +340,8 @@ def _built(
     obj, obj_caught = _object(object_spec, scale, table)
     problem_ = get_problem(problem, kind="grasp").build(hand, obj, settings=settings)
     _compile_solver(problem_, build=False)  # a C-compiled copy of the SQP derivatives when the disk cache has one
+    if "p2popt.convex_distance" in sys.modules and hasattr(problem_, "use_collision_kernels"):
+        problem_.use_collision_kernels()  # loaded by _prebuild for a batch long enough to pay for them
     return hand, obj, problem_, _notes(hand_caught + obj_caught)
 
 
@@ -599,13 +611,16 @@ def _prebuild(todo: Sequence[BatchJob]) -> None:
     building fails is left to its worker, which records the error. A problem whose SQP iteration
     budget in the batch (:func:`iteration_budget`) is at least its kind's :data:`COMPILE_MIN_ITERATIONS` gets its
     SQP derivatives compiled when the disk cache has no copy (every built problem uses a cached copy;
-    the outputs are the same).
+    the outputs are the same). A batch with at least :data:`KERNEL_MIN_STARTS` starts of problems that
+    can use the compiled collision kernels loads them here (same outputs).
     """
     budget: dict[tuple, int] = {}
     for j in todo:
         key = _build_key(j)
         budget[key] = budget.get(key, 0) + iteration_budget(j)
     keys = list(budget) if len(budget) <= PREBUILD_MAX else []
+    if _kernel_starts(todo) >= KERNEL_MIN_STARTS:
+        importlib.import_module("p2popt.convex_distance").warm_up()
     for job in todo[:1]:
         spec = get_problem(job.problem, kind="grasp")
         if spec.squeeze:
@@ -623,6 +638,18 @@ def _prebuild(todo: Sequence[BatchJob]) -> None:
             continue
         if budget[key] >= COMPILE_MIN_ITERATIONS.get(key[0], min(COMPILE_MIN_ITERATIONS.values())):
             _compile_solver(problem, build=True)
+
+
+def _kernel_starts(todo: Sequence[BatchJob]) -> int:
+    """Starts of the jobs whose problem class can screen its collision queries with the compiled kernels."""
+    out = 0
+    for j in todo:
+        try:
+            uses = hasattr(get_problem(j.problem, kind="grasp").problem_class(), "use_collision_kernels")
+        except Exception:  # noqa: BLE001 - the worker running the job records the error
+            uses = False
+        out += int(j.starts) if uses else 0
+    return out
 
 
 def iteration_budget(job: BatchJob) -> int:

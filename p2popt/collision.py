@@ -15,7 +15,6 @@ from __future__ import annotations
 import copy
 import functools
 import math
-import sys
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
@@ -83,11 +82,11 @@ class _Placement:
 
     __slots__ = ("poses", "centre", "box", "loose", "key", "distances", "bodies", "stale")
 
-    def __init__(self, n_shapes: int, n_pieces: int = 0, kernels: bool = False) -> None:
+    def __init__(self, n_shapes: int) -> None:
         self.poses: list[np.ndarray] | None = None
         #: with the kernels: the world poses ``(n_shapes + n_pieces, 4, 4)`` of the kernel bodies (the
         #: pieces' identity) and the shapes whose FCL objects are not yet at their pose
-        self.bodies = np.tile(np.eye(4), (n_shapes + n_pieces, 1, 1)) if kernels else None
+        self.bodies: np.ndarray | None = None
         self.stale: set[int] = set()
         self.centre = np.zeros((n_shapes, 3))
         self.box: tuple[np.ndarray, np.ndarray] | None = None
@@ -107,11 +106,6 @@ KERNEL_MIN_MARGIN = 1e-5
 #: ... and a pair of a penetration query is measured by FCL unless the kernels put it farther apart than
 #: this [m] (it is then not penetrating, which is all those queries keep).
 KERNEL_CLEAR = 1e-6
-
-
-def kernels_loaded() -> bool:
-    """Whether this process has imported the compiled kernels (:mod:`p2popt.convex_distance`)."""
-    return "p2popt.convex_distance" in sys.modules
 
 
 def _kernel_bodies(
@@ -168,11 +162,11 @@ class CollisionWorld:
         pieces: convex object pieces as ``(vertices (m, 3), faces (f, 3))`` in the world frame.
         table: add the support half-space ``z <= 0``.
         self_pairs: pairs of shape indices checked against each other.
-        kernels: screen the pairs with the compiled convex-distance kernels
-            (:mod:`p2popt.convex_distance`) before asking FCL: the answers are FCL's (see
-            :meth:`min_distance`, :meth:`penetration`); ``None``: when that module is already imported in
-            this process (a batch imports and compiles it before its workers start; a single solve never
-            does, as numba's import alone costs more than the kernels save there).
+        kernels: screen the pairs of the smallest-distance and penetration queries with the compiled
+            convex-distance kernels (:mod:`p2popt.convex_distance`, numba: imported only then) and ask FCL
+            only about the pairs whose answer matters; the answers stay FCL's (:meth:`_fcl_min`,
+            :meth:`_penetrating`). Off by default: numba's import and the kernels' load (~1.3 CPU-s, a
+            cold compile ~30 CPU-s) cost more than they save in a single solve.
     """
 
     def __init__(
@@ -181,7 +175,7 @@ class CollisionWorld:
         pieces: Sequence[tuple[np.ndarray, np.ndarray]] = (),
         table: bool = False,
         self_pairs: Sequence[tuple[int, int]] = (),
-        kernels: bool | None = None,
+        kernels: bool = False,
     ) -> None:
         self.hand = hand
         self._shape_objs = [fcl.CollisionObject(fcl_geometry(s), fcl.Transform()) for s in hand.shapes]
@@ -210,9 +204,28 @@ class CollisionWorld:
             self._table_obj = fcl.CollisionObject(fcl.Box(*(2 * _TABLE_HALF)), _transform(T))
         self._set_pairs(self_pairs)
         self._request = fcl.DistanceRequest(enable_nearest_points=True, enable_signed_distance=True)
-        self.kernels = kernels_loaded() if kernels is None else bool(kernels)
-        self._bodies = _kernel_bodies(hand.shapes, pieces) if self.kernels else None
-        self._at = _Placement(len(hand.shapes), len(pieces), self.kernels)
+        self._piece_faces = [np.asarray(f, dtype=np.int64) for _, f in pieces]
+        self.kernels = False
+        self._bodies = None
+        self._at = _Placement(len(hand.shapes))
+        if kernels:
+            self.use_kernels()
+
+    def use_kernels(self) -> None:
+        """Switch on the compiled kernels' screening (the ``kernels`` argument) for this world; worlds
+        sharing its placement (:meth:`sharing`) keep asking FCL about every pair. Imports numba and loads
+        (or compiles) the kernels.
+        """
+        if self.kernels:
+            return
+        self._bodies = _kernel_bodies(self.hand.shapes, list(zip(self._piece_vertices, self._piece_faces, strict=True)))
+        at = self._at
+        if at.bodies is None:
+            at.bodies = np.tile(np.eye(4), (len(self.hand.shapes) + len(self._pieces), 1, 1))
+            for i, T in enumerate(at.poses or ()):
+                if T is not None:
+                    at.bodies[i] = T
+        self.kernels = True
 
     def _set_pairs(self, self_pairs: Sequence[tuple[int, int]]) -> None:
         self.self_pairs = tuple((int(a), int(b)) for a, b in self_pairs)
@@ -305,6 +318,7 @@ class CollisionWorld:
             raise RuntimeError("set_configuration() must be called before queries")
         if self.kernels:
             return self._kernel_min_distance(shapes, activation, table)
+        self._sync_all()
         best = np.inf
         for i in shapes:
             c, r = self._shape_center[i], self._shape_radius[i]
@@ -327,6 +341,7 @@ class CollisionWorld:
             raise RuntimeError("set_configuration() must be called before queries")
         if self.kernels:
             return self._kernel_min_pair_distance(pairs, activation)
+        self._sync_all()
         best = np.inf
         for a, b in pairs:
             gap = np.linalg.norm(self._shape_center[a] - self._shape_center[b]) - self._shape_radius[a]
@@ -427,6 +442,11 @@ class CollisionWorld:
         d, wa, wb, status = np.empty(n), np.empty((n, 3)), np.empty((n, 3)), np.empty(n, dtype=np.int64)
         cd.pair_distances(*self._bodies, self._at.bodies, pa, pb, d, wa, wb, status)
         return d, wa, wb, status
+
+    def _sync_all(self) -> None:
+        """Place every FCL object the kernels left behind (a world sharing the placement uses them)."""
+        for i in list(self._at.stale):
+            self._sync(i)
 
     def _sync(self, i: int) -> None:
         """Place shape ``i``'s FCL object at its pose when the kernels left it behind."""

@@ -27,7 +27,8 @@ coordinate plane where its normal is largest; a segment: the projection paramete
 share the sign of the whole, the projection is inside, otherwise the nearest point lies on a face
 opposite a vertex of the wrong sign, searched recursively, keeping the nearest. A tetrahedron
 holding the origin means the cores overlap. The iteration stops when the duality gap
-``||v||^2 - v^T w`` falls below ``GJK_REL_TOL ||v||^2`` (then ``||v|| - dist <= GJK_REL_TOL ||v||``),
+``||v||^2 - v^T w`` falls below ``GJK_REL_TOL ||v||^2`` or ``GJK_ABS_TOL ||v||`` (then ``||v|| - dist`` is
+below ``GJK_REL_TOL ||v||`` or ``GJK_ABS_TOL``),
 when ``w`` is already in ``W`` or ``v`` stops shrinking (exact for polytopes up to round-off), or
 after ``GJK_MAX_ITER`` iterations.
 
@@ -63,7 +64,9 @@ __all__ = [
     "warm_up",
 ]
 
-_jit = numba.njit(cache=True, nogil=True, boundscheck=False)
+#: the entry point is cached on disk with the helpers compiled into it; the helpers are not cached on their own
+_jit = numba.njit(nogil=True, boundscheck=False)
+_entry = numba.njit(cache=True, nogil=True, boundscheck=False)
 
 #: body kinds
 POLYTOPE, BOX, SPHERE, CAPSULE, CYLINDER = 0, 1, 2, 3, 4
@@ -73,6 +76,8 @@ TABLE = -1
 OK, OVERLAP = 0, 1
 #: GJK stops when ``||v||^2 - v^T w <= GJK_REL_TOL * ||v||^2`` ...
 GJK_REL_TOL = 1e-13
+#: ... or below ``GJK_ABS_TOL ||v||`` (then ``||v|| - dist <= GJK_ABS_TOL`` [m]) ...
+GJK_ABS_TOL = 1e-11
 #: ... or after this many iterations
 GJK_MAX_ITER = 128
 #: cores closer than this [m] count as overlapping
@@ -316,7 +321,8 @@ def _gjk(ba, bb, kind, half, vstart, vend, V, nstart, nbr, poses, out_a, out_b, 
         ia = _support(ba, -v[0], -v[1], -v[2], kind, half, vstart, vend, V, nstart, nbr, poses, sa, ia)
         ib = _support(bb, v[0], v[1], v[2], kind, half, vstart, vend, V, nstart, nbr, poses, sb, ib)
         w0, w1, w2 = sa[0] - sb[0], sa[1] - sb[1], sa[2] - sb[2]
-        if vv - (v[0] * w0 + v[1] * w1 + v[2] * w2) <= GJK_REL_TOL * vv:
+        gap = vv - (v[0] * w0 + v[1] * w1 + v[2] * w2)
+        if gap <= GJK_REL_TOL * vv or gap * gap <= GJK_ABS_TOL * GJK_ABS_TOL * vv:
             break
         dup = False
         for m in range(n):
@@ -372,7 +378,7 @@ def _gjk(ba, bb, kind, half, vstart, vend, V, nstart, nbr, poses, out_a, out_b, 
     return math.sqrt(vv), False
 
 
-@_jit
+@_entry
 def pair_distances(kind, radius, half, vstart, vend, V, nstart, nbr, poses, pa, pb, dist, wa, wb, status):
     """Signed distances and witness points of body pairs, one call for all of them.
 

@@ -264,6 +264,31 @@ def test_prebuild_builds_each_problem_once_and_compiles_only_large_ones(monkeypa
         batch._built.cache_clear()
 
 
+def test_a_long_power_batch_loads_the_collision_kernels(monkeypatch):
+    """A batch with at least ``KERNEL_MIN_STARTS`` starts of problems that can use the compiled collision
+    kernels (power grasps; precise ones cannot) loads them in the parent, and a problem built in a process
+    that has them screens its collision queries with them."""
+    from p2popt import convex_distance
+
+    loads = []
+    monkeypatch.setattr(convex_distance, "warm_up", lambda: loads.append(1))
+    monkeypatch.setattr(batch, "KERNEL_MIN_STARTS", 4)
+    monkeypatch.setattr(batch, "PREBUILD_MAX", 0)  # nothing built by _prebuild here
+    power = plan("power", ["allegro"], ["cube-40mm"], [0, 1], starts=2, trajectories=False)
+    precise = plan("precise", ["xhand"], ["cube-20mm"], [0, 1, 2], starts=2, trajectories=False)
+    assert batch._kernel_starts(power) == 4 and batch._kernel_starts(precise) == 0
+    batch._prebuild(precise + power[:1])
+    assert not loads
+    batch._prebuild(power)
+    assert loads == [1]
+    batch._built.cache_clear()
+    try:
+        problem = batch._job_problem(power[0])[2]
+        assert problem.world.kernels and problem.check_world.kernels
+    finally:
+        batch._built.cache_clear()
+
+
 def _content(path) -> dict:
     """A result file's content without the per-start timings (which differ from run to run)."""
 

@@ -17,7 +17,6 @@ from p2popt import convex_distance as K
 from p2popt.hands import load_hand
 from p2popt.objects import load_object
 
-HANDS = ("xhand", "allegro", "inspire")
 OBJECTS = ("m4-nut", "sphere-60mm", "cylinder-30x80mm")
 
 
@@ -100,7 +99,8 @@ def _frames_for(hand, shape_poses):
     return frames
 
 
-@pytest.mark.parametrize("hand_name", HANDS)
+@pytest.mark.parametrize("hand_name", [pytest.param("xhand", marks=pytest.mark.slow), "allegro",
+                                       pytest.param("inspire", marks=pytest.mark.slow)])
 def test_kernel_distances_are_certified_and_agree_with_fcl(hand_name):
     """On random placements of a hand's real shapes against built-in objects' pieces, the table and each
     other: every separated pair's kernel distance is certified exact to 1e-9 m (witness points in their
@@ -201,6 +201,7 @@ def test_edge_walk_finds_the_scanned_support():
             assert np.max(v @ d) == pytest.approx(walk @ d, abs=1e-15), pa
 
 
+@pytest.mark.slow
 def test_kernel_world_answers_as_the_fcl_world():
     """A world with the kernels and one without, at the same random configurations of real hands near
     objects: the same smallest distances (object, table, pairs), penetrations and witnesses."""

@@ -360,6 +360,14 @@ class PowerGraspProblem(PowerStarts):
         g = np.asarray(self._g_fn(full, self._params.pack(values))).ravel()
         return g[: self.n_contacts] / MM
 
+    def use_collision_kernels(self) -> None:
+        """Screen this problem's collision queries with the compiled convex-distance kernels
+        (:meth:`~p2popt.collision.CollisionWorld.use_kernels`): the same results (FCL's), less CPU per start;
+        imports numba (a batch does this for its power problems, :data:`p2popt.batch.KERNEL_MIN_STARTS`).
+        """
+        self.world.use_kernels()
+        self.check_world.use_kernels()
+
     def solve_start(self, start: int, seed: int = 0, guess: PowerGuess | None = None) -> Grasp:
         """Solve one start (all rounds) and evaluate it; never raises on solver failure.
 
