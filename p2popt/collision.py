@@ -106,6 +106,9 @@ KERNEL_MIN_MARGIN = 1e-5
 #: ... and a pair of a penetration query is measured by FCL unless the kernels put it farther apart than
 #: this [m] (it is then not penetrating, which is all those queries keep).
 KERNEL_CLEAR = 1e-6
+#: :meth:`CollisionWorld.witnesses` with ``kernel_far`` takes the kernels' witness of a pair farther apart
+#: than this [m]; nearer pairs (touching contacts, penetration) get FCL's.
+KERNEL_WITNESS_CLEAR = 1e-4
 
 
 def _kernel_bodies(
@@ -538,18 +541,22 @@ class CollisionWorld:
         table: bool = True,
         self_collision: bool = True,
         boxes: bool = False,
+        kernel_far: bool = False,
     ) -> list[Witness]:
         """Witnesses of every (shape, body) pair whose distance may be below ``activation`` [m].
 
         Pairs whose bounding spheres are farther apart than ``activation`` are skipped without
         an FCL call; with ``boxes`` also object and hand pairs whose axis-aligned boxes (grown by
         ``activation`` and 1 um) do not overlap, which are apart by more than ``activation``.
-        ``shapes`` restricts the hand shapes (default: all).
+        ``shapes`` restricts the hand shapes (default: all). With ``kernel_far`` and the world's kernels
+        on, a pair the kernels put more than :data:`KERNEL_WITNESS_CLEAR` apart gets the kernels' witness
+        (the exact distance and points, where FCL's GJK may be off by its tolerance) instead of FCL's:
+        for linearised rows, not for checks, whose contacts and penetrations stay FCL's.
         """
         if self._poses is None:
             raise RuntimeError("set_configuration() must be called before queries")
         idx = range(len(self._shape_objs)) if shapes is None else shapes
-        out: list[Witness] = []
+        todo: list[tuple[int, int, int]] = []
         near_piece = near_pair = None
         if boxes:  # (n_shapes, n_pieces) and (n_pairs,) masks of boxes that overlap (grown)
             grow = max(activation, 0.0) + 1e-6
@@ -568,9 +575,9 @@ class CollisionWorld:
             if piece_gaps is not None:
                 for j, ok in enumerate(near_rows[i]):
                     if ok:
-                        out.append(self._witness(i, _OBJECT, j))
+                        todo.append((i, _OBJECT, j))
             if table and self._table_obj is not None and self._lowest(i) <= activation:
-                out.append(self._witness(i, _TABLE_BODY, 0))
+                todo.append((i, _TABLE_BODY, 0))
         if self_collision and self.self_pairs:
             pa, pb = self._pair_index
             take = self._pair_gaps() <= activation
@@ -582,7 +589,37 @@ class CollisionWorld:
                 take &= chosen[pa] | chosen[pb]
             for k in np.flatnonzero(take).tolist():
                 a, b = self.self_pairs[k]
-                out.append(self._witness(a, _SHAPE, b))
+                todo.append((a, _SHAPE, b))
+        if kernel_far and self.kernels and todo:
+            return self._kernel_witnesses(todo)
+        return [self._witness(i, kind, j) for i, kind, j in todo]
+
+    def _kernel_witnesses(self, todo: list[tuple[int, int, int]]) -> list[Witness]:
+        """The witnesses of the pairs ``(shape, kind, index)``: the kernels' for the pairs they put more
+        than :data:`KERNEL_WITNESS_CLEAR` apart and FCL has not measured at this placement, FCL's
+        (:meth:`_witness`) for the others.
+        """
+        done = self._at.distances
+        ask = [k for k, key in enumerate(todo) if key not in done]
+        far: dict[int, int] = {}
+        if ask:
+            d, wa, wb, status = self._kernel_distances(*(list(c) for c in zip(*(todo[k] for k in ask), strict=True)))
+            ok = np.flatnonzero((status == _KERNEL_OK) & (d > KERNEL_WITNESS_CLEAR))
+            if len(ok):
+                normals = (wa[ok] - wb[ok]) / d[ok, None]
+                normals /= np.sqrt(np.einsum("ij,ij->i", normals, normals))[:, None]
+                dist = d[ok].tolist()
+                far = {ask[m]: r for r, m in enumerate(ok.tolist())}
+        names = {_OBJECT: "object:", _SHAPE: "shape:"}
+        out = []
+        for k, (i, kind, j) in enumerate(todo):
+            r = far.get(k)
+            if r is None:
+                out.append(self._witness(i, kind, j))
+            else:
+                other = TABLE if kind == _TABLE_BODY else f"{names[kind]}{j}"
+                m = ok[r]
+                out.append(Witness(i, other, dist[r], wa[m], wb[m], normals[r]))
         return out
 
     def penetration(self) -> dict[str, float]:
