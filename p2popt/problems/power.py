@@ -67,6 +67,7 @@ from p2popt.problems.settings import (
     check_number,
 )
 from p2popt.problems.solver import NLP, SolverCall, make_solver
+from p2popt.problems.sqp import Buffered
 from p2popt.problems.starts import failure_summary, solve_starts
 from p2popt.problems.witness import MM, WitnessRows, margin_bound
 from p2popt.results import Contact, Grasp, GraspMetrics, SolveResult, quat_wxyz_from_matrix
@@ -241,8 +242,9 @@ class PowerGraspProblem(PowerStarts):
         self.self_pairs = power_self_pairs(hand, distal=SELF_SHAPES)
         pieces = [(np.asarray(p.vertices), np.asarray(p.faces)) for p in obj.pieces]
         self.world = CollisionWorld(hand, pieces, table=self.table, self_pairs=self.self_pairs)
-        # the validity check measures every link pair of different fingers (and the palm) that can collide
-        self.check_world = CollisionWorld(hand, self_pairs=validity_self_pairs(hand))
+        # the validity check measures every link pair of different fingers (and the palm) that can collide; it
+        # shares the NLP world's shapes and placement, so the pairs both measure are measured once
+        self.check_world = self.world.sharing(validity_self_pairs(hand))
         self._world_at: list[np.ndarray] | None = None  # the frame poses the world was last fully placed at
         self._build()
 
@@ -316,7 +318,9 @@ class PowerGraspProblem(PowerStarts):
         g = ca.vertcat(*[p * MM for p in phis], *[p * MM - slack[k] for k, p in enumerate(phis)], *g_slots)
         self.nlp = NLP("power", x, P.vector(), f, g, row_unit=MM, residual=residual)
         self.solver = make_solver(self.nlp, s.solver)
-        self._g_fn = ca.Function("power_g", [x, P.vector()], [g])
+        # the contact rows alone, through the function's zero-copy buffer (a round's start slacks)
+        phi_rows = ca.vertcat(*[p * MM for p in phis])
+        self._phi_fn = Buffered(ca.Function("power_phi", [x, P.vector()], [phi_rows]))
         self.nx = 6 + nqf + n_c
         # the finger joints keep joint_margin from their limits (where the range allows 4 margins): a grasp
         # with a joint at its limit cannot be squeezed further (the squeeze's command would pass the limit)
@@ -354,11 +358,12 @@ class PowerGraspProblem(PowerStarts):
         values["slots"], values["self"], lb = self.witness_rows.fill(frames, m.activation, bound)
         return values, lb
 
-    def _phi(self, values: dict, x: np.ndarray) -> np.ndarray:
-        """Smooth signed distances ``(n_contacts,)`` [m] of the contacts at ``x`` (no slacks)."""
+    def _phi(self, p: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """Smooth signed distances ``(n_contacts,)`` [m] of the contacts at ``x`` (no slacks), with the
+        packed parameters ``p``.
+        """
         full = np.concatenate([x, np.zeros(self.n_contacts)])
-        g = np.asarray(self._g_fn(full, self._params.pack(values))).ravel()
-        return g[: self.n_contacts] / MM
+        return self._phi_fn(full, p)[0].ravel() / MM
 
     def use_collision_kernels(self) -> None:
         """Screen this problem's collision queries with the compiled convex-distance kernels
@@ -402,14 +407,16 @@ class PowerGraspProblem(PowerStarts):
                 lbg = np.concatenate([np.full(nc, lo * MM), np.full(nc, -np.inf), lb_slots * MM])
                 ubg = np.concatenate([np.full(nc, np.inf), np.full(nc, hi * MM), np.full(len(lb_slots), np.inf)])
                 x0_q = np.concatenate([st.t, np.zeros(3), st.q])
-                phi0 = problem._phi(values, x0_q)
+                p = problem._params.pack(values)
+                phi0 = problem._phi(p, x0_q)
                 x0 = np.concatenate([x0_q, np.maximum(phi0 - hi, 0.0) * MM + 1e-3])
-                return RoundInput(x0, problem._params.pack(values), problem.lbx, problem.ubx, lbg, ubg, radius)
+                return RoundInput(x0, p, problem.lbx, problem.ubx, lbg, ubg, radius)
 
             def advance(self, st: _State, x: np.ndarray) -> _State:
                 xs = np.clip(x, problem.lbx, problem.ubx)
                 R, t = st.R0 @ cayley_np(xs[3:6]), xs[0:3]
-                return _State(R, t, problem.snap_fingers(_pose(R, t), xs[6 : 6 + nq]))
+                q, frames = problem._snap(_pose(R, t), xs[6 : 6 + nq])  # frames: where the world is placed
+                return _State(R, t, q, frames)
 
             def evaluate(self, st: _State) -> Evaluation:
                 return problem.evaluate(_pose(st.R0, st.t), st.q, quick=True, frames=problem._state_frames(st))
@@ -421,8 +428,8 @@ class PowerGraspProblem(PowerStarts):
             pen_now, pen1 = _worst(current.metrics), _worst(candidate.metrics)
             return not (pen1 > s.penetration_max and pen1 > pen_now + 1e-4)
 
-        q0 = self.snap_fingers(guess.world_T_wrist, guess.q)
-        state0 = _State(guess.world_T_wrist[:3, :3].copy(), guess.world_T_wrist[:3, 3].copy(), q0)
+        q0, frames0 = self._snap(guess.world_T_wrist, guess.q)
+        state0 = _State(guess.world_T_wrist[:3, :3].copy(), guess.world_T_wrist[:3, 3].copy(), q0, frames0)
         out = run_rounds(self.solver, Hooks(), state0, s.rounds, accept=accept, evaluate_start=True)
         st, ev = out.state, out.evaluation
         if not ev.valid:  # the record's figures are complete (a valid quick evaluation already is)
@@ -481,7 +488,6 @@ class PowerGraspProblem(PowerStarts):
             frames = self.hand.frame_poses(world_T_wrist, q)
         self._place_world(frames)
         pen = self.world.penetration()
-        self.check_world.set_frame_poses(frames)
         depth, pair = deepest_self_penetration(self.check_world)
         pen["self"] = max(pen["self"], depth)
         # contact of a finger = FCL witness of its tip shapes vs the object: for a rounded tip on a
