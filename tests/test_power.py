@@ -194,6 +194,54 @@ def test_closing_distance_bounds_are_below_fcl_and_change_no_start(allegro_spher
             assert np.array_equal(g.q, h.q) and np.array_equal(g.world_T_wrist, h.world_T_wrist), k
 
 
+def test_first_touch_brackets_the_touch_with_few_gaps(allegro_sphere_paths):
+    """The first-touch search (false position, Illinois) keeps ``gap(lo) >= touch > gap(hi)``, returns a
+    measured ``lo`` within ``CLOSING_TOLERANCE`` above ``touch`` and asks a linear gap once and a curved
+    one (``touch`` crossed where its slope is 16 times larger) fewer times than the 6 bisections it replaces."""
+    from p2popt.problems import power_starts
+
+    pb = allegro_sphere_paths[2]["sqp"]
+    touch = pb.settings.touch
+    for gap, calls_max in ((lambda lam: 0.01 - 0.02 * lam, 1), (lambda lam: 0.004 - 0.016 * lam**4, 4)):
+        asked = []
+
+        def counted(lam, gap=gap):
+            asked.append(lam)
+            return gap(lam)
+
+        lo = pb._first_touch(counted, 0.25, 0.75, gap(0.25), -np.inf, gap(0.75))
+        assert 0 <= gap(lo) - touch <= power_starts.CLOSING_TOLERANCE, (gap(lo), asked)
+        assert lo in asked and len(asked) <= calls_max, asked
+    # an unmeasured lower end (only its distance bound) is measured before the search stops there
+    lo = pb._first_touch(lambda lam: 0.01 - 0.02 * lam, 0.25, 0.75, None, touch, -0.005)
+    assert 0.25 < lo < 0.75
+
+
+def test_closed_fingers_stop_at_least_touch_from_the_object(allegro_sphere_paths):
+    """Each finger of a start closes to a posture at least ``touch`` from the sphere (FCL) unless it
+    touched in the ``open`` posture already, and its next grid step would be closer than ``touch`` or
+    further than its path (3 starts)."""
+    hand, _, paths = allegro_sphere_paths
+    pb = paths["sqp"]
+    q_open = hand.posture("open")
+    touch = pb.settings.touch
+    for k in range(3):
+        T = pb.initial_guess(k, 0).world_T_wrist
+        target = pb._aimed_targets(T)
+        q = pb._close_fingers(T, target)
+        pb.world.set_configuration(T, q)
+        for f in hand.fingers.values():
+            idx = np.asarray(f.q_indices)
+            span = target[idx] - q_open[idx]
+            lam = float(np.max((q[idx] - q_open[idx]) / np.where(span != 0, span, np.inf)))
+            if lam > 0:
+                d = pb.world.min_distance(hand.shapes_of([f.name]), table=pb.table)
+                if f.name == "thumb":
+                    others = [i for i, sh in enumerate(hand.shapes) if sh.finger not in ("thumb", "palm")]
+                    d = min(d, pb.world.min_pair_distance([(a, b) for a in hand.shapes_of(["thumb"]) for b in others]))
+                assert d >= touch, (k, f.name, lam, d)
+
+
 def test_power_self_pairs_skip_overlaps_in_open_posture(hands):
     hand = hands("allegro")
     pairs = power_self_pairs(hand)
