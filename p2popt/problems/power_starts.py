@@ -46,6 +46,12 @@ CLOSING_WIDTH = 1.0 / (16 * 64)
 CLOSING_STEPS = 6
 
 
+def _shape_pose(hand, frames, i: int) -> np.ndarray:
+    """World pose ``(4, 4)`` of hand shape ``i`` from the world poses of the model frames."""
+    sh = hand.shapes[i]
+    return frames[sh.frame_id] @ sh.link_T_shape
+
+
 @dataclass(frozen=True, eq=False)
 class _ClosingPath:
     """A finger's shapes along its closing path with the root at the origin (:meth:`PowerStarts._path`).
@@ -303,16 +309,27 @@ class PowerStarts:
             shapes = hand.shapes_of([f.name])
             pairs = ()
             if aimed and f.name == "thumb":
-                self.world.set_frame_poses(hand.frame_poses(T, q))  # the other fingers where they closed
+                frames_q = hand.frame_poses(T, q)
+                self.world.set_frame_poses(frames_q)  # the other fingers where they closed
                 others = [i for i, sh in enumerate(hand.shapes) if sh.finger not in ("thumb", "palm")]
                 pairs = tuple((a, b) for a in shapes for b in others)
+                # the pairs' bounding-sphere gaps, so that FCL's pair loop sees only the pairs within touch
+                radius = self._shape_radii()
+                centres_b = np.array([_shape_pose(hand, frames_q, b)[:3, 3] for b in others])
+                reach = radius[shapes][:, None] + radius[others][None, :]
 
             def gap(lam: float, idx=idx, shapes=shapes, pairs=pairs) -> float:
                 qq = q.copy()
                 qq[idx] = q_open[idx] + lam * (q_closed[idx] - q_open[idx])
-                self.world.place_shapes(hand.frame_poses_view(T, qq), shapes)  # only this finger's shapes move
+                frames = hand.frame_poses_view(T, qq)
+                self.world.place_shapes(frames, shapes)  # only this finger's shapes move
                 d = self.world.min_distance(shapes, activation=0.05)
-                return min(d, self.world.min_pair_distance(pairs, activation=s.touch)) if pairs else d
+                if not pairs:
+                    return d
+                centres_a = np.array([_shape_pose(hand, frames, a)[:3, 3] for a in shapes])
+                near = np.linalg.norm(centres_a[:, None, :] - centres_b[None], axis=2) - reach <= s.touch + 1e-9
+                near_pairs = [(shapes[i], others[j]) for i, j in zip(*np.nonzero(near), strict=True)]
+                return min(d, self.world.min_pair_distance(near_pairs, activation=s.touch))
 
             lams = np.linspace(0.0, 1.0, CLOSING_GRID)
             # the first touch; a grid posture whose distance bound clears ``touch`` is no touch without FCL
@@ -370,6 +387,14 @@ class PowerStarts:
                     fa *= 0.5
                 side = -1
         return lo
+
+    def _shape_radii(self) -> np.ndarray:
+        """Radius [m] ``(n_shapes,)`` of each hand shape's vertices about its frame origin (the bounding
+        spheres of :class:`~p2popt.collision.CollisionWorld`), made once per problem."""
+        out = self.__dict__.get("_radii")
+        if out is None:
+            out = self._radii = np.array([float(np.max(np.linalg.norm(sh.vertices, axis=1))) for sh in self.hand.shapes])
+        return out
 
     def _point_jacobian(self, T: np.ndarray, q: np.ndarray, frame_id: int, point: np.ndarray) -> np.ndarray:
         """Jacobian ``(3, nq_fingers)`` [m/rad] of the world position of the point fixed to frame
