@@ -194,29 +194,6 @@ def test_closing_distance_bounds_are_below_fcl_and_change_no_start(allegro_spher
             assert np.array_equal(g.q, h.q) and np.array_equal(g.world_T_wrist, h.world_T_wrist), k
 
 
-def test_first_touch_brackets_the_touch_with_few_gaps(allegro_sphere_paths):
-    """The first-touch search (false position, Illinois) keeps ``gap(lo) >= touch > gap(hi)``, returns a
-    measured ``lo`` within ``CLOSING_TOLERANCE`` above ``touch`` and asks a linear gap once and a curved
-    one (``touch`` crossed where its slope is 16 times larger) fewer times than the 6 bisections it replaces."""
-    from p2popt.problems import power_starts
-
-    pb = allegro_sphere_paths[2]["sqp"]
-    touch = pb.settings.touch
-    for gap, calls_max in ((lambda lam: 0.01 - 0.02 * lam, 1), (lambda lam: 0.004 - 0.016 * lam**4, 4)):
-        asked = []
-
-        def counted(lam, gap=gap):
-            asked.append(lam)
-            return gap(lam)
-
-        lo = pb._first_touch(counted, 0.25, 0.75, gap(0.25), -np.inf, gap(0.75))
-        assert 0 <= gap(lo) - touch <= power_starts.CLOSING_TOLERANCE, (gap(lo), asked)
-        assert lo in asked and len(asked) <= calls_max, asked
-    # an unmeasured lower end (only its distance bound) is measured before the search stops there
-    lo = pb._first_touch(lambda lam: 0.01 - 0.02 * lam, 0.25, 0.75, None, touch, -0.005)
-    assert 0.25 < lo < 0.75
-
-
 def test_closed_fingers_stop_at_least_touch_from_the_object(allegro_sphere_paths):
     """Each finger of a start closes to a posture at least ``touch`` from the sphere (FCL) unless it
     touched in the ``open`` posture already, and its next grid step would be closer than ``touch`` or

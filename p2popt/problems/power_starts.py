@@ -9,7 +9,6 @@ opposition) until it first touches the object (FCL).
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,11 +38,6 @@ CLOSING_GRID = 17
 BOUND_MARGIN = 1e-6
 #: Planes of a piece with more faces used for its separation bound (those facing the finger most).
 BOUND_PLANES = 32
-#: The search of a closing finger's first touch (:meth:`PowerStarts._first_touch`) stops once the gap is
-#: this close above ``touch`` [m], the bracket narrower than this fraction of the path, or after this many gaps.
-CLOSING_TOLERANCE = 0.1e-3
-CLOSING_WIDTH = 1.0 / (16 * 64)
-CLOSING_STEPS = 6
 
 
 def _shape_pose(hand, frames, i: int) -> np.ndarray:
@@ -333,60 +327,20 @@ class PowerStarts:
 
             lams = np.linspace(0.0, 1.0, CLOSING_GRID)
             # the first touch; a grid posture whose distance bound clears ``touch`` is no touch without FCL
-            bound = self._path_bounds(T, self._path(f, q_closed), pairs, q)
-            measured: dict[int, float] = {}
-            hit = None
-            for k, lv in enumerate(lams):
-                if bound[k] >= s.touch + BOUND_MARGIN:
-                    continue
-                measured[k] = gap(lv)
-                if measured[k] < s.touch:
-                    hit = k
-                    break
+            clear = self._path_bounds(T, self._path(f, q_closed), pairs, q) >= s.touch + BOUND_MARGIN
+            hit = next((k for k, lv in enumerate(lams) if not clear[k] and gap(lv) < s.touch), None)
             if hit is None:
                 lam = 1.0
             elif hit == 0:
                 lam = 0.0
             else:
-                lam = self._first_touch(gap, lams[hit - 1], lams[hit], measured.get(hit - 1), bound[hit - 1],
-                                        measured[hit])
+                lo, hi = lams[hit - 1], lams[hit]
+                for _ in range(6):
+                    mid = 0.5 * (lo + hi)
+                    lo, hi = (mid, hi) if gap(mid) >= s.touch else (lo, mid)
+                lam = lo
             q[idx] = q_open[idx] + lam * (q_closed[idx] - q_open[idx])
         return q
-
-    def _first_touch(
-        self, gap: Callable[[float], float], lo: float, hi: float, g_lo: float | None, bound_lo: float, g_hi: float
-    ) -> float:
-        """The closing fraction in ``[lo, hi]`` where the finger's gap (``gap(lam)`` [m], FCL) comes down to
-        ``touch``: ``gap(lo) >= touch > gap(hi) = g_hi``, ``gap(lo) = g_lo`` when measured, else at least
-        ``bound_lo``. False position on ``gap - (touch + CLOSING_TOLERANCE / 2)`` (aimed at the middle of the
-        band it stops in; the Illinois variant: the value of an end kept twice is halved; a bisection while
-        the lower end's value is not above the aim), each point at least a tenth of the bracket from its
-        ends, until a measured ``gap(lo)`` is within ``CLOSING_TOLERANCE`` above ``touch``, the bracket is
-        narrower than ``CLOSING_WIDTH`` or after ``CLOSING_STEPS`` gaps; returns ``lo`` (its gap is at
-        least ``touch``).
-        """
-        touch = self.settings.touch
-        aim = touch + 0.5 * CLOSING_TOLERANCE
-        fa = (g_lo if g_lo is not None else bound_lo) - aim
-        fb = g_hi - aim  # < 0
-        side = 0
-        for _ in range(CLOSING_STEPS):
-            if (g_lo is not None and g_lo - touch <= CLOSING_TOLERANCE) or hi - lo <= CLOSING_WIDTH:
-                break
-            u = fa / (fa - fb) if fa > 0 and np.isfinite(fa) and np.isfinite(fb) else 0.5
-            mid = lo + (hi - lo) * min(max(u, 0.1), 0.9)
-            g = gap(mid)
-            if g >= touch:
-                lo, g_lo, fa = mid, g, g - aim
-                if side == 1:
-                    fb *= 0.5
-                side = 1
-            else:
-                hi, fb = mid, g - aim
-                if side == -1:
-                    fa *= 0.5
-                side = -1
-        return lo
 
     def _shape_radii(self) -> np.ndarray:
         """Radius [m] ``(n_shapes,)`` of each hand shape's vertices about its frame origin (the bounding
