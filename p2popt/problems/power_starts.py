@@ -301,7 +301,7 @@ class PowerStarts:
         for f in order:
             idx = f.q_indices
             shapes = hand.shapes_of([f.name])
-            pairs = ()
+            pairs, others, centres_b, reach = (), [], None, None
             if aimed and f.name == "thumb":
                 frames_q = hand.frame_poses(T, q)
                 self.world.set_frame_poses(frames_q)  # the other fingers where they closed
@@ -312,7 +312,8 @@ class PowerStarts:
                 centres_b = np.array([_shape_pose(hand, frames_q, b)[:3, 3] for b in others])
                 reach = radius[shapes][:, None] + radius[others][None, :]
 
-            def gap(lam: float, idx=idx, shapes=shapes, pairs=pairs) -> float:
+            def gap(lam: float, idx=idx, shapes=shapes, pairs=pairs, others=others, centres_b=centres_b,
+                    reach=reach) -> float:
                 qq = q.copy()
                 qq[idx] = q_open[idx] + lam * (q_closed[idx] - q_open[idx])
                 frames = hand.frame_poses_view(T, qq)
@@ -344,10 +345,12 @@ class PowerStarts:
 
     def _shape_radii(self) -> np.ndarray:
         """Radius [m] ``(n_shapes,)`` of each hand shape's vertices about its frame origin (the bounding
-        spheres of :class:`~p2popt.collision.CollisionWorld`), made once per problem."""
+        spheres of :class:`~p2popt.collision.CollisionWorld`), made once per problem.
+        """
         out = self.__dict__.get("_radii")
         if out is None:
-            out = self._radii = np.array([float(np.max(np.linalg.norm(sh.vertices, axis=1))) for sh in self.hand.shapes])
+            out = np.array([float(np.max(np.linalg.norm(sh.vertices, axis=1))) for sh in self.hand.shapes])
+            self._radii = out
         return out
 
     def _point_jacobian(self, T: np.ndarray, q: np.ndarray, frame_id: int, point: np.ndarray) -> np.ndarray:
