@@ -123,6 +123,18 @@ class PinchStarts:
             self._facet_of[faces] = i
         self._widths: dict[tuple[str, int], float] = {}
         self._frames: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        # what the placement search's depth bounds need (_may_enter), made once per problem
+        self._wrist_poses: dict[int, np.ndarray] = {}
+        self._boxes_at: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
+        boxes = [_shape_box(sh) for sh in hand.shapes]
+        self._boxes = (
+            np.array([sh.frame_id for sh in hand.shapes], dtype=int),
+            np.array([sh.link_T_shape for sh in hand.shapes], dtype=float).reshape(-1, 4, 4),
+            np.array([c for c, _, _ in boxes], dtype=float).reshape(-1, 3),
+            np.array([h for _, h, _ in boxes], dtype=float).reshape(-1, 3),
+            np.array([r for _, _, r in boxes], dtype=float),
+        )
+        self._pieces = [_piece_support(p.vertices, p.faces) for p in obj.pieces] if world is not None else []
 
     def _pinch_geometry(self) -> None:
         """Pad geometry in the wrist frame along the pinch -> open interpolation of thumb/index."""
@@ -201,17 +213,74 @@ class PinchStarts:
         self.world.set_frame_poses(self.hand.frame_poses(world_T_wrist, q))
         return self.world.object_penetration()  # only the pairs that can overlap are measured
 
-    def _enters(self, world_T_wrist: np.ndarray, q: np.ndarray, first: int) -> int | None:
-        """A hand shape that enters the object by more than :data:`START_PENETRATION` (FCL, ``world``),
-        shape ``first`` asked first, or ``None`` (then :meth:`penetration` is at most the bound).
+    def _enters(self, world_T_wrist: np.ndarray, li: int, first: int) -> int | None:
+        """A hand shape that enters the object by more than :data:`START_PENETRATION` (FCL, ``world``)
+        with the thumb and index at interpolation ``li``, shape ``first`` asked first, or ``None``
+        (then :meth:`penetration` is at most the bound).
+
+        FCL measures only the shapes :meth:`_may_enter` does not prove shallower, in the same order
+        (so the answer is the one of measuring every shape); each is placed alone, from the
+        wrist-frame poses of the posture (:meth:`_wrist_frames`: a matrix product, no kinematics).
         """
         assert self.world is not None
-        self.world.set_frame_poses(self.hand.frame_poses(world_T_wrist, q))
-        n = len(self.hand.shapes)
-        for i in (first, *(k for k in range(n) if k != first)):
+        may = self._may_enter(world_T_wrist, li)
+        if not may.any():
+            return None
+        frames = world_T_wrist @ self._wrist_frames(li)
+        for i in (first, *(k for k in range(len(may)) if k != first)):
+            if not may[i]:
+                continue
+            self.world.place_shapes(frames, (i,))
             if self.world.min_distance((i,), activation=0.0, table=False) < -START_PENETRATION:
                 return i
         return None
+
+    def _wrist_frames(self, li: int) -> np.ndarray:
+        """World poses ``(n_frames, 4, 4)`` of every model frame with the wrist at the origin, the thumb
+        and index at interpolation ``li`` (forward kinematics once per ``li``); a wrist pose ``T``
+        places frame ``k`` at ``T @ F[k]``.
+        """
+        out = self._wrist_poses.get(li)
+        if out is None:
+            out = self._wrist_poses[li] = np.array(self.hand.frame_poses(np.eye(4), self._lam_q[li]))
+        return out
+
+    def _may_enter(self, world_T_wrist: np.ndarray, li: int) -> np.ndarray:
+        """``(n_shapes,)`` bool: hand shapes not proven to enter every object piece by at most
+        :data:`START_PENETRATION` at the wrist pose, the thumb and index at interpolation ``li``.
+
+        The penetration depth of two bodies is at most the overlap of their projections on any
+        direction (moving one body by that overlap along it separates them) and grows with the
+        bodies; so each shape's box (:func:`_shape_box`, which contains it) and each piece are
+        projected on the world axes and the piece's face normals, and the smallest overlap bounds
+        the depth FCL measures (its EPA polytope lies inside the Minkowski difference, so its depth
+        does not exceed the true one).
+        """
+        Rw, Cw, h, r = self._wrist_boxes(li)
+        R0 = world_T_wrist[:3, :3]
+        R = R0 @ Rw  # (n, 3, 3) world rotations of the boxes
+        Rt = R.transpose(0, 2, 1)
+        C = Cw @ R0.T + world_T_wrist[:3, 3]  # (n, 3) world box centres
+        hr = h[:, None, :]
+        may = np.zeros(len(C), dtype=bool)
+        for D, lo, hi in self._pieces:
+            mid = C @ D  # (n, k) centres on the fixed directions
+            ext = (hr @ np.abs(Rt @ D))[:, 0] + r[:, None]
+            depth = np.minimum(mid + ext - lo, hi - mid + ext).min(axis=1)
+            may |= depth > START_PENETRATION - 1e-6
+        return may
+
+    def _wrist_boxes(self, li: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The hand shapes' boxes (:func:`_shape_box`) in the wrist frame at interpolation ``li``:
+        rotations ``(n, 3, 3)``, centres ``(n, 3)``, half extents ``(n, 3)`` and radii ``(n,)``.
+        """
+        out = self._boxes_at.get(li)
+        if out is None:
+            fid, S, c, h, r = self._boxes
+            Sw = self._wrist_frames(li)[fid] @ S
+            out = (Sw[:, :3, :3], np.einsum("nij,nj->ni", Sw[:, :3, :3], c) + Sw[:, :3, 3], h, r)
+            self._boxes_at[li] = out
+        return out
 
     def _clear_pose(
         self, u: np.ndarray, w0: np.ndarray, li: int, centre: np.ndarray, q: np.ndarray, verts: np.ndarray
@@ -225,7 +294,7 @@ class PinchStarts:
         T = self.pinch_pose(u, w0, li, centre)
         if self.world is None or self.tries <= 1:
             return T
-        suspect = self._enters(T, q, 0)
+        suspect = self._enters(T, li, 0)
         if suspect is None:
             return T
         refuted = [T]
@@ -245,7 +314,7 @@ class PinchStarts:
                     continue
                 c = centre - v * (reach * m / START_SHIFTS)
                 T = self.pinch_pose(u, v, li, c)
-                shape = self._enters(T, q, suspect)
+                shape = self._enters(T, li, suspect)
                 if shape is None:
                     return T
                 suspect = shape
@@ -351,6 +420,41 @@ class PinchStarts:
                 pts, normal = hull.triangles[face], hull.face_normals[face]
             self._widths[key] = _cross_width(pts, normal)
         return self._widths[key]
+
+
+def _shape_box(shape) -> tuple[np.ndarray, np.ndarray, float]:
+    """A box in the shape frame grown by a radius that contains the shape: ``(centre (3,), half
+    extents (3,), radius [m])`` (exact for boxes, spheres, cylinders and capsules; a convex mesh's
+    vertex bounds).
+    """
+    if shape.kind == "box":
+        return np.zeros(3), 0.5 * np.asarray(shape.size, dtype=float), 0.0
+    if shape.kind == "sphere":
+        return np.zeros(3), np.zeros(3), float(shape.size[0])
+    if shape.kind in ("cylinder", "capsule"):
+        return np.zeros(3), np.array([0.0, 0.0, 0.5 * float(shape.size[1])]), float(shape.size[0])
+    v = np.asarray(shape.vertices, dtype=float)
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    return 0.5 * (lo + hi), 0.5 * (hi - lo), 0.0
+
+
+def _piece_support(vertices: np.ndarray, faces: np.ndarray, k: int = 6) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Directions ``(3, 3 + k)`` on which :meth:`PinchStarts._may_enter` projects a convex piece (the
+    world axes and the normals of its ``k`` largest flat faces, by area) and the piece's smallest and
+    largest projections on them ``(3 + k,)``.
+    """
+    v = np.asarray(vertices, dtype=float)
+    tri = v[np.asarray(faces, dtype=int)]
+    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    length = np.linalg.norm(nrm, axis=1)
+    nrm, area = nrm[length > 1e-14] / length[length > 1e-14, None], length[length > 1e-14]
+    # a direction and its opposite give the same overlap: one sign, then the distinct directions by area
+    sgn = np.where(nrm[np.arange(len(nrm)), np.argmax(np.abs(nrm), axis=1)] < 0, -1.0, 1.0)[:, None]
+    _, first, inv = np.unique(np.round(nrm * sgn, 6), axis=0, return_index=True, return_inverse=True)
+    total = np.bincount(inv.reshape(-1), weights=area, minlength=len(first))
+    D = np.concatenate([np.eye(3), (nrm * sgn)[first[np.argsort(-total, kind="stable")[:k]]]]).T
+    proj = v @ D
+    return D, proj.min(axis=0), proj.max(axis=0)
 
 
 def _cross_width(points: np.ndarray, u: np.ndarray, samples: int = 12) -> float:
