@@ -219,6 +219,41 @@ def test_penetrating_start_is_placed_clear_of_the_object(hands):
     assert moved >= 3  # most toast starts pinch its thickness at the centre
 
 
+def test_start_depth_bound_clears_only_shallow_shapes(hands):
+    """The placement search measures with FCL only the hand shapes its box-projection bound does not
+    prove at most START_PENETRATION inside the object: on wrist poses around the object (drawn pinch
+    axes, rolls and midpoints) every shape it clears is that shallow by FCL, some it keeps are deeper,
+    and it clears most of the shapes whose bounding spheres overlap the object."""
+    from p2popt.problems.pinch_starts import START_PENETRATION
+
+    hand = hands("xhand")
+    kept_deep = cleared = overlapping = 0
+    for name in ("toast", "pen", "m4-nut"):
+        obj = load_object(name)
+        starts = _pinch_starts(hand, obj, True)
+        world = CollisionWorld(hand, [(np.asarray(p.vertices), np.asarray(p.faces)) for p in obj.pieces])
+        rng = np.random.default_rng(3)
+        centre = obj.mesh.bounds.mean(axis=0)
+        for _ in range(40):
+            u = rng.normal(size=3)
+            u /= np.linalg.norm(u)
+            v = np.cross(u, rng.normal(size=3))
+            v /= np.linalg.norm(v)
+            li = int(rng.integers(len(starts.apertures)))
+            T = starts.pinch_pose(u, v, li, centre + rng.normal(size=3) * 0.3 * obj.max_extent)
+            may = starts._may_enter(T, li)
+            world.set_frame_poses(hand.frame_poses(T, starts._lam_q[li]))
+            for i in range(len(hand.shapes)):
+                d = world.min_distance((i,), activation=0.0, table=False)
+                overlapping += bool(np.isfinite(d))
+                if not may[i]:
+                    assert d >= -START_PENETRATION, (name, i, d)
+                    cleared += bool(np.isfinite(d))
+                kept_deep += bool(may[i] and d < -START_PENETRATION)
+    assert kept_deep > 20
+    assert cleared > 0.5 * overlapping
+
+
 def test_clear_start_is_the_drawn_start(hands):
     """The search leaves a start alone when the drawn pose is clear (the nut's starts)."""
     hand = hands("xhand")
