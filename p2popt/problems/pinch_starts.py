@@ -89,9 +89,9 @@ class PinchStarts:
         contacts_per_finger: pads per finger.
         clearance: extra aperture over the object's width [m].
         pad_sampling: ``primary``, ``random`` or ``auto`` (see :class:`~p2popt.problems.precise.PreciseSettings`).
-        world: the problem's collision world (its hand and object pieces); with it, a free start that
-            penetrates the object is placed again (module docstring); its placement is left at the
-            last candidate (a round places it again).
+        world: the problem's collision world (its hand and ``obj``'s pieces); with it, a free start that
+            penetrates the object is placed again (module docstring); its placement is left changed
+            (shapes of several candidates; a round places every shape again).
         tries: at most this many placements of such a start, the drawn one included (1: the drawn one only).
     """
 
