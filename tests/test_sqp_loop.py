@@ -125,6 +125,15 @@ def test_shift_projection_is_the_plain_formula():
             ref[np.diag_indices_from(ref)] += floor
             assert np.array_equal(solver._convexified(H, D), ref)
             assert np.array_equal(solver._convexified(np.asfortranarray(H), D), ref)
+            # an exactly symmetric matrix (the Gauss-Newton product) skips the symmetrisation: the same
+            # values, the matrix itself left as it was
+            S = 2.0 * (A.T @ A)
+            assert np.array_equal(S, S.T)
+            kept = S.copy()
+            for projection in ("shift", "eigen"):
+                other = SqpSolver(_shift_nlp(n), SqpSettings(projection=projection))
+                assert np.array_equal(other._convexified(S, D, symmetric=True), other._convexified(S, D))
+                assert np.array_equal(S, kept)
 
 
 def _shift_nlp(n: int) -> NLP:

@@ -520,19 +520,21 @@ class SqpSolver:
         )
         return worst / scale
 
-    def _convexified(self, hess: np.ndarray, D: np.ndarray | None) -> np.ndarray:
+    def _convexified(self, hess: np.ndarray, D: np.ndarray | None, symmetric: bool = False) -> np.ndarray:
         """The QP Hessian in the variables ``y = d / D`` (``D`` ``None``: unscaled): ``hess``
-        symmetrised, scaled and projected onto the positive-definite cone (eigenvalues clipped,
-        module docstring).
+        symmetrised (``symmetric``: it is already, bit for bit), scaled and projected onto the
+        positive-definite cone (eigenvalues clipped, module docstring).
         """
         s = self.settings
-        Hs = 0.5 * (hess + hess.T)
+        # 0.5 (H + H^T) is H itself, bit for bit, when H is symmetric (the Gauss-Newton product J^T J,
+        # which numpy forms by a symmetric rank-k update and mirrors)
+        Hs = hess if symmetric else 0.5 * (hess + hess.T)
         if D is not None:
             Hs = D[:, None] * Hs * D[None, :]
         if s.projection == "shift":
-            if not Hs.flags.c_contiguous:
-                Hs = np.ascontiguousarray(Hs)
-            diag = Hs.reshape(-1)[:: len(Hs) + 1]  # a view of the diagonal
+            if Hs is hess or not Hs.flags.c_contiguous:
+                Hs = np.array(Hs, order="C")  # a new C-ordered array
+            diag = Hs.reshape(-1)[:: len(Hs) + 1]  # a view of its diagonal
             floor = max(s.hessian_min, s.hessian_floor * float(_max(np.abs(diag), initial=0.0)))
             diag += floor
             return Hs
@@ -745,7 +747,7 @@ class SqpSolver:
                     Hf, Cf, grad_f = hess, C, grad
                 else:
                     Hf, Cf, grad_f = hess[np.ix_(free, free)], C[:, free], grad[free]
-                Hs = self._convexified(Hf, D)  # once: the elastic re-solve below uses it too
+                Hs = self._convexified(Hf, D, self.gauss_newton)  # once: the elastic re-solve uses it too
                 blo = bhi = None
                 if qp is None:  # DAQP: the variables' part of its bounds, shared by both QPs below
                     if free is None:
