@@ -194,6 +194,31 @@ def test_closing_distance_bounds_are_below_fcl_and_change_no_start(allegro_spher
             assert np.array_equal(g.q, h.q) and np.array_equal(g.world_T_wrist, h.world_T_wrist), k
 
 
+def test_closed_fingers_stop_at_least_touch_from_the_object(allegro_sphere_paths):
+    """Each finger of a start closes to a posture at least ``touch`` from the sphere (FCL) unless it
+    touched in the ``open`` posture already, and its next grid step would be closer than ``touch`` or
+    further than its path (3 starts)."""
+    hand, _, paths = allegro_sphere_paths
+    pb = paths["sqp"]
+    q_open = hand.posture("open")
+    touch = pb.settings.touch
+    for k in range(3):
+        T = pb.initial_guess(k, 0).world_T_wrist
+        target = pb._aimed_targets(T)
+        q = pb._close_fingers(T, target)
+        pb.world.set_configuration(T, q)
+        for f in hand.fingers.values():
+            idx = np.asarray(f.q_indices)
+            span = target[idx] - q_open[idx]
+            lam = float(np.max((q[idx] - q_open[idx]) / np.where(span != 0, span, np.inf)))
+            if lam > 0:
+                d = pb.world.min_distance(hand.shapes_of([f.name]), table=pb.table)
+                if f.name == "thumb":
+                    others = [i for i, sh in enumerate(hand.shapes) if sh.finger not in ("thumb", "palm")]
+                    d = min(d, pb.world.min_pair_distance([(a, b) for a in hand.shapes_of(["thumb"]) for b in others]))
+                assert d >= touch, (k, f.name, lam, d)
+
+
 def test_power_self_pairs_skip_overlaps_in_open_posture(hands):
     hand = hands("allegro")
     pairs = power_self_pairs(hand)
