@@ -64,6 +64,14 @@ class PointKinematics:
         self._kin = CasadiKinematics(hand.model)
         self._evaluators: dict[tuple[tuple[int, ...], bool], _FlatEvaluator] = {}
 
+    def prepare(self, fingers: Sequence[str]) -> None:
+        """Build now the evaluators of ``fingers``' tip frames (positions, and with Jacobians) that the
+        first query would build (~0.04 s for two fingers): in a process whose forked workers then query
+        them, they are built once instead of once per worker. The values are the same either way.
+        """
+        for jacobians in (True, False):
+            self._evaluator(fingers, jacobians)
+
     def _evaluator(self, fingers: Sequence[str], jacobians: bool) -> tuple[_FlatEvaluator, list[int]]:
         """The evaluator of the distinct tip frames of ``fingers`` and each finger's slot in it."""
         tips = [self.hand.fingers[name].tip_frame_id for name in fingers]

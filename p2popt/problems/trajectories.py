@@ -46,7 +46,9 @@ def approach_problem_for(
     """
     tracks = get_problem(problem, kind="grasp").tracks
     if tracks == "pinch":
-        return ApproachProblem(hand, obj, ("thumb", "index"), settings=settings, table=table)
+        approach = ApproachProblem(hand, obj, ("thumb", "index"), settings=settings, table=table)
+        approach.kin.prepare(approach.tracked_fingers)  # what its first solve builds (workers inherit it)
+        return approach
     if tracks == "normal":
         if settings is None:
             settings = ApproachSettings(lateral_hard=False, penetration_max=POWER_PENETRATION_MAX)
