@@ -122,6 +122,11 @@ class PinchStarts:
         for i, faces in enumerate(self._hull.facets):
             self._facet_of[faces] = i
         self._widths: dict[tuple[str, int], float] = {}
+        # what every start reads of the object, made once (trimesh's cached properties check their
+        # data on every access)
+        self._verts = np.array(self._hull.vertices, dtype=float)
+        self._centre = self.obj.mesh.bounds.mean(axis=0)
+        self._axis_draw = self._axis_weights()
         self._frames: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         # what the placement search's depth bounds need (_may_enter), made once per problem
         self._wrist_poses: dict[int, np.ndarray] = {}
@@ -162,15 +167,14 @@ class PinchStarts:
         """Deterministic initial guess of start ``start`` for ``seed`` (module docstring)."""
         rng = np.random.default_rng([int(seed), int(start)])
         n = self.n
-        verts = np.asarray(self._hull.vertices)
+        verts = self._verts
         u, face = self._sample_axis(rng)
         proj = verts @ u
         width = float(proj.max() - proj.min())
         ok = np.nonzero(self.apertures >= width + self.clearance)[0]
         li = int(ok[0]) if len(ok) else int(np.argmax(self.apertures))
         q = self._lam_q[li].copy()
-        centre = self.obj.mesh.bounds.mean(axis=0)
-        centre = centre + u * (0.5 * (proj.max() + proj.min()) - centre @ u)
+        centre = self._centre + u * (0.5 * (proj.max() + proj.min()) - self._centre @ u)
         centre = centre + (rng.normal(size=3) * 1e-3) * (1 - np.abs(u))
         # roll about the pinch axis: random when free; with a table, one of the three rolls (of 24)
         # that keep the hand highest above the table, since a wide fingertip or a tucked finger
@@ -381,6 +385,18 @@ class PinchStarts:
             low = min(low, float(np.min(sh.vertices @ T[2, :3] + T[2, 3])))
         return low
 
+    def _axis_weights(self) -> tuple[np.ndarray, np.ndarray | None]:
+        """The hull's face normals ``(f, 3)`` and :meth:`_sample_axis`'s draw probabilities ``(f,)``
+        (``None`` when no face qualifies), made once with the starts.
+        """
+        hull = self._hull
+        normals, areas = np.array(hull.face_normals, dtype=float), np.array(hull.area_faces, dtype=float)
+        if self.table:
+            areas = areas * (np.abs(normals[:, 2]) < 0.5)
+            if areas.sum() <= 0:
+                areas = np.ones(len(normals)) * (np.abs(normals[:, 2]) < 0.9)
+        return normals, (areas / areas.sum() if areas.sum() > 0 else None)
+
     def _sample_axis(self, rng: np.random.Generator) -> tuple[np.ndarray, int]:
         """A pinch axis: the normal of a hull face drawn with probability proportional to its area
         (restricted to near-horizontal faces with a table), jittered by about 5 degrees.
@@ -388,16 +404,11 @@ class PinchStarts:
         Aligning the pinch with a face normal starts IPOPT close to an antipodal pair; on a smooth
         tessellated object (a sphere) this is as good as a uniform direction.
         """
-        hull = self._hull
-        normals, areas = hull.face_normals, hull.area_faces.copy()
-        if self.table:
-            areas = areas * (np.abs(normals[:, 2]) < 0.5)
-            if areas.sum() <= 0:
-                areas = np.ones(len(normals)) * (np.abs(normals[:, 2]) < 0.9)
-        if areas.sum() <= 0:
+        normals, p = self._axis_draw
+        if p is None:
             u, face = rng.normal(size=3), -1
         else:
-            face = int(rng.choice(len(normals), p=areas / areas.sum()))
+            face = int(rng.choice(len(normals), p=p))
             u = -normals[face]
             u = u + rng.normal(size=3) * 0.08
         if self.table:
