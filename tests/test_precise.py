@@ -220,14 +220,15 @@ def test_penetrating_start_is_placed_clear_of_the_object(hands):
 
 
 def test_start_depth_bound_clears_only_shallow_shapes(hands):
-    """The placement search measures with FCL only the hand shapes its box-projection bound does not
-    prove at most START_PENETRATION inside the object: on wrist poses around the object (drawn pinch
-    axes, rolls and midpoints) every shape it clears is that shallow by FCL, some it keeps are deeper,
-    and it clears most of the shapes whose bounding spheres overlap the object."""
+    """The placement search measures with FCL only the hand shapes its depth bounds do not decide: on
+    wrist poses around the object (drawn pinch axes, rolls and midpoints) every shape the box-projection
+    bound clears is at most START_PENETRATION inside it by FCL and every shape the inscribed-ball bound
+    finds entering is deeper; the bounds clear most of the shapes whose bounding spheres overlap the
+    object and decide some deep ones."""
     from p2popt.problems.pinch_starts import START_PENETRATION
 
     hand = hands("xhand")
-    kept_deep = cleared = overlapping = 0
+    kept_deep = cleared = overlapping = proven = 0
     for name in ("toast", "pen", "m4-nut"):
         obj = load_object(name)
         starts = _pinch_starts(hand, obj, True)
@@ -241,7 +242,7 @@ def test_start_depth_bound_clears_only_shallow_shapes(hands):
             v /= np.linalg.norm(v)
             li = int(rng.integers(len(starts.apertures)))
             T = starts.pinch_pose(u, v, li, centre + rng.normal(size=3) * 0.3 * obj.max_extent)
-            may = starts._may_enter(T, li)
+            may, deep = starts._may_enter(T, li)
             world.set_frame_poses(hand.frame_poses(T, starts._lam_q[li]))
             for i in range(len(hand.shapes)):
                 d = world.min_distance((i,), activation=0.0, table=False)
@@ -250,7 +251,10 @@ def test_start_depth_bound_clears_only_shallow_shapes(hands):
                     assert d >= -START_PENETRATION, (name, i, d)
                     cleared += bool(np.isfinite(d))
                 kept_deep += bool(may[i] and d < -START_PENETRATION)
-    assert kept_deep > 20
+                if deep[i]:
+                    assert d < -START_PENETRATION, (name, i, d)
+                    proven += 1
+    assert kept_deep > 20 and proven > 10
     assert cleared > 0.5 * overlapping
 
 

@@ -62,6 +62,11 @@ START_SHIFT_ROLLS = 8
 START_SHIFTS = 3
 #: Least depth [m] of the moved pinch midpoint inside the object's hand-side extent.
 START_DEPTH = 5e-3
+#: How much deeper [m] than :data:`START_PENETRATION` a shape's inscribed-ball bound must put it inside the
+#: object for the placement search to take it as entering without asking FCL.
+DEEP_MARGIN = 1e-3
+#: Pieces with more faces than this are not given that bound (it costs more than the FCL query it saves).
+DEEP_PLANES = 300
 #: Largest angle [rad] between a flush pad candidate's normal and the primary pad's.
 FLUSH_NORMAL_ANGLE = np.radians(15.0)
 
@@ -140,6 +145,7 @@ class PinchStarts:
             np.array([r for _, _, r in boxes], dtype=float),
         )
         self._pieces = [_piece_support(p.vertices, p.faces) for p in obj.pieces] if world is not None else []
+        self._inner = np.array([_inner_radius(sh, c) for sh, (c, _, _) in zip(hand.shapes, boxes, strict=True)])
 
     def _pinch_geometry(self) -> None:
         """Pad geometry in the wrist frame along the pinch -> open interpolation of thumb/index."""
@@ -227,9 +233,11 @@ class PinchStarts:
         wrist-frame poses of the posture (:meth:`_wrist_frames`: a matrix product, no kinematics).
         """
         assert self.world is not None
-        may = self._may_enter(world_T_wrist, li)
+        may, deep = self._may_enter(world_T_wrist, li)
         if not may.any():
             return None
+        if deep.any():
+            return first if deep[first] else int(np.argmax(deep))
         frames = world_T_wrist @ self._wrist_frames(li)
         for i in (first, *(k for k in range(len(may)) if k != first)):
             if not may[i]:
@@ -267,12 +275,18 @@ class PinchStarts:
         C = Cw @ R0.T + world_T_wrist[:3, 3]  # (n, 3) world box centres
         hr = h[:, None, :]
         may = np.zeros(len(C), dtype=bool)
-        for D, lo, hi in self._pieces:
+        deep = np.zeros(len(C), dtype=bool)
+        for D, lo, hi, N, top in self._pieces:
             mid = C @ D  # (n, k) centres on the fixed directions
             ext = (hr @ np.abs(Rt @ D))[:, 0] + r[:, None]
             depth = np.minimum(mid + ext - lo, hi - mid + ext).min(axis=1)
             may |= depth > START_PENETRATION - 1e-6
-        return may
+            # a ball of radius rho about the box centre inside the shape, the centre delta inside the piece:
+            # no move shorter than rho + delta separates them
+            if len(N) <= DEEP_PLANES:
+                delta = (top - C @ N.T).min(axis=1)
+                deep |= (delta > 0.0) & (delta + self._inner > START_PENETRATION + DEEP_MARGIN)
+        return may, deep & may
 
     def _wrist_boxes(self, li: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The hand shapes' boxes (:func:`_shape_box`) in the wrist frame at interpolation ``li``:
@@ -449,6 +463,28 @@ def _shape_box(shape) -> tuple[np.ndarray, np.ndarray, float]:
     return 0.5 * (lo + hi), 0.5 * (hi - lo), 0.0
 
 
+def _inner_radius(shape, centre: np.ndarray) -> float:
+    """Radius [m] of a ball about ``centre`` (shape frame) inside the shape: the smallest distance of
+    the centre to the planes of its vertices' hull (inside the exact shape; 0 when outside).
+    """
+    nrm, top = _outward_planes(shape.vertices, shape.faces)
+    return max(0.0, float((top - nrm @ centre).min())) if len(nrm) else 0.0
+
+
+def _outward_planes(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit face normals ``(f, 3)`` of a convex polytope turned away from its vertices' mean, and the
+    vertices' largest projections on them ``(f,)`` (``n . x <= top`` inside; degenerate faces dropped).
+    """
+    v = np.asarray(vertices, dtype=float)
+    tri = v[np.asarray(faces, dtype=int)]
+    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    length = np.linalg.norm(nrm, axis=1)
+    keep = length > 1e-14
+    nrm = nrm[keep] / length[keep, None]
+    nrm = nrm * np.where(np.einsum("ij,ij->i", nrm, tri[keep, 0] - v.mean(axis=0)) < 0, -1.0, 1.0)[:, None]
+    return nrm, (v @ nrm.T).max(axis=0)
+
+
 def _piece_support(vertices: np.ndarray, faces: np.ndarray, k: int = 6) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Directions ``(3, 3 + k)`` on which :meth:`PinchStarts._may_enter` projects a convex piece (the
     world axes and the normals of its ``k`` largest flat faces, by area) and the piece's smallest and
@@ -465,7 +501,7 @@ def _piece_support(vertices: np.ndarray, faces: np.ndarray, k: int = 6) -> tuple
     total = np.bincount(inv.reshape(-1), weights=area, minlength=len(first))
     D = np.concatenate([np.eye(3), (nrm * sgn)[first[np.argsort(-total, kind="stable")[:k]]]]).T
     proj = v @ D
-    return D, proj.min(axis=0), proj.max(axis=0)
+    return (D, proj.min(axis=0), proj.max(axis=0), *_outward_planes(vertices, faces))
 
 
 def _cross_width(points: np.ndarray, u: np.ndarray, samples: int = 12) -> float:
