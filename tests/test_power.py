@@ -390,3 +390,34 @@ def test_a_nan_force_closure_figure_is_not_a_valid_grasp(allegro_sphere_paths, m
     for quick in (False, True):
         ev = pb.evaluate(T, q, quick=quick)
         assert not ev.valid and any(r.startswith("not force closure") for r in ev.reasons), ev.reasons
+
+
+def test_starts_put_the_fingers_across_an_elongated_object():
+    """The long axis of the 30 x 80 mm cylinder is its z axis (none for the cube and the sphere); a side
+    approach puts the fingers across it (within ~15 degrees of ``v x z``, both signs drawn), an approach
+    along it keeps a random roll; every finger direction is a unit vector perpendicular to the approach."""
+    from p2popt.problems.power_starts import PowerStarts
+
+    def starts_of(name):
+        s = PowerStarts.__new__(PowerStarts)  # the start sampling needs only the object
+        s.obj = load_object(name)
+        return s
+
+    cyl = starts_of("cylinder-30x80mm")
+    assert abs(abs(cyl._long_axis() @ [0, 0, 1]) - 1) < 1e-9
+    assert starts_of("cube-40mm")._long_axis() is None and starts_of("sphere-60mm")._long_axis() is None
+    rng = np.random.default_rng(0)
+    signs = []
+    for _ in range(200):
+        t = rng.uniform(0, 2 * np.pi)
+        v = np.array([np.cos(t), np.sin(t), 0.3 * rng.uniform(-1, 1)])  # at most 17 degrees off the side
+        v /= np.linalg.norm(v)
+        f = cyl._sample_finger_direction(v, rng)
+        across = np.cross(v, [0, 0, 1])
+        across /= np.linalg.norm(across)
+        assert abs(np.linalg.norm(f) - 1) < 1e-12 and abs(f @ v) < 1e-12
+        assert abs(f[2]) < np.sin(np.radians(15)), f
+        signs.append(np.sign(f @ across))
+    assert set(signs) == {-1.0, 1.0}
+    along = [cyl._sample_finger_direction(np.array([0.0, 0.0, 1.0]), rng) for _ in range(20)]
+    assert max(abs(f @ [1, 0, 0]) for f in along) > 0.9 and max(abs(f @ [0, 1, 0]) for f in along) > 0.9

@@ -16,7 +16,10 @@ import pinocchio as pin
 
 from p2popt.collision import _support_points
 
-__all__ = ["AIM_DEPTH", "AIM_FRACTIONS", "BOUND_MARGIN", "CLOSING_GRID", "SNAP_DEPTH", "PowerGuess", "PowerStarts"]
+__all__ = [
+    "ACROSS_COS", "ACROSS_JITTER", "AIM_DEPTH", "AIM_FRACTIONS", "BOUND_MARGIN", "CLOSING_GRID", "ELONGATION",
+    "SNAP_DEPTH", "PowerGuess", "PowerStarts",
+]
 
 #: Fractions of the way to the flexion limits of the aimed closing targets.
 AIM_FRACTIONS = (0.15, 0.4, 0.65, 0.9)
@@ -28,6 +31,13 @@ THUMB_FLEXION = (0.15, 0.5, 0.85)
 SNAP_DEPTH = 0.25e-3
 #: Depth [m] inside the object's smooth signed distance that an aimed target puts the first pad at.
 AIM_DEPTH = 2e-3
+#: An object whose convex hull is this many times longer along one principal axis than along the others
+#: is elongated: a start approaching it from the side puts the fingers across that axis.
+ELONGATION = 1.5
+#: An approach is from the side of an elongated object when ``|cos|`` of its angle to the long axis is below this.
+ACROSS_COS = 0.7
+#: Standard deviation [rad] of the across-axis finger direction's turn toward the long axis (cut at 1.5 of it).
+ACROSS_JITTER = 0.15
 
 
 #: Closing steps of a finger: its posture at ``CLOSING_GRID`` evenly spaced fractions of the way from
@@ -269,10 +279,38 @@ class PowerStarts:
         return u / np.linalg.norm(u)
 
     def _sample_finger_direction(self, v: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """A random finger axis perpendicular to the approach ``v`` (the roll about it)."""
+        """A finger axis perpendicular to the approach ``v`` (the roll about it): random, except for an
+        elongated object (:meth:`_long_axis`) approached from its side (``|v . a| < ACROSS_COS``), where
+        the fingers run across the long axis ``a`` (along ``+-v x a``, the sign drawn, turned toward ``a``
+        by a normal draw times ``ACROSS_JITTER`` rad, at most 1.5 times that) so that they wrap it. With a
+        random roll, starts with the fingers along a 30 x 80 mm cylinder were valid after the squeeze 5
+        times in 58, across it 27 in 34.
+        """
         base = rng.normal(size=3)
         base -= v * (base @ v)
+        axis = self._long_axis()
+        if axis is not None and abs(float(v @ axis)) < ACROSS_COS:
+            across = np.cross(v, axis)
+            across /= np.linalg.norm(across)
+            w = np.cross(v, across)
+            a = ACROSS_JITTER * float(np.clip(base @ w, -1.5, 1.5))  # the draw's normal component along w
+            base = (1.0 if base @ across >= 0 else -1.0) * np.cos(a) * across + np.sin(a) * w
         return base / np.linalg.norm(base)
+
+    def _long_axis(self) -> np.ndarray | None:
+        """Unit long axis ``(3,)`` of an elongated object, or None: the principal inertia axis of its convex
+        hull along which the hull's extent is at least ``ELONGATION`` times its extent along either other
+        axis (made once, kept by the problem).
+        """
+        if "_long_axis_v" not in self.__dict__:
+            hull = self.obj.mesh.convex_hull
+            vecs = np.asarray(hull.principal_inertia_vectors, dtype=float)  # rows, unit
+            verts = np.asarray(hull.vertices, dtype=float)
+            ext = np.ptp(verts @ vecs.T, axis=0)
+            k = int(np.argmax(ext))
+            others = np.delete(ext, k)
+            self._long_axis_v = vecs[k] / np.linalg.norm(vecs[k]) if ext[k] >= ELONGATION * others.max() else None
+        return self._long_axis_v
 
     def _table_lift(self, T: np.ndarray, q: np.ndarray) -> float:
         self._world_at = None
