@@ -129,8 +129,9 @@ class PowerSettings:
             moved onto it (:meth:`~p2popt.problems.power_starts.PowerStarts.snap_fingers`); 0: off.
         joint_margin: the NLP and the snap keep the finger joints this far [rad] inside their limits (joints
             whose range is under 4 margins keep their limits), so that the force squeeze can close a grasp
-            further (a joint at its limit cannot). Off by default: 0.05 rad gave 135 instead of 131 of 192
-            benchmark starts valid after the squeeze, at the same valid grasps per CPU second.
+            further (a joint at its limit cannot): with the starts across an elongated object's axis, 0.05
+            rad gave 162 instead of 153 of 192 benchmark starts (seeds 0-3) valid after the squeeze, 169
+            instead of 156 on seeds 4-7 (0.1 rad: fewer on the cylinder, the wrap needs the range).
         solver: NLP solver options (:data:`POWER_SOLVER`).
         trust: per-round trust region.
         margins: lower bounds of the linearised distances.
@@ -153,7 +154,7 @@ class PowerSettings:
     touch: float = 1e-3
     closing: str = "aimed"
     snap: float = 5e-3
-    joint_margin: float = 0.0
+    joint_margin: float = 0.05
     solver: SolverOptions = POWER_SOLVER
     trust: TrustRegion = TrustRegion(translation=8e-3, rotation=0.15, joint=0.3)
     margins: Margins = Margins(object=-0.2e-3, table=0.0, self_collision=0.0, activation=0.02)
