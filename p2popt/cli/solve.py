@@ -84,7 +84,7 @@ def solve_precise_cmd(
 @solve.command("power")
 @object_options
 @hand_options
-@solve_options(mu_check="force-closure", rounds=12, starts=get_problem("power").default_starts)
+@solve_options(mu_check="force-closure", rounds=16, starts=get_problem("power").default_starts)
 @arm_options
 @view_options
 @sim_options

@@ -108,7 +108,8 @@ class PowerSettings:
         mu: friction coefficient of the force-closure test.
         q1_min: smallest Q1 of a valid grasp.
         penetration_max: largest FCL penetration of a valid grasp (object, table, self) [m].
-        rounds: maximum witness-refresh rounds per start.
+        rounds: maximum witness-refresh rounds per start (valid power grasps arrive late: 16 instead of 12
+            rounds gave 178 instead of 169 of 192 benchmark starts valid after the squeeze on seeds 4-7).
         w_energy: weight of the torque-scaled force-closure energy.
         w_align: weight of the pad-normal alignment term.
         w_reg: weight of the regulariser.
@@ -142,7 +143,7 @@ class PowerSettings:
     mu: float = tol.FRICTION_MU
     q1_min: float = Q1_MIN
     penetration_max: float = POWER_PENETRATION_MAX
-    rounds: int = 12
+    rounds: int = 16
     w_energy: float = 1.0
     w_align: float = 1e-3
     w_reg: float = 1e-4
