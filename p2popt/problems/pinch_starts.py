@@ -62,6 +62,11 @@ START_SHIFT_ROLLS = 8
 START_SHIFTS = 3
 #: Least depth [m] of the moved pinch midpoint inside the object's hand-side extent.
 START_DEPTH = 5e-3
+#: How much deeper [m] than :data:`START_PENETRATION` a shape's inscribed-ball bound must put it inside the
+#: object for the placement search to take it as entering without asking FCL.
+DEEP_MARGIN = 1e-3
+#: Pieces with more faces than this are not given that bound (it costs more than the FCL query it saves).
+DEEP_PLANES = 300
 #: Largest angle [rad] between a flush pad candidate's normal and the primary pad's.
 FLUSH_NORMAL_ANGLE = np.radians(15.0)
 
@@ -122,6 +127,11 @@ class PinchStarts:
         for i, faces in enumerate(self._hull.facets):
             self._facet_of[faces] = i
         self._widths: dict[tuple[str, int], float] = {}
+        # what every start reads of the object, made once (trimesh's cached properties check their
+        # data on every access)
+        self._verts = np.array(self._hull.vertices, dtype=float)
+        self._centre = self.obj.mesh.bounds.mean(axis=0)
+        self._axis_draw = self._axis_weights()
         self._frames: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         # what the placement search's depth bounds need (_may_enter), made once per problem
         self._wrist_poses: dict[int, np.ndarray] = {}
@@ -135,6 +145,7 @@ class PinchStarts:
             np.array([r for _, _, r in boxes], dtype=float),
         )
         self._pieces = [_piece_support(p.vertices, p.faces) for p in obj.pieces] if world is not None else []
+        self._inner = np.array([_inner_radius(sh, c) for sh, (c, _, _) in zip(hand.shapes, boxes, strict=True)])
 
     def _pinch_geometry(self) -> None:
         """Pad geometry in the wrist frame along the pinch -> open interpolation of thumb/index."""
@@ -162,15 +173,14 @@ class PinchStarts:
         """Deterministic initial guess of start ``start`` for ``seed`` (module docstring)."""
         rng = np.random.default_rng([int(seed), int(start)])
         n = self.n
-        verts = np.asarray(self._hull.vertices)
+        verts = self._verts
         u, face = self._sample_axis(rng)
         proj = verts @ u
         width = float(proj.max() - proj.min())
         ok = np.nonzero(self.apertures >= width + self.clearance)[0]
         li = int(ok[0]) if len(ok) else int(np.argmax(self.apertures))
         q = self._lam_q[li].copy()
-        centre = self.obj.mesh.bounds.mean(axis=0)
-        centre = centre + u * (0.5 * (proj.max() + proj.min()) - centre @ u)
+        centre = self._centre + u * (0.5 * (proj.max() + proj.min()) - self._centre @ u)
         centre = centre + (rng.normal(size=3) * 1e-3) * (1 - np.abs(u))
         # roll about the pinch axis: random when free; with a table, one of the three rolls (of 24)
         # that keep the hand highest above the table, since a wide fingertip or a tucked finger
@@ -223,9 +233,11 @@ class PinchStarts:
         wrist-frame poses of the posture (:meth:`_wrist_frames`: a matrix product, no kinematics).
         """
         assert self.world is not None
-        may = self._may_enter(world_T_wrist, li)
+        may, deep = self._may_enter(world_T_wrist, li)
         if not may.any():
             return None
+        if deep.any():
+            return first if deep[first] else int(np.argmax(deep))
         frames = world_T_wrist @ self._wrist_frames(li)
         for i in (first, *(k for k in range(len(may)) if k != first)):
             if not may[i]:
@@ -263,12 +275,18 @@ class PinchStarts:
         C = Cw @ R0.T + world_T_wrist[:3, 3]  # (n, 3) world box centres
         hr = h[:, None, :]
         may = np.zeros(len(C), dtype=bool)
-        for D, lo, hi in self._pieces:
+        deep = np.zeros(len(C), dtype=bool)
+        for D, lo, hi, N, top in self._pieces:
             mid = C @ D  # (n, k) centres on the fixed directions
             ext = (hr @ np.abs(Rt @ D))[:, 0] + r[:, None]
             depth = np.minimum(mid + ext - lo, hi - mid + ext).min(axis=1)
             may |= depth > START_PENETRATION - 1e-6
-        return may
+            # a ball of radius rho about the box centre inside the shape, the centre delta inside the piece:
+            # no move shorter than rho + delta separates them
+            if len(N) <= DEEP_PLANES:
+                delta = (top - C @ N.T).min(axis=1)
+                deep |= (delta > 0.0) & (delta + self._inner > START_PENETRATION + DEEP_MARGIN)
+        return may, deep & may
 
     def _wrist_boxes(self, li: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The hand shapes' boxes (:func:`_shape_box`) in the wrist frame at interpolation ``li``:
@@ -381,6 +399,18 @@ class PinchStarts:
             low = min(low, float(np.min(sh.vertices @ T[2, :3] + T[2, 3])))
         return low
 
+    def _axis_weights(self) -> tuple[np.ndarray, np.ndarray | None]:
+        """The hull's face normals ``(f, 3)`` and :meth:`_sample_axis`'s draw probabilities ``(f,)``
+        (``None`` when no face qualifies), made once with the starts.
+        """
+        hull = self._hull
+        normals, areas = np.array(hull.face_normals, dtype=float), np.array(hull.area_faces, dtype=float)
+        if self.table:
+            areas = areas * (np.abs(normals[:, 2]) < 0.5)
+            if areas.sum() <= 0:
+                areas = np.ones(len(normals)) * (np.abs(normals[:, 2]) < 0.9)
+        return normals, (areas / areas.sum() if areas.sum() > 0 else None)
+
     def _sample_axis(self, rng: np.random.Generator) -> tuple[np.ndarray, int]:
         """A pinch axis: the normal of a hull face drawn with probability proportional to its area
         (restricted to near-horizontal faces with a table), jittered by about 5 degrees.
@@ -388,16 +418,11 @@ class PinchStarts:
         Aligning the pinch with a face normal starts IPOPT close to an antipodal pair; on a smooth
         tessellated object (a sphere) this is as good as a uniform direction.
         """
-        hull = self._hull
-        normals, areas = hull.face_normals, hull.area_faces.copy()
-        if self.table:
-            areas = areas * (np.abs(normals[:, 2]) < 0.5)
-            if areas.sum() <= 0:
-                areas = np.ones(len(normals)) * (np.abs(normals[:, 2]) < 0.9)
-        if areas.sum() <= 0:
+        normals, p = self._axis_draw
+        if p is None:
             u, face = rng.normal(size=3), -1
         else:
-            face = int(rng.choice(len(normals), p=areas / areas.sum()))
+            face = int(rng.choice(len(normals), p=p))
             u = -normals[face]
             u = u + rng.normal(size=3) * 0.08
         if self.table:
@@ -438,6 +463,28 @@ def _shape_box(shape) -> tuple[np.ndarray, np.ndarray, float]:
     return 0.5 * (lo + hi), 0.5 * (hi - lo), 0.0
 
 
+def _inner_radius(shape, centre: np.ndarray) -> float:
+    """Radius [m] of a ball about ``centre`` (shape frame) inside the shape: the smallest distance of
+    the centre to the planes of its vertices' hull (inside the exact shape; 0 when outside).
+    """
+    nrm, top = _outward_planes(shape.vertices, shape.faces)
+    return max(0.0, float((top - nrm @ centre).min())) if len(nrm) else 0.0
+
+
+def _outward_planes(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit face normals ``(f, 3)`` of a convex polytope turned away from its vertices' mean, and the
+    vertices' largest projections on them ``(f,)`` (``n . x <= top`` inside; degenerate faces dropped).
+    """
+    v = np.asarray(vertices, dtype=float)
+    tri = v[np.asarray(faces, dtype=int)]
+    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    length = np.linalg.norm(nrm, axis=1)
+    keep = length > 1e-14
+    nrm = nrm[keep] / length[keep, None]
+    nrm = nrm * np.where(np.einsum("ij,ij->i", nrm, tri[keep, 0] - v.mean(axis=0)) < 0, -1.0, 1.0)[:, None]
+    return nrm, (v @ nrm.T).max(axis=0)
+
+
 def _piece_support(vertices: np.ndarray, faces: np.ndarray, k: int = 6) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Directions ``(3, 3 + k)`` on which :meth:`PinchStarts._may_enter` projects a convex piece (the
     world axes and the normals of its ``k`` largest flat faces, by area) and the piece's smallest and
@@ -454,7 +501,7 @@ def _piece_support(vertices: np.ndarray, faces: np.ndarray, k: int = 6) -> tuple
     total = np.bincount(inv.reshape(-1), weights=area, minlength=len(first))
     D = np.concatenate([np.eye(3), (nrm * sgn)[first[np.argsort(-total, kind="stable")[:k]]]]).T
     proj = v @ D
-    return D, proj.min(axis=0), proj.max(axis=0)
+    return (D, proj.min(axis=0), proj.max(axis=0), *_outward_planes(vertices, faces))
 
 
 def _cross_width(points: np.ndarray, u: np.ndarray, samples: int = 12) -> float:

@@ -109,7 +109,8 @@ class PowerSettings:
         mu: friction coefficient of the force-closure test.
         q1_min: smallest Q1 of a valid grasp.
         penetration_max: largest FCL penetration of a valid grasp (object, table, self) [m].
-        rounds: maximum witness-refresh rounds per start.
+        rounds: maximum witness-refresh rounds per start (valid power grasps arrive late: 16 instead of 12
+            rounds gave 178 instead of 169 of 192 benchmark starts valid after the squeeze on seeds 4-7).
         w_energy: weight of the torque-scaled force-closure energy.
         w_align: weight of the pad-normal alignment term.
         w_reg: weight of the regulariser.
@@ -130,8 +131,9 @@ class PowerSettings:
             moved onto it (:meth:`~p2popt.problems.power_starts.PowerStarts.snap_fingers`); 0: off.
         joint_margin: the NLP and the snap keep the finger joints this far [rad] inside their limits (joints
             whose range is under 4 margins keep their limits), so that the force squeeze can close a grasp
-            further (a joint at its limit cannot). Off by default: 0.05 rad gave 135 instead of 131 of 192
-            benchmark starts valid after the squeeze, at the same valid grasps per CPU second.
+            further (a joint at its limit cannot): with the starts across an elongated object's axis, 0.05
+            rad gave 162 instead of 153 of 192 benchmark starts (seeds 0-3) valid after the squeeze, 169
+            instead of 156 on seeds 4-7 (0.1 rad: fewer on the cylinder, the wrap needs the range).
         solver: NLP solver options (:data:`POWER_SOLVER`).
         trust: per-round trust region.
         margins: lower bounds of the linearised distances.
@@ -142,7 +144,7 @@ class PowerSettings:
     mu: float = tol.FRICTION_MU
     q1_min: float = Q1_MIN
     penetration_max: float = POWER_PENETRATION_MAX
-    rounds: int = 12
+    rounds: int = 16
     w_energy: float = 1.0
     w_align: float = 1e-3
     w_reg: float = 1e-4
@@ -154,7 +156,7 @@ class PowerSettings:
     touch: float = 1e-3
     closing: str = "aimed"
     snap: float = 5e-3
-    joint_margin: float = 0.0
+    joint_margin: float = 0.05
     solver: SolverOptions = POWER_SOLVER
     trust: TrustRegion = TrustRegion(translation=8e-3, rotation=0.15, joint=0.3)
     margins: Margins = Margins(object=-0.2e-3, table=0.0, self_collision=0.0, activation=0.02)
