@@ -378,7 +378,10 @@ def test_compiling_is_left_to_problems_with_a_dataset_of_work():
     precise = plan("precise", ["xhand"], ["m4-nut"], [0], starts=16)[0]
     power = plan("power", ["allegro"], ["cube-40mm"], [0], starts=16)[0]
     limit = batch.COMPILE_MIN_ITERATIONS
-    assert batch.iteration_budget(precise) == 16 * 6 * 6 and batch.iteration_budget(power) == 16 * 12 * 8
+    for job in (precise, power):  # starts x rounds x SQP iterations per round of its settings
+        s = job.problem_settings()
+        assert batch.iteration_budget(job) == 16 * s.rounds * s.solver.sqp_max_iter
+    assert batch.iteration_budget(precise) == 16 * 6 * 6
     assert 10 * batch.iteration_budget(precise) < limit["precise"]  # seeds 0-9 of one object
     assert 4 * batch.iteration_budget(power) < limit["power"]  # seeds 0-3
     assert 175 * batch.iteration_budget(precise) >= limit["precise"]  # 2,800 starts
