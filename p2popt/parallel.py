@@ -14,6 +14,7 @@ such workers for callers that schedule their own tasks (the batch's chunks of st
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 import signal
 import sys
@@ -31,6 +32,7 @@ __all__ = [
     "check_backend",
     "dask_client",
     "deferred_interrupt",
+    "fork_each",
     "fork_map",
     "limit_threads",
     "worker_pool",
@@ -145,6 +147,109 @@ def fork_map(
         if meanwhile is not None:
             meanwhile()
         yield from results
+
+
+def fork_each(
+    func: Callable[[Any, Any], Any],
+    state: Any,
+    items: Iterable[Any],
+    workers: int,
+    meanwhile: Callable[[], Any] | None = None,
+) -> Iterator[tuple[Any, Any]]:
+    """:func:`fork_map` for a few short tasks: the children are forked directly (``os.fork``), take the
+    item indices from one pipe (each 4-byte record is read whole by one child) and send their results
+    back pickled through a pipe each, so there is no pool to start and stop (a ``multiprocessing`` pool
+    adds ~0.1 s of wall time per map, as much as a solve's 16 starts take on two workers). Children
+    ignore Ctrl-C and run one native thread; ``meanwhile()`` runs here once they are forked. Results
+    arrive unordered, as ``(item, func(state, item))``.
+
+    Raises:
+        BadInputError: this platform cannot fork.
+        RuntimeError: a task raised in a child (its traceback's last line), or a child died.
+    """
+    import os
+    import pickle
+    import selectors
+    import struct
+    import traceback
+
+    if "fork" not in mp.get_all_start_methods():
+        raise BadInputError("forked workers need the fork start method (Linux/macOS); use workers=1")
+    items = list(items)
+    n = min(int(workers), len(items))
+    queue_r, queue_w = os.pipe()
+    children: dict[int, int] = {}  # result pipe's read end -> child pid
+    finished = False
+    try:
+        for _ in range(n):
+            res_r, res_w = os.pipe()
+            pid = os.fork()
+            if pid == 0:  # the child: take indices until the queue is empty, send each result
+                code = 0
+                try:
+                    os.close(queue_w)
+                    os.close(res_r)
+                    for fd in children:
+                        os.close(fd)
+                    signal.signal(signal.SIGINT, signal.SIG_IGN)
+                    limit_threads(1)
+                    while len(rec := os.read(queue_r, 4)) == 4:
+                        (i,) = struct.unpack("<I", rec)
+                        try:
+                            out = (i, True, func(state, items[i]))
+                        except Exception:  # noqa: BLE001 - reported to the parent, which raises
+                            out = (i, False, traceback.format_exc().strip().splitlines()[-1])
+                        data = pickle.dumps(out, protocol=pickle.HIGHEST_PROTOCOL)
+                        view = memoryview(struct.pack("<Q", len(data)) + data)
+                        while view:
+                            view = view[os.write(res_w, view):]
+                except BaseException:  # noqa: BLE001 - a child never returns into the parent's code
+                    code = 1
+                finally:
+                    os._exit(code)
+            os.close(res_w)
+            children[res_r] = pid
+        for i in range(len(items)):
+            os.write(queue_w, struct.pack("<I", i))  # 4 bytes: atomic, read whole by one child
+        os.close(queue_w)
+        queue_w = -1
+        os.close(queue_r)
+        queue_r = -1
+        if meanwhile is not None:
+            meanwhile()
+        got = 0
+        buffers = {fd: bytearray() for fd in children}
+        with selectors.DefaultSelector() as sel:
+            for fd in children:
+                sel.register(fd, selectors.EVENT_READ)
+            while sel.get_map():
+                for key, _ in sel.select():
+                    chunk = os.read(key.fd, 1 << 16)
+                    if not chunk:
+                        sel.unregister(key.fd)
+                        continue
+                    buf = buffers[key.fd]
+                    buf += chunk
+                    while len(buf) >= 8 and len(buf) >= 8 + (size := struct.unpack("<Q", buf[:8])[0]):
+                        i, ok, value = pickle.loads(bytes(buf[8:8 + size]))
+                        del buf[:8 + size]
+                        if not ok:
+                            raise RuntimeError(f"a worker process failed: {value}")
+                        got += 1
+                        yield items[i], value
+        finished = True  # every child closed its pipe: they are exiting
+        if got < len(items):
+            raise RuntimeError(f"a worker process died ({len(items) - got} of {len(items)} tasks without a result)")
+    finally:
+        for fd in (queue_r, queue_w):
+            if fd >= 0:
+                os.close(fd)
+        for fd, pid in children.items():
+            if not finished:  # an error or an interrupt here, or the caller stopped early
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(pid, signal.SIGKILL)
+            os.close(fd)
+            os.waitpid(pid, 0)
 
 
 @contextmanager

@@ -259,6 +259,35 @@ def test_fork_workers_run_native_thread_pools_single_threaded():
     assert out == {0: 1, 1: 1}
 
 
+def test_fork_each_returns_every_result_and_reports_failures():
+    """`parallel.fork_each`: every item's result (unordered) from children that inherit the state, one
+    BLAS thread each, `meanwhile` run here while they work; a task that raises, or a child that dies,
+    raises here instead of losing results."""
+    import os
+    import signal
+
+    from p2popt.parallel import fork_each
+
+    seen = []
+    out = dict(fork_each(_scaled, 3, range(40), workers=2, meanwhile=lambda: seen.append(os.getpid())))
+    assert out == {i: 3 * i for i in range(40)} and seen == [os.getpid()]
+    assert dict(fork_each(_blas_threads, None, [0, 1], workers=2)) == {0: 1, 1: 1}
+    with pytest.raises(RuntimeError, match="ValueError: item 5"):
+        list(fork_each(_scaled, "raise", range(8), workers=2))
+    with pytest.raises(RuntimeError, match="died"):
+        list(fork_each(_scaled, signal.SIGKILL, range(8), workers=2))
+
+
+def _scaled(state, item):
+    import os
+
+    if state == "raise" and item == 5:
+        raise ValueError("item 5")
+    if not isinstance(state, str) and state > 3 and item == 2:  # a signal number: the child kills itself
+        os.kill(os.getpid(), state)
+    return state * item
+
+
 def _blas_threads(_state, _item) -> int:
     from threadpoolctl import threadpool_info
 

@@ -229,13 +229,13 @@ def solve_forked(problem, starts: int, seed: int, workers: int, progress=None, m
     """
     import inspect
 
-    from p2popt.parallel import can_fork, fork_map
+    from p2popt.parallel import can_fork, fork_each
 
     n = min(int(workers), starts // MIN_STARTS_PER_WORKER)
     if n <= 1 or not can_fork() or "solved" not in inspect.signature(problem.solve).parameters:
         return problem.solve(starts=starts, seed=seed, progress=progress)
     solved = {}
-    for k, g in fork_map(_solve_start, (problem, seed), range(starts), n, ignore_sigint=True, meanwhile=meanwhile):
+    for k, g in fork_each(_solve_start, (problem, seed), range(starts), n, meanwhile=meanwhile):
         solved[k] = g
         if progress is not None:
             progress(k, g)

@@ -91,7 +91,7 @@ def attach_trajectories(
             lateral deviation as a cost and a 1 mm penetration bound).
         max_grasps: only the best ``max_grasps`` valid grasps (default all).
         progress: called after each grasp (in the order they finish).
-        workers: solve the trajectories in this many forked processes (:func:`p2popt.parallel.fork_map`)
+        workers: solve the trajectories in this many forked processes (:func:`p2popt.parallel.fork_each`)
             and this one, which takes ``1 / (workers + 1)`` of them (where processes cannot be forked,
             or with one grasp, all here). A trajectory depends only on its grasp and the approach
             problem, so the result is the same.
@@ -124,7 +124,7 @@ def attach_trajectories(
         tasks.append((g, fingers, tracks_for(result.problem, hand, g, problem.settings)))
     done: dict[int, ApproachResult] = {}
     by_start = {g.start: g for g, _, _ in tasks}
-    from p2popt.parallel import can_fork, fork_map
+    from p2popt.parallel import can_fork, fork_each
 
     def here(some) -> None:
         for g, fingers, tracked in some:
@@ -139,8 +139,8 @@ def attach_trajectories(
         mine = len(tasks) // (workers + 1)
         items = [(g.start, np.asarray(g.world_T_wrist), np.asarray(g.q), fingers, tracked)
                  for g, fingers, tracked in tasks[: len(tasks) - mine]]
-        for _, (start, res) in fork_map(_solve_approach, problems, items, workers, ignore_sigint=True,
-                                        meanwhile=lambda: here(tasks[len(tasks) - mine:])):
+        for _, (start, res) in fork_each(_solve_approach, problems, items, workers,
+                                         meanwhile=lambda: here(tasks[len(tasks) - mine:])):
             done[start] = res
             if progress is not None:
                 progress(by_start[start], res)
