@@ -139,6 +139,9 @@ def main() -> None:
     ap.add_argument("--json", default=None, help="write every run's figures here")
     ap.add_argument("--one-worker", action="store_true",
                     help="also run this tree with --workers 1 (its starts and trajectories in one process)")
+    ap.add_argument("--two-workers", action="store_true",
+                    help="also run this tree with --workers 2 (without --workers the command picks 2 only when "
+                    "the load average leaves a core idle)")
     args = ap.parse_args()
     trees = {"this": ROOT}
     if args.baseline:
@@ -146,6 +149,8 @@ def main() -> None:
     extra = {name: () for name in trees}
     if args.one_worker:
         trees["this --workers 1"], extra["this --workers 1"] = ROOT, ("--workers", "1")
+    if args.two_workers:
+        trees["this --workers 2"], extra["this --workers 2"] = ROOT, ("--workers", "2")
     runs: dict[str, list[dict]] = {name: [] for name in trees}
     with tempfile.TemporaryDirectory() as tmp:
         outs = {name: Path(tmp) / f"{name}.json" for name in trees}

@@ -212,3 +212,13 @@ def test_forked_starts_and_trajectories_give_the_in_process_result(hands):
     two = attach_trajectories(forked, hand, obj, max_grasps=3, workers=2, approach=[built[0][1]])  # one here
     assert _no_timings(two.to_dict()) == _no_timings(one.to_dict())
     assert len(two.extra["trajectories"]) == 3
+
+
+def test_solve_forks_workers_by_default_only_with_a_core_to_spare():
+    """Without --workers: two workers when the load average leaves a core idle, else one (forked workers
+    only cost CPU on a busy machine); one CPU: one."""
+    from p2popt.cli.options import default_workers
+
+    assert default_workers(cpus=2, load=0.3) == 2 and default_workers(cpus=8, load=6.5) == 2
+    assert default_workers(cpus=2, load=1.5) == 1 and default_workers(cpus=1, load=0.0) == 1
+    assert default_workers(cpus=2, load=1.0) == 2 and default_workers() in (1, 2)

@@ -48,7 +48,7 @@ def solve() -> None:
 def solve_precise_cmd(
     object_, table, scale, hand, hand_config, starts, seed, out, mu, contacts, rounds, hessian, solver, rep,
     show_viewer=False, html_path=None, validate=False, mass=0.1, design=None, phys=None, phys_weight=1e-3,
-    arm=None, base="-0.45,0,0", mount=None, workers=1,
+    arm=None, base="-0.45,0,0", mount=None, workers=None,
 ):
     """Thumb-index precision grasps minimising E_precise = ||G c|| (plus w E_phys with --phys)."""
     if phys and not design:
@@ -91,7 +91,8 @@ def solve_precise_cmd(
 @report_options(json=True)
 def solve_power_cmd(
     object_, table, scale, hand, hand_config, starts, seed, out, mu, contacts, rounds, hessian, solver, rep,
-    show_viewer=False, html_path=None, validate=False, mass=0.1, arm=None, base="-0.45,0,0", mount=None, workers=1,
+    show_viewer=False, html_path=None, validate=False, mass=0.1, arm=None, base="-0.45,0,0", mount=None,
+    workers=None,
 ):
     """All-finger power grasps: DFC force-closure energy ||G c|| (Liu et al. 2021), palm included."""
     table = table or arm is not None
@@ -137,12 +138,15 @@ def build_grasp_problem(name: str, hand, obj, arm_hand=None, **options):
 
 
 def run_solve(rep, name, problem, hand, obj, starts, seed, out, table, validate, mass, show_viewer, html_path,
-              build_s: float = 0.0, arm_hand=None, workers: int = 1):
+              build_s: float = 0.0, arm_hand=None, workers: int | None = 1):
     """Solve (progress: starts done, valid so far), attach trajectories, validate when asked, report.
 
     With ``workers > 1`` the starts are solved in forked processes (:func:`solve_forked`) while this one
     builds the approach problem of a precision grasp's trajectories, which then run on the workers too.
     """
+    from p2popt.cli.options import default_workers
+
+    workers = default_workers() if workers is None else workers
     timings = {"build_s": build_s}
     approach: list = []  # built while the workers solve the starts
     # on an arm every valid grasp gets its motion (the arm executes it); a free hand: the best three
