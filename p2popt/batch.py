@@ -288,10 +288,10 @@ COMPILE_MIN_ITERATIONS = {"precise": 100_000, "power": 20_000}
 #: the compiled convex-distance kernels (:mod:`p2popt.convex_distance`) in the parent before forking, and
 #: every problem built in the batch's processes then screens its collision queries with them (the results
 #: are the same). Measured (one process, allegro, 24 starts, alternated, CPU): a power start 206 -> 186 ms
-#: (collision 80 -> 67 ms); loading costs ~1.5 CPU-s (numba's import and the cached kernels; a cold
-#: compile ~30 CPU-s once per machine and source version), paid once in the parent: break-even ~75 power
-#: starts. The precise problem's few queries per call cost more through the kernels than through FCL, so it
-#: has no such method.
+#: (collision 80 -> 67 ms); loading them adds 0.6-0.9 CPU-s to the batch's setup (numba's import and the
+#: cached kernels; a cold compile ~33 CPU-s once per machine and source version), paid once in the parent:
+#: break-even ~40-60 power starts. The precise problem's few queries per call cost more through the kernels
+#: than through FCL, so it has no such method.
 KERNEL_MIN_STARTS = 64
 #: The error of a job whose task killed its worker process when run alone (the tasks in flight with it
 #: when a worker died are run again one at a time to find it).
