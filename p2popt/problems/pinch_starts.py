@@ -62,6 +62,11 @@ START_SHIFT_ROLLS = 8
 START_SHIFTS = 3
 #: Least depth [m] of the moved pinch midpoint inside the object's hand-side extent.
 START_DEPTH = 5e-3
+#: How much deeper [m] than :data:`START_PENETRATION` a shape's inscribed-ball bound must put it inside the
+#: object for the placement search to take it as entering without asking FCL.
+DEEP_MARGIN = 1e-3
+#: Pieces with more faces than this are not given that bound (it costs more than the FCL query it saves).
+DEEP_PLANES = 300
 #: Largest angle [rad] between a flush pad candidate's normal and the primary pad's.
 FLUSH_NORMAL_ANGLE = np.radians(15.0)
 
@@ -89,9 +94,9 @@ class PinchStarts:
         contacts_per_finger: pads per finger.
         clearance: extra aperture over the object's width [m].
         pad_sampling: ``primary``, ``random`` or ``auto`` (see :class:`~p2popt.problems.precise.PreciseSettings`).
-        world: the problem's collision world (its hand and object pieces); with it, a free start that
-            penetrates the object is placed again (module docstring); its placement is left at the
-            last candidate (a round places it again).
+        world: the problem's collision world (its hand and ``obj``'s pieces); with it, a free start that
+            penetrates the object is placed again (module docstring); its placement is left changed
+            (shapes of several candidates; a round places every shape again).
         tries: at most this many placements of such a start, the drawn one included (1: the drawn one only).
     """
 
@@ -122,7 +127,25 @@ class PinchStarts:
         for i, faces in enumerate(self._hull.facets):
             self._facet_of[faces] = i
         self._widths: dict[tuple[str, int], float] = {}
+        # what every start reads of the object, made once (trimesh's cached properties check their
+        # data on every access)
+        self._verts = np.array(self._hull.vertices, dtype=float)
+        self._centre = self.obj.mesh.bounds.mean(axis=0)
+        self._axis_draw = self._axis_weights()
         self._frames: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        # what the placement search's depth bounds need (_may_enter), made once per problem
+        self._wrist_poses: dict[int, np.ndarray] = {}
+        self._boxes_at: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
+        boxes = [_shape_box(sh) for sh in hand.shapes]
+        self._boxes = (
+            np.array([sh.frame_id for sh in hand.shapes], dtype=int),
+            np.array([sh.link_T_shape for sh in hand.shapes], dtype=float).reshape(-1, 4, 4),
+            np.array([c for c, _, _ in boxes], dtype=float).reshape(-1, 3),
+            np.array([h for _, h, _ in boxes], dtype=float).reshape(-1, 3),
+            np.array([r for _, _, r in boxes], dtype=float),
+        )
+        self._pieces = [_piece_support(p.vertices, p.faces) for p in obj.pieces] if world is not None else []
+        self._inner = np.array([_inner_radius(sh, c) for sh, (c, _, _) in zip(hand.shapes, boxes, strict=True)])
 
     def _pinch_geometry(self) -> None:
         """Pad geometry in the wrist frame along the pinch -> open interpolation of thumb/index."""
@@ -150,15 +173,14 @@ class PinchStarts:
         """Deterministic initial guess of start ``start`` for ``seed`` (module docstring)."""
         rng = np.random.default_rng([int(seed), int(start)])
         n = self.n
-        verts = np.asarray(self._hull.vertices)
+        verts = self._verts
         u, face = self._sample_axis(rng)
         proj = verts @ u
         width = float(proj.max() - proj.min())
         ok = np.nonzero(self.apertures >= width + self.clearance)[0]
         li = int(ok[0]) if len(ok) else int(np.argmax(self.apertures))
         q = self._lam_q[li].copy()
-        centre = self.obj.mesh.bounds.mean(axis=0)
-        centre = centre + u * (0.5 * (proj.max() + proj.min()) - centre @ u)
+        centre = self._centre + u * (0.5 * (proj.max() + proj.min()) - self._centre @ u)
         centre = centre + (rng.normal(size=3) * 1e-3) * (1 - np.abs(u))
         # roll about the pinch axis: random when free; with a table, one of the three rolls (of 24)
         # that keep the hand highest above the table, since a wide fingertip or a tucked finger
@@ -201,17 +223,82 @@ class PinchStarts:
         self.world.set_frame_poses(self.hand.frame_poses(world_T_wrist, q))
         return self.world.object_penetration()  # only the pairs that can overlap are measured
 
-    def _enters(self, world_T_wrist: np.ndarray, q: np.ndarray, first: int) -> int | None:
-        """A hand shape that enters the object by more than :data:`START_PENETRATION` (FCL, ``world``),
-        shape ``first`` asked first, or ``None`` (then :meth:`penetration` is at most the bound).
+    def _enters(self, world_T_wrist: np.ndarray, li: int, first: int) -> int | None:
+        """A hand shape that enters the object by more than :data:`START_PENETRATION` (FCL, ``world``)
+        with the thumb and index at interpolation ``li``, shape ``first`` asked first, or ``None``
+        (then :meth:`penetration` is at most the bound).
+
+        FCL measures only the shapes :meth:`_may_enter` does not prove shallower, in the same order
+        (so the answer is the one of measuring every shape); each is placed alone, from the
+        wrist-frame poses of the posture (:meth:`_wrist_frames`: a matrix product, no kinematics).
         """
         assert self.world is not None
-        self.world.set_frame_poses(self.hand.frame_poses(world_T_wrist, q))
-        n = len(self.hand.shapes)
-        for i in (first, *(k for k in range(n) if k != first)):
+        may, deep = self._may_enter(world_T_wrist, li)
+        if not may.any():
+            return None
+        if deep.any():
+            return first if deep[first] else int(np.argmax(deep))
+        frames = world_T_wrist @ self._wrist_frames(li)
+        for i in (first, *(k for k in range(len(may)) if k != first)):
+            if not may[i]:
+                continue
+            self.world.place_shapes(frames, (i,))
             if self.world.min_distance((i,), activation=0.0, table=False) < -START_PENETRATION:
                 return i
         return None
+
+    def _wrist_frames(self, li: int) -> np.ndarray:
+        """World poses ``(n_frames, 4, 4)`` of every model frame with the wrist at the origin, the thumb
+        and index at interpolation ``li`` (forward kinematics once per ``li``); a wrist pose ``T``
+        places frame ``k`` at ``T @ F[k]``.
+        """
+        out = self._wrist_poses.get(li)
+        if out is None:
+            out = self._wrist_poses[li] = np.array(self.hand.frame_poses(np.eye(4), self._lam_q[li]))
+        return out
+
+    def _may_enter(self, world_T_wrist: np.ndarray, li: int) -> np.ndarray:
+        """``(n_shapes,)`` bool: hand shapes not proven to enter every object piece by at most
+        :data:`START_PENETRATION` at the wrist pose, the thumb and index at interpolation ``li``.
+
+        The penetration depth of two bodies is at most the overlap of their projections on any
+        direction (moving one body by that overlap along it separates them) and grows with the
+        bodies; so each shape's box (:func:`_shape_box`, which contains it) and each piece are
+        projected on the world axes and the piece's face normals, and the smallest overlap bounds
+        the depth FCL measures (its EPA polytope lies inside the Minkowski difference, so its depth
+        does not exceed the true one).
+        """
+        Rw, Cw, h, r = self._wrist_boxes(li)
+        R0 = world_T_wrist[:3, :3]
+        R = R0 @ Rw  # (n, 3, 3) world rotations of the boxes
+        Rt = R.transpose(0, 2, 1)
+        C = Cw @ R0.T + world_T_wrist[:3, 3]  # (n, 3) world box centres
+        hr = h[:, None, :]
+        may = np.zeros(len(C), dtype=bool)
+        deep = np.zeros(len(C), dtype=bool)
+        for D, lo, hi, N, top in self._pieces:
+            mid = C @ D  # (n, k) centres on the fixed directions
+            ext = (hr @ np.abs(Rt @ D))[:, 0] + r[:, None]
+            depth = np.minimum(mid + ext - lo, hi - mid + ext).min(axis=1)
+            may |= depth > START_PENETRATION - 1e-6
+            # a ball of radius rho about the box centre inside the shape, the centre delta inside the piece:
+            # no move shorter than rho + delta separates them
+            if len(N) <= DEEP_PLANES:
+                delta = (top - C @ N.T).min(axis=1)
+                deep |= (delta > 0.0) & (delta + self._inner > START_PENETRATION + DEEP_MARGIN)
+        return may, deep & may
+
+    def _wrist_boxes(self, li: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The hand shapes' boxes (:func:`_shape_box`) in the wrist frame at interpolation ``li``:
+        rotations ``(n, 3, 3)``, centres ``(n, 3)``, half extents ``(n, 3)`` and radii ``(n,)``.
+        """
+        out = self._boxes_at.get(li)
+        if out is None:
+            fid, S, c, h, r = self._boxes
+            Sw = self._wrist_frames(li)[fid] @ S
+            out = (Sw[:, :3, :3], np.einsum("nij,nj->ni", Sw[:, :3, :3], c) + Sw[:, :3, 3], h, r)
+            self._boxes_at[li] = out
+        return out
 
     def _clear_pose(
         self, u: np.ndarray, w0: np.ndarray, li: int, centre: np.ndarray, q: np.ndarray, verts: np.ndarray
@@ -225,7 +312,7 @@ class PinchStarts:
         T = self.pinch_pose(u, w0, li, centre)
         if self.world is None or self.tries <= 1:
             return T
-        suspect = self._enters(T, q, 0)
+        suspect = self._enters(T, li, 0)
         if suspect is None:
             return T
         refuted = [T]
@@ -245,7 +332,7 @@ class PinchStarts:
                     continue
                 c = centre - v * (reach * m / START_SHIFTS)
                 T = self.pinch_pose(u, v, li, c)
-                shape = self._enters(T, q, suspect)
+                shape = self._enters(T, li, suspect)
                 if shape is None:
                     return T
                 suspect = shape
@@ -312,6 +399,18 @@ class PinchStarts:
             low = min(low, float(np.min(sh.vertices @ T[2, :3] + T[2, 3])))
         return low
 
+    def _axis_weights(self) -> tuple[np.ndarray, np.ndarray | None]:
+        """The hull's face normals ``(f, 3)`` and :meth:`_sample_axis`'s draw probabilities ``(f,)``
+        (``None`` when no face qualifies), made once with the starts.
+        """
+        hull = self._hull
+        normals, areas = np.array(hull.face_normals, dtype=float), np.array(hull.area_faces, dtype=float)
+        if self.table:
+            areas = areas * (np.abs(normals[:, 2]) < 0.5)
+            if areas.sum() <= 0:
+                areas = np.ones(len(normals)) * (np.abs(normals[:, 2]) < 0.9)
+        return normals, (areas / areas.sum() if areas.sum() > 0 else None)
+
     def _sample_axis(self, rng: np.random.Generator) -> tuple[np.ndarray, int]:
         """A pinch axis: the normal of a hull face drawn with probability proportional to its area
         (restricted to near-horizontal faces with a table), jittered by about 5 degrees.
@@ -319,16 +418,11 @@ class PinchStarts:
         Aligning the pinch with a face normal starts IPOPT close to an antipodal pair; on a smooth
         tessellated object (a sphere) this is as good as a uniform direction.
         """
-        hull = self._hull
-        normals, areas = hull.face_normals, hull.area_faces.copy()
-        if self.table:
-            areas = areas * (np.abs(normals[:, 2]) < 0.5)
-            if areas.sum() <= 0:
-                areas = np.ones(len(normals)) * (np.abs(normals[:, 2]) < 0.9)
-        if areas.sum() <= 0:
+        normals, p = self._axis_draw
+        if p is None:
             u, face = rng.normal(size=3), -1
         else:
-            face = int(rng.choice(len(normals), p=areas / areas.sum()))
+            face = int(rng.choice(len(normals), p=p))
             u = -normals[face]
             u = u + rng.normal(size=3) * 0.08
         if self.table:
@@ -351,6 +445,63 @@ class PinchStarts:
                 pts, normal = hull.triangles[face], hull.face_normals[face]
             self._widths[key] = _cross_width(pts, normal)
         return self._widths[key]
+
+
+def _shape_box(shape) -> tuple[np.ndarray, np.ndarray, float]:
+    """A box in the shape frame grown by a radius that contains the shape: ``(centre (3,), half
+    extents (3,), radius [m])`` (exact for boxes, spheres, cylinders and capsules; a convex mesh's
+    vertex bounds).
+    """
+    if shape.kind == "box":
+        return np.zeros(3), 0.5 * np.asarray(shape.size, dtype=float), 0.0
+    if shape.kind == "sphere":
+        return np.zeros(3), np.zeros(3), float(shape.size[0])
+    if shape.kind in ("cylinder", "capsule"):
+        return np.zeros(3), np.array([0.0, 0.0, 0.5 * float(shape.size[1])]), float(shape.size[0])
+    v = np.asarray(shape.vertices, dtype=float)
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    return 0.5 * (lo + hi), 0.5 * (hi - lo), 0.0
+
+
+def _inner_radius(shape, centre: np.ndarray) -> float:
+    """Radius [m] of a ball about ``centre`` (shape frame) inside the shape: the smallest distance of
+    the centre to the planes of its vertices' hull (inside the exact shape; 0 when outside).
+    """
+    nrm, top = _outward_planes(shape.vertices, shape.faces)
+    return max(0.0, float((top - nrm @ centre).min())) if len(nrm) else 0.0
+
+
+def _outward_planes(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit face normals ``(f, 3)`` of a convex polytope turned away from its vertices' mean, and the
+    vertices' largest projections on them ``(f,)`` (``n . x <= top`` inside; degenerate faces dropped).
+    """
+    v = np.asarray(vertices, dtype=float)
+    tri = v[np.asarray(faces, dtype=int)]
+    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    length = np.linalg.norm(nrm, axis=1)
+    keep = length > 1e-14
+    nrm = nrm[keep] / length[keep, None]
+    nrm = nrm * np.where(np.einsum("ij,ij->i", nrm, tri[keep, 0] - v.mean(axis=0)) < 0, -1.0, 1.0)[:, None]
+    return nrm, (v @ nrm.T).max(axis=0)
+
+
+def _piece_support(vertices: np.ndarray, faces: np.ndarray, k: int = 6) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Directions ``(3, 3 + k)`` on which :meth:`PinchStarts._may_enter` projects a convex piece (the
+    world axes and the normals of its ``k`` largest flat faces, by area) and the piece's smallest and
+    largest projections on them ``(3 + k,)``.
+    """
+    v = np.asarray(vertices, dtype=float)
+    tri = v[np.asarray(faces, dtype=int)]
+    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    length = np.linalg.norm(nrm, axis=1)
+    nrm, area = nrm[length > 1e-14] / length[length > 1e-14, None], length[length > 1e-14]
+    # a direction and its opposite give the same overlap: one sign, then the distinct directions by area
+    sgn = np.where(nrm[np.arange(len(nrm)), np.argmax(np.abs(nrm), axis=1)] < 0, -1.0, 1.0)[:, None]
+    _, first, inv = np.unique(np.round(nrm * sgn, 6), axis=0, return_index=True, return_inverse=True)
+    total = np.bincount(inv.reshape(-1), weights=area, minlength=len(first))
+    D = np.concatenate([np.eye(3), (nrm * sgn)[first[np.argsort(-total, kind="stable")[:k]]]]).T
+    proj = v @ D
+    return (D, proj.min(axis=0), proj.max(axis=0), *_outward_planes(vertices, faces))
 
 
 def _cross_width(points: np.ndarray, u: np.ndarray, samples: int = 12) -> float:

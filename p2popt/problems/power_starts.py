@@ -16,7 +16,10 @@ import pinocchio as pin
 
 from p2popt.collision import _support_points
 
-__all__ = ["AIM_DEPTH", "AIM_FRACTIONS", "BOUND_MARGIN", "CLOSING_GRID", "SNAP_DEPTH", "PowerGuess", "PowerStarts"]
+__all__ = [
+    "ACROSS_COS", "ACROSS_JITTER", "AIM_DEPTH", "AIM_FRACTIONS", "BOUND_MARGIN", "CLOSING_GRID", "ELONGATION",
+    "SNAP_DEPTH", "PowerGuess", "PowerStarts",
+]
 
 #: Fractions of the way to the flexion limits of the aimed closing targets.
 AIM_FRACTIONS = (0.15, 0.4, 0.65, 0.9)
@@ -28,6 +31,13 @@ THUMB_FLEXION = (0.15, 0.5, 0.85)
 SNAP_DEPTH = 0.25e-3
 #: Depth [m] inside the object's smooth signed distance that an aimed target puts the first pad at.
 AIM_DEPTH = 2e-3
+#: An object whose convex hull is this many times longer along one principal axis than along the others
+#: is elongated: a start approaching it from the side puts the fingers across that axis.
+ELONGATION = 1.5
+#: An approach is from the side of an elongated object when ``|cos|`` of its angle to the long axis is below this.
+ACROSS_COS = 0.7
+#: Standard deviation [rad] of the across-axis finger direction's turn toward the long axis (cut at 1.5 of it).
+ACROSS_JITTER = 0.15
 
 
 #: Closing steps of a finger: its posture at ``CLOSING_GRID`` evenly spaced fractions of the way from
@@ -38,6 +48,12 @@ CLOSING_GRID = 17
 BOUND_MARGIN = 1e-6
 #: Planes of a piece with more faces used for its separation bound (those facing the finger most).
 BOUND_PLANES = 32
+
+
+def _shape_pose(hand, frames, i: int) -> np.ndarray:
+    """World pose ``(4, 4)`` of hand shape ``i`` from the world poses of the model frames."""
+    sh = hand.shapes[i]
+    return frames[sh.frame_id] @ sh.link_T_shape
 
 
 @dataclass(frozen=True, eq=False)
@@ -269,10 +285,38 @@ class PowerStarts:
         return u / np.linalg.norm(u)
 
     def _sample_finger_direction(self, v: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """A random finger axis perpendicular to the approach ``v`` (the roll about it)."""
+        """A finger axis perpendicular to the approach ``v`` (the roll about it): random, except for an
+        elongated object (:meth:`_long_axis`) approached from its side (``|v . a| < ACROSS_COS``), where
+        the fingers run across the long axis ``a`` (along ``+-v x a``, the sign drawn, turned toward ``a``
+        by a normal draw times ``ACROSS_JITTER`` rad, at most 1.5 times that) so that they wrap it. With a
+        random roll, starts with the fingers along a 30 x 80 mm cylinder were valid after the squeeze 5
+        times in 58, across it 27 in 34.
+        """
         base = rng.normal(size=3)
         base -= v * (base @ v)
+        axis = self._long_axis()
+        if axis is not None and abs(float(v @ axis)) < ACROSS_COS:
+            across = np.cross(v, axis)
+            across /= np.linalg.norm(across)
+            w = np.cross(v, across)
+            a = ACROSS_JITTER * float(np.clip(base @ w, -1.5, 1.5))  # the draw's normal component along w
+            base = (1.0 if base @ across >= 0 else -1.0) * np.cos(a) * across + np.sin(a) * w
         return base / np.linalg.norm(base)
+
+    def _long_axis(self) -> np.ndarray | None:
+        """Unit long axis ``(3,)`` of an elongated object, or None: the principal inertia axis of its convex
+        hull along which the hull's extent is at least ``ELONGATION`` times its extent along either other
+        axis (made once, kept by the problem).
+        """
+        if "_long_axis_v" not in self.__dict__:
+            hull = self.obj.mesh.convex_hull
+            vecs = np.asarray(hull.principal_inertia_vectors, dtype=float)  # rows, unit
+            verts = np.asarray(hull.vertices, dtype=float)
+            ext = np.ptp(verts @ vecs.T, axis=0)
+            k = int(np.argmax(ext))
+            others = np.delete(ext, k)
+            self._long_axis_v = vecs[k] / np.linalg.norm(vecs[k]) if ext[k] >= ELONGATION * others.max() else None
+        return self._long_axis_v
 
     def _table_lift(self, T: np.ndarray, q: np.ndarray) -> float:
         self._world_at = None
@@ -295,18 +339,30 @@ class PowerStarts:
         for f in order:
             idx = f.q_indices
             shapes = hand.shapes_of([f.name])
-            pairs = ()
+            pairs, others, centres_b, reach = (), [], None, None
             if aimed and f.name == "thumb":
-                self.world.set_frame_poses(hand.frame_poses(T, q))  # the other fingers where they closed
+                frames_q = hand.frame_poses(T, q)
+                self.world.set_frame_poses(frames_q)  # the other fingers where they closed
                 others = [i for i, sh in enumerate(hand.shapes) if sh.finger not in ("thumb", "palm")]
                 pairs = tuple((a, b) for a in shapes for b in others)
+                # the pairs' bounding-sphere gaps, so that FCL's pair loop sees only the pairs within touch
+                radius = self._shape_radii()
+                centres_b = np.array([_shape_pose(hand, frames_q, b)[:3, 3] for b in others])
+                reach = radius[shapes][:, None] + radius[others][None, :]
 
-            def gap(lam: float, idx=idx, shapes=shapes, pairs=pairs) -> float:
+            def gap(lam: float, idx=idx, shapes=shapes, pairs=pairs, others=others, centres_b=centres_b,
+                    reach=reach) -> float:
                 qq = q.copy()
                 qq[idx] = q_open[idx] + lam * (q_closed[idx] - q_open[idx])
-                self.world.place_shapes(hand.frame_poses_view(T, qq), shapes)  # only this finger's shapes move
+                frames = hand.frame_poses_view(T, qq)
+                self.world.place_shapes(frames, shapes)  # only this finger's shapes move
                 d = self.world.min_distance(shapes, activation=0.05)
-                return min(d, self.world.min_pair_distance(pairs, activation=s.touch)) if pairs else d
+                if not pairs:
+                    return d
+                centres_a = np.array([_shape_pose(hand, frames, a)[:3, 3] for a in shapes])
+                near = np.linalg.norm(centres_a[:, None, :] - centres_b[None], axis=2) - reach <= s.touch + 1e-9
+                near_pairs = [(shapes[i], others[j]) for i, j in zip(*np.nonzero(near), strict=True)]
+                return min(d, self.world.min_pair_distance(near_pairs, activation=s.touch))
 
             lams = np.linspace(0.0, 1.0, CLOSING_GRID)
             # the first touch; a grid posture whose distance bound clears ``touch`` is no touch without FCL
@@ -324,6 +380,16 @@ class PowerStarts:
                 lam = lo
             q[idx] = q_open[idx] + lam * (q_closed[idx] - q_open[idx])
         return q
+
+    def _shape_radii(self) -> np.ndarray:
+        """Radius [m] ``(n_shapes,)`` of each hand shape's vertices about its frame origin (the bounding
+        spheres of :class:`~p2popt.collision.CollisionWorld`), made once per problem.
+        """
+        out = self.__dict__.get("_radii")
+        if out is None:
+            out = np.array([float(np.max(np.linalg.norm(sh.vertices, axis=1))) for sh in self.hand.shapes])
+            self._radii = out
+        return out
 
     def _point_jacobian(self, T: np.ndarray, q: np.ndarray, frame_id: int, point: np.ndarray) -> np.ndarray:
         """Jacobian ``(3, nq_fingers)`` [m/rad] of the world position of the point fixed to frame
