@@ -215,10 +215,10 @@ def test_forked_starts_and_trajectories_give_the_in_process_result(hands):
 
 
 def test_solve_forks_workers_by_default_only_with_a_core_to_spare():
-    """Without --workers: two workers when the load average leaves a core idle, else one (forked workers
-    only cost CPU on a busy machine); one CPU: one."""
+    """Without --workers: two workers when the load average leaves the cores nearly free, else one (forked
+    workers only cost CPU on a busy machine); one CPU: one."""
     from p2popt.cli.options import default_workers
 
     assert default_workers(cpus=2, load=0.3) == 2 and default_workers(cpus=8, load=6.5) == 2
-    assert default_workers(cpus=2, load=1.5) == 1 and default_workers(cpus=1, load=0.0) == 1
-    assert default_workers(cpus=2, load=1.0) == 2 and default_workers() in (1, 2)
+    assert default_workers(cpus=2, load=1.0) == 1 and default_workers(cpus=1, load=0.0) == 1
+    assert default_workers(cpus=2, load=0.5) == 2 and default_workers() in (1, 2)

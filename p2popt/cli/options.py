@@ -217,16 +217,16 @@ solver_option = click.option(
 workers_option = click.option(
     "--workers", default=None, type=click.IntRange(1, 4096),
     help="Processes solving the starts and the approach trajectories (forked; 1: this process only). "
-    "Default: 2 when the machine has a core to spare (1-minute load average at most CPUs - 1), else 1. "
+    "Default: 2 when the machine is nearly idle (1-minute load average at most CPUs - 1.5), else 1. "
     "The result is the same with any number.",
 )
 
 
 def default_workers(cpus: int | None = None, load: float | None = None) -> int:
-    """``--workers`` when not given: ``min(2, CPUs)`` when the 1-minute load average leaves a core idle
-    (``load <= CPUs - 1``), else 1. Forked workers only pay off with a free core: on a machine whose cores
-    are all busy they add their start-up and copy-on-write CPU (~0.4 s for the quickstart) and gain no
-    wall time (docs/throughput.md, "Startup").
+    """``--workers`` when not given: ``min(2, CPUs)`` when the 1-minute load average leaves both cores
+    of the pair free (``load <= CPUs - 1.5``), else 1. Forked workers only pay off on free cores: measured
+    on this 2-core machine at load 2.8-12, they added their start-up and copy-on-write CPU (~0.4-0.5 s for
+    the quickstart) and gained no wall time (docs/throughput.md, "Startup").
     """
     cpus = (os.cpu_count() or 1) if cpus is None else cpus
     if load is None:
@@ -234,7 +234,7 @@ def default_workers(cpus: int | None = None, load: float | None = None) -> int:
             load = os.getloadavg()[0]
         except (OSError, AttributeError):  # no load average on this platform: use the cores
             load = 0.0
-    return min(2, cpus) if cpus > 1 and load <= cpus - 1 else 1
+    return min(2, cpus) if cpus > 1 and load <= cpus - 1.5 else 1
 
 
 def solve_options(mu_check: str, rounds: int, starts: int = 16):
