@@ -287,12 +287,14 @@ COMPILE_MIN_ITERATIONS = {"precise": 100_000, "power": 20_000}
 #: Starts of problems with a ``use_collision_kernels`` method (power grasps) from which a process batch loads
 #: the compiled convex-distance kernels (:mod:`p2popt.convex_distance`) in the parent before forking, and
 #: every problem built in the batch's processes then screens its collision queries with them (the results
-#: are the same). Measured (one process, allegro, 24 starts, alternated, CPU): a power start 206 -> 186 ms
-#: (collision 80 -> 67 ms); loading them adds 0.6-0.9 CPU-s to the batch's setup (numba's import and the
-#: cached kernels; a cold compile ~33 CPU-s once per machine and source version), paid once in the parent:
-#: break-even ~40-60 power starts. The precise problem's few queries per call cost more through the kernels
+#: are the same). Measured (one process, allegro, alternated, CPU): a power start 206 -> 186 ms before the
+#: power round and SQP changes of the same release, 160 -> 156 ms after them; loading costs 0.6-0.9 CPU-s
+#: with numba's disk cache warm, but a cold compile (the first batch on a machine or after the kernels'
+#: source changed) ~33 CPU-s in the parent, before any worker starts, so it counts double against savings
+#: spread over 2 workers: break-even ~3,300 (20 ms saved) to ~16,500 (4 ms) power starts, hence 10,000
+#: (dataset-scale batches only). The precise problem's few queries per call cost more through the kernels
 #: than through FCL, so it has no such method.
-KERNEL_MIN_STARTS = 64
+KERNEL_MIN_STARTS = 10_000
 #: The error of a job whose task killed its worker process when run alone (the tasks in flight with it
 #: when a worker died are run again one at a time to find it).
 WORKER_DIED = (
