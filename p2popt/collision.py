@@ -205,7 +205,7 @@ class CollisionWorld:
         self._piece_lo = np.array([np.min(v, axis=0) for v, _ in pieces]).reshape(-1, 3)
         self._piece_hi = np.array([np.max(v, axis=0) for v, _ in pieces]).reshape(-1, 3)
         self._shape_support = [_support_points(s) for s in hand.shapes]
-        rounded = [_rounded_box(s) for s in hand.shapes]
+        rounded = [rounded_box(s) for s in hand.shapes]
         self._rounded_centre = np.array([c for c, _, _ in rounded]).reshape(-1, 3)
         self._rounded_half = np.array([h for _, h, _ in rounded]).reshape(-1, 3)
         self._rounded_radius = np.array([r for _, _, r in rounded], dtype=float)
@@ -384,7 +384,7 @@ class CollisionWorld:
 
     def _loose_boxes(self) -> tuple[np.ndarray, np.ndarray]:
         """World axis-aligned boxes ``(low (n_shapes, 3), high (n_shapes, 3))`` enclosing every shape at
-        the last configuration, from its rounded box (:func:`_rounded_box`): looser than
+        the last configuration, from its rounded box (:func:`rounded_box`): looser than
         :meth:`_boxes` for rotated shapes, all shapes at once.
         """
         at = self._at
@@ -878,7 +878,7 @@ def _support_points(shape: CollisionShape) -> tuple[np.ndarray, float]:
     return np.asarray(shape.vertices, dtype=float), 0.0
 
 
-def _rounded_box(shape: CollisionShape) -> tuple[np.ndarray, np.ndarray, float]:
+def rounded_box(shape: CollisionShape) -> tuple[np.ndarray, np.ndarray, float]:
     """A box aligned with the shape frame, grown by a radius (Minkowski sum with a ball), that contains
     the shape: ``(centre (3,), half extents (3,), radius)`` in the shape frame [m]. Exact for boxes,
     spheres, cylinders and capsules (their axis segment grown by the radius); for a convex mesh the

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from p2popt import tol
-from p2popt.collision import CollisionWorld
+from p2popt.collision import CollisionWorld, rounded_box
 from p2popt.hands.model import Hand
 from p2popt.objects import GraspObject
 
@@ -136,7 +136,7 @@ class PinchStarts:
         # what the placement search's depth bounds need (_may_enter), made once per problem
         self._wrist_poses: dict[int, np.ndarray] = {}
         self._boxes_at: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
-        boxes = [_shape_box(sh) for sh in hand.shapes]
+        boxes = [rounded_box(sh) for sh in hand.shapes]
         self._boxes = (
             np.array([sh.frame_id for sh in hand.shapes], dtype=int),
             np.array([sh.link_T_shape for sh in hand.shapes], dtype=float).reshape(-1, 4, 4),
@@ -263,7 +263,7 @@ class PinchStarts:
 
         The penetration depth of two bodies is at most the overlap of their projections on any
         direction (moving one body by that overlap along it separates them) and grows with the
-        bodies; so each shape's box (:func:`_shape_box`, which contains it) and each piece are
+        bodies; so each shape's box (:func:`~p2popt.collision.rounded_box`, which contains it) and each piece are
         projected on the world axes and the piece's face normals, and the smallest overlap bounds
         the depth FCL measures (its EPA polytope lies inside the Minkowski difference, so its depth
         does not exceed the true one).
@@ -289,7 +289,7 @@ class PinchStarts:
         return may, deep & may
 
     def _wrist_boxes(self, li: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """The hand shapes' boxes (:func:`_shape_box`) in the wrist frame at interpolation ``li``:
+        """The hand shapes' boxes (:func:`~p2popt.collision.rounded_box`) in the wrist frame at interpolation ``li``:
         rotations ``(n, 3, 3)``, centres ``(n, 3)``, half extents ``(n, 3)`` and radii ``(n,)``.
         """
         out = self._boxes_at.get(li)
@@ -445,22 +445,6 @@ class PinchStarts:
                 pts, normal = hull.triangles[face], hull.face_normals[face]
             self._widths[key] = _cross_width(pts, normal)
         return self._widths[key]
-
-
-def _shape_box(shape) -> tuple[np.ndarray, np.ndarray, float]:
-    """A box in the shape frame grown by a radius that contains the shape: ``(centre (3,), half
-    extents (3,), radius [m])`` (exact for boxes, spheres, cylinders and capsules; a convex mesh's
-    vertex bounds).
-    """
-    if shape.kind == "box":
-        return np.zeros(3), 0.5 * np.asarray(shape.size, dtype=float), 0.0
-    if shape.kind == "sphere":
-        return np.zeros(3), np.zeros(3), float(shape.size[0])
-    if shape.kind in ("cylinder", "capsule"):
-        return np.zeros(3), np.array([0.0, 0.0, 0.5 * float(shape.size[1])]), float(shape.size[0])
-    v = np.asarray(shape.vertices, dtype=float)
-    lo, hi = v.min(axis=0), v.max(axis=0)
-    return 0.5 * (lo + hi), 0.5 * (hi - lo), 0.0
 
 
 def _inner_radius(shape, centre: np.ndarray) -> float:
