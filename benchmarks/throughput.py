@@ -17,8 +17,9 @@ check and the result files. Two job sets (``--scales``):
   precise: xhand; m4-nut, pen, aa-battery, toast, asparagus; seeds ``seed, seed + 1``; 16 starts (160);
   power: allegro; cube-40mm, sphere-60mm, cylinder-30x80mm; seed ``seed``; 16 starts (48);
 * ``dataset``, the same hands, objects and 16 starts per job over more seeds (``--dataset-seeds``,
-  default 10 precise seeds = 800 starts, 4 power seeds = 192 starts), solvers ``--dataset-solvers``
-  (default the new path only).
+  default 40 precise seeds = 3,200 starts, 16 power seeds = 768 starts: long enough that the ~2 s of
+  interpreter start and imports is a few per cent of the run, as in a dataset of tens of thousands of
+  grasps), solvers ``--dataset-solvers`` (default the new path only).
 
 Each (set, problem, solver) runs in a fresh Python process, so each pays its own interpreter start,
 imports, hand loading, problem building and (SQP) compiled-function loading or compiling: the
@@ -34,9 +35,9 @@ with the end-to-end figure the targets are judged by), valid grasps per CPU seco
 and the share of worker time the scheduling left idle (``BatchSummary.idle_worker_seconds``). Compiled
 SQP derivative functions: the copies in the disk cache at the start (``function_cache_dir``) and the
 copies that appeared during the run ("made now"; on a shared cache other processes' count too); a batch
-compiles a missing copy only for a problem whose SQP iteration budget reaches
-its kind's ``p2popt.batch.COMPILE_MIN_ITERATIONS`` (neither set does); ``--cold-cache`` runs every row with an
-empty cache. ``--compare-split`` also runs the new path with every job in one task (no chunks of
+compiles a missing copy only for a problem whose SQP iteration budget reaches its kind's
+``p2popt.batch.COMPILE_MIN_ITERATIONS`` (only the dataset set's power jobs do); ``--cold-cache`` runs every
+row with an empty cache. ``--compare-split`` also runs the new path with every job in one task (no chunks of
 starts). The machine may be shared: compare ratios within a run, not absolute figures across runs.
 Every figure comes from the result files the batch wrote.
 
@@ -214,7 +215,7 @@ def main() -> None:
                     help="job sets: 'issue' (the issue's) and/or 'dataset' (the same jobs over more seeds)")
     ap.add_argument("--dataset-solvers", default="sqp",
                     help="solvers of the dataset-scale set (default: the new path; IPOPT's power set takes minutes)")
-    ap.add_argument("--dataset-seeds", default="10,4", metavar="PRECISE,POWER",
+    ap.add_argument("--dataset-seeds", default="40,16", metavar="PRECISE,POWER",
                     help="seeds of the dataset-scale set per problem (from --seed)")
     ap.add_argument("--compare-split", action="store_true",
                     help="also run the new path with every job in one task (no chunks of starts)")
