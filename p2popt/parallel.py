@@ -121,7 +121,6 @@ def fork_map(
     items: Iterable[Any],
     workers: int,
     ignore_sigint: bool = False,
-    meanwhile: Callable[[], Any] | None = None,
 ) -> Iterator[tuple[Any, Any]]:
     """``(item, func(state, item))`` for every item, computed in ``workers`` forked processes.
 
@@ -131,9 +130,6 @@ def fork_map(
         items: the work items (pickled to the children).
         workers: processes.
         ignore_sigint: children ignore Ctrl-C (the parent decides what an interrupt means).
-        meanwhile: called in this process once the children are forked and the items handed to them,
-            before the first result is taken: work of the parent that overlaps theirs (what it makes
-            is not seen by the children).
 
     Raises:
         BadInputError: this platform cannot fork.
@@ -143,10 +139,7 @@ def fork_map(
     items = list(items)
     ctx = mp.get_context("fork")
     with ctx.Pool(min(workers, max(len(items), 1)), initializer=_init, initargs=(func, state, ignore_sigint)) as pool:
-        results = pool.imap_unordered(_call, items)
-        if meanwhile is not None:
-            meanwhile()
-        yield from results
+        yield from pool.imap_unordered(_call, items)
 
 
 def fork_each(
