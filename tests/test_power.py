@@ -165,9 +165,10 @@ def test_aimed_candidates_are_the_kinematics_at_the_start(allegro_sphere_paths):
 
 
 def test_closing_distance_bounds_are_below_fcl_and_change_no_start(allegro_sphere_paths):
-    """The closing's distance bounds at its grid postures are never above FCL's distance of the finger to
-    the sphere (every finger, its aimed target, 3 starts), and starts made with them are the starts made
-    by asking FCL at every grid posture, bit for bit (sphere and cube)."""
+    """The closing's distance bounds, per shape at its grid postures and at postures between them (where
+    the bisection asks), are never above FCL's distance of the shape to the sphere (every finger, its
+    aimed target, 3 starts), and starts made with them are the starts made by asking FCL about every
+    shape at every posture, bit for bit (sphere and cube)."""
     from p2popt.problems import power_starts
 
     hand, _, paths = allegro_sphere_paths
@@ -179,16 +180,24 @@ def test_closing_distance_bounds_are_below_fcl_and_change_no_start(allegro_spher
         for f in hand.fingers.values():
             path = pb._path(f, target)
             low = pb._path_bounds(T, path, (), q_open)
+            shapes = hand.shapes_of([f.name])
             idx = np.asarray(f.q_indices)
-            for j, lam in enumerate(np.linspace(0.0, 1.0, power_starts.CLOSING_GRID)):
+            grid = np.linspace(0.0, 1.0, power_starts.CLOSING_GRID)
+            for j, lam in enumerate(np.concatenate([grid, grid[:-1] + 0.37 / (len(grid) - 1)])):
                 qq = q_open.copy()
                 qq[idx] = q_open[idx] + lam * (target[idx] - q_open[idx])
                 pb.world.set_configuration(T, qq)
-                assert low[j] <= pb.world.min_distance(hand.shapes_of([f.name])) + 1e-9, (f.name, j)
+                fcl = [pb.world.min_distance([i]) for i in shapes]
+                if j < len(grid):
+                    assert low[j] <= min(fcl) + 1e-9, (f.name, j)
+                poses = np.array([pb.world.shape_pose(i) for i in shapes])
+                W = np.einsum("pij,pj->pi", poses[path.slot, :3, :3], path.local) + poses[path.slot, :3, 3]
+                per_shape = pb._shape_bounds(W[None], poses[None, :, :3, 3], path)[0]
+                assert np.all(per_shape <= np.array(fcl) + 1e-9), (f.name, j)
     for problem in (pb, PowerGraspProblem(hand, load_object("cube-40mm"))):
         with_bounds = [problem.initial_guess(k, 1) for k in range(4)]
         plain = copy.copy(problem)
-        plain._path_bounds = lambda *a, **kw: np.full(power_starts.CLOSING_GRID, -np.inf)
+        plain._shape_bounds = lambda W, C, path, planes=None: np.full(C.shape[:2], -np.inf)
         for k, g in enumerate(with_bounds):
             h = plain.initial_guess(k, 1)
             assert np.array_equal(g.q, h.q) and np.array_equal(g.world_T_wrist, h.world_T_wrist), k

@@ -66,6 +66,9 @@ class _ClosingPath:
         starts: ``(n_shapes,)`` first point of each shape in ``points``.
         centres: ``(CLOSING_GRID, n_shapes, 3)`` shape-frame origins [m].
         reach: ``(n_shapes,)`` radius of each shape's bounding sphere about its origin [m].
+        local: ``(m, 3)`` the support points in their shape's frame [m].
+        slot: ``(m,)`` the shape (its position in the finger's shapes) of each point.
+        shape_radius: ``(n_shapes,)`` each shape's support radius [m].
     """
 
     points: np.ndarray
@@ -73,6 +76,9 @@ class _ClosingPath:
     starts: np.ndarray
     centres: np.ndarray
     reach: np.ndarray
+    local: np.ndarray
+    slot: np.ndarray
+    shape_radius: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -350,24 +356,51 @@ class PowerStarts:
                 centres_b = np.array([_shape_pose(hand, frames_q, b)[:3, 3] for b in others])
                 reach = radius[shapes][:, None] + radius[others][None, :]
 
-            def gap(lam: float, idx=idx, shapes=shapes, pairs=pairs, others=others, centres_b=centres_b,
-                    reach=reach) -> float:
+            path = self._path(f, q_closed)
+            R, t = T[:3, :3], T[:3, 3]
+            planes = self._closing_planes(path.centres.mean(axis=(0, 1)) @ R.T + t)
+            lb_grid = self._shape_bounds(path.points @ R.T + t, path.centres @ R.T + t, path, planes)
+            link_T_shape = np.array([hand.shapes[i].link_T_shape for i in shapes])
+            frame_ids = [hand.shapes[i].frame_id for i in shapes]
+
+            def touches(lam: float, lb: np.ndarray | None = None, idx=idx, shapes=shapes, pairs=pairs,
+                        others=others, centres_b=centres_b, reach=reach, path=path, planes=planes,
+                        link_T_shape=link_T_shape, frame_ids=frame_ids) -> bool:
+                """Whether the finger at ``lam`` of its closing is within ``touch`` of the object, the table
+                (or, the thumb, the closed fingers): FCL asked shape by shape, nearest bound first, only
+                for the shapes whose lower bound ``lb`` (``(n_shapes,)``, made here when None) is under
+                ``touch``, and no further once one touches (the decision of FCL's smallest distance).
+                """
                 qq = q.copy()
                 qq[idx] = q_open[idx] + lam * (q_closed[idx] - q_open[idx])
                 frames = hand.frame_poses_view(T, qq)
-                self.world.place_shapes(frames, shapes)  # only this finger's shapes move
-                d = self.world.min_distance(shapes, activation=0.05)
+                poses = None
+                if lb is None or pairs:
+                    poses = np.array([frames[k] for k in frame_ids]) @ link_T_shape
+                if lb is None:
+                    W = np.einsum("pij,pj->pi", poses[path.slot, :3, :3], path.local) + poses[path.slot, :3, 3]
+                    lb = self._shape_bounds(W[None], poses[None, :, :3, 3], path, planes)[0]
+                placed = set()
+                for n in np.argsort(lb, kind="stable").tolist():
+                    if lb[n] >= s.touch + BOUND_MARGIN:
+                        break
+                    self.world.place_shapes(frames, [shapes[n]])
+                    placed.add(shapes[n])
+                    if self.world.min_distance([shapes[n]], activation=0.05) < s.touch:
+                        return True
                 if not pairs:
-                    return d
-                centres_a = np.array([_shape_pose(hand, frames, a)[:3, 3] for a in shapes])
-                near = np.linalg.norm(centres_a[:, None, :] - centres_b[None], axis=2) - reach <= s.touch + 1e-9
+                    return False
+                near = np.linalg.norm(poses[:, None, :3, 3] - centres_b[None], axis=2) - reach <= s.touch + 1e-9
                 near_pairs = [(shapes[i], others[j]) for i, j in zip(*np.nonzero(near), strict=True)]
-                return min(d, self.world.min_pair_distance(near_pairs, activation=s.touch))
+                todo = [a for a in dict.fromkeys(a for a, _ in near_pairs) if a not in placed]
+                if todo:
+                    self.world.place_shapes(frames, todo)
+                return self.world.min_pair_distance(near_pairs, activation=s.touch) < s.touch
 
             lams = np.linspace(0.0, 1.0, CLOSING_GRID)
             # the first touch; a grid posture whose distance bound clears ``touch`` is no touch without FCL
-            clear = self._path_bounds(T, self._path(f, q_closed), pairs, q) >= s.touch + BOUND_MARGIN
-            hit = next((k for k, lv in enumerate(lams) if not clear[k] and gap(lv) < s.touch), None)
+            clear = self._path_bounds(T, path, pairs, q, lb_grid) >= s.touch + BOUND_MARGIN
+            hit = next((k for k, lv in enumerate(lams) if not clear[k] and touches(lv, lb_grid[k])), None)
             if hit is None:
                 lam = 1.0
             elif hit == 0:
@@ -376,7 +409,7 @@ class PowerStarts:
                 lo, hi = lams[hit - 1], lams[hit]
                 for _ in range(6):
                     mid = 0.5 * (lo + hi)
-                    lo, hi = (mid, hi) if gap(mid) >= s.touch else (lo, mid)
+                    lo, hi = (lo, mid) if touches(mid) else (mid, hi)
                 lam = lo
             q[idx] = q_open[idx] + lam * (q_closed[idx] - q_open[idx])
         return q
@@ -438,34 +471,26 @@ class PowerStarts:
         radius = np.concatenate([np.full(len(p), r) for p, r in support])
         starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(int)
         reach = np.array([float(np.max(np.linalg.norm(p, axis=1))) + r for p, r in support])
-        path = cache[key] = _ClosingPath(points, radius, starts, centres, reach)
+        local = np.concatenate([p for p, _ in support])
+        slot = np.repeat(np.arange(len(shapes)), sizes)
+        path = cache[key] = _ClosingPath(
+            points, radius, starts, centres, reach, local, slot, np.array([r for _, r in support])
+        )
         return path
 
-    def _path_bounds(self, T: np.ndarray, path: _ClosingPath, pairs, q: np.ndarray) -> np.ndarray:
+    def _path_bounds(
+        self, T: np.ndarray, path: _ClosingPath, pairs, q: np.ndarray, shape_bounds: np.ndarray | None = None
+    ) -> np.ndarray:
         """Lower bounds ``(CLOSING_GRID,)`` [m] of the closing finger's distance to the object pieces and
-        the table, and of its ``pairs`` with the other fingers' shapes (at joints ``q``), at the grid
-        postures of ``path`` for root pose ``T``.
-
-        A piece ``{x : A x <= b}`` (``b`` the largest ``A v`` over its vertices) is at least
-        ``max_k (min_{p in P} a_k^T p - b_k) - r`` from a shape ``hull(P) + ball(r)`` and at least the gap
-        of the two bounding spheres; the table ``z <= 0`` at least ``min_p p_z - r``; two shapes at least
-        their bounding spheres' gap.
+        the table (:meth:`_shape_bounds`, or their ``shape_bounds`` ``(CLOSING_GRID, n_shapes)`` when
+        made already), and of its ``pairs`` with the other fingers' shapes (at joints ``q``: at least
+        their bounding spheres' gap), at the grid postures of ``path`` for root pose ``T``.
         """
         R, t = T[:3, :3], T[:3, 3]
-        W = path.points @ R.T + t
         C = path.centres @ R.T + t
-        best = np.full(CLOSING_GRID, np.inf)
-        for A, b, pc, pr in self._piece_bounds():
-            sphere = np.linalg.norm(C - pc, axis=2) - path.reach - pr
-            if len(b) > BOUND_PLANES:
-                k = np.argpartition(A @ (C.mean(axis=(0, 1)) - pc), -BOUND_PLANES)[-BOUND_PLANES:]
-                A, b = A[k], b[k]
-            S = np.minimum.reduceat(W @ A.T - b, path.starts, axis=1)
-            r = np.minimum.reduceat(path.radius, path.starts)
-            planes = S.max(axis=2) - r
-            best = np.minimum(best, np.maximum(sphere, planes).min(axis=1))
-        if self.table:
-            best = np.minimum(best, (W[:, :, 2] - path.radius).min(axis=1))
+        if shape_bounds is None:
+            shape_bounds = self._shape_bounds(path.points @ R.T + t, C, path)
+        best = shape_bounds.min(axis=1)
         if pairs:
             hand = self.hand
             frames = hand.frame_poses_view(T, q)
@@ -475,6 +500,41 @@ class PowerStarts:
                            + _support_points(hand.shapes[i])[1] for i in others])
             gaps = np.linalg.norm(C[:, :, None, :] - Co[None, None], axis=3) - path.reach[None, :, None] - ro
             best = np.minimum(best, gaps.min(axis=(1, 2)))
+        return best
+
+    def _closing_planes(self, centre: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, float]]:
+        """Per object piece (:meth:`_piece_bounds`): its half-spaces ``A (k, 3)``, ``b (k,)`` -- of a piece with
+        more than ``BOUND_PLANES`` faces those facing the point ``centre`` (3,) [m] most -- and the centre
+        and radius [m] of its bounding ball: the separation bounds of a finger closing around ``centre``.
+        """
+        out = []
+        for A, b, pc, pr in self._piece_bounds():
+            if len(b) > BOUND_PLANES:
+                k = np.argpartition(A @ (centre - pc), -BOUND_PLANES)[-BOUND_PLANES:]
+                A, b = A[k], b[k]
+            out.append((A, b, pc, pr))
+        return out
+
+    def _shape_bounds(self, W: np.ndarray, C: np.ndarray, path: _ClosingPath, planes=None) -> np.ndarray:
+        """Lower bounds ``(g, n_shapes)`` [m] of each of a finger's shapes' distance to the object pieces
+        and the table at ``g`` postures: ``W (g, m, 3)`` the world support points of ``path``'s layout,
+        ``C (g, n_shapes, 3)`` the shapes' world origins; ``planes`` the pieces' half-spaces used
+        (:meth:`_closing_planes`, by default those facing the mean of ``C``).
+
+        A piece ``{x : A x <= b}`` (``b`` the largest ``A v`` over its vertices) is at least
+        ``max_k (min_{p in P} a_k^T p - b_k) - r`` from a shape ``hull(P) + ball(r)`` and at least the gap
+        of the two bounding spheres; the table ``z <= 0`` at least ``min_p p_z - r``.
+        """
+        if planes is None:
+            planes = self._closing_planes(C.mean(axis=(0, 1)))
+        best = np.full(C.shape[:2], np.inf)
+        r = path.shape_radius
+        for A, b, pc, pr in planes:
+            sphere = np.linalg.norm(C - pc, axis=2) - path.reach - pr
+            S = np.minimum.reduceat(W @ A.T - b, path.starts, axis=1)
+            best = np.minimum(best, np.maximum(sphere, S.max(axis=2) - r))
+        if self.table:
+            best = np.minimum(best, np.minimum.reduceat(W[:, :, 2], path.starts, axis=1) - r)
         return best
 
     def _piece_bounds(self) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, float]]:
