@@ -87,7 +87,7 @@ class _Placement:
     :meth:`CollisionWorld.sharing`: the shapes' world poses ``(4, 4)`` and centres, their enclosing boxes
     and the two kinds of enclosing boxes (made when first needed), the key the placement was made with, and the FCL
     distance queries answered at it (``(shape, body kind, body index) -> (d, p_other, p_hand)``).
-    Placing any shape clears what depends on the poses.
+    Placing shapes clears what depends on their poses (the queries of the pairs they are in).
     """
 
     __slots__ = ("poses", "centre", "box", "loose", "key", "distances", "bodies", "stale")
@@ -303,9 +303,12 @@ class CollisionWorld:
         self._place(frame_poses, shapes)
 
     def _place(self, frame_poses: Sequence[np.ndarray], shapes: Iterable[int]) -> None:
-        """Place the hand shapes ``shapes`` (FCL objects, centres, poses) from the model frames' poses."""
+        """Place the hand shapes ``shapes`` (FCL objects, centres, poses) from the model frames' poses; the
+        FCL queries answered at the last placement stay known for the pairs of shapes that did not move.
+        """
         at = self._at
         centre, poses, bodies = at.centre, at.poses, at.bodies
+        shapes = list(shapes)
         for i in shapes:
             s = self.hand.shapes[i]
             T = frame_poses[s.frame_id] @ s.link_T_shape
@@ -320,7 +323,12 @@ class CollisionWorld:
             poses[i] = T
         at.box = at.loose = at.key = None
         if at.distances:
-            at.distances = {}
+            moved = set(shapes)
+            if len(moved) >= len(poses):
+                at.distances = {}
+            else:  # (shape, kind, index): a hand pair moves with either shape, a piece or the table never
+                at.distances = {k: v for k, v in at.distances.items()
+                                if k[0] not in moved and not (k[1] == _SHAPE and k[2] in moved)}
 
     def min_distance(self, shapes: Sequence[int], activation: float = np.inf, table: bool = True) -> float:
         """Smallest signed distance [m] of the hand shapes ``shapes`` to the object pieces (and the table),
