@@ -191,13 +191,14 @@ def test_closing_distance_bounds_are_below_fcl_and_change_no_start(allegro_spher
                 if j < len(grid):
                     assert low[j] <= min(fcl) + 1e-9, (f.name, j)
                 poses = np.array([pb.world.shape_pose(i) for i in shapes])
-                W = np.einsum("pij,pj->pi", poses[path.slot, :3, :3], path.local) + poses[path.slot, :3, 3]
-                per_shape = pb._shape_bounds(W[None], poses[None, :, :3, 3], path)[0]
+                sup = path.support
+                W = np.einsum("pij,pj->pi", poses[sup.slot, :3, :3], sup.local) + poses[sup.slot, :3, 3]
+                per_shape = pb._shape_bounds(W[None], poses[None, :, :3, 3], sup)[0]
                 assert np.all(per_shape <= np.array(fcl) + 1e-9), (f.name, j)
     for problem in (pb, PowerGraspProblem(hand, load_object("cube-40mm"))):
         with_bounds = [problem.initial_guess(k, 1) for k in range(4)]
         plain = copy.copy(problem)
-        plain._shape_bounds = lambda W, C, path, planes=None: np.full(C.shape[:2], -np.inf)
+        plain._shape_bounds = lambda W, C, sup, planes=None: np.full(C.shape[:2], -np.inf)
         for k, g in enumerate(with_bounds):
             h = plain.initial_guess(k, 1)
             assert np.array_equal(g.q, h.q) and np.array_equal(g.world_T_wrist, h.world_T_wrist), k

@@ -57,28 +57,40 @@ def _shape_pose(hand, frames, i: int) -> np.ndarray:
 
 
 @dataclass(frozen=True, eq=False)
+class _Support:
+    """The support points of a finger's shapes (:func:`~p2popt.collision._support_points`), one after the other.
+
+    Attributes:
+        local: ``(m, 3)`` the points in their shape's frame [m].
+        slot: ``(m,)`` the shape (its position in the finger's shapes) of each point.
+        radius: ``(m,)`` the points' radii [m].
+        starts: ``(n_shapes,)`` first point of each shape.
+        reach: ``(n_shapes,)`` radius of each shape's bounding sphere about its origin [m].
+        shape_radius: ``(n_shapes,)`` each shape's support radius [m].
+    """
+
+    local: np.ndarray
+    slot: np.ndarray
+    radius: np.ndarray
+    starts: np.ndarray
+    reach: np.ndarray
+    shape_radius: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
 class _ClosingPath:
     """A finger's shapes along its closing path with the root at the origin (:meth:`PowerStarts._path`).
 
     Attributes:
-        points: ``(CLOSING_GRID, m, 3)`` support points of the finger's shapes at each grid posture [m].
-        radius: ``(m,)`` the points' radii [m].
-        starts: ``(n_shapes,)`` first point of each shape in ``points``.
+        points: ``(CLOSING_GRID, m, 3)`` support points of the finger's shapes at each grid posture [m]
+            (``support``'s layout).
         centres: ``(CLOSING_GRID, n_shapes, 3)`` shape-frame origins [m].
-        reach: ``(n_shapes,)`` radius of each shape's bounding sphere about its origin [m].
-        local: ``(m, 3)`` the support points in their shape's frame [m].
-        slot: ``(m,)`` the shape (its position in the finger's shapes) of each point.
-        shape_radius: ``(n_shapes,)`` each shape's support radius [m].
+        support: the finger's support points (:meth:`PowerStarts._support`).
     """
 
     points: np.ndarray
-    radius: np.ndarray
-    starts: np.ndarray
     centres: np.ndarray
-    reach: np.ndarray
-    local: np.ndarray
-    slot: np.ndarray
-    shape_radius: np.ndarray
+    support: _Support
 
 
 @dataclass(frozen=True)
@@ -359,12 +371,13 @@ class PowerStarts:
             path = self._path(f, q_closed)
             R, t = T[:3, :3], T[:3, 3]
             planes = self._closing_planes(path.centres.mean(axis=(0, 1)) @ R.T + t)
-            lb_grid = self._shape_bounds(path.points @ R.T + t, path.centres @ R.T + t, path, planes)
+            sup = path.support
+            lb_grid = self._shape_bounds(path.points @ R.T + t, path.centres @ R.T + t, sup, planes)
             link_T_shape = np.array([hand.shapes[i].link_T_shape for i in shapes])
             frame_ids = [hand.shapes[i].frame_id for i in shapes]
 
             def touches(lam: float, lb: np.ndarray | None = None, idx=idx, shapes=shapes, pairs=pairs,
-                        others=others, centres_b=centres_b, reach=reach, path=path, planes=planes,
+                        others=others, centres_b=centres_b, reach=reach, sup=sup, planes=planes,
                         link_T_shape=link_T_shape, frame_ids=frame_ids) -> bool:
                 """Whether the finger at ``lam`` of its closing is within ``touch`` of the object, the table
                 (or, the thumb, the closed fingers): FCL asked shape by shape, nearest bound first, only
@@ -378,8 +391,8 @@ class PowerStarts:
                 if lb is None or pairs:
                     poses = np.array([frames[k] for k in frame_ids]) @ link_T_shape
                 if lb is None:
-                    W = np.einsum("pij,pj->pi", poses[path.slot, :3, :3], path.local) + poses[path.slot, :3, 3]
-                    lb = self._shape_bounds(W[None], poses[None, :, :3, 3], path, planes)[0]
+                    W = np.einsum("pij,pj->pi", poses[sup.slot, :3, :3], sup.local) + poses[sup.slot, :3, 3]
+                    lb = self._shape_bounds(W[None], poses[None, :, :3, 3], sup, planes)[0]
                 placed = set()
                 for n in np.argsort(lb, kind="stable").tolist():
                     if lb[n] >= s.touch + BOUND_MARGIN:
@@ -453,30 +466,37 @@ class PowerStarts:
             return path
         q_open = hand.posture("open")
         shapes = hand.shapes_of([f.name])
-        support = [_support_points(hand.shapes[i]) for i in shapes]
-        sizes = [len(p) for p, _ in support]
-        points = np.empty((CLOSING_GRID, sum(sizes), 3))
+        sup = self._support(f)
+        points = np.empty((CLOSING_GRID, len(sup.local), 3))
         centres = np.empty((CLOSING_GRID, len(shapes), 3))
         for k, lam in enumerate(np.linspace(0.0, 1.0, CLOSING_GRID)):
             qq = q_open.copy()
             qq[idx] = q_open[idx] + lam * (q_closed[idx] - q_open[idx])
             frames = hand.frame_poses_view(np.eye(4), qq)
-            row = 0
             for n, i in enumerate(shapes):
                 S = frames[hand.shapes[i].frame_id] @ hand.shapes[i].link_T_shape
-                pts = support[n][0]
-                points[k, row : row + len(pts)] = pts @ S[:3, :3].T + S[:3, 3]
+                rows = slice(sup.starts[n], sup.starts[n] + np.count_nonzero(sup.slot == n))
+                points[k, rows] = sup.local[rows] @ S[:3, :3].T + S[:3, 3]
                 centres[k, n] = S[:3, 3]
-                row += len(pts)
-        radius = np.concatenate([np.full(len(p), r) for p, r in support])
-        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(int)
-        reach = np.array([float(np.max(np.linalg.norm(p, axis=1))) + r for p, r in support])
-        local = np.concatenate([p for p, _ in support])
-        slot = np.repeat(np.arange(len(shapes)), sizes)
-        path = cache[key] = _ClosingPath(
-            points, radius, starts, centres, reach, local, slot, np.array([r for _, r in support])
-        )
+        path = cache[key] = _ClosingPath(points, centres, sup)
         return path
+
+    def _support(self, f) -> _Support:
+        """The support points of finger ``f``'s shapes (made once per finger, kept by the problem)."""
+        cache = self.__dict__.setdefault("_supports", {})
+        sup = cache.get(f.name)
+        if sup is None:
+            support = [_support_points(self.hand.shapes[i]) for i in self.hand.shapes_of([f.name])]
+            sizes = [len(p) for p, _ in support]
+            sup = cache[f.name] = _Support(
+                local=np.concatenate([p for p, _ in support]),
+                slot=np.repeat(np.arange(len(support)), sizes),
+                radius=np.concatenate([np.full(len(p), r) for p, r in support]),
+                starts=np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(int),
+                reach=np.array([float(np.max(np.linalg.norm(p, axis=1))) + r for p, r in support]),
+                shape_radius=np.array([r for _, r in support]),
+            )
+        return sup
 
     def _path_bounds(
         self, T: np.ndarray, path: _ClosingPath, pairs, q: np.ndarray, shape_bounds: np.ndarray | None = None
@@ -489,7 +509,7 @@ class PowerStarts:
         R, t = T[:3, :3], T[:3, 3]
         C = path.centres @ R.T + t
         if shape_bounds is None:
-            shape_bounds = self._shape_bounds(path.points @ R.T + t, C, path)
+            shape_bounds = self._shape_bounds(path.points @ R.T + t, C, path.support)
         best = shape_bounds.min(axis=1)
         if pairs:
             hand = self.hand
@@ -498,7 +518,7 @@ class PowerStarts:
             Co = np.array([(frames[hand.shapes[i].frame_id] @ hand.shapes[i].link_T_shape)[:3, 3] for i in others])
             ro = np.array([float(np.max(np.linalg.norm(_support_points(hand.shapes[i])[0], axis=1)))
                            + _support_points(hand.shapes[i])[1] for i in others])
-            gaps = np.linalg.norm(C[:, :, None, :] - Co[None, None], axis=3) - path.reach[None, :, None] - ro
+            gaps = np.linalg.norm(C[:, :, None, :] - Co[None, None], axis=3) - path.support.reach[None, :, None] - ro
             best = np.minimum(best, gaps.min(axis=(1, 2)))
         return best
 
@@ -515,9 +535,9 @@ class PowerStarts:
             out.append((A, b, pc, pr))
         return out
 
-    def _shape_bounds(self, W: np.ndarray, C: np.ndarray, path: _ClosingPath, planes=None) -> np.ndarray:
+    def _shape_bounds(self, W: np.ndarray, C: np.ndarray, sup: _Support, planes=None) -> np.ndarray:
         """Lower bounds ``(g, n_shapes)`` [m] of each of a finger's shapes' distance to the object pieces
-        and the table at ``g`` postures: ``W (g, m, 3)`` the world support points of ``path``'s layout,
+        and the table at ``g`` postures: ``W (g, m, 3)`` the world support points ``sup`` (:meth:`_support`),
         ``C (g, n_shapes, 3)`` the shapes' world origins; ``planes`` the pieces' half-spaces used
         (:meth:`_closing_planes`, by default those facing the mean of ``C``).
 
@@ -528,13 +548,13 @@ class PowerStarts:
         if planes is None:
             planes = self._closing_planes(C.mean(axis=(0, 1)))
         best = np.full(C.shape[:2], np.inf)
-        r = path.shape_radius
+        r = sup.shape_radius
         for A, b, pc, pr in planes:
-            sphere = np.linalg.norm(C - pc, axis=2) - path.reach - pr
-            S = np.minimum.reduceat(W @ A.T - b, path.starts, axis=1)
+            sphere = np.linalg.norm(C - pc, axis=2) - sup.reach - pr
+            S = np.minimum.reduceat(W @ A.T - b, sup.starts, axis=1)
             best = np.minimum(best, np.maximum(sphere, S.max(axis=2) - r))
         if self.table:
-            best = np.minimum(best, np.minimum.reduceat(W[:, :, 2], path.starts, axis=1) - r)
+            best = np.minimum(best, np.minimum.reduceat(W[:, :, 2], sup.starts, axis=1) - r)
         return best
 
     def _piece_bounds(self) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, float]]:
@@ -550,6 +570,23 @@ class PowerStarts:
                 out.append((A, np.max(v @ A.T, axis=0), c, float(np.max(np.linalg.norm(v - c, axis=1)))))
             self._pieces_b = out
         return out
+
+    def _none_deeper(self, f, level: float) -> bool:
+        """Whether no shape of finger ``f``, where the world has it placed, is nearer the object (or the table)
+        than ``level`` [m] (``world.min_distance(shapes, activation=touch) >= level``, ``level <= touch``):
+        FCL asked shape by shape only about the shapes whose lower bound (:meth:`_shape_bounds`) is under
+        ``level``, and no further once one is.
+        """
+        world = self.world
+        shapes = self.hand.shapes_of([f.name])
+        sup = self._support(f)
+        poses = np.array([world.shape_pose(i) for i in shapes])
+        W = np.einsum("pij,pj->pi", poses[sup.slot, :3, :3], sup.local) + poses[sup.slot, :3, 3]
+        lb = self._shape_bounds(W[None], poses[None, :, :3, 3], sup)[0]
+        return all(
+            world.min_distance([shapes[n]], activation=self.settings.touch, table=self.table) >= level
+            for n in np.flatnonzero(lb < level + BOUND_MARGIN).tolist()
+        )
 
     def snap_fingers(self, T: np.ndarray, q: np.ndarray) -> np.ndarray:
         """Finger joints ``(nq_fingers,)`` with every fingertip that is between ``touch`` and
@@ -600,8 +637,7 @@ class PowerStarts:
                 w = nearest(tips)
                 if w is None or -s.touch <= w.distance <= s.touch:
                     break
-            ok = w is not None and -s.touch <= w.distance <= s.touch
-            ok = ok and world.min_distance(shapes, activation=s.touch, table=self.table) >= -s.touch
+            ok = w is not None and -s.touch <= w.distance <= s.touch and self._none_deeper(f, -s.touch)
             if ok:
                 q = qf
             else:  # put the finger back
