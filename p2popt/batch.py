@@ -619,14 +619,27 @@ def run_batch(
             _run_dask(todo, out, workers, scheduler, done, chunk_starts)
         elif workers == 1 or not todo:
             idle.append(0.0)
-            for job in todo:
-                done(run_job(job, out))
+            with _one_thread():
+                for job in todo:
+                    done(run_job(job, out))
         else:
-            interrupted = _run_processes(todo, out, workers, done, chunk_starts, idle, forking)
+            with _one_thread():
+                interrupted = _run_processes(todo, out, workers, done, chunk_starts, idle, forking)
     except KeyboardInterrupt:
         interrupted = True
     return BatchSummary(tuple(outcomes), interrupted, time.perf_counter() - t0, sum(idle) if idle else None,
                         *(setup or (None, None)))
+
+
+def _one_thread():
+    """A context in which this process's native thread pools (BLAS, OpenMP) run one thread, restored on
+    exit: a process batch's builds and single-process solves multiply small matrices, where more threads
+    only spin on shared cores (the parent's builds of the benchmark's five precise problems took 0.35 s
+    more CPU with OpenBLAS' two threads), as its workers do (the CLI already runs its commands so).
+    """
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=1)
 
 
 def _prebuild(todo: Sequence[BatchJob]) -> None:

@@ -333,3 +333,33 @@ def test_toast_starts_end_valid(hands):
         pen, sd = _independent_check(hand, obj, g, table=False)
         assert pen["object"] <= tol.PENETRATION_MAX
         assert np.all(np.abs(sd) <= tol.CONTACT_DISTANCE_MAX)
+
+
+def test_problems_alike_share_their_nlp_and_give_their_own_records(hands):
+    """Problems of one hand on objects with the same contact plane count and collision layout share one
+    NLP and solver, and all share the starts' hand tables (read-only); a start solved on a problem that
+    shares them gives the record of a problem that built its own."""
+    import json
+    from dataclasses import asdict
+
+    from p2popt.problems import pinch_starts, precise
+
+    hand = hands("xhand")
+    pen, battery = PreciseGraspProblem(hand, load_object("pen")), PreciseGraspProblem(hand, load_object("aa-battery"))
+    assert pen.n_planes == battery.n_planes and pen.solver is battery.solver and pen.nlp is battery.nlp
+    nut = PreciseGraspProblem(hand, load_object("m4-nut"))
+    assert nut.n_planes != pen.n_planes and nut.solver is not pen.solver
+    assert nut.starts._table is pen.starts._table is battery.starts._table
+    assert not pen.starts.apertures.flags.writeable and not pen.starts._wrist_frames(3).flags.writeable
+
+    def record(g) -> str:
+        d = asdict(g)
+        d.pop("solve_time")
+        return json.dumps(d, sort_keys=True, default=lambda v: np.asarray(v).tolist())
+
+    shared = [record(battery.solve_start(k, 1)) for k in range(3)]
+    precise._shared_nlp.cache_clear()
+    pinch_starts._pinch_table.cache_clear()
+    own = PreciseGraspProblem(hand, load_object("aa-battery"))
+    assert own.solver is not battery.solver and own.starts._table is not battery.starts._table
+    assert [record(own.solve_start(k, 1)) for k in range(3)] == shared

@@ -27,6 +27,7 @@ tip's hull overhangs would leave the tip inside such a face, which no edge lets 
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -117,57 +118,34 @@ class PinchStarts:
         self.world, self.tries = world, int(tries)
         self.q_base, self.var_idx = q_base, var_idx
         self.n, self.clearance, self.pad_sampling = contacts_per_finger, clearance, pad_sampling
-        self._hull = obj.mesh.convex_hull
-        self._pinch_geometry()
-        self.flush_pads = (flush_pad(hand, "thumb"), flush_pad(hand, "index"))
-        self.tip_width = min(tip_width(hand, "thumb"), tip_width(hand, "index"))
+        # what depends on the hand alone (the pinch table, the pads, the shapes' boxes and inner balls), made
+        # once per hand and fixed-finger posture and shared by the problems of every object (read-only)
+        self._table = _pinch_table(hand, tuple(np.asarray(q_base, dtype=float).tolist()),
+                                   tuple(int(i) for i in var_idx))
+        tab = self._table
+        self._lam, self._lam_q, self._lam_pt, self._lam_pi = tab.lam, tab.lam_q, tab.lam_pt, tab.lam_pi
+        self._lam_nt, self._lam_ni = tab.lam_nt, tab.lam_ni
+        self.apertures, self.max_aperture = tab.apertures, tab.max_aperture
+        self.flush_pads, self.tip_width = tab.flush_pads, tab.tip_width
+        self._boxes, self._inner = tab.boxes, tab.inner
+        hull = self._hull = obj.mesh.convex_hull
         # hull face -> its coplanar facet (-1: a lone triangle), made with the problem (a batch's
         # workers inherit it); the facets' widths are measured when a start first draws them
-        self._facet_of = np.full(len(self._hull.faces), -1, dtype=int)
-        for i, faces in enumerate(self._hull.facets):
+        self._facet_of = np.full(len(hull.faces), -1, dtype=int)
+        for i, faces in enumerate(hull.facets):
             self._facet_of[faces] = i
         self._widths: dict[tuple[str, int], float] = {}
         # what every start reads of the object, made once (trimesh's cached properties check their
-        # data on every access)
-        self._verts = np.array(self._hull.vertices, dtype=float)
+        # data on every access, and a forked worker would compute the hull's triangles again)
+        self._verts = np.array(hull.vertices, dtype=float)
         self._centre = self.obj.mesh.bounds.mean(axis=0)
+        self._top = float(self.obj.mesh.bounds[1, 2])
+        self._triangles = np.array(hull.triangles, dtype=float)
+        self._facets = [np.asarray(f) for f in hull.facets]
+        self._facets_normal = np.array(hull.facets_normal, dtype=float).reshape(-1, 3)
+        self._face_normals = np.array(hull.face_normals, dtype=float)
         self._axis_draw = self._axis_weights()
-        self._frames: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        # what the placement search's depth bounds need (_may_enter), made once per problem
-        self._wrist_poses: dict[int, np.ndarray] = {}
-        self._boxes_at: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
-        boxes = [rounded_box(sh) for sh in hand.shapes]
-        self._boxes = (
-            np.array([sh.frame_id for sh in hand.shapes], dtype=int),
-            np.array([sh.link_T_shape for sh in hand.shapes], dtype=float).reshape(-1, 4, 4),
-            np.array([c for c, _, _ in boxes], dtype=float).reshape(-1, 3),
-            np.array([h for _, h, _ in boxes], dtype=float).reshape(-1, 3),
-            np.array([r for _, _, r in boxes], dtype=float),
-        )
         self._pieces = [_piece_support(p.vertices, p.faces) for p in obj.pieces] if world is not None else []
-        self._inner = np.array([_inner_radius(sh, c) for sh, (c, _, _) in zip(hand.shapes, boxes, strict=True)])
-
-    def _pinch_geometry(self) -> None:
-        """Pad geometry in the wrist frame along the pinch -> open interpolation of thumb/index."""
-        hand = self.hand
-        q_pinch = hand.posture("pinch")
-        q_open = hand.posture("open")
-        lam = np.linspace(0.0, 1.0, 41)
-        rows = []
-        for lval in lam:
-            q = self.q_base.copy()
-            q[self.var_idx] = (q_pinch + lval * (q_open - q_pinch))[self.var_idx]
-            pt, nt = hand.pad_points_world(np.eye(4), q, "thumb", [0])
-            pi, ni = hand.pad_points_world(np.eye(4), q, "index", [0])
-            rows.append((q, pt[0], pi[0], nt[0], ni[0]))
-        self._lam = lam
-        self._lam_q = np.array([r[0] for r in rows])
-        self._lam_pt = np.array([r[1] for r in rows])
-        self._lam_pi = np.array([r[2] for r in rows])
-        self._lam_nt = np.array([r[3] for r in rows])
-        self._lam_ni = np.array([r[4] for r in rows])
-        self.apertures = np.linalg.norm(self._lam_pi - self._lam_pt, axis=1)
-        self.max_aperture = float(self.apertures.max())
 
     def guess(self, start: int, seed: int) -> StartGuess:
         """Deterministic initial guess of start ``start`` for ``seed`` (module docstring)."""
@@ -193,7 +171,7 @@ class PinchStarts:
             poses = [self.pinch_pose(u, np.cos(t) * w0 + np.sin(t) * np.cross(u, w0), li, centre) for t in rolls]
             lows = np.array([self.lowest_point(T, q) for T in poses])
             T = poses[int(rng.choice(np.argsort(-lows)[:3]))]
-            top = float(self.obj.mesh.bounds[1, 2])  # lift out of the table, pads at most to 1 mm below the top
+            top = self._top  # lift out of the table, pads at most to 1 mm below the top
             m_world = T[:3, :3] @ (0.5 * (self._lam_pt[li] + self._lam_pi[li])) + T[:3, 3]
             T[2, 3] += min(max(0.0, top - 1e-3 - m_world[2]), max(0.0, 1e-3 - self.lowest_point(T, q)))
         else:
@@ -249,13 +227,10 @@ class PinchStarts:
 
     def _wrist_frames(self, li: int) -> np.ndarray:
         """World poses ``(n_frames, 4, 4)`` of every model frame with the wrist at the origin, the thumb
-        and index at interpolation ``li`` (forward kinematics once per ``li``); a wrist pose ``T``
+        and index at interpolation ``li`` (forward kinematics once per ``li`` and hand); a wrist pose ``T``
         places frame ``k`` at ``T @ F[k]``.
         """
-        out = self._wrist_poses.get(li)
-        if out is None:
-            out = self._wrist_poses[li] = np.array(self.hand.frame_poses(np.eye(4), self._lam_q[li]))
-        return out
+        return self._table.wrist_poses[li]
 
     def _may_enter(self, world_T_wrist: np.ndarray, li: int) -> np.ndarray:
         """``(n_shapes,)`` bool: hand shapes not proven to enter every object piece by at most
@@ -290,15 +265,9 @@ class PinchStarts:
 
     def _wrist_boxes(self, li: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The hand shapes' boxes (:func:`~p2popt.collision.rounded_box`) in the wrist frame at interpolation ``li``:
-        rotations ``(n, 3, 3)``, centres ``(n, 3)``, half extents ``(n, 3)`` and radii ``(n,)``.
+        rotations ``(n, 3, 3)``, centres ``(n, 3)``, half extents ``(n, 3)`` and radii ``(n,)`` (once per hand).
         """
-        out = self._boxes_at.get(li)
-        if out is None:
-            fid, S, c, h, r = self._boxes
-            Sw = self._wrist_frames(li)[fid] @ S
-            out = (Sw[:, :3, :3], np.einsum("nij,nj->ni", Sw[:, :3, :3], c) + Sw[:, :3, 3], h, r)
-            self._boxes_at[li] = out
-        return out
+        return self._table.wrist_boxes[li]
 
     def _clear_pose(
         self, u: np.ndarray, w0: np.ndarray, li: int, centre: np.ndarray, q: np.ndarray, verts: np.ndarray
@@ -341,30 +310,10 @@ class PinchStarts:
         return refuted[int(np.argmin(pens))]
 
     def approach(self, li: int) -> np.ndarray:
-        """Wrist-frame approach direction (wrist -> pinch midpoint, normal to the pinch axis).
-
-        When the midpoint lies on the pinch axis through the wrist origin (a gripper whose pads face
-        each other across the wrist frame's origin) the wrist gives no direction; then it is the
-        hand's bulk (centroid of its collision-shape vertices) -> midpoint, and failing that any
-        unit vector normal to the axis.
+        """Wrist-frame approach direction (wrist -> pinch midpoint, normal to the pinch axis) at
+        interpolation ``li`` (:func:`_approach`).
         """
-        pt, pi = self._lam_pt[li], self._lam_pi[li]
-        a = (pi - pt) / np.linalg.norm(pi - pt)
-        m = 0.5 * (pt + pi)
-        for origin in (np.zeros(3), None):
-            if origin is None:
-                frames = self.hand.frame_poses(np.eye(4), self._lam_q[li])
-                pts = [
-                    sh.vertices_in_link() @ frames[sh.frame_id][:3, :3].T + frames[sh.frame_id][:3, 3]
-                    for sh in self.hand.shapes
-                ]
-                origin = np.mean(np.concatenate(pts), axis=0) if pts else np.zeros(3)
-            b = (m - origin) - a * ((m - origin) @ a)
-            nb = float(np.linalg.norm(b))
-            if nb > 1e-6:
-                return b / nb
-        b = np.cross(a, np.eye(3)[int(np.argmin(np.abs(a)))])
-        return b / np.linalg.norm(b)
+        return _approach(self.hand, self._lam_q[li], self._lam_pt[li], self._lam_pi[li])
 
     def pinch_pose(self, u: np.ndarray, v: np.ndarray, li: int, centre: np.ndarray) -> np.ndarray:
         """Wrist pose ``(4, 4)`` putting the pinch axis (at interpolation ``li``) along ``u``, the
@@ -381,14 +330,9 @@ class PinchStarts:
 
     def _pinch_frame(self, li: int) -> tuple[np.ndarray, np.ndarray]:
         """Wrist-frame pinch frame ``(3, 3)`` (columns: pinch axis, approach, their cross product) and
-        pad midpoint ``(3,)`` at interpolation ``li`` (computed once per ``li``).
+        pad midpoint ``(3,)`` at interpolation ``li`` (once per hand).
         """
-        if li not in self._frames:
-            pt, pi = self._lam_pt[li], self._lam_pi[li]
-            a = (pi - pt) / np.linalg.norm(pi - pt)
-            b = self.approach(li)
-            self._frames[li] = (np.stack([a, b, np.cross(a, b)], axis=1), 0.5 * (pt + pi))
-        return self._frames[li]
+        return self._table.pinch_frames[li]
 
     def lowest_point(self, world_T_wrist: np.ndarray, q: np.ndarray) -> float:
         """Lowest z [m] of the hand's collision shapes at a configuration."""
@@ -435,16 +379,133 @@ class PinchStarts:
         """
         if face < 0:
             return 0.0
-        hull = self._hull
         i = int(self._facet_of[face])
         key = ("facet", i) if i >= 0 else ("face", face)
         if key not in self._widths:
             if i >= 0:
-                pts, normal = hull.triangles[hull.facets[i]].reshape(-1, 3), hull.facets_normal[i]
+                pts, normal = self._triangles[self._facets[i]].reshape(-1, 3), self._facets_normal[i]
             else:
-                pts, normal = hull.triangles[face], hull.face_normals[face]
+                pts, normal = self._triangles[face], self._face_normals[face]
             self._widths[key] = _cross_width(pts, normal)
         return self._widths[key]
+
+
+@dataclass(frozen=True, eq=False)
+class _PinchTable:
+    """What the starts read of a hand alone, for a fixed-finger posture: the thumb/index interpolation
+    ``lam`` ``(k,)`` from ``pinch`` to ``open`` with its joints ``(k, nq_fingers)``, the primary pads'
+    wrist-frame points and normals ``(k, 3)`` and apertures ``(k,)`` [m]; per interpolation index the
+    wrist-frame poses of every model frame, the shapes' boxes and the pinch frame; the flush pads, the
+    tip width [m], the shapes' boxes in their links and the radii [m] of balls inside them. Arrays are
+    read-only: the problems of every object on the hand share them.
+    """
+
+    lam: np.ndarray
+    lam_q: np.ndarray
+    lam_pt: np.ndarray
+    lam_pi: np.ndarray
+    lam_nt: np.ndarray
+    lam_ni: np.ndarray
+    apertures: np.ndarray
+    max_aperture: float
+    flush_pads: tuple[int, int]
+    tip_width: float
+    boxes: tuple[np.ndarray, ...]
+    inner: np.ndarray
+    wrist_poses: tuple[np.ndarray, ...]
+    wrist_boxes: tuple[tuple[np.ndarray, ...], ...]
+    pinch_frames: tuple[tuple[np.ndarray, np.ndarray], ...]
+
+
+@functools.lru_cache(maxsize=16)
+def _pinch_table(hand: Hand, q_base: tuple[float, ...], var_idx: tuple[int, ...]) -> _PinchTable:
+    """The :class:`_PinchTable` of ``hand`` with the fixed fingers at ``q_base`` and the thumb and index
+    joints ``var_idx`` interpolated, made once per process (a hand is not changed after loading; a batch
+    makes it in the parent, whose workers inherit it).
+    """
+    q_base_ = np.array(q_base, dtype=float)
+    idx = np.array(var_idx, dtype=int)
+    q_pinch = hand.posture("pinch")
+    q_open = hand.posture("open")
+    lam = np.linspace(0.0, 1.0, 41)
+    rows = []
+    for lval in lam:
+        q = q_base_.copy()
+        q[idx] = (q_pinch + lval * (q_open - q_pinch))[idx]
+        pt, nt = hand.pad_points_world(np.eye(4), q, "thumb", [0])
+        pi, ni = hand.pad_points_world(np.eye(4), q, "index", [0])
+        rows.append((q, pt[0], pi[0], nt[0], ni[0]))
+    lam_q = np.array([r[0] for r in rows])
+    lam_pt = np.array([r[1] for r in rows])
+    lam_pi = np.array([r[2] for r in rows])
+    apertures = np.linalg.norm(lam_pi - lam_pt, axis=1)
+    boxes_ = [rounded_box(sh) for sh in hand.shapes]
+    boxes = (
+        np.array([sh.frame_id for sh in hand.shapes], dtype=int),
+        np.array([sh.link_T_shape for sh in hand.shapes], dtype=float).reshape(-1, 4, 4),
+        np.array([c for c, _, _ in boxes_], dtype=float).reshape(-1, 3),
+        np.array([h for _, h, _ in boxes_], dtype=float).reshape(-1, 3),
+        np.array([r for _, _, r in boxes_], dtype=float),
+    )
+    inner = np.array([_inner_radius(sh, c) for sh, (c, _, _) in zip(hand.shapes, boxes_, strict=True)])
+    wrist_poses, wrist_boxes, pinch_frames = [], [], []
+    fid, S, c, h, r = boxes
+    for li in range(len(lam)):
+        F = np.array(hand.frame_poses(np.eye(4), lam_q[li]))
+        Sw = F[fid] @ S
+        wrist_poses.append(F)
+        wrist_boxes.append((Sw[:, :3, :3], np.einsum("nij,nj->ni", Sw[:, :3, :3], c) + Sw[:, :3, 3], h, r))
+        pt, pi = lam_pt[li], lam_pi[li]
+        a = (pi - pt) / np.linalg.norm(pi - pt)
+        b = _approach(hand, lam_q[li], pt, pi)
+        pinch_frames.append((np.stack([a, b, np.cross(a, b)], axis=1), 0.5 * (pt + pi)))
+    table = _PinchTable(
+        lam, lam_q, lam_pt, lam_pi, np.array([r[3] for r in rows]), np.array([r[4] for r in rows]), apertures,
+        float(apertures.max()), (flush_pad(hand, "thumb"), flush_pad(hand, "index")),
+        min(tip_width(hand, "thumb"), tip_width(hand, "index")), boxes, inner, tuple(wrist_poses),
+        tuple(wrist_boxes), tuple(pinch_frames),
+    )
+    _read_only(table)
+    return table
+
+
+def _read_only(value: object) -> None:
+    """Mark every numpy array in ``value`` (a :class:`_PinchTable`, tuples of arrays) read-only."""
+    if isinstance(value, np.ndarray):
+        value.setflags(write=False)
+    elif isinstance(value, tuple):
+        for v in value:
+            _read_only(v)
+    elif isinstance(value, _PinchTable):
+        for name in value.__dataclass_fields__:
+            _read_only(getattr(value, name))
+
+
+def _approach(hand: Hand, q: np.ndarray, pt: np.ndarray, pi: np.ndarray) -> np.ndarray:
+    """Wrist-frame approach direction (wrist -> pinch midpoint, normal to the pinch axis) with the fingers
+    at ``q`` and the primary pads at ``pt`` (thumb), ``pi`` (index) in the wrist frame.
+
+    When the midpoint lies on the pinch axis through the wrist origin (a gripper whose pads face
+    each other across the wrist frame's origin) the wrist gives no direction; then it is the
+    hand's bulk (centroid of its collision-shape vertices) -> midpoint, and failing that any
+    unit vector normal to the axis.
+    """
+    a = (pi - pt) / np.linalg.norm(pi - pt)
+    m = 0.5 * (pt + pi)
+    for origin in (np.zeros(3), None):
+        if origin is None:
+            frames = hand.frame_poses(np.eye(4), q)
+            pts = [
+                sh.vertices_in_link() @ frames[sh.frame_id][:3, :3].T + frames[sh.frame_id][:3, 3]
+                for sh in hand.shapes
+            ]
+            origin = np.mean(np.concatenate(pts), axis=0) if pts else np.zeros(3)
+        b = (m - origin) - a * ((m - origin) @ a)
+        nb = float(np.linalg.norm(b))
+        if nb > 1e-6:
+            return b / nb
+    b = np.cross(a, np.eye(3)[int(np.argmin(np.abs(a)))])
+    return b / np.linalg.norm(b)
 
 
 def _inner_radius(shape, centre: np.ndarray) -> float:

@@ -28,6 +28,7 @@ The final grasp is re-checked with FCL and the real mesh (:func:`evaluate_grasp`
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -187,6 +188,19 @@ class _State:
     frames: list[np.ndarray] | None = field(default=None, compare=False)
 
 
+@functools.lru_cache(maxsize=8)
+def _shared_nlp(
+    hand: Hand, settings: PreciseSettings, n_planes: int, n_pieces: int, table: bool,
+    self_pairs: tuple[tuple[int, int], ...], var_idx: tuple[int, ...],
+) -> list:
+    """The NLP and solver built for problems of this hand, settings, contact plane count, collision layout
+    (object pieces, table, self pairs) and variable joints (a list :meth:`PreciseGraspProblem._build` fills
+    with its first build), one per process: their NLPs are the same expression, and the solver keeps no
+    state between solves (a start's result depends only on its seed and index).
+    """
+    return []
+
+
 class PreciseGraspProblem:
     """Thumb-index precision grasp NLP for one hand and one object, built once.
 
@@ -251,6 +265,43 @@ class PreciseGraspProblem:
     def _build(self) -> None:
         s = self.settings
         hand = self.hand
+        nv = len(self.var_idx)
+        self.n_planes = min(s.surface.max_planes, max(len(b) for _, b in self.planes))
+        self.witness_rows = WitnessRows(hand, self.world, range(len(hand.shapes)))
+        # the NLP reads of the object only its plane count and its collision world's layout (pieces,
+        # table, self pairs): problems of the same hand and settings on objects alike in those share
+        # one NLP and solver (the same functions, so the same iterates), built once per process
+        shared = None if self.terms else _shared_nlp(
+            hand, s, self.n_planes, self.world.n_pieces, self.world.table, tuple(self.world.self_pairs),
+            tuple(int(i) for i in self.var_idx),
+        )
+        if not shared:
+            built = self._build_nlp()
+            if shared is not None:
+                shared.append(built)
+        else:
+            built = shared[0]
+        self._params, self._terms_f, self.nlp, self.solver, self.n_slots, self.n_contacts = built
+        self.nx = self.nlp.n_x
+        self.np = self._params.size
+        lower, upper = hand.lower[self.var_idx], hand.upper[self.var_idx]
+        c = self.origin
+        reach = 0.5
+        self.lbx = np.concatenate([c - reach, -np.full(3, 2.0), lower])
+        self.ubx = np.concatenate([c + reach, np.full(3, 2.0), upper])
+        self.radius = np.concatenate(
+            [np.full(3, s.trust.translation), np.full(3, s.trust.rotation), np.full(nv, s.trust.joint)]
+        )
+        if hand.arm_q_indices:  # the root is the arm base: fixed (trust radius 0), the wrist is the arm's FK
+            self.radius[:6] = 0.0
+            self.lbx[:3], self.ubx[:3] = -np.inf, np.inf
+
+    def _build_nlp(self) -> tuple:
+        """The NLP (CasADi SX, module docstring) and its solver: ``(parameter pack, terms function, NLP,
+        solver, witness slots, contacts)``.
+        """
+        s = self.settings
+        hand = self.hand
         n = s.contacts_per_finger
         nqf = hand.nq_fingers
         nv = len(self.var_idx)
@@ -269,13 +320,10 @@ class PreciseGraspProblem:
         P_rL = P.add("torque_weight", 1)
         P_pads = P.add("pads", 3, 2 * n)
         P_padn = P.add("pad_normals", 3, 2 * n)
-        K = min(s.surface.max_planes, max(len(b) for _, b in self.planes))
-        self.n_planes = K
+        K = self.n_planes
         P_A = [P.add(f"A{k}", K, 3) for k in range(2 * n)]
         P_b = [P.add(f"b{k}", K) for k in range(2 * n)]
-        self.witness_rows = WitnessRows(hand, self.world, range(len(hand.shapes)))
         P_wit = self.witness_rows.parameters(P.add)
-        self._params = P
 
         qf = ca.SX(P_qbase)
         for k, i in enumerate(self.var_idx):
@@ -319,7 +367,7 @@ class PreciseGraspProblem:
             if not isinstance(e, ca.SX) or e.numel() != 1:
                 raise BadInputError(f"grasp term '{term.name}' must return a scalar casadi SX expression")
             f = f + term.weight * e
-        self._terms_f = ca.Function("precise_terms", [qv], [ca.vertcat(*[t.build(qv) for t in self.terms])
+        terms_f = ca.Function("precise_terms", [qv], [ca.vertcat(*[t.build(qv) for t in self.terms])
                                                             if self.terms else ca.SX(0, 1)])
         # the same objective as residuals, f = ||r||^2 (1 - n^T c = ||n - c||^2 / 2 for unit n, c):
         # the SQP backend's Gauss-Newton model; extra grasp terms leave it the exact Hessian
@@ -335,24 +383,9 @@ class PreciseGraspProblem:
             np.sqrt(s.w_reg) * w,
         )
         g_slots = self.witness_rows.rows(*P_wit, world_point)
-        self.n_slots = len(g_slots)
-        self.n_contacts = 2 * n
         g = ca.vertcat(*contact_phi, *g_slots)
-        self.nlp = NLP("precise", x, P.vector(), f, g, residual=residual)
-        self.solver = make_solver(self.nlp, s.solver)
-        self.nx = x.shape[0]
-        self.np = P.size
-        lower, upper = hand.lower[self.var_idx], hand.upper[self.var_idx]
-        c = self.origin
-        reach = 0.5
-        self.lbx = np.concatenate([c - reach, -np.full(3, 2.0), lower])
-        self.ubx = np.concatenate([c + reach, np.full(3, 2.0), upper])
-        self.radius = np.concatenate(
-            [np.full(3, s.trust.translation), np.full(3, s.trust.rotation), np.full(nv, s.trust.joint)]
-        )
-        if hand.arm_q_indices:  # the root is the arm base: fixed (trust radius 0), the wrist is the arm's FK
-            self.radius[:6] = 0.0
-            self.lbx[:3], self.ubx[:3] = -np.inf, np.inf
+        nlp = NLP("precise", x, P.vector(), f, g, residual=residual)
+        return P, terms_f, nlp, make_solver(nlp, s.solver), len(g_slots), 2 * n
 
     # ------------------------------------------------------------------ starts
     def initial_guess(self, start: int, seed: int) -> StartGuess:
