@@ -110,6 +110,21 @@ def friction_cone_edges(normal_inward: np.ndarray, mu: float, m: int = 8) -> np.
     return edges / np.linalg.norm(edges, axis=1, keepdims=True)
 
 
+def _cone_edges(normals_inward: np.ndarray, mu: float, m: int) -> np.ndarray:
+    """:func:`friction_cone_edges` of every normal ``(k, 3)`` at once, ``(k, m, 3)``: the same operations on
+    each normal's row (the same values bit for bit), without a Python call per normal.
+    """
+    n = np.array([_unit(c) for c in np.asarray(normals_inward, dtype=float)]).reshape(-1, 3)
+    axes = np.where((np.abs(n[:, 0]) < 0.9)[:, None], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    t1 = np.cross(n, axes)
+    t1 /= np.array([math.sqrt(t.dot(t)) for t in t1])[:, None]  # np.linalg.norm of each row vector
+    t2 = np.cross(n, t1)
+    ang = 2 * np.pi * np.arange(m) / m
+    c, s = np.cos(ang)[None, :, None], np.sin(ang)[None, :, None]
+    edges = n[:, None, :] + mu * (c * t1[:, None, :] + s * t2[:, None, :])
+    return edges / np.linalg.norm(edges, axis=2, keepdims=True)
+
+
 def primitive_wrenches(
     points: np.ndarray,
     normals_inward: np.ndarray,
@@ -125,7 +140,7 @@ def primitive_wrenches(
         raise ValueError(f"{len(points)} points but {len(normals_inward)} normals")
     if len(points) == 0:
         return np.zeros((6, 0))
-    E = np.concatenate([friction_cone_edges(c, mu, m) for c in normals_inward])  # (k m, 3), contact-major
+    E = _cone_edges(normals_inward, mu, m).reshape(-1, 3)  # (k m, 3), contact-major
     r = np.repeat(points - o, m, axis=0)
     return np.concatenate([E, np.cross(r, E) / torque_scale], axis=1).T
 

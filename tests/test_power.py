@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from p2popt.collision import CollisionWorld, deepest_self_penetration, power_self_pairs, validity_self_pairs
-from p2popt.grasp import hull_epsilon, primitive_wrenches, q1_epsilon
+from p2popt.grasp import _cone_edges, friction_cone_edges, hull_epsilon, primitive_wrenches, q1_epsilon
 from p2popt.objects import load_object
 from p2popt.problems.power import (
     POWER_PENETRATION_MAX,
@@ -109,6 +109,24 @@ def test_a_refuted_closure_has_q1_below_the_bound():
     assert fc == force_closure(tet, -tet, MU, np.zeros(3))
     p2 = np.array([[1.0, 0, 0], [-1.0, 0, 0]])
     assert np.isnan(force_closure(p2, -p2, MU, np.zeros(3), refute_below=1e-3)["q1"])
+
+
+def test_cone_edges_of_all_contacts_are_each_contacts_bit_for_bit():
+    """The friction-cone edges of every contact made at once are each contact's :func:`friction_cone_edges`
+    bit for bit (signs of zeros too), on random, axis-aligned and threshold normals of any length."""
+    rng = np.random.default_rng(3)
+    for trial in range(2000):
+        normals = rng.normal(size=(int(rng.integers(1, 7)), 3)) * rng.uniform(0.5, 2.0)
+        if trial % 5 == 0:
+            normals[:, rng.integers(0, 3)] = 0.0
+        if trial % 7 == 0:
+            normals[0] = [rng.choice([-1.0, 1.0]) * 0.9, 0.1, 0.3]
+        if trial % 11 == 0:
+            normals[0] = [0.0, 0.0, -1.0]
+        mu = float(rng.uniform(0.2, 0.8))
+        each = np.concatenate([friction_cone_edges(c, mu, 8) for c in normals])
+        at_once = _cone_edges(normals, mu, 8).reshape(-1, 3)
+        assert np.array_equal(each, at_once) and np.array_equal(np.signbit(each), np.signbit(at_once)), trial
 
 
 def test_quick_round_checks_give_the_full_checks_verdicts(allegro_sphere_paths):

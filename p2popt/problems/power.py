@@ -495,9 +495,7 @@ class PowerGraspProblem(PowerStarts):
         # contact of a finger = FCL witness of its tip shapes vs the object: for a rounded tip on a
         # face this is the face normal, on an edge or a corner the tip's own normal (the physical one)
         rows = []
-        for fname in dict.fromkeys(f for f, _ in self.pads):
-            ws = self.world.witnesses(shapes=self._tip_of[fname], table=False, self_collision=False)
-            ws = [w for w in ws if w.other.startswith("object")]
+        for fname, ws in self._tip_witnesses(dict.fromkeys(f for f, _ in self.pads), np.inf).items():
             if ws:
                 w = min(ws, key=lambda w: w.distance)
                 if abs(w.distance) <= tol.CONTACT_DISTANCE_MAX:

@@ -588,6 +588,19 @@ class PowerStarts:
             for n in np.flatnonzero(lb < level + BOUND_MARGIN).tolist()
         )
 
+    def _tip_witnesses(self, names, activation: float) -> dict[str, list]:
+        """Per finger (or ``"palm"``) of ``names``, in that order: the object witnesses of its tip shapes
+        within ``activation`` [m] at the world's placement, in :meth:`~p2popt.collision.CollisionWorld.witnesses`'
+        order (one query for them all: the same witnesses as one per finger).
+        """
+        tips = {name: self._tip_of[name] for name in names}
+        owner = {i: name for name, shapes in tips.items() for i in shapes}
+        out: dict[str, list] = {name: [] for name in tips}
+        for w in self.world.witnesses(shapes=list(owner), activation=activation, table=False, self_collision=False):
+            if w.other.startswith("object"):
+                out[owner[w.shape]].append(w)
+        return out
+
     def snap_fingers(self, T: np.ndarray, q: np.ndarray) -> np.ndarray:
         """Finger joints ``(nq_fingers,)`` with every fingertip that is between ``touch`` and
         ``settings.snap`` [m] from the object (FCL), or more than ``SNAP_DEPTH`` inside it (no room left
@@ -620,9 +633,12 @@ class PowerStarts:
         # every shape at q; a finger that moves places its shapes again (where it ends or back at q), so the
         # world ends placed at the joints returned
         world.set_frame_poses(hand.frame_poses_view(T, q))
+        # every tip's witnesses at q in one query (a finger's own tips are not moved by the fingers before it)
+        first = self._tip_witnesses(hand.fingers, s.snap)
         for f in hand.fingers.values():
             tips, shapes, idx = self._tip_of[f.name], hand.shapes_of([f.name]), np.asarray(f.q_indices)
-            w = nearest(tips)
+            ws = first[f.name]
+            w = min(ws, key=lambda w: w.distance) if ws else None
             if w is None:
                 continue
             if not (s.touch < w.distance <= s.snap or w.distance < -SNAP_DEPTH):
