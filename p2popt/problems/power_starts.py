@@ -571,23 +571,6 @@ class PowerStarts:
             self._pieces_b = out
         return out
 
-    def _none_deeper(self, f, level: float) -> bool:
-        """Whether no shape of finger ``f``, where the world has it placed, is nearer the object (or the table)
-        than ``level`` [m] (``world.min_distance(shapes, activation=touch) >= level``, ``level <= touch``):
-        FCL asked shape by shape only about the shapes whose lower bound (:meth:`_shape_bounds`) is under
-        ``level``, and no further once one is.
-        """
-        world = self.world
-        shapes = self.hand.shapes_of([f.name])
-        sup = self._support(f)
-        poses = np.array([world.shape_pose(i) for i in shapes])
-        W = np.einsum("pij,pj->pi", poses[sup.slot, :3, :3], sup.local) + poses[sup.slot, :3, 3]
-        lb = self._shape_bounds(W[None], poses[None, :, :3, 3], sup)[0]
-        return all(
-            world.min_distance([shapes[n]], activation=self.settings.touch, table=self.table) >= level
-            for n in np.flatnonzero(lb < level + BOUND_MARGIN).tolist()
-        )
-
     def _tip_witnesses(self, names, activation: float) -> dict[str, list]:
         """Per finger (or ``"palm"``) of ``names``, in that order: the object witnesses of its tip shapes
         within ``activation`` [m] at the world's placement, in :meth:`~p2popt.collision.CollisionWorld.witnesses`'
@@ -653,7 +636,8 @@ class PowerStarts:
                 w = nearest(tips)
                 if w is None or -s.touch <= w.distance <= s.touch:
                     break
-            ok = w is not None and -s.touch <= w.distance <= s.touch and self._none_deeper(f, -s.touch)
+            ok = w is not None and -s.touch <= w.distance <= s.touch
+            ok = ok and world.min_distance(shapes, activation=s.touch, table=self.table) >= -s.touch
             if ok:
                 q = qf
             else:  # put the finger back
