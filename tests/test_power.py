@@ -129,6 +129,37 @@ def test_cone_edges_of_all_contacts_are_each_contacts_bit_for_bit():
         assert np.array_equal(each, at_once) and np.array_equal(np.signbit(each), np.signbit(at_once)), trial
 
 
+def test_hull_epsilon_is_the_triangulated_hulls_bit_for_bit():
+    """Q1 from Qhull's merged facets (no triangulation) is Q1 from :class:`scipy.spatial.ConvexHull`'s
+    triangulated facets bit for bit: closures, no closures, flat and degenerate wrench sets, bad input."""
+    from scipy.spatial import ConvexHull
+
+    def triangulated(W):
+        try:
+            return float(max((-ConvexHull(W).equations[:, -1]).min(), 0.0))
+        except Exception:
+            return 0.0
+
+    rng = np.random.default_rng(5)
+    closures = 0
+    for trial in range(200):
+        k = int(rng.integers(2, 7))
+        pts = rng.normal(size=(k, 3))
+        if trial % 4 == 0:
+            pts[:, 2] = 0.0
+            n_in = np.tile([0.0, 0.0, -1.0], (k, 1))
+        else:
+            pts /= np.linalg.norm(pts, axis=1, keepdims=True)
+            n_in = -pts + rng.normal(size=(k, 3)) * 0.3
+        W = primitive_wrenches(pts, n_in, float(rng.uniform(0.2, 0.8)), np.zeros(3), 8, torque_scale=1.0).T
+        q1 = hull_epsilon(W)
+        assert q1 == triangulated(W), trial
+        closures += q1 > 0
+    assert closures > 20
+    for W in (np.zeros((10, 6)), np.ones((3, 6)), np.vstack([np.eye(6), -np.eye(6)]), np.full((8, 6), np.nan)):
+        assert hull_epsilon(W) == triangulated(W)
+
+
 def test_quick_round_checks_give_the_full_checks_verdicts(allegro_sphere_paths):
     """The rounds' quick check (closure refuted by a direction before any hull, Q1 left out where the
     touching fingers or penetration already reject) gives the full check's verdict at every start and
