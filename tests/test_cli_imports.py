@@ -18,18 +18,56 @@ NOT_ON_THE_SOLVE_PATH = ("mujoco", "meshcat", "numba", "dask", "distributed", "t
                          "p2popt.viz", "p2popt.design", "p2popt.control", "p2popt.batch", "p2popt.cli.batch",
                          "p2popt.cli.design", "p2popt.cli.learn", "p2popt.cli.teleop", "p2popt.cli.view")
 
-HELP_CHILD = r"""
+#: Imported by trimesh / SciPy at their import, used by no command: the command line defers them
+#: (p2popt.cli.deferred), so they must stay unimported for real.
+DEFERRED_ON_THE_SOLVE_PATH = ("numpy.f2py", "numpy.testing", "scipy.ndimage", "charset_normalizer")
+
+# the command's BLAS threads are read when it runs (p2popt.cli.base._run, inside main's limit)
+_RECORD = r"""
 import json, sys
-from p2popt.cli import main
-code = main(["solve", "precise", "--help"])
-print(json.dumps({"exit": code, "modules": sorted(sys.modules)}))
+from threadpoolctl import threadpool_info
+import p2popt.cli.base as base
+seen = {}
+_run = base._run
+def _recorded(args):
+    seen["blas_threads"] = [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
+    return _run(args)
+base._run = _recorded
+def loaded():
+    from p2popt.cli.deferred import DeferredModule
+    return sorted(n for n, m in sys.modules.items() if m is not None and not isinstance(m, DeferredModule))
 """
 
-CHILD = r"""
+HELP_CHILD = _RECORD + r"""
+code = base.main(["solve", "precise", "--help"])
+print(json.dumps({"exit": code, "modules": loaded(), **seen}))
+"""
+
+CHILD = _RECORD + r"""
+code = base.main(["solve", "precise", "--object", sys.argv[1], "--starts", "2", "--out", sys.argv[2], "--quiet"])
+print(json.dumps({"exit": code, "modules": loaded(), **seen}))
+"""
+
+DEFER_CHILD = r"""
 import json, sys
-from p2popt.cli import main
-code = main(["solve", "precise", "--object", sys.argv[1], "--starts", "2", "--out", sys.argv[2], "--quiet"])
-print(json.dumps({"exit": code, "modules": sorted(sys.modules)}))
+import numpy as np
+from p2popt.cli.deferred import DeferredModule, defer, is_loaded
+out = {"deferred": defer(["numpy.f2py", "numpy.testing", "scipy.ndimage", "p2popt_no_such_module", "numpy"])}
+import numpy.testing as nt
+from scipy import ndimage
+out["stand_ins"] = [isinstance(nt, DeferredModule), isinstance(ndimage, DeferredModule)]
+out["loaded_before_use"] = [is_loaded("numpy.testing"), is_loaded("scipy.ndimage")]
+import numpy.testing._private.utils as utils  # a submodule of a deferred package
+out["package_after_submodule"] = is_loaded("numpy.testing")
+nt.assert_allclose(1.0, 1.0)  # first use: the real module
+out["loaded_after_use"] = is_loaded("numpy.testing")
+out["same_objects"] = [nt.assert_allclose is utils.assert_allclose, sys.modules["numpy.testing"].assert_allclose
+                       is utils.assert_allclose, np.testing is sys.modules["numpy.testing"],
+                       not isinstance(sys.modules["numpy.testing"], DeferredModule)]
+labels, n = ndimage.label(np.array([1, 0, 1, 1, 0, 1]))
+out["label"] = [labels.tolist(), int(n)]
+out["f2py_loaded"] = is_loaded("numpy.f2py")
+print(json.dumps(out))
 """
 
 
@@ -61,13 +99,30 @@ def test_every_command_module_is_named_and_only_the_asked_one_is_imported(tmp_pa
     assert "p2popt.cli.solve" in loaded
     assert not loaded & {f"p2popt.cli.{m}" for m in ("batch", "design", "export", "hand", "info", "learn", "teleop",
                                                        "view")}
+    assert report["blas_threads"] and set(report["blas_threads"]) == {1}  # main's one-thread limit reached BLAS
+
+
+def test_deferred_modules_are_the_real_ones_from_their_first_use(tmp_path):
+    """p2popt.cli.deferred: a deferred module is a stand-in until an attribute of it is asked for, then
+    the real module (in sys.modules and on its parent package, the same objects as a direct import); a
+    submodule imports without the package; a module imported already or not installed is left alone."""
+    report = _child(DEFER_CHILD, cwd=tmp_path)
+    assert report["deferred"] == ["numpy.f2py", "numpy.testing", "scipy.ndimage"]
+    assert report["stand_ins"] == [True, True]
+    assert report["loaded_before_use"] == [False, False]
+    assert report["package_after_submodule"] is False
+    assert report["loaded_after_use"] is True
+    assert report["same_objects"] == [True, True, True, True]
+    assert report["label"] == [[1, 0, 2, 2, 0, 3], 3]
+    assert report["f2py_loaded"] is False
 
 
 @pytest.mark.slow
 def test_solve_precise_does_not_import_the_optional_stacks(tmp_path):
     """`p2popt solve precise` (synthesis, squeeze, approach trajectories, the result written) in a fresh
     process leaves mujoco, meshcat, numba, dask, torch and p2popt's simulator/learning/viewer/design/control/
-    batch modules unimported."""
+    batch modules unimported, and the deferred numpy.f2py, numpy.testing and scipy.ndimage too; BLAS runs
+    one thread."""
     out = tmp_path / "result.json"
     report = _child(CHILD, str(ROOT / "examples" / "objects" / "nut.obj"), str(out), cwd=tmp_path)
     assert report["exit"] in (0, 1) and out.is_file()
@@ -75,3 +130,6 @@ def test_solve_precise_does_not_import_the_optional_stacks(tmp_path):
     assert "p2popt.problems.trajectories" in loaded  # the command did run its trajectories step
     heavy = sorted(m for m in loaded if any(m == h or m.startswith(h + ".") for h in NOT_ON_THE_SOLVE_PATH))
     assert not heavy, f"the solve path imported {heavy}"
+    deferred = sorted(m for m in loaded if any(m == h or m.startswith(h + ".") for h in DEFERRED_ON_THE_SOLVE_PATH))
+    assert not deferred, f"the solve path imported {deferred}"
+    assert report["blas_threads"] and set(report["blas_threads"]) == {1}

@@ -70,13 +70,19 @@ def main(argv: list[str] | None = None) -> int:
     import sys
     import warnings
 
+    import numpy  # noqa: F401  (loads OpenBLAS, so that the limit below reaches it)
     from threadpoolctl import threadpool_limits
 
+    from p2popt.cli.deferred import defer
+
     args = list(sys.argv[1:] if argv is None else argv)
+    defer()  # modules the libraries import and no command uses: imported only if something asks
     # one BLAS thread while the command runs (restored after it, for callers of main() in-process): the
     # commands work on small dense matrices (QPs of a few hundred rows), where OpenBLAS' threads only
-    # spin on shared cores (measured: the quickstart 8.5 -> 6.2 CPU s on a loaded 2-core machine); batch
-    # and design workers already run one thread each. Warnings print as one line each.
+    # spin on shared cores (measured: the quickstart 5.9, 5.2 -> 4.4, 4.4 CPU s at load ~12, the same
+    # result file); batch and design workers already run one thread each. threadpoolctl limits the
+    # libraries loaded when it is entered: NumPy is imported first (the commands import it lazily).
+    # Warnings print as one line each.
     with threadpool_limits(limits=1, user_api="blas"), warnings.catch_warnings():
         warnings.showwarning = _one_line_warning
         return _run(args)

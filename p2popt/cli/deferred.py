@@ -1,0 +1,87 @@
+"""Deferred imports of third-party modules the commands never use but their libraries import eagerly.
+
+``import trimesh`` imports SciPy's array-API layer, which clones NumPy's namespace (``dir(numpy)`` and
+``hasattr`` on every name) and so imports ``numpy.f2py`` (with ``charset_normalizer``) and
+``numpy.testing``; trimesh's voxel module imports ``scipy.ndimage``. No command calls any of them.
+:func:`defer` puts a stand-in module in ``sys.modules`` (and on its parent package) for each such
+name: importing it gives the stand-in, and the first attribute asked of it imports the real module
+(which then replaces the stand-in in ``sys.modules`` and on the parent) and answers from it, so code
+that does use the module gets the real one, only later. The command line does this for its own
+process (:func:`p2popt.cli.base.main`); library users importing p2popt are not affected.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import sys
+import types
+from collections.abc import Iterable
+
+#: Imported by the solve and batch paths' libraries at their import, used by none of the commands.
+DEFERRED = ("numpy.f2py", "numpy.testing", "scipy.ndimage")
+
+
+class DeferredModule(types.ModuleType):
+    """A stand-in for a module not imported yet; any attribute it does not have imports the real one."""
+
+    def __getattr__(self, attr: str):
+        return getattr(self._deferred_load(), attr)
+
+    def _deferred_load(self) -> types.ModuleType:
+        """The real module, imported on the first call (the stand-in leaves ``sys.modules`` first)."""
+        state = object.__getattribute__(self, "__dict__")
+        real = state.get("_deferred_real")
+        if real is None:
+            name = state["__name__"]
+            if sys.modules.get(name) is self:
+                del sys.modules[name]
+            real = importlib.import_module(name)  # which also sets it on its parent package
+            state["_deferred_real"] = real
+        return real
+
+
+def defer(names: Iterable[str] = DEFERRED) -> list[str]:
+    """Put a :class:`DeferredModule` in ``sys.modules`` for each of ``names`` not imported yet and
+    installed (a parent package is imported for its submodules); returns the names deferred.
+    """
+    done = []
+    for name in names:
+        if name in sys.modules:
+            continue
+        try:
+            spec = importlib.util.find_spec(name)
+        except (ImportError, ValueError):
+            spec = None
+        if spec is None:
+            continue
+        module = DeferredModule(name)
+        module.__spec__ = spec  # what the import system reads of a module already in sys.modules
+        module.__loader__ = spec.loader
+        if spec.submodule_search_locations is not None:
+            # a package's own path: importing one of its submodules then does not import the package
+            # (the import system asks for the path between its check for the submodule and its load)
+            module.__path__ = list(spec.submodule_search_locations)
+            module.__package__ = name
+        else:
+            module.__package__ = name.rpartition(".")[0]
+        sys.modules[name] = module
+        parent, _, child = name.rpartition(".")
+        if parent:
+            # `import numpy.f2py as f2py` and `from scipy import ndimage` read the parent's attribute
+            setattr(sys.modules[parent], child, module)
+        done.append(name)
+    return done
+
+
+def is_loaded(name: str) -> bool:
+    """Whether module ``name`` is imported for real (not absent, not a stand-in still deferred)."""
+    module = sys.modules.get(name)
+    if module is None:
+        return False
+    if isinstance(module, DeferredModule):
+        return object.__getattribute__(module, "__dict__").get("_deferred_real") is not None
+    return True
+
+
+__all__ = ["DEFERRED", "DeferredModule", "defer", "is_loaded"]
