@@ -403,6 +403,7 @@ def _run_job(job: BatchJob, out_dir: str | os.PathLike, chunks: Sequence[ChunkOu
     try:
         spec = get_problem(job.problem, kind="grasp")
         hand, obj, problem, load_notes = _job_problem(job)
+        _compile_solver(problem, build=False)  # a copy compiled in the background since (same outputs)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")  # kept in the result and the manifest, not lost in a worker
             if solved:
@@ -471,6 +472,7 @@ def solve_chunk(job: BatchJob, lo: int, hi: int) -> ChunkOutcome:
     caught: list = []
     try:
         problem = _job_problem(job)[2]
+        _compile_solver(problem, build=False)  # a copy compiled in the background since (same outputs)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             grasps = tuple(problem.solve_start(k, job.seed) for k in range(lo, hi))
@@ -713,17 +715,31 @@ def _prebuild_approach(entry: tuple) -> None:
         pass
 
 
-def _prebuild_one(key: tuple, compile_: bool) -> None:
+def _prebuild_one(key: tuple, compile_: bool, later: list | None = None) -> None:
     """Build the problem of build key ``key`` into the :func:`_built` cache (compiling its SQP derivatives
-    with ``compile_`` when the disk cache has no copy); a build that fails is left to the worker running
-    the job, which records the error.
+    with ``compile_`` when the disk cache has no copy; with ``later``, the problem is appended to it
+    instead, for a compile in the background); a build that fails is left to the worker running the
+    job, which records the error.
     """
     try:
         problem = _built(*key, _file_stamp(key[2]))[2]
     except Exception:  # noqa: BLE001 - the worker running the job records the error
         return
-    if compile_:
+    if compile_ and later is not None:
+        if not getattr(getattr(problem, "solver", None), "compiled", True):
+            later.append(problem)
+    elif compile_:
         _compile_solver(problem, build=True)
+
+
+def _compile_now(problem: Any) -> tuple[bool, tuple[str, ...]]:
+    """Compile ``problem``'s SQP derivatives into the disk cache (the body of a background compile):
+    ``(whether a copy is there, the warnings compiling raised)``.
+    """
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        ok = bool(problem.solver.compile(build=True))
+    return ok, tuple(dict.fromkeys(str(w.message) for w in caught if issubclass(w.category, UserWarning)))
 
 
 def iteration_budget(job: BatchJob) -> int:
@@ -791,6 +807,12 @@ class _Open:
 #: A process batch forks its first ``workers - 1`` workers as soon as the first job's problem is built and
 #: builds the others while they solve (``False``: every problem is built before any worker is forked).
 OVERLAP_BUILDS = True
+#: A process batch compiles the SQP derivatives the compile rule asks for in a background process (one
+#: copy at a time, in the order the problems are built, at the workers' priority) while the workers
+#: solve on CasADi's virtual machine; a worker takes the compiled copy up at its next task once it is in
+#: the disk cache (the outputs are the same). ``False``: this process compiles each copy right after the
+#: problem's build, before it forks or feeds any more workers.
+BACKGROUND_COMPILES = True
 
 
 @dataclass
@@ -838,13 +860,16 @@ def _run_processes(
     from concurrent.futures import FIRST_COMPLETED, Future, wait
     from concurrent.futures.process import BrokenProcessPool
 
-    from p2popt.parallel import can_fork, deferred_interrupt, worker_pool
+    from p2popt.parallel import Background, can_fork, deferred_interrupt, worker_pool
 
     ranges = chunk_plan(todo, workers, chunk_starts)
     if len(todo) == 1 and len(ranges[todo[0]]) == 1:  # one task: no worker processes
         idle.append((workers - 1) * _timed(lambda: done(run_job(todo[0], out))))
         return False
     builds = _prebuild_plan(todo) if can_fork() else {}  # build key -> compile
+    later: list | None = [] if BACKGROUND_COMPILES else None  # built problems whose copy is to be compiled
+    compiling: list = []  # the background compile running: [(its library path, Background)]
+    compiled_here: set = set()  # library paths compiled (or tried) in the background in this batch
     key_of = {job: _build_key(job) for job in todo}
     # what this process builds, in order: each job's problem, with the approach problem of its
     # trajectories when they track a pinch (so a worker that has the one has the other)
@@ -966,6 +991,25 @@ def _run_processes(
         if not st.left and st.running == 0:
             finishing.append(result.job)
 
+    def compile_next() -> None:
+        """Reap a finished background compile (its failure becomes a warning here) and start the next."""
+        if compiling and compiling[0][1].done():
+            path, bg = compiling.pop()
+            try:
+                notes = bg.result()[1]
+            except RuntimeError as exc:
+                notes = (f"no compiled copy of {path.name} (compiling failed: {exc}); CasADi's virtual machine "
+                         "evaluates it (same outputs, slower)",)
+            for note in notes:
+                warnings.warn(note, _compile_warning(), stacklevel=2)
+        while later and not compiling and not (interrupted or asked):
+            problem = later.pop(0)
+            path = problem.solver.library_paths()[0]
+            if path in compiled_here or path.is_file():
+                continue
+            compiled_here.add(path)
+            compiling.append((path, Background(_compile_now, problem)))
+
     def close(slot: _Slot) -> None:
         if slot.pool is not None:
             slot.pool.shutdown(wait=True, cancel_futures=True)
@@ -1006,17 +1050,21 @@ def _run_processes(
                     busy = sum(1 for sl in slots if sl.live)
                     if pending and not (interrupted or asked):
                         key = pending.pop(0)
-                        _prebuild_one(key, builds[key])
+                        _prebuild_one(key, builds[key], later)
                         if key[:5] in approach:
                             _prebuild_approach(key[:5])
                         built.add(key)
+                        compile_next()
                     else:
                         pending.clear()
                         if not any_live():
                             if any(sl.retiring for sl in slots):
                                 continue
                             break
-                        wait([f for sl in slots for f in sl.live], return_when=FIRST_COMPLETED)
+                        # with a compile running or queued, look again every second to start the next
+                        timeout = 1.0 if compiling or later else None
+                        wait([f for sl in slots for f in sl.live], timeout=timeout, return_when=FIRST_COMPLETED)
+                        compile_next()
                     if clock[0] is not None:
                         now = time.perf_counter()
                         idle.append((workers - busy) * (now - clock[0]))
@@ -1026,7 +1074,15 @@ def _run_processes(
         finally:
             for slot in slots:
                 close(slot)
+            for _, bg in compiling:  # the batch is done: a copy still compiling would serve none of it
+                bg.stop()
     return interrupted or bool(asked)
+
+
+def _compile_warning() -> type[Warning]:
+    from p2popt.problems.sqp import CompileWarning
+
+    return CompileWarning
 
 
 def _timed(call: Callable[[], Any]) -> float:

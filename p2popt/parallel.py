@@ -9,7 +9,8 @@ they are set, and dask workers are started with ``threads_per_worker=1``.
 :func:`fork_map` runs ``func(state, item)`` over items in ``workers`` forked processes that inherit
 ``state`` (a built NLP, say: nothing is pickled but the items and results); results arrive as they
 finish (unordered) with the item they belong to. :func:`worker_pool` is a ``concurrent.futures`` pool of
-such workers for callers that schedule their own tasks (the batch's chunks of starts).
+such workers for callers that schedule their own tasks (the batch's chunks of starts). :class:`Background`
+runs one call in a forked process beside them (the batch's compiles).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from p2popt.errors import BadInputError
 
 __all__ = [
     "BACKENDS",
+    "Background",
     "can_fork",
     "check_backend",
     "dask_client",
@@ -81,6 +83,82 @@ def worker_pool(workers: int) -> ProcessPoolExecutor:
     """
     ctx = mp.get_context("fork") if can_fork() else None
     return ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init)
+
+
+def _background_main(conn: Any, func: Callable, args: tuple) -> None:
+    """Body of a :class:`Background` process: ``func(*args)`` sent back as ``(True, value)``, or
+    ``(False, message)`` when it raised; SIGTERM ends it by ``SystemExit`` (so ``finally`` blocks and
+    context managers run: a subprocess it waits for is killed, temporary files are removed).
+    """
+    import traceback
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    def stop(signum, frame):
+        raise SystemExit(1)
+
+    signal.signal(signal.SIGTERM, stop)
+    limit_threads(1)
+    try:
+        out = (True, func(*args))
+    except Exception:  # noqa: BLE001 - reported to the parent
+        out = (False, traceback.format_exc().strip().splitlines()[-1])
+    conn.send(out)
+    conn.close()
+
+
+class Background:
+    """``func(*args)`` in one forked process (it inherits this process's memory), at the same priority:
+    :meth:`done` says whether it has ended, :meth:`result` waits for its value, :meth:`stop` ends it
+    early. The process ignores Ctrl-C (its owner decides what an interrupt means).
+
+    Raises:
+        BadInputError: this platform cannot fork.
+    """
+
+    def __init__(self, func: Callable, *args: Any) -> None:
+        if "fork" not in mp.get_all_start_methods():
+            raise BadInputError("a background process needs the fork start method (Linux/macOS)")
+        ctx = mp.get_context("fork")
+        self._recv, send = ctx.Pipe(duplex=False)
+        self._process = ctx.Process(target=_background_main, args=(send, func, args), daemon=True)
+        self._process.start()
+        send.close()
+        self._out: tuple[bool, Any] | None = None
+
+    def done(self) -> bool:
+        """Whether the call has ended (returned, raised or was stopped)."""
+        return self._out is not None or self._recv.poll() or not self._process.is_alive()
+
+    def result(self) -> Any:
+        """The call's value, waiting for it.
+
+        Raises:
+            RuntimeError: the call raised (its message), or the process died or was stopped.
+        """
+        if self._out is None:
+            try:
+                self._out = self._recv.recv()
+            except EOFError:
+                self._out = (False, f"the background process ended without a result (exit code "
+                                    f"{self._process.exitcode})")
+            self._process.join()
+        ok, value = self._out
+        if not ok:
+            raise RuntimeError(value)
+        return value
+
+    def stop(self) -> None:
+        """End the process (SIGTERM, then SIGKILL after 5 s) if it still runs, and reap it."""
+        if self._process.is_alive():
+            self._process.terminate()
+            self._process.join(5.0)
+            if self._process.is_alive():
+                self._process.kill()
+        self._process.join()
+        if self._out is None:
+            self._out = (False, "stopped")
+        self._recv.close()
 
 
 @contextmanager

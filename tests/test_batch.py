@@ -631,3 +631,83 @@ def test_jobs_of_one_object_share_its_approach_problem_with_the_same_trajectorie
         n += len(want["extra"].get("trajectories", {}))
         assert _content(job.path(tmp_path / "forked")) == want, job.key
     assert n >= 2
+
+
+def _gated_compile(problem):
+    """A background compile that starts once the first job is back (``$GATE/first``), so that job was
+    solved on the virtual machine."""
+    import os
+    import time
+    from pathlib import Path
+
+    gate = Path(os.environ["GATE"])
+    while not (gate / "first").exists():
+        time.sleep(0.02)
+    return _REAL_COMPILE_NOW(problem)
+
+
+def _recorded_run_job(job, out):
+    """``run_job`` that records which copy solved the job (``$GATE/copy<seed>``); with ``$GATE/wait``, jobs
+    of seeds >= 2 wait for the background compile's copy first (they take it up at their start)."""
+    import os
+    import time
+    from pathlib import Path
+
+    gate = Path(os.environ["GATE"])
+    problem = batch._job_problem(job)[2]
+    if job.seed >= 2 and (gate / "wait").exists():
+        t0 = time.perf_counter()
+        while not any(p.is_file() for p in problem.solver.library_paths()) and time.perf_counter() - t0 < 300:
+            time.sleep(0.05)
+    outcome = _REAL_RUN_JOB(job, out)
+    (gate / f"copy{job.seed}").write_text("compiled" if problem.solver.compiled else "vm")  # switched at its start
+    (gate / "first").touch()
+    return outcome
+
+
+_REAL_COMPILE_NOW, _REAL_RUN_JOB = batch._compile_now, batch.run_job
+
+
+@pytest.mark.slow
+def test_a_copy_compiled_in_the_background_is_taken_up_mid_batch_with_the_same_files(tmp_path, monkeypatch):
+    """The compile rule's copy is compiled in a background process while the workers solve on CasADi's
+    virtual machine; a worker takes it up at its next task. Jobs solved before it appeared (seed 0) and
+    after (seeds >= 2) give the files of a batch on the virtual machine alone, and of one with the copy
+    cached from the start: which copy solved a start does not change its record."""
+    import shutil
+
+    if shutil.which("cc") is None and shutil.which("gcc") is None:
+        pytest.skip("no C compiler")
+    jobs = plan("precise", ["xhand"], OBJECTS[1:], [0, 1, 2, 3], starts=2, trajectories=False)
+    monkeypatch.setattr(batch, "COMPILE_MIN_ITERATIONS", {"precise": 1})
+    monkeypatch.setattr(batch, "_compile_now", _gated_compile)
+    monkeypatch.setattr(batch, "run_job", _recorded_run_job)
+    gate = tmp_path / "gate"
+    gate.mkdir()
+    (gate / "wait").touch()
+    monkeypatch.setenv("GATE", str(gate))
+    monkeypatch.setenv("P2POPT_CACHE_DIR", str(tmp_path / "cold"))
+    batch._built.cache_clear()
+    try:
+        cold = run_batch(jobs, tmp_path / "mixed", workers=2)
+        copies = {j.seed: (gate / f"copy{j.seed}").read_text() for j in jobs}
+        assert copies[0] == "vm" and copies[2] == copies[3] == "compiled", copies
+        assert len(list((tmp_path / "cold" / "casadi").glob("*.so"))) == 1
+        # the copy cached from the start: every job compiled
+        batch._built.cache_clear()
+        warm = run_batch(jobs, tmp_path / "warm", workers=2)
+        assert {(gate / f"copy{j.seed}").read_text() for j in jobs} == {"compiled"}
+        # the virtual machine alone (an empty cache, nothing compiled: below the rule)
+        (gate / "wait").unlink()
+        monkeypatch.setattr(batch, "COMPILE_MIN_ITERATIONS", {"precise": 10**9})
+        monkeypatch.setenv("P2POPT_CACHE_DIR", str(tmp_path / "empty"))
+        batch._built.cache_clear()
+        vm = run_batch(jobs, tmp_path / "vm", workers=2)
+        assert {(gate / f"copy{j.seed}").read_text() for j in jobs} == {"vm"}
+    finally:
+        batch._built.cache_clear()
+    assert cold.count("solved") + cold.count("no-solution") == len(jobs) == warm.count("solved") + warm.count(
+        "no-solution") == vm.count("solved") + vm.count("no-solution")
+    for job in jobs:
+        want = _content(job.path(tmp_path / "vm"))
+        assert _content(job.path(tmp_path / "mixed")) == want == _content(job.path(tmp_path / "warm")), job.key

@@ -61,7 +61,7 @@ from p2popt.errors import BadInputError
 
 __all__ = [
     "SOLVERS", "Buffered", "CompileWarning", "SqpCall", "SqpSettings", "SqpSolver", "compiled_function",
-    "function_cache_dir", "sqp_settings",
+    "function_cache_dir", "library_paths", "sqp_settings",
 ]
 
 #: NLP solvers the grasp problems offer: IPOPT (the reference path) and this SQP.
@@ -298,6 +298,24 @@ class CompileWarning(UserWarning):
     """A C-compiled copy of a CasADi function could not be made or loaded (the virtual machine serves)."""
 
 
+def library_paths(function: ca.Function, key: str | None = None, cache_dir: Path | None = None) -> list[Path]:
+    """Where :func:`compiled_function` keeps the compiled copies of ``function`` (same ``key`` and
+    ``cache_dir``): the copy with :data:`COMPILE_FLAGS` first, then those with
+    :data:`EARLIER_COMPILE_FLAGS` in their order. A pure function of the expression (or ``key``),
+    the CasADi version, the flags and the platform; nothing is read or written.
+    """
+    cache = Path(cache_dir) if cache_dir is not None else function_cache_dir()
+    tag = _platform_tag(_compiler())
+    text = function.serialize() if key is None else key
+    name = function.name()
+
+    def lib_for(flags: tuple[str, ...]) -> Path:
+        digest = hashlib.sha256("\n".join([ca.__version__, " ".join(flags), tag, text]).encode()).hexdigest()[:20]
+        return cache / f"{name}_{digest}.so"
+
+    return [lib_for(COMPILE_FLAGS), *(lib_for(flags) for flags in EARLIER_COMPILE_FLAGS)]
+
+
 def compiled_function(
     function: ca.Function, build: bool = True, cache_dir: Path | None = None, key: str | None = None
 ) -> ca.Function | None:
@@ -322,16 +340,8 @@ def compiled_function(
 
     cache = Path(cache_dir) if cache_dir is not None else function_cache_dir()
     compiler = _compiler()
-    text = function.serialize() if key is None else key
+    lib, *earlier = library_paths(function, key, cache)
     name = function.name()
-
-    def lib_for(flags: tuple[str, ...]) -> Path:
-        digest = hashlib.sha256(
-            "\n".join([ca.__version__, " ".join(flags), _platform_tag(compiler), text]).encode()
-        ).hexdigest()[:20]
-        return cache / f"{name}_{digest}.so"
-
-    lib = lib_for(COMPILE_FLAGS)
 
     def load(path: Path = lib) -> tuple[ca.Function | None, str]:
         try:
@@ -355,8 +365,7 @@ def compiled_function(
             fail(f"the cached copy {lib} does not load: {why}; delete it or compile again")
             return None
     elif not build:
-        for flags in EARLIER_COMPILE_FLAGS:
-            older = lib_for(flags)
+        for older in earlier:
             if older.is_file():
                 fn, _ = load(older)
                 if fn is not None:
@@ -477,31 +486,54 @@ class SqpSolver:
         self._eval_values = Buffered(self.values)
         self._qps: dict[tuple[int, int], proxsuite.proxqp.dense.QP] = {}
         self.compiled = False
+        self._key: str | None = None
+        self._paths: dict[tuple[Path, str | None], list[Path]] = {}
         if self.settings.compile != "no":
             self.compile(build=self.settings.compile == "yes")
 
     def compile(self, build: bool = True) -> bool:
         """Evaluate the derivative function (every iteration's) through a C-compiled copy
         (:func:`compiled_function`; ``build=False``: only a copy already in the disk cache). The
-        outputs are the same as the virtual machine's; returns whether the copy is in use.
+        outputs are the same as the virtual machine's, so the copy may be taken up between any two
+        solves (a batch's workers do when a copy compiled in the background appears); returns whether
+        the copy is in use. Once asked, ``build=False`` is a few ``stat`` calls while the cache has no
+        copy (the hash key is kept).
         """
         if not self.compiled:
+            key = self._compile_key()
+            if not build and not any(path.is_file() for path in self.library_paths()):
+                return False
+            fn = compiled_function(self.derivatives, build=build, key=key)
+            if fn is not None:
+                self._eval_derivatives = Buffered(fn)
+                self.compiled = True
+        return self.compiled
+
+    def _compile_key(self) -> str:
+        """The hash key of the derivative function's compiled copies (computed once)."""
+        if self._key is None:
             x, p, f, g, residual = self._source
             # the derivative function is made from (f, g, residual) by the code above: its hash key
             # is theirs (a tenth of the derivatives' size), the Hessian model, a version of that
             # code and the derivatives' signature
             source = ca.Function("key", [x, p], [f, g, residual if residual is not None else ca.DM(0, 1)])
             d = self.derivatives
-            key = "\n".join([
+            self._key = "\n".join([
                 _DERIVATIVES_FORM, d.name(), "gauss-newton" if self.gauss_newton else "exact",
                 str(d.n_instructions()), *(d.sparsity_out(i).serialize() for i in range(d.n_out())),
                 source.serialize(),
             ])  # fmt: skip
-            fn = compiled_function(d, build=build, key=key)
-            if fn is not None:
-                self._eval_derivatives = Buffered(fn)
-                self.compiled = True
-        return self.compiled
+        return self._key
+
+    def library_paths(self) -> list[Path]:
+        """Where the derivative function's compiled copies are kept in the cache folder now in use
+        (:func:`library_paths`: the current flags' copy first; kept per folder and compiler).
+        """
+        where = (function_cache_dir(), _compiler())
+        paths = self._paths.get(where)
+        if paths is None:
+            paths = self._paths[where] = library_paths(self.derivatives, self._compile_key(), where[0])
+        return paths
 
     @staticmethod
     def _kkt(x, lbx, ubx, lo, hi, grad, C, lam, lam_x) -> float:
