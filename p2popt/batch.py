@@ -726,7 +726,8 @@ def _prebuild_one(key: tuple, compile_: bool, later: list | None = None) -> None
     except Exception:  # noqa: BLE001 - the worker running the job records the error
         return
     if compile_ and later is not None:
-        if not getattr(getattr(problem, "solver", None), "compiled", True):
+        solver = getattr(problem, "solver", None)
+        if hasattr(solver, "library_paths") and not solver.compiled:  # an SQP without a cached copy
             later.append(problem)
     elif compile_:
         _compile_solver(problem, build=True)

@@ -583,9 +583,9 @@ def test_the_first_worker_solves_while_the_other_problems_are_built(tmp_path, mo
     events: list = []
     real_build, real_pool = batch._prebuild_one, parallel.worker_pool
 
-    def build(key, compile_):
+    def build(key, compile_, later=None):
         events.append(("build", key[2]))
-        real_build(key, compile_)
+        real_build(key, compile_, later)
 
     def pool(n):
         events.append(("fork", n))
