@@ -123,10 +123,10 @@ class _Walk:
     """A 1-D round problem on the real solver: each round moves x toward p inside the trust region."""
 
     def __init__(self, target: float, reject: set[int]):
-        self.target, self.reject, self.round = target, reject, -1
+        self.target, self.reject, self.linearised = target, reject, []
 
     def linearise(self, x):
-        self.round += 1
+        self.linearised.append(x)
         return RoundInput(np.array([x]), np.array([self.target]), np.array([-10.0]), np.array([10.0]),
                           np.array([-np.inf]), np.array([np.inf]), np.array([1.0]))
 
@@ -142,20 +142,22 @@ class _Walk:
 
 def test_round_loop_rejection_halves_the_trust_region_and_keeps_the_accepted_status():
     """A rejected round (power's rule) never overwrites the record's status, and the trust region
-    halves for the next round and doubles again after an accepted one."""
+    halves for the next round and doubles again after an accepted one; the retry starts from the
+    same state with the input linearised there once."""
     solver = make_solver(_quadratic(), SolverOptions())
     hooks = _Walk(5.0, reject={1})
     seen = []
 
     def accept(current, candidate, call):
         seen.append(candidate.metrics)
-        return hooks.round not in hooks.reject
+        return len(seen) - 1 not in hooks.reject
 
     out = run_rounds(solver, hooks, 0.0, 10, accept=accept)
     assert [r.accepted for r in out.log][:3] == [True, False, True]
     # round 0 moved 1 (trust radius 1), round 1 (rejected) 1 from there, round 2 only 0.5
     assert seen[0] == pytest.approx(1.0, abs=1e-6) and seen[1] == pytest.approx(2.0, abs=1e-6)
     assert seen[2] == pytest.approx(1.5, abs=1e-6)
+    assert hooks.linearised[:3] == pytest.approx([0.0, 1.0, 1.5], abs=1e-6)  # once per state
     assert out.evaluation.valid and out.state == pytest.approx(5.0, abs=1e-6)
     assert out.status == out.log[-1].status and out.rounds == len(out.log)
     # nothing accepted: the start is kept and the status says the last round was rejected

@@ -5,7 +5,9 @@ solves the NLP inside a trust region around it, and checks the result. The loop 
 problem; a problem supplies hooks (:class:`RoundHooks`):
 
 * ``linearise(state) -> RoundInput``: ``x0``, parameters, problem bounds, row bounds and the trust
-  radius per variable (``inf``: unbounded);
+  radius per variable (``inf``: unbounded); a function of the state alone (of what the problem
+  holds fixed during a start), called once per state: the retry after a rejected round starts
+  from the same state and reuses its input;
 * ``advance(state, x) -> state``: the state the solver's iterate stands for (re-centred rotation...);
 * ``evaluate(state) -> Evaluation``: the independent check;
 * ``accept(current, candidate, call) -> bool``: keep the round, or reject it (the trust region
@@ -106,7 +108,9 @@ class RoundHooks(Protocol[S]):
     """The problem's side of the round loop (module docstring)."""
 
     def linearise(self, state: S) -> RoundInput:
-        """The round's solver input at ``state`` (witnesses, planes, bounds, trust radius)."""
+        """The round's solver input at ``state`` (witnesses, planes, bounds, trust radius); the same
+        for the same state (the loop calls it once per state and reuses it after a rejection).
+        """
         ...
 
     def advance(self, state: S, x: np.ndarray) -> S:
@@ -168,8 +172,10 @@ def run_rounds(
     last: SolverCall | None = None
     last_rejected = False
     log: list[RoundLog] = []
+    inp: RoundInput | None = None  # the current state's input: a rejected round's retry reuses it
     for r in range(rounds):
-        inp = hooks.linearise(current)
+        if inp is None:
+            inp = hooks.linearise(current)
         lbx, ubx = trust_box(inp, shrink)
         lam_x, lam_g = lam if lam is not None else (None, None)
         call = solver.solve(inp.x0, inp.p, lbx, ubx, inp.lbg, inp.ubg, lam_x, lam_g)
@@ -191,6 +197,7 @@ def run_rounds(
             continue
         log.append(RoundLog(r, call.status, call.success, call.iterations, True, at_trust))
         last_rejected = False
+        inp = None  # a new state
         shrink = min(1.0, 2.0 * shrink)
         current, current_ev = candidate, ev
         if call.lam_x is not None and call.lam_g is not None:
