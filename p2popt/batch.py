@@ -635,7 +635,8 @@ def _one_thread():
     """A context in which this process's native thread pools (BLAS, OpenMP) run one thread, restored on
     exit: a process batch's builds and single-process solves multiply small matrices, where more threads
     only spin on shared cores (the parent's builds of the benchmark's five precise problems took 0.35 s
-    more CPU with OpenBLAS' two threads), as its workers do (the CLI already runs its commands so).
+    more CPU with OpenBLAS' two threads), as its workers do (the CLI already runs its commands so). The
+    workers forked inside it inherit the limit.
     """
     from threadpoolctl import threadpool_limits
 
@@ -882,7 +883,7 @@ def _run_processes(
             forking()
             if clock[0] is None:  # idle worker time is counted from the first fork
                 clock[0] = time.perf_counter()
-            slot.pool, slot.have = worker_pool(1), frozenset(built)
+            slot.pool, slot.have = worker_pool(1, inherit_threads=True), frozenset(built)  # see _one_thread
         try:
             f = slot.pool.submit(fn, *args)
         except BrokenProcessPool as exc:  # the pool broke since the last look: the task joins those in flight

@@ -67,20 +67,27 @@ def limit_threads(n: int = 1) -> None:
     threadpool_limits(limits=n)
 
 
-def _worker_init() -> None:
-    """Initializer of :func:`worker_pool`'s workers: Ctrl-C stops the parent, one thread each."""
+def _worker_init(limit: bool = True) -> None:
+    """Initializer of :func:`worker_pool`'s workers: Ctrl-C stops the parent, one thread each (``limit``:
+    set here; else inherited).
+    """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    limit_threads(1)
+    if limit:
+        limit_threads(1)
 
 
-def worker_pool(workers: int) -> ProcessPoolExecutor:
+def worker_pool(workers: int, inherit_threads: bool = False) -> ProcessPoolExecutor:
     """A ``concurrent.futures`` pool of ``workers`` processes that ignore Ctrl-C (the parent decides what
     an interrupt means) and run one native thread each; forked where :func:`can_fork` (they inherit
     what the parent loaded and built), else the platform's default start method. Use it as a context
-    manager.
+    manager. ``inherit_threads``: the caller runs one native thread already (``threadpool_limits(1)``),
+    which forked workers inherit, so they do not set it again (~30 ms of CPU each); ignored where workers
+    are not forked.
     """
-    ctx = mp.get_context("fork") if can_fork() else None
-    return ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init)
+    fork = can_fork()
+    ctx = mp.get_context("fork") if fork else None
+    limit = not (inherit_threads and fork)
+    return ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init, initargs=(limit,))
 
 
 @contextmanager

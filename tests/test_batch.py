@@ -587,9 +587,9 @@ def test_the_first_worker_solves_while_the_other_problems_are_built(tmp_path, mo
         events.append(("build", key[2]))
         real_build(key, compile_)
 
-    def pool(n):
+    def pool(n, **kw):
         events.append(("fork", n))
-        return real_pool(n)
+        return real_pool(n, **kw)
 
     monkeypatch.setattr(batch, "_prebuild_one", build)
     monkeypatch.setattr(parallel, "worker_pool", pool)
@@ -631,3 +631,25 @@ def test_jobs_of_one_object_share_its_approach_problem_with_the_same_trajectorie
         n += len(want["extra"].get("trajectories", {}))
         assert _content(job.path(tmp_path / "forked")) == want, job.key
     assert n >= 2
+
+
+def _thread_counts() -> list[int]:
+    from threadpoolctl import threadpool_info
+
+    return [int(d["num_threads"]) for d in threadpool_info()]
+
+
+def test_batch_workers_and_their_parent_run_one_native_thread():
+    """A process batch runs one BLAS/OpenMP thread in this process while it runs (restored after), and its
+    forked workers inherit that instead of setting it again; workers of a caller that did not limit its
+    threads still set one thread."""
+    from p2popt.parallel import worker_pool
+
+    before = _thread_counts()
+    with batch._one_thread():
+        assert set(_thread_counts()) == {1}
+        with worker_pool(1, inherit_threads=True) as pool:
+            assert set(pool.submit(_thread_counts).result()) == {1}
+    assert _thread_counts() == before
+    with worker_pool(1) as pool:
+        assert set(pool.submit(_thread_counts).result()) == {1}

@@ -185,7 +185,7 @@ class _State:
     R0: np.ndarray
     t: np.ndarray
     qv: np.ndarray
-    frames: list[np.ndarray] | None = field(default=None, compare=False)
+    frames: list[np.ndarray | None] | None = field(default=None, compare=False)
 
 
 @functools.lru_cache(maxsize=8)
@@ -255,6 +255,9 @@ class PreciseGraspProblem:
             hand, obj, self.q_base, self.var_idx, self.table, n, s.clearance, s.pad_sampling, self.world
         )
         self.apertures = self.starts.apertures
+        # the frames a round reads: the hand shapes' (placement, witnesses) and the fingertips' (contacts)
+        self._frame_ids = tuple(sorted({sh.frame_id for sh in hand.shapes} | {hand.thumb.tip_frame_id,
+                                                                            hand.index.tip_frame_id}))
         self.max_aperture = self.starts.max_aperture
         # the validity check's mesh queries (smooth-shaded copy, per-face edge vectors and bounds) are made
         # once here, with the problem: a batch builds in the parent process, so its workers inherit them
@@ -422,10 +425,16 @@ class PreciseGraspProblem:
         values["slots"], values["self"], lb = self.witness_rows.fill(frames, m.activation, bound)
         return self._params.pack(values), lb
 
-    def _frames(self, state: _State) -> list[np.ndarray]:
-        """World poses ``(4, 4)`` of every model frame at a state (computed once per state)."""
+    def _frames(self, state: _State) -> list[np.ndarray | None]:
+        """World poses ``(4, 4)`` at a state of the model frames the rounds read (the hand shapes' and the
+        fingertips'; ``None`` for the others), computed once per state.
+        """
         if state.frames is None:
-            object.__setattr__(state, "frames", self.hand.frame_poses(*self._configuration(state)))
+            view = self.hand.frame_poses_view(*self._configuration(state))
+            frames: list[np.ndarray | None] = [None] * len(view)
+            for i in self._frame_ids:
+                frames[i] = view[i]
+            object.__setattr__(state, "frames", frames)
         return state.frames
 
     def _configuration(self, state: _State) -> tuple[np.ndarray, np.ndarray]:
