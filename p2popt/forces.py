@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import contextlib
 import contextvars
+import functools
 import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, replace
@@ -245,7 +246,7 @@ def contact_jacobians(
         ``finger`` that is not one of the hand's fingers) get zeros: the wrist carries them.
     """
     m = hand.model
-    data = m.createData()
+    data = _jacobian_data(hand)  # every output below is recomputed from q
     qm = hand.q_model(world_T_wrist, q)
     pin.computeJointJacobians(m, data, qm)
     pin.updateFramePlacements(m, data)
@@ -265,6 +266,33 @@ def contact_jacobians(
         Jv[i][:, ~mask] = 0.0  # only the contact's own finger pushes it
         Jw[i][:, ~mask] = 0.0
     return Jv, Jw
+
+
+@functools.lru_cache(maxsize=16)
+def _jacobian_data(hand: Hand) -> pin.Data:
+    """The Pinocchio data :func:`contact_jacobians` computes into, made once per hand (``createData`` costs
+    ~0.2 ms, as much as the Jacobians); its joint and frame placements and Jacobians are recomputed from
+    the configuration on every call.
+    """
+    return hand.model.createData()
+
+
+@functools.lru_cache(maxsize=16)
+def _default_actuators(hand: Hand) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`actuator_arrays` of ``hand`` with the default gains, made once per hand (read-only)."""
+    kp, limit = actuator_arrays(hand)
+    kp.setflags(write=False)
+    limit.setflags(write=False)
+    return kp, limit
+
+
+@functools.lru_cache(maxsize=32)
+def _wrenches(settings: ForceSettings) -> tuple[tuple[str, ...], tuple[np.ndarray, ...]]:
+    """:func:`protocol_wrenches` of ``settings`` as ``(names, wrenches)``, made once per settings (read-only)."""
+    out = protocol_wrenches(settings)
+    for w in out.values():
+        w.setflags(write=False)
+    return tuple(out), tuple(out.values())
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
@@ -588,7 +616,7 @@ def squeeze_forces(
     s = settings or ForceSettings()
     s.check()
     q = np.asarray(q, dtype=float).reshape(-1)
-    d_kp, d_lim = actuator_arrays(hand)
+    d_kp, d_lim = _default_actuators(hand)
     kp = d_kp if kp is None else np.asarray(kp, dtype=float).reshape(-1)
     limit = d_lim if force_limit is None else np.asarray(force_limit, dtype=float).reshape(-1)
     nq = hand.nq_fingers
@@ -626,8 +654,9 @@ def _solve(
         for r, (i, j) in enumerate((i, j) for i in sorted(exclude) for j in range(4)):
             rows[r, 4 * i + j] = 1.0
         mdl = replace(base, tor_eq=np.vstack([base.tor_eq, rows]))
-    wrenches = protocol_wrenches(s)
-    names = list(wrenches)
+    names_, values = _wrenches(s)
+    wrenches = dict(zip(names_, values, strict=True))
+    names = list(names_)
     # least-norm response over the variables not held at zero (torsion of point contacts, unloaded contacts)
     keep = ~np.any(np.abs(mdl.tor_eq) > 0, axis=0) if len(mdl.tor_eq) else np.ones(mdl.G.shape[1], dtype=bool)
     Gp = np.zeros((mdl.G.shape[1], 6))

@@ -145,6 +145,12 @@ class PinchStarts:
         self._facets_normal = np.array(hull.facets_normal, dtype=float).reshape(-1, 3)
         self._face_normals = np.array(hull.face_normals, dtype=float)
         self._axis_draw = self._axis_weights()
+        # the draw's cumulative distribution, as numpy's Generator.choice(len(p), p=p) forms it on every call
+        # (cumsum, normalised by its last entry; a draw is then one uniform sample and a search)
+        p_draw = self._axis_draw[1]
+        self._axis_cdf = None if p_draw is None else p_draw.cumsum()
+        if self._axis_cdf is not None:
+            self._axis_cdf /= self._axis_cdf[-1]
         self._pieces = [_piece_support(p.vertices, p.faces) for p in obj.pieces] if world is not None else []
 
     def guess(self, start: int, seed: int) -> StartGuess:
@@ -311,9 +317,9 @@ class PinchStarts:
 
     def approach(self, li: int) -> np.ndarray:
         """Wrist-frame approach direction (wrist -> pinch midpoint, normal to the pinch axis) at
-        interpolation ``li`` (:func:`_approach`).
+        interpolation ``li`` (:func:`_approach`; once per hand).
         """
-        return _approach(self.hand, self._lam_q[li], self._lam_pt[li], self._lam_pi[li])
+        return self._table.approaches[li]
 
     def pinch_pose(self, u: np.ndarray, v: np.ndarray, li: int, centre: np.ndarray) -> np.ndarray:
         """Wrist pose ``(4, 4)`` putting the pinch axis (at interpolation ``li``) along ``u``, the
@@ -366,7 +372,9 @@ class PinchStarts:
         if p is None:
             u, face = rng.normal(size=3), -1
         else:
-            face = int(rng.choice(len(normals), p=p))
+            # what rng.choice(len(normals), p=p) draws, from the same uniform sample, without its per-call
+            # checks of p and cumulative sum
+            face = int(self._axis_cdf.searchsorted(rng.random(), side="right"))
             u = -normals[face]
             u = u + rng.normal(size=3) * 0.08
         if self.table:
@@ -415,6 +423,7 @@ class _PinchTable:
     wrist_poses: tuple[np.ndarray, ...]
     wrist_boxes: tuple[tuple[np.ndarray, ...], ...]
     pinch_frames: tuple[tuple[np.ndarray, np.ndarray], ...]
+    approaches: tuple[np.ndarray, ...]
 
 
 @functools.lru_cache(maxsize=16)
@@ -448,7 +457,7 @@ def _pinch_table(hand: Hand, q_base: tuple[float, ...], var_idx: tuple[int, ...]
         np.array([r for _, _, r in boxes_], dtype=float),
     )
     inner = np.array([_inner_radius(sh, c) for sh, (c, _, _) in zip(hand.shapes, boxes_, strict=True)])
-    wrist_poses, wrist_boxes, pinch_frames = [], [], []
+    wrist_poses, wrist_boxes, pinch_frames, approaches = [], [], [], []
     fid, S, c, h, r = boxes
     for li in range(len(lam)):
         F = np.array(hand.frame_poses(np.eye(4), lam_q[li]))
@@ -458,12 +467,13 @@ def _pinch_table(hand: Hand, q_base: tuple[float, ...], var_idx: tuple[int, ...]
         pt, pi = lam_pt[li], lam_pi[li]
         a = (pi - pt) / np.linalg.norm(pi - pt)
         b = _approach(hand, lam_q[li], pt, pi)
+        approaches.append(b)
         pinch_frames.append((np.stack([a, b, np.cross(a, b)], axis=1), 0.5 * (pt + pi)))
     table = _PinchTable(
         lam, lam_q, lam_pt, lam_pi, np.array([r[3] for r in rows]), np.array([r[4] for r in rows]), apertures,
         float(apertures.max()), (flush_pad(hand, "thumb"), flush_pad(hand, "index")),
         min(tip_width(hand, "thumb"), tip_width(hand, "index")), boxes, inner, tuple(wrist_poses),
-        tuple(wrist_boxes), tuple(pinch_frames),
+        tuple(wrist_boxes), tuple(pinch_frames), tuple(approaches),
     )
     _read_only(table)
     return table

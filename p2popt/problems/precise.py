@@ -461,36 +461,9 @@ class PreciseGraspProblem:
         s = self.settings
         t0 = time.perf_counter()
         guess = guess or self.initial_guess(start, seed)
-        problem = self
-        lo, hi = s.surface.contact_band
-
-        class Hooks:
-            def linearise(self, st: _State) -> RoundInput:
-                frames = problem._frames(st)
-                problem.world.set_frame_poses(frames, key=frames)  # placed already when the check ran here
-                p, lb_slots = problem._params_at(st, guess, frames)
-                lbg = np.concatenate([np.full(problem.n_contacts, lo), lb_slots])
-                ubg = np.concatenate([np.full(problem.n_contacts, hi), np.full(problem.n_slots, np.inf)])
-                x0 = np.concatenate([st.t, np.zeros(3), st.qv])
-                return RoundInput(x0, p, problem.lbx, problem.ubx, lbg, ubg, problem.radius)
-
-            def advance(self, st: _State, x: np.ndarray) -> _State:
-                return _State(st.R0 @ cayley_np(x[3:6]), x[0:3], x[6:])
-
-            def evaluate(self, st: _State) -> Evaluation:
-                # FCL only where the contact checks pass: a round's verdict, its rank and the stop
-                # rules are the same; the kept state's full record is made below
-                return _evaluate(problem, *problem._configuration(st), guess, problem._frames(st), lazy=True)
-
-            def stop(self, index: int, ev: Evaluation, call: SolverCall, at_trust: bool) -> bool:
-                if ev.valid and (call.success or ev.metrics.e_precise <= s.e_target) and not at_trust:
-                    return True  # valid, converged or good enough, not cut short by the trust region
-                # far from any antipodal pinch after several rounds: spend the time on other starts
-                return index + 1 >= s.abandon_after and _hopeless(ev.metrics, s.mu)
-
         state0 = _State(guess.world_T_wrist[:3, :3].copy(), guess.world_T_wrist[:3, 3].copy(), guess.q[self.var_idx])
         out = run_rounds(
-            self.solver, Hooks(), state0, s.rounds, rank=lambda ev: (not ev.valid, ev.metrics.e_precise)
+            self.solver, _Hooks(self, guess), state0, s.rounds, rank=lambda ev: (not ev.valid, ev.metrics.e_precise)
         )
         T, q_full = self._configuration(out.state)
         ev = out.evaluation
@@ -552,6 +525,44 @@ class PreciseGraspProblem:
         return msg
 
 
+class _Hooks:
+    """The round loop's hooks (:func:`~p2popt.problems.rounds.run_rounds`) of one start of ``problem``
+    from ``guess``.
+    """
+
+    __slots__ = ("guess", "problem")
+
+    def __init__(self, problem: PreciseGraspProblem, guess: StartGuess) -> None:
+        self.problem, self.guess = problem, guess
+
+    def linearise(self, st: _State) -> RoundInput:
+        problem = self.problem
+        lo, hi = problem.settings.surface.contact_band
+        frames = problem._frames(st)
+        problem.world.set_frame_poses(frames, key=frames)  # placed already when the check ran here
+        p, lb_slots = problem._params_at(st, self.guess, frames)
+        lbg = np.concatenate([np.full(problem.n_contacts, lo), lb_slots])
+        ubg = np.concatenate([np.full(problem.n_contacts, hi), np.full(problem.n_slots, np.inf)])
+        x0 = np.concatenate([st.t, np.zeros(3), st.qv])
+        return RoundInput(x0, p, problem.lbx, problem.ubx, lbg, ubg, problem.radius)
+
+    def advance(self, st: _State, x: np.ndarray) -> _State:
+        return _State(st.R0 @ cayley_np(x[3:6]), x[0:3], x[6:])
+
+    def evaluate(self, st: _State) -> Evaluation:
+        # FCL only where the contact checks pass: a round's verdict, its rank and the stop
+        # rules are the same; the kept state's full record is made by solve_start
+        problem = self.problem
+        return _evaluate(problem, *problem._configuration(st), self.guess, problem._frames(st), lazy=True)
+
+    def stop(self, index: int, ev: Evaluation, call: SolverCall, at_trust: bool) -> bool:
+        s = self.problem.settings
+        if ev.valid and (call.success or ev.metrics.e_precise <= s.e_target) and not at_trust:
+            return True  # valid, converged or good enough, not cut short by the trust region
+        # far from any antipodal pinch after several rounds: spend the time on other starts
+        return index + 1 >= s.abandon_after and _hopeless(ev.metrics, s.mu)
+
+
 def _hopeless(m: GraspMetrics, mu: float) -> bool:
     """A start whose contacts are > 5 mm off the surface or > 2 friction-cone angles from antipodal."""
     cone = float(np.arctan(mu))
@@ -608,8 +619,11 @@ def _evaluate(
     k = len(pts_t)
     e = e_precise(pts, n_in, problem.origin)
     wr = wrench_residual(pts, n_in, problem.origin)
-    nt, ni = n_in[:k].mean(axis=0), n_in[k:].mean(axis=0)
-    a_t, a_i = antipodal_angles(pts_t.mean(axis=0), nt, pts_i.mean(axis=0), ni)
+    if len(pts) == 2:  # one contact per finger: the means are the rows themselves, bit for bit (x / 1 = x)
+        nt, ni, mt, mi = n_in[0], n_in[1], pts[0], pts[1]
+    else:
+        nt, ni, mt, mi = n_in[:k].mean(axis=0), n_in[k:].mean(axis=0), pts_t.mean(axis=0), pts_i.mean(axis=0)
+    a_t, a_i = antipodal_angles(mt, nt, mi, ni)
     contacts = tuple(
         Contact(
             "thumb" if j < k else "index",
