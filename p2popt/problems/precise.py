@@ -28,6 +28,7 @@ The final grasp is re-checked with FCL and the real mesh (:func:`evaluate_grasp`
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -184,7 +185,20 @@ class _State:
     R0: np.ndarray
     t: np.ndarray
     qv: np.ndarray
-    frames: list[np.ndarray] | None = field(default=None, compare=False)
+    frames: list[np.ndarray | None] | None = field(default=None, compare=False)
+
+
+@functools.lru_cache(maxsize=8)
+def _shared_nlp(
+    hand: Hand, settings: PreciseSettings, n_planes: int, n_pieces: int, table: bool,
+    self_pairs: tuple[tuple[int, int], ...], var_idx: tuple[int, ...],
+) -> list:
+    """The NLP and solver built for problems of this hand, settings, contact plane count, collision layout
+    (object pieces, table, self pairs) and variable joints (a list :meth:`PreciseGraspProblem._build` fills
+    with its first build), one per process: their NLPs are the same expression, and the solver keeps no
+    state between solves (a start's result depends only on its seed and index).
+    """
+    return []
 
 
 class PreciseGraspProblem:
@@ -241,6 +255,9 @@ class PreciseGraspProblem:
             hand, obj, self.q_base, self.var_idx, self.table, n, s.clearance, s.pad_sampling, self.world
         )
         self.apertures = self.starts.apertures
+        # the frames a round reads: the hand shapes' (placement, witnesses) and the fingertips' (contacts)
+        self._frame_ids = tuple(sorted({sh.frame_id for sh in hand.shapes} | {hand.thumb.tip_frame_id,
+                                                                            hand.index.tip_frame_id}))
         self.max_aperture = self.starts.max_aperture
         # the validity check's mesh queries (smooth-shaded copy, per-face edge vectors and bounds) are made
         # once here, with the problem: a batch builds in the parent process, so its workers inherit them
@@ -249,6 +266,43 @@ class PreciseGraspProblem:
 
     # ------------------------------------------------------------------ building
     def _build(self) -> None:
+        s = self.settings
+        hand = self.hand
+        nv = len(self.var_idx)
+        self.n_planes = min(s.surface.max_planes, max(len(b) for _, b in self.planes))
+        self.witness_rows = WitnessRows(hand, self.world, range(len(hand.shapes)))
+        # the NLP reads of the object only its plane count and its collision world's layout (pieces,
+        # table, self pairs): problems of the same hand and settings on objects alike in those share
+        # one NLP and solver (the same functions, so the same iterates), built once per process
+        shared = None if self.terms else _shared_nlp(
+            hand, s, self.n_planes, self.world.n_pieces, self.world.table, tuple(self.world.self_pairs),
+            tuple(int(i) for i in self.var_idx),
+        )
+        if not shared:
+            built = self._build_nlp()
+            if shared is not None:
+                shared.append(built)
+        else:
+            built = shared[0]
+        self._params, self._terms_f, self.nlp, self.solver, self.n_slots, self.n_contacts = built
+        self.nx = self.nlp.n_x
+        self.np = self._params.size
+        lower, upper = hand.lower[self.var_idx], hand.upper[self.var_idx]
+        c = self.origin
+        reach = 0.5
+        self.lbx = np.concatenate([c - reach, -np.full(3, 2.0), lower])
+        self.ubx = np.concatenate([c + reach, np.full(3, 2.0), upper])
+        self.radius = np.concatenate(
+            [np.full(3, s.trust.translation), np.full(3, s.trust.rotation), np.full(nv, s.trust.joint)]
+        )
+        if hand.arm_q_indices:  # the root is the arm base: fixed (trust radius 0), the wrist is the arm's FK
+            self.radius[:6] = 0.0
+            self.lbx[:3], self.ubx[:3] = -np.inf, np.inf
+
+    def _build_nlp(self) -> tuple:
+        """The NLP (CasADi SX, module docstring) and its solver: ``(parameter pack, terms function, NLP,
+        solver, witness slots, contacts)``.
+        """
         s = self.settings
         hand = self.hand
         n = s.contacts_per_finger
@@ -269,13 +323,10 @@ class PreciseGraspProblem:
         P_rL = P.add("torque_weight", 1)
         P_pads = P.add("pads", 3, 2 * n)
         P_padn = P.add("pad_normals", 3, 2 * n)
-        K = min(s.surface.max_planes, max(len(b) for _, b in self.planes))
-        self.n_planes = K
+        K = self.n_planes
         P_A = [P.add(f"A{k}", K, 3) for k in range(2 * n)]
         P_b = [P.add(f"b{k}", K) for k in range(2 * n)]
-        self.witness_rows = WitnessRows(hand, self.world, range(len(hand.shapes)))
         P_wit = self.witness_rows.parameters(P.add)
-        self._params = P
 
         qf = ca.SX(P_qbase)
         for k, i in enumerate(self.var_idx):
@@ -319,7 +370,7 @@ class PreciseGraspProblem:
             if not isinstance(e, ca.SX) or e.numel() != 1:
                 raise BadInputError(f"grasp term '{term.name}' must return a scalar casadi SX expression")
             f = f + term.weight * e
-        self._terms_f = ca.Function("precise_terms", [qv], [ca.vertcat(*[t.build(qv) for t in self.terms])
+        terms_f = ca.Function("precise_terms", [qv], [ca.vertcat(*[t.build(qv) for t in self.terms])
                                                             if self.terms else ca.SX(0, 1)])
         # the same objective as residuals, f = ||r||^2 (1 - n^T c = ||n - c||^2 / 2 for unit n, c):
         # the SQP backend's Gauss-Newton model; extra grasp terms leave it the exact Hessian
@@ -335,24 +386,9 @@ class PreciseGraspProblem:
             np.sqrt(s.w_reg) * w,
         )
         g_slots = self.witness_rows.rows(*P_wit, world_point)
-        self.n_slots = len(g_slots)
-        self.n_contacts = 2 * n
         g = ca.vertcat(*contact_phi, *g_slots)
-        self.nlp = NLP("precise", x, P.vector(), f, g, residual=residual)
-        self.solver = make_solver(self.nlp, s.solver)
-        self.nx = x.shape[0]
-        self.np = P.size
-        lower, upper = hand.lower[self.var_idx], hand.upper[self.var_idx]
-        c = self.origin
-        reach = 0.5
-        self.lbx = np.concatenate([c - reach, -np.full(3, 2.0), lower])
-        self.ubx = np.concatenate([c + reach, np.full(3, 2.0), upper])
-        self.radius = np.concatenate(
-            [np.full(3, s.trust.translation), np.full(3, s.trust.rotation), np.full(nv, s.trust.joint)]
-        )
-        if hand.arm_q_indices:  # the root is the arm base: fixed (trust radius 0), the wrist is the arm's FK
-            self.radius[:6] = 0.0
-            self.lbx[:3], self.ubx[:3] = -np.inf, np.inf
+        nlp = NLP("precise", x, P.vector(), f, g, residual=residual)
+        return P, terms_f, nlp, make_solver(nlp, s.solver), len(g_slots), 2 * n
 
     # ------------------------------------------------------------------ starts
     def initial_guess(self, start: int, seed: int) -> StartGuess:
@@ -389,10 +425,16 @@ class PreciseGraspProblem:
         values["slots"], values["self"], lb = self.witness_rows.fill(frames, m.activation, bound)
         return self._params.pack(values), lb
 
-    def _frames(self, state: _State) -> list[np.ndarray]:
-        """World poses ``(4, 4)`` of every model frame at a state (computed once per state)."""
+    def _frames(self, state: _State) -> list[np.ndarray | None]:
+        """World poses ``(4, 4)`` at a state of the model frames the rounds read (the hand shapes' and the
+        fingertips'; ``None`` for the others), computed once per state.
+        """
         if state.frames is None:
-            object.__setattr__(state, "frames", self.hand.frame_poses(*self._configuration(state)))
+            view = self.hand.frame_poses_view(*self._configuration(state))
+            frames: list[np.ndarray | None] = [None] * len(view)
+            for i in self._frame_ids:
+                frames[i] = view[i]
+            object.__setattr__(state, "frames", frames)
         return state.frames
 
     def _configuration(self, state: _State) -> tuple[np.ndarray, np.ndarray]:
@@ -419,36 +461,9 @@ class PreciseGraspProblem:
         s = self.settings
         t0 = time.perf_counter()
         guess = guess or self.initial_guess(start, seed)
-        problem = self
-        lo, hi = s.surface.contact_band
-
-        class Hooks:
-            def linearise(self, st: _State) -> RoundInput:
-                frames = problem._frames(st)
-                problem.world.set_frame_poses(frames, key=frames)  # placed already when the check ran here
-                p, lb_slots = problem._params_at(st, guess, frames)
-                lbg = np.concatenate([np.full(problem.n_contacts, lo), lb_slots])
-                ubg = np.concatenate([np.full(problem.n_contacts, hi), np.full(problem.n_slots, np.inf)])
-                x0 = np.concatenate([st.t, np.zeros(3), st.qv])
-                return RoundInput(x0, p, problem.lbx, problem.ubx, lbg, ubg, problem.radius)
-
-            def advance(self, st: _State, x: np.ndarray) -> _State:
-                return _State(st.R0 @ cayley_np(x[3:6]), x[0:3], x[6:])
-
-            def evaluate(self, st: _State) -> Evaluation:
-                # FCL only where the contact checks pass: a round's verdict, its rank and the stop
-                # rules are the same; the kept state's full record is made below
-                return _evaluate(problem, *problem._configuration(st), guess, problem._frames(st), lazy=True)
-
-            def stop(self, index: int, ev: Evaluation, call: SolverCall, at_trust: bool) -> bool:
-                if ev.valid and (call.success or ev.metrics.e_precise <= s.e_target) and not at_trust:
-                    return True  # valid, converged or good enough, not cut short by the trust region
-                # far from any antipodal pinch after several rounds: spend the time on other starts
-                return index + 1 >= s.abandon_after and _hopeless(ev.metrics, s.mu)
-
         state0 = _State(guess.world_T_wrist[:3, :3].copy(), guess.world_T_wrist[:3, 3].copy(), guess.q[self.var_idx])
         out = run_rounds(
-            self.solver, Hooks(), state0, s.rounds, rank=lambda ev: (not ev.valid, ev.metrics.e_precise)
+            self.solver, _Hooks(self, guess), state0, s.rounds, rank=lambda ev: (not ev.valid, ev.metrics.e_precise)
         )
         T, q_full = self._configuration(out.state)
         ev = out.evaluation
@@ -510,6 +525,44 @@ class PreciseGraspProblem:
         return msg
 
 
+class _Hooks:
+    """The round loop's hooks (:func:`~p2popt.problems.rounds.run_rounds`) of one start of ``problem``
+    from ``guess``.
+    """
+
+    __slots__ = ("guess", "problem")
+
+    def __init__(self, problem: PreciseGraspProblem, guess: StartGuess) -> None:
+        self.problem, self.guess = problem, guess
+
+    def linearise(self, st: _State) -> RoundInput:
+        problem = self.problem
+        lo, hi = problem.settings.surface.contact_band
+        frames = problem._frames(st)
+        problem.world.set_frame_poses(frames, key=frames)  # placed already when the check ran here
+        p, lb_slots = problem._params_at(st, self.guess, frames)
+        lbg = np.concatenate([np.full(problem.n_contacts, lo), lb_slots])
+        ubg = np.concatenate([np.full(problem.n_contacts, hi), np.full(problem.n_slots, np.inf)])
+        x0 = np.concatenate([st.t, np.zeros(3), st.qv])
+        return RoundInput(x0, p, problem.lbx, problem.ubx, lbg, ubg, problem.radius)
+
+    def advance(self, st: _State, x: np.ndarray) -> _State:
+        return _State(st.R0 @ cayley_np(x[3:6]), x[0:3], x[6:])
+
+    def evaluate(self, st: _State) -> Evaluation:
+        # FCL only where the contact checks pass: a round's verdict, its rank and the stop
+        # rules are the same; the kept state's full record is made by solve_start
+        problem = self.problem
+        return _evaluate(problem, *problem._configuration(st), self.guess, problem._frames(st), lazy=True)
+
+    def stop(self, index: int, ev: Evaluation, call: SolverCall, at_trust: bool) -> bool:
+        s = self.problem.settings
+        if ev.valid and (call.success or ev.metrics.e_precise <= s.e_target) and not at_trust:
+            return True  # valid, converged or good enough, not cut short by the trust region
+        # far from any antipodal pinch after several rounds: spend the time on other starts
+        return index + 1 >= s.abandon_after and _hopeless(ev.metrics, s.mu)
+
+
 def _hopeless(m: GraspMetrics, mu: float) -> bool:
     """A start whose contacts are > 5 mm off the surface or > 2 friction-cone angles from antipodal."""
     cone = float(np.arctan(mu))
@@ -566,8 +619,11 @@ def _evaluate(
     k = len(pts_t)
     e = e_precise(pts, n_in, problem.origin)
     wr = wrench_residual(pts, n_in, problem.origin)
-    nt, ni = n_in[:k].mean(axis=0), n_in[k:].mean(axis=0)
-    a_t, a_i = antipodal_angles(pts_t.mean(axis=0), nt, pts_i.mean(axis=0), ni)
+    if len(pts) == 2:  # one contact per finger: the means are the rows themselves, bit for bit (x / 1 = x)
+        nt, ni, mt, mi = n_in[0], n_in[1], pts[0], pts[1]
+    else:
+        nt, ni, mt, mi = n_in[:k].mean(axis=0), n_in[k:].mean(axis=0), pts_t.mean(axis=0), pts_i.mean(axis=0)
+    a_t, a_i = antipodal_angles(mt, nt, mi, ni)
     contacts = tuple(
         Contact(
             "thumb" if j < k else "index",
