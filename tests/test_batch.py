@@ -668,6 +668,14 @@ def _recorded_run_job(job, out):
 _REAL_COMPILE_NOW, _REAL_RUN_JOB = batch._compile_now, batch.run_job
 
 
+def _clear_builds() -> None:
+    """Forget this process's built problems and the solvers they share (each batch builds its own)."""
+    from p2popt.problems import precise
+
+    batch._built.cache_clear()
+    precise._shared_nlp.cache_clear()
+
+
 @pytest.mark.slow
 def test_a_copy_compiled_in_the_background_is_taken_up_mid_batch_with_the_same_files(tmp_path, monkeypatch):
     """The compile rule's copy is compiled in a background process while the workers solve on CasADi's
@@ -687,25 +695,25 @@ def test_a_copy_compiled_in_the_background_is_taken_up_mid_batch_with_the_same_f
     (gate / "wait").touch()
     monkeypatch.setenv("GATE", str(gate))
     monkeypatch.setenv("P2POPT_CACHE_DIR", str(tmp_path / "cold"))
-    batch._built.cache_clear()
+    _clear_builds()
     try:
         cold = run_batch(jobs, tmp_path / "mixed", workers=2)
         copies = {j.seed: (gate / f"copy{j.seed}").read_text() for j in jobs}
         assert copies[0] == "vm" and copies[2] == copies[3] == "compiled", copies
         assert len(list((tmp_path / "cold" / "casadi").glob("*.so"))) == 1
         # the copy cached from the start: every job compiled
-        batch._built.cache_clear()
+        _clear_builds()
         warm = run_batch(jobs, tmp_path / "warm", workers=2)
         assert {(gate / f"copy{j.seed}").read_text() for j in jobs} == {"compiled"}
         # the virtual machine alone (an empty cache, nothing compiled: below the rule)
         (gate / "wait").unlink()
         monkeypatch.setattr(batch, "COMPILE_MIN_ITERATIONS", {"precise": 10**9})
         monkeypatch.setenv("P2POPT_CACHE_DIR", str(tmp_path / "empty"))
-        batch._built.cache_clear()
+        _clear_builds()
         vm = run_batch(jobs, tmp_path / "vm", workers=2)
         assert {(gate / f"copy{j.seed}").read_text() for j in jobs} == {"vm"}
     finally:
-        batch._built.cache_clear()
+        _clear_builds()
     assert cold.count("solved") + cold.count("no-solution") == len(jobs) == warm.count("solved") + warm.count(
         "no-solution") == vm.count("solved") + vm.count("no-solution")
     for job in jobs:
