@@ -36,8 +36,11 @@ and the share of worker time the scheduling left idle (``BatchSummary.idle_worke
 SQP derivative functions: the copies in the disk cache at the start (``function_cache_dir``) and the
 copies that appeared during the run ("made now"; on a shared cache other processes' count too); a batch
 compiles a missing copy only for a problem whose SQP iteration budget reaches its kind's
-``p2popt.batch.COMPILE_MIN_ITERATIONS`` (only the dataset set's power jobs do); ``--cold-cache`` runs every
-row with an empty cache. ``--compare-split`` also runs the new path with every job in one task (no chunks of
+``p2popt.batch.COMPILE_MIN_ITERATIONS`` (only the dataset set's power jobs do), in a background process
+while the workers solve on the virtual machine; ``--cold-cache`` runs every row with an empty cache, and
+``--compile-in-parent`` adds each row again right after it with the copies compiled in the batch's parent
+before it feeds more workers (``p2popt.batch.BACKGROUND_COMPILES`` off: the earlier behaviour).
+``--compare-split`` also runs the new path with every job in one task (no chunks of
 starts). The machine may be shared: compare ratios within a run, not absolute figures across runs.
 Every figure comes from the result files the batch wrote.
 
@@ -88,6 +91,7 @@ class JobSet:
     trajectories: bool = False
     scale: str = "issue"
     chunk_starts: int | None = None
+    compile_in_parent: bool = False
 
 
 def _compiled_copies(cache: Path) -> set[Path]:
@@ -120,6 +124,8 @@ def run(js: JobSet, t_start: float) -> dict:
     cached = _compiled_copies(cache)
     jobs = plan(js.problem, [js.hand], js.objects, js.seeds, starts=js.starts, trajectories=js.trajectories,
                 solver=js.solver)  # imports the problem's modules
+    if js.compile_in_parent:  # the compile rule's copies compiled in the parent, before it feeds more workers
+        batch.BACKGROUND_COMPILES = False
     t_setup, cpu_setup0 = time.perf_counter(), _cpu()
     overlap = hasattr(batch, "OVERLAP_BUILDS")  # run_batch reports its setup (the part before any worker)
     if js.workers > 1 and can_fork() and not overlap:
@@ -158,6 +164,7 @@ def run(js: JobSet, t_start: float) -> dict:
         "solver": js.solver,
         "scale": js.scale,
         "split": js.chunk_starts is None,
+        "compile_in_parent": js.compile_in_parent,
         "jobs": len(jobs),
         "starts": len(grasps),
         "valid": int(n_valid),
@@ -221,6 +228,9 @@ def main() -> None:
                     help="also run the new path with every job in one task (no chunks of starts)")
     ap.add_argument("--cold-cache", action="store_true",
                     help="every run with an empty compiled-function cache (P2POPT_CACHE_DIR: a new folder each)")
+    ap.add_argument("--compile-in-parent", action="store_true",
+                    help="also run every row with the compile rule's copies compiled in the batch's parent "
+                         "(p2popt.batch.BACKGROUND_COMPILES off) right after it, alternated")
     ap.add_argument("--json", default=None, help="also write the figures here")
     ap.add_argument("--trajectories", action="store_true",
                     help="also run every solver's jobs with trajectories on and print what they cost")
@@ -263,6 +273,8 @@ def main() -> None:
                     js = JobSet(problem, hand, objects, seeds, starts, solver, args.workers, scale=scale)
                     r = fresh(js)
                     rows.append(r)
+                    if args.compile_in_parent:
+                        rows.append(fresh(replace(js, compile_in_parent=True)))
                     if args.compare_split and solver == (solvers[-1] if scale == "issue" else dataset_solvers[-1]):
                         rows.append(fresh(replace(js, chunk_starts=starts)))
                     if args.trajectories:
@@ -285,7 +297,7 @@ def main() -> None:
 
         target = TARGETS[r["problem"]]
         print(
-            f"| {r['scale']} | {r['problem']} | {r['solver']} | {'auto' if r['split'] else 'none'} | "
+            f"| {r['scale']} | {r['problem']} | {r['solver']} | {_chunks(r)} | "
             f"{r['starts']} | {r['valid']} | {r['valid_rate']:.1%} | "
             f"{r['wall_s']:.1f} | {r['cpu_s']:.1f} | {r['valid_per_s']:.2f} | {r['valid_per_cpu_s']:.2f} | "
             f"{r['ms_per_start_median']:.1f} | "
@@ -306,7 +318,7 @@ def main() -> None:
         idle = r["idle_worker_s"]
         share = idle / (r["solve_s"] * r["workers"]) if idle is not None and r["solve_s"] > 0 else float("nan")
         print(
-            f"| {r['scale']} | {r['problem']} | {r['solver']} | {'auto' if r['split'] else 'none'} | "
+            f"| {r['scale']} | {r['problem']} | {r['solver']} | {_chunks(r)} | "
             f"{r['interpreter_s']:.2f} | {r['imports_s']:.2f} | {r['setup_s']:.2f} ({r['setup_cpu_s']:.2f}) | "
             f"{r['compiled_now']} | {r['startup_s']:.2f} | {r['solve_s']:.2f} | {r['solve_cpu_s']:.1f} | "
             f"{r['steady_valid_per_s']:.2f} | {r['valid'] / max(r['solve_cpu_s'], 1e-9):.2f} | {share:.0%} |"
@@ -314,7 +326,8 @@ def main() -> None:
     print()
     for r in rows:
         objs = ", ".join(f"{k} {v['valid']}/{v['starts']}" for k, v in r["per_object"].items())
-        print(f"{r['scale']} {r['problem']} {r['solver']}{'' if r['split'] else ' (no chunks)'}: {objs}")
+        print(f"{r['scale']} {r['problem']} {r['solver']}{'' if r['split'] else ' (no chunks)'}"
+              f"{' (compile in parent)' if r.get('compile_in_parent') else ''}: {objs}")
     if traj_rows:
         print()
         print(
@@ -335,9 +348,15 @@ def main() -> None:
         Path(args.json).write_text(json.dumps(out, indent=2))
 
 
+def _chunks(r: dict) -> str:
+    """The chunks column: ``auto`` or ``none``, and whether the compile rule's copies compiled in the parent."""
+    return ("auto" if r["split"] else "none") + (", compile in parent" if r.get("compile_in_parent") else "")
+
+
 def _print_run(r: dict) -> None:
     print(
         f"{r['scale']:7s} {r['problem']:8s} {r['solver']:6s} {'' if r['split'] else 'no chunks '}"
+        f"{'compile in parent ' if r.get('compile_in_parent') else ''}"
         f"{'traj ' if r['trajectories'] else ''}"
         f"{r['valid']:4d}/{r['starts']:<4d} valid in {r['wall_s']:6.1f} s "
         f"(startup {r['startup_s']:.1f} s, solving {r['solve_s']:.1f} s: {r['steady_valid_per_s']:.2f} valid/s steady; "
