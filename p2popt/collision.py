@@ -116,9 +116,6 @@ KERNEL_MIN_MARGIN = 1e-5
 #: ... and a pair of a penetration query is measured by FCL unless the kernels put it farther apart than
 #: this [m] (it is then not penetrating, which is all those queries keep).
 KERNEL_CLEAR = 1e-6
-#: :meth:`CollisionWorld.witnesses` with ``kernel_far`` takes the kernels' witness of a pair farther apart
-#: than this [m]; nearer pairs (touching contacts, penetration) get FCL's.
-KERNEL_WITNESS_CLEAR = 1e-4
 
 
 def _kernel_bodies(
@@ -551,17 +548,14 @@ class CollisionWorld:
         table: bool = True,
         self_collision: bool = True,
         boxes: bool = False,
-        kernel_far: bool = False,
     ) -> list[Witness]:
         """Witnesses of every (shape, body) pair whose distance may be below ``activation`` [m].
 
         Pairs whose bounding spheres are farther apart than ``activation`` are skipped without
         an FCL call; with ``boxes`` also object and hand pairs whose axis-aligned boxes (grown by
         ``activation`` and 1 um) do not overlap, which are apart by more than ``activation``.
-        ``shapes`` restricts the hand shapes (default: all). With ``kernel_far`` and the world's kernels
-        on, a pair the kernels put more than :data:`KERNEL_WITNESS_CLEAR` apart gets the kernels' witness
-        (the exact distance and points, where FCL's GJK may be off by its tolerance) instead of FCL's:
-        for linearised rows, not for checks, whose contacts and penetrations stay FCL's.
+        ``shapes`` restricts the hand shapes (default: all). The witnesses are FCL's (the kernels, when on,
+        only screen the smallest-distance and penetration queries).
         """
         if self._poses is None:
             raise RuntimeError("set_configuration() must be called before queries")
@@ -600,37 +594,7 @@ class CollisionWorld:
             for k in np.flatnonzero(take).tolist():
                 a, b = self.self_pairs[k]
                 todo.append((a, _SHAPE, b))
-        if kernel_far and self.kernels and todo:
-            return self._kernel_witnesses(todo)
         return [self._witness(i, kind, j) for i, kind, j in todo]
-
-    def _kernel_witnesses(self, todo: list[tuple[int, int, int]]) -> list[Witness]:
-        """The witnesses of the pairs ``(shape, kind, index)``: the kernels' for the pairs they put more
-        than :data:`KERNEL_WITNESS_CLEAR` apart and FCL has not measured at this placement, FCL's
-        (:meth:`_witness`) for the others.
-        """
-        done = self._at.distances
-        ask = [k for k, key in enumerate(todo) if key not in done]
-        far: dict[int, int] = {}
-        if ask:
-            d, wa, wb, status = self._kernel_distances(*(list(c) for c in zip(*(todo[k] for k in ask), strict=True)))
-            ok = np.flatnonzero((status == _KERNEL_OK) & (d > KERNEL_WITNESS_CLEAR))
-            if len(ok):
-                normals = (wa[ok] - wb[ok]) / d[ok, None]
-                normals /= np.sqrt(np.einsum("ij,ij->i", normals, normals))[:, None]
-                dist = d[ok].tolist()
-                far = {ask[m]: r for r, m in enumerate(ok.tolist())}
-        names = {_OBJECT: "object:", _SHAPE: "shape:"}
-        out = []
-        for k, (i, kind, j) in enumerate(todo):
-            r = far.get(k)
-            if r is None:
-                out.append(self._witness(i, kind, j))
-            else:
-                other = TABLE if kind == _TABLE_BODY else f"{names[kind]}{j}"
-                m = ok[r]
-                out.append(Witness(i, other, dist[r], wa[m], wb[m], normals[r]))
-        return out
 
     def penetration(self) -> dict[str, float]:
         """Deepest penetration [m, >= 0] of the hand into the object, the table and itself.

@@ -76,6 +76,29 @@ def first_valid_start():
     return first_valid
 
 
+def without_timings(result) -> dict | list:
+    """The content of a result without its per-start timings (``solve_time``, which differ from run to run):
+    ``result`` is a :class:`p2popt.results.SolveResult`, a result file's path or a ``to_dict()`` (nested
+    dicts and lists, returned with every ``solve_time`` key dropped)."""
+    if isinstance(result, (str, Path)):
+        from p2popt.results import SolveResult
+
+        result = SolveResult.load(result)
+    if hasattr(result, "to_dict"):
+        result = result.to_dict()
+    if isinstance(result, dict):
+        return {k: without_timings(v) for k, v in result.items() if k != "solve_time"}
+    if isinstance(result, list):
+        return [without_timings(v) for v in result]
+    return result
+
+
+@pytest.fixture(scope="session", name="without_timings")
+def _without_timings():
+    """:func:`without_timings` as a fixture (tests need not import conftest)."""
+    return without_timings
+
+
 @dataclass(frozen=True)
 class NotebookRun:
     """What a notebook executed in memory printed: ``text`` (its stream outputs, joined), ``images`` (its inline

@@ -130,7 +130,7 @@ def test_save_is_atomic(tmp_path):
 
 
 @pytest.mark.slow
-def test_dask_backend_on_a_running_scheduler(tmp_path):
+def test_dask_backend_on_a_running_scheduler(tmp_path, without_timings):
     """The jobs go to a running dask scheduler (as on a cluster) and give the same files, also with each
     job split into chunks of starts (dask runs a job's last task once its chunks are done)."""
     distributed = pytest.importorskip("distributed", reason="dask[distributed] is in the test extra")
@@ -145,7 +145,7 @@ def test_dask_backend_on_a_running_scheduler(tmp_path):
     b = SolveResult.load(local.outcomes[0].path)
     assert np.allclose(a.best.q, b.best.q, atol=1e-12)
     for job in jobs:
-        assert _content(job.path(tmp_path / "split")) == _content(job.path(tmp_path / "local")), job.key
+        assert without_timings(job.path(tmp_path / "split")) == without_timings(job.path(tmp_path / "local")), job.key
 
 
 @pytest.mark.slow
@@ -289,19 +289,6 @@ def test_a_long_power_batch_loads_the_collision_kernels(monkeypatch):
         batch._built.cache_clear()
 
 
-def _content(path) -> dict:
-    """A result file's content without the per-start timings (which differ from run to run)."""
-
-    def strip(d):
-        if isinstance(d, dict):
-            return {k: strip(v) for k, v in d.items() if k != "solve_time"}
-        if isinstance(d, list):
-            return [strip(v) for v in d]
-        return d
-
-    return strip(SolveResult.load(path).to_dict())
-
-
 def test_chunk_plan_splits_only_batches_with_few_jobs_per_worker():
     """Fewer than SPLIT_BELOW_JOBS_PER_WORKER jobs per worker: chunks of about total / (TASKS_PER_WORKER *
     workers) starts, at least MIN_CHUNK_STARTS; more jobs: whole jobs; an explicit chunk size splits into the
@@ -321,7 +308,7 @@ def test_chunk_plan_splits_only_batches_with_few_jobs_per_worker():
 
 
 @pytest.mark.slow
-def test_split_jobs_write_the_same_files_as_unsplit_ones(tmp_path):
+def test_split_jobs_write_the_same_files_as_unsplit_ones(tmp_path, without_timings):
     """Chunks of starts solved as separate tasks on two workers and merged give the job's file the same
     content (records, order, squeeze, reasons, settings) as one task solving every start; precise and power."""
     jobs = plan("precise", ["xhand"], OBJECTS, [0], starts=3, trajectories=False)
@@ -332,7 +319,7 @@ def test_split_jobs_write_the_same_files_as_unsplit_ones(tmp_path):
     assert whole.idle_worker_seconds == 0.0 and 0.0 <= split.idle_worker_seconds < 2 * split.seconds
     assert sorted(o.valid for o in whole.outcomes) == sorted(o.valid for o in split.outcomes)
     for job in jobs:
-        assert _content(job.path(tmp_path / "split")) == _content(job.path(tmp_path / "whole")), job.key
+        assert without_timings(job.path(tmp_path / "split")) == without_timings(job.path(tmp_path / "whole")), job.key
     lines = [json.loads(x) for x in (tmp_path / "split" / "manifest.jsonl").read_text().splitlines()]
     assert sorted(x["key"] for x in lines) == sorted(j.key for j in jobs)  # one line per job, not per chunk
     again = run_batch(jobs, tmp_path / "split", workers=2, chunk_starts=1)
@@ -340,7 +327,7 @@ def test_split_jobs_write_the_same_files_as_unsplit_ones(tmp_path):
 
 
 @pytest.mark.slow
-def test_ctrl_c_in_a_split_batch_finishes_the_started_jobs_and_a_rerun_does_the_rest(tmp_path):
+def test_ctrl_c_in_a_split_batch_finishes_the_started_jobs_and_a_rerun_does_the_rest(tmp_path, without_timings):
     """Ctrl-C while chunks run: no new job starts, every started job's chunks finish and its file is
     written and recorded, nothing half-done is left; the rerun gives the same files as an uninterrupted run."""
     jobs = plan("precise", ["xhand"], OBJECTS + ["sphere-20mm"], [0, 1], starts=2, trajectories=False)
@@ -356,7 +343,7 @@ def test_ctrl_c_in_a_split_batch_finishes_the_started_jobs_and_a_rerun_does_the_
     whole = run_batch(jobs, tmp_path / "b", workers=1)
     assert whole.count("error") == 0
     for job in jobs:
-        assert _content(job.path(tmp_path / "a")) == _content(job.path(tmp_path / "b")), job.key
+        assert without_timings(job.path(tmp_path / "a")) == without_timings(job.path(tmp_path / "b")), job.key
 
 
 @pytest.mark.slow
@@ -421,7 +408,7 @@ def test_checking_the_inputs_loads_what_the_builds_then_use(monkeypatch):
 
 
 @pytest.mark.slow
-def test_batch_cli_splits_with_chunk_starts_and_reports_idle_workers(tmp_path, capsys):
+def test_batch_cli_splits_with_chunk_starts_and_reports_idle_workers(tmp_path, without_timings, capsys):
     """``p2popt batch --workers 2 --chunk-starts 1``: the job's two starts run as two chunks; the file is
     the same as an unsplit run's, and the JSON timings name the worker-seconds left idle."""
     base = ["batch", "precise", "--objects", "cube-20mm", "--starts", "2", "--no-trajectories", "--json"]
@@ -431,7 +418,7 @@ def test_batch_cli_splits_with_chunk_starts_and_reports_idle_workers(tmp_path, c
     assert main([*base, "--workers", "1", "--out", str(tmp_path / "whole")]) == 0
     assert json.loads(capsys.readouterr().out)["timings"]["idle_worker_s"] == 0.0
     job = plan("precise", ["xhand"], ["cube-20mm"], [0], starts=2, trajectories=False)[0]
-    assert _content(job.path(tmp_path / "split")) == _content(job.path(tmp_path / "whole"))
+    assert without_timings(job.path(tmp_path / "split")) == without_timings(job.path(tmp_path / "whole"))
 
 
 @pytest.mark.slow
@@ -571,7 +558,7 @@ def test_a_chunk_that_kills_its_worker_makes_only_its_job_an_error(tmp_path, mon
 
 
 @pytest.mark.slow
-def test_the_first_worker_solves_while_the_other_problems_are_built(tmp_path, monkeypatch):
+def test_the_first_worker_solves_while_the_other_problems_are_built(tmp_path, without_timings, monkeypatch):
     """With OVERLAP_BUILDS the first worker is forked once the first job's problem is built and solves its
     jobs while this process builds the others (each once, in the order the jobs need them); the last
     worker (and a replacement of the first, if it ran out of tasks it has the problem of) is forked after
@@ -608,12 +595,15 @@ def test_the_first_worker_solves_while_the_other_problems_are_built(tmp_path, mo
     one = run_batch(jobs, tmp_path / "one", workers=1)
     assert overlapped.count("solved") == first.count("solved") == one.count("solved") == len(jobs)
     for job in jobs:
-        want = _content(job.path(tmp_path / "one"))
-        assert _content(job.path(tmp_path / "overlap")) == want == _content(job.path(tmp_path / "first")), job.key
+        want = without_timings(job.path(tmp_path / "one"))
+        assert without_timings(job.path(tmp_path / "overlap")) == want, job.key
+        assert without_timings(job.path(tmp_path / "first")) == want, job.key
 
 
 @pytest.mark.slow
-def test_jobs_of_one_object_share_its_approach_problem_with_the_same_trajectories(tmp_path, monkeypatch):
+def test_jobs_of_one_object_share_its_approach_problem_with_the_same_trajectories(
+    tmp_path, without_timings, monkeypatch
+):
     """Trajectories: a process's jobs on one hand and object share one approach problem (built with the
     grasp problem in a process batch's parent, inherited by the workers), and the files are those of jobs
     that each build their own."""
@@ -627,7 +617,7 @@ def test_jobs_of_one_object_share_its_approach_problem_with_the_same_trajectorie
     assert forked.count("solved") == alone.count("solved") == len(jobs)
     n = 0
     for job in jobs:
-        want = _content(job.path(tmp_path / "alone"))
+        want = without_timings(job.path(tmp_path / "alone"))
         n += len(want["extra"].get("trajectories", {}))
-        assert _content(job.path(tmp_path / "forked")) == want, job.key
+        assert without_timings(job.path(tmp_path / "forked")) == want, job.key
     assert n >= 2

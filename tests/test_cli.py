@@ -176,16 +176,8 @@ def test_warnings_print_as_one_line_and_the_blas_limit_ends_with_the_command(tmp
     assert after == before
 
 
-def _no_timings(d):
-    if isinstance(d, dict):
-        return {k: _no_timings(v) for k, v in d.items() if k != "solve_time"}
-    if isinstance(d, list):
-        return [_no_timings(v) for v in d]
-    return d
-
-
 @pytest.mark.slow
-def test_forked_starts_and_trajectories_give_the_in_process_result(hands):
+def test_forked_starts_and_trajectories_give_the_in_process_result(hands, without_timings):
     """`p2popt solve --workers 2`: the starts solved in forked workers (while this process builds the
     approach problem) and the trajectories solved there and here (one of three) on that problem give the
     result of one process (timings aside); every start reports its progress once."""
@@ -205,12 +197,12 @@ def test_forked_starts_and_trajectories_give_the_in_process_result(hands):
         built.append((os.getpid(), approach_problem_for("precise", hand, obj, table=problem.table)))
 
     forked = solve_forked(problem, 8, 1, workers=2, progress=lambda k, g: arrived.append(k), meanwhile=build)
-    assert _no_timings(forked.to_dict()) == _no_timings(here.to_dict())
+    assert without_timings(forked) == without_timings(here)
     assert sorted(arrived) == list(range(8)) and [pid for pid, _ in built] == [os.getpid()]
     assert len(here.valid) >= 3 and _fits(built[0][1], hand, obj, problem.table, ("thumb", "index"), None, "precise")
     one = attach_trajectories(here, hand, obj, max_grasps=3)
     two = attach_trajectories(forked, hand, obj, max_grasps=3, workers=2, approach=[built[0][1]])  # one here
-    assert _no_timings(two.to_dict()) == _no_timings(one.to_dict())
+    assert without_timings(two) == without_timings(one)
     assert len(two.extra["trajectories"]) == 3
 
 

@@ -233,39 +233,3 @@ def test_kernel_world_answers_as_the_fcl_world():
             for a, b in zip(fast.witnesses(activation=0.01), plain.witnesses(activation=0.01), strict=True):
                 assert (a.shape, a.other, a.distance) == (b.shape, b.other, b.distance)
                 assert np.array_equal(a.p_hand, b.p_hand) and np.array_equal(a.normal, b.normal)
-
-
-@pytest.mark.slow
-def test_kernel_witnesses_of_far_pairs_are_exact_and_near_ones_are_fcls():
-    """``witnesses(kernel_far=True)`` lists the same pairs in the same order as FCL's witnesses; a pair
-    more than ``KERNEL_WITNESS_CLEAR`` apart gets the kernels' exact distance (never above FCL's) with
-    points at that distance along its unit normal, every other pair FCL's witness unchanged."""
-    rng = np.random.default_rng(5)
-    hand = load_hand("allegro")
-    obj = load_object("cylinder-30x80mm")
-    pieces = [(np.asarray(p.vertices), np.asarray(p.faces)) for p in obj.pieces]
-    pairs = C.power_self_pairs(hand)
-    plain = C.CollisionWorld(hand, pieces, table=True, self_pairs=pairs)
-    fast = C.CollisionWorld(hand, pieces, table=True, self_pairs=pairs, kernels=True)
-    centre = np.asarray(obj.pieces[0].vertices).mean(axis=0)
-    far = 0
-    for _ in range(6):
-        T = np.eye(4)
-        T[:3, :3] = Rotation.from_quat(rng.normal(size=4)).as_matrix()
-        T[:3, 3] = centre + rng.normal(size=3) * 0.03
-        frames = hand.frame_poses(T, hand.lower + rng.uniform(0.0, 1.0) * (hand.upper - hand.lower))
-        plain.set_frame_poses(frames)
-        fast.set_frame_poses(frames)
-        ref = plain.witnesses(activation=0.02)
-        got = fast.witnesses(activation=0.02, kernel_far=True)
-        assert [(w.shape, w.other) for w in got] == [(w.shape, w.other) for w in ref]
-        for a, b in zip(got, ref, strict=True):
-            if a.distance > C.KERNEL_WITNESS_CLEAR:  # the kernels' (FCL measured nothing here before)
-                far += 1
-                assert a.distance <= b.distance + 1e-9 and abs(a.distance - b.distance) < 1e-3
-                assert np.linalg.norm(a.normal) == pytest.approx(1.0, abs=1e-12)
-                assert np.allclose(a.p_other + a.distance * a.normal, a.p_hand, atol=1e-12)
-            else:
-                assert a.distance == b.distance and np.array_equal(a.p_hand, b.p_hand)
-                assert np.array_equal(a.normal, b.normal)
-    assert far > 20
