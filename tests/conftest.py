@@ -76,21 +76,25 @@ def first_valid_start():
     return first_valid
 
 
-def without_timings(result) -> dict | list:
+def without_timings(result) -> dict:
     """The content of a result without its per-start timings (``solve_time``, which differ from run to run):
-    ``result`` is a :class:`p2popt.results.SolveResult`, a result file's path or a ``to_dict()`` (nested
-    dicts and lists, returned with every ``solve_time`` key dropped)."""
+    ``result`` is a :class:`p2popt.results.SolveResult`, a result file's path or a ``to_dict()``; every
+    ``solve_time`` key of its nested dicts and lists is dropped."""
     if isinstance(result, (str, Path)):
         from p2popt.results import SolveResult
 
         result = SolveResult.load(result)
     if hasattr(result, "to_dict"):
         result = result.to_dict()
-    if isinstance(result, dict):
-        return {k: without_timings(v) for k, v in result.items() if k != "solve_time"}
-    if isinstance(result, list):
-        return [without_timings(v) for v in result]
-    return result
+
+    def strip(d):
+        if isinstance(d, dict):
+            return {k: strip(v) for k, v in d.items() if k != "solve_time"}
+        if isinstance(d, list):
+            return [strip(v) for v in d]
+        return d
+
+    return strip(result)
 
 
 @pytest.fixture(scope="session", name="without_timings")
