@@ -41,6 +41,24 @@ def cli(*args: str, env: dict | None = None) -> subprocess.CompletedProcess:
                           cwd=ROOT, timeout=600)
 
 
+@pytest.fixture
+def cli_here(capfd, monkeypatch):
+    """``cli_here(*args)``: :func:`cli`'s run of ``p2popt ARGS`` as :func:`p2popt.cli.main` in this process
+    (no interpreter start and imports), with its environment and working folder, its output captured at
+    the file descriptors as the pipes would take it (not a TTY, C-level writes included)."""
+    for name in ("P2POPT_PROGRESS", "FORCE_COLOR", "TTY_COMPATIBLE"):
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.chdir(ROOT)
+
+    def run(*args: str) -> subprocess.CompletedProcess:
+        capfd.readouterr()
+        code = main(list(args))
+        out = capfd.readouterr()
+        return subprocess.CompletedProcess(["p2popt", *args], code, out.out, out.err)
+
+    return run
+
+
 def one_document(stdout: str) -> dict:
     """stdout holds exactly one JSON document and nothing else (one line, then the newline)."""
     assert stdout.endswith("\n") and stdout.count("\n") == 1, stdout
@@ -237,8 +255,8 @@ def test_schemas_are_valid_json_schemas():
 
 # ---------------------------------------------------------------------------------------------- commands
 @pytest.mark.slow
-def test_classify_json_is_the_only_stdout():
-    p = cli("classify", "--object", "m4-nut", "--json")
+def test_classify_json_is_the_only_stdout(cli_here):
+    p = cli_here("classify", "--object", "m4-nut", "--json")
     assert p.returncode == 0, p.stderr
     doc = one_document(p.stdout)
     check(doc, "classify")
@@ -248,13 +266,13 @@ def test_classify_json_is_the_only_stdout():
 
 
 @pytest.mark.slow
-def test_bad_input_with_json_prints_an_error_document_and_keeps_exit_2(tmp_path):
-    p = cli("solve", "precise", "--object", str(tmp_path / "missing.obj"), "--json")
+def test_bad_input_with_json_prints_an_error_document_and_keeps_exit_2(tmp_path, cli_here):
+    p = cli_here("solve", "precise", "--object", str(tmp_path / "missing.obj"), "--json")
     assert p.returncode == 2
     doc = one_document(p.stdout)
     check(doc, "error")
     assert doc["exit_code"] == 2 and "does not exist" in doc["error"] and "does not exist" in p.stderr
-    p = cli("solve", "precise", "--object", "m4-nut", "--starts", "0", "--json")  # refused by the option parser
+    p = cli_here("solve", "precise", "--object", "m4-nut", "--starts", "0", "--json")  # refused by the option parser
     assert p.returncode == 2
     check(one_document(p.stdout), "error")
     no_controls(p.stderr)
@@ -320,11 +338,11 @@ def test_solve_json_matches_the_schema_and_the_result_file(solved):
 
 
 @pytest.mark.slow
-def test_solve_verbose_lists_every_failure(solved, tmp_path):
+def test_solve_verbose_lists_every_failure(solved, tmp_path, cli_here):
     path, _ = solved
     result = SolveResult.load(path)
     # the fixture's solve (starts 0..5 of the same seed), with --verbose
-    p = cli(*NUT_IPOPT, "--out", str(tmp_path / "r.json"), "--verbose")
+    p = cli_here(*NUT_IPOPT, "--out", str(tmp_path / "r.json"), "--verbose")
     assert p.returncode == 0
     for g in [g for g in result.grasps if not g.valid and g.start < 6]:
         assert f"start {g.start}: {g.reason}" in p.stdout
@@ -334,10 +352,10 @@ def test_solve_verbose_lists_every_failure(solved, tmp_path):
 
 
 @pytest.mark.slow
-def test_validate_json_matches_the_schema_and_the_outcomes(solved, tmp_path):
+def test_validate_json_matches_the_schema_and_the_outcomes(solved, tmp_path, cli_here):
     path, _ = solved
     out = tmp_path / "validated.json"
-    p = cli("validate", str(path), "--out", str(out), "--json")
+    p = cli_here("validate", str(path), "--out", str(out), "--json")
     assert p.returncode == 0, p.stderr
     doc = one_document(p.stdout)
     check(doc, "validate")
@@ -352,10 +370,10 @@ def test_validate_json_matches_the_schema_and_the_outcomes(solved, tmp_path):
 
 
 @pytest.mark.slow
-def test_batch_json_and_resume_counts(tmp_path):
+def test_batch_json_and_resume_counts(tmp_path, cli_here):
     args = ["batch", "precise", "--objects", "m4-nut,cube-20mm", "--starts", "2", "--no-trajectories",
             "--workers", "1", "--out", str(tmp_path), "--json"]
-    p = cli(*args)
+    p = cli_here(*args)
     assert p.returncode == 0, p.stderr
     doc = one_document(p.stdout)
     check(doc, "batch")
@@ -364,7 +382,7 @@ def test_batch_json_and_resume_counts(tmp_path):
     assert doc["valid_grasps"] == sum(x["valid"] for x in lines)
     assert "batch: 2/2 jobs" in p.stderr and doc["outputs"]["manifest"] == str(tmp_path / "manifest.jsonl")
     no_controls(p.stderr)
-    again = one_document(cli(*args).stdout)
+    again = one_document(cli_here(*args).stdout)
     check(again, "batch")
     assert again["counts"]["skipped"] == 2 and again["valid_grasps"] == doc["valid_grasps"]
 
@@ -380,8 +398,8 @@ def test_batch_progress_with_dask(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_design_json_matches_the_schema(tmp_path):
-    p = cli("design", "plane", "--inits", "3", "--workers", "1", "--top-k", "2", "--out", str(tmp_path / "d.json"),
+def test_design_json_matches_the_schema(tmp_path, cli_here):
+    p = cli_here("design", "plane", "--inits", "3", "--workers", "1", "--top-k", "2", "--out", str(tmp_path / "d.json"),
             "--stl-dir", str(tmp_path / "covers"), "--json")
     assert p.returncode == 0, p.stderr
     doc = one_document(p.stdout)
@@ -427,8 +445,9 @@ def test_docs_show_the_quickstart_recording_and_every_schema():
 
 
 @pytest.mark.slow
-def test_quiet_solve_prints_nothing_at_all(tmp_path):
-    p = cli("solve", "precise", "--object", "m4-nut", "--starts", "1", "--out", str(tmp_path / "r.json"), "--quiet")
+def test_quiet_solve_prints_nothing_at_all(tmp_path, cli_here):
+    p = cli_here("solve", "precise", "--object", "m4-nut", "--starts", "1", "--out", str(tmp_path / "r.json"),
+                 "--quiet")
     assert p.returncode == 0 and p.stdout == "" and p.stderr == ""
     assert SolveResult.load(tmp_path / "r.json").grasps
 
