@@ -111,7 +111,7 @@ def test_a_refuted_closure_has_q1_below_the_bound():
     assert np.isnan(force_closure(p2, -p2, MU, np.zeros(3), refute_below=1e-3)["q1"])
 
 
-def test_quick_round_checks_give_the_full_checks_verdicts(allegro_sphere_paths):
+def test_quick_round_checks_give_the_full_checks_verdicts(allegro_sphere_paths, allegro_sphere_grasp):
     """The rounds' quick check (closure refuted by a direction before any hull, Q1 left out where the
     touching fingers or penetration already reject) gives the full check's verdict at every start and
     solved state of 3 starts."""
@@ -119,7 +119,7 @@ def test_quick_round_checks_give_the_full_checks_verdicts(allegro_sphere_paths):
     pb = paths["sqp"]
     for k in range(3):
         gs = pb.initial_guess(k, 0)
-        g = pb.solve_start(k, 0)
+        g = allegro_sphere_grasp("sqp", k)
         for T, q in ((gs.world_T_wrist, gs.q), (g.world_T_wrist, np.array(g.q))):
             full, quick = pb.evaluate(T, q), pb.evaluate(T, q, quick=True)
             assert quick.valid == full.valid, (k, full.reasons, quick.reasons)
@@ -317,11 +317,26 @@ def allegro_sphere_paths(hands):
                        for name in ("ipopt", "sqp")}
 
 
-def test_sqp_power_grasp_passes_the_same_check(allegro_sphere_paths):
+@pytest.fixture(scope="module")
+def allegro_sphere_grasp(allegro_sphere_paths):
+    """``allegro_sphere_grasp(solver, k)``: start ``k`` of seed 0 solved by that path's sphere problem, once per
+    module (a start's solve is deterministic, ``test_sqp_power_same_seed_same_grasp``; the tests only read it)."""
+    _, _, paths = allegro_sphere_paths
+    cache = {}
+
+    def get(solver: str, k: int):
+        if (solver, k) not in cache:
+            cache[(solver, k)] = paths[solver].solve_start(k, 0)
+        return cache[(solver, k)]
+
+    return get
+
+
+def test_sqp_power_grasp_passes_the_same_check(allegro_sphere_paths, allegro_sphere_grasp):
     """A valid grasp of the SQP path re-checked by the IPOPT path's problem (FCL + the real mesh) gets the
     same verdict and figures, and a fresh FCL world with every finger-link pair measures <= 1 mm."""
     hand, obj, paths = allegro_sphere_paths
-    g = paths["sqp"].solve_start(0, seed=0)
+    g = allegro_sphere_grasp("sqp", 0)
     assert g.valid, g.reason
     assert g.status != "not run" and g.iterations > 0  # the DFC NLP ran
     ev = paths["ipopt"].evaluate(g.world_T_wrist, np.array(g.q))
@@ -406,28 +421,30 @@ def test_aimed_starts_put_the_fingertips_nearer_the_object(allegro_sphere_paths)
 
 
 @pytest.mark.slow
-def test_both_paths_find_power_grasps_on_the_same_objects(allegro_sphere_paths):
+def test_both_paths_find_power_grasps_on_the_same_objects(allegro_sphere_paths, allegro_sphere_grasp):
     """Allegro, seed 0, starts 0-3: the SQP path finds a valid power grasp on each object where IPOPT does
     (and IPOPT where the SQP does), the valid counts within 2 of 4 starts."""
     hand, _, paths = allegro_sphere_paths
     for name in ("sphere-60mm", "cube-40mm"):
         n = {}
         for solver in ("ipopt", "sqp"):
-            pb = paths[solver] if name == "sphere-60mm" else PowerGraspProblem(
-                hand, load_object(name), with_options(PowerSettings(), solver=solver))
+            if name == "sphere-60mm":
+                n[solver] = sum(allegro_sphere_grasp(solver, k).valid for k in range(4))
+                continue
+            pb = PowerGraspProblem(hand, load_object(name), with_options(PowerSettings(), solver=solver))
             n[solver] = sum(pb.solve_start(k, 0).valid for k in range(4))
         assert (n["ipopt"] > 0) == (n["sqp"] > 0), (name, n)
         assert abs(n["ipopt"] - n["sqp"]) <= 2, (name, n)
 
 
-def test_a_nan_force_closure_figure_is_not_a_valid_grasp(allegro_sphere_paths, monkeypatch):
+def test_a_nan_force_closure_figure_is_not_a_valid_grasp(allegro_sphere_paths, allegro_sphere_grasp, monkeypatch):
     """The full check rejects a grasp whose Q1 comes out NaN (only the quick round check may leave Q1 out,
     and only where the grasp is already rejected)."""
     import p2popt.problems.power as power_module
 
     _, _, paths = allegro_sphere_paths
     pb = paths["sqp"]
-    g = pb.solve_start(0, seed=0)
+    g = allegro_sphere_grasp("sqp", 0)
     assert g.valid, g.reason
     T, q = g.world_T_wrist, np.array(g.q)
     assert pb.evaluate(T, q).valid and pb.evaluate(T, q, quick=True).valid
