@@ -193,18 +193,24 @@ def test_results_from_before_jobs_named_their_solver_resume_as_ipopt(tmp_path):
 
 
 @pytest.mark.slow
-def test_example_runs_and_resumes(tmp_path):
+def test_example_runs_and_resumes(tmp_path, monkeypatch, capsys):
+    """The example as a script from another folder, then its rerun (in this process: the script's ``main``
+    with the same arguments) skips both jobs."""
+    import runpy
     import subprocess
     import sys
     from pathlib import Path
 
     example = Path(__file__).resolve().parents[1] / "examples" / "batch_dataset.py"
-    args = [sys.executable, str(example), "--out", str(tmp_path), "--starts", "2", "--seeds", "1", "--workers", "1"]
-    first = subprocess.run(args, capture_output=True, text=True, timeout=300, cwd="/")
+    args = [str(example), "--out", str(tmp_path), "--starts", "2", "--seeds", "1", "--workers", "1"]
+    first = subprocess.run([sys.executable, *args], capture_output=True, text=True, timeout=300, cwd="/")
     assert first.returncode == 0, first.stderr
     assert "0 already done, 0 failed" in first.stdout and len(list(tmp_path.rglob("seed0.json"))) == 2
-    second = subprocess.run(args, capture_output=True, text=True, timeout=300, cwd="/")
-    assert second.returncode == 0 and "2 already done" in second.stdout
+    monkeypatch.chdir("/")
+    monkeypatch.setattr(sys, "argv", args)
+    with pytest.raises(SystemExit) as code:
+        runpy.run_path(str(example), run_name="__main__")
+    assert code.value.code == 0 and "2 already done" in capsys.readouterr().out
 
 
 @pytest.mark.slow
