@@ -673,7 +673,9 @@ def _clear_builds() -> None:
 
 
 @pytest.mark.slow
-def test_a_copy_compiled_in_the_background_is_taken_up_mid_batch_with_the_same_files(tmp_path, monkeypatch):
+def test_a_copy_compiled_in_the_background_is_taken_up_mid_batch_with_the_same_files(
+    tmp_path, monkeypatch, without_timings
+):
     """The compile rule's copy is compiled in a background process while the workers solve on CasADi's
     virtual machine; a worker takes it up at its next task. Jobs solved before it appeared (seed 0) and
     after (seeds >= 2) give the files of a batch on the virtual machine alone, and of one with the copy
@@ -713,8 +715,9 @@ def test_a_copy_compiled_in_the_background_is_taken_up_mid_batch_with_the_same_f
     assert cold.count("solved") + cold.count("no-solution") == len(jobs) == warm.count("solved") + warm.count(
         "no-solution") == vm.count("solved") + vm.count("no-solution")
     for job in jobs:
-        want = _content(job.path(tmp_path / "vm"))
-        assert _content(job.path(tmp_path / "mixed")) == want == _content(job.path(tmp_path / "warm")), job.key
+        want = without_timings(job.path(tmp_path / "vm"))
+        assert without_timings(job.path(tmp_path / "mixed")) == want, job.key
+        assert without_timings(job.path(tmp_path / "warm")) == want, job.key
 
 
 def _thread_counts() -> list[int]:
