@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from p2popt.collision import CollisionWorld, deepest_self_penetration, power_self_pairs, validity_self_pairs
-from p2popt.grasp import hull_epsilon, primitive_wrenches, q1_epsilon
+from p2popt.grasp import _cone_edges, friction_cone_edges, hull_epsilon, primitive_wrenches, q1_epsilon
 from p2popt.objects import load_object
 from p2popt.problems.power import (
     POWER_PENETRATION_MAX,
@@ -109,6 +109,55 @@ def test_a_refuted_closure_has_q1_below_the_bound():
     assert fc == force_closure(tet, -tet, MU, np.zeros(3))
     p2 = np.array([[1.0, 0, 0], [-1.0, 0, 0]])
     assert np.isnan(force_closure(p2, -p2, MU, np.zeros(3), refute_below=1e-3)["q1"])
+
+
+def test_cone_edges_of_all_contacts_are_each_contacts_bit_for_bit():
+    """The friction-cone edges of every contact made at once are each contact's :func:`friction_cone_edges`
+    bit for bit (signs of zeros too), on random, axis-aligned and threshold normals of any length."""
+    rng = np.random.default_rng(3)
+    for trial in range(2000):
+        normals = rng.normal(size=(int(rng.integers(1, 7)), 3)) * rng.uniform(0.5, 2.0)
+        if trial % 5 == 0:
+            normals[:, rng.integers(0, 3)] = 0.0
+        if trial % 7 == 0:
+            normals[0] = [rng.choice([-1.0, 1.0]) * 0.9, 0.1, 0.3]
+        if trial % 11 == 0:
+            normals[0] = [0.0, 0.0, -1.0]
+        mu = float(rng.uniform(0.2, 0.8))
+        each = np.concatenate([friction_cone_edges(c, mu, 8) for c in normals])
+        at_once = _cone_edges(normals, mu, 8).reshape(-1, 3)
+        assert np.array_equal(each, at_once) and np.array_equal(np.signbit(each), np.signbit(at_once)), trial
+
+
+def test_hull_epsilon_is_the_triangulated_hulls_bit_for_bit():
+    """Q1 from Qhull's merged facets (no triangulation) is Q1 from :class:`scipy.spatial.ConvexHull`'s
+    triangulated facets bit for bit: closures, no closures, flat and degenerate wrench sets, bad input."""
+    from scipy.spatial import ConvexHull
+
+    def triangulated(W):
+        try:
+            return float(max((-ConvexHull(W).equations[:, -1]).min(), 0.0))
+        except Exception:
+            return 0.0
+
+    rng = np.random.default_rng(5)
+    closures = 0
+    for trial in range(200):
+        k = int(rng.integers(2, 7))
+        pts = rng.normal(size=(k, 3))
+        if trial % 4 == 0:
+            pts[:, 2] = 0.0
+            n_in = np.tile([0.0, 0.0, -1.0], (k, 1))
+        else:
+            pts /= np.linalg.norm(pts, axis=1, keepdims=True)
+            n_in = -pts + rng.normal(size=(k, 3)) * 0.3
+        W = primitive_wrenches(pts, n_in, float(rng.uniform(0.2, 0.8)), np.zeros(3), 8, torque_scale=1.0).T
+        q1 = hull_epsilon(W)
+        assert q1 == triangulated(W), trial
+        closures += q1 > 0
+    assert closures > 20
+    for W in (np.zeros((10, 6)), np.ones((3, 6)), np.vstack([np.eye(6), -np.eye(6)]), np.full((8, 6), np.nan)):
+        assert hull_epsilon(W) == triangulated(W)
 
 
 def test_quick_round_checks_give_the_full_checks_verdicts(allegro_sphere_paths, allegro_sphere_grasp):
