@@ -110,6 +110,21 @@ def friction_cone_edges(normal_inward: np.ndarray, mu: float, m: int = 8) -> np.
     return edges / np.linalg.norm(edges, axis=1, keepdims=True)
 
 
+def _cone_edges(normals_inward: np.ndarray, mu: float, m: int) -> np.ndarray:
+    """:func:`friction_cone_edges` of every normal ``(k, 3)`` at once, ``(k, m, 3)``: the same operations on
+    each normal's row (the same values bit for bit), without a Python call per normal.
+    """
+    n = np.array([_unit(c) for c in np.asarray(normals_inward, dtype=float)]).reshape(-1, 3)
+    axes = np.where((np.abs(n[:, 0]) < 0.9)[:, None], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    t1 = np.cross(n, axes)
+    t1 /= np.array([math.sqrt(t.dot(t)) for t in t1])[:, None]  # np.linalg.norm of each row vector
+    t2 = np.cross(n, t1)
+    ang = 2 * np.pi * np.arange(m) / m
+    c, s = np.cos(ang)[None, :, None], np.sin(ang)[None, :, None]
+    edges = n[:, None, :] + mu * (c * t1[:, None, :] + s * t2[:, None, :])
+    return edges / np.linalg.norm(edges, axis=2, keepdims=True)
+
+
 def primitive_wrenches(
     points: np.ndarray,
     normals_inward: np.ndarray,
@@ -125,7 +140,7 @@ def primitive_wrenches(
         raise ValueError(f"{len(points)} points but {len(normals_inward)} normals")
     if len(points) == 0:
         return np.zeros((6, 0))
-    E = np.concatenate([friction_cone_edges(c, mu, m) for c in normals_inward])  # (k m, 3), contact-major
+    E = _cone_edges(normals_inward, mu, m).reshape(-1, 3)  # (k m, 3), contact-major
     r = np.repeat(points - o, m, axis=0)
     return np.concatenate([E, np.cross(r, E) / torque_scale], axis=1).T
 
@@ -155,14 +170,42 @@ def q1_epsilon(
 def hull_epsilon(W: np.ndarray) -> float:
     """Radius of the largest origin-centred ball inside the convex hull of the rows of ``W`` ``(k, 6)``
     (the Ferrari-Canny Q1 of primitive wrenches); 0 when the origin is outside or the hull degenerate.
+
+    The smallest facet offset of Qhull's hull, built as :class:`scipy.spatial.ConvexHull` builds it
+    (option ``Qx`` from 5-D on) but not triangulated: Qhull's triangulation (``Qt``, which
+    ``ConvexHull`` requires) gives each simplex of a merged facet that facet's hyperplane, so the offsets,
+    and Q1, are the same numbers bit for bit, for ~25 % less CPU (a 6-D hull of 32-40 wrenches has
+    1000-1800 triangulated facets).
     """
+    from scipy.spatial import QhullError
+
+    W = np.ascontiguousarray(W, dtype=float)
+    if W.ndim != 2 or W.shape[1] < 2 or not np.isfinite(W).all():
+        return 0.0
+    try:
+        from scipy.spatial._qhull import _Qhull
+    except ImportError:  # scipy's private wrapper moved: the public hull, same offsets
+        return _hull_epsilon_triangulated(W)
+    try:
+        hull = _Qhull(b"i", W, b"Qx" if W.shape[1] >= 5 else b"", required_options=b"")
+    except (QhullError, ValueError):
+        return 0.0
+    try:
+        equations = np.asarray(hull.get_hull_facets()[1])
+    finally:
+        hull.close()
+    # equations: n^T w + d <= 0 inside; distance of origin to facet = -d
+    return float(max((-equations[:, -1]).min(), 0.0))
+
+
+def _hull_epsilon_triangulated(W: np.ndarray) -> float:
+    """:func:`hull_epsilon` from :class:`scipy.spatial.ConvexHull` (its triangulated facets)."""
     from scipy.spatial import ConvexHull, QhullError
 
     try:
         hull = ConvexHull(W)
     except (QhullError, ValueError):
         return 0.0
-    # hull.equations: n^T w + d <= 0 inside; distance of origin to facet = -d
     d = -hull.equations[:, -1]
     return float(max(d.min(), 0.0))
 

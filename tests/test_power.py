@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from p2popt.collision import CollisionWorld, deepest_self_penetration, power_self_pairs, validity_self_pairs
-from p2popt.grasp import hull_epsilon, primitive_wrenches, q1_epsilon
+from p2popt.grasp import _cone_edges, friction_cone_edges, hull_epsilon, primitive_wrenches, q1_epsilon
 from p2popt.objects import load_object
 from p2popt.problems.power import (
     POWER_PENETRATION_MAX,
@@ -111,7 +111,56 @@ def test_a_refuted_closure_has_q1_below_the_bound():
     assert np.isnan(force_closure(p2, -p2, MU, np.zeros(3), refute_below=1e-3)["q1"])
 
 
-def test_quick_round_checks_give_the_full_checks_verdicts(allegro_sphere_paths):
+def test_cone_edges_of_all_contacts_are_each_contacts_bit_for_bit():
+    """The friction-cone edges of every contact made at once are each contact's :func:`friction_cone_edges`
+    bit for bit (signs of zeros too), on random, axis-aligned and threshold normals of any length."""
+    rng = np.random.default_rng(3)
+    for trial in range(2000):
+        normals = rng.normal(size=(int(rng.integers(1, 7)), 3)) * rng.uniform(0.5, 2.0)
+        if trial % 5 == 0:
+            normals[:, rng.integers(0, 3)] = 0.0
+        if trial % 7 == 0:
+            normals[0] = [rng.choice([-1.0, 1.0]) * 0.9, 0.1, 0.3]
+        if trial % 11 == 0:
+            normals[0] = [0.0, 0.0, -1.0]
+        mu = float(rng.uniform(0.2, 0.8))
+        each = np.concatenate([friction_cone_edges(c, mu, 8) for c in normals])
+        at_once = _cone_edges(normals, mu, 8).reshape(-1, 3)
+        assert np.array_equal(each, at_once) and np.array_equal(np.signbit(each), np.signbit(at_once)), trial
+
+
+def test_hull_epsilon_is_the_triangulated_hulls_bit_for_bit():
+    """Q1 from Qhull's merged facets (no triangulation) is Q1 from :class:`scipy.spatial.ConvexHull`'s
+    triangulated facets bit for bit: closures, no closures, flat and degenerate wrench sets, bad input."""
+    from scipy.spatial import ConvexHull
+
+    def triangulated(W):
+        try:
+            return float(max((-ConvexHull(W).equations[:, -1]).min(), 0.0))
+        except Exception:
+            return 0.0
+
+    rng = np.random.default_rng(5)
+    closures = 0
+    for trial in range(200):
+        k = int(rng.integers(2, 7))
+        pts = rng.normal(size=(k, 3))
+        if trial % 4 == 0:
+            pts[:, 2] = 0.0
+            n_in = np.tile([0.0, 0.0, -1.0], (k, 1))
+        else:
+            pts /= np.linalg.norm(pts, axis=1, keepdims=True)
+            n_in = -pts + rng.normal(size=(k, 3)) * 0.3
+        W = primitive_wrenches(pts, n_in, float(rng.uniform(0.2, 0.8)), np.zeros(3), 8, torque_scale=1.0).T
+        q1 = hull_epsilon(W)
+        assert q1 == triangulated(W), trial
+        closures += q1 > 0
+    assert closures > 20
+    for W in (np.zeros((10, 6)), np.ones((3, 6)), np.vstack([np.eye(6), -np.eye(6)]), np.full((8, 6), np.nan)):
+        assert hull_epsilon(W) == triangulated(W)
+
+
+def test_quick_round_checks_give_the_full_checks_verdicts(allegro_sphere_paths, allegro_sphere_grasp):
     """The rounds' quick check (closure refuted by a direction before any hull, Q1 left out where the
     touching fingers or penetration already reject) gives the full check's verdict at every start and
     solved state of 3 starts."""
@@ -119,7 +168,7 @@ def test_quick_round_checks_give_the_full_checks_verdicts(allegro_sphere_paths):
     pb = paths["sqp"]
     for k in range(3):
         gs = pb.initial_guess(k, 0)
-        g = pb.solve_start(k, 0)
+        g = allegro_sphere_grasp("sqp", k)
         for T, q in ((gs.world_T_wrist, gs.q), (g.world_T_wrist, np.array(g.q))):
             full, quick = pb.evaluate(T, q), pb.evaluate(T, q, quick=True)
             assert quick.valid == full.valid, (k, full.reasons, quick.reasons)
@@ -327,11 +376,26 @@ def allegro_sphere_paths(hands):
                        for name in ("ipopt", "sqp")}
 
 
-def test_sqp_power_grasp_passes_the_same_check(allegro_sphere_paths):
+@pytest.fixture(scope="module")
+def allegro_sphere_grasp(allegro_sphere_paths):
+    """``allegro_sphere_grasp(solver, k)``: start ``k`` of seed 0 solved by that path's sphere problem, once per
+    module (a start's solve is deterministic, ``test_sqp_power_same_seed_same_grasp``; the tests only read it)."""
+    _, _, paths = allegro_sphere_paths
+    cache = {}
+
+    def get(solver: str, k: int):
+        if (solver, k) not in cache:
+            cache[(solver, k)] = paths[solver].solve_start(k, 0)
+        return cache[(solver, k)]
+
+    return get
+
+
+def test_sqp_power_grasp_passes_the_same_check(allegro_sphere_paths, allegro_sphere_grasp):
     """A valid grasp of the SQP path re-checked by the IPOPT path's problem (FCL + the real mesh) gets the
     same verdict and figures, and a fresh FCL world with every finger-link pair measures <= 1 mm."""
     hand, obj, paths = allegro_sphere_paths
-    g = paths["sqp"].solve_start(0, seed=0)
+    g = allegro_sphere_grasp("sqp", 0)
     assert g.valid, g.reason
     assert g.status != "not run" and g.iterations > 0  # the DFC NLP ran
     ev = paths["ipopt"].evaluate(g.world_T_wrist, np.array(g.q))
@@ -416,28 +480,30 @@ def test_aimed_starts_put_the_fingertips_nearer_the_object(allegro_sphere_paths)
 
 
 @pytest.mark.slow
-def test_both_paths_find_power_grasps_on_the_same_objects(allegro_sphere_paths):
+def test_both_paths_find_power_grasps_on_the_same_objects(allegro_sphere_paths, allegro_sphere_grasp):
     """Allegro, seed 0, starts 0-3: the SQP path finds a valid power grasp on each object where IPOPT does
     (and IPOPT where the SQP does), the valid counts within 2 of 4 starts."""
     hand, _, paths = allegro_sphere_paths
     for name in ("sphere-60mm", "cube-40mm"):
         n = {}
         for solver in ("ipopt", "sqp"):
-            pb = paths[solver] if name == "sphere-60mm" else PowerGraspProblem(
-                hand, load_object(name), with_options(PowerSettings(), solver=solver))
+            if name == "sphere-60mm":
+                n[solver] = sum(allegro_sphere_grasp(solver, k).valid for k in range(4))
+                continue
+            pb = PowerGraspProblem(hand, load_object(name), with_options(PowerSettings(), solver=solver))
             n[solver] = sum(pb.solve_start(k, 0).valid for k in range(4))
         assert (n["ipopt"] > 0) == (n["sqp"] > 0), (name, n)
         assert abs(n["ipopt"] - n["sqp"]) <= 2, (name, n)
 
 
-def test_a_nan_force_closure_figure_is_not_a_valid_grasp(allegro_sphere_paths, monkeypatch):
+def test_a_nan_force_closure_figure_is_not_a_valid_grasp(allegro_sphere_paths, allegro_sphere_grasp, monkeypatch):
     """The full check rejects a grasp whose Q1 comes out NaN (only the quick round check may leave Q1 out,
     and only where the grasp is already rejected)."""
     import p2popt.problems.power as power_module
 
     _, _, paths = allegro_sphere_paths
     pb = paths["sqp"]
-    g = pb.solve_start(0, seed=0)
+    g = allegro_sphere_grasp("sqp", 0)
     assert g.valid, g.reason
     T, q = g.world_T_wrist, np.array(g.q)
     assert pb.evaluate(T, q).valid and pb.evaluate(T, q, quick=True).valid

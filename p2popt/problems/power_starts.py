@@ -571,22 +571,18 @@ class PowerStarts:
             self._pieces_b = out
         return out
 
-    def _none_deeper(self, f, level: float) -> bool:
-        """Whether no shape of finger ``f``, where the world has it placed, is nearer the object (or the table)
-        than ``level`` [m] (``world.min_distance(shapes, activation=touch) >= level``, ``level <= touch``):
-        FCL asked shape by shape only about the shapes whose lower bound (:meth:`_shape_bounds`) is under
-        ``level``, and no further once one is.
+    def _tip_witnesses(self, names, activation: float) -> dict[str, list]:
+        """Per finger (or ``"palm"``) of ``names``, in that order: the object witnesses of its tip shapes
+        within ``activation`` [m] at the world's placement, in :meth:`~p2popt.collision.CollisionWorld.witnesses`'
+        order (one query for them all: the same witnesses as one per finger).
         """
-        world = self.world
-        shapes = self.hand.shapes_of([f.name])
-        sup = self._support(f)
-        poses = np.array([world.shape_pose(i) for i in shapes])
-        W = np.einsum("pij,pj->pi", poses[sup.slot, :3, :3], sup.local) + poses[sup.slot, :3, 3]
-        lb = self._shape_bounds(W[None], poses[None, :, :3, 3], sup)[0]
-        return all(
-            world.min_distance([shapes[n]], activation=self.settings.touch, table=self.table) >= level
-            for n in np.flatnonzero(lb < level + BOUND_MARGIN).tolist()
-        )
+        tips = {name: self._tip_of[name] for name in names}
+        owner = {i: name for name, shapes in tips.items() for i in shapes}
+        out: dict[str, list] = {name: [] for name in tips}
+        for w in self.world.witnesses(shapes=list(owner), activation=activation, table=False, self_collision=False):
+            if w.other.startswith("object"):
+                out[owner[w.shape]].append(w)
+        return out
 
     def snap_fingers(self, T: np.ndarray, q: np.ndarray) -> np.ndarray:
         """Finger joints ``(nq_fingers,)`` with every fingertip that is between ``touch`` and
@@ -620,9 +616,12 @@ class PowerStarts:
         # every shape at q; a finger that moves places its shapes again (where it ends or back at q), so the
         # world ends placed at the joints returned
         world.set_frame_poses(hand.frame_poses_view(T, q))
+        # every tip's witnesses at q in one query (a finger's own tips are not moved by the fingers before it)
+        first = self._tip_witnesses(hand.fingers, s.snap)
         for f in hand.fingers.values():
             tips, shapes, idx = self._tip_of[f.name], hand.shapes_of([f.name]), np.asarray(f.q_indices)
-            w = nearest(tips)
+            ws = first[f.name]
+            w = min(ws, key=lambda w: w.distance) if ws else None
             if w is None:
                 continue
             if not (s.touch < w.distance <= s.snap or w.distance < -SNAP_DEPTH):
@@ -637,7 +636,8 @@ class PowerStarts:
                 w = nearest(tips)
                 if w is None or -s.touch <= w.distance <= s.touch:
                     break
-            ok = w is not None and -s.touch <= w.distance <= s.touch and self._none_deeper(f, -s.touch)
+            ok = w is not None and -s.touch <= w.distance <= s.touch
+            ok = ok and world.min_distance(shapes, activation=s.touch, table=self.table) >= -s.touch
             if ok:
                 q = qf
             else:  # put the finger back
