@@ -176,6 +176,19 @@ def _s1d(W, i, j, lam):
 
 
 @_jit
+def _keep_nearer(W, cand, n, lam, best):
+    """Copy the weights ``cand`` into ``lam`` when their point is nearer the origin than ``best`` (a
+    squared norm); returns the new best.
+    """
+    vv = _norm2_of(W, cand, n)
+    if vv < best:
+        for m in range(4):
+            lam[m] = cand[m]
+        return vv
+    return best
+
+
+@_jit
 def _edge_into(W, n, i, j, lam, best, tmp):
     """Least-norm point of segment ``W_i W_j`` into ``lam`` (zeros elsewhere) when nearer than
     ``best`` (a squared norm); returns the new best.
@@ -183,12 +196,7 @@ def _edge_into(W, n, i, j, lam, best, tmp):
     for m in range(4):
         tmp[m] = 0.0
     _s1d(W, i, j, tmp)
-    vv = _norm2_of(W, tmp, n)
-    if vv < best:
-        for m in range(4):
-            lam[m] = tmp[m]
-        return vv
-    return best
+    return _keep_nearer(W, tmp, n, lam, best)
 
 
 @_jit
@@ -253,12 +261,7 @@ def _d2(W, i, j):
 @_jit
 def _face_into(W, i, j, k, lam, best, tri, tmp):
     _s2d(W, 4, i, j, k, tri, tmp)
-    vv = _norm2_of(W, tri, 4)
-    if vv < best:
-        for m in range(4):
-            lam[m] = tri[m]
-        return vv
-    return best
+    return _keep_nearer(W, tri, 4, lam, best)
 
 
 @_jit
