@@ -616,33 +616,27 @@ def run_batch(
         if not setup:
             setup.extend((time.perf_counter() - t0, time.process_time() - cpu0))
 
+    from p2popt.parallel import limit_threads
+
+    # one native thread (BLAS, OpenMP) in this process while it solves or builds, restored after, as in its
+    # workers (which, forked inside the limit, inherit it) and the CLI: the builds and solves multiply small
+    # matrices, where more threads only spin on shared cores (the parent's builds of the benchmark's five
+    # precise problems took 0.35 s more CPU with OpenBLAS' two threads)
     try:
         if backend == "dask":
             _run_dask(todo, out, workers, scheduler, done, chunk_starts)
         elif workers == 1 or not todo:
             idle.append(0.0)
-            with _one_thread():
+            with limit_threads(1):
                 for job in todo:
                     done(run_job(job, out))
         else:
-            with _one_thread():
+            with limit_threads(1):
                 interrupted = _run_processes(todo, out, workers, done, chunk_starts, idle, forking)
     except KeyboardInterrupt:
         interrupted = True
     return BatchSummary(tuple(outcomes), interrupted, time.perf_counter() - t0, sum(idle) if idle else None,
                         *(setup or (None, None)))
-
-
-def _one_thread():
-    """A context in which this process's native thread pools (BLAS, OpenMP) run one thread, restored on
-    exit: a process batch's builds and single-process solves multiply small matrices, where more threads
-    only spin on shared cores (the parent's builds of the benchmark's five precise problems took 0.35 s
-    more CPU with OpenBLAS' two threads), as its workers do (the CLI already runs its commands so). The
-    workers forked inside it inherit the limit.
-    """
-    from threadpoolctl import threadpool_limits
-
-    return threadpool_limits(limits=1)
 
 
 def _prebuild(todo: Sequence[BatchJob]) -> None:
@@ -909,7 +903,7 @@ def _run_processes(
             forking()
             if clock[0] is None:  # idle worker time is counted from the first fork
                 clock[0] = time.perf_counter()
-            slot.pool, slot.have = worker_pool(1, inherit_threads=True), frozenset(built)  # see _one_thread
+            slot.pool, slot.have = worker_pool(1, inherit_threads=True), frozenset(built)  # inherit the limit
         try:
             f = slot.pool.submit(fn, *args)
         except BrokenProcessPool as exc:  # the pool broke since the last look: the task joins those in flight

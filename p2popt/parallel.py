@@ -62,11 +62,14 @@ def can_fork() -> bool:
     return sys.platform.startswith("linux") and "fork" in mp.get_all_start_methods()
 
 
-def limit_threads(n: int = 1) -> None:
-    """Limit the native thread pools already loaded in this process (BLAS, OpenMP) to ``n`` threads."""
+def limit_threads(n: int = 1) -> Any:
+    """Limit the native thread pools already loaded in this process (BLAS, OpenMP) to ``n`` threads; returns
+    threadpoolctl's limiter, which as a context manager restores the earlier limits on exit
+    (``with limit_threads(1): ...``; forked workers started inside it inherit the limit).
+    """
     from threadpoolctl import threadpool_limits
 
-    threadpool_limits(limits=n)
+    return threadpool_limits(limits=n)
 
 
 def _worker_init(limit: bool = True) -> None:

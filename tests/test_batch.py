@@ -730,10 +730,10 @@ def test_batch_workers_and_their_parent_run_one_native_thread():
     """A process batch runs one BLAS/OpenMP thread in this process while it runs (restored after), and its
     forked workers inherit that instead of setting it again; workers of a caller that did not limit its
     threads still set one thread."""
-    from p2popt.parallel import worker_pool
+    from p2popt.parallel import limit_threads, worker_pool
 
     before = _thread_counts()
-    with batch._one_thread():
+    with limit_threads(1):  # as run_batch limits itself
         assert set(_thread_counts()) == {1}
         with worker_pool(1, inherit_threads=True) as pool:
             assert set(pool.submit(_thread_counts).result()) == {1}
