@@ -190,6 +190,7 @@ class CollisionWorld:
         self.hand = hand
         self._shape_objs = [fcl.CollisionObject(g, fcl.Transform()) for g in hand_geometries(hand)]
         self._shape_radius = np.array([np.max(np.linalg.norm(s.vertices, axis=1)) for s in hand.shapes])
+        self._shape_radius.setflags(write=False)
         self._pieces = [fcl.CollisionObject(convex_geometry(v, f), fcl.Transform()) for v, f in pieces]
         self._piece_ids = {id(o) for o in self._pieces}
         self._sphere_ids = {id(o) for o, s in zip(self._shape_objs, hand.shapes, strict=True) if s.kind == "sphere"}
@@ -263,6 +264,13 @@ class CollisionWorld:
     @property
     def _shape_center(self) -> np.ndarray:
         return self._at.centre
+
+    @property
+    def shape_radii(self) -> np.ndarray:
+        """Radius [m] ``(n_shapes,)`` of each hand shape's bounding sphere: its vertices' largest distance
+        from the shape frame's origin (read-only: the world's own screening reads it).
+        """
+        return self._shape_radius
 
     @property
     def n_pieces(self) -> int:

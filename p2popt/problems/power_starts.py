@@ -364,7 +364,7 @@ class PowerStarts:
                 others = [i for i, sh in enumerate(hand.shapes) if sh.finger not in ("thumb", "palm")]
                 pairs = tuple((a, b) for a in shapes for b in others)
                 # the pairs' bounding-sphere gaps, so that FCL's pair loop sees only the pairs within touch
-                radius = self._shape_radii()
+                radius = self.world.shape_radii
                 centres_b = np.array([_shape_pose(hand, frames_q, b)[:3, 3] for b in others])
                 reach = radius[shapes][:, None] + radius[others][None, :]
 
@@ -426,16 +426,6 @@ class PowerStarts:
                 lam = lo
             q[idx] = q_open[idx] + lam * (q_closed[idx] - q_open[idx])
         return q
-
-    def _shape_radii(self) -> np.ndarray:
-        """Radius [m] ``(n_shapes,)`` of each hand shape's vertices about its frame origin (the bounding
-        spheres of :class:`~p2popt.collision.CollisionWorld`), made once per problem.
-        """
-        out = self.__dict__.get("_radii")
-        if out is None:
-            out = np.array([float(np.max(np.linalg.norm(sh.vertices, axis=1))) for sh in self.hand.shapes])
-            self._radii = out
-        return out
 
     def _point_jacobian(self, T: np.ndarray, q: np.ndarray, frame_id: int, point: np.ndarray) -> np.ndarray:
         """Jacobian ``(3, nq_fingers)`` [m/rad] of the world position of the point fixed to frame
