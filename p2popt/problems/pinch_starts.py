@@ -354,7 +354,7 @@ class PinchStarts:
         (``None`` when no face qualifies), made once with the starts.
         """
         hull = self._hull
-        normals, areas = np.array(hull.face_normals, dtype=float), np.array(hull.area_faces, dtype=float)
+        normals, areas = self._face_normals, np.array(hull.area_faces, dtype=float)
         if self.table:
             areas = areas * (np.abs(normals[:, 2]) < 0.5)
             if areas.sum() <= 0:
