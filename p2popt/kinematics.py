@@ -291,6 +291,7 @@ class CasadiKinematics:
         for fid, frame in enumerate(model.frames):
             self._frame_ids.setdefault(frame.name, fid)  # first match, like model.getFrameId(name)
         self._cache: tuple | None = None  # (q, snapshot of q, joint placements)
+        self._motion: tuple = (None, {})  # (joint placements, {joint: point_motion's column})
 
     # ------------------------------------------------------------------ frames
     def frame_id(self, name: str) -> int:
@@ -472,6 +473,53 @@ class CasadiKinematics:
         if not cols:
             return kind.zeros(6, 0)
         return ca.horzcat(*[zero if c is None else c for c in cols])
+
+    def point_motion(self, frame: str | int, q: Sym, q_indices: Sequence[int]) -> list[tuple[int, Sym, Sym]]:
+        """How every point fixed on a frame moves with the configuration entries ``q_indices``.
+
+        For a point ``x`` (root coordinates [m]) rigidly attached to ``frame``,
+        ``dx / dq[i] = lin_i + ang_i x`` (cross product), summed over the entries returned for ``i``
+        (a mimic joint adds its own entry for the mimicked one): revolute ``ang = s a``,
+        ``lin = s p_j x a`` (world axis ``a`` and origin ``p_j`` of the joint, ``s`` the mimic
+        multiplier, 1 otherwise), prismatic ``ang = 0``, ``lin = s a``. Entries of ``q`` outside
+        ``q_indices`` (held fixed) and joints not supporting the frame give nothing. The same columns as
+        :meth:`frame_jacobian`, in a form shared by all points of the frame, so that the Jacobian of
+        ``n^T x`` costs one cross product ``x n`` and a dot product per column.
+
+        Returns:
+            ``[(i, lin (3, 1), ang (3, 1) or None)]``: ``ang`` is ``None`` for a prismatic joint.
+
+        Raises:
+            HandError: A joint moving one of ``q_indices`` and supporting the frame is not revolute or
+                prismatic (or a mimic of one): a free flyer's or an unbounded joint's ``q`` entries are not
+                velocities.
+        """
+        fid = self._fid(frame)
+        oMi = self._walk(q)
+        wanted = set(int(i) for i in q_indices)
+        out: list[tuple[int, Sym, Sym]] = []
+        for j in self._supports[self.model.frames[fid].parentJoint]:
+            jt = self._joints[j]
+            if jt.kind == "constant":
+                continue
+            width = 7 if jt.kind == "free_flyer" else 2 if jt.kind == "unbounded" else 1
+            if not wanted.intersection(range(jt.idx_q, jt.idx_q + width)):
+                continue
+            if jt.kind not in ("revolute", "prismatic"):
+                raise HandError(
+                    f"joint '{jt.name}' ({jt.kind}) moves q[{jt.idx_q}]: point_motion needs revolute or prismatic joints"
+                )
+            if self._motion[0] is not oMi:  # the columns of one walk are shared by all its frames
+                self._motion = (oMi, {})
+            columns = self._motion[1]
+            if j not in columns:
+                R_j, p_j = oMi[j]
+                a = ca.mtimes(R_j, ca.DM(jt.axis))
+                if jt.scaling != 1.0:
+                    a = jt.scaling * a
+                columns[j] = (jt.idx_q, a, None) if jt.kind == "prismatic" else (jt.idx_q, ca.cross(p_j, a), a)
+            out.append(columns[j])
+        return out
 
     # ------------------------------------------------------------------ compiled functions
     def _output_names(self, prefixes: Sequence[str], fids: Sequence[int]) -> list[str]:

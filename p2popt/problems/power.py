@@ -47,12 +47,13 @@ import numpy as np
 
 from p2popt import tol
 from p2popt.collision import CollisionWorld, deepest_self_penetration, power_self_pairs, validity_self_pairs
-from p2popt.errors import BadInputError
+from p2popt.errors import BadInputError, HandError
 from p2popt.grasp import e_precise, hull_epsilon, primitive_wrenches, wrench_residual
 from p2popt.hands.model import Hand
 from p2popt.kinematics import CasadiKinematics
 from p2popt.objects import GraspObject
 from p2popt.problems.core import Evaluation
+from p2popt.problems.motion import FrameMotion
 from p2popt.problems.params import ParamPack
 from p2popt.problems.power_starts import PowerGuess, PowerStarts
 from p2popt.problems.rotation import cayley, cayley_np
@@ -73,6 +74,9 @@ from p2popt.problems.witness import MM, WitnessRows, margin_bound
 from p2popt.results import Contact, Grasp, GraspMetrics, SolveResult, quat_wxyz_from_matrix
 from p2popt.surface import SmoothPolytopeSDF, local_sdf_expr, select_planes
 
+#: How the power NLP's first derivatives are formed (:class:`~p2popt.problems.motion.FrameMotion`'s chain
+#: rule): part of the compiled copies' cache key, change it when that code changes.
+DERIVATIVES_FORM = "power-frame-motion-1"
 #: Validity bound of a power grasp's penetration [m].
 POWER_PENETRATION_MAX = tol.POWER_PENETRATION_MAX
 #: Default lower bound of a force-closure grasp's Q1 (torques scaled by the largest contact radius).
@@ -284,11 +288,25 @@ class PowerGraspProblem(PowerStarts):
             Rf, pf = placements[fid]
             return ca.mtimes(R, ca.mtimes(Rf, v) + pf) + t
 
-        xs, cs, phis, align, align_r = [], [], [], 0, []
+        # the objective, the contact rows and the residuals depend on the configuration only through the
+        # contact points xk and pad normals n_k (and q, w, slack directly): built on symbols for those, so
+        # that their first derivatives are formed by the chain rule (FrameMotion; the smooth distance's
+        # 3-input Jacobian once per contact) instead of by AD over x, then the symbols are substituted
+        Y = [ca.SX.sym(f"y{k}", 3) for k in range(n_c)]  # contact points (world) [m]
+        N = [ca.SX.sym(f"n{k}", 3) for k in range(n_c)]  # pad normals (world)
+        S = [ca.SX.sym(f"s{k}", 4) for k in range(n_c)]  # smooth distance phi [m] and inward normal c
+        JS = [ca.SX.sym(f"js{k}", 4, 3) for k in range(n_c)]  # d(phi, c)/dy
+        subs: list[ca.SX] = []  # what each symbol stands for, in x
         for k, (_, _, fid, point, normal) in enumerate(self.specs):
+            y = ca.SX.sym("y", 3)
+            phi_y, c_y = local_sdf_expr(y, P_A[k], P_b[k], s.surface.sharpness)
+            sdf_y = ca.vertcat(phi_y, c_y)
             xk = world_point(fid, ca.DM(point))
-            phi, c = local_sdf_expr(xk, P_A[k], P_b[k], s.surface.sharpness)
-            n_pad = ca.mtimes(ca.mtimes(R, placements[fid][0]), ca.DM(normal))
+            sdf_x, jac_x = ca.substitute([sdf_y, ca.jacobian(sdf_y, y)], [y], [xk])
+            subs += [xk, ca.mtimes(ca.mtimes(R, placements[fid][0]), ca.DM(normal)), sdf_x, jac_x]
+        xs, cs, phis, align, align_r = [], [], [], 0, []
+        for k in range(n_c):
+            xk, n_pad, phi, c = Y[k], N[k], S[k][0], S[k][1:4]
             xs.append(xk)
             cs.append(c)
             phis.append(phi)
@@ -311,17 +329,45 @@ class PowerGraspProblem(PowerStarts):
             np.sqrt(s.w_reg) * (q - P_qref),
             np.sqrt(s.w_reg) * w,
         )
-        g_slots = self.witness_rows.rows(*P_wit, world_point)
-        self.n_contacts = n_c
         # rows in millimetres (with metre rows IPOPT's gradient scaling stops these rounds early: allegro
         # on a 60 mm box 3 of 10 valid starts instead of 9); elastic contact rows: phi [mm] - slack <= upper
         # band, slack >= 0 costs w_slack per mm (an exact L1 penalty): every round is feasible even when a
         # pad starts centimetres away
-        g = ca.vertcat(*[p * MM for p in phis], *[p * MM - slack[k] for k, p in enumerate(phis)], *g_slots)
-        self.nlp = NLP("power", x, P.vector(), f, g, row_unit=MM, residual=residual)
+        contact_rows = ca.vertcat(*[p * MM for p in phis], *[p * MM - slack[k] for k, p in enumerate(phis)])
+        model = ca.vertcat(f, contact_rows, residual)
+        symbols = [v for k in range(n_c) for v in (Y[k], N[k], S[k], JS[k])]
+        try:
+            motion = FrameMotion(kin, q_model, nqf, frames, t, w, P_R0, R, x.numel())
+        except HandError:  # a joint the chain rule does not cover: automatic differentiation
+            motion = None
+        if motion is not None:
+            J = ca.jacobian(model, x)
+            for k, (_, _, fid, _, _) in enumerate(self.specs):
+                A_y = ca.jacobian(model, Y[k]) + ca.mtimes(ca.jacobian(model, S[k]), JS[k])
+                J += motion.point(fid, A_y, Y[k]) + motion.direction(fid, ca.jacobian(model, N[k]), N[k])
+            model, J = ca.substitute([model, J], symbols, subs)
+        else:
+            model = ca.substitute([model], symbols, subs)[0]
+        f, contact_rows, residual = model[0], model[1 : 1 + 2 * n_c], model[1 + 2 * n_c :]
+        self.n_contacts = n_c
+        derivatives = None
+        if motion is not None:
+            g_slots, jac_slots = self.witness_rows.rows_and_jacobian(*P_wit, world_point, motion.point)
+            derivatives = {
+                "grad_f": J[0, :].T,
+                "jac_g": ca.vertcat(J[1 : 1 + 2 * n_c, :], *jac_slots),
+                "jac_residual": J[1 + 2 * n_c :, :],
+            }
+        else:
+            g_slots = self.witness_rows.rows(*P_wit, world_point)
+        g = ca.vertcat(contact_rows, *g_slots)
+        self.nlp = NLP(
+            "power", x, P.vector(), f, g, row_unit=MM, residual=residual, derivatives=derivatives,
+            derivatives_form=DERIVATIVES_FORM,
+        )  # fmt: skip
         self.solver = make_solver(self.nlp, s.solver)
         # the contact rows alone, through the function's zero-copy buffer (a round's start slacks)
-        phi_rows = ca.vertcat(*[p * MM for p in phis])
+        phi_rows = contact_rows[:n_c]
         self._phi_fn = Buffered(ca.Function("power_phi", [x, P.vector()], [phi_rows]))
         self.nx = 6 + nqf + n_c
         # the finger joints keep joint_margin from their limits (where the range allows 4 margins): a grasp

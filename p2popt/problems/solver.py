@@ -21,7 +21,7 @@ imported on first use).
 from __future__ import annotations
 
 import importlib
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -50,6 +50,13 @@ class NLP:
             plus terms affine in ``x``:
             the SQP backend's Gauss-Newton model ``2 J_r^T J_r`` of the Hessian uses them
             (``SolverOptions(sqp_hessian="gauss-newton")``); IPOPT ignores them.
+        derivatives: optional first derivatives formed by the problem (for example by the chain rule
+            through its kinematics, far smaller expressions than automatic differentiation over ``x``
+            gives): ``{"grad_f": (n_x, 1), "jac_g": (n_g, n_x), "jac_residual": (n_r, n_x)}``, the exact
+            derivatives of ``f``, ``g`` and ``residual`` (to round-off). The SQP backend uses them
+            instead of its own; IPOPT ignores them.
+        derivatives_form: a name and version of how ``derivatives`` are formed (part of the compiled
+            copies' cache key: change it when that code changes).
     """
 
     name: str
@@ -59,6 +66,8 @@ class NLP:
     g: ca.SX
     row_unit: float = 1.0
     residual: ca.SX | None = None
+    derivatives: Mapping[str, ca.SX] | None = None
+    derivatives_form: str = ""
 
     def as_dict(self) -> dict:
         """CasADi's ``{"x", "p", "f", "g"}`` dictionary."""

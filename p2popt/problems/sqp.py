@@ -465,17 +465,23 @@ class SqpSolver:
         self.nx, self.ng, self.np = int(x.numel()), int(g.numel()), int(p.numel())
         lam = type(x).sym("lam_g", self.ng)
         residual = getattr(self.nlp, "residual", None)
+        # first derivatives the problem formed itself (the chain rule through its kinematics), else AD
+        given = getattr(self.nlp, "derivatives", None) or {}
         self.gauss_newton = self.settings.hessian == "gauss-newton" and residual is not None
         if self.gauss_newton:
-            hess = ca.jacobian(residual, x)  # the model 2 J^T J is formed in numpy (_hessian)
+            # the model 2 J^T J is formed in numpy (_hessian)
+            hess = given["jac_residual"] if "jac_residual" in given else ca.jacobian(residual, x)
         else:
             lagrangian = f + ca.dot(lam, g) if self.ng else f
             hess = ca.hessian(lagrangian, x)[0]
+        grad_f = given["grad_f"] if "grad_f" in given else ca.gradient(f, x)
+        jac_g = given["jac_g"] if "jac_g" in given else ca.jacobian(g, x)
+        self._form = getattr(self.nlp, "derivatives_form", "") if given else ""
         opts = dict(function_options or {})
         self.derivatives = ca.Function(
             f"{name}_derivatives",
             [x, p, lam],
-            [f, ca.gradient(f, x), g, ca.densify(ca.jacobian(g, x)), ca.densify(hess)],
+            [f, grad_f, g, ca.densify(jac_g), ca.densify(hess)],
             ["x", "p", "lam_g"],
             ["f", "grad_f", "g", "jac_g", "hess_l"],
             opts,
@@ -519,7 +525,8 @@ class SqpSolver:
             source = ca.Function("key", [x, p], [f, g, residual if residual is not None else ca.DM(0, 1)])
             d = self.derivatives
             self._key = "\n".join([
-                _DERIVATIVES_FORM, d.name(), "gauss-newton" if self.gauss_newton else "exact",
+                _DERIVATIVES_FORM, *([self._form] if self._form else []), d.name(),
+                "gauss-newton" if self.gauss_newton else "exact",
                 str(d.n_instructions()), *(d.sparsity_out(i).serialize() for i in range(d.n_out())),
                 source.serialize(),
             ])  # fmt: skip

@@ -70,6 +70,33 @@ class WitnessRows:
             out.append(ca.dot(nrm, gap) * self.unit)
         return out
 
+    def rows_and_jacobian(
+        self,
+        P_plain: ca.SX,
+        P_self: ca.SX,
+        world_point: Callable[[int, ca.SX], ca.SX],
+        point_jacobian: Callable[[int, ca.SX, ca.SX], ca.SX],
+    ) -> tuple[list[ca.SX], list[ca.SX]]:
+        """:meth:`rows` (the same expressions) and their Jacobian rows ``(1, n_x)``, given
+        ``point_jacobian(frame_id, a (1, 3), P (3, 1))`` = ``a dP/dx`` for a point ``P`` fixed on that frame
+        (:meth:`~p2popt.problems.motion.FrameMotion.point`).
+        """
+        shapes = self.hand.shapes
+        rows, jac = [], []
+        for (i, _), c in self.plain.items():
+            v, nrm, off = P_plain[0:3, c], P_plain[3:6, c], P_plain[6, c]
+            fid = shapes[i].frame_id
+            p = world_point(fid, v)
+            rows.append((ca.dot(nrm, p) - off) * self.unit)
+            jac.append(point_jacobian(fid, self.unit * nrm.T, p))
+        for (a, b), c in self.pairs.items():
+            va, vb, nrm = P_self[0:3, c], P_self[3:6, c], P_self[6:9, c]
+            fa, fb = shapes[a].frame_id, shapes[b].frame_id
+            pa, pb = world_point(fa, va), world_point(fb, vb)
+            rows.append(ca.dot(nrm, pa - pb) * self.unit)
+            jac.append(point_jacobian(fa, self.unit * nrm.T, pa) - point_jacobian(fb, self.unit * nrm.T, pb))
+        return rows, jac
+
     def fill(
         self,
         frames: Sequence[np.ndarray],
