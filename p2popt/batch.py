@@ -283,7 +283,7 @@ MIN_CHUNK_STARTS = 4
 #: cylinder-30x80mm 320 -> 189 ms) for ~9.5 CPU-s. The compile runs in the parent before the workers
 #: start, so on 2 workers its wall time counts double against savings spread over both: break-even
 #: ~2,600-3,300 precise starts (budget 36 each) and ~150-240 power starts (budget 96 each).
-COMPILE_MIN_ITERATIONS = {"precise": 100_000, "power": 20_000}
+COMPILE_MIN_ITERATIONS = {"precise": 20_000, "power": 20_000}
 #: Starts of problems with a ``use_collision_kernels`` method (power grasps) from which a process batch loads
 #: the compiled convex-distance kernels (:mod:`p2popt.convex_distance`) in the parent before forking, and
 #: every problem built in the batch's processes then screens its collision queries with them (the results

@@ -99,10 +99,36 @@ def local_sdf_expr(x: ca.SX, A: ca.SX, b: ca.SX, sharpness: float) -> tuple[ca.S
         ``(phi, c)``: the Boltzmann smooth maximum of ``A x - b`` and the inward unit normal
         ``c = -grad phi / ||grad phi||`` (module docstring).
     """
+    phi, c, _ = _local_sdf_parts(x, A, b, sharpness)
+    return phi, c
+
+
+def _local_sdf_parts(x: ca.SX, A: ca.SX, b: ca.SX, k: float) -> tuple[ca.SX, ca.SX, tuple]:
     d = ca.mtimes(A, x) - b
-    phi, w = _boltzmann_expr(d, sharpness)
-    grad = ca.mtimes(A.T, w * (1.0 + sharpness * (d - phi)))
-    return phi, -grad / ca.sqrt(ca.sumsqr(grad) + 1e-12)
+    phi, w = _boltzmann_expr(d, k)
+    u = w * (1.0 + k * (d - phi))
+    grad = ca.mtimes(A.T, u)
+    norm = ca.sqrt(ca.sumsqr(grad) + 1e-12)
+    return phi, -grad / norm, (d, phi, w, u, grad, norm)
+
+
+def local_sdf_jacobian_expr(x: ca.SX, A: ca.SX, b: ca.SX, sharpness: float) -> tuple[ca.SX, ca.SX, ca.SX]:
+    """:func:`local_sdf_expr` (the same expressions) and the Jacobian ``(4, 3)`` of ``(phi, c)``
+    with respect to ``x``, in closed form (exact; a third of the operations automatic
+    differentiation gives for 48 planes).
+
+    With ``d_i = a_i^T x - b_i``, the weights ``s_i``, ``g = grad phi = sum_i s_i (1 + k (d_i - phi)) a_i``
+    and ``abar = sum_i s_i a_i``: ``d phi/dx = g^T``, the Hessian
+    ``H = k (sum_i s_i (2 + k (d_i - phi)) a_i a_i^T - g abar^T - abar g^T)`` (the shift ``m`` cancels)
+    and, with ``n = sqrt(||g||^2 + 1e-12)``, ``dc/dx = -(I - g g^T / n^2) H / n``.
+    """
+    k = sharpness
+    phi, c, (d, _, w, u, grad, norm) = _local_sdf_parts(x, A, b, k)
+    beta = u + w  # s_i (2 + k (d_i - phi))
+    abar = ca.mtimes(A.T, w)
+    H = k * (ca.mtimes(A.T, ca.mtimes(ca.diag(beta), A)) - ca.mtimes(grad, abar.T) - ca.mtimes(abar, grad.T))
+    P = (ca.SX.eye(3) - ca.mtimes(grad, grad.T) / (norm * norm)) / norm
+    return phi, c, ca.vertcat(grad.T, -ca.mtimes(P, H))
 
 
 def _boltzmann(d: np.ndarray, k: float) -> np.ndarray:

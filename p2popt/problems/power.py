@@ -72,7 +72,7 @@ from p2popt.problems.sqp import Buffered
 from p2popt.problems.starts import failure_summary, solve_starts
 from p2popt.problems.witness import MM, WitnessRows, margin_bound
 from p2popt.results import Contact, Grasp, GraspMetrics, SolveResult, quat_wxyz_from_matrix
-from p2popt.surface import SmoothPolytopeSDF, local_sdf_expr, select_planes
+from p2popt.surface import SmoothPolytopeSDF, local_sdf_jacobian_expr, select_planes
 
 #: How the power NLP's first derivatives are formed (:class:`~p2popt.problems.motion.FrameMotion`'s chain
 #: rule): part of the compiled copies' cache key, change it when that code changes.
@@ -298,12 +298,9 @@ class PowerGraspProblem(PowerStarts):
         JS = [ca.SX.sym(f"js{k}", 4, 3) for k in range(n_c)]  # d(phi, c)/dy
         subs: list[ca.SX] = []  # what each symbol stands for, in x
         for k, (_, _, fid, point, normal) in enumerate(self.specs):
-            y = ca.SX.sym("y", 3)
-            phi_y, c_y = local_sdf_expr(y, P_A[k], P_b[k], s.surface.sharpness)
-            sdf_y = ca.vertcat(phi_y, c_y)
             xk = world_point(fid, ca.DM(point))
-            sdf_x, jac_x = ca.substitute([sdf_y, ca.jacobian(sdf_y, y)], [y], [xk])
-            subs += [xk, ca.mtimes(ca.mtimes(R, placements[fid][0]), ca.DM(normal)), sdf_x, jac_x]
+            phi, c, jac = local_sdf_jacobian_expr(xk, P_A[k], P_b[k], s.surface.sharpness)
+            subs += [xk, ca.mtimes(ca.mtimes(R, placements[fid][0]), ca.DM(normal)), ca.vertcat(phi, c), jac]
         xs, cs, phis, align, align_r = [], [], [], 0, []
         for k in range(n_c):
             xk, n_pad, phi, c = Y[k], N[k], S[k][0], S[k][1:4]

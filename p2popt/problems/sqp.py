@@ -247,11 +247,13 @@ def sqp_settings(options=None, row_unit: float = 1.0) -> SqpSettings:
 #: IEEE arithmetic is kept: no fast-math, and ``-ffp-contract=off`` forbids fusing ``a * b + c`` into
 #: one multiply-add (clang does it at any ``-O`` by default, GCC from ``-O2`` on targets with FMA), so
 #: the outputs are the virtual machine's bit for bit with any C compiler.
-COMPILE_FLAGS = ("-O1", "-ffp-contract=off", "-shared", "-fPIC")
+COMPILE_FLAGS = ("-O1", "-fno-tree-dominator-opts", "-ffp-contract=off", "-shared", "-fPIC")
 #: Flags of copies made by earlier versions: loaded from the cache when it has no copy with
 #: :data:`COMPILE_FLAGS` and nothing is to be compiled (the same outputs with GCC, which does not
 #: contract at these levels; slower at ``-O0``).
-EARLIER_COMPILE_FLAGS = (("-O1", "-shared", "-fPIC"), ("-O0", "-shared", "-fPIC"))
+EARLIER_COMPILE_FLAGS = (
+    ("-O1", "-ffp-contract=off", "-shared", "-fPIC"), ("-O1", "-shared", "-fPIC"), ("-O0", "-shared", "-fPIC")
+)
 
 
 #: Version of the way :class:`SqpSolver` forms its derivative function (part of the compiled
