@@ -507,7 +507,8 @@ class CasadiKinematics:
                 continue
             if jt.kind not in ("revolute", "prismatic"):
                 raise HandError(
-                    f"joint '{jt.name}' ({jt.kind}) moves q[{jt.idx_q}]: point_motion needs revolute or prismatic joints"
+                    f"joint '{jt.name}' ({jt.kind}) moves q[{jt.idx_q}]: point_motion needs revolute or "
+                    "prismatic joints"
                 )
             if self._motion[0] is not oMi:  # the columns of one walk are shared by all its frames
                 self._motion = (oMi, {})

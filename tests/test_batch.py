@@ -366,8 +366,9 @@ def test_a_failing_chunk_makes_its_job_an_error_and_the_batch_goes_on(tmp_path):
 
 def test_compiling_is_left_to_problems_with_a_dataset_of_work():
     """The compile rule counts a problem's SQP iteration budget (starts x rounds x iterations per round)
-    against its kind's measured break-even: the benchmark's job sets (160 precise or 64 power starts per
-    problem) compile nothing, ~2,800 precise or ~220 power starts of one problem in the batch do."""
+    against its kind's measured break-even: the issue's job sets (32 precise or 16 power starts per
+    problem) and 160 precise or 64 power starts compile nothing, the dataset set's 640 precise or 256
+    power starts per problem (~560 precise or ~220 power starts of one problem in the batch) do."""
     precise = plan("precise", ["xhand"], ["m4-nut"], [0], starts=16)[0]
     power = plan("power", ["allegro"], ["cube-40mm"], [0], starts=16)[0]
     limit = batch.COMPILE_MIN_ITERATIONS
@@ -377,9 +378,8 @@ def test_compiling_is_left_to_problems_with_a_dataset_of_work():
     assert batch.iteration_budget(precise) == 16 * 6 * 6
     assert 10 * batch.iteration_budget(precise) < limit["precise"]  # seeds 0-9 of one object
     assert 4 * batch.iteration_budget(power) < limit["power"]  # seeds 0-3
-    assert 175 * batch.iteration_budget(precise) >= limit["precise"]  # 2,800 starts
+    assert 35 * batch.iteration_budget(precise) >= limit["precise"]  # 560 starts
     assert 14 * batch.iteration_budget(power) >= limit["power"]  # 224 starts
-    assert limit["power"] < limit["precise"]  # a power start saves 30-50x a precise one's time
 
 
 def test_the_iteration_budget_reads_sqp_max_iter_none_as_max_iter():

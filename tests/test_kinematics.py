@@ -277,6 +277,41 @@ def test_jacobian_linear_part_is_position_derivative() -> None:
             np.testing.assert_allclose(omega, J0[3:, i], atol=1e-8)
 
 
+def test_point_motion_is_the_derivative_of_every_point_on_the_frame(tmp_path: Path) -> None:
+    """``point_motion``'s columns: ``dx/dq_i = sum (lin + ang x x)`` for points fixed on a frame moved by
+    revolute and prismatic joints and their mimics (a3 mimics a1, a4 mimics a2): central differences of
+    the placement, three points per frame; the continuous branch's entries are refused."""
+    model = _load("inline", False, tmp_path)
+    kin = CasadiKinematics(model)
+    q = ca.SX.sym("q", kin.nq)
+    idx = [model.joints[model.getJointId(n)].idx_q for n in ("a1", "a2", "a5")]
+    for frame in ("a_tip", "a4_link", "a2_link"):
+        cols = kin.point_motion(frame, q, idx)
+        assert {i for i, _, _ in cols} <= set(idx)
+        motion = ca.Function("m", [q], [ca.horzcat(*[c[1] for c in cols]),
+                                        ca.horzcat(*[c[2] if c[2] is not None else ca.DM.zeros(3) for c in cols])])
+        fk = kin.functions([frame])
+        rng = np.random.default_rng(3)
+        h = 1e-6
+        for q0 in random_configurations(model, 5, rng).T:
+            L, W = (np.asarray(a) for a in motion(q0))
+            R0, p0 = (np.asarray(a) for a in fk(q0))
+            for v in rng.normal(scale=0.02, size=(3, 3)):
+                x0 = R0 @ v + p0.ravel()
+                for i in idx:
+                    dq = np.zeros(kin.nq)
+                    dq[i] = h
+                    Rp, pp = (np.asarray(a) for a in fk(q0 + dq))
+                    Rm, pm = (np.asarray(a) for a in fk(q0 - dq))
+                    fd = ((Rp - Rm) @ v + (pp - pm).ravel()) / (2 * h)
+                    mine = sum(L[:, k] + np.cross(W[:, k], x0) for k, c in enumerate(cols) if c[0] == i)
+                    np.testing.assert_allclose(mine if cols else 0.0, fd, atol=1e-8)
+    b1 = model.joints[model.getJointId("b1")].idx_q
+    with pytest.raises(HandError, match="revolute or prismatic"):
+        kin.point_motion("b_tip", q, [b1])
+    assert kin.point_motion("a_tip", q, [b1]) == []  # an entry that does not move the frame
+
+
 def test_mx_and_sx_agree(tmp_path: Path) -> None:
     model = _load("inline", True, tmp_path)
     kin = CasadiKinematics(model)

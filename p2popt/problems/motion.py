@@ -88,7 +88,8 @@ class FrameMotion:
 
     def point(self, fid: int, A: ca.SX, P: ca.SX) -> ca.SX:
         """``(m, n_x)``: ``A dP/dx`` for the point ``P`` ``(3, 1)`` fixed on frame ``fid`` and ``A = dh/dP``
-        ``(m, 3)``: ``A L_f + (-A [P - t]x) W_f``."""
+        ``(m, 3)``: ``A L_f + (-A [P - t]x) W_f``.
+        """
         return ca.mtimes(A, self.L[fid]) - ca.mtimes(ca.mtimes(A, ca.skew(P - self.t)), self.W[fid])
 
     def direction(self, fid: int, A: ca.SX, n: ca.SX) -> ca.SX:
