@@ -92,6 +92,7 @@ class JobSet:
     scale: str = "issue"
     chunk_starts: int | None = None
     compile_in_parent: bool = False
+    settings: tuple = ()  # non-default problem settings ((name, value), ...)
 
 
 def _compiled_copies(cache: Path) -> set[Path]:
@@ -123,7 +124,7 @@ def run(js: JobSet, t_start: float) -> dict:
         cache = Path(tempfile.gettempdir()) / "p2popt-no-cache"
     cached = _compiled_copies(cache)
     jobs = plan(js.problem, [js.hand], js.objects, js.seeds, starts=js.starts, trajectories=js.trajectories,
-                solver=js.solver)  # imports the problem's modules
+                solver=js.solver, settings=tuple(tuple(kv) for kv in js.settings))  # imports the problem's modules
     if js.compile_in_parent:  # the compile rule's copies compiled in the parent, before it feeds more workers
         batch.BACKGROUND_COMPILES = False
     t_setup, cpu_setup0 = time.perf_counter(), _cpu()
@@ -234,6 +235,8 @@ def main() -> None:
     ap.add_argument("--json", default=None, help="also write the figures here")
     ap.add_argument("--trajectories", action="store_true",
                     help="also run every solver's jobs with trajectories on and print what they cost")
+    ap.add_argument("--power-derivatives", choices=("ad", "chain"), default=None,
+                    help="the power problem's PowerSettings.derivatives (default: its default, 'ad')")
     args = ap.parse_args()
     solvers = [s.strip() for s in args.solvers.split(",") if s.strip()]
     problems = [p.strip() for p in args.problems.split(",") if p.strip()]
@@ -270,7 +273,10 @@ def main() -> None:
             for problem in problems:
                 hand, objects, seeds, starts = cases[(scale, problem)]
                 for solver in solvers if scale == "issue" else dataset_solvers:
-                    js = JobSet(problem, hand, objects, seeds, starts, solver, args.workers, scale=scale)
+                    chain = problem == "power" and args.power_derivatives
+                    extra = (("derivatives", args.power_derivatives),) if chain else ()
+                    js = JobSet(problem, hand, objects, seeds, starts, solver, args.workers, scale=scale,
+                                settings=extra)
                     r = fresh(js)
                     rows.append(r)
                     if args.compile_in_parent:

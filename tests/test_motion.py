@@ -9,7 +9,7 @@ import pytest
 
 from p2popt.hands import load_hand
 from p2popt.objects import load_object
-from p2popt.problems.power import PowerGraspProblem
+from p2popt.problems.power import PowerGraspProblem, PowerSettings
 from p2popt.problems.rotation import cayley_np
 from p2popt.surface import local_sdf_expr, local_sdf_jacobian_expr
 
@@ -49,7 +49,7 @@ def test_the_power_nlps_derivatives_are_automatic_differentiations_with_fewer_op
     """The power NLP's given ``grad_f``, ``jac_g`` and ``jac_residual`` (the chain rule through the frames'
     motion) equal CasADi's AD of its ``f``, ``g`` and ``residual`` to round-off at random configurations,
     wrist rotations and parameters, and the SQP's derivative function is less than half as large."""
-    problem = PowerGraspProblem(load_hand("allegro"), load_object(obj))
+    problem = PowerGraspProblem(load_hand("allegro"), load_object(obj), PowerSettings(derivatives="chain"))
     nlp, solver = problem.nlp, problem.solver
     x, p = nlp.x, nlp.p
     given = nlp.derivatives
@@ -68,3 +68,15 @@ def test_the_power_nlps_derivatives_are_automatic_differentiations_with_fewer_op
     lam = ca.SX.sym("lam", nlp.n_g)
     ad = ca.Function("ad", [x, p, lam], [nlp.f, grad, nlp.g, ca.densify(jac), ca.densify(jac_r)])
     assert solver.derivatives.n_instructions() < 0.5 * ad.n_instructions()
+
+
+def test_automatic_differentiation_is_the_default_and_a_bad_choice_is_refused() -> None:
+    """The default builds no given derivatives (the SQP differentiates, as before); an unknown choice is
+    a one-line error naming the valid ones."""
+    from p2popt.errors import BadInputError
+
+    assert PowerSettings().derivatives == "ad"
+    problem = PowerGraspProblem(load_hand("allegro"), load_object("cube-40mm"))
+    assert problem.nlp.derivatives is None
+    with pytest.raises(BadInputError, match="'ad', 'chain'"):
+        PowerSettings(derivatives="numeric")

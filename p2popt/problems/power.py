@@ -72,7 +72,7 @@ from p2popt.problems.sqp import Buffered
 from p2popt.problems.starts import failure_summary, solve_starts
 from p2popt.problems.witness import MM, WitnessRows, margin_bound
 from p2popt.results import Contact, Grasp, GraspMetrics, SolveResult, quat_wxyz_from_matrix
-from p2popt.surface import SmoothPolytopeSDF, local_sdf_jacobian_expr, select_planes
+from p2popt.surface import SmoothPolytopeSDF, local_sdf_expr, local_sdf_jacobian_expr, select_planes
 
 #: How the power NLP's first derivatives are formed (:class:`~p2popt.problems.motion.FrameMotion`'s chain
 #: rule): part of the compiled copies' cache key, change it when that code changes.
@@ -139,6 +139,12 @@ class PowerSettings:
             rad gave 162 instead of 153 of 192 benchmark starts (seeds 0-3) valid after the squeeze, 169
             instead of 156 on seeds 4-7 (0.1 rad: fewer on the cylinder, the wrap needs the range).
         solver: NLP solver options (:data:`POWER_SOLVER`).
+        derivatives: how the SQP's first derivatives are formed: ``ad`` (CasADi's automatic
+            differentiation over the variables) or ``chain`` (the chain rule through the frames' motion,
+            :mod:`p2popt.problems.motion`, and the smooth distance's closed-form Jacobian: the same
+            derivatives to round-off in a function a half (6 planes) to a quarter (48 planes) the size,
+            whose compiled copies cost a third of the compiler's CPU; its round-off moves seeded starts:
+            docs/throughput.md, "The power derivatives by the chain rule").
         trust: per-round trust region.
         margins: lower bounds of the linearised distances.
         surface: smooth signed-distance model at the contacts.
@@ -162,6 +168,7 @@ class PowerSettings:
     snap: float = 5e-3
     joint_margin: float = 0.05
     solver: SolverOptions = POWER_SOLVER
+    derivatives: str = "ad"
     trust: TrustRegion = TrustRegion(translation=8e-3, rotation=0.15, joint=0.3)
     margins: Margins = Margins(object=-0.2e-3, table=0.0, self_collision=0.0, activation=0.02)
     surface: SurfaceModel = SurfaceModel(contact_band=(-0.2e-3, 0.4e-3))
@@ -189,6 +196,7 @@ class PowerSettings:
             check_number(o, f"standoffs[{k}]", v, 0.0, 0.2, unit="m")
         check_number(o, "touch", self.touch, 0.0, 0.05, low_open=True, unit="m")
         check_choice(o, "closing", self.closing, ("aimed", "fist"))
+        check_choice(o, "derivatives", self.derivatives, ("ad", "chain"))
         check_number(o, "snap", self.snap, 0.0, 0.05, unit="m")
         check_number(o, "joint_margin", self.joint_margin, 0.0, 0.5, unit="rad")
         for name, kind in (
@@ -288,27 +296,65 @@ class PowerGraspProblem(PowerStarts):
             Rf, pf = placements[fid]
             return ca.mtimes(R, ca.mtimes(Rf, v) + pf) + t
 
-        # the objective, the contact rows and the residuals depend on the configuration only through the
-        # contact points xk and pad normals n_k (and q, w, slack directly): built on symbols for those, so
-        # that their first derivatives are formed by the chain rule (FrameMotion; the smooth distance's
-        # 3-input Jacobian once per contact) instead of by AD over x, then the symbols are substituted
-        Y = [ca.SX.sym(f"y{k}", 3) for k in range(n_c)]  # contact points (world) [m]
-        N = [ca.SX.sym(f"n{k}", 3) for k in range(n_c)]  # pad normals (world)
-        S = [ca.SX.sym(f"s{k}", 4) for k in range(n_c)]  # smooth distance phi [m] and inward normal c
-        JS = [ca.SX.sym(f"js{k}", 4, 3) for k in range(n_c)]  # d(phi, c)/dy
-        subs: list[ca.SX] = []  # what each symbol stands for, in x
+        motion = None
+        if s.derivatives == "chain":
+            try:
+                motion = FrameMotion(kin, q_model, nqf, frames, t, w, P_R0, R, x.numel())
+            except HandError:  # a joint the chain rule does not cover: automatic differentiation
+                motion = None
+        derivatives = None
+        if motion is None:
+            f, contact_rows, residual = self._energy(s, R, placements, world_point, q, w, slack, P_qref,
+                                                     P_origin, P_L2, P_rL, P_A, P_b)
+            g_slots = self.witness_rows.rows(*P_wit, world_point)
+        else:
+            f, contact_rows, residual, J = self._energy_chain(s, R, placements, world_point, motion, x, q, w, slack,
+                                                              P_qref, P_origin, P_L2, P_rL, P_A, P_b)
+            g_slots, jac_slots = self.witness_rows.rows_and_jacobian(*P_wit, world_point, motion.point)
+            n2 = 2 * n_c
+            derivatives = {
+                "grad_f": J[0, :].T,
+                "jac_g": ca.vertcat(J[1 : 1 + n2, :], *jac_slots),
+                "jac_residual": J[1 + n2 :, :],
+            }
+        self.n_contacts = n_c
+        g = ca.vertcat(contact_rows, *g_slots)
+        self.nlp = NLP(
+            "power", x, P.vector(), f, g, row_unit=MM, residual=residual, derivatives=derivatives,
+            derivatives_form=DERIVATIVES_FORM,
+        )  # fmt: skip
+        self.solver = make_solver(self.nlp, s.solver)
+        # the contact rows alone, through the function's zero-copy buffer (a round's start slacks)
+        phi_rows = contact_rows[:n_c]
+        self._phi_fn = Buffered(ca.Function("power_phi", [x, P.vector()], [phi_rows]))
+        self.nx = 6 + nqf + n_c
+        # the finger joints keep joint_margin from their limits (where the range allows 4 margins): a grasp
+        # with a joint at its limit cannot be squeezed further (the squeeze's command would pass the limit)
+        m = np.where(hand.upper - hand.lower > 4 * s.joint_margin, s.joint_margin, 0.0)
+        lower, upper = hand.lower + m, hand.upper - m
+        self.q_lower, self.q_upper = lower, upper
+        reach = 0.5
+        self.lbx = np.concatenate([self.origin - reach, -np.full(3, 2.0), lower, np.zeros(n_c)])
+        self.ubx = np.concatenate([self.origin + reach, np.full(3, 2.0), upper, np.full(n_c, np.inf)])
+        if hand.arm_q_indices:
+            self.lbx[:3], self.ubx[:3] = -np.inf, np.inf
+
+    def _energy(self, s, R, placements, world_point, q, w, slack, P_qref, P_origin, P_L2, P_rL, P_A, P_b):
+        """The objective ``f``, the contact rows ``(2 n_c,)`` [mm] and the Gauss-Newton residuals, in ``x``."""
+        xs, cs, phis, align, align_r = [], [], [], 0, []
         for k, (_, _, fid, point, normal) in enumerate(self.specs):
             xk = world_point(fid, ca.DM(point))
-            phi, c, jac = local_sdf_jacobian_expr(xk, P_A[k], P_b[k], s.surface.sharpness)
-            subs += [xk, ca.mtimes(ca.mtimes(R, placements[fid][0]), ca.DM(normal)), ca.vertcat(phi, c), jac]
-        xs, cs, phis, align, align_r = [], [], [], 0, []
-        for k in range(n_c):
-            xk, n_pad, phi, c = Y[k], N[k], S[k][0], S[k][1:4]
+            phi, c = local_sdf_expr(xk, P_A[k], P_b[k], s.surface.sharpness)
+            n_pad = ca.mtimes(ca.mtimes(R, placements[fid][0]), ca.DM(normal))
             xs.append(xk)
             cs.append(c)
             phis.append(phi)
             align += 1.0 - ca.dot(n_pad, c)
             align_r.append(np.sqrt(0.5 * s.w_align) * (n_pad - c))
+        return self._assemble(s, xs, cs, phis, align, align_r, q, w, slack, P_qref, P_origin, P_L2, P_rL)
+
+    @staticmethod
+    def _assemble(s, xs, cs, phis, align, align_r, q, w, slack, P_qref, P_origin, P_L2, P_rL):
         force = sum(cs[1:], cs[0])
         torque = sum((ca.cross(xk - P_origin, ck) for xk, ck in zip(xs, cs, strict=True)), ca.SX.zeros(3))
         f = (
@@ -331,52 +377,44 @@ class PowerGraspProblem(PowerStarts):
         # band, slack >= 0 costs w_slack per mm (an exact L1 penalty): every round is feasible even when a
         # pad starts centimetres away
         contact_rows = ca.vertcat(*[p * MM for p in phis], *[p * MM - slack[k] for k, p in enumerate(phis)])
+        return f, contact_rows, residual
+
+    def _energy_chain(self, s, R, placements, world_point, motion, x, q, w, slack, P_qref, P_origin, P_L2, P_rL,
+                      P_A, P_b):
+        """:meth:`_energy` (the same expressions) and the Jacobian ``(1 + 2 n_c + n_r, n_x)`` of
+        ``(f, contact rows, residuals)`` by the chain rule: they depend on ``x`` only through the contact
+        points ``x_k`` and pad normals ``n_k`` (and ``q``, ``w``, the slacks directly), so they are built on
+        symbols for those and for the smooth distance's ``(phi, c)`` and its closed-form Jacobian, whose
+        derivatives combine with the frames' motion (:class:`~p2popt.problems.motion.FrameMotion`); then
+        the symbols are substituted.
+        """
+        n_c = len(self.specs)
+        Y = [ca.SX.sym(f"y{k}", 3) for k in range(n_c)]  # contact points (world) [m]
+        N = [ca.SX.sym(f"n{k}", 3) for k in range(n_c)]  # pad normals (world)
+        S = [ca.SX.sym(f"s{k}", 4) for k in range(n_c)]  # smooth distance phi [m] and inward normal c
+        JS = [ca.SX.sym(f"js{k}", 4, 3) for k in range(n_c)]  # d(phi, c)/dy
+        subs: list[ca.SX] = []  # what each symbol stands for, in x
+        for k, (_, _, fid, point, normal) in enumerate(self.specs):
+            xk = world_point(fid, ca.DM(point))
+            phi, c, jac = local_sdf_jacobian_expr(xk, P_A[k], P_b[k], s.surface.sharpness)
+            subs += [xk, ca.mtimes(ca.mtimes(R, placements[fid][0]), ca.DM(normal)), ca.vertcat(phi, c), jac]
+        cs = [S[k][1:4] for k in range(n_c)]
+        align = 0
+        for k in range(n_c):
+            align += 1.0 - ca.dot(N[k], cs[k])
+        align_r = [np.sqrt(0.5 * s.w_align) * (N[k] - cs[k]) for k in range(n_c)]
+        phis = [S[k][0] for k in range(n_c)]
+        f, contact_rows, residual = self._assemble(
+            s, Y, cs, phis, align, align_r, q, w, slack, P_qref, P_origin, P_L2, P_rL
+        )
         model = ca.vertcat(f, contact_rows, residual)
+        J = ca.jacobian(model, x)
+        for k, (_, _, fid, _, _) in enumerate(self.specs):
+            A_y = ca.jacobian(model, Y[k]) + ca.mtimes(ca.jacobian(model, S[k]), JS[k])
+            J += motion.point(fid, A_y, Y[k]) + motion.direction(fid, ca.jacobian(model, N[k]), N[k])
         symbols = [v for k in range(n_c) for v in (Y[k], N[k], S[k], JS[k])]
-        try:
-            motion = FrameMotion(kin, q_model, nqf, frames, t, w, P_R0, R, x.numel())
-        except HandError:  # a joint the chain rule does not cover: automatic differentiation
-            motion = None
-        if motion is not None:
-            J = ca.jacobian(model, x)
-            for k, (_, _, fid, _, _) in enumerate(self.specs):
-                A_y = ca.jacobian(model, Y[k]) + ca.mtimes(ca.jacobian(model, S[k]), JS[k])
-                J += motion.point(fid, A_y, Y[k]) + motion.direction(fid, ca.jacobian(model, N[k]), N[k])
-            model, J = ca.substitute([model, J], symbols, subs)
-        else:
-            model = ca.substitute([model], symbols, subs)[0]
-        f, contact_rows, residual = model[0], model[1 : 1 + 2 * n_c], model[1 + 2 * n_c :]
-        self.n_contacts = n_c
-        derivatives = None
-        if motion is not None:
-            g_slots, jac_slots = self.witness_rows.rows_and_jacobian(*P_wit, world_point, motion.point)
-            derivatives = {
-                "grad_f": J[0, :].T,
-                "jac_g": ca.vertcat(J[1 : 1 + 2 * n_c, :], *jac_slots),
-                "jac_residual": J[1 + 2 * n_c :, :],
-            }
-        else:
-            g_slots = self.witness_rows.rows(*P_wit, world_point)
-        g = ca.vertcat(contact_rows, *g_slots)
-        self.nlp = NLP(
-            "power", x, P.vector(), f, g, row_unit=MM, residual=residual, derivatives=derivatives,
-            derivatives_form=DERIVATIVES_FORM,
-        )  # fmt: skip
-        self.solver = make_solver(self.nlp, s.solver)
-        # the contact rows alone, through the function's zero-copy buffer (a round's start slacks)
-        phi_rows = contact_rows[:n_c]
-        self._phi_fn = Buffered(ca.Function("power_phi", [x, P.vector()], [phi_rows]))
-        self.nx = 6 + nqf + n_c
-        # the finger joints keep joint_margin from their limits (where the range allows 4 margins): a grasp
-        # with a joint at its limit cannot be squeezed further (the squeeze's command would pass the limit)
-        m = np.where(hand.upper - hand.lower > 4 * s.joint_margin, s.joint_margin, 0.0)
-        lower, upper = hand.lower + m, hand.upper - m
-        self.q_lower, self.q_upper = lower, upper
-        reach = 0.5
-        self.lbx = np.concatenate([self.origin - reach, -np.full(3, 2.0), lower, np.zeros(n_c)])
-        self.ubx = np.concatenate([self.origin + reach, np.full(3, 2.0), upper, np.full(n_c, np.inf)])
-        if hand.arm_q_indices:
-            self.lbx[:3], self.ubx[:3] = -np.inf, np.inf
+        model, J = ca.substitute([model, J], symbols, subs)
+        return model[0], model[1 : 1 + 2 * n_c], model[1 + 2 * n_c :], J
 
     # ------------------------------------------------------------------ solving
     def contact_points(self, world_T_wrist: np.ndarray, q: np.ndarray) -> np.ndarray:
