@@ -299,7 +299,8 @@ class Hand:
         """Numeric world poses ``(4, 4)`` of every model frame (Pinocchio forward kinematics)."""
         data = self._fk_data
         pin.framesForwardKinematics(self.model, data, self.q_model(world_T_wrist, q_fingers))
-        return [d.homogeneous for d in data.oMf]
+        # tolist() hands the placements over in one call (indexing the vector costs ~5 us per frame)
+        return [d.homogeneous for d in data.oMf.tolist()]
 
     def frame_poses_view(self, world_T_wrist: np.ndarray, q_fingers: np.ndarray) -> Sequence[np.ndarray]:
         """Like :meth:`frame_poses`, but each pose ``(4, 4)`` is read when indexed: cheaper when a few
@@ -360,14 +361,22 @@ def _is_mimic(joint: pin.JointModel) -> bool:
 
 
 class _PoseView(Sequence):
-    """Homogeneous poses ``(4, 4)`` of Pinocchio placements, converted when indexed."""
+    """Homogeneous poses ``(4, 4)`` of Pinocchio placements, converted when indexed (the placements' list,
+    references into the data, taken at the first index: one call instead of ~5 us per indexed frame).
+    """
+
+    __slots__ = ("_placements", "_list")
 
     def __init__(self, placements) -> None:
         self._placements = placements
+        self._list = None
 
     def __len__(self) -> int:
         return len(self._placements)
 
     def __getitem__(self, i):
-        return self._placements[i].homogeneous
+        items = self._list
+        if items is None:
+            items = self._list = self._placements.tolist()
+        return items[i].homogeneous
 
