@@ -95,8 +95,9 @@ class _Placement:
     def __init__(self, n_shapes: int) -> None:
         self.poses: list[np.ndarray] | None = None
         #: with the kernels: the world poses ``(n_shapes + n_pieces, 4, 4)`` of the kernel bodies (the
-        #: pieces' identity) and the shapes whose FCL objects are not yet at their pose
+        #: pieces' identity)
         self.bodies: np.ndarray | None = None
+        #: the shapes whose FCL objects are not yet at their pose (moved when FCL is asked about them)
         self.stale: set[int] = set()
         self.centre = np.zeros((n_shapes, 3))
         self.box: tuple[np.ndarray, np.ndarray] | None = None
@@ -312,18 +313,15 @@ class CollisionWorld:
         FCL queries answered at the last placement stay known for the pairs of shapes that did not move.
         """
         at = self._at
-        centre, poses, bodies = at.centre, at.poses, at.bodies
+        centre, poses, bodies, stale = at.centre, at.poses, at.bodies, at.stale
         shapes = list(shapes)
+        hand_shapes = self.hand.shapes
         for i in shapes:
-            s = self.hand.shapes[i]
+            s = hand_shapes[i]
             T = frame_poses[s.frame_id] @ s.link_T_shape
-            if bodies is None:
-                obj = self._shape_objs[i]
-                obj.setRotation(T[:3, :3])  # half the cost of building an fcl.Transform
-                obj.setTranslation(T[:3, 3])
-            else:  # the FCL object is placed when FCL is asked about it (_sync)
+            if bodies is not None:
                 bodies[i] = T
-                at.stale.add(i)
+            stale.add(i)  # the FCL object is placed when FCL is asked about it (_sync)
             centre[i] = T[:3, 3]
             poses[i] = T
         at.box = at.loose = at.key = None
@@ -344,18 +342,17 @@ class CollisionWorld:
             raise RuntimeError("set_configuration() must be called before queries")
         if self.kernels:
             return self._kernel_min_distance(shapes, activation, table)
-        self._sync_all()
         best = np.inf
         for i in shapes:
             c, r = self._shape_center[i], self._shape_radius[i]
             if self._pieces:
                 gaps = np.linalg.norm(c - self._piece_center, axis=1) - r - self._piece_radius
-                for j, obj in enumerate(self._pieces):
+                for j in range(len(self._pieces)):
                     if gaps[j] <= activation:
-                        best = min(best, self._distance(obj, self._shape_objs[i])[0])
+                        best = min(best, self._query(i, _OBJECT, j)[0])
             if table and self._table_obj is not None:
                 if self._lowest(i) <= activation:
-                    best = min(best, self._distance(self._table_obj, self._shape_objs[i])[0])
+                    best = min(best, self._query(i, _TABLE_BODY, 0)[0])
         return float(best)
 
     def min_pair_distance(self, pairs: Sequence[tuple[int, int]], activation: float = np.inf) -> float:
@@ -367,12 +364,11 @@ class CollisionWorld:
             raise RuntimeError("set_configuration() must be called before queries")
         if self.kernels:
             return self._kernel_min_pair_distance(pairs, activation)
-        self._sync_all()
         best = np.inf
         for a, b in pairs:
             gap = np.linalg.norm(self._shape_center[a] - self._shape_center[b]) - self._shape_radius[a]
             if gap - self._shape_radius[b] <= activation:
-                best = min(best, self._distance(self._shape_objs[b], self._shape_objs[a])[0])
+                best = min(best, self._query(a, _SHAPE, b)[0])
         return float(best)
 
     def shape_pose(self, i: int) -> np.ndarray:
@@ -469,18 +465,16 @@ class CollisionWorld:
         cd.pair_distances(*self._bodies, self._at.bodies, pa, pb, d, wa, wb, status)
         return d, wa, wb, status
 
-    def _sync_all(self) -> None:
-        """Place every FCL object the kernels left behind (a world sharing the placement uses them)."""
-        for i in list(self._at.stale):
-            self._sync(i)
-
     def _sync(self, i: int) -> None:
-        """Place shape ``i``'s FCL object at its pose when the kernels left it behind."""
+        """Place shape ``i``'s FCL object at its pose when it is not there yet (a placement only records the
+        poses: an FCL object is moved when FCL is first asked about it, so shapes placed and never asked
+        about, or placed again before, cost no FCL transform).
+        """
         at = self._at
         if i in at.stale:
-            T = at.bodies[i]
+            T = at.poses[i]
             obj = self._shape_objs[i]
-            obj.setRotation(T[:3, :3])
+            obj.setRotation(T[:3, :3])  # half the cost of building an fcl.Transform
             obj.setTranslation(T[:3, 3])
             at.stale.discard(i)
 
