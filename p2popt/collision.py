@@ -308,17 +308,35 @@ class CollisionWorld:
             return
         self._place(frame_poses, shapes)
 
-    def _place(self, frame_poses: Sequence[np.ndarray], shapes: Iterable[int]) -> None:
-        """Place the hand shapes ``shapes`` (FCL objects, centres, poses) from the model frames' poses; the
-        FCL queries answered at the last placement stay known for the pairs of shapes that did not move.
+    def place_shape_poses(
+        self, shapes: Sequence[int], shape_poses: Sequence[np.ndarray], frame_poses: Sequence[np.ndarray]
+    ) -> None:
+        """:meth:`place_shapes` with the shapes' world poses ``shape_poses`` ``(len(shapes), 4, 4)`` made
+        already (each ``frame_pose @ link_T_shape`` of the model frames' poses ``frame_poses``, from which
+        every shape is placed when none was placed yet).
+        """
+        if self._poses is None:
+            self.set_frame_poses(frame_poses)
+            return
+        self._place(None, shapes, shape_poses)
+
+    def _place(
+        self, frame_poses: Sequence[np.ndarray] | None, shapes: Iterable[int], shape_poses=None
+    ) -> None:
+        """Place the hand shapes ``shapes`` (FCL objects, centres, poses) from the model frames' poses (or
+        their own world poses ``shape_poses``); the FCL queries answered at the last placement stay known
+        for the pairs of shapes that did not move.
         """
         at = self._at
         centre, poses, bodies, stale = at.centre, at.poses, at.bodies, at.stale
         shapes = list(shapes)
         hand_shapes = self.hand.shapes
-        for i in shapes:
-            s = hand_shapes[i]
-            T = frame_poses[s.frame_id] @ s.link_T_shape
+        for k, i in enumerate(shapes):
+            if shape_poses is None:
+                s = hand_shapes[i]
+                T = frame_poses[s.frame_id] @ s.link_T_shape
+            else:
+                T = shape_poses[k]
             if bodies is not None:
                 bodies[i] = T
             stale.add(i)  # the FCL object is placed when FCL is asked about it (_sync)

@@ -291,9 +291,18 @@ class Hand:
                 f"hand {self.name} has {self.nq_fingers} finger joints, got {q_fingers.shape[0]} values"
             )
         world_T_wrist = np.asarray(world_T_wrist, dtype=float)
-        quat = pin.Quaternion(world_T_wrist[:3, :3].copy())
-        quat.normalize()
-        return np.concatenate([world_T_wrist[:3, 3], quat.coeffs(), q_fingers])
+        # the last rotation's quaternion is kept (a start's closing and a round's snap ask for one wrist pose
+        # many times): the same coefficients, without Pinocchio's conversion again
+        key = world_T_wrist[:3, :3].tobytes()
+        last = self.__dict__.get("_last_quat")
+        if last is not None and last[0] == key:
+            coeffs = last[1]
+        else:
+            quat = pin.Quaternion(world_T_wrist[:3, :3].copy())
+            quat.normalize()
+            coeffs = quat.coeffs().copy()
+            object.__setattr__(self, "_last_quat", (key, coeffs))
+        return np.concatenate([world_T_wrist[:3, 3], coeffs, q_fingers])
 
     def frame_poses(self, world_T_wrist: np.ndarray, q_fingers: np.ndarray) -> list[np.ndarray]:
         """Numeric world poses ``(4, 4)`` of every model frame (Pinocchio forward kinematics)."""

@@ -50,6 +50,29 @@ BOUND_MARGIN = 1e-6
 BOUND_PLANES = 32
 
 
+#: The starts' smooth distance (:func:`_smooth_distance`) takes the Boltzmann weights ``exp(z)`` of exponents
+#: ``z`` below this as ``exp`` of it.
+EXP_FLOOR = -700.0
+
+
+def _smooth_distance(sdf, x: np.ndarray) -> np.ndarray:
+    """:meth:`~p2popt.surface.SmoothPolytopeSDF.value` at points ``x`` ``(n, 3)`` [m], ``(n,)``, with every weight
+    ``exp(k (d_i - max d))`` below ``exp(EXP_FLOOR) ~ 1e-304`` raised to it: such a term is absorbed without
+    a trace in sums whose largest term is ``exp(0) = 1`` (and ``d_max``), so the values are the method's, but
+    ``exp`` skips its slow path for results below the normal range (a 1280-face sphere: ~15 % of the
+    weights of the starts' pad candidates; ``exp`` there ~1.5x faster).
+    """
+    x = np.atleast_2d(np.asarray(x, dtype=float))
+    k = sdf.k
+
+    def smooth_max(d: np.ndarray) -> np.ndarray:
+        e = np.exp(np.maximum(k * (d - d.max(axis=1, keepdims=True)), EXP_FLOOR))
+        return (d * e).sum(axis=1) / e.sum(axis=1)
+
+    P = np.stack([smooth_max(x @ A.T - b) for A, b in sdf.planes], axis=1)
+    return P[:, 0] if P.shape[1] == 1 else -smooth_max(-P)
+
+
 def _shape_pose(hand, frames, i: int) -> np.ndarray:
     """World pose ``(4, 4)`` of hand shape ``i`` from the world poses of the model frames."""
     sh = hand.shapes[i]
@@ -232,10 +255,14 @@ class PowerStarts:
         signed distance (the finger then closes toward it until its first touch).
         """
         q = self.q_closed.copy()
-        for f in self.hand.fingers.values():
-            cands, local = self._aims[f.name], self._aim_pads[f.name]
-            sd = self.sdf.value(local @ T[:3, :3].T + T[:3, 3])
-            q[np.asarray(f.q_indices)] = cands[int(np.argmin(np.abs(sd + AIM_DEPTH)))]
+        fingers = list(self.hand.fingers.values())
+        local = [self._aim_pads[f.name] for f in fingers]
+        sd = _smooth_distance(self.sdf, np.concatenate(local) @ T[:3, :3].T + T[:3, 3])  # every finger's at once
+        at = 0
+        for f, pts in zip(fingers, local, strict=True):
+            cands = self._aims[f.name]
+            q[np.asarray(f.q_indices)] = cands[int(np.argmin(np.abs(sd[at : at + len(pts)] + AIM_DEPTH)))]
+            at += len(pts)
         return q
 
     def _aim_pad_points(self) -> dict[str, np.ndarray]:
@@ -283,7 +310,7 @@ class PowerStarts:
                 T[2, 3] += self._table_lift(T, hand.posture("open"))
             q = self._close_fingers(T, self._aimed_targets(T) if self.settings.closing == "aimed" else self.q_closed)
             pts = self.contact_points(T, q)
-            score = float(np.sum(np.abs(self.sdf.value(pts))))
+            score = float(np.sum(np.abs(_smooth_distance(self.sdf, pts))))
             if best is None or score < best[0]:
                 best = (score, T, q)
         return PowerGuess(best[1], best[2], self.pads)
@@ -387,28 +414,23 @@ class PowerStarts:
                 qq = q.copy()
                 qq[idx] = q_open[idx] + lam * (q_closed[idx] - q_open[idx])
                 frames = hand.frame_poses_view(T, qq)
-                poses = None
-                if lb is None or pairs:
-                    poses = np.array([frames[k] for k in frame_ids]) @ link_T_shape
+                poses = np.array([frames[k] for k in frame_ids]) @ link_T_shape
                 if lb is None:
                     W = np.einsum("pij,pj->pi", poses[sup.slot, :3, :3], sup.local) + poses[sup.slot, :3, 3]
                     lb = self._shape_bounds(W[None], poses[None, :, :3, 3], sup, planes)[0]
-                placed = set()
-                for n in np.argsort(lb, kind="stable").tolist():
-                    if lb[n] >= s.touch + BOUND_MARGIN:
-                        break
-                    self.world.place_shapes(frames, [shapes[n]])
-                    placed.add(shapes[n])
+                cut = s.touch + BOUND_MARGIN
+                order = [n for n in np.argsort(lb, kind="stable").tolist() if lb[n] < cut]
+                near_pairs = []
+                if pairs:
+                    near = np.linalg.norm(poses[:, None, :3, 3] - centres_b[None], axis=2) - reach <= s.touch + 1e-9
+                    near_pairs = [(shapes[i], others[j]) for i, j in zip(*np.nonzero(near), strict=True)]
+                if not order and not near_pairs:
+                    return False
+                self.world.place_shape_poses(shapes, poses, frames)
+                for n in order:
                     if self.world.min_distance([shapes[n]], activation=0.05) < s.touch:
                         return True
-                if not pairs:
-                    return False
-                near = np.linalg.norm(poses[:, None, :3, 3] - centres_b[None], axis=2) - reach <= s.touch + 1e-9
-                near_pairs = [(shapes[i], others[j]) for i, j in zip(*np.nonzero(near), strict=True)]
-                todo = [a for a in dict.fromkeys(a for a, _ in near_pairs) if a not in placed]
-                if todo:
-                    self.world.place_shapes(frames, todo)
-                return self.world.min_pair_distance(near_pairs, activation=s.touch) < s.touch
+                return bool(near_pairs) and self.world.min_pair_distance(near_pairs, activation=s.touch) < s.touch
 
             lams = np.linspace(0.0, 1.0, CLOSING_GRID)
             # the first touch; a grid posture whose distance bound clears ``touch`` is no touch without FCL
