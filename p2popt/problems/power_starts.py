@@ -461,8 +461,10 @@ class PowerStarts:
         J = pin.computeFrameJacobian(
             hand.model, data, hand.q_model(T, q), int(frame_id), pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         )[:, 6:]
-        r = np.asarray(point, dtype=float) - data.oMf[int(frame_id)].translation
-        return J[:3] - np.cross(r, J[3:], axis=0)
+        r0, r1, r2 = np.asarray(point, dtype=float) - data.oMf[int(frame_id)].translation
+        w0, w1, w2 = J[3], J[4], J[5]
+        # r x w column by column: np.cross's products and differences without its axis handling (~0.1 ms)
+        return J[:3] - np.array([r1 * w2 - r2 * w1, r2 * w0 - r0 * w2, r0 * w1 - r1 * w0])
 
     def _path(self, f, q_closed: np.ndarray) -> _ClosingPath:
         """The shapes of finger ``f`` at the closing grid toward ``q_closed`` (its joints; the rest open)
