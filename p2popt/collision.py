@@ -192,6 +192,7 @@ class CollisionWorld:
         self._shape_objs = [fcl.CollisionObject(g, fcl.Transform()) for g in hand_geometries(hand)]
         self._shape_radius = np.array([np.max(np.linalg.norm(s.vertices, axis=1)) for s in hand.shapes])
         self._shape_radius.setflags(write=False)
+        self._shape_radius_list = self._shape_radius.tolist()
         self._pieces = [fcl.CollisionObject(convex_geometry(v, f), fcl.Transform()) for v, f in pieces]
         self._piece_ids = {id(o) for o in self._pieces}
         self._sphere_ids = {id(o) for o, s in zip(self._shape_objs, hand.shapes, strict=True) if s.kind == "sphere"}
@@ -199,6 +200,8 @@ class CollisionWorld:
         self._piece_radius = np.array(
             [np.max(np.linalg.norm(v - np.mean(v, axis=0), axis=1)) for v, _ in pieces]
         )
+        #: the pieces' bounding spheres as ``(x, y, z, radius)`` floats (the scalar screens)
+        self._piece_balls = [(*c, r) for c, r in zip(self._piece_center.tolist(), self._piece_radius.tolist(), strict=True)]
         self._piece_planes = [_face_planes(np.asarray(v, float), np.asarray(f, int)) for v, f in pieces]
         self._piece_vertices = [np.asarray(v, dtype=float) for v, _ in pieces]
         self._piece_lo = np.array([np.min(v, axis=0) for v, _ in pieces]).reshape(-1, 3)
@@ -361,16 +364,21 @@ class CollisionWorld:
         if self.kernels:
             return self._kernel_min_distance(shapes, activation, table)
         best = np.inf
+        balls, radius, centre = self._piece_balls, self._shape_radius_list, self._at.centre
         for i in shapes:
-            c, r = self._shape_center[i], self._shape_radius[i]
-            if self._pieces:
-                gaps = np.linalg.norm(c - self._piece_center, axis=1) - r - self._piece_radius
-                for j in range(len(self._pieces)):
-                    if gaps[j] <= activation:
-                        best = min(best, self._query(i, _OBJECT, j)[0])
+            cx, cy, cz = centre[i].tolist()
+            r = radius[i]
+            for j, (px, py, pz, pr) in enumerate(balls):  # bounding-sphere gaps, np.linalg.norm's arithmetic
+                dx, dy, dz = cx - px, cy - py, cz - pz
+                if math.sqrt((dx * dx + dy * dy) + dz * dz) - r - pr <= activation:
+                    d = self._query(i, _OBJECT, j)[0]
+                    if d < best:
+                        best = d
             if table and self._table_obj is not None:
                 if self._lowest(i) <= activation:
-                    best = min(best, self._query(i, _TABLE_BODY, 0)[0])
+                    d = self._query(i, _TABLE_BODY, 0)[0]
+                    if d < best:
+                        best = d
         return float(best)
 
     def min_pair_distance(self, pairs: Sequence[tuple[int, int]], activation: float = np.inf) -> float:
@@ -383,10 +391,14 @@ class CollisionWorld:
         if self.kernels:
             return self._kernel_min_pair_distance(pairs, activation)
         best = np.inf
+        radius, centre = self._shape_radius_list, self._at.centre.tolist()
         for a, b in pairs:
-            gap = np.linalg.norm(self._shape_center[a] - self._shape_center[b]) - self._shape_radius[a]
-            if gap - self._shape_radius[b] <= activation:
-                best = min(best, self._query(a, _SHAPE, b)[0])
+            (ax, ay, az), (bx, by, bz) = centre[a], centre[b]
+            dx, dy, dz = ax - bx, ay - by, az - bz
+            if math.sqrt((dx * dx + dy * dy) + dz * dz) - radius[a] - radius[b] <= activation:
+                d = self._query(a, _SHAPE, b)[0]
+                if d < best:
+                    best = d
         return float(best)
 
     def shape_pose(self, i: int) -> np.ndarray:

@@ -419,7 +419,8 @@ class PowerStarts:
                     W = np.einsum("pij,pj->pi", poses[sup.slot, :3, :3], sup.local) + poses[sup.slot, :3, 3]
                     lb = self._shape_bounds(W[None], poses[None, :, :3, 3], sup, planes)[0]
                 cut = s.touch + BOUND_MARGIN
-                order = [n for n in np.argsort(lb, kind="stable").tolist() if lb[n] < cut]
+                lbl = lb.tolist()
+                order = sorted((n for n, v in enumerate(lbl) if v < cut), key=lbl.__getitem__)  # stable
                 near_pairs = []
                 if pairs:
                     near = np.linalg.norm(poses[:, None, :3, 3] - centres_b[None], axis=2) - reach <= s.touch + 1e-9
