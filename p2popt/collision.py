@@ -90,7 +90,7 @@ class _Placement:
     Placing shapes clears what depends on their poses (the queries of the pairs they are in).
     """
 
-    __slots__ = ("poses", "centre", "box", "loose", "key", "distances", "bodies", "stale")
+    __slots__ = ("poses", "centre", "box", "loose", "key", "distances", "bodies", "stale", "piece_gaps", "pair_gaps")
 
     def __init__(self, n_shapes: int) -> None:
         self.poses: list[np.ndarray] | None = None
@@ -104,6 +104,9 @@ class _Placement:
         self.loose: tuple[np.ndarray, np.ndarray] | None = None
         self.key: object = None
         self.distances: dict[tuple[int, int, int], tuple[float, np.ndarray, np.ndarray]] = {}
+        #: the shapes' bounding-sphere gaps to the pieces and, per pair list (its index arrays), to each other
+        self.piece_gaps: np.ndarray | None = None
+        self.pair_gaps: dict[int, tuple[object, np.ndarray]] = {}
 
 
 _OBJECT, _TABLE_BODY, _SHAPE = 0, 1, 2
@@ -345,7 +348,9 @@ class CollisionWorld:
             stale.add(i)  # the FCL object is placed when FCL is asked about it (_sync)
             centre[i] = T[:3, 3]
             poses[i] = T
-        at.box = at.loose = at.key = None
+        at.box = at.loose = at.key = at.piece_gaps = None
+        if at.pair_gaps:
+            at.pair_gaps = {}
         if at.distances:
             moved = set(shapes)
             if len(moved) >= len(poses):
@@ -667,16 +672,25 @@ class CollisionWorld:
         current placement: the distance of the centres minus the two radii (the same arithmetic as one
         shape at a time).
         """
-        return (
-            np.linalg.norm(self._at.centre[:, None, :] - self._piece_center[None], axis=2)
-            - self._shape_radius[:, None]
-            - self._piece_radius[None]
-        )
+        at = self._at
+        if at.piece_gaps is None:  # once per placement (read-only: the callers compare it)
+            at.piece_gaps = (
+                np.linalg.norm(at.centre[:, None, :] - self._piece_center[None], axis=2)
+                - self._shape_radius[:, None]
+                - self._piece_radius[None]
+            )
+        return at.piece_gaps
 
     def _pair_gaps(self) -> np.ndarray:
         """Bounding-sphere gaps [m] ``(n_pairs,)`` of the self pairs at the current placement."""
-        centre, (pa, pb) = self._at.centre, self._pair_index
-        return np.linalg.norm(centre[pa] - centre[pb], axis=1) - self._shape_radius[pa] - self._shape_radius[pb]
+        at, index = self._at, self._pair_index
+        known = at.pair_gaps.get(id(index))
+        if known is not None and known[0] is index:  # once per placement and pair list
+            return known[1]
+        centre, (pa, pb) = at.centre, index
+        gaps = np.linalg.norm(centre[pa] - centre[pb], axis=1) - self._shape_radius[pa] - self._shape_radius[pb]
+        at.pair_gaps[id(index)] = (index, gaps)
+        return gaps
 
     def _boxes_meet_pieces(self, lo: np.ndarray, hi: np.ndarray, grow: float) -> np.ndarray:
         """``(n_shapes, n_pieces)``: the shapes' world boxes ``lo, hi (n_shapes, 3)`` and the pieces' boxes
