@@ -196,6 +196,8 @@ class CollisionWorld:
         self._shape_radius = np.array([np.max(np.linalg.norm(s.vertices, axis=1)) for s in hand.shapes])
         self._shape_radius.setflags(write=False)
         self._shape_radius_list = self._shape_radius.tolist()
+        self._frame_of = [s.frame_id for s in hand.shapes]
+        self._link_T_shape = np.array([s.link_T_shape for s in hand.shapes]).reshape(-1, 4, 4)
         self._pieces = [fcl.CollisionObject(convex_geometry(v, f), fcl.Transform()) for v, f in pieces]
         self._piece_ids = {id(o) for o in self._pieces}
         self._sphere_ids = {id(o) for o, s in zip(self._shape_objs, hand.shapes, strict=True) if s.kind == "sphere"}
@@ -204,7 +206,9 @@ class CollisionWorld:
             [np.max(np.linalg.norm(v - np.mean(v, axis=0), axis=1)) for v, _ in pieces]
         )
         #: the pieces' bounding spheres as ``(x, y, z, radius)`` floats (the scalar screens)
-        self._piece_balls = [(*c, r) for c, r in zip(self._piece_center.tolist(), self._piece_radius.tolist(), strict=True)]
+        self._piece_balls = [
+            (*c, r) for c, r in zip(self._piece_center.tolist(), self._piece_radius.tolist(), strict=True)
+        ]
         self._piece_planes = [_face_planes(np.asarray(v, float), np.asarray(f, int)) for v, f in pieces]
         self._piece_vertices = [np.asarray(v, dtype=float) for v, _ in pieces]
         self._piece_lo = np.array([np.min(v, axis=0) for v, _ in pieces]).reshape(-1, 3)
@@ -334,20 +338,19 @@ class CollisionWorld:
         for the pairs of shapes that did not move.
         """
         at = self._at
-        centre, poses, bodies, stale = at.centre, at.poses, at.bodies, at.stale
+        poses, bodies = at.poses, at.bodies
         shapes = list(shapes)
-        hand_shapes = self.hand.shapes
+        if not shapes:
+            return
+        if shape_poses is None:  # one stacked product: each pose is frame_pose @ link_T_shape bit for bit
+            frame_of = self._frame_of
+            shape_poses = np.array([frame_poses[frame_of[i]] for i in shapes]) @ self._link_T_shape[shapes]
         for k, i in enumerate(shapes):
-            if shape_poses is None:
-                s = hand_shapes[i]
-                T = frame_poses[s.frame_id] @ s.link_T_shape
-            else:
-                T = shape_poses[k]
-            if bodies is not None:
-                bodies[i] = T
-            stale.add(i)  # the FCL object is placed when FCL is asked about it (_sync)
-            centre[i] = T[:3, 3]
-            poses[i] = T
+            poses[i] = shape_poses[k]
+        if bodies is not None:
+            bodies[shapes] = shape_poses
+        at.stale.update(shapes)  # an FCL object is placed when FCL is asked about it (_sync)
+        at.centre[shapes] = np.asarray(shape_poses)[:, :3, 3]
         at.box = at.loose = at.key = at.piece_gaps = None
         if at.pair_gaps:
             at.pair_gaps = {}
