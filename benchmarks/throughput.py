@@ -92,11 +92,86 @@ class JobSet:
     scale: str = "issue"
     chunk_starts: int | None = None
     compile_in_parent: bool = False
+    timeline: bool = False
 
 
 def _compiled_copies(cache: Path) -> set[Path]:
     """The compiled function libraries in the disk cache folder ``cache``."""
     return set(cache.glob("*.so")) if cache.is_dir() else set()
+
+
+def _record_timeline(log: Path, t_start: float) -> None:
+    """Log every build of the batch's parent, every worker fork and every worker task (what, when, CPU) as JSON
+    lines in ``log``: the batch's task functions and its worker pool are wrapped (forked workers inherit the
+    wrappers; a task is pickled by name, which now names the wrapper)."""
+    from p2popt import batch, parallel
+
+    def write(**rec) -> None:
+        with log.open("a") as fh:
+            fh.write(json.dumps({"pid": os.getpid(), **rec}) + "\n")
+
+    def wrapped(name: str):
+        fn = getattr(batch, name)
+
+        def call(*args, **kw):
+            t0, c0 = time.perf_counter(), time.process_time()
+            out = fn(*args, **kw)
+            what = f"{args[0][2]}" if name == "_prebuild_one" else f"{_slug(args[0].object)}/{args[0].seed}"
+            if name == "solve_chunk":
+                what += f" {args[1]}-{args[2]}"
+            write(ev=name, what=what, t0=t0 - t_start, t1=time.perf_counter() - t_start, cpu=time.process_time() - c0,
+                  starts=(args[2] - args[1]) if name == "solve_chunk" else (args[0].starts if name == "run_job" else 0))
+            return out
+
+        call.__name__, call.__qualname__, call.__module__ = fn.__name__, fn.__qualname__, fn.__module__
+        setattr(batch, name, call)
+
+    for name in ("_prebuild_one", "solve_chunk", "run_job", "finish_job"):
+        wrapped(name)
+    pool = parallel.worker_pool
+
+    def forked(*args, **kw):
+        write(ev="fork", t0=time.perf_counter() - t_start)
+        return pool(*args, **kw)
+
+    parallel.worker_pool = forked
+
+
+def _slug(spec: str) -> str:
+    return Path(str(spec)).stem
+
+
+def _timeline_summary(log: Path, t_end: float, n_workers: int) -> dict:
+    """Per worker process: when it was forked, its tasks (start, end, CPU), its first and last task; the
+    parent's builds; the batch's tail (from the last moment all ``n_workers`` ran a task to the end)."""
+    events = [json.loads(line) for line in log.read_text().splitlines()] if log.is_file() else []
+    builds = [e for e in events if e["ev"] == "_prebuild_one"]
+    forks = sorted(e["t0"] for e in events if e["ev"] == "fork")
+    tasks = sorted((e for e in events if e["ev"] in ("solve_chunk", "run_job", "finish_job")), key=lambda e: e["t0"])
+    workers: dict[int, list] = {}
+    for e in tasks:
+        workers.setdefault(e["pid"], []).append(e)
+    # the tail: from the last moment every worker ran a task to the end of the batch call
+    marks = sorted([(e["t0"], 1) for e in tasks] + [(e["t1"], -1) for e in tasks])
+    running, full = 0, float("nan")
+    for t, step in marks:
+        if running >= n_workers and step < 0:
+            full = t
+        running += step
+    return {
+        "builds": [(e["what"], e["t0"], e["t1"], e["cpu"]) for e in builds],
+        "forks": forks,
+        "tasks": [(list(workers).index(e["pid"]), e["ev"], e["what"], e["t0"], e["t1"], e["cpu"], e["starts"])
+                  for e in tasks],
+        "workers": len(workers),
+        "task_cpu_s": sum(e["cpu"] for e in tasks),
+        "solve_task_cpu_s": sum(e["cpu"] for e in tasks if e["ev"] != "finish_job"),
+        "finish_cpu_s": sum(e["cpu"] for e in tasks if e["ev"] == "finish_job"),
+        "build_cpu_s": sum(e["cpu"] for e in builds),
+        "first_task_s": tasks[0]["t0"] if tasks else float("nan"),
+        "tail_s": t_end - full,
+        "end_s": t_end,
+    }
 
 
 def run(js: JobSet, t_start: float) -> dict:
@@ -126,6 +201,10 @@ def run(js: JobSet, t_start: float) -> dict:
                 solver=js.solver)  # imports the problem's modules
     if js.compile_in_parent:  # the compile rule's copies compiled in the parent, before it feeds more workers
         batch.BACKGROUND_COMPILES = False
+    log = Path(tempfile.gettempdir()) / f"throughput-timeline-{os.getpid()}.jsonl"
+    if js.timeline:
+        log.unlink(missing_ok=True)
+        _record_timeline(log, t_start)
     t_setup, cpu_setup0 = time.perf_counter(), _cpu()
     overlap = hasattr(batch, "OVERLAP_BUILDS")  # run_batch reports its setup (the part before any worker)
     if js.workers > 1 and can_fork() and not overlap:
@@ -186,6 +265,7 @@ def run(js: JobSet, t_start: float) -> dict:
         "trajectories_found": sum(bool(t["success"]) for t in attempts),
         "with_trajectory": sum(g.trajectory is not None for g in grasps if g.valid),
         "errors": errors,
+        "timeline": _timeline_summary(log, t_end - t_start, js.workers) if js.timeline else None,
     }
 
 
@@ -231,6 +311,9 @@ def main() -> None:
     ap.add_argument("--compile-in-parent", action="store_true",
                     help="also run every row with the compile rule's copies compiled in the batch's parent "
                          "(p2popt.batch.BACKGROUND_COMPILES off) right after it, alternated")
+    ap.add_argument("--timeline", action="store_true",
+                    help="also log and print each row's timeline: the parent's builds, the forks, every worker task "
+                         "(start, end, CPU) and the tail")
     ap.add_argument("--json", default=None, help="also write the figures here")
     ap.add_argument("--trajectories", action="store_true",
                     help="also run every solver's jobs with trajectories on and print what they cost")
@@ -270,7 +353,8 @@ def main() -> None:
             for problem in problems:
                 hand, objects, seeds, starts = cases[(scale, problem)]
                 for solver in solvers if scale == "issue" else dataset_solvers:
-                    js = JobSet(problem, hand, objects, seeds, starts, solver, args.workers, scale=scale)
+                    js = JobSet(problem, hand, objects, seeds, starts, solver, args.workers, scale=scale,
+                                timeline=args.timeline)
                     r = fresh(js)
                     rows.append(r)
                     if args.compile_in_parent:
@@ -343,6 +427,9 @@ def main() -> None:
                 f"{1e3 * extra / max(on['valid'], 1):.0f} | {1e3 * extra / max(on['trajectories_found'], 1):.0f} | "
                 f"{on['valid_per_s']:.2f} | {on['valid_per_cpu_s']:.2f} |"
             )
+    for r in rows:
+        if r.get("timeline"):
+            _print_timeline(r)
     if args.json:
         out = {"args": vars(args), "rows": rows, "trajectory_rows": [t for _, t in traj_rows]}
         Path(args.json).write_text(json.dumps(out, indent=2))
@@ -351,6 +438,24 @@ def main() -> None:
 def _chunks(r: dict) -> str:
     """The chunks column: ``auto`` or ``none``, and whether the compile rule's copies compiled in the parent."""
     return ("auto" if r["split"] else "none") + (", compile in parent" if r.get("compile_in_parent") else "")
+
+
+def _print_timeline(r: dict) -> None:
+    """A row's timeline (seconds from its process's start; CPU seconds of each build and task)."""
+    tl = r["timeline"]
+    n = max(r["starts"], 1)
+    print()
+    print(f"Timeline, {r['scale']} {r['problem']} {r['solver']} (s from the process start; CPU s): "
+          f"builds {tl['build_cpu_s']:.2f} CPU-s, forks at {', '.join(f'{t:.2f}' for t in tl['forks'])}, first task "
+          f"at {tl['first_task_s']:.2f}; worker tasks {tl['task_cpu_s']:.2f} CPU-s "
+          f"({1e3 * tl['solve_task_cpu_s'] / n:.1f} ms per start solving, {tl['finish_cpu_s']:.2f} merging); "
+          f"tail {tl['tail_s']:.2f} s "
+          f"(from the last moment every worker had a task to the batch's end at {tl['end_s']:.2f})")
+    for what, t0, t1, cpu in tl["builds"]:
+        print(f"  parent    {t0:6.2f} - {t1:6.2f}  cpu {cpu:5.2f}  build {what}")
+    for w, ev, what, t0, t1, cpu, k in tl["tasks"]:
+        per = f" ({1e3 * cpu / k:.0f} ms/start)" if k else ""
+        print(f"  worker {w:<2d} {t0:6.2f} - {t1:6.2f}  cpu {cpu:5.2f}  {ev} {what}{per}")
 
 
 def _print_run(r: dict) -> None:

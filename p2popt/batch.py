@@ -273,8 +273,10 @@ PREBUILD_MAX = 16
 SPLIT_BELOW_JOBS_PER_WORKER = 4
 #: ... into about this many tasks per worker ...
 TASKS_PER_WORKER = 8
-#: ... and chunks of at least this many starts.
+#: ... and chunks of at least this many starts; whatever the batch's size, its last starts are split into chunks
+#: of at most ``R / (TAIL_TASKS_PER_WORKER * workers)`` starts, ``R`` the starts left from the chunk on, down to one.
 MIN_CHUNK_STARTS = 4
+TAIL_TASKS_PER_WORKER = 2
 #: SQP iteration budget of one problem in a batch (its starts x rounds x SQP iterations per round), per
 #: problem kind, from which the batch compiles the problem's SQP derivative function when the disk cache
 #: has no copy. Measured with the ``-O1`` copies (one process, 8-16 seeded starts, CPU): a precise start
@@ -382,6 +384,13 @@ def _compile_solver(problem: Any, build: bool) -> None:
         compile_(build=build)
 
 
+def _squeeze_settings(job: BatchJob):
+    """The force settings of the job's squeeze: its mass, on a table or free."""
+    from p2popt.forces import ForceSettings
+
+    return ForceSettings(mass=job.mass, protocol="table" if job.table else "free")
+
+
 def run_job(job: BatchJob, out_dir: str | os.PathLike) -> JobOutcome:
     """Solve one job and write its result atomically. Never raises (except ``KeyboardInterrupt``): bad
     input, solver trouble and unexpected errors become an ``error`` outcome naming the exception, so one
@@ -410,9 +419,9 @@ def _run_job(job: BatchJob, out_dir: str | os.PathLike, chunks: Sequence[ChunkOu
                 result = problem.solve(starts=job.starts, seed=job.seed, solved=solved)
             else:
                 result = problem.solve(starts=job.starts, seed=job.seed)
-            from p2popt.forces import ForceSettings, attach_squeeze
+            from p2popt.forces import attach_squeeze
 
-            squeeze = ForceSettings(mass=job.mass, protocol="table" if job.table else "free")
+            squeeze = _squeeze_settings(job)
             if spec.squeeze:
                 result = attach_squeeze(result, hand, obj, squeeze)
             if job.trajectories and spec.tracks is not None:
@@ -471,11 +480,17 @@ def solve_chunk(job: BatchJob, lo: int, hi: int) -> ChunkOutcome:
     t0 = time.perf_counter()
     caught: list = []
     try:
-        problem = _job_problem(job)[2]
+        hand, obj, problem, _ = _job_problem(job)
         _compile_solver(problem, build=False)  # a copy compiled in the background since (same outputs)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             grasps = tuple(problem.solve_start(k, job.seed) for k in range(lo, hi))
+            if get_problem(job.problem, kind="grasp").squeeze:
+                # the squeeze of each valid grasp here, in parallel with the other chunks, rather than all of
+                # the job's in its last task (whose attach_squeeze takes them up: the same file)
+                from p2popt.forces import squeeze_records
+
+                grasps = squeeze_records(grasps, hand, obj, _squeeze_settings(job))
     except Exception as exc:  # noqa: BLE001 - recorded as the job's error, the batch goes on
         return ChunkOutcome(job, lo, hi, (), time.perf_counter() - t0, f"{type(exc).__name__}: {exc}", _notes(caught))
     return ChunkOutcome(job, lo, hi, grasps, time.perf_counter() - t0, "", _notes(caught))
@@ -775,30 +790,41 @@ def chunk_plan(
 ) -> dict[BatchJob, list[tuple[int, int]]]:
     """The start ranges ``(lo, hi)`` each job of a process batch is solved in (one range: unsplit).
 
-    With ``chunk_starts`` a job is split into the fewest chunks of at most that many starts. Without,
-    only a batch of fewer than :data:`SPLIT_BELOW_JOBS_PER_WORKER` jobs per worker is split, into chunks of at most
-    ``ceil(total starts / (TASKS_PER_WORKER * workers))`` starts and no fewer than
-    :data:`MIN_CHUNK_STARTS`. A job's chunk sizes differ by at most one. Jobs of problems whose ``solve``
-    takes no ``solved`` records are not split.
+    With ``chunk_starts`` a job is split into the fewest chunks of at most that many starts, whose sizes
+    differ by at most one. Without, a batch of fewer than :data:`SPLIT_BELOW_JOBS_PER_WORKER` jobs per
+    worker is split into chunks of at most ``ceil(total starts / (TASKS_PER_WORKER * workers))`` starts and
+    no fewer than :data:`MIN_CHUNK_STARTS` (a larger batch keeps whole jobs), and the batch's tail is cut
+    finer: taking the jobs in order, a chunk has at most ``ceil(R / (TAIL_TASKS_PER_WORKER * workers))``
+    starts, ``R`` the batch's starts from the chunk's first on (guided self-scheduling), so the batch ends
+    on chunks of one start instead of a whole chunk or job on one worker while the others wait. Jobs of
+    problems whose ``solve`` takes no ``solved`` records are not split.
     """
     size = chunk_starts
+    whole = False
     if size is None:
-        if len(jobs) >= SPLIT_BELOW_JOBS_PER_WORKER * workers:
-            return {job: [(0, int(job.starts))] for job in jobs}
+        whole = len(jobs) >= SPLIT_BELOW_JOBS_PER_WORKER * workers
         total = sum(int(j.starts) for j in jobs)
         size = max(MIN_CHUNK_STARTS, -(-total // (TASKS_PER_WORKER * workers)))
+    remaining = sum(int(j.starts) for j in jobs)
     out: dict[BatchJob, list[tuple[int, int]]] = {}
     splits: dict[str, bool] = {}
     for job in jobs:
         n = int(job.starts)
-        k = -(-n // size)
-        if k > 1 and job.problem not in splits:
+        k = 1 if whole else -(-n // size)
+        edges = [n * i // k for i in range(k + 1)]
+        body = list(zip(edges[:-1], edges[1:], strict=True))
+        if chunk_starts is None and workers > 1:  # the tail: no chunk above R / (TAIL_TASKS_PER_WORKER * workers)
+            tail: list[tuple[int, int]] = []
+            for lo, hi in body:
+                while lo < hi:
+                    step = min(hi - lo, max(1, -(-remaining // (TAIL_TASKS_PER_WORKER * workers))))
+                    tail.append((lo, lo + step))
+                    lo += step
+                    remaining -= step
+            body = tail
+        if len(body) > 1 and job.problem not in splits:
             splits[job.problem] = _splits(job)
-        if k > 1 and splits[job.problem]:
-            edges = [n * i // k for i in range(k + 1)]
-            out[job] = list(zip(edges[:-1], edges[1:], strict=True))
-        else:
-            out[job] = [(0, n)]
+        out[job] = body if len(body) > 1 and splits[job.problem] else [(0, n)]
     return out
 
 

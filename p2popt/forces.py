@@ -62,6 +62,7 @@ __all__ = [
     "attach_squeeze",
     "contact_jacobians",
     "squeeze_forces",
+    "squeeze_records",
     "protocol_wrenches",
 ]
 
@@ -818,6 +819,23 @@ def _with_squeeze_knots(grasp: Grasp, q_squeeze: np.ndarray) -> Grasp:
     return replace(grasp, trajectory=traj)
 
 
+def squeeze_records(grasps: Sequence[Grasp], hand: Hand, obj, settings: ForceSettings) -> tuple[Grasp, ...]:
+    """``grasps`` with the squeeze of every valid grasp with contacts recorded (``Grasp.squeeze``, as
+    :func:`attach_squeeze` computes it for ``obj``'s centre of mass), nothing else changed (validity,
+    trajectory): a batch computes them in the task that solved the grasps, and :func:`attach_squeeze` of
+    the same settings then takes the recorded squeezes up instead of computing them again (the same result).
+    """
+    settings.check()
+    com = object_com(obj)
+    out = []
+    with _one_highs():
+        for g in grasps:
+            if g.valid and g.contacts:
+                g = replace(g, squeeze=squeeze_of_grasp(hand, g, com, settings).to_dict())
+            out.append(g)
+    return tuple(out)
+
+
 def attach_squeeze(
     result: SolveResult, hand: Hand, obj, settings: ForceSettings | None = None, mark_invalid: bool = True
 ) -> SolveResult:
@@ -838,10 +856,15 @@ def attach_squeeze(
             if not g.valid or not g.contacts:
                 grasps.append(g)
                 continue
-            if g.squeeze is not None and g.squeeze.get("settings") == _settings_dict(s) and g.squeeze["valid"]:
-                n += 1  # computed before (e.g. ahead of the trajectories): only the squeeze knots to update
-                n_ok += 1
-                grasps.append(_with_squeeze_knots(g, np.asarray(g.squeeze["q_squeeze"], dtype=float)))
+            if g.squeeze is not None and g.squeeze.get("settings") == _settings_dict(s):
+                # computed before (ahead of the trajectories, or by squeeze_records where the grasp was
+                # solved): the same squeeze, only the squeeze knots to update
+                n += 1
+                n_ok += bool(g.squeeze["valid"])
+                g2 = _with_squeeze_knots(g, np.asarray(g.squeeze["q_squeeze"], dtype=float))
+                if mark_invalid and not g.squeeze["valid"]:
+                    g2 = replace(g2, valid=False, reason=f"squeeze: {g.squeeze['reason']}")
+                grasps.append(g2)
                 continue
             sq = squeeze_of_grasp(hand, g, com, s)
             n += 1

@@ -297,15 +297,34 @@ def test_a_long_power_batch_loads_the_collision_kernels(monkeypatch):
 
 def test_chunk_plan_splits_only_batches_with_few_jobs_per_worker():
     """Fewer than SPLIT_BELOW_JOBS_PER_WORKER jobs per worker: chunks of about total / (TASKS_PER_WORKER *
-    workers) starts, at least MIN_CHUNK_STARTS; more jobs: whole jobs; an explicit chunk size splits into the
-    fewest near-equal chunks."""
+    workers) starts, at least MIN_CHUNK_STARTS; more jobs: whole jobs; either way the batch's tail is cut into
+    chunks of at most ceil(R / (TAIL_TASKS_PER_WORKER * workers)) starts (R: the starts left), down to one;
+    an explicit chunk size splits into the fewest near-equal chunks."""
     power = plan("power", ["allegro"], ["cube-40mm", "sphere-60mm", "cylinder-30x80mm"], [0], starts=16)
     assert (batch.SPLIT_BELOW_JOBS_PER_WORKER, batch.TASKS_PER_WORKER, batch.MIN_CHUNK_STARTS) == (4, 8, 4)
+    assert batch.TAIL_TASKS_PER_WORKER == 2
     ranges = batch.chunk_plan(power, 2)  # 48 starts, 3 jobs on 2 workers: chunks of max(4, 48 / 16)
-    assert all(r == [(0, 4), (4, 8), (8, 12), (12, 16)] for r in ranges.values())
-    ten = plan("precise", ["xhand"], OBJECTS, range(5), starts=16)  # 10 jobs = 5 per worker: unsplit
-    assert all(r == [(0, 16)] for r in batch.chunk_plan(ten, 2).values())
-    assert all(r == [(0, 4), (4, 8), (8, 12), (12, 16)] for r in batch.chunk_plan(ten, 4).values())  # 160 / 32 = 5
+    assert ranges[power[0]] == ranges[power[1]] == [(0, 4), (4, 8), (8, 12), (12, 16)]
+    # the last 16 starts: at most ceil(R / 4) each, R = 16, 12, 9, 8, 6, 4, 3, 2, 1
+    assert ranges[power[2]] == [(0, 4), (4, 7), (7, 8), (8, 10), (10, 12), (12, 13), (13, 14), (14, 15), (15, 16)]
+    ten = plan("precise", ["xhand"], OBJECTS, range(5), starts=16)  # 10 jobs = 5 per worker: whole jobs ...
+    two = batch.chunk_plan(ten, 2)
+    assert all(two[j] == [(0, 16)] for j in ten[:7])  # ... until R / 4 < 16
+    assert two[ten[7]] == [(0, 12), (12, 16)] and two[ten[8]] == [(0, 8), (8, 14), (14, 16)]
+    assert two[ten[9]] == [(0, 4), (4, 7), (7, 10), (10, 12), (12, 13), (13, 14), (14, 15), (15, 16)]
+    four = batch.chunk_plan(ten, 4)  # 160 / 32 = 5: four chunks of 4, the tail finer
+    assert all(four[j] == [(0, 4), (4, 8), (8, 12), (12, 16)] for j in ten[:8])
+    assert four[ten[8]] == [(0, 4), (4, 8), (8, 11), (11, 12), (12, 15), (15, 16)]
+    assert four[ten[9]] == [(0, 2), (2, 4), (4, 6), (6, 8)] + [(k, k + 1) for k in range(8, 16)]
+    for workers, plan_ in ((2, ranges), (2, two), (4, four)):
+        left = sum(hi - lo for r in plan_.values() for lo, hi in r)
+        assert left == sum(j.starts for j in plan_)
+        for job in plan_:  # every job's starts once, in order; no chunk above the tail's bound
+            assert [lo for lo, _ in plan_[job]] == [0] + [hi for _, hi in plan_[job][:-1]]
+            assert plan_[job][-1][1] == job.starts
+            for lo, hi in plan_[job]:
+                assert hi - lo <= max(1, -(-left // (2 * workers)))
+                left -= hi - lo
     odd = plan("precise", ["xhand"], OBJECTS[:1], [0], starts=7)
     assert batch.chunk_plan(odd, 2, chunk_starts=3)[odd[0]] == [(0, 2), (2, 4), (4, 7)]
     assert batch.chunk_plan(odd, 2, chunk_starts=7)[odd[0]] == [(0, 7)]
@@ -684,6 +703,7 @@ def test_a_copy_compiled_in_the_background_is_taken_up_mid_batch_with_the_same_f
 
     if shutil.which("cc") is None and shutil.which("gcc") is None:
         pytest.skip("no C compiler")
+    # whole jobs (chunk_starts = starts: no tail chunks), so the recording run_job solves every job
     jobs = plan("precise", ["xhand"], OBJECTS[1:], [0, 1, 2, 3], starts=2, trajectories=False)
     monkeypatch.setattr(batch, "COMPILE_MIN_ITERATIONS", {"precise": 1})
     monkeypatch.setattr(batch, "_compile_now", _gated_compile)
@@ -695,20 +715,20 @@ def test_a_copy_compiled_in_the_background_is_taken_up_mid_batch_with_the_same_f
     monkeypatch.setenv("P2POPT_CACHE_DIR", str(tmp_path / "cold"))
     _clear_builds()
     try:
-        cold = run_batch(jobs, tmp_path / "mixed", workers=2)
+        cold = run_batch(jobs, tmp_path / "mixed", workers=2, chunk_starts=2)
         copies = {j.seed: (gate / f"copy{j.seed}").read_text() for j in jobs}
         assert copies[0] == "vm" and copies[2] == copies[3] == "compiled", copies
         assert len(list((tmp_path / "cold" / "casadi").glob("*.so"))) == 1
         # the copy cached from the start: every job compiled
         _clear_builds()
-        warm = run_batch(jobs, tmp_path / "warm", workers=2)
+        warm = run_batch(jobs, tmp_path / "warm", workers=2, chunk_starts=2)
         assert {(gate / f"copy{j.seed}").read_text() for j in jobs} == {"compiled"}
         # the virtual machine alone (an empty cache, nothing compiled: below the rule)
         (gate / "wait").unlink()
         monkeypatch.setattr(batch, "COMPILE_MIN_ITERATIONS", {"precise": 10**9})
         monkeypatch.setenv("P2POPT_CACHE_DIR", str(tmp_path / "empty"))
         _clear_builds()
-        vm = run_batch(jobs, tmp_path / "vm", workers=2)
+        vm = run_batch(jobs, tmp_path / "vm", workers=2, chunk_starts=2)
         assert {(gate / f"copy{j.seed}").read_text() for j in jobs} == {"vm"}
     finally:
         _clear_builds()

@@ -304,6 +304,31 @@ def test_attach_squeeze_records_forces_and_sets_the_squeeze_knots(gripper, tmp_p
     assert "none of the 2 valid grasps can resist the test wrenches" in heavy.reason
 
 
+def test_squeezes_recorded_apart_are_taken_up_with_the_same_result(gripper, monkeypatch):
+    """squeeze_records (what a batch's chunk computes where it solved the grasps) records each valid grasp's
+    squeeze and changes nothing else; attach_squeeze then gives the result it computes from scratch, for a
+    force-valid squeeze (its knots set) and a force-invalid one (the grasp invalid, saying why)."""
+    from p2popt.forces import squeeze_records
+
+    cube = load_object("cube-20mm")
+    res = _record(gripper, pads(), np.full(2, TOUCH))
+    res = replace(res, grasps=(res.grasps[0], replace(res.grasps[1], valid=False, reason="penetration")))
+    import p2popt.forces as forces
+
+    for mass in (0.1, 2.0):
+        s = ForceSettings(mass=mass)
+        recorded = squeeze_records(res.grasps, gripper, cube, s)
+        assert recorded[1] == res.grasps[1]  # an invalid grasp is left alone
+        assert replace(recorded[0], squeeze=None) == res.grasps[0] and recorded[0].squeeze is not None
+        assert recorded[0].squeeze["valid"] == (mass == 0.1)
+        fresh = attach_squeeze(res, gripper, cube, s)
+        with monkeypatch.context() as m:  # taken up, not computed again
+            m.setattr(forces, "squeeze_of_grasp", lambda *a, **k: pytest.fail("squeezed again"))
+            taken_up = attach_squeeze(replace(res, grasps=recorded), gripper, cube, s)
+        assert taken_up == fresh
+        assert taken_up.grasps[0].valid == (mass == 0.1)
+
+
 def test_the_simulator_commands_the_force_aware_squeeze_and_it_holds(gripper):
     """At 30 g the pads get 2 x 0.3 N / (2 x 0.6 cos(pi/8)) = 0.541 N, commanded 1.08 mm past the cube; it
     holds in all six directions, the outcome records the squeeze; the old 3 mm rule is still available."""
