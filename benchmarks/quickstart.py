@@ -89,6 +89,9 @@ T["exit"] = code
 T["module"] = C.__file__
 T["wall_stages"] = W
 print(json.dumps(T))
+import p2popt.cli.base as B
+if hasattr(B, "end_process"):  # as the console script's main() ends the process (a tree that has it)
+    B.end_process(code)
 """
 
 

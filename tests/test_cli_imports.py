@@ -20,7 +20,8 @@ NOT_ON_THE_SOLVE_PATH = ("mujoco", "meshcat", "numba", "dask", "distributed", "t
 
 #: Imported by trimesh / SciPy at their import, used by no command: the command line defers them
 #: (p2popt.cli.deferred), so they must stay unimported for real.
-DEFERRED_ON_THE_SOLVE_PATH = ("numpy.f2py", "numpy.testing", "scipy.ndimage", "charset_normalizer")
+DEFERRED_ON_THE_SOLVE_PATH = ("numpy.f2py", "numpy.testing", "scipy.ndimage", "charset_normalizer",
+                              "scipy.spatial.transform", "scipy.linalg._decomp_interpolative", "scipy.fft")
 
 # the command's BLAS threads are read when it runs (p2popt.cli.base._run, inside main's limit)
 _RECORD = r"""
@@ -70,6 +71,63 @@ out["f2py_loaded"] = is_loaded("numpy.f2py")
 print(json.dumps(out))
 """
 
+# a submodule its parent package imports at its own import: deferred before the parent is imported
+PARENT_DEFER_CHILD = r"""
+import json, sys
+from p2popt.cli.deferred import DeferredModule, defer, is_loaded
+out = {"deferred": defer(["scipy.spatial.transform"]), "parent_imported": "scipy.spatial" in sys.modules}
+import scipy.spatial
+out["stand_in"] = isinstance(scipy.spatial.transform, DeferredModule)
+out["loaded_before_use"] = is_loaded("scipy.spatial.transform")
+out["hull_area"] = float(scipy.spatial.ConvexHull([[0, 0], [1, 0], [0, 1], [1, 1]]).volume)
+out["still_deferred"] = not is_loaded("scipy.spatial.transform")
+from scipy.spatial.transform import Rotation
+import scipy.spatial.transform._rotation as rotation
+out["real"] = [Rotation is rotation.Rotation, is_loaded("scipy.spatial.transform"),
+               scipy.spatial.transform.Rotation is Rotation]
+out["quat"] = Rotation.from_rotvec([0.0, 0.0, 1.0]).as_quat().round(6).tolist()
+print(json.dumps(out))
+"""
+
+# the command line's process end (p2popt.cli.base.end_process): atexit handlers run, output flushed; a
+# non-daemon thread still running is waited for (the ordinary exit)
+END_CHILD = r"""
+import atexit, sys, threading, time
+from pathlib import Path
+from p2popt.cli.base import end_process
+folder = Path(sys.argv[1])
+atexit.register(lambda: (folder / "atexit").write_text("ran"))
+if sys.argv[2] == "thread":
+    threading.Thread(target=lambda: (time.sleep(0.3), (folder / "thread").write_text("done"))).start()
+sys.stdout.write("unflushed output")  # no newline: still in the buffer when the process ends
+end_process(3)
+sys.stdout.write(" after")
+sys.exit(4)
+"""
+
+
+def test_the_command_lines_process_ends_with_its_code_its_output_and_atexit_handlers(tmp_path):
+    """end_process(code): the atexit handlers run and buffered output is written before the process ends
+    with the code (the interpreter's teardown skipped); with a non-daemon thread still alive it returns
+    and the process ends the ordinary way once the thread is done. `python -m p2popt.cli` ends so: its
+    output complete on stdout, the exit code the command's (a --json document on bad input too)."""
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p))
+    quick = subprocess.run([sys.executable, "-c", END_CHILD, str(tmp_path), "-"], env=env, capture_output=True,
+                           text=True, timeout=60)
+    assert (quick.returncode, quick.stdout) == (3, "unflushed output")
+    assert (tmp_path / "atexit").read_text() == "ran"
+    (tmp_path / "atexit").unlink()
+    waited = subprocess.run([sys.executable, "-c", END_CHILD, str(tmp_path), "thread"], env=env,
+                            capture_output=True, text=True, timeout=60)
+    assert (waited.returncode, waited.stdout) == (4, "unflushed output after")
+    assert (tmp_path / "thread").read_text() == "done" and (tmp_path / "atexit").read_text() == "ran"
+    listed = subprocess.run([sys.executable, "-m", "p2popt.cli", "objects"], env=env, capture_output=True, text=True,
+                            timeout=120, cwd=tmp_path)
+    assert listed.returncode == 0 and "m4-nut" in listed.stdout, listed.stderr[-2000:]
+    bad = subprocess.run([sys.executable, "-m", "p2popt.cli", "solve", "precise", "--object", "nope.obj", "--json"],
+                         env=env, capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert bad.returncode == 2 and json.loads(bad.stdout)["exit_code"] == 2
+
 
 def _child(code: str, *args: str, cwd: Path) -> dict:
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p))
@@ -115,6 +173,18 @@ def test_deferred_modules_are_the_real_ones_from_their_first_use(tmp_path):
     assert report["same_objects"] == [True, True, True, True]
     assert report["label"] == [[1, 0, 2, 2, 0, 3], 3]
     assert report["f2py_loaded"] is False
+
+
+def test_a_submodule_its_parent_imports_is_deferred_without_importing_the_parent(tmp_path):
+    """scipy.spatial.transform (which scipy.spatial imports at its own import) is deferred before
+    scipy.spatial is imported: the package then binds the stand-in, its other parts work without
+    loading it, and the first use gives the real module (the same objects as a direct import)."""
+    report = _child(PARENT_DEFER_CHILD, cwd=tmp_path)
+    assert report["deferred"] == ["scipy.spatial.transform"] and report["parent_imported"] is False
+    assert report["stand_in"] is True and report["loaded_before_use"] is False
+    assert report["hull_area"] == 1.0 and report["still_deferred"] is True
+    assert report["real"] == [True, True, True]
+    assert report["quat"] == [0.0, 0.0, 0.479426, 0.877583]
 
 
 @pytest.mark.slow

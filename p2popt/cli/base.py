@@ -66,6 +66,10 @@ def main(argv: list[str] | None = None) -> int:
 
     With ``--json`` a command that stops on bad usage (before it runs) still prints one JSON
     document, a ``p2popt.cli.error/1`` one (see :mod:`p2popt.cli.output`).
+
+    With ``argv=None`` (the process's own command line: the console script, ``python -m p2popt.cli``)
+    the process then ends through :func:`end_process` instead of returning; with a list of arguments
+    (a caller in the same process) the exit code is returned.
     """
     import sys
     import warnings
@@ -85,7 +89,40 @@ def main(argv: list[str] | None = None) -> int:
     # Warnings print as one line each.
     with threadpool_limits(limits=1, user_api="blas"), warnings.catch_warnings():
         warnings.showwarning = _one_line_warning
-        return _run(args)
+        code = _run(args)
+    if argv is None:
+        end_process(code)
+    return code
+
+
+def end_process(code: int) -> None:
+    """End this process now with exit code ``code``, as the interpreter's own exit would, without its
+    teardown: waits for nothing else to run (returns, doing nothing, while a non-daemon thread is still
+    alive, or under a profiler or tracer, whose report is written after the program's end), runs the
+    ``atexit`` handlers (multiprocessing's, logging's...), flushes standard output and error, then
+    ``os._exit(code)``. The teardown skipped destroys every module's objects one by one: ~0.2 CPU s at
+    the end of the quickstart (Pinocchio models, CasADi functions, FCL worlds), for files already
+    written and closed.
+    """
+    import atexit
+    import sys
+    import threading
+
+    main_thread = threading.main_thread()
+    if any(t.is_alive() and not t.daemon for t in threading.enumerate() if t is not main_thread):
+        return
+    if sys.getprofile() is not None or sys.gettrace() is not None:
+        return
+    run_exitfuncs = getattr(atexit, "_run_exitfuncs", None)
+    if run_exitfuncs is None:  # not CPython: the ordinary exit
+        return
+    run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe or stream: nothing more can be written to it
+            pass
+    os._exit(code)
 
 
 def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:  # noqa: ANN001

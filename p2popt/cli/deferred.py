@@ -13,13 +13,25 @@ process (:func:`p2popt.cli.base.main`); library users importing p2popt are not a
 from __future__ import annotations
 
 import importlib
+import importlib.machinery
 import importlib.util
 import sys
 import types
 from collections.abc import Iterable
 
-#: Imported by the solve and batch paths' libraries at their import, used by none of the commands.
-DEFERRED = ("numpy.f2py", "numpy.testing", "scipy.ndimage")
+#: Imported by the solve and batch paths' libraries at their import, used by none of the commands:
+#: also ``scipy.spatial.transform`` (rotations, ~0.1 CPU s: ``scipy.spatial`` imports it; trimesh and
+#: p2popt use its hulls and trees only) and ``scipy.linalg._decomp_interpolative`` (which imports
+#: ``scipy.fft``; SciPy's linear programming imports it for a redundancy removal that the commands'
+#: LPs, on HiGHS, never run).
+DEFERRED = ("numpy.f2py", "numpy.testing", "scipy.ndimage", "scipy.spatial.transform",
+            "scipy.linalg._decomp_interpolative")
+
+#: Of :data:`DEFERRED`, the submodules their own parent package imports at its import: they are
+#: looked up without importing the parent (which would import them for real); the parent's import
+#: then binds the stand-in (``from . import transform`` finds it in ``sys.modules``). The others'
+#: parents are imported for the lookup, as :func:`importlib.util.find_spec` does.
+IMPORTED_BY_THEIR_PARENT = frozenset({"scipy.spatial.transform", "scipy.linalg._decomp_interpolative"})
 
 
 class DeferredModule(types.ModuleType):
@@ -41,18 +53,33 @@ class DeferredModule(types.ModuleType):
         return real
 
 
+def _find_spec(name: str, import_parent: bool = True):
+    """The import spec of module ``name`` (``None`` when it is not installed); with ``import_parent``
+    false and the parent package not imported yet, found without importing the parent: the parent's
+    own spec gives the folders to look in.
+    """
+    parent = name.rpartition(".")[0]
+    try:
+        if import_parent or not parent or parent in sys.modules:
+            return importlib.util.find_spec(name)
+        parent_spec = _find_spec(parent, import_parent=False)
+        if parent_spec is None or parent_spec.submodule_search_locations is None:
+            return None
+        return importlib.machinery.PathFinder.find_spec(name, list(parent_spec.submodule_search_locations))
+    except (ImportError, ValueError):
+        return None
+
+
 def defer(names: Iterable[str] = DEFERRED) -> list[str]:
     """Put a :class:`DeferredModule` in ``sys.modules`` for each of ``names`` not imported yet and
-    installed (a parent package is imported for its submodules); returns the names deferred.
+    installed (its parent package is imported first, unless it is one of
+    :data:`IMPORTED_BY_THEIR_PARENT`); returns the names deferred.
     """
     done = []
     for name in names:
         if name in sys.modules:
             continue
-        try:
-            spec = importlib.util.find_spec(name)
-        except (ImportError, ValueError):
-            spec = None
+        spec = _find_spec(name, import_parent=name not in IMPORTED_BY_THEIR_PARENT)
         if spec is None:
             continue
         module = DeferredModule(name)
@@ -67,8 +94,10 @@ def defer(names: Iterable[str] = DEFERRED) -> list[str]:
             module.__package__ = name.rpartition(".")[0]
         sys.modules[name] = module
         parent, _, child = name.rpartition(".")
-        if parent:
+        if parent in sys.modules:
             # `import numpy.f2py as f2py` and `from scipy import ndimage` read the parent's attribute
+            # (a parent imported later gets it from its own `from . import child`, which finds the
+            # stand-in in sys.modules)
             setattr(sys.modules[parent], child, module)
         done.append(name)
     return done
@@ -84,4 +113,4 @@ def is_loaded(name: str) -> bool:
     return True
 
 
-__all__ = ["DEFERRED", "DeferredModule", "defer", "is_loaded"]
+__all__ = ["DEFERRED", "IMPORTED_BY_THEIR_PARENT", "DeferredModule", "defer", "is_loaded"]
