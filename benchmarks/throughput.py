@@ -137,6 +137,14 @@ def _record_timeline(log: Path, t_start: float) -> None:
     parallel.worker_pool = forked
 
 
+def _timeline(log: Path, t_end: float, n_workers: int) -> dict:
+    """:func:`_timeline_summary`, the log removed."""
+    try:
+        return _timeline_summary(log, t_end, n_workers)
+    finally:
+        log.unlink(missing_ok=True)
+
+
 def _slug(spec: str) -> str:
     return Path(str(spec)).stem
 
@@ -265,7 +273,7 @@ def run(js: JobSet, t_start: float) -> dict:
         "trajectories_found": sum(bool(t["success"]) for t in attempts),
         "with_trajectory": sum(g.trajectory is not None for g in grasps if g.valid),
         "errors": errors,
-        "timeline": _timeline_summary(log, t_end - t_start, js.workers) if js.timeline else None,
+        "timeline": _timeline(log, t_end - t_start, js.workers) if js.timeline else None,
     }
 
 
@@ -291,7 +299,14 @@ def main() -> None:
     if len(sys.argv) == 4 and sys.argv[1] == "--one":  # the child process of run_fresh
         t_start = time.perf_counter() - max(time.time() - float(sys.argv[3]), 0.0)  # when it was launched
         print(json.dumps(run(JobSet(**json.loads(sys.argv[2])), t_start)))
-        return
+        # the process ends as ``p2popt batch``'s does (p2popt.cli.base.end_process, not imported here: it
+        # imports click and rich): the exit handlers, the streams flushed, no interpreter teardown
+        import atexit
+
+        atexit._run_exitfuncs()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(0)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="two precise objects x one seed, one power object, 8 starts")
     ap.add_argument("--seed", type=int, default=0, help="first seed of the jobs")
