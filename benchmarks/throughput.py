@@ -193,6 +193,13 @@ def run(js: JobSet, t_start: float) -> dict:
     solving, checking and writing every job).
     """
     t_imports = time.perf_counter()
+    try:  # the process starts as ``p2popt batch``'s does (p2popt.cli.base.main): modules the libraries import
+        # and no command uses deferred (which imports the command line's click and rich, as the command pays)
+        from p2popt.cli.deferred import defer
+    except ImportError:  # a tree without it
+        pass
+    else:
+        defer()
     from p2popt import batch
     from p2popt.batch import plan, run_batch
     from p2popt.parallel import can_fork
