@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from p2popt.cli.deferred import SCIPY_DOC_VERSIONS
+
 ROOT = Path(__file__).resolve().parents[1]
 
 #: Imported by other commands only (viewer, simulator, learning, dataset workers); each costs a
@@ -128,6 +130,20 @@ def test_the_command_lines_process_ends_with_its_code_its_output_and_atexit_hand
                          env=env, capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert bad.returncode == 2 and json.loads(bad.stdout)["exit_code"] == 2
 
+# SciPy's import-time docstring notes skipped (p2popt.cli.deferred.skip_scipy_doc_notes) or rendered
+DOC_CHILD = r"""
+import json, sys
+from p2popt.cli.deferred import skip_scipy_doc_notes
+skipped = skip_scipy_doc_notes() if sys.argv[1] == "skip" else False
+import numpy as np
+import scipy.optimize
+x, rnorm = scipy.optimize.nnls(np.array([[1.0, 0.0], [0.0, 2.0]]), np.array([1.0, -1.0]))
+doc = scipy.optimize.rosen.__doc__  # a function with SciPy's array-API note
+print(json.dumps({"skipped": skipped, "note": "Array API Standard Support" in doc, "x": x.tolist(),
+                  "rnorm": float(rnorm), "rosen": float(scipy.optimize.rosen(np.array([1.0, 2.0]))),
+                  "summary": doc.strip().splitlines()[0], "again": skip_scipy_doc_notes()}))
+"""
+
 
 def _child(code: str, *args: str, cwd: Path) -> dict:
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p))
@@ -185,6 +201,23 @@ def test_a_submodule_its_parent_imports_is_deferred_without_importing_the_parent
     assert report["hull_area"] == 1.0 and report["still_deferred"] is True
     assert report["real"] == [True, True, True]
     assert report["quat"] == [0.0, 0.0, 0.479426, 0.877583]
+
+
+def test_scipys_docstring_notes_are_skipped_in_the_command_line_with_the_same_functions(tmp_path):
+    """skip_scipy_doc_notes (SciPy 1.17): the functions SciPy's decorators wrap at its import keep their
+    docstring as written (no array-API note) and compute the same; once SciPy's array-API layer is
+    imported it does nothing (the notes are rendered by then)."""
+    import scipy
+
+    if not scipy.__version__.startswith(SCIPY_DOC_VERSIONS):
+        pytest.skip(f"SciPy {scipy.__version__}: the command line renders its notes")
+    skipped = _child(DOC_CHILD, "skip", cwd=tmp_path)
+    rendered = _child(DOC_CHILD, "render", cwd=tmp_path)
+    assert (skipped["skipped"], skipped["note"], skipped["again"]) == (True, False, False)
+    assert (rendered["skipped"], rendered["note"]) == (False, True)
+    assert skipped["x"] == rendered["x"] == [1.0, 0.0] and skipped["rnorm"] == rendered["rnorm"] == 1.0
+    assert skipped["rosen"] == rendered["rosen"] == 100.0
+    assert skipped["summary"] == rendered["summary"]
 
 
 @pytest.mark.slow

@@ -77,10 +77,11 @@ def main(argv: list[str] | None = None) -> int:
     import numpy  # noqa: F401  (loads OpenBLAS, so that the limit below reaches it)
     from threadpoolctl import threadpool_limits
 
-    from p2popt.cli.deferred import defer
+    from p2popt.cli.deferred import defer, skip_scipy_doc_notes
 
     args = list(sys.argv[1:] if argv is None else argv)
     defer()  # modules the libraries import and no command uses: imported only if something asks
+    skip_scipy_doc_notes()  # SciPy's docstring notes, rendered at its import, which no command reads
     # one BLAS thread while the command runs (restored after it, for callers of main() in-process): the
     # commands work on small dense matrices (QPs of a few hundred rows), where OpenBLAS' threads only
     # spin on shared cores (measured: the quickstart 5.9, 5.2 -> 4.4, 4.4 CPU s at load ~12, the same

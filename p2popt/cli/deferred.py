@@ -103,6 +103,56 @@ def defer(names: Iterable[str] = DEFERRED) -> list[str]:
     return done
 
 
+#: SciPy versions whose import-time docstring decorators :class:`UnrenderedDoc` was checked against.
+SCIPY_DOC_VERSIONS = ("1.17.",)
+
+
+class UnrenderedDoc:
+    """What SciPy's import-time decorators ask of numpydoc's ``FunctionDoc``, without its parse: the
+    sections are empty lists and the text is the function's docstring as written.
+
+    ``scipy._lib._array_api.xp_capabilities`` (and the keyword-deprecation and ``rng`` decorators of
+    ``scipy._lib``) parse the docstring of each function they decorate at SciPy's import (~280 in the
+    quickstart's modules, ~0.2 CPU s), append a note (the array-API support table, a deprecation
+    admonition) to a section and write the docstring back: with this class the docstring stays as
+    written (no note). Only ``__doc__`` texts change; no code reads them.
+    """
+
+    def __init__(self, func=None, *args, **kwargs) -> None:  # noqa: ANN001 - FunctionDoc's signature
+        doc = kwargs.get("doc", args[1] if len(args) > 1 else None)
+        self._text = (doc if doc is not None else getattr(func, "__doc__", None)) or ""
+        self._sections: dict[str, list] = {}
+
+    def __getitem__(self, key: str) -> list:
+        return self._sections.setdefault(key, [])
+
+    def __setitem__(self, key: str, value) -> None:  # noqa: ANN001
+        self._sections[key] = value
+
+    def __str__(self) -> str:
+        return "\n" + self._text  # the callers drop the first line (FunctionDoc's signature line)
+
+
+def skip_scipy_doc_notes() -> bool:
+    """Make SciPy's import-time docstring decorators cheap (:class:`UnrenderedDoc` for
+    ``scipy._lib._docscrape.FunctionDoc``), when SciPy's array-API layer is not imported yet and SciPy is
+    a version this was checked against (:data:`SCIPY_DOC_VERSIONS`); returns whether it did. Imports
+    ``scipy`` and ``scipy._lib._docscrape`` (pure Python, a few ms).
+    """
+    if "scipy._lib._array_api" in sys.modules or importlib.util.find_spec("scipy") is None:
+        return False
+    import scipy
+
+    if not scipy.__version__.startswith(SCIPY_DOC_VERSIONS):
+        return False
+    from scipy._lib import _docscrape
+
+    if not isinstance(getattr(_docscrape, "FunctionDoc", None), type):
+        return False
+    _docscrape.FunctionDoc = UnrenderedDoc
+    return True
+
+
 def is_loaded(name: str) -> bool:
     """Whether module ``name`` is imported for real (not absent, not a stand-in still deferred)."""
     module = sys.modules.get(name)
@@ -113,4 +163,7 @@ def is_loaded(name: str) -> bool:
     return True
 
 
-__all__ = ["DEFERRED", "IMPORTED_BY_THEIR_PARENT", "DeferredModule", "defer", "is_loaded"]
+__all__ = [
+    "DEFERRED", "IMPORTED_BY_THEIR_PARENT", "SCIPY_DOC_VERSIONS", "DeferredModule", "UnrenderedDoc", "defer",
+    "is_loaded", "skip_scipy_doc_notes",
+]
