@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import copy
-from dataclasses import replace
+import json
+from dataclasses import asdict, replace
 
 import numpy as np
 import pytest
@@ -414,6 +415,40 @@ def test_sqp_power_same_seed_same_grasp(allegro_sphere_paths):
     a, b = (paths["sqp"].solve_start(1, seed=3) for _ in range(2))
     assert (a.valid, a.iterations, a.rounds, a.reason) == (b.valid, b.iterations, b.rounds, b.reason)
     assert a.q == b.q and a.wrist_position == b.wrist_position and a.wrist_quaternion_wxyz == b.wrist_quaternion_wxyz
+
+
+def test_palm_refutation_rejects_only_rounds_the_check_rejects_and_moves_no_record(allegro_sphere_paths, monkeypatch):
+    """A round refuted by the palm's penetration (before the snap and the check) is one that the check
+    would reject: with the refutation only observed (every round snapped and checked) each refuted round's
+    candidate fails accept, and the start's records are the same bit for bit."""
+    import p2popt.problems.power as power_module
+
+    _, _, paths = allegro_sphere_paths
+    problem = paths["sqp"]
+    run = power_module.run_rounds
+    starts = (1, 2)  # seed 0: start 1 has 4 refuted rounds, start 2 one
+    plain = [asdict(problem.solve_start(k, seed=0)) for k in starts]
+    said, verdicts = [], []
+
+    def observed(solver, hooks, state, rounds, accept=None, refute=None, **kw):
+        def watch(current, st, x):
+            said.append(refute(current, st, x))
+            return False
+
+        def judge(current, candidate, call):
+            ok = accept(current, candidate, call)
+            verdicts.append((said[-1], ok))
+            return ok
+
+        return run(solver, hooks, state, rounds, accept=judge, refute=watch, **kw)
+
+    monkeypatch.setattr(power_module, "run_rounds", observed)
+    checked = [asdict(problem.solve_start(k, seed=0)) for k in starts]
+    for a, b in zip(plain, checked, strict=True):
+        a.pop("solve_time"), b.pop("solve_time")
+        assert json.dumps(a, sort_keys=True, default=str) == json.dumps(b, sort_keys=True, default=str)  # NaN too
+    assert sum(r for r, _ in verdicts) >= 3  # the refutation fires on these starts
+    assert all(not ok for r, ok in verdicts if r)  # and only where the check rejects
 
 
 def test_power_residuals_are_the_objective(allegro_sphere_paths):

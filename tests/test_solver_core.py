@@ -165,6 +165,31 @@ def test_round_loop_rejection_halves_the_trust_region_and_keeps_the_accepted_sta
     assert none.state == 0.0 and none.status.startswith("rejected: ") and not none.success
 
 
+def test_round_loop_refuted_round_is_rejected_without_advance_or_check():
+    """A round the refute hook rejects is logged as rejected, skips advance and evaluate, halves the trust
+    region like a rejection by accept and retries from the same state."""
+    solver = make_solver(_quadratic(), SolverOptions())
+    hooks = _Walk(5.0, reject=set())
+    advanced, refuted = [], []
+    advance = hooks.advance
+    hooks.advance = lambda x, new: advanced.append(float(new[0])) or advance(x, new)
+
+    def refute(current, state, x):
+        refuted.append(float(x[0]))
+        return len(refuted) == 2  # the second round's candidate
+
+    out = run_rounds(solver, hooks, 0.0, 10, accept=lambda c, n, call: True, refute=refute)
+    assert [r.accepted for r in out.log][:3] == [True, False, True]
+    assert refuted[1] == pytest.approx(2.0, abs=1e-6) and refuted[2] == pytest.approx(1.5, abs=1e-6)
+    assert 2.0 not in [pytest.approx(a, abs=1e-6) for a in advanced]  # never advanced to the refuted point
+    assert hooks.linearised[:3] == pytest.approx([0.0, 1.0, 1.5], abs=1e-6)
+    assert out.evaluation.valid and out.state == pytest.approx(5.0, abs=1e-6)
+    # without accept there is nothing to refute: the hook is not asked
+    asked = []
+    run_rounds(solver, _Walk(5.0, set()), 0.0, 3, refute=lambda c, s, x: asked.append(x) or True)
+    assert asked == []
+
+
 def test_round_loop_keeps_the_best_ranked_state():
     solver = make_solver(_quadratic(), SolverOptions())
     out = run_rounds(solver, _Walk(3.0, set()), 0.0, 2, rank=lambda ev: -ev.metrics)  # prefers large x

@@ -228,6 +228,7 @@ class PowerGraspProblem(PowerStarts):
             tips = [i for i, sh in enumerate(hand.shapes) if sh.frame_id == f.tip_frame_id]
             self._tip_of[f.name] = tips or hand.shapes_of([f.name])[-1:]
         self._tip_of["palm"] = hand.shapes_of(["palm"])
+        self._palm_shapes = hand.shapes_of(["palm"])  # the shapes no snap moves
         self.planes = obj.planes()
         self.sdf = SmoothPolytopeSDF(self.planes, self.settings.surface.sharpness)
         self._palm_geometry()
@@ -430,9 +431,19 @@ class PowerGraspProblem(PowerStarts):
             pen_now, pen1 = _worst(current.metrics), _worst(candidate.metrics)
             return not (pen1 > s.penetration_max and pen1 > pen_now + 1e-4)
 
+        def refute(current: Evaluation | None, st: _State, x: np.ndarray) -> bool:
+            # the snap moves only finger joints: the palm's penetration at x is a lower bound of the
+            # candidate's worst one, so a palm that fails accept's test alone rejects the round (the
+            # same verdict without the snap and the check; the same poses as advance's placement)
+            pen_now = _worst(current.metrics)
+            xs = np.clip(x, problem.lbx, problem.ubx)
+            T = _pose(st.R0 @ cayley_np(xs[3:6]), xs[0:3])
+            pen_palm = problem._palm_penetration(T, xs[6 : 6 + nq])
+            return pen_palm > s.penetration_max and pen_palm > pen_now + 1e-4
+
         q0, frames0 = self._snap(guess.world_T_wrist, guess.q)
         state0 = _State(guess.world_T_wrist[:3, :3].copy(), guess.world_T_wrist[:3, 3].copy(), q0, frames0)
-        out = run_rounds(self.solver, Hooks(), state0, s.rounds, accept=accept, evaluate_start=True)
+        out = run_rounds(self.solver, Hooks(), state0, s.rounds, accept=accept, evaluate_start=True, refute=refute)
         st, ev = out.state, out.evaluation
         if not ev.valid:  # the record's figures are complete (a valid quick evaluation already is)
             ev = self.evaluate(_pose(st.R0, st.t), st.q)
@@ -451,6 +462,18 @@ class PowerGraspProblem(PowerStarts):
             iterations=out.iterations,
             rounds=out.rounds,
         )
+
+    def _palm_penetration(self, world_T_wrist: np.ndarray, q: np.ndarray) -> float:
+        """Deepest penetration [m, >= 0] of the palm's shapes into the object and the table at a wrist pose
+        ``(4, 4)`` and joints ``q`` (the palm's part of :meth:`evaluate`'s figures: the same FCL queries at
+        the same poses). Moves only the palm's shapes of the problem's world.
+        """
+        palm = self._palm_shapes
+        if not palm:
+            return 0.0
+        self.world.place_shapes(self.hand.frame_poses_view(world_T_wrist, q), palm)
+        self._world_at = None  # the world is no longer placed at one state's frames
+        return max(0.0, -self.world.min_distance(palm, activation=0.0, table=True))
 
     def _state_frames(self, st: _State) -> list[np.ndarray]:
         """World poses ``(4, 4)`` of every model frame at a round's state (computed once per state: its

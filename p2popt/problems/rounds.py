@@ -13,6 +13,9 @@ problem; a problem supplies hooks (:class:`RoundHooks`):
 * ``accept(current, candidate, call) -> bool``: keep the round, or reject it (the trust region
   halves and the next round starts from the same state, or the start ends with ``stop_on_reject``; an
   accepted round doubles the region again, up to 1);
+* ``refute(current, state, x) -> bool`` (optional): ``True`` only when ``accept`` is certain to reject the
+  candidate of the solver's iterate ``x`` (a bound on what ``accept`` tests, found without ``advance`` and
+  ``evaluate``): the round is then rejected without them (the same outcome, less work);
 * ``stop(round, evaluation, call, at_trust) -> bool``: the start is done;
 * ``between(state) -> state``: runs after an accepted round that did not stop (re-aim targets...);
 * ``rank(evaluation) -> key`` (optional): keep the best-ranked accepted state instead of the last.
@@ -149,6 +152,7 @@ def run_rounds(
     between: Callable[[S], S] | None = None,
     evaluate_start: bool = False,
     stop_on_reject: bool = False,
+    refute: Callable[[Evaluation | None, S, np.ndarray], bool] | None = None,
 ) -> RoundsOutcome[S]:
     """Run up to ``rounds`` rounds from ``state`` (module docstring).
 
@@ -164,6 +168,9 @@ def run_rounds(
         between: applied to the state after an accepted round that did not stop.
         evaluate_start: evaluate the start state first (``accept`` compares against it).
         stop_on_reject: a rejected round ends the start (instead of a retry in a smaller region).
+        refute: with ``accept``, ``refute(current evaluation, current state, x)`` is asked before the
+            candidate is made and checked; ``True`` rejects the round as ``accept`` would (it must
+            only say so when ``accept`` would reject that candidate).
     """
     current, current_ev = state, (hooks.evaluate(state) if evaluate_start else None)
     kept: tuple[S, Evaluation, SolverCall] | None = None
@@ -186,9 +193,11 @@ def run_rounds(
             last_rejected = False
             break
         at_trust = at_trust_bound(call.x, lbx, ubx, inp)
-        candidate = hooks.advance(current, call.x)
-        ev = hooks.evaluate(candidate)
-        if accept is not None and not accept(current_ev, ev, call):
+        refuted = accept is not None and refute is not None and refute(current_ev, current, call.x)
+        if not refuted:
+            candidate = hooks.advance(current, call.x)
+            ev = hooks.evaluate(candidate)
+        if refuted or (accept is not None and not accept(current_ev, ev, call)):
             log.append(RoundLog(r, call.status, call.success, call.iterations, False, at_trust))
             last_rejected = True
             if stop_on_reject:
