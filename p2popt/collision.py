@@ -78,6 +78,15 @@ def convex_geometry(vertices: np.ndarray, faces: np.ndarray) -> fcl.Convex:
     return fcl.Convex(np.asarray(vertices, dtype=float), len(faces), flat)
 
 
+def _points(p) -> np.ndarray:
+    """A nearest point of an ``fcl.DistanceResult`` as a float64 ``(3,)`` array: python-fcl's own array when it
+    is one (made for that result), else a copy.
+    """
+    if type(p) is np.ndarray and p.dtype == np.float64 and p.shape == (3,):
+        return p
+    return np.array(p, dtype=float)
+
+
 def _transform(T: np.ndarray) -> fcl.Transform:
     return fcl.Transform(np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]))
 
@@ -110,6 +119,9 @@ class _Placement:
 
 
 _OBJECT, _TABLE_BODY, _SHAPE = 0, 1, 2
+#: :attr:`Witness.other` of the first object pieces and hand shapes (made once)
+_OBJECT_NAMES = tuple(f"object:{j}" for j in range(256))
+_SHAPE_NAMES = tuple(f"shape:{j}" for j in range(256))
 
 #: :mod:`p2popt.convex_distance`'s status of a pair whose cores are apart (its distance is exact)
 _KERNEL_OK = 0
@@ -520,22 +532,17 @@ class CollisionWorld:
         self, a: fcl.CollisionObject, b: fcl.CollisionObject
     ) -> tuple[float, np.ndarray, np.ndarray]:
         res = fcl.DistanceResult()
+        # the result's nearest points are float64 arrays it made for this call (not copied again)
         if id(b) in self._sphere_ids and id(a) in self._piece_ids:
             # python-fcl 0.7's signed distance of a convex piece to a sphere, in that order, can crash
             # the process (a segfault: an Allegro tip sphere 0.2 mm into the rim of a 30 mm cylinder's
             # hull); the same query with the sphere first does not
             d = fcl.distance(b, a, self._request, res)
-            return (
-                float(d),
-                np.array(res.nearest_points[1], dtype=float),
-                np.array(res.nearest_points[0], dtype=float),
-            )
+            p_b, p_a = res.nearest_points
+            return float(d), _points(p_a), _points(p_b)
         d = fcl.distance(a, b, self._request, res)
-        return (
-            float(d),
-            np.array(res.nearest_points[0], dtype=float),
-            np.array(res.nearest_points[1], dtype=float),
-        )
+        p_a, p_b = res.nearest_points
+        return float(d), _points(p_a), _points(p_b)
 
     def _query(
         self, i: int, kind: int, j: int, other_obj: fcl.CollisionObject | None = None
@@ -565,9 +572,9 @@ class CollisionWorld:
         direction between the shape origins (normalised).
         """
         if kind == _OBJECT:
-            other_obj, other = self._pieces[j], f"object:{j}"
+            other_obj, other = self._pieces[j], _OBJECT_NAMES[j] if j < len(_OBJECT_NAMES) else f"object:{j}"
         elif kind == _SHAPE:
-            other_obj, other = self._shape_objs[j], f"shape:{j}"
+            other_obj, other = self._shape_objs[j], _SHAPE_NAMES[j] if j < len(_SHAPE_NAMES) else f"shape:{j}"
         else:
             other_obj, other = self._table_obj, TABLE
         d, p_other, p_hand = self._query(i, kind, j, other_obj)
@@ -586,7 +593,10 @@ class CollisionWorld:
             else:
                 fallback = np.array([0.0, 0.0, 1.0])
             normal = fallback / max(math.sqrt(fallback.dot(fallback)), 1e-12)
-        return Witness(i, other, d, p_hand, p_other, normal)
+        # Witness(i, other, d, p_hand, p_other, normal) without the frozen dataclass's __setattr__ per field
+        w = object.__new__(Witness)
+        w.__dict__.update(shape=i, other=other, distance=d, p_hand=p_hand, p_other=p_other, normal=normal)
+        return w
 
     def witnesses(
         self,
