@@ -123,10 +123,6 @@ _OBJECT, _TABLE_BODY, _SHAPE = 0, 1, 2
 _OBJECT_NAMES = tuple(f"object:{j}" for j in range(256))
 _SHAPE_NAMES = tuple(f"shape:{j}" for j in range(256))
 
-#: A penetration query measures a hand pair with FCL unless a separating axis of the two shapes' rounded
-#: boxes puts them farther apart than this [m] (:meth:`CollisionWorld._rounded_apart`): it is then not
-#: penetrating, which is all those queries keep.
-SEPARATION_MARGIN = 1e-5
 #: :mod:`p2popt.convex_distance`'s status of a pair whose cores are apart (its distance is exact)
 _KERNEL_OK = 0
 #: With the kernels, FCL is asked about every pair of a smallest-distance query whose kernel distance is
@@ -722,35 +718,6 @@ class CollisionWorld:
         pa, pb = self._pair_index
         return np.all((lo[pa] <= hi[pb] + grow) & (lo[pb] <= hi[pa] + grow), axis=1)
 
-    def _rounded_apart(self, pa: np.ndarray, pb: np.ndarray, margin: float) -> np.ndarray:
-        """``(n,)``: hand shapes ``pa[k]`` and ``pb[k]`` are farther apart than ``margin`` [m] at the current
-        placement, shown by a separating axis of their rounded boxes (:func:`rounded_box`, which contain the
-        shapes): one of the 15 axes of two oriented boxes (each box's 3 axes and their 9 cross products)
-        along which the projections of the boxes grown by their radii are more than ``margin`` apart.
-        ``False`` proves nothing.
-        """
-        P = np.array(self._at.poses)
-        Ra, Rb = P[pa, :3, :3], P[pb, :3, :3]
-        ca = np.einsum("nij,nj->ni", Ra, self._rounded_centre[pa]) + P[pa, :3, 3]
-        cb = np.einsum("nij,nj->ni", Rb, self._rounded_centre[pb]) + P[pb, :3, 3]
-        ha, hb = self._rounded_half[pa], self._rounded_half[pb]
-        r = self._rounded_radius[pa] + self._rounded_radius[pb] + margin
-        C = np.einsum("nki,nkj->nij", Ra, Rb)  # b's axes in a's frame
-        A = np.abs(C)
-        t = np.einsum("nki,nk->ni", Ra, cb - ca)  # b's centre in a's frame
-        apart = np.any(np.abs(t) > ha + np.einsum("nij,nj->ni", A, hb) + r[:, None], axis=1)
-        apart |= np.any(np.abs(np.einsum("ni,nij->nj", t, C)) > np.einsum("nij,ni->nj", A, ha) + hb + r[:, None], axis=1)
-        for i in range(3):  # a's axis i x b's axis j
-            i1, i2 = (i + 1) % 3, (i + 2) % 3
-            for j in range(3):
-                j1, j2 = (j + 1) % 3, (j + 2) % 3
-                lhs = np.abs(t[:, i2] * C[:, i1, j] - t[:, i1] * C[:, i2, j])
-                rad = (ha[:, i1] * A[:, i2, j] + ha[:, i2] * A[:, i1, j] + hb[:, j1] * A[:, i, j2]
-                       + hb[:, j2] * A[:, i, j1])
-                norm = np.sqrt(np.maximum(1.0 - C[:, i, j] ** 2, 0.0))  # |a_i x b_j|
-                apart |= lhs > rad + r * norm + 1e-9
-        return apart
-
     def _lowest(self, i: int) -> float:
         """Height [m] of hand shape ``i``'s lowest vertex at the current placement (the table test)."""
         return np.min(self._poses[i][:3, :3] @ self.hand.shapes[i].vertices.T, axis=1)[2] + self._at.centre[i][2]
@@ -779,17 +746,8 @@ class CollisionWorld:
             if self._pieces and self._table_obj is not None and not object_only:  # witnesses()' order: per shape
                 out.sort(key=lambda e: e[1])
         if self.self_pairs and not object_only:
-            take = np.flatnonzero((self._pair_gaps() <= 0.0) & self._boxes_meet_pairs(lo, hi, grow))
-            if len(take):
-                done = self._at.distances
-                pa, pb = self._pair_index
-                # pairs not measured yet whose rounded boxes a separating axis puts apart are not penetrating
-                fresh = np.array([(a, _SHAPE, b) not in done for a, b in zip(pa[take].tolist(), pb[take].tolist())])
-                if fresh.any():
-                    apart = np.zeros(len(take), dtype=bool)
-                    apart[fresh] = self._rounded_apart(pa[take[fresh]], pb[take[fresh]], SEPARATION_MARGIN)
-                    take = take[~apart]
-            for k in take.tolist():
+            take = (self._pair_gaps() <= 0.0) & self._boxes_meet_pairs(lo, hi, grow)
+            for k in np.flatnonzero(take).tolist():
                 a, b = self.self_pairs[k]
                 out.append(("self", a, b, _SHAPE))
         if not out:

@@ -152,39 +152,6 @@ def test_penetration_box_pruning_changes_no_figure(hands):
         assert pruned > 0
 
 
-def test_separating_axes_prove_pairs_apart_and_change_no_penetration(hands):
-    """A penetration query leaves out the hand pairs a separating axis of their rounded boxes puts more than
-    ``SEPARATION_MARGIN`` apart: on random configurations (allegro: boxes and sphere tips; xhand: boxes and
-    convex links) every such pair is farther apart than that by FCL, the penetration figures asked first (the
-    screen on) are those of every bounding-sphere candidate measured by FCL, and the screen does skip pairs."""
-    from p2popt.collision import SEPARATION_MARGIN
-
-    rng = np.random.default_rng(5)
-    obj = load_object("cube-40mm")
-    pieces = [(np.asarray(p.vertices), np.asarray(p.faces)) for p in obj.pieces]
-    for name in ("xhand", "allegro"):
-        hand = hands(name)
-        pairs = default_self_pairs(hand, distal=None, other_fingers=None)
-        world = CollisionWorld(hand, pieces, table=True, self_pairs=pairs)
-        pa, pb = (np.array(v) for v in zip(*pairs, strict=True))
-        screened = 0
-        for _ in range(40):
-            T = np.eye(4)
-            T[:3, 3] = obj.mesh.centroid + rng.normal(0.0, 0.05, 3)
-            world.set_configuration(T, rng.uniform(hand.lower, hand.upper))
-            got = world.penetration()  # first: the pairs are not measured yet
-            apart = world._rounded_apart(pa, pb, SEPARATION_MARGIN)
-            for k in np.flatnonzero(apart):
-                assert world._query(int(pa[k]), 2, int(pb[k]))[0] > SEPARATION_MARGIN - 1e-9
-            want = {"object": 0.0, "table": 0.0, "self": 0.0}
-            for w in world.witnesses(activation=0.0):
-                key = "object" if w.other.startswith("object") else ("table" if w.other == "table" else "self")
-                want[key] = max(want[key], -w.distance)
-            assert got == want
-            screened += int(np.count_nonzero(apart & (world._pair_gaps() <= 0.0)))
-        assert screened > 0
-
-
 def test_shared_worlds_answer_like_fresh_ones(hands):
     """A world made with ``sharing`` (the validity check's, more self pairs) and the NLP world it shares FCL
     objects, placement and answered queries with: in either order of queries, at a kept placement (same
