@@ -531,11 +531,22 @@ class PowerStarts:
             frames = hand.frame_poses_view(T, q)
             others = sorted({b for _, b in pairs})
             Co = np.array([(frames[hand.shapes[i].frame_id] @ hand.shapes[i].link_T_shape)[:3, 3] for i in others])
-            ro = np.array([float(np.max(np.linalg.norm(_support_points(hand.shapes[i])[0], axis=1)))
-                           + _support_points(hand.shapes[i])[1] for i in others])
+            ro = self._shape_reach()[others]
             gaps = np.linalg.norm(C[:, :, None, :] - Co[None, None], axis=3) - path.support.reach[None, :, None] - ro
             best = np.minimum(best, gaps.min(axis=(1, 2)))
         return best
+
+    def _shape_reach(self) -> np.ndarray:
+        """Radius [m] ``(n_shapes,)`` of each hand shape's bounding sphere about its origin from its support
+        points (:func:`~p2popt.collision._support_points`: the farthest point plus the radius; made once, kept
+        by the problem).
+        """
+        reach = self.__dict__.get("_reach_of")
+        if reach is None:
+            reach = self._reach_of = np.array([
+                float(np.max(np.linalg.norm(p, axis=1))) + r for p, r in map(_support_points, self.hand.shapes)
+            ])
+        return reach
 
     def _closing_planes(self, centre: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, float]]:
         """Per object piece (:meth:`_piece_bounds`): its half-spaces ``A (k, 3)``, ``b (k,)`` -- of a piece with
