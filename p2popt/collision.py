@@ -78,11 +78,14 @@ def convex_geometry(vertices: np.ndarray, faces: np.ndarray) -> fcl.Convex:
     return fcl.Convex(np.asarray(vertices, dtype=float), len(faces), flat)
 
 
+_F64 = np.dtype(np.float64)
+
+
 def _points(p) -> np.ndarray:
     """A nearest point of an ``fcl.DistanceResult`` as a float64 ``(3,)`` array: python-fcl's own array when it
     is one (made for that result), else a copy.
     """
-    if type(p) is np.ndarray and p.dtype == np.float64 and p.shape == (3,):
+    if type(p) is np.ndarray and p.dtype is _F64 and p.shape == (3,):
         return p
     return np.array(p, dtype=float)
 

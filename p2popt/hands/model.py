@@ -200,9 +200,10 @@ class Hand:
     arm_q_indices: tuple[int, ...] = ()
 
     # ------------------------------------------------------------------ sizes and names
-    @property
+    @cached_property
     def nq_fingers(self) -> int:
-        """Number of actuated finger joints (the free-flyer root excluded)."""
+        """Number of actuated finger joints (the free-flyer root excluded; read once: the model is not changed
+        after loading)."""
         return self.model.nq - 7
 
     @cached_property
