@@ -580,9 +580,10 @@ def run_batch(
         progress: called with every outcome as it arrives.
         chunk_starts: with worker processes, solve a job's starts in chunks of at most this many, each
             chunk a task of its own, merged into the job's file by a last task (the same content as
-            solving the job in one task); ``None``: chunks only when the batch has fewer than
-            :data:`SPLIT_BELOW_JOBS_PER_WORKER` jobs per worker (:func:`chunk_plan`; with ``dask``, per worker
-            of ``workers``). Ignored by worker processes with ``workers=1``.
+            solving the job in one task); ``None``: chunks when the batch has fewer than
+            :data:`SPLIT_BELOW_JOBS_PER_WORKER` jobs per worker, and the batch's last starts in chunks down
+            to one (:func:`chunk_plan`; with ``dask``, per worker of ``workers``). Ignored by worker
+            processes with ``workers=1``.
 
     Returns:
         The summary; ``interrupted`` when a ``KeyboardInterrupt`` stopped it. Finished jobs are kept;

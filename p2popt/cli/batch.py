@@ -107,7 +107,8 @@ def _auto_jobs(hands: list[str], objects: list[str], seeds: list[int], learned: 
               help="Parallel jobs.")
 @click.option("--chunk-starts", default=None, type=click.IntRange(1, 100000), metavar="N",
               help="With worker processes: solve each job's starts in chunks of at most N as separate tasks, merged "
-              "into the job's file, the same content (default: chunks only when the batch has few jobs per worker).")
+              "into the job's file, the same content (default: chunks when the batch has few jobs per worker, "
+              "and the batch's last starts in chunks down to one start).")
 @click.option("--backend", default="processes", show_default=True, type=click.Choice(list(PARALLEL_BACKENDS)),
               help="Local worker processes, or dask.distributed (pip install 'p2popt[dist]').")
 @click.option("--scheduler", default=None, metavar="ADDRESS",
