@@ -151,7 +151,8 @@ def _slug(spec: str) -> str:
 
 def _timeline_summary(log: Path, t_end: float, n_workers: int) -> dict:
     """Per worker process: when it was forked, its tasks (start, end, CPU), its first and last task; the
-    parent's builds; the batch's tail (from the last moment all ``n_workers`` ran a task to the end)."""
+    parent's builds; the batch's tail (from the last moment all ``n_workers`` ran a task to the end) and its
+    idle cores (core-seconds from the first fork on with fewer than ``n_workers`` tasks and builds running)."""
     events = [json.loads(line) for line in log.read_text().splitlines()] if log.is_file() else []
     builds = [e for e in events if e["ev"] == "_prebuild_one"]
     forks = sorted(e["t0"] for e in events if e["ev"] == "fork")
@@ -166,7 +167,18 @@ def _timeline_summary(log: Path, t_end: float, n_workers: int) -> dict:
         if running >= n_workers and step < 0:
             full = t
         running += step
+    # core-seconds without work from the first fork to the end: fewer than ``n_workers`` processes running a
+    # task or (the parent) a build; unlike idle_worker_seconds, a worker not yet forked while the parent builds
+    # is no idle core
+    busy = sorted([(e["t0"], 1) for e in tasks + builds] + [(e["t1"], -1) for e in tasks + builds])
+    idle_cores, level, last = 0.0, 0, forks[0] if forks else t_end
+    for t, step in busy + [(t_end, 0)]:
+        if t > last:
+            idle_cores += max(0, n_workers - level) * (t - last)
+            last = t
+        level += step
     return {
+        "idle_core_s": idle_cores,
         "builds": [(e["what"], e["t0"], e["t1"], e["cpu"]) for e in builds],
         "forks": forks,
         "tasks": [(list(workers).index(e["pid"]), e["ev"], e["what"], e["t0"], e["t1"], e["cpu"], e["starts"])
@@ -471,7 +483,7 @@ def _print_timeline(r: dict) -> None:
           f"builds {tl['build_cpu_s']:.2f} CPU-s, forks at {', '.join(f'{t:.2f}' for t in tl['forks'])}, first task "
           f"at {tl['first_task_s']:.2f}; worker tasks {tl['task_cpu_s']:.2f} CPU-s "
           f"({1e3 * tl['solve_task_cpu_s'] / n:.1f} ms per start solving, {tl['finish_cpu_s']:.2f} merging); "
-          f"tail {tl['tail_s']:.2f} s "
+          f"cores idle {tl['idle_core_s']:.2f} s from the first fork; tail {tl['tail_s']:.2f} s "
           f"(from the last moment every worker had a task to the batch's end at {tl['end_s']:.2f})")
     for what, t0, t1, cpu in tl["builds"]:
         print(f"  parent    {t0:6.2f} - {t1:6.2f}  cpu {cpu:5.2f}  build {what}")
