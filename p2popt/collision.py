@@ -90,19 +90,23 @@ class _Placement:
     Placing shapes clears what depends on their poses (the queries of the pairs they are in).
     """
 
-    __slots__ = ("poses", "centre", "box", "loose", "key", "distances", "bodies", "stale")
+    __slots__ = ("poses", "centre", "box", "loose", "key", "distances", "bodies", "stale", "piece_gaps", "pair_gaps")
 
     def __init__(self, n_shapes: int) -> None:
         self.poses: list[np.ndarray] | None = None
         #: with the kernels: the world poses ``(n_shapes + n_pieces, 4, 4)`` of the kernel bodies (the
-        #: pieces' identity) and the shapes whose FCL objects are not yet at their pose
+        #: pieces' identity)
         self.bodies: np.ndarray | None = None
+        #: the shapes whose FCL objects are not yet at their pose (moved when FCL is asked about them)
         self.stale: set[int] = set()
         self.centre = np.zeros((n_shapes, 3))
         self.box: tuple[np.ndarray, np.ndarray] | None = None
         self.loose: tuple[np.ndarray, np.ndarray] | None = None
         self.key: object = None
         self.distances: dict[tuple[int, int, int], tuple[float, np.ndarray, np.ndarray]] = {}
+        #: the shapes' bounding-sphere gaps to the pieces and, per pair list (its index arrays), to each other
+        self.piece_gaps: np.ndarray | None = None
+        self.pair_gaps: dict[int, tuple[object, np.ndarray]] = {}
 
 
 _OBJECT, _TABLE_BODY, _SHAPE = 0, 1, 2
@@ -191,6 +195,9 @@ class CollisionWorld:
         self._shape_objs = [fcl.CollisionObject(g, fcl.Transform()) for g in hand_geometries(hand)]
         self._shape_radius = np.array([np.max(np.linalg.norm(s.vertices, axis=1)) for s in hand.shapes])
         self._shape_radius.setflags(write=False)
+        self._shape_radius_list = self._shape_radius.tolist()
+        self._frame_of = [s.frame_id for s in hand.shapes]
+        self._link_T_shape = np.array([s.link_T_shape for s in hand.shapes]).reshape(-1, 4, 4)
         self._pieces = [fcl.CollisionObject(convex_geometry(v, f), fcl.Transform()) for v, f in pieces]
         self._piece_ids = {id(o) for o in self._pieces}
         self._sphere_ids = {id(o) for o, s in zip(self._shape_objs, hand.shapes, strict=True) if s.kind == "sphere"}
@@ -198,6 +205,10 @@ class CollisionWorld:
         self._piece_radius = np.array(
             [np.max(np.linalg.norm(v - np.mean(v, axis=0), axis=1)) for v, _ in pieces]
         )
+        #: the pieces' bounding spheres as ``(x, y, z, radius)`` floats (the scalar screens)
+        self._piece_balls = [
+            (*c, r) for c, r in zip(self._piece_center.tolist(), self._piece_radius.tolist(), strict=True)
+        ]
         self._piece_planes = [_face_planes(np.asarray(v, float), np.asarray(f, int)) for v, f in pieces]
         self._piece_vertices = [np.asarray(v, dtype=float) for v, _ in pieces]
         self._piece_lo = np.array([np.min(v, axis=0) for v, _ in pieces]).reshape(-1, 3)
@@ -307,26 +318,42 @@ class CollisionWorld:
             return
         self._place(frame_poses, shapes)
 
-    def _place(self, frame_poses: Sequence[np.ndarray], shapes: Iterable[int]) -> None:
-        """Place the hand shapes ``shapes`` (FCL objects, centres, poses) from the model frames' poses; the
-        FCL queries answered at the last placement stay known for the pairs of shapes that did not move.
+    def place_shape_poses(
+        self, shapes: Sequence[int], shape_poses: Sequence[np.ndarray], frame_poses: Sequence[np.ndarray]
+    ) -> None:
+        """:meth:`place_shapes` with the shapes' world poses ``shape_poses`` ``(len(shapes), 4, 4)`` made
+        already (each ``frame_pose @ link_T_shape`` of the model frames' poses ``frame_poses``, from which
+        every shape is placed when none was placed yet).
+        """
+        if self._poses is None:
+            self.set_frame_poses(frame_poses)
+            return
+        self._place(None, shapes, shape_poses)
+
+    def _place(
+        self, frame_poses: Sequence[np.ndarray] | None, shapes: Iterable[int], shape_poses=None
+    ) -> None:
+        """Place the hand shapes ``shapes`` (FCL objects, centres, poses) from the model frames' poses (or
+        their own world poses ``shape_poses``); the FCL queries answered at the last placement stay known
+        for the pairs of shapes that did not move.
         """
         at = self._at
-        centre, poses, bodies = at.centre, at.poses, at.bodies
+        poses, bodies = at.poses, at.bodies
         shapes = list(shapes)
-        for i in shapes:
-            s = self.hand.shapes[i]
-            T = frame_poses[s.frame_id] @ s.link_T_shape
-            if bodies is None:
-                obj = self._shape_objs[i]
-                obj.setRotation(T[:3, :3])  # half the cost of building an fcl.Transform
-                obj.setTranslation(T[:3, 3])
-            else:  # the FCL object is placed when FCL is asked about it (_sync)
-                bodies[i] = T
-                at.stale.add(i)
-            centre[i] = T[:3, 3]
-            poses[i] = T
-        at.box = at.loose = at.key = None
+        if not shapes:
+            return
+        if shape_poses is None:  # one stacked product: each pose is frame_pose @ link_T_shape bit for bit
+            frame_of = self._frame_of
+            shape_poses = np.array([frame_poses[frame_of[i]] for i in shapes]) @ self._link_T_shape[shapes]
+        for k, i in enumerate(shapes):
+            poses[i] = shape_poses[k]
+        if bodies is not None:
+            bodies[shapes] = shape_poses
+        at.stale.update(shapes)  # an FCL object is placed when FCL is asked about it (_sync)
+        at.centre[shapes] = np.asarray(shape_poses)[:, :3, 3]
+        at.box = at.loose = at.key = at.piece_gaps = None
+        if at.pair_gaps:
+            at.pair_gaps = {}
         if at.distances:
             moved = set(shapes)
             if len(moved) >= len(poses):
@@ -344,18 +371,22 @@ class CollisionWorld:
             raise RuntimeError("set_configuration() must be called before queries")
         if self.kernels:
             return self._kernel_min_distance(shapes, activation, table)
-        self._sync_all()
         best = np.inf
+        balls, radius, centre = self._piece_balls, self._shape_radius_list, self._at.centre
         for i in shapes:
-            c, r = self._shape_center[i], self._shape_radius[i]
-            if self._pieces:
-                gaps = np.linalg.norm(c - self._piece_center, axis=1) - r - self._piece_radius
-                for j, obj in enumerate(self._pieces):
-                    if gaps[j] <= activation:
-                        best = min(best, self._distance(obj, self._shape_objs[i])[0])
+            cx, cy, cz = centre[i].tolist()
+            r = radius[i]
+            for j, (px, py, pz, pr) in enumerate(balls):  # bounding-sphere gaps, np.linalg.norm's arithmetic
+                dx, dy, dz = cx - px, cy - py, cz - pz
+                if math.sqrt((dx * dx + dy * dy) + dz * dz) - r - pr <= activation:
+                    d = self._query(i, _OBJECT, j)[0]
+                    if d < best:
+                        best = d
             if table and self._table_obj is not None:
                 if self._lowest(i) <= activation:
-                    best = min(best, self._distance(self._table_obj, self._shape_objs[i])[0])
+                    d = self._query(i, _TABLE_BODY, 0)[0]
+                    if d < best:
+                        best = d
         return float(best)
 
     def min_pair_distance(self, pairs: Sequence[tuple[int, int]], activation: float = np.inf) -> float:
@@ -367,12 +398,15 @@ class CollisionWorld:
             raise RuntimeError("set_configuration() must be called before queries")
         if self.kernels:
             return self._kernel_min_pair_distance(pairs, activation)
-        self._sync_all()
         best = np.inf
+        radius, centre = self._shape_radius_list, self._at.centre.tolist()
         for a, b in pairs:
-            gap = np.linalg.norm(self._shape_center[a] - self._shape_center[b]) - self._shape_radius[a]
-            if gap - self._shape_radius[b] <= activation:
-                best = min(best, self._distance(self._shape_objs[b], self._shape_objs[a])[0])
+            (ax, ay, az), (bx, by, bz) = centre[a], centre[b]
+            dx, dy, dz = ax - bx, ay - by, az - bz
+            if math.sqrt((dx * dx + dy * dy) + dz * dz) - radius[a] - radius[b] <= activation:
+                d = self._query(a, _SHAPE, b)[0]
+                if d < best:
+                    best = d
         return float(best)
 
     def shape_pose(self, i: int) -> np.ndarray:
@@ -469,18 +503,16 @@ class CollisionWorld:
         cd.pair_distances(*self._bodies, self._at.bodies, pa, pb, d, wa, wb, status)
         return d, wa, wb, status
 
-    def _sync_all(self) -> None:
-        """Place every FCL object the kernels left behind (a world sharing the placement uses them)."""
-        for i in list(self._at.stale):
-            self._sync(i)
-
     def _sync(self, i: int) -> None:
-        """Place shape ``i``'s FCL object at its pose when the kernels left it behind."""
+        """Place shape ``i``'s FCL object at its pose when it is not there yet (a placement only records the
+        poses: an FCL object is moved when FCL is first asked about it, so shapes placed and never asked
+        about, or placed again before, cost no FCL transform).
+        """
         at = self._at
         if i in at.stale:
-            T = at.bodies[i]
+            T = at.poses[i]
             obj = self._shape_objs[i]
-            obj.setRotation(T[:3, :3])
+            obj.setRotation(T[:3, :3])  # half the cost of building an fcl.Transform
             obj.setTranslation(T[:3, 3])
             at.stale.discard(i)
 
@@ -643,16 +675,25 @@ class CollisionWorld:
         current placement: the distance of the centres minus the two radii (the same arithmetic as one
         shape at a time).
         """
-        return (
-            np.linalg.norm(self._at.centre[:, None, :] - self._piece_center[None], axis=2)
-            - self._shape_radius[:, None]
-            - self._piece_radius[None]
-        )
+        at = self._at
+        if at.piece_gaps is None:  # once per placement (read-only: the callers compare it)
+            at.piece_gaps = (
+                np.linalg.norm(at.centre[:, None, :] - self._piece_center[None], axis=2)
+                - self._shape_radius[:, None]
+                - self._piece_radius[None]
+            )
+        return at.piece_gaps
 
     def _pair_gaps(self) -> np.ndarray:
         """Bounding-sphere gaps [m] ``(n_pairs,)`` of the self pairs at the current placement."""
-        centre, (pa, pb) = self._at.centre, self._pair_index
-        return np.linalg.norm(centre[pa] - centre[pb], axis=1) - self._shape_radius[pa] - self._shape_radius[pb]
+        at, index = self._at, self._pair_index
+        known = at.pair_gaps.get(id(index))
+        if known is not None and known[0] is index:  # once per placement and pair list
+            return known[1]
+        centre, (pa, pb) = at.centre, index
+        gaps = np.linalg.norm(centre[pa] - centre[pb], axis=1) - self._shape_radius[pa] - self._shape_radius[pb]
+        at.pair_gaps[id(index)] = (index, gaps)
+        return gaps
 
     def _boxes_meet_pieces(self, lo: np.ndarray, hi: np.ndarray, grow: float) -> np.ndarray:
         """``(n_shapes, n_pieces)``: the shapes' world boxes ``lo, hi (n_shapes, 3)`` and the pieces' boxes
