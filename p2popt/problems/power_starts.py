@@ -43,6 +43,8 @@ ACROSS_JITTER = 0.15
 #: Closing steps of a finger: its posture at ``CLOSING_GRID`` evenly spaced fractions of the way from
 #: ``open`` to the target is tested in turn for the first touch, which is then bisected.
 CLOSING_GRID = 17
+_GRID = np.linspace(0.0, 1.0, CLOSING_GRID)
+_GRID.setflags(write=False)
 #: A lower bound of the distances this far [m] above the closing's ``touch`` decides "no touch" without
 #: FCL (FCL's signed distances agree with the exact ones far closer than this).
 BOUND_MARGIN = 1e-6
@@ -403,16 +405,19 @@ class PowerStarts:
             link_T_shape = np.array([hand.shapes[i].link_T_shape for i in shapes])
             frame_ids = [hand.shapes[i].frame_id for i in shapes]
 
+            idx = np.asarray(idx)
+            q_from, q_step = q_open[idx], q_closed[idx] - q_open[idx]  # the closing's joints: q_from + lam q_step
+
             def touches(lam: float, lb: np.ndarray | None = None, idx=idx, shapes=shapes, pairs=pairs,
                         others=others, centres_b=centres_b, reach=reach, sup=sup, planes=planes,
-                        link_T_shape=link_T_shape, frame_ids=frame_ids) -> bool:
+                        link_T_shape=link_T_shape, frame_ids=frame_ids, q_from=q_from, q_step=q_step) -> bool:
                 """Whether the finger at ``lam`` of its closing is within ``touch`` of the object, the table
                 (or, the thumb, the closed fingers): FCL asked shape by shape, nearest bound first, only
                 for the shapes whose lower bound ``lb`` (``(n_shapes,)``, made here when None) is under
                 ``touch``, and no further once one touches (the decision of FCL's smallest distance).
                 """
                 qq = q.copy()
-                qq[idx] = q_open[idx] + lam * (q_closed[idx] - q_open[idx])
+                qq[idx] = q_from + lam * q_step
                 frames = hand.frame_poses_view(T, qq)
                 poses = np.array([frames[k] for k in frame_ids]) @ link_T_shape
                 if lb is None:
@@ -433,7 +438,7 @@ class PowerStarts:
                         return True
                 return bool(near_pairs) and self.world.min_pair_distance(near_pairs, activation=s.touch) < s.touch
 
-            lams = np.linspace(0.0, 1.0, CLOSING_GRID)
+            lams = _GRID
             # the first touch; a grid posture whose distance bound clears ``touch`` is no touch without FCL
             clear = self._path_bounds(T, path, pairs, q, lb_grid) >= s.touch + BOUND_MARGIN
             hit = next((k for k, lv in enumerate(lams) if not clear[k] and touches(lv, lb_grid[k])), None)
@@ -447,7 +452,7 @@ class PowerStarts:
                     mid = 0.5 * (lo + hi)
                     lo, hi = (lo, mid) if touches(mid) else (mid, hi)
                 lam = lo
-            q[idx] = q_open[idx] + lam * (q_closed[idx] - q_open[idx])
+            q[idx] = q_from + lam * q_step
         return q
 
     def _point_jacobian(self, T: np.ndarray, q: np.ndarray, frame_id: int, point: np.ndarray) -> np.ndarray:
@@ -522,11 +527,11 @@ class PowerStarts:
         their bounding spheres' gap), at the grid postures of ``path`` for root pose ``T``.
         """
         R, t = T[:3, :3], T[:3, 3]
-        C = path.centres @ R.T + t
         if shape_bounds is None:
-            shape_bounds = self._shape_bounds(path.points @ R.T + t, C, path.support)
+            shape_bounds = self._shape_bounds(path.points @ R.T + t, path.centres @ R.T + t, path.support)
         best = shape_bounds.min(axis=1)
         if pairs:
+            C = path.centres @ R.T + t
             hand = self.hand
             frames = hand.frame_poses_view(T, q)
             others = sorted({b for _, b in pairs})
