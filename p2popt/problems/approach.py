@@ -246,6 +246,9 @@ class ApproachProblem(ApproachSchedule):
             Rf, pf = placements[fid]
             return ca.mtimes(R_k, ca.mtimes(Rf, v) + pf) + t_k
 
+        def world_vector(fid: int, n):
+            return ca.mtimes(R_k, ca.mtimes(placements[fid][0], n))
+
         k_along, k_lat, k_res = [], [], []
         for j in range(n_track):
             rel = world_point(tip_of[j], loc[:, j]) - anc[:, j]
@@ -263,7 +266,8 @@ class ApproachProblem(ApproachSchedule):
         )
         slot_rows = ca.Function(
             "slot_rows", [z_k, R_g, q_b, plain_k, self_k],
-            [ca.vertcat(*self.witness_rows.rows(plain_k, self_k, world_point))],
+            # hand pairs: the witness plane turns with the second shape's link (both links move)
+            [ca.vertcat(*self.witness_rows.rows(plain_k, self_k, world_point, world_vector))],
         )
         g_along, g_lat, g_slots, lat_res = [], [], [], []
         for k in range(T):
@@ -329,7 +333,7 @@ class ApproachProblem(ApproachSchedule):
                 b = -NLP_FRACTION * s.penetration_max  # the closing tips' links, within the check's bound
             return min(b, at_grasp.get((w.shape, w.other), np.inf) - 1e-6)
 
-        return self.witness_rows.fill(frames, m.activation, bound)
+        return self.witness_rows.fill(frames, m.activation, bound, self_normals_local=True)
 
     def solve_start(self, grasp: Grasp, q_open: np.ndarray | None = None) -> ApproachResult:
         """The approach of one solved grasp: its tracked lines (along the pinch axis when thumb and index

@@ -132,18 +132,26 @@ class ApproachSchedule:
         """Secant correction of the squeeze ends from the tip depths reached at the last knot.
 
         With ``d0`` the tip distance at the grasp and ``d1`` the one reached at ``|s_squeeze|``, the
-        depth grows at ``(d0 - d1) / |s_squeeze|`` per metre; aim again for ``-squeeze / 2``.
+        depth grows at ``(d0 - d1) / |s_squeeze|`` per metre; aim again for ``-squeeze / 2``. A point
+        whose last knot stayed short of its squeeze end (along-line coordinate ``s_end > s_squeeze +
+        along_tol``: the round could not reach it, typically the thumb's and the index's links closing
+        on each other past a thin object) is aimed no deeper than ``s_end`` (and at least
+        ``SQUEEZE_FLOOR * squeeze`` in), so that the next round's schedule is one it can meet.
         """
         s = self.settings
+        _, along, _ = self.line_coordinates([pose_end], np.asarray(q_end, dtype=float)[None, :], tracked)
         out = []
-        for tp, d0 in zip(tracked, d_grasp, strict=True):
+        for j, (tp, d0) in enumerate(zip(tracked, d_grasp, strict=True)):
             w = self._tip_witness(pose_end, q_end, tp.finger)
-            if w is None or d0 is None or abs(w.distance + 0.5 * s.squeeze) < 0.05 * s.squeeze:
-                out.append(tp)
-                continue
-            rate = max((d0 - w.distance) / abs(tp.s_squeeze), 0.25)
-            delta = max((d0 + 0.5 * s.squeeze) / rate, SQUEEZE_FLOOR * s.squeeze)
-            out.append(replace(tp, s_squeeze=-delta))
+            new = tp
+            if not (w is None or d0 is None or abs(w.distance + 0.5 * s.squeeze) < 0.05 * s.squeeze):
+                rate = max((d0 - w.distance) / abs(tp.s_squeeze), 0.25)
+                delta = max((d0 + 0.5 * s.squeeze) / rate, SQUEEZE_FLOOR * s.squeeze)
+                new = replace(tp, s_squeeze=-delta)
+            reached = float(along[0, j])
+            if reached > tp.s_squeeze + s.along_tol:  # the squeeze end was not reached
+                new = replace(new, s_squeeze=min(max(new.s_squeeze, reached), -SQUEEZE_FLOOR * s.squeeze))
+            out.append(new)
         return tuple(out)
 
     def times(self, Q: np.ndarray) -> np.ndarray:

@@ -57,8 +57,22 @@ class WitnessRows:
         """
         return add(f"slots{tag}", 7, max(len(self.plain), 1)), add(f"self{tag}", 9, max(len(self.pairs), 1))
 
-    def rows(self, P_plain: ca.SX, P_self: ca.SX, world_point: Callable[[int, ca.SX], ca.SX]) -> list[ca.SX]:
-        """The rows (``unit`` per metre), given ``world_point(frame_id, v_local)`` of the NLP's configuration."""
+    def rows(
+        self,
+        P_plain: ca.SX,
+        P_self: ca.SX,
+        world_point: Callable[[int, ca.SX], ca.SX],
+        world_vector: Callable[[int, ca.SX], ca.SX] | None = None,
+    ) -> list[ca.SX]:
+        """The rows (``unit`` per metre), given ``world_point(frame_id, v_local)`` of the NLP's configuration.
+
+        With ``world_vector(frame_id, n_local)`` (the link's rotation applied to a link-local direction) the
+        self pairs' normals are link-local to the second shape's link (:meth:`fill` with
+        ``self_normals_local``) and turn with it: ``(R_b n_b)^T (p_a(x) - p_b(x))``, the same value at the
+        configuration of the witness, whose first-order change then includes the plane's rotation with
+        the link (two links closing on each other: a world-fixed normal misjudges it by the angle the
+        links turn through).
+        """
         shapes = self.hand.shapes
         out = []
         for (i, _), c in self.plain.items():
@@ -67,6 +81,8 @@ class WitnessRows:
         for (a, b), c in self.pairs.items():
             va, vb, nrm = P_self[0:3, c], P_self[3:6, c], P_self[6:9, c]
             gap = world_point(shapes[a].frame_id, va) - world_point(shapes[b].frame_id, vb)
+            if world_vector is not None:
+                nrm = world_vector(shapes[b].frame_id, nrm)
             out.append(ca.dot(nrm, gap) * self.unit)
         return out
 
@@ -75,6 +91,7 @@ class WitnessRows:
         frames: Sequence[np.ndarray],
         activation: float,
         bound: Callable[[Witness], float],
+        self_normals_local: bool = False,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Parameter values and lower bounds [m] from the world's witnesses (the world must be at
         ``frames``, the world poses ``(4, 4)`` of all model frames).
@@ -83,6 +100,8 @@ class WitnessRows:
             frames: world poses of every model frame at the current configuration.
             activation: pairs farther apart than this [m] get no witness (bound ``-inf``).
             bound: lower bound [m] of a witness's row.
+            self_normals_local: the self pairs' normals in the frame of the second shape's link
+                (``R_b^T n``, for :meth:`rows` with ``world_vector``) instead of the world's.
 
         Returns:
             ``(plain (7, n_plain), self (9, n_self), lower bounds (n_rows,))``.
@@ -148,7 +167,11 @@ class WitnessRows:
         if n_s:
             selfv[0:3, s_col] = v[n_p : n_p + n_s].T
             selfv[3:6, s_col] = v[n_p + n_s :].T
-            selfv[6:9, s_col] = np.array(s_normal).T
+            nrm = np.array(s_normal)
+            if self_normals_local:  # R_b^T n, as the points above
+                Rb = R[n_p + n_s :]
+                nrm = (Rb[:, 0] * nrm[:, 0:1] + Rb[:, 1] * nrm[:, 1:2]) + Rb[:, 2] * nrm[:, 2:3]
+            selfv[6:9, s_col] = nrm.T
         lb[rows] = bounds
         return plain, selfv, lb
 
