@@ -180,7 +180,8 @@ def test_warnings_print_as_one_line_and_the_blas_limit_ends_with_the_command(tmp
 def test_forked_starts_and_trajectories_give_the_in_process_result(hands, without_timings):
     """`p2popt solve --workers 2`: the starts solved in forked workers (while this process builds the
     approach problem) and the trajectories solved there and here (one of three) on that problem give the
-    result of one process (timings aside); every start reports its progress once."""
+    result of one process (timings aside); every start reports its progress once; the squeezes the workers
+    record give the squeeze step's result."""
     import os
 
     from p2popt.cli.solve import solve_forked
@@ -204,6 +205,14 @@ def test_forked_starts_and_trajectories_give_the_in_process_result(hands, withou
     two = attach_trajectories(forked, hand, obj, max_grasps=3, workers=2, approach=[built[0][1]])  # one here
     assert without_timings(two) == without_timings(one)
     assert len(two.extra["trajectories"]) == 3
+    # the workers squeeze the grasps they solved (squeeze_record): the command's squeeze step takes them up,
+    # with the result of squeezing here
+    from p2popt.cli.solve import squeeze_record, with_squeeze
+
+    squeezed = solve_forked(problem, 8, 1, workers=2, finish=lambda g: squeeze_record(g, hand, obj, 0.1))
+    assert all(g.squeeze is not None for g in squeezed.valid) and all(g.squeeze is None for g in forked.grasps)
+    expected = with_squeeze(here, hand, obj, 0.1)
+    assert without_timings(with_squeeze(squeezed, hand, obj, 0.1)) == without_timings(expected)
 
 
 def test_solve_forks_workers_by_default_only_with_a_core_to_spare():

@@ -160,7 +160,8 @@ def run_solve(rep, name, problem, hand, obj, starts, seed, out, table, validate,
     pinch = arm_hand is None and get_problem(name, kind="grasp").tracks == "pinch"
     with rep.task(f"solve {name}", total=starts, unit="starts") as t:
         result = solve_forked(problem, starts, seed, workers, progress=lambda k, g: t.advance(valid=int(g.valid)),
-                              meanwhile=build_approach if pinch else None)
+                              meanwhile=build_approach if pinch else None,
+                              finish=lambda g: squeeze_record(g, hand, obj, mass))
     timings["solve_s"] = t.elapsed
     t0 = rep.elapsed
     result = with_squeeze(result, hand, obj, mass)
@@ -189,14 +190,31 @@ TRAJECTORY_GRASPS = 3
 
 
 
+def squeeze_settings(obj, mass: float):
+    """The command's force settings: ``mass`` [kg], on the table or free as the object is."""
+    from p2popt.forces import ForceSettings
+
+    return ForceSettings(mass=mass, protocol="table" if obj.on_table else "free")
+
+
 def with_squeeze(result, hand, obj, mass: float):
     """Force-aware squeeze of the valid grasps at ``mass`` [kg] (:func:`p2popt.forces.attach_squeeze`):
     grasps the actuators cannot make resist the test wrenches become invalid; trajectories get the
-    squeeze command as their squeeze knots.
+    squeeze command as their squeeze knots. Squeezes already recorded with these settings
+    (:func:`squeeze_record`, by the forked workers) are taken up, not computed again.
     """
-    from p2popt.forces import ForceSettings, attach_squeeze
+    from p2popt.forces import attach_squeeze
 
-    return attach_squeeze(result, hand, obj, ForceSettings(mass=mass, protocol="table" if obj.on_table else "free"))
+    return attach_squeeze(result, hand, obj, squeeze_settings(obj, mass))
+
+
+def squeeze_record(grasp, hand, obj, mass: float):
+    """``grasp`` with the squeeze :func:`with_squeeze` computes recorded (valid grasps with contacts; nothing
+    else changed): a forked worker squeezes the grasps it solved (:func:`p2popt.forces.squeeze_records`).
+    """
+    from p2popt.forces import squeeze_records
+
+    return squeeze_records([grasp], hand, obj, squeeze_settings(obj, mass))[0]
 
 
 def with_trajectories(result, hand, obj, rep, max_grasps: int = TRAJECTORY_GRASPS, workers: int = 1,
@@ -222,14 +240,16 @@ def with_trajectories(result, hand, obj, rep, max_grasps: int = TRAJECTORY_GRASP
 MIN_STARTS_PER_WORKER = 4
 
 
-def solve_forked(problem, starts: int, seed: int, workers: int, progress=None, meanwhile=None):
+def solve_forked(problem, starts: int, seed: int, workers: int, progress=None, meanwhile=None, finish=None):
     """``problem.solve(starts=starts, seed=seed)`` with its starts solved in up to ``workers`` forked
     processes (at least :data:`MIN_STARTS_PER_WORKER` starts each), which inherit the built problem; the
     records are then ranked here as one solve ranks them (``solve(..., solved=records)``). A start's record
     depends only on its index and the seed, so the result is the same as solving in this process (timings
     aside). ``progress(k, grasp)`` is called as starts finish; ``meanwhile()`` runs in this process while
-    the workers solve (without workers it is not called). A problem whose ``solve`` takes no ``solved``
-    records, fewer starts or a platform that cannot fork: solved here.
+    the workers solve (without workers it is not called); ``finish(grasp) -> grasp`` runs in the worker on
+    each record it solved (work of this process's next step done there, e.g. :func:`squeeze_record`; not
+    called without workers). A problem whose ``solve`` takes no ``solved`` records, fewer starts or a
+    platform that cannot fork: solved here.
     """
     import inspect
 
@@ -239,7 +259,7 @@ def solve_forked(problem, starts: int, seed: int, workers: int, progress=None, m
     if n <= 1 or not can_fork() or "solved" not in inspect.signature(problem.solve).parameters:
         return problem.solve(starts=starts, seed=seed, progress=progress)
     solved = {}
-    for k, g in fork_each(_solve_start, (problem, seed), range(starts), n, meanwhile=meanwhile):
+    for k, g in fork_each(_solve_start, (problem, seed, finish), range(starts), n, meanwhile=meanwhile):
         solved[k] = g
         if progress is not None:
             progress(k, g)
@@ -248,8 +268,9 @@ def solve_forked(problem, starts: int, seed: int, workers: int, progress=None, m
 
 def _solve_start(state, k: int):
     """Start ``k`` of a forked solve (:func:`solve_forked`), in a worker."""
-    problem, seed = state
-    return problem.solve_start(k, seed)
+    problem, seed, finish = state
+    g = problem.solve_start(k, seed)
+    return g if finish is None else finish(g)
 
 
 def with_arm_motions(result, arm_hand, obj, rep):
