@@ -222,14 +222,16 @@ def _clamped_step(
     A joint whose step would leave ``[lower, upper]`` is put on that limit and its column removed;
     the remaining joints re-solve for the rest of ``err`` (joint clamping).
     """
-    # the usual case first: no joint driven past a limit (the loop's first pass, the same arithmetic:
-    # with every joint free its correction term is err - 0)
+    # the loop's first pass, every joint free (the same arithmetic: its correction term is err - 0), and
+    # the usual case: no joint driven past a limit
     trial = q + damped_pinv(J, damping) @ err
-    if not ((trial < lower) | (trial > upper)).any():
+    over = (trial < lower) | (trial > upper)
+    if not over.any():
         return trial
-    free = np.ones(len(q), dtype=bool)
     out = q.copy()
-    for _ in range(len(q)):
+    out[over] = np.clip(trial[over], lower[over], upper[over])
+    free = ~over
+    for _ in range(len(q) - 1):  # the other passes
         rest = err - J[:, ~free] @ (out[~free] - q[~free])
         trial = q.copy()
         trial[~free] = out[~free]
