@@ -82,6 +82,27 @@ def _transform(T: np.ndarray) -> fcl.Transform:
     return fcl.Transform(np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]))
 
 
+def _spheres_overlap(
+    ca: np.ndarray, ra: float, cb: np.ndarray, rb: float
+) -> tuple[float, np.ndarray, np.ndarray] | None:
+    """``(d, p_a, p_b)`` of two overlapping spheres (centres ``(3,)`` [m], radii [m]): the signed distance
+    ``|cb - ca| - ra - rb < 0`` and each sphere's deepest point in the other, ``ca + ra u`` and
+    ``cb - rb u`` (``u`` the unit vector from ``ca`` to ``cb``); ``None`` when they do not overlap or share
+    their centre (FCL answers those).
+
+    FCL answers an overlap by its EPA, whose polytope expansion iterates hash sets keyed by the addresses
+    of its faces and edges: for two spheres the same query then gives one of several answers (witness
+    points a few micrometres apart) depending on where the allocator put them, i.e. on what ran before.
+    Separated spheres take FCL's GJK path, which does not depend on addresses.
+    """
+    v = cb - ca
+    n = math.sqrt(v.dot(v))
+    if not 0.0 < n < ra + rb:
+        return None
+    u = v / n
+    return n - ra - rb, ca + ra * u, cb - rb * u
+
+
 class _Placement:
     """What one placement of the hand shapes determines, shared by the worlds made with
     :meth:`CollisionWorld.sharing`: the shapes' world poses ``(4, 4)`` and centres, their enclosing boxes
@@ -194,6 +215,10 @@ class CollisionWorld:
         self._pieces = [fcl.CollisionObject(convex_geometry(v, f), fcl.Transform()) for v, f in pieces]
         self._piece_ids = {id(o) for o in self._pieces}
         self._sphere_ids = {id(o) for o, s in zip(self._shape_objs, hand.shapes, strict=True) if s.kind == "sphere"}
+        #: radius [m] of each sphere shape's FCL object, by the object's ``id``
+        self._sphere_radius = {
+            id(o): float(s.size[0]) for o, s in zip(self._shape_objs, hand.shapes, strict=True) if s.kind == "sphere"
+        }
         self._piece_center = np.array([np.mean(v, axis=0) for v, _ in pieces]).reshape(-1, 3)
         self._piece_radius = np.array(
             [np.max(np.linalg.norm(v - np.mean(v, axis=0), axis=1)) for v, _ in pieces]
@@ -488,16 +513,22 @@ class CollisionWorld:
         self, a: fcl.CollisionObject, b: fcl.CollisionObject
     ) -> tuple[float, np.ndarray, np.ndarray]:
         res = fcl.DistanceResult()
-        if id(b) in self._sphere_ids and id(a) in self._piece_ids:
-            # python-fcl 0.7's signed distance of a convex piece to a sphere, in that order, can crash
-            # the process (a segfault: an Allegro tip sphere 0.2 mm into the rim of a 30 mm cylinder's
-            # hull); the same query with the sphere first does not
-            d = fcl.distance(b, a, self._request, res)
-            return (
-                float(d),
-                np.array(res.nearest_points[1], dtype=float),
-                np.array(res.nearest_points[0], dtype=float),
-            )
+        if id(b) in self._sphere_ids:
+            if id(a) in self._piece_ids:
+                # python-fcl 0.7's signed distance of a convex piece to a sphere, in that order, can crash
+                # the process (a segfault: an Allegro tip sphere 0.2 mm into the rim of a 30 mm cylinder's
+                # hull); the same query with the sphere first does not
+                d = fcl.distance(b, a, self._request, res)
+                return (
+                    float(d),
+                    np.array(res.nearest_points[1], dtype=float),
+                    np.array(res.nearest_points[0], dtype=float),
+                )
+            ra = self._sphere_radius.get(id(a))
+            if ra is not None:
+                out = _spheres_overlap(a.getTranslation(), ra, b.getTranslation(), self._sphere_radius[id(b)])
+                if out is not None:
+                    return out
         d = fcl.distance(a, b, self._request, res)
         return (
             float(d),

@@ -415,3 +415,41 @@ def test_a_tip_sphere_at_a_cylinder_rim_is_measured_not_crashed():
     d, d_min, deeper = out.stdout.split()
     rim = np.hypot(np.hypot(0.01944043428821062, 0.010759811252726941) - 0.015, 0.04934564232890967 - 0.04)
     assert float(d) == pytest.approx(rim - 0.012, abs=5e-5) and float(d_min) == float(d) and deeper == "True"
+
+
+def test_overlapping_tip_spheres_are_measured_the_same_every_time(hands):
+    """Two Allegro tip spheres (r 12 mm) 0.63 mm into each other, a pair a power start meets: FCL's EPA
+    answers this query with one of two sets of witness points (1.6 um apart; about 7 % of calls give the
+    other one, depending on where the allocator put its polytope), so records moved between runs and
+    between start orders. The world answers every repetition with the closed form, bit for bit the same."""
+    hand = hands("allegro")
+    i, j = 5, 10  # link_3.0_tip, link_15.0_tip
+    assert hand.shapes[i].kind == hand.shapes[j].kind == "sphere"
+    ci = np.array([0.015905052813438614, 0.032497515548751764, 0.002969962860277786])
+    cj = np.array([0.037803063564699105, 0.02581408751886771, 0.007645493234634482])
+    frames = [np.eye(4) for _ in range(hand.model.nframes)]
+    for k, c in ((i, ci), (j, cj)):
+        pose = np.eye(4)
+        pose[:3, 3] = c
+        frames[hand.shapes[k].frame_id] = pose @ np.linalg.inv(hand.shapes[k].link_T_shape)
+    world = CollisionWorld(hand, self_pairs=[(i, j)])
+    # between repetitions FCL measures other overlaps (seeded), as a solve does: the allocator's state varies
+    import fcl
+
+    rng = np.random.default_rng(0)
+    request = fcl.DistanceRequest(enable_nearest_points=True, enable_signed_distance=True)
+    a, b = (fcl.CollisionObject(fcl.Sphere(0.01), fcl.Transform()) for _ in range(2))
+    answers = set()
+    for _ in range(300):
+        b.setTranslation(np.array([0.015, 0.001, 0.0]) * rng.random(3))
+        fcl.distance(a, b, request, fcl.DistanceResult())
+        world.set_frame_poses(frames)  # placed again: the query is asked again
+        (w,) = world.witnesses(shapes=[i], object_=False, table=False)
+        answers.add((w.distance, *w.p_hand, *w.p_other, *w.normal))
+    assert len(answers) == 1
+    r = hand.shapes[i].size[0] + hand.shapes[j].size[0]
+    u = (cj - ci) / np.linalg.norm(cj - ci)
+    assert w.distance == pytest.approx(np.linalg.norm(cj - ci) - r, abs=1e-15) and w.distance < -6e-4
+    np.testing.assert_allclose(w.p_hand, ci + hand.shapes[i].size[0] * u, atol=1e-15)
+    np.testing.assert_allclose(w.p_other, cj - hand.shapes[j].size[0] * u, atol=1e-15)
+    np.testing.assert_allclose(w.normal, -u, atol=1e-12)

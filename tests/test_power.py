@@ -416,6 +416,22 @@ def test_sqp_power_same_seed_same_grasp(allegro_sphere_paths):
     assert a.q == b.q and a.wrist_position == b.wrist_position and a.wrist_quaternion_wxyz == b.wrist_quaternion_wxyz
 
 
+def test_power_records_do_not_depend_on_what_ran_before(hands, objects, without_timings):
+    """Seeded starts give bit-identical records in any order, on a problem built after another one solved, and
+    solved twice. Start 13 of seed 6 on the cube overlaps two tip spheres (FCL's EPA answered that with one of
+    two witness pairs depending on the allocator's state: its record changed in about 1 of 12 repetitions)."""
+    from dataclasses import asdict
+
+    hand, obj = hands("allegro"), objects("cube-40mm")
+    keys = [(6, 13), (0, 5), (0, 2)]
+    a = PowerGraspProblem(hand, obj)
+    first = {key: without_timings(asdict(a.solve_start(key[1], seed=key[0]))) for key in keys}
+    b = PowerGraspProblem(hand, obj)
+    again = {key: without_timings(asdict(b.solve_start(key[1], seed=key[0]))) for key in reversed(keys)}
+    twice = without_timings(asdict(a.solve_start(13, seed=6)))
+    assert repr(again) == repr({key: first[key] for key in reversed(keys)}) and repr(twice) == repr(first[(6, 13)])
+
+
 def test_power_residuals_are_the_objective(allegro_sphere_paths):
     """The Gauss-Newton model's residuals r give f = ||r||^2 + w_slack sum(slack) at any point."""
     _, _, paths = allegro_sphere_paths
