@@ -203,7 +203,8 @@ class Hand:
     @cached_property
     def nq_fingers(self) -> int:
         """Number of actuated finger joints (the free-flyer root excluded; read once: the model is not changed
-        after loading)."""
+        after loading).
+        """
         return self.model.nq - 7
 
     @cached_property
