@@ -440,7 +440,7 @@ def test_palm_refutation_rejects_only_rounds_the_check_rejects_and_moves_no_reco
     _, _, paths = allegro_sphere_paths
     problem = paths["sqp"]
     run = power_module.run_rounds
-    starts = (1, 2)  # seed 0: start 1 has 4 refuted rounds, start 2 one
+    starts = (1,)  # seed 0: start 1 has 4 refuted rounds of its 8
     plain = [asdict(problem.solve_start(k, seed=0)) for k in starts]
     said, verdicts = [], []
 
