@@ -27,7 +27,9 @@ figures are end to end. Printed per row: wall time of that process, valid grasps
 grasps of all jobs / that wall time), valid grasps per CPU second (CPU of the process and all its
 children: the batch's worker processes and a C compiler if it ran; less sensitive to other load on a
 shared machine), ms per start (median and p90 of the starts' own ``solve_time``: rounds + re-check,
-without building), NLP iterations per start (median), the valid-start rate and the ratios of each path
+without building; wall time, so other load on the machine inflates it; beside it, on the one-line summary,
+the workers' CPU per start: the CPU of the batch's worker processes, squeeze and merging included, over the
+starts), NLP iterations per start (median), the valid-start rate and the ratios of each path
 to the first solver's in this run; then where the wall time went (interpreter start, imports, the
 batch's setup in the parent: loading, building, compiled copies; the solve phase) and the **steady
 state**: valid grasps per second of the solve phase alone (startup excluded; labelled so, never mixed
@@ -240,6 +242,8 @@ def run(js: JobSet, t_start: float) -> dict:
     with tempfile.TemporaryDirectory() as out:
         summary = run_batch(jobs, out, workers=js.workers, chunk_starts=js.chunk_starts)
         t_end, cpu = time.perf_counter(), _cpu()
+        kids = resource.getrusage(resource.RUSAGE_CHILDREN)  # the batch's workers (and a compiler), joined by now
+        worker_cpu = kids.ru_utime + kids.ru_stime
         errors = [o.message for o in summary.outcomes if o.status == "error"]
         results = [SolveResult.load(p) for p in sorted(Path(out).rglob("seed*.json"))]
     if overlap and summary.setup_seconds is not None:  # the batch's serial part: until its first worker
@@ -282,6 +286,7 @@ def run(js: JobSet, t_start: float) -> dict:
         "compiled_now": len(_compiled_copies(cache) - cached),
         "cached_copies": len(cached),
         "ms_per_start_median": float(np.median(ms)),
+        "worker_cpu_ms_per_start": 1e3 * worker_cpu / max(len(grasps), 1),
         "ms_per_start_p90": float(np.percentile(ms, 90)),
         "iterations_median": float(np.median(iters)),
         "valid_rate": n_valid / max(len(grasps), 1),
@@ -502,7 +507,8 @@ def _print_run(r: dict) -> None:
         f"compiled copies: {r['cached_copies']} cached, "
         f"{r['compiled_now']} made now): "
         f"{r['valid_per_s']:6.2f} valid grasps/s ({r['valid_per_cpu_s']:.2f} per CPU-s), "
-        f"{r['ms_per_start_median']:7.1f} ms/start median, "
+        f"{r['ms_per_start_median']:7.1f} ms/start median ({r.get('worker_cpu_ms_per_start', float('nan')):.1f} "
+        f"ms of worker CPU per start), "
         f"{r['ms_per_start_p90']:7.1f} p90, {r['iterations_median']:5.0f} it/start, "
         f"valid rate {r['valid_rate']:.1%}"
         + (f", {r['trajectories_found']}/{r['trajectory_attempts']} trajectories" if r["trajectories"] else "")
