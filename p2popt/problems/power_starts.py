@@ -43,11 +43,36 @@ ACROSS_JITTER = 0.15
 #: Closing steps of a finger: its posture at ``CLOSING_GRID`` evenly spaced fractions of the way from
 #: ``open`` to the target is tested in turn for the first touch, which is then bisected.
 CLOSING_GRID = 17
+_GRID = np.linspace(0.0, 1.0, CLOSING_GRID)
+_GRID.setflags(write=False)
 #: A lower bound of the distances this far [m] above the closing's ``touch`` decides "no touch" without
 #: FCL (FCL's signed distances agree with the exact ones far closer than this).
 BOUND_MARGIN = 1e-6
 #: Planes of a piece with more faces used for its separation bound (those facing the finger most).
 BOUND_PLANES = 32
+
+
+#: The starts' smooth distance (:func:`_smooth_distance`) takes the Boltzmann weights ``exp(z)`` of exponents
+#: ``z`` below this as ``exp`` of it.
+EXP_FLOOR = -700.0
+
+
+def _smooth_distance(sdf, x: np.ndarray) -> np.ndarray:
+    """:meth:`~p2popt.surface.SmoothPolytopeSDF.value` at points ``x`` ``(n, 3)`` [m], ``(n,)``, with every weight
+    ``exp(k (d_i - max d))`` below ``exp(EXP_FLOOR) ~ 1e-304`` raised to it: such a term is absorbed without
+    a trace in sums whose largest term is ``exp(0) = 1`` (and ``d_max``), so the values are the method's, but
+    ``exp`` skips its slow path for results below the normal range (a 1280-face sphere: ~15 % of the
+    weights of the starts' pad candidates; ``exp`` there ~1.5x faster).
+    """
+    x = np.atleast_2d(np.asarray(x, dtype=float))
+    k = sdf.k
+
+    def smooth_max(d: np.ndarray) -> np.ndarray:
+        e = np.exp(np.maximum(k * (d - d.max(axis=1, keepdims=True)), EXP_FLOOR))
+        return (d * e).sum(axis=1) / e.sum(axis=1)
+
+    P = np.stack([smooth_max(x @ A.T - b) for A, b in sdf.planes], axis=1)
+    return P[:, 0] if P.shape[1] == 1 else -smooth_max(-P)
 
 
 def _shape_pose(hand, frames, i: int) -> np.ndarray:
@@ -232,10 +257,14 @@ class PowerStarts:
         signed distance (the finger then closes toward it until its first touch).
         """
         q = self.q_closed.copy()
-        for f in self.hand.fingers.values():
-            cands, local = self._aims[f.name], self._aim_pads[f.name]
-            sd = self.sdf.value(local @ T[:3, :3].T + T[:3, 3])
-            q[np.asarray(f.q_indices)] = cands[int(np.argmin(np.abs(sd + AIM_DEPTH)))]
+        fingers = list(self.hand.fingers.values())
+        local = [self._aim_pads[f.name] for f in fingers]
+        sd = _smooth_distance(self.sdf, np.concatenate(local) @ T[:3, :3].T + T[:3, 3])  # every finger's at once
+        at = 0
+        for f, pts in zip(fingers, local, strict=True):
+            cands = self._aims[f.name]
+            q[np.asarray(f.q_indices)] = cands[int(np.argmin(np.abs(sd[at : at + len(pts)] + AIM_DEPTH)))]
+            at += len(pts)
         return q
 
     def _aim_pad_points(self) -> dict[str, np.ndarray]:
@@ -283,7 +312,7 @@ class PowerStarts:
                 T[2, 3] += self._table_lift(T, hand.posture("open"))
             q = self._close_fingers(T, self._aimed_targets(T) if self.settings.closing == "aimed" else self.q_closed)
             pts = self.contact_points(T, q)
-            score = float(np.sum(np.abs(self.sdf.value(pts))))
+            score = float(np.sum(np.abs(_smooth_distance(self.sdf, pts))))
             if best is None or score < best[0]:
                 best = (score, T, q)
         return PowerGuess(best[1], best[2], self.pads)
@@ -376,41 +405,40 @@ class PowerStarts:
             link_T_shape = np.array([hand.shapes[i].link_T_shape for i in shapes])
             frame_ids = [hand.shapes[i].frame_id for i in shapes]
 
+            idx = np.asarray(idx)
+            q_from, q_step = q_open[idx], q_closed[idx] - q_open[idx]  # the closing's joints: q_from + lam q_step
+
             def touches(lam: float, lb: np.ndarray | None = None, idx=idx, shapes=shapes, pairs=pairs,
                         others=others, centres_b=centres_b, reach=reach, sup=sup, planes=planes,
-                        link_T_shape=link_T_shape, frame_ids=frame_ids) -> bool:
+                        link_T_shape=link_T_shape, frame_ids=frame_ids, q_from=q_from, q_step=q_step) -> bool:
                 """Whether the finger at ``lam`` of its closing is within ``touch`` of the object, the table
                 (or, the thumb, the closed fingers): FCL asked shape by shape, nearest bound first, only
                 for the shapes whose lower bound ``lb`` (``(n_shapes,)``, made here when None) is under
                 ``touch``, and no further once one touches (the decision of FCL's smallest distance).
                 """
                 qq = q.copy()
-                qq[idx] = q_open[idx] + lam * (q_closed[idx] - q_open[idx])
+                qq[idx] = q_from + lam * q_step
                 frames = hand.frame_poses_view(T, qq)
-                poses = None
-                if lb is None or pairs:
-                    poses = np.array([frames[k] for k in frame_ids]) @ link_T_shape
+                poses = np.array([frames[k] for k in frame_ids]) @ link_T_shape
                 if lb is None:
                     W = np.einsum("pij,pj->pi", poses[sup.slot, :3, :3], sup.local) + poses[sup.slot, :3, 3]
                     lb = self._shape_bounds(W[None], poses[None, :, :3, 3], sup, planes)[0]
-                placed = set()
-                for n in np.argsort(lb, kind="stable").tolist():
-                    if lb[n] >= s.touch + BOUND_MARGIN:
-                        break
-                    self.world.place_shapes(frames, [shapes[n]])
-                    placed.add(shapes[n])
+                cut = s.touch + BOUND_MARGIN
+                lbl = lb.tolist()
+                order = sorted((n for n, v in enumerate(lbl) if v < cut), key=lbl.__getitem__)  # stable
+                near_pairs = []
+                if pairs:
+                    near = np.linalg.norm(poses[:, None, :3, 3] - centres_b[None], axis=2) - reach <= s.touch + 1e-9
+                    near_pairs = [(shapes[i], others[j]) for i, j in zip(*np.nonzero(near), strict=True)]
+                if not order and not near_pairs:
+                    return False
+                self.world.place_shape_poses(shapes, poses, frames)
+                for n in order:
                     if self.world.min_distance([shapes[n]], activation=0.05) < s.touch:
                         return True
-                if not pairs:
-                    return False
-                near = np.linalg.norm(poses[:, None, :3, 3] - centres_b[None], axis=2) - reach <= s.touch + 1e-9
-                near_pairs = [(shapes[i], others[j]) for i, j in zip(*np.nonzero(near), strict=True)]
-                todo = [a for a in dict.fromkeys(a for a, _ in near_pairs) if a not in placed]
-                if todo:
-                    self.world.place_shapes(frames, todo)
-                return self.world.min_pair_distance(near_pairs, activation=s.touch) < s.touch
+                return bool(near_pairs) and self.world.min_pair_distance(near_pairs, activation=s.touch) < s.touch
 
-            lams = np.linspace(0.0, 1.0, CLOSING_GRID)
+            lams = _GRID
             # the first touch; a grid posture whose distance bound clears ``touch`` is no touch without FCL
             clear = self._path_bounds(T, path, pairs, q, lb_grid) >= s.touch + BOUND_MARGIN
             hit = next((k for k, lv in enumerate(lams) if not clear[k] and touches(lv, lb_grid[k])), None)
@@ -424,7 +452,7 @@ class PowerStarts:
                     mid = 0.5 * (lo + hi)
                     lo, hi = (lo, mid) if touches(mid) else (mid, hi)
                 lam = lo
-            q[idx] = q_open[idx] + lam * (q_closed[idx] - q_open[idx])
+            q[idx] = q_from + lam * q_step
         return q
 
     def _point_jacobian(self, T: np.ndarray, q: np.ndarray, frame_id: int, point: np.ndarray) -> np.ndarray:
@@ -439,8 +467,10 @@ class PowerStarts:
         J = pin.computeFrameJacobian(
             hand.model, data, hand.q_model(T, q), int(frame_id), pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         )[:, 6:]
-        r = np.asarray(point, dtype=float) - data.oMf[int(frame_id)].translation
-        return J[:3] - np.cross(r, J[3:], axis=0)
+        r0, r1, r2 = np.asarray(point, dtype=float) - data.oMf[int(frame_id)].translation
+        w0, w1, w2 = J[3], J[4], J[5]
+        # r x w column by column: np.cross's products and differences without its axis handling (~0.1 ms)
+        return J[:3] - np.array([r1 * w2 - r2 * w1, r2 * w0 - r0 * w2, r0 * w1 - r1 * w0])
 
     def _path(self, f, q_closed: np.ndarray) -> _ClosingPath:
         """The shapes of finger ``f`` at the closing grid toward ``q_closed`` (its joints; the rest open)
@@ -497,20 +527,31 @@ class PowerStarts:
         their bounding spheres' gap), at the grid postures of ``path`` for root pose ``T``.
         """
         R, t = T[:3, :3], T[:3, 3]
-        C = path.centres @ R.T + t
         if shape_bounds is None:
-            shape_bounds = self._shape_bounds(path.points @ R.T + t, C, path.support)
+            shape_bounds = self._shape_bounds(path.points @ R.T + t, path.centres @ R.T + t, path.support)
         best = shape_bounds.min(axis=1)
         if pairs:
+            C = path.centres @ R.T + t
             hand = self.hand
             frames = hand.frame_poses_view(T, q)
             others = sorted({b for _, b in pairs})
             Co = np.array([(frames[hand.shapes[i].frame_id] @ hand.shapes[i].link_T_shape)[:3, 3] for i in others])
-            ro = np.array([float(np.max(np.linalg.norm(_support_points(hand.shapes[i])[0], axis=1)))
-                           + _support_points(hand.shapes[i])[1] for i in others])
+            ro = self._shape_reach()[others]
             gaps = np.linalg.norm(C[:, :, None, :] - Co[None, None], axis=3) - path.support.reach[None, :, None] - ro
             best = np.minimum(best, gaps.min(axis=(1, 2)))
         return best
+
+    def _shape_reach(self) -> np.ndarray:
+        """Radius [m] ``(n_shapes,)`` of each hand shape's bounding sphere about its origin from its support
+        points (:func:`~p2popt.collision._support_points`: the farthest point plus the radius; made once, kept
+        by the problem).
+        """
+        reach = self.__dict__.get("_reach_of")
+        if reach is None:
+            reach = self._reach_of = np.array([
+                float(np.max(np.linalg.norm(p, axis=1))) + r for p, r in map(_support_points, self.hand.shapes)
+            ])
+        return reach
 
     def _closing_planes(self, centre: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, float]]:
         """Per object piece (:meth:`_piece_bounds`): its half-spaces ``A (k, 3)``, ``b (k,)`` -- of a piece with
