@@ -246,7 +246,9 @@ def sqp_settings(options=None, row_unit: float = 1.0) -> SqpSettings:
 #: two calls; ~7 us against ~23 us in a tight loop); ``-O2`` is no faster at 2.4x the compile time.
 #: IEEE arithmetic is kept: no fast-math, and ``-ffp-contract=off`` forbids fusing ``a * b + c`` into
 #: one multiply-add (clang does it at any ``-O`` by default, GCC from ``-O2`` on targets with FMA), so
-#: the outputs are the virtual machine's bit for bit with any C compiler.
+#: the outputs are the virtual machine's bit for bit with any C compiler. ``-fno-tree-dominator-opts``:
+#: GCC's dominator optimizations spend a third of a compile updating SSA form on these long functions
+#: (the precise NLP's 58,000-instruction copy 22.6 -> 5.8 CPU-s, the same speed and outputs).
 COMPILE_FLAGS = ("-O1", "-fno-tree-dominator-opts", "-ffp-contract=off", "-shared", "-fPIC")
 #: Flags of copies made by earlier versions: loaded from the cache when it has no copy with
 #: :data:`COMPILE_FLAGS` and nothing is to be compiled (the same outputs with GCC, which does not
