@@ -314,10 +314,33 @@ def _tangents(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Deterministic tangent basis of a unit normal: ``t1 = n x e / |n x e|`` with ``e`` the world axis least
     aligned with ``n`` (the first on ties), ``t2 = n x t1``.
     """
-    e = np.eye(3)[int(np.argmin(np.abs(n)))]
+    a0, a1, a2 = abs(float(n[0])), abs(float(n[1])), abs(float(n[2]))
+    e = _AXES[0 if a0 <= a1 and a0 <= a2 else 1 if a1 <= a2 else 2]  # argmin |n_i|, the first on ties
     t1 = _cross(n, e)
-    t1 /= np.linalg.norm(t1)
+    t1 /= math.sqrt(t1.dot(t1))  # what np.linalg.norm computes for a vector
     return t1, _cross(n, t1)
+
+
+#: The world axes (rows, read-only) :func:`_tangents` crosses a normal with.
+_AXES = np.eye(3)
+_AXES.setflags(write=False)
+
+
+@functools.lru_cache(maxsize=32)
+def _cone_block(cone_edges: int, mu: float, torsion: float) -> np.ndarray:
+    """One contact's cone rows ``(1 + m or 1 + 2 m, 4)`` on its ``(N, a, b, tau)`` (see :func:`_build`),
+    made once per settings (read-only).
+    """
+    m = int(cone_edges)
+    mu_in = mu * math.cos(math.pi / m)
+    block = [[-1.0, 0.0, 0.0, 0.0]]
+    for j in range(m):
+        th = 2.0 * math.pi * j / m
+        for sign in ((1.0, -1.0) if torsion > 0 else (0.0,)):
+            block.append([-1.0, math.cos(th) / mu_in, math.sin(th) / mu_in, sign / torsion if torsion > 0 else 0.0])
+    out = np.array(block)
+    out.setflags(write=False)
+    return out
 
 
 # ---------------------------------------------------------------------------------------------- problem
@@ -340,32 +363,33 @@ def _build(
     G = np.zeros((6, 4 * k))
     B = np.zeros((k, 3, 4))
     T = np.zeros((nq, 4 * k))
-    m = int(s.cone_edges)
-    mu_in = s.mu * math.cos(math.pi / m)
     # one contact's cone rows on its (N, a, b, tau): N >= 0, then per edge j (and torque sign)
-    # -N + (cos th_j a + sin th_j b) / mu_in (+- tau / mu_t) <= 0
-    block = [[-1.0, 0.0, 0.0, 0.0]]
-    for j in range(m):
-        th = 2.0 * math.pi * j / m
-        for sign in ((1.0, -1.0) if s.torsion > 0 else (0.0,)):
-            block.append([-1.0, math.cos(th) / mu_in, math.sin(th) / mu_in, sign / s.torsion if s.torsion > 0 else 0.0])
-    block = np.array(block)
+    # -N + (cos th_j a + sin th_j b) / mu_in (+- tau / mu_t) <= 0, mu_in = mu cos(pi / m)
+    block = _cone_block(int(s.cone_edges), float(s.mu), float(s.torsion))
     nb = len(block)
     C = np.zeros((nb * k, 4 * k))
     eq = np.zeros((0 if s.torsion > 0 else k, 4 * k))
     for i in range(k):
-        n = normals[i] / np.linalg.norm(normals[i])
+        ni = normals[i]
+        n = ni / math.sqrt(ni.dot(ni))  # what np.linalg.norm computes for a vector
         t1, t2 = _tangents(n)
         r = points[i] - com
-        B[i] = np.column_stack([n, t1, t2, np.zeros(3)])
+        Bi = B[i]
+        Bi[:, 0], Bi[:, 1], Bi[:, 2] = n, t1, t2
         cols = slice(4 * i, 4 * i + 4)
-        G[:3, cols] = B[i][:, :3] @ np.eye(3, 4)
-        G[3:, cols] = np.column_stack([_cross(r, n), _cross(r, t1), _cross(r, t2), n])
-        T[:, cols] = np.column_stack([Jv[i].T @ n, Jv[i].T @ t1, Jv[i].T @ t2, Jw[i].T @ n])
+        G[:3, cols] = Bi[:, :3] @ _EYE34  # the product, not a copy: the same signed zeros
+        G[3:, cols] = np.array([_cross(r, n), _cross(r, t1), _cross(r, t2), n]).T
+        JvT = Jv[i].T
+        T[:, cols] = np.array([JvT @ n, JvT @ t1, JvT @ t2, Jw[i].T @ n]).T
         C[nb * i : nb * (i + 1), cols] = block
         if s.torsion <= 0:
             eq[i, 4 * i + 3] = 1.0
     return _Model(G, B, T, C, eq)
+
+
+#: ``np.eye(3, 4)`` (read-only).
+_EYE34 = np.eye(3, 4)
+_EYE34.setflags(write=False)
 
 
 def _inequalities(
@@ -387,11 +411,12 @@ def _inequalities(
     if actuators:
         fin = np.isfinite(limit)
         Tl = mdl.T[fin]
+        lim, neg = limit[fin], -Tl  # -x is 1.0 * -x and -1.0 * x, bit for bit (signed zeros too)
         for r in [np.zeros(mdl.G.shape[1]), *responses]:
-            for sign in (1.0, -1.0):
-                A.append(sign * Tl)
-                D.append(sign * (Tl @ r))
-                b.append(limit[fin])
+            tr = Tl @ r
+            A += (Tl, neg)
+            D += (tr, -tr)
+            b += (lim, lim)
         # joint limits of the command q + T y / kp
         A.append(mdl.T / kp[:, None])
         D.append(np.zeros(len(q)))
@@ -435,8 +460,14 @@ def _min_grip(A: np.ndarray, D: np.ndarray, b: np.ndarray, s: float, mdl: _Model
     pen[1::4] = pen[2::4] = 0.01
     pen[3::4] = 0.01 / torsion if torsion > 0 else 0.0
     # |y_j| <= u_j for the penalised components
-    eye = np.eye(nv)
-    A_ub = np.block([[A, np.zeros((len(A), nv))], [eye, -eye], [-eye, -eye]])
+    na = len(A)
+    A_ub = np.zeros((na + 2 * nv, 2 * nv))  # [[A, 0], [I, -I], [-I, -I]]
+    A_ub[:na, :nv] = A
+    diag = np.arange(nv)
+    A_ub[na + diag, diag] = 1.0
+    A_ub[na + diag, nv + diag] = -1.0
+    A_ub[na + nv + diag, diag] = -1.0
+    A_ub[na + nv + diag, nv + diag] = -1.0
     b_ub = np.concatenate([b - s * D, np.zeros(2 * nv)])
     E = np.vstack([mdl.G, mdl.tor_eq]) if len(mdl.tor_eq) else mdl.G
     A_eq = np.hstack([E, np.zeros((len(E), nv))])
@@ -667,8 +698,8 @@ def _solve(
     lower, upper = hand.lower, hand.upper
     A, D, b = _inequalities(mdl, responses, q, lower, upper, kp, limit, actuators=True)
     tags = _row_tags(mdl, names, True, limit, nq)
-    unbalanced = [n for n, w, r in zip(names, wrenches.values(), responses, strict=True)
-                  if np.linalg.norm(mdl.G @ r + w) > 1e-6 * max(1.0, np.linalg.norm(w))]  # fmt: skip
+    unbalanced = [n for n, w, r in zip(names, values, responses, strict=True)
+                  if _norm(mdl.G @ r + w) > 1e-6 * max(1.0, _norm(w))]  # fmt: skip
 
     # The grip LP at the full safety factor first. Every row is A y + s D <= b with b >= 0 and G y = 0 is
     # homogeneous, so when that grip y meets the rows at s it also meets them at (l y, l s) for the room
@@ -706,8 +737,9 @@ def _solve(
     usage = 0.0
     fin = np.isfinite(limit)
     if fin.any():
+        Tf, lf = mdl.T[fin], limit[fin]
         for r in [np.zeros_like(y), *(margin * rr for rr in responses)] if margin < _S_CAP else [np.zeros_like(y)]:
-            usage = max(usage, float(np.max(np.abs(mdl.T[fin] @ (y + r)) / limit[fin])))
+            usage = max(usage, float(np.max(np.abs(Tf @ (y + r)) / lf)))
     yk = y.reshape(-1, 4)
     forces = np.einsum("kij,kj->ki", mdl.B, yk)
     return SqueezeForces(
@@ -726,6 +758,11 @@ def _solve(
         settings=settings_dict,
         unloaded=unloaded,
     )
+
+
+def _norm(v: np.ndarray) -> float:
+    """``np.linalg.norm`` of a vector (``sqrt(v . v)``, the same value) without its per-call overhead."""
+    return math.sqrt(v.dot(v))
 
 
 def _settings_dict(s: ForceSettings) -> dict:
