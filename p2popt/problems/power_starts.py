@@ -43,6 +43,8 @@ ACROSS_JITTER = 0.15
 #: Closing steps of a finger: its posture at ``CLOSING_GRID`` evenly spaced fractions of the way from
 #: ``open`` to the target is tested in turn for the first touch, which is then bisected.
 CLOSING_GRID = 17
+_GRID = np.linspace(0.0, 1.0, CLOSING_GRID)
+_GRID.setflags(write=False)
 #: A lower bound of the distances this far [m] above the closing's ``touch`` decides "no touch" without
 #: FCL (FCL's signed distances agree with the exact ones far closer than this).
 BOUND_MARGIN = 1e-6
@@ -403,16 +405,19 @@ class PowerStarts:
             link_T_shape = np.array([hand.shapes[i].link_T_shape for i in shapes])
             frame_ids = [hand.shapes[i].frame_id for i in shapes]
 
+            idx = np.asarray(idx)
+            q_from, q_step = q_open[idx], q_closed[idx] - q_open[idx]  # the closing's joints: q_from + lam q_step
+
             def touches(lam: float, lb: np.ndarray | None = None, idx=idx, shapes=shapes, pairs=pairs,
                         others=others, centres_b=centres_b, reach=reach, sup=sup, planes=planes,
-                        link_T_shape=link_T_shape, frame_ids=frame_ids) -> bool:
+                        link_T_shape=link_T_shape, frame_ids=frame_ids, q_from=q_from, q_step=q_step) -> bool:
                 """Whether the finger at ``lam`` of its closing is within ``touch`` of the object, the table
                 (or, the thumb, the closed fingers): FCL asked shape by shape, nearest bound first, only
                 for the shapes whose lower bound ``lb`` (``(n_shapes,)``, made here when None) is under
                 ``touch``, and no further once one touches (the decision of FCL's smallest distance).
                 """
                 qq = q.copy()
-                qq[idx] = q_open[idx] + lam * (q_closed[idx] - q_open[idx])
+                qq[idx] = q_from + lam * q_step
                 frames = hand.frame_poses_view(T, qq)
                 poses = np.array([frames[k] for k in frame_ids]) @ link_T_shape
                 if lb is None:
@@ -433,7 +438,7 @@ class PowerStarts:
                         return True
                 return bool(near_pairs) and self.world.min_pair_distance(near_pairs, activation=s.touch) < s.touch
 
-            lams = np.linspace(0.0, 1.0, CLOSING_GRID)
+            lams = _GRID
             # the first touch; a grid posture whose distance bound clears ``touch`` is no touch without FCL
             clear = self._path_bounds(T, path, pairs, q, lb_grid) >= s.touch + BOUND_MARGIN
             hit = next((k for k, lv in enumerate(lams) if not clear[k] and touches(lv, lb_grid[k])), None)
@@ -447,7 +452,7 @@ class PowerStarts:
                     mid = 0.5 * (lo + hi)
                     lo, hi = (lo, mid) if touches(mid) else (mid, hi)
                 lam = lo
-            q[idx] = q_open[idx] + lam * (q_closed[idx] - q_open[idx])
+            q[idx] = q_from + lam * q_step
         return q
 
     def _point_jacobian(self, T: np.ndarray, q: np.ndarray, frame_id: int, point: np.ndarray) -> np.ndarray:
@@ -522,20 +527,31 @@ class PowerStarts:
         their bounding spheres' gap), at the grid postures of ``path`` for root pose ``T``.
         """
         R, t = T[:3, :3], T[:3, 3]
-        C = path.centres @ R.T + t
         if shape_bounds is None:
-            shape_bounds = self._shape_bounds(path.points @ R.T + t, C, path.support)
+            shape_bounds = self._shape_bounds(path.points @ R.T + t, path.centres @ R.T + t, path.support)
         best = shape_bounds.min(axis=1)
         if pairs:
+            C = path.centres @ R.T + t
             hand = self.hand
             frames = hand.frame_poses_view(T, q)
             others = sorted({b for _, b in pairs})
             Co = np.array([(frames[hand.shapes[i].frame_id] @ hand.shapes[i].link_T_shape)[:3, 3] for i in others])
-            ro = np.array([float(np.max(np.linalg.norm(_support_points(hand.shapes[i])[0], axis=1)))
-                           + _support_points(hand.shapes[i])[1] for i in others])
+            ro = self._shape_reach()[others]
             gaps = np.linalg.norm(C[:, :, None, :] - Co[None, None], axis=3) - path.support.reach[None, :, None] - ro
             best = np.minimum(best, gaps.min(axis=(1, 2)))
         return best
+
+    def _shape_reach(self) -> np.ndarray:
+        """Radius [m] ``(n_shapes,)`` of each hand shape's bounding sphere about its origin from its support
+        points (:func:`~p2popt.collision._support_points`: the farthest point plus the radius; made once, kept
+        by the problem).
+        """
+        reach = self.__dict__.get("_reach_of")
+        if reach is None:
+            reach = self._reach_of = np.array([
+                float(np.max(np.linalg.norm(p, axis=1))) + r for p, r in map(_support_points, self.hand.shapes)
+            ])
+        return reach
 
     def _closing_planes(self, centre: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, float]]:
         """Per object piece (:meth:`_piece_bounds`): its half-spaces ``A (k, 3)``, ``b (k,)`` -- of a piece with
