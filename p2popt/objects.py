@@ -235,15 +235,16 @@ def _closest_among(
     rows = np.arange(len(pts))
     pick = np.argmin(d, axis=1)
     tied = d <= best + _TIE_DISTANCE
-    several = np.count_nonzero(tied, axis=1) > 1
-    if np.any(several & (best[:, 0] > _TIE_DISTANCE)):
+    # every row holds its smallest distance, so no row has a tie when there are only len(pts) of them
+    several = np.count_nonzero(tied, axis=1) > 1 if np.count_nonzero(tied) > len(pts) else None
+    if several is not None and np.any(several & (best[:, 0] > _TIE_DISTANCE)):
         facing = np.einsum("kfi,fi->kf", diff, query.face_normals[faces]) / np.maximum(d, _TIE_DISTANCE)
         facing = np.where(tied, facing, -np.inf)
         pick = np.where(several & (best[:, 0] > _TIE_DISTANCE), np.argmax(facing, axis=1), pick)
     vp, wp = v[rows, pick], w[rows, pick]
     face = np.arange(len(query.radius))[faces][pick]
     closest = query.triangles[face, 0] + vp[:, None] * query.ab[face] + wp[:, None] * query.ac[face]
-    return closest, d[rows, pick], face, np.column_stack([1.0 - vp - wp, vp, wp])
+    return closest, d[rows, pick], face, np.array([1.0 - vp - wp, vp, wp]).T
 
 
 @dataclass(frozen=True, eq=False)

@@ -624,14 +624,10 @@ def _evaluate(
     else:
         nt, ni, mt, mi = n_in[:k].mean(axis=0), n_in[k:].mean(axis=0), pts_t.mean(axis=0), pts_i.mean(axis=0)
     a_t, a_i = antipodal_angles(mt, nt, mi, ni)
+    pad_ids = guess.pads_thumb + guess.pads_index
+    pts_l, n_l, sd_l = pts.tolist(), n_in.tolist(), sd.tolist()  # Python floats, the same values
     contacts = tuple(
-        Contact(
-            "thumb" if j < k else "index",
-            int((guess.pads_thumb + guess.pads_index)[j]),
-            tuple(float(v) for v in pts[j]),
-            tuple(float(v) for v in n_in[j]),
-            float(sd[j]),
-        )
+        Contact("thumb" if j < k else "index", int(pad_ids[j]), tuple(pts_l[j]), tuple(n_l[j]), sd_l[j])
         for j in range(len(pts))
     )
     cone = float(np.arctan(mu))
