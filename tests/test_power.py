@@ -214,6 +214,31 @@ def test_aimed_candidates_are_the_kinematics_at_the_start(allegro_sphere_paths):
                                        atol=1e-12)
 
 
+def test_closing_paths_are_the_hands_and_shared_by_its_problems(allegro_sphere_paths):
+    """A closing path depends on the hand alone: the two problems of the sphere (and any object's) get the same
+    path object for a finger and target, and a path made again from nothing is the same bit for bit."""
+    from p2popt.problems import power_starts
+
+    hand, _, paths = allegro_sphere_paths
+    a, b = paths["sqp"], paths["ipopt"]
+    for f in hand.fingers.values():
+        target = a._aims[f.name][1]
+        q = a.q_closed.copy()
+        q[np.asarray(f.q_indices)] = target
+        got = a._path(f, q)
+        assert b._path(f, q) is got
+        saved = dict(power_starts._PER_HAND[hand])
+        try:
+            power_starts._PER_HAND[hand].clear()
+            fresh = b._path(f, q)
+        finally:
+            power_starts._PER_HAND[hand].clear()
+            power_starts._PER_HAND[hand].update(saved)
+        assert fresh is not got
+        assert np.array_equal(fresh.points, got.points) and np.array_equal(fresh.centres, got.centres)
+        assert np.array_equal(fresh.support.local, got.support.local)
+
+
 def test_closing_distance_bounds_are_below_fcl_and_change_no_start(allegro_sphere_paths):
     """The closing's distance bounds, per shape at its grid postures and at postures between them (where
     the bisection asks), are never above FCL's distance of the shape to the sphere (every finger, its

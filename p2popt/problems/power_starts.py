@@ -9,6 +9,7 @@ opposition) until it first touches the object (FCL).
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -73,6 +74,16 @@ def _smooth_distance(sdf, x: np.ndarray) -> np.ndarray:
 
     P = np.stack([smooth_max(x @ A.T - b) for A, b in sdf.planes], axis=1)
     return P[:, 0] if P.shape[1] == 1 else -smooth_max(-P)
+
+
+#: Per hand: what the starts make of the hand alone (the closing paths, the fingers' support points), shared
+#: by every problem of that hand in a process (and by the workers forked after it was made).
+_PER_HAND: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _hand_cache(hand, name: str) -> dict:
+    """The dict ``name`` of :data:`_PER_HAND` for ``hand`` (made empty when first asked for)."""
+    return _PER_HAND.setdefault(hand, {}).setdefault(name, {})
 
 
 def _shape_pose(hand, frames, i: int) -> np.ndarray:
@@ -475,11 +486,12 @@ class PowerStarts:
     def _path(self, f, q_closed: np.ndarray) -> _ClosingPath:
         """The shapes of finger ``f`` at the closing grid toward ``q_closed`` (its joints; the rest open)
         with the root at the origin, made once per finger and target (the aimed targets are a fixed set)
-        and kept by the problem.
+        and kept per hand (:data:`_PER_HAND`: they depend on the hand alone, so every object's problem in a
+        process, and the workers forked after, share them).
         """
         hand = self.hand
         idx = np.asarray(f.q_indices)
-        cache = self.__dict__.setdefault("_paths", {})
+        cache = _hand_cache(hand, "paths")
         key = (f.name, np.asarray(q_closed, dtype=float)[idx].tobytes())
         path = cache.get(key)
         if path is not None:
@@ -502,8 +514,8 @@ class PowerStarts:
         return path
 
     def _support(self, f) -> _Support:
-        """The support points of finger ``f``'s shapes (made once per finger, kept by the problem)."""
-        cache = self.__dict__.setdefault("_supports", {})
+        """The support points of finger ``f``'s shapes (made once per finger, kept per hand)."""
+        cache = _hand_cache(self.hand, "supports")
         sup = cache.get(f.name)
         if sup is None:
             support = [_support_points(self.hand.shapes[i]) for i in self.hand.shapes_of([f.name])]
