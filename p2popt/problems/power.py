@@ -68,7 +68,7 @@ from p2popt.problems.settings import (
     check_number,
 )
 from p2popt.problems.solver import NLP, SolverCall, make_solver
-from p2popt.problems.sqp import Buffered
+from p2popt.problems.sqp import DOMINATOR_FREE_FLAGS, Buffered
 from p2popt.problems.starts import failure_summary, solve_starts
 from p2popt.problems.witness import MM, WitnessRows, margin_bound
 from p2popt.results import Contact, Grasp, GraspMetrics, SolveResult, quat_wxyz_from_matrix
@@ -322,7 +322,7 @@ class PowerGraspProblem(PowerStarts):
         g = ca.vertcat(contact_rows, *g_slots)
         self.nlp = NLP(
             "power", x, P.vector(), f, g, row_unit=MM, residual=residual, derivatives=derivatives,
-            derivatives_form=DERIVATIVES_FORM,
+            derivatives_form=DERIVATIVES_FORM, compile_flags=DOMINATOR_FREE_FLAGS if derivatives else None,
         )  # fmt: skip
         self.solver = make_solver(self.nlp, s.solver)
         # the contact rows alone, through the function's zero-copy buffer (a round's start slacks)

@@ -387,7 +387,9 @@ class PreciseGraspProblem:
         )
         g_slots = self.witness_rows.rows(*P_wit, world_point)
         g = ca.vertcat(*contact_phi, *g_slots)
-        nlp = NLP("precise", x, P.vector(), f, g, residual=residual)
+        from p2popt.problems.sqp import DOMINATOR_FREE_FLAGS  # its copies compile 4x faster without them
+
+        nlp = NLP("precise", x, P.vector(), f, g, residual=residual, compile_flags=DOMINATOR_FREE_FLAGS)
         return P, terms_f, nlp, make_solver(nlp, s.solver), len(g_slots), 2 * n
 
     # ------------------------------------------------------------------ starts

@@ -57,6 +57,9 @@ class NLP:
             instead of its own; IPOPT ignores them.
         derivatives_form: a name and version of how ``derivatives`` are formed (part of the compiled
             copies' cache key: change it when that code changes).
+        compile_flags: the C compiler's flags for the SQP's compiled derivative copies (default
+            :data:`~p2popt.problems.sqp.COMPILE_FLAGS`; :data:`~p2popt.problems.sqp.DOMINATOR_FREE_FLAGS`
+            compiles some expressions in half the time).
     """
 
     name: str
@@ -68,6 +71,7 @@ class NLP:
     residual: ca.SX | None = None
     derivatives: Mapping[str, ca.SX] | None = None
     derivatives_form: str = ""
+    compile_flags: tuple[str, ...] | None = None
 
     def as_dict(self) -> dict:
         """CasADi's ``{"x", "p", "f", "g"}`` dictionary."""
