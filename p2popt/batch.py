@@ -281,8 +281,8 @@ TAIL_TASKS_PER_WORKER = 2
 #: problem kind, from which the batch compiles the problem's SQP derivative function when the disk cache
 #: has no copy (in a background process, :data:`BACKGROUND_COMPILES`). Measured (one process, seeded starts,
 #: CPU): a precise start saves 2.4 ms (m4-nut, 19,000 instructions: 22.3 -> 19.9 ms) to 18 ms (pen, 58,000:
-#: 51.0 -> 33.0 ms; its copy also serves aa-battery and asparagus) for a compile of 3.9 or 6.3 CPU-s at
-#: :data:`~p2popt.problems.sqp.COMPILE_FLAGS` (4.1 and 23.6 before ``-fno-tree-dominator-opts``); a power
+#: 51.0 -> 33.0 ms; its copy also serves aa-battery and asparagus) for a compile of 3.9 or 6.3 CPU-s with
+#: :data:`~p2popt.problems.sqp.DOMINATOR_FREE_FLAGS` (4.1 and 23.6 before); a power
 #: start saves 79-132 ms (cube-40mm 236 -> 157 ms, cylinder-30x80mm 320 -> 189 ms) for ~10-31 CPU-s: break-even
 #: ~320-830 precise starts (budget 36 each) and ~150-240 power starts (budget 96 each) of one problem.
 COMPILE_MIN_ITERATIONS = {"precise": 20_000, "power": 20_000}
