@@ -209,7 +209,7 @@ def test_scipys_docstring_notes_are_skipped_in_the_command_line_with_the_same_fu
     imported it does nothing (the notes are rendered by then)."""
     import scipy
 
-    if not scipy.__version__.startswith(SCIPY_DOC_VERSIONS):
+    if scipy.__version__ not in SCIPY_DOC_VERSIONS:
         pytest.skip(f"SciPy {scipy.__version__}: the command line renders its notes")
     skipped = _child(DOC_CHILD, "skip", cwd=tmp_path)
     rendered = _child(DOC_CHILD, "render", cwd=tmp_path)

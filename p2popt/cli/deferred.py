@@ -103,8 +103,10 @@ def defer(names: Iterable[str] = DEFERRED) -> list[str]:
     return done
 
 
-#: SciPy versions whose import-time docstring decorators :class:`UnrenderedDoc` was checked against.
-SCIPY_DOC_VERSIONS = ("1.17.",)
+#: The SciPy releases (exact versions) whose import-time docstring decorators :class:`UnrenderedDoc` was
+#: checked against: any other release renders its notes as usual (a later release may ask more of
+#: ``FunctionDoc`` than this stand-in answers).
+SCIPY_DOC_VERSIONS = ("1.17.1",)
 
 
 class UnrenderedDoc:
@@ -143,7 +145,7 @@ def skip_scipy_doc_notes() -> bool:
         return False
     import scipy
 
-    if not scipy.__version__.startswith(SCIPY_DOC_VERSIONS):
+    if scipy.__version__ not in SCIPY_DOC_VERSIONS:
         return False
     from scipy._lib import _docscrape
 
