@@ -131,9 +131,19 @@ def local_sdf_jacobian_expr(x: ca.SX, A: ca.SX, b: ca.SX, sharpness: float) -> t
     return phi, c, ca.vertcat(grad.T, -ca.mtimes(P, H))
 
 
+#: :func:`_boltzmann` takes the weights ``exp(z)`` of exponents ``z`` below this as ``exp`` of it.
+EXP_FLOOR = -700.0
+
+
 def _boltzmann(d: np.ndarray, k: float) -> np.ndarray:
+    """Boltzmann smooth max of each row of ``d`` ``(n, m)``, ``(n,)``. Every weight ``exp(k (d_i - max d))``
+    below ``exp(EXP_FLOOR) ~ 1e-304`` is raised to it: such a term is absorbed without a trace in sums whose
+    largest term is ``exp(0) = 1`` (and ``d_max``), so the values are the plain formula's, but ``exp`` skips
+    its slow path for results below the normal range (a 1280-face sphere: ~15 % of the weights of the power
+    starts' pad candidates; ``exp`` there ~1.5x faster).
+    """
     m = d.max(axis=1, keepdims=True)
-    e = np.exp(k * (d - m))
+    e = np.exp(np.maximum(k * (d - m), EXP_FLOOR))
     return (d * e).sum(axis=1) / e.sum(axis=1)
 
 

@@ -53,29 +53,6 @@ BOUND_MARGIN = 1e-6
 BOUND_PLANES = 32
 
 
-#: The starts' smooth distance (:func:`_smooth_distance`) takes the Boltzmann weights ``exp(z)`` of exponents
-#: ``z`` below this as ``exp`` of it.
-EXP_FLOOR = -700.0
-
-
-def _smooth_distance(sdf, x: np.ndarray) -> np.ndarray:
-    """:meth:`~p2popt.surface.SmoothPolytopeSDF.value` at points ``x`` ``(n, 3)`` [m], ``(n,)``, with every weight
-    ``exp(k (d_i - max d))`` below ``exp(EXP_FLOOR) ~ 1e-304`` raised to it: such a term is absorbed without
-    a trace in sums whose largest term is ``exp(0) = 1`` (and ``d_max``), so the values are the method's, but
-    ``exp`` skips its slow path for results below the normal range (a 1280-face sphere: ~15 % of the
-    weights of the starts' pad candidates; ``exp`` there ~1.5x faster).
-    """
-    x = np.atleast_2d(np.asarray(x, dtype=float))
-    k = sdf.k
-
-    def smooth_max(d: np.ndarray) -> np.ndarray:
-        e = np.exp(np.maximum(k * (d - d.max(axis=1, keepdims=True)), EXP_FLOOR))
-        return (d * e).sum(axis=1) / e.sum(axis=1)
-
-    P = np.stack([smooth_max(x @ A.T - b) for A, b in sdf.planes], axis=1)
-    return P[:, 0] if P.shape[1] == 1 else -smooth_max(-P)
-
-
 #: Per hand: what the starts make of the hand alone (the closing paths, the fingers' support points), shared
 #: by every problem of that hand in a process (and by the workers forked after it was made).
 _PER_HAND: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
@@ -270,7 +247,7 @@ class PowerStarts:
         q = self.q_closed.copy()
         fingers = list(self.hand.fingers.values())
         local = [self._aim_pads[f.name] for f in fingers]
-        sd = _smooth_distance(self.sdf, np.concatenate(local) @ T[:3, :3].T + T[:3, 3])  # every finger's at once
+        sd = self.sdf.value(np.concatenate(local) @ T[:3, :3].T + T[:3, 3])  # every finger's at once
         at = 0
         for f, pts in zip(fingers, local, strict=True):
             cands = self._aims[f.name]
@@ -323,7 +300,7 @@ class PowerStarts:
                 T[2, 3] += self._table_lift(T, hand.posture("open"))
             q = self._close_fingers(T, self._aimed_targets(T) if self.settings.closing == "aimed" else self.q_closed)
             pts = self.contact_points(T, q)
-            score = float(np.sum(np.abs(_smooth_distance(self.sdf, pts))))
+            score = float(np.sum(np.abs(self.sdf.value(pts))))
             if best is None or score < best[0]:
                 best = (score, T, q)
         return PowerGuess(best[1], best[2], self.pads)
