@@ -317,7 +317,7 @@ def _tangents(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     a0, a1, a2 = abs(float(n[0])), abs(float(n[1])), abs(float(n[2]))
     e = _AXES[0 if a0 <= a1 and a0 <= a2 else 1 if a1 <= a2 else 2]  # argmin |n_i|, the first on ties
     t1 = _cross(n, e)
-    t1 /= math.sqrt(t1.dot(t1))  # what np.linalg.norm computes for a vector
+    t1 /= _norm(t1)
     return t1, _cross(n, t1)
 
 
@@ -371,7 +371,7 @@ def _build(
     eq = np.zeros((0 if s.torsion > 0 else k, 4 * k))
     for i in range(k):
         ni = normals[i]
-        n = ni / math.sqrt(ni.dot(ni))  # what np.linalg.norm computes for a vector
+        n = ni / _norm(ni)
         t1, t2 = _tangents(n)
         r = points[i] - com
         Bi = B[i]
