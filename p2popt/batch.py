@@ -802,11 +802,10 @@ def chunk_plan(
     """
     size = chunk_starts
     whole = False
+    remaining = sum(int(j.starts) for j in jobs)  # the batch's starts from the current chunk on
     if size is None:
         whole = len(jobs) >= SPLIT_BELOW_JOBS_PER_WORKER * workers
-        total = sum(int(j.starts) for j in jobs)
-        size = max(MIN_CHUNK_STARTS, -(-total // (TASKS_PER_WORKER * workers)))
-    remaining = sum(int(j.starts) for j in jobs)
+        size = max(MIN_CHUNK_STARTS, -(-remaining // (TASKS_PER_WORKER * workers)))
     out: dict[BatchJob, list[tuple[int, int]]] = {}
     splits: dict[str, bool] = {}
     for job in jobs:
