@@ -288,6 +288,8 @@ def run(js: JobSet, t_start: float) -> dict:
         "cached_copies": len(cached),
         "ms_per_start_median": float(np.median(ms)),
         "worker_cpu_ms_per_start": 1e3 * worker_cpu / max(len(grasps), 1),
+        "worker_cpu_s": worker_cpu,
+        "parent_cpu_s": cpu - worker_cpu,  # this process: interpreter, imports, setup, builds, the batch's dispatch
         "ms_per_start_p90": float(np.percentile(ms, 90)),
         "iterations_median": float(np.median(iters)),
         "valid_rate": n_valid / max(len(grasps), 1),

@@ -14,6 +14,7 @@ on; a job whose solve finds no valid grasp is a normal outcome (its result file 
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import importlib
 import json
@@ -757,6 +758,24 @@ def _prebuild_one(key: tuple, compile_: bool, later: list | None = None) -> None
         _compile_solver(problem, build=True)
 
 
+def _built_by_worker(todo: Sequence[BatchJob], pending: Sequence[tuple], builds: dict[tuple, bool], workers: int,
+                     key_of: dict[BatchJob, tuple]) -> tuple | None:
+    """The build key of the problem a process batch's first worker builds itself (:data:`FIRST_BUILD_IN_WORKER`),
+    or ``None`` (this process builds every problem): the first of ``pending`` (the problems this process would
+    build, in order) when other problems are left for this process to build meanwhile, no compile is asked for it
+    (a background compile needs the problem built here), its jobs come first in ``todo`` and they hold at most
+    ``1 / workers`` of the batch's starts (one worker solves them in about its share of the time, so the others,
+    forked once the other problems are built, are not left without tasks they can run).
+    """
+    if not (OVERLAP_BUILDS and FIRST_BUILD_IN_WORKER) or workers < 2 or len(pending) < 2 or builds[pending[0]]:
+        return None
+    first = pending[0]
+    mine = [j for j in todo if key_of[j] == first]
+    if list(todo[:len(mine)]) != mine or workers * sum(int(j.starts) for j in mine) > sum(int(j.starts) for j in todo):
+        return None
+    return first
+
+
 def _compile_now(problem: Any) -> tuple[bool, tuple[str, ...]]:
     """Compile ``problem``'s SQP derivatives into the disk cache (the body of a background compile):
     ``(whether a copy is there, the warnings compiling raised)``.
@@ -842,6 +861,12 @@ class _Open:
 #: A process batch forks its first ``workers - 1`` workers as soon as the first job's problem is built and
 #: builds the others while they solve (``False``: every problem is built before any worker is forked).
 OVERLAP_BUILDS = True
+#: With :data:`OVERLAP_BUILDS`, the first worker builds the first job's problem itself (:func:`_built_by_worker`)
+#: instead of this process building it before the first fork: this process loads the hand, forks that worker at
+#: once and builds the other problems while the worker builds and solves the first one (that build, 0.25-0.3
+#: CPU-s, no longer leaves a core idle before any worker runs); the first problem's tasks go to that worker while
+#: it runs. ``False``: this process builds every problem.
+FIRST_BUILD_IN_WORKER = True
 #: A process batch compiles the SQP derivatives the compile rule asks for in a background process (one
 #: copy at a time, in the order the problems are built, at the workers' priority) while the workers
 #: solve on CasADi's virtual machine; a worker takes the compiled copy up at its next task once it is in
@@ -921,8 +946,15 @@ def _run_processes(
     dead: set = set()  # jobs whose task killed a worker: an error; their other tasks are dropped
 
     def has(slot: _Slot, job: BatchJob) -> bool:
-        """Whether the slot's worker inherited the job's problem (or will build it itself: not prebuilt)."""
-        return key_of[job] not in builds or key_of[job] in (slot.have if slot.have is not None else built)
+        """Whether the slot's worker inherited the job's problem (or will build it itself: not prebuilt, or the
+        problem the first worker builds, :func:`_built_by_worker`, when this is that worker or it no longer runs).
+        """
+        key = key_of[job]
+        if key not in builds:
+            return True
+        if key == own:
+            return owner[0] is None or owner[0] is slot.pool or all(sl.pool is not owner[0] for sl in slots)
+        return key in (slot.have if slot.have is not None else built)
 
     def submit(slot: _Slot, job, fn, *args):
         if slot.pool is None:
@@ -930,6 +962,8 @@ def _run_processes(
             if clock[0] is None:  # idle worker time is counted from the first fork
                 clock[0] = time.perf_counter()
             slot.pool, slot.have = worker_pool(1, inherit_threads=True), frozenset(built)  # inherit the limit
+        if key_of[job] == own and owner[0] is not slot.pool:  # the first (or, once it is gone, the next) builder
+            owner[0] = slot.pool
         try:
             f = slot.pool.submit(fn, *args)
         except BrokenProcessPool as exc:  # the pool broke since the last look: the task joins those in flight
@@ -980,6 +1014,10 @@ def _run_processes(
                 opened[job] = _Open(list(ranges[job]))
                 return next_task(slot)
             left = True
+        if own is not None and slot.pool is not None and slot.pool is owner[0] and any(
+            key_of[j] == own for j in opened
+        ):
+            return None  # the builder of `own` waits for its open jobs' chunks: their last task needs the problem
         if (left or finishing) and slot.have is not None and not slot.have >= built:
             slot.retiring = True  # a fresh fork would have the problems it lacks
         return None
@@ -1053,6 +1091,12 @@ def _run_processes(
     n = min(workers, sum(len(r) for r in ranges.values()))
     early = n - 1 if OVERLAP_BUILDS else 0  # workers forked before every problem is built
     slots = [_Slot() for _ in range(n)]
+    own = _built_by_worker(todo, pending, builds, n, key_of) if early else None  # built by the first worker
+    owner: list = [None]  # the pool of the worker that builds `own` (while it runs, `own`'s tasks go to it alone)
+    if own is not None:
+        pending.remove(own)
+        with contextlib.suppress(Exception):  # a hand that does not load is the job's error, recorded by its worker
+            _hand(own[1])  # loaded here, so the first worker and the problems built here share it
     # a Ctrl-C only sets `asked` while the loop runs, so it never lands between taking a finished task
     # off `live` and recording it (its file written, its outcome lost to the summary and the manifest)
     clock: list[float | None] = [None]  # the end of the last interval counted in `idle`
@@ -1076,8 +1120,8 @@ def _run_processes(
                     for i, slot in enumerate(slots):
                         if slot.retiring and not slot.live:
                             close(slot)
-                        if slot.pool is None and pending and (i >= early or not built):
-                            continue  # forked once every problem is built (or, early, the first one)
+                        if slot.pool is None and pending and (i >= early or not (built or own)):
+                            continue  # forked once every problem is built (early: the first one, or at once)
                         # one task queued beyond the running one: the worker takes the next at once
                         # instead of waiting for this process to be scheduled and submit it
                         while not slot.retiring and len(slot.live) < 2 and next_task(slot) is not None:

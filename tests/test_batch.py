@@ -584,11 +584,12 @@ def test_a_chunk_that_kills_its_worker_makes_only_its_job_an_error(tmp_path, mon
 
 @pytest.mark.slow
 def test_the_first_worker_solves_while_the_other_problems_are_built(tmp_path, without_timings, monkeypatch):
-    """With OVERLAP_BUILDS the first worker is forked once the first job's problem is built and solves its
-    jobs while this process builds the others (each once, in the order the jobs need them); the last
-    worker (and a replacement of the first, if it ran out of tasks it has the problem of) is forked after
-    every build; the files are those of a batch
-    that builds everything first, and of one process."""
+    """With OVERLAP_BUILDS and FIRST_BUILD_IN_WORKER the first worker is forked before any build, builds the first
+    job's problem itself and solves its jobs while this process builds the others (each once, in the order the
+    jobs need them); the last worker (and a replacement of the first, once it ran out of tasks it has the problem
+    of) is forked after every build. Without FIRST_BUILD_IN_WORKER this process builds the first problem before
+    the first fork; without OVERLAP_BUILDS it builds everything first. The files are the same in all three, and
+    those of one process."""
     import p2popt.parallel as parallel
 
     jobs = plan("precise", ["xhand"], OBJECTS, [0, 1], starts=2, trajectories=False)
@@ -605,24 +606,52 @@ def test_the_first_worker_solves_while_the_other_problems_are_built(tmp_path, wi
 
     monkeypatch.setattr(batch, "_prebuild_one", build)
     monkeypatch.setattr(parallel, "worker_pool", pool)
-    batch._built.cache_clear()
-    overlapped = run_batch(jobs, tmp_path / "overlap", workers=2)
-    assert events[:3] == [("build", OBJECTS[0]), ("fork", 1), ("build", OBJECTS[1])]
-    assert [e for e in events if e[0] == "build"] == [("build", o) for o in OBJECTS]
-    later = [e for e in events[3:] if e[0] == "fork"]  # the last worker, and the first one's replacement if
-    assert later[0] == ("fork", 1) and len(later) <= 2  # it was out of work while tasks it lacked were left
-    assert 0 < overlapped.setup_seconds < overlapped.seconds and overlapped.setup_cpu_seconds > 0
-    monkeypatch.setattr(batch, "OVERLAP_BUILDS", False)
-    events.clear()
-    batch._built.cache_clear()
-    first = run_batch(jobs, tmp_path / "first", workers=2)
-    assert [e[0] for e in events] == ["build", "build", "fork", "fork"]
+    runs = {}
+    for name, overlap, in_worker in (("worker", True, True), ("overlap", True, False), ("first", False, True)):
+        monkeypatch.setattr(batch, "OVERLAP_BUILDS", overlap)
+        monkeypatch.setattr(batch, "FIRST_BUILD_IN_WORKER", in_worker)
+        events.clear()
+        batch._built.cache_clear()
+        runs[name] = run_batch(jobs, tmp_path / name, workers=2)
+        builds = [e[1] for e in events if e[0] == "build"]
+        forks = [i for i, e in enumerate(events) if e[0] == "fork"]
+        if name == "worker":  # forked before any build; this process builds only the other problem
+            assert events[:2] == [("fork", 1), ("build", OBJECTS[1])] and builds == OBJECTS[1:]
+        elif name == "overlap":
+            assert events[:3] == [("build", OBJECTS[0]), ("fork", 1), ("build", OBJECTS[1])] and builds == OBJECTS
+        else:
+            assert [e[0] for e in events[:4]] == ["build", "build", "fork", "fork"] and builds == OBJECTS
+        # the last worker, and the first one's replacement if it was out of work while tasks it lacked were left
+        assert 2 <= len(forks) <= 3 and forks[1] > events.index(("build", OBJECTS[-1]))
+        assert 0 < runs[name].setup_seconds < runs[name].seconds and runs[name].setup_cpu_seconds > 0
     one = run_batch(jobs, tmp_path / "one", workers=1)
-    assert overlapped.count("solved") == first.count("solved") == one.count("solved") == len(jobs)
+    assert all(r.count("solved") == len(jobs) for r in runs.values()) and one.count("solved") == len(jobs)
     for job in jobs:
         want = without_timings(job.path(tmp_path / "one"))
-        assert without_timings(job.path(tmp_path / "overlap")) == want, job.key
-        assert without_timings(job.path(tmp_path / "first")) == want, job.key
+        for name in runs:
+            assert without_timings(job.path(tmp_path / name)) == want, (name, job.key)
+
+
+def test_the_first_worker_builds_the_first_problem_only_when_the_others_keep_this_process_busy():
+    """:func:`batch._built_by_worker`: the first worker builds the first job's problem when this process has other
+    problems to build meanwhile, no compile is asked for it, its jobs come first and hold at most 1 / workers of
+    the starts; else ``None`` (this process builds it)."""
+    a = plan("precise", ["xhand"], OBJECTS[:1], [0, 1], starts=2, trajectories=False)
+    b = plan("precise", ["xhand"], OBJECTS[1:], [0, 1, 2], starts=2, trajectories=False)
+
+    def first(todo, workers=2, compile_=False):
+        key_of = {j: batch._build_key(j) for j in todo}
+        pending = list(dict.fromkeys(key_of[j] for j in todo))
+        builds = {k: compile_ and k == pending[0] for k in pending}
+        return batch._built_by_worker(todo, pending, builds, workers, key_of)
+
+    assert first(a + b) == batch._build_key(a[0])  # 4 of 10 starts, first
+    assert first(a + b, workers=3) is None  # more than a third of the starts
+    assert first(b + a) is None  # 6 of 10 starts
+    assert first([a[0], *b, a[1]]) is None  # its jobs are not all first
+    assert first(a + b, compile_=True) is None  # its copy is compiled from the problem built here
+    assert first(a) is None  # nothing else for this process to build
+    assert first(b[:1] + a) == batch._build_key(b[0])  # 2 of 6 starts
 
 
 @pytest.mark.slow
