@@ -302,18 +302,30 @@ def test_flush_pad_is_the_one_fcl_finds_flush(hands):
         assert (flush_pad(hands(name), "thumb"), flush_pad(hands(name), "index")) == (0, 0)
 
 
-def test_starts_on_faces_wider_than_the_tip_use_the_flush_pads(hands):
-    """Toast starts pinching its 12 mm thickness (faces 100 mm wide) use the flush pads; those across
-    its narrow 12 mm sides and every nut start keep the primary pads."""
+def test_starts_on_faces_longer_than_the_tip_use_the_flush_pads(hands):
+    """Starts pinching a flat face longer than the fingertip is wide use the flush pads: every toast start
+    (its 100 mm faces and its 12 x 100 mm sides) and the pen's starts across its axis (the strips of its
+    tessellated side are 140 mm long); the pen's starts along the axis (its 10 mm end caps) and every nut
+    start (faces of at most 8 mm) keep the primary pads."""
     hand = hands("xhand")
+    flush = ((2,), (2,))
     toast = _pinch_starts(hand, load_object("toast"), True)
     seen = set()
     for k in range(12):
         g = toast.guess(k, 0)
         pts = [hand.pad_points_world(g.world_T_wrist, g.q, f, [0])[0][0] for f in ("thumb", "index")]
-        across_z = abs((pts[1] - pts[0])[2]) > 0.9 * np.linalg.norm(pts[1] - pts[0])
-        assert (g.pads_thumb, g.pads_index) == (((2,), (2,)) if across_z else ((0,), (0,)))
-        seen.add(across_z)
+        seen.add(abs((pts[1] - pts[0])[2]) > 0.9 * np.linalg.norm(pts[1] - pts[0]))  # across the 12 mm
+        assert (g.pads_thumb, g.pads_index) == flush
+    assert seen == {True, False}
+    pen = _pinch_starts(hand, load_object("pen"), True)
+    axis = np.argmax(load_object("pen").mesh.extents)
+    seen = set()
+    for k in range(40):
+        g = pen.guess(k, 0)
+        pts = [hand.pad_points_world(g.world_T_wrist, g.q, f, [0])[0][0] for f in ("thumb", "index")]
+        along = abs((pts[1] - pts[0])[axis]) > 0.9 * np.linalg.norm(pts[1] - pts[0])
+        assert (g.pads_thumb, g.pads_index) == (((0,), (0,)) if along else flush), k
+        seen.add(along)
     assert seen == {True, False}
     nut = _pinch_starts(hand, load_object("m4-nut"), True)
     assert all(nut.guess(k, 0).pads_thumb == (0,) for k in range(8))

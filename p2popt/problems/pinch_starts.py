@@ -21,8 +21,11 @@ objects, starts entering it by more than 5 mm end valid in a fifth of cases; tho
 
 Pads: the first ``n`` candidates of each finger, random ones on odd starts with ``pad_sampling``
 ``random`` (``auto`` with a table); with ``auto``, a start whose pinch axis comes from a flat hull
-facet wider than the fingertip (:func:`tip_width`) takes each finger's :func:`flush_pad` (a pad the
-tip's hull overhangs would leave the tip inside such a face, which no edge lets it overhang).
+facet longer than the fingertip is wide (:func:`tip_width`) in some direction in its plane takes each
+finger's :func:`flush_pad`: a pad the tip's hull overhangs leaves the tip inside a face that extends
+beyond the tip, wide faces (a toast's) and the long strips of a tessellated cylinder's side alike (a
+pen's, a battery's: the surface is straight along the axis, and the rounds seldom turn the overhang
+across it).
 """
 
 from __future__ import annotations
@@ -134,7 +137,7 @@ class PinchStarts:
         self._facet_of = np.full(len(hull.faces), -1, dtype=int)
         for i, faces in enumerate(hull.facets):
             self._facet_of[faces] = i
-        self._widths: dict[tuple[str, int], float] = {}
+        self._widths: dict[tuple[str, int], tuple[float, float]] = {}
         # what every start reads of the object, made once (trimesh's cached properties check their
         # data on every access, and a forked worker would compute the hull's triangles again)
         self._verts = np.array(hull.vertices, dtype=float)
@@ -191,10 +194,10 @@ class PinchStarts:
             pads_i = (int(rng.integers(len(self.hand.index.pads))),)
         elif (
             self.pad_sampling == "auto" and n == 1 and self.flush_pads != (0, 0)
-            and self.face_width(face) > self.tip_width
+            and self.face_length(face) > self.tip_width
         ):
-            # faces wider than the fingertip: the tip cannot overhang an edge, so a pad its hull
-            # sticks out beyond would enter the face when flush (flush_pad)
+            # faces longer than the fingertip is wide: along them the tip cannot overhang an edge, so a
+            # pad its hull sticks out beyond would enter the face when flush (flush_pad)
             pads_t, pads_i = (self.flush_pads[0],), (self.flush_pads[1],)
         else:
             pads_t = tuple(range(n))
@@ -385,8 +388,21 @@ class PinchStarts:
         """Smallest width [m] of the flat face (the hull's coplanar facet) that hull face ``face``
         belongs to, across directions in its plane (0 for ``face < 0``; computed once per facet).
         """
+        return self._face_extents(face)[0]
+
+    def face_length(self, face: int) -> float:
+        """Largest width [m] of the flat face (the hull's coplanar facet) that hull face ``face`` belongs
+        to, across the directions in its plane :meth:`face_width` samples (0 for ``face < 0``): a strip
+        of a tessellated cylinder's side is as long as the cylinder.
+        """
+        return self._face_extents(face)[1]
+
+    def _face_extents(self, face: int) -> tuple[float, float]:
+        """``(smallest, largest)`` width [m] of hull face ``face``'s flat face (:func:`_cross_extents`),
+        computed once per facet; ``(0, 0)`` for ``face < 0``.
+        """
         if face < 0:
-            return 0.0
+            return 0.0, 0.0
         i = int(self._facet_of[face])
         key = ("facet", i) if i >= 0 else ("face", face)
         if key not in self._widths:
@@ -394,7 +410,7 @@ class PinchStarts:
                 pts, normal = self._triangles[self._facets[i]].reshape(-1, 3), self._facets_normal[i]
             else:
                 pts, normal = self._triangles[face], self._face_normals[face]
-            self._widths[key] = _cross_width(pts, normal)
+            self._widths[key] = _cross_extents(pts, normal)
         return self._widths[key]
 
 
@@ -561,10 +577,20 @@ def _piece_support(vertices: np.ndarray, faces: np.ndarray, k: int = 6) -> tuple
 
 def _cross_width(points: np.ndarray, u: np.ndarray, samples: int = 12) -> float:
     """Smallest width [m] of ``points`` ``(n, 3)`` across directions normal to the unit ``u``."""
+    return _cross_extents(points, u, samples)[0]
+
+
+def _cross_extents(points: np.ndarray, u: np.ndarray, samples: int = 12) -> tuple[float, float]:
+    """``(smallest, largest)`` width [m] of ``points`` ``(n, 3)`` over ``samples`` directions
+    ``d_j = cos(a_j) t1 + sin(a_j) t2`` normal to the unit ``u`` (``a_j = j pi / samples``, ``t1, t2``
+    :func:`_tangents` of ``u``): the widths ``max_i p_i . d_j - min_i p_i . d_j``. The largest is at
+    least ``cos(pi / (2 samples))`` times the points' diameter in the plane (99.1 % at 12 samples).
+    """
     t1, t2 = _tangents(u)
     a = np.linspace(0.0, np.pi, samples, endpoint=False)
     proj = points @ (np.outer(np.cos(a), t1) + np.outer(np.sin(a), t2)).T
-    return float(np.min(proj.max(axis=0) - proj.min(axis=0)))
+    widths = proj.max(axis=0) - proj.min(axis=0)
+    return float(np.min(widths)), float(np.max(widths))
 
 
 def _tangents(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
