@@ -107,7 +107,7 @@ class PreciseSettings:
         pad_sampling: ``primary`` uses the first ``n`` pad candidates of each finger in every
             start; ``random`` gives odd starts (n = 1) a random candidate of each pad; ``auto`` is
             ``random`` with a table and ``primary`` otherwise, except that a start (n = 1, pads not
-            drawn at random) pinching a flat face wider than the fingertip takes each finger's flush
+            drawn at random) pinching a flat face longer than the fingertip is wide takes each finger's flush
             pad (:func:`~p2popt.problems.pinch_starts.flush_pad`, see ``docs/precise.md``).
         abandon_after: rounds after which a start still far from an antipodal pinch is given up.
         solver: NLP solver options (:data:`PRECISE_SOLVER`).
