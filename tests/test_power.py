@@ -616,3 +616,23 @@ def test_starts_put_the_fingers_across_an_elongated_object():
     assert set(signs) == {-1.0, 1.0}
     along = [cyl._sample_finger_direction(np.array([0.0, 0.0, 1.0]), rng) for _ in range(20)]
     assert max(abs(f @ [1, 0, 0]) for f in along) > 0.9 and max(abs(f @ [0, 1, 0]) for f in along) > 0.9
+
+
+def test_power_problems_alike_share_their_nlp_and_give_their_own_records(hands, objects, without_timings):
+    """Power problems of one hand on objects with the same contact plane count and collision layout (the sphere
+    and the cylinder: 48 planes, one piece) share one NLP and solver, each with its own witness rows on its own
+    world; a start solved on a problem that shares them gives the record of a problem that built its own."""
+    from p2popt.problems import power
+
+    hand = hands("allegro")
+    sphere = PowerGraspProblem(hand, objects("sphere-60mm"))
+    cylinder = PowerGraspProblem(hand, objects("cylinder-30x80mm"))
+    assert sphere.n_planes == cylinder.n_planes and sphere.solver is cylinder.solver and sphere.nlp is cylinder.nlp
+    assert cylinder.witness_rows.world is cylinder.world and sphere.witness_rows.world is sphere.world
+    cube = PowerGraspProblem(hand, objects("cube-40mm"))
+    assert cube.n_planes != sphere.n_planes and cube.solver is not sphere.solver
+    shared = repr(without_timings(asdict(cylinder.solve_start(0, seed=1))))
+    power._shared_nlp.cache_clear()
+    own = PowerGraspProblem(hand, objects("cylinder-30x80mm"))
+    assert own.solver is not cylinder.solver
+    assert repr(without_timings(asdict(own.solve_start(0, seed=1)))) == shared

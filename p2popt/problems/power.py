@@ -38,6 +38,7 @@ opposition) until it first touches the object (FCL).
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
@@ -210,6 +211,19 @@ class PowerSettings:
         self.__post_init__()
 
 
+@functools.lru_cache(maxsize=8)
+def _shared_nlp(
+    hand: Hand, settings: PowerSettings, n_planes: int, n_pieces: int, table: bool,
+    self_pairs: tuple[tuple[int, int], ...],
+) -> list:
+    """The NLP and solver built for power problems of this hand, settings, contact plane count and collision
+    layout (object pieces, table, self pairs) (a list :meth:`PowerGraspProblem._build` fills with its first
+    build), one per process: their NLPs are the same expression, and the solver keeps no state between
+    solves (a start's result depends only on its seed and index).
+    """
+    return []
+
+
 class PowerGraspProblem(PowerStarts):
     """All-finger force-closure grasp NLP for one hand and one object, built once.
 
@@ -265,6 +279,38 @@ class PowerGraspProblem(PowerStarts):
 
     # ------------------------------------------------------------------ building
     def _build(self) -> None:
+        """The NLP, its solver and the bounds. The NLP reads of the object only its plane count and its
+        collision world's layout (pieces, table, self pairs; the object's centre and size are parameters):
+        problems of the same hand and settings on objects alike in those share one NLP and solver (the same
+        functions, so the same iterates), built once per process (:func:`_shared_nlp`).
+        """
+        s = self.settings
+        hand = self.hand
+        nqf = hand.nq_fingers
+        self.n_planes = min(s.surface.max_planes, max(len(b) for _, b in self.planes))
+        self.witness_rows = WitnessRows(hand, self.world, range(len(hand.shapes)), unit=MM)
+        world = self.world
+        shared = _shared_nlp(hand, s, self.n_planes, world.n_pieces, world.table, tuple(world.self_pairs))
+        if not shared:
+            shared.append(self._build_nlp())
+        self._params, self.nlp, self.solver, self._phi_fn, self.n_contacts = shared[0]
+        self.nx = 6 + nqf + self.n_contacts
+        # the finger joints keep joint_margin from their limits (where the range allows 4 margins): a grasp
+        # with a joint at its limit cannot be squeezed further (the squeeze's command would pass the limit)
+        m = np.where(hand.upper - hand.lower > 4 * s.joint_margin, s.joint_margin, 0.0)
+        lower, upper = hand.lower + m, hand.upper - m
+        self.q_lower, self.q_upper = lower, upper
+        reach = 0.5
+        n_c = self.n_contacts
+        self.lbx = np.concatenate([self.origin - reach, -np.full(3, 2.0), lower, np.zeros(n_c)])
+        self.ubx = np.concatenate([self.origin + reach, np.full(3, 2.0), upper, np.full(n_c, np.inf)])
+        if hand.arm_q_indices:
+            self.lbx[:3], self.ubx[:3] = -np.inf, np.inf
+
+    def _build_nlp(self) -> tuple:
+        """The NLP (CasADi SX, module docstring) and its solver: ``(parameter pack, NLP, solver, contact
+        rows' function, contacts)``.
+        """
         s = self.settings
         hand = self.hand
         nqf = hand.nq_fingers
@@ -280,13 +326,10 @@ class PowerGraspProblem(PowerStarts):
         # count shares one expression and one compiled derivative function
         P_L2 = P.add("torque_length_sq", 1)
         P_rL = P.add("torque_weight", 1)
-        K = min(s.surface.max_planes, max(len(b) for _, b in self.planes))
-        self.n_planes = K
+        K = self.n_planes
         P_A = [P.add(f"A{k}", K, 3) for k in range(n_c)]
         P_b = [P.add(f"b{k}", K) for k in range(n_c)]
-        self.witness_rows = WitnessRows(hand, self.world, range(len(hand.shapes)), unit=MM)
         P_wit = self.witness_rows.parameters(P.add)
-        self._params = P
 
         R = ca.mtimes(P_R0, cayley(w))
         q_model = ca.vertcat(ca.DM([0, 0, 0, 0, 0, 0, 1]), q)
@@ -318,27 +361,14 @@ class PowerGraspProblem(PowerStarts):
                 "jac_g": ca.vertcat(J[1 : 1 + n2, :], *jac_slots),
                 "jac_residual": J[1 + n2 :, :],
             }
-        self.n_contacts = n_c
         g = ca.vertcat(contact_rows, *g_slots)
-        self.nlp = NLP(
+        nlp = NLP(
             "power", x, P.vector(), f, g, row_unit=MM, residual=residual, derivatives=derivatives,
             derivatives_form=DERIVATIVES_FORM, compile_flags=DOMINATOR_FREE_FLAGS if derivatives else None,
         )  # fmt: skip
-        self.solver = make_solver(self.nlp, s.solver)
         # the contact rows alone, through the function's zero-copy buffer (a round's start slacks)
-        phi_rows = contact_rows[:n_c]
-        self._phi_fn = Buffered(ca.Function("power_phi", [x, P.vector()], [phi_rows]))
-        self.nx = 6 + nqf + n_c
-        # the finger joints keep joint_margin from their limits (where the range allows 4 margins): a grasp
-        # with a joint at its limit cannot be squeezed further (the squeeze's command would pass the limit)
-        m = np.where(hand.upper - hand.lower > 4 * s.joint_margin, s.joint_margin, 0.0)
-        lower, upper = hand.lower + m, hand.upper - m
-        self.q_lower, self.q_upper = lower, upper
-        reach = 0.5
-        self.lbx = np.concatenate([self.origin - reach, -np.full(3, 2.0), lower, np.zeros(n_c)])
-        self.ubx = np.concatenate([self.origin + reach, np.full(3, 2.0), upper, np.full(n_c, np.inf)])
-        if hand.arm_q_indices:
-            self.lbx[:3], self.ubx[:3] = -np.inf, np.inf
+        phi_fn = Buffered(ca.Function("power_phi", [x, P.vector()], [contact_rows[:n_c]]))
+        return P, nlp, make_solver(nlp, s.solver), phi_fn, n_c
 
     def _energy(self, s, R, placements, world_point, q, w, slack, P_qref, P_origin, P_L2, P_rL, P_A, P_b):
         """The objective ``f``, the contact rows ``(2 n_c,)`` [mm] and the Gauss-Newton residuals, in ``x``."""
