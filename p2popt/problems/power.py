@@ -275,6 +275,7 @@ class PowerGraspProblem(PowerStarts):
         # shares the NLP world's shapes and placement, so the pairs both measure are measured once
         self.check_world = self.world.sharing(validity_self_pairs(hand))
         self._world_at: list[np.ndarray] | None = None  # the frame poses the world was last fully placed at
+        self._object_tables()
         self._build()
 
     # ------------------------------------------------------------------ building

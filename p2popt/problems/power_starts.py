@@ -171,6 +171,25 @@ class PowerStarts:
         self._aims = self._aim_postures(q, n_palm)
         self._aim_pads = self._aim_pad_points()
 
+    def _object_tables(self) -> None:
+        """What the starts read of the object, taken when the problem is built (read-only arrays): the
+        centre of its bounding box, its convex hull's vertices, face normals and areas, the pieces'
+        separation bounds (:meth:`_piece_bounds`), the long axis (:meth:`_long_axis`) and the shapes'
+        reach (:meth:`_shape_reach`). A batch's workers, forked after the build, inherit them instead of
+        each making them at its first start of the object (trimesh's hull alone: 5-10 ms per object).
+        """
+        hull = self.obj.mesh.convex_hull
+        for name, value in (
+            ("_centre", self.obj.mesh.bounds.mean(axis=0)), ("_hull_vertices", hull.vertices),
+            ("_hull_normals", hull.face_normals), ("_hull_areas", hull.area_faces),
+        ):
+            a = np.array(value, dtype=float)
+            a.setflags(write=False)
+            setattr(self, name, a)
+        self._piece_bounds()
+        self._long_axis()
+        self._shape_reach()
+
     def _root_at_wrist(self) -> np.ndarray:
         """Root pose ``(4, 4)`` putting the wrist frame at the origin in the ``open`` posture: the identity
         for a free hand (its wrist is its root), the inverse base-to-wrist transform for a hand on an arm.
@@ -284,8 +303,7 @@ class PowerStarts:
         src = np.stack([self.palm_normal, self.finger_axis, np.cross(self.palm_normal, self.finger_axis)], axis=1)
         dst = np.stack([v, f_dir, np.cross(v, f_dir)], axis=1)
         R = dst @ src.T
-        centre = np.asarray(self.obj.mesh.bounds.mean(axis=0))
-        verts = np.asarray(self.obj.mesh.convex_hull.vertices)
+        centre, verts = self._centre, self._hull_vertices
         h = float(np.max((verts - centre) @ (-v)))
         # the object's centre line meets the palm at the aim point, shifted toward the wrist by a
         # fraction of the object's half size along the fingers, so that they can wrap it
@@ -309,8 +327,7 @@ class PowerStarts:
         """Palm-normal direction (toward the object): minus a hull face normal drawn by area (from
         above or the side with a table), jittered by ~8 degrees.
         """
-        hull = self.obj.mesh.convex_hull
-        normals, areas = hull.face_normals, hull.area_faces.copy()
+        normals, areas = self._hull_normals, self._hull_areas.copy()
         if self.table:
             areas = areas * (normals[:, 2] > -0.3)
         u = -normals[rng.choice(len(normals), p=areas / areas.sum())] if areas.sum() > 0 else rng.normal(size=3)
