@@ -953,7 +953,7 @@ def _run_processes(
         if key not in builds:
             return True
         if key == own:
-            return owner[0] is None or owner[0] is slot.pool or all(sl.pool is not owner[0] for sl in slots)
+            return owner[0] is None or owner[0] is slot.pool or all(sl.pool is not owner[0] for sl in slots + draining)
         return key in (slot.have if slot.have is not None else built)
 
     def submit(slot: _Slot, job, fn, *args):
@@ -974,7 +974,7 @@ def _run_processes(
         return f
 
     def any_live() -> bool:
-        return any(sl.live for sl in slots)
+        return any(sl.live for sl in slots + draining)
 
     def next_task(slot: _Slot):
         """Submit the next task this slot's worker can run; ``None`` when there is none (then a worker that
@@ -1083,14 +1083,23 @@ def _run_processes(
             compiled_here.add(path)
             compiling.append((path, Background(_compile_now, problem)))
 
-    def close(slot: _Slot) -> None:
+    def close(slot: _Slot, wait: bool = True) -> None:
+        """Shut the slot's pool down (``wait=False``: a worker with no task left exits by itself; its pool is
+        joined at the batch's end, so this process does not wait for it here).
+        """
         if slot.pool is not None:
-            slot.pool.shutdown(wait=True, cancel_futures=True)
+            slot.pool.shutdown(wait=wait, cancel_futures=True)
+            if not wait:
+                retired.append(slot.pool)
         slot.pool, slot.have, slot.live, slot.retiring = None, None, set(), False
 
     n = min(workers, sum(len(r) for r in ranges.values()))
     early = n - 1 if OVERLAP_BUILDS else 0  # workers forked before every problem is built
     slots = [_Slot() for _ in range(n)]
+    # retired workers still running their last tasks, whose successors are forked already (so a worker's
+    # replacement starts while it finishes instead of after), and the pools of retired workers, joined at the end
+    draining: list[_Slot] = []
+    retired: list = []
     own = _built_by_worker(todo, pending, builds, n, key_of) if early else None  # built by the first worker
     owner: list = [None]  # the pool of the worker that builds `own` (while it runs, `own`'s tasks go to it alone)
     if own is not None:
@@ -1105,7 +1114,7 @@ def _run_processes(
             while True:
                 try:
                     interrupted = interrupted or bool(asked)
-                    for slot in slots:
+                    for slot in slots + draining:
                         try:
                             for f in [f for f in slot.live if f.done()]:  # also those an interrupt skipped over
                                 result = f.result()
@@ -1117,16 +1126,22 @@ def _run_processes(
                             slot.live.clear()
                             broken(slot, flight, alone=len(flight) == 1)
                             close(slot)
+                    for slot in [sl for sl in draining if not sl.live]:
+                        draining.remove(slot)
+                        close(slot, wait=False)
                     for i, slot in enumerate(slots):
-                        if slot.retiring and not slot.live:
-                            close(slot)
+                        if slot.retiring and slot.live and not pending:
+                            draining.append(slot)  # it finishes its tasks while its successor is forked
+                            slots[i] = slot = _Slot()
+                        elif slot.retiring and not slot.live:
+                            close(slot, wait=False)
                         if slot.pool is None and pending and (i >= early or not (built or own)):
                             continue  # forked once every problem is built (early: the first one, or at once)
                         # one task queued beyond the running one: the worker takes the next at once
                         # instead of waiting for this process to be scheduled and submit it
                         while not slot.retiring and len(slot.live) < 2 and next_task(slot) is not None:
                             pass
-                    busy = sum(1 for sl in slots if sl.live)
+                    busy = min(workers, sum(1 for sl in slots + draining if sl.live))
                     if pending and not (interrupted or asked):
                         key = pending.pop(0)
                         _prebuild_one(key, builds[key], later)
@@ -1142,7 +1157,8 @@ def _run_processes(
                             break
                         # with a compile running or queued, look again every second to start the next
                         timeout = 1.0 if compiling or later else None
-                        wait([f for sl in slots for f in sl.live], timeout=timeout, return_when=FIRST_COMPLETED)
+                        wait([f for sl in slots + draining for f in sl.live], timeout=timeout,
+                             return_when=FIRST_COMPLETED)
                         compile_next()
                     if clock[0] is not None:
                         now = time.perf_counter()
@@ -1151,8 +1167,10 @@ def _run_processes(
                 except KeyboardInterrupt:  # raised by the progress callback (a Ctrl-C itself only sets `asked`)
                     interrupted = True
         finally:
-            for slot in slots:
+            for slot in slots + draining:
                 close(slot)
+            for pool in retired:  # their workers have exited (or exit now): reaped here
+                pool.shutdown(wait=True)
             for _, bg in compiling:  # the batch is done: a copy still compiling would serve none of it
                 bg.stop()
     return interrupted or bool(asked)

@@ -632,6 +632,68 @@ def test_the_first_worker_solves_while_the_other_problems_are_built(tmp_path, wi
             assert without_timings(job.path(tmp_path / name)) == want, (name, job.key)
 
 
+def _slow_finish(job, out_dir, chunks):
+    """``finish_job``, 1.5 s longer for the first object's seed 1; appends ``(pid, object, end time)`` to
+    ``$MARKS``."""
+    import os
+    import time
+
+    if job.object == OBJECTS[0] and job.seed == 1:
+        time.sleep(1.5)
+    out = batch._real_finish_job(job, out_dir, chunks)
+    with open(os.environ["MARKS"], "a") as fh:
+        fh.write(json.dumps([os.getpid(), job.object, time.perf_counter()]) + "\n")
+    return out
+
+
+def _slow_chunk(job, lo, hi):
+    """``solve_chunk``, 0.3 s longer for the second object's chunks."""
+    import time
+
+    if job.object == OBJECTS[1]:
+        time.sleep(0.3)
+    return batch._real_solve_chunk(job, lo, hi)
+
+
+@pytest.mark.slow
+def test_a_retiring_worker_is_replaced_while_it_finishes_its_last_task(tmp_path, without_timings, monkeypatch):
+    """The first worker has only the first problem; once it has no task of it left to take while others remain,
+    it retires, and its successor is forked while its last task (a slow merge here) still runs, not after; the
+    files are those of one process."""
+    import os
+    import time
+
+    import p2popt.parallel as parallel
+
+    jobs = plan("precise", ["xhand"], OBJECTS[:1], [0, 1], starts=2, trajectories=False)
+    jobs += plan("precise", ["xhand"], OBJECTS[1:], [0, 1, 2, 3], starts=2, trajectories=False)
+    marks = tmp_path / "marks.jsonl"
+    monkeypatch.setenv("MARKS", str(marks))
+    monkeypatch.setattr(batch, "_real_finish_job", batch.finish_job, raising=False)
+    monkeypatch.setattr(batch, "finish_job", _slow_finish)
+    monkeypatch.setattr(batch, "_real_solve_chunk", batch.solve_chunk, raising=False)
+    monkeypatch.setattr(batch, "solve_chunk", _slow_chunk)
+    forks: list = []
+    real_pool = parallel.worker_pool
+
+    def pool(n, **kw):
+        forks.append(time.perf_counter())
+        return real_pool(n, **kw)
+
+    monkeypatch.setattr(parallel, "worker_pool", pool)
+    batch._built.cache_clear()
+    summary = run_batch(jobs, tmp_path / "split", workers=2, chunk_starts=1)
+    ends = [json.loads(x) for x in marks.read_text().splitlines()]
+    first_pid = next(pid for pid, obj, _ in ends if obj == OBJECTS[0])
+    assert {pid for pid, obj, _ in ends if obj == OBJECTS[0]} == {first_pid} != {os.getpid()}
+    last_end = max(t for pid, _, t in ends if pid == first_pid)
+    assert len(forks) == 3 and forks[2] < last_end - 0.5  # the successor, forked during the slow merge
+    one = run_batch(jobs, tmp_path / "one", workers=1)
+    assert summary.count("solved") == one.count("solved") == len(jobs)
+    for job in jobs:
+        assert without_timings(job.path(tmp_path / "split")) == without_timings(job.path(tmp_path / "one")), job.key
+
+
 def test_the_first_worker_builds_the_first_problem_only_when_the_others_keep_this_process_busy():
     """:func:`batch._built_by_worker`: the first worker builds the first job's problem when this process has other
     problems to build meanwhile, no compile is asked for it, its jobs come first and hold at most 1 / workers of
