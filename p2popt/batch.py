@@ -1130,10 +1130,7 @@ def _run_processes(
                         draining.remove(slot)
                         close(slot, wait=False)
                     for i, slot in enumerate(slots):
-                        if slot.retiring and slot.live and not pending:
-                            draining.append(slot)  # it finishes its tasks while its successor is forked
-                            slots[i] = slot = _Slot()
-                        elif slot.retiring and not slot.live:
+                        if slot.retiring and not slot.live:
                             close(slot, wait=False)
                         if slot.pool is None and pending and (i >= early or not (built or own)):
                             continue  # forked once every problem is built (early: the first one, or at once)
@@ -1141,6 +1138,11 @@ def _run_processes(
                         # instead of waiting for this process to be scheduled and submit it
                         while not slot.retiring and len(slot.live) < 2 and next_task(slot) is not None:
                             pass
+                        if slot.retiring and slot.live and not pending:
+                            draining.append(slot)  # it finishes its tasks while its successor is forked now
+                            slots[i] = slot = _Slot()
+                            while not slot.retiring and len(slot.live) < 2 and next_task(slot) is not None:
+                                pass
                     busy = min(workers, sum(1 for sl in slots + draining if sl.live))
                     if pending and not (interrupted or asked):
                         key = pending.pop(0)
