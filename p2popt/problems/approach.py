@@ -260,24 +260,35 @@ class ApproachProblem(ApproachSchedule):
             e2 = ca.cross(dirs[:, j], e1)
             for axis in (e1, e2, (e1 + e2) / np.sqrt(2.0), (e1 - e2) / np.sqrt(2.0)):
                 k_lat.append(ca.dot(axis, lat_vec))  # [mm]: the faces of an octagon around the line
+        # each with its Jacobian with respect to the knot's variables, made once on the knot's small graph
+        # (one function per kind, so a knot's rows and Jacobian share their nodes)
+        k_line = [ca.vertcat(*rows) for rows in (k_along, k_lat, k_res)]
         line_rows = ca.Function(
             "line_rows", [z_k, s_k, R_g, q_b, loc, anc, dirs, e1s],
-            [ca.vertcat(*k_along), ca.vertcat(*k_lat), ca.vertcat(*k_res)],
+            [*k_line, *(ca.jacobian(r, z_k) for r in k_line)],
         )
-        slot_rows = ca.Function(
-            "slot_rows", [z_k, R_g, q_b, plain_k, self_k],
-            # hand pairs: the witness plane turns with the second shape's link (both links move)
-            [ca.vertcat(*self.witness_rows.rows(plain_k, self_k, world_point, world_vector))],
-        )
+        # hand pairs: the witness plane turns with the second shape's link (both links move)
+        k_slot = ca.vertcat(*self.witness_rows.rows(plain_k, self_k, world_point, world_vector))
+        slot_rows = ca.Function("slot_rows", [z_k, R_g, q_b, plain_k, self_k], [k_slot, ca.jacobian(k_slot, z_k)])
+
+        def at_knot(J, k: int):
+            """A knot's Jacobian block ``(rows, nz)`` placed in the columns of knot ``k`` of ``x``."""
+            return ca.horzcat(ca.SX(J.size1(), k * nz), J, ca.SX(J.size1(), (T - 1 - k) * nz))
+
         g_along, g_lat, g_slots, lat_res = [], [], [], []
+        J_along, J_lat, J_slots, J_res = [], [], [], []
         for k in range(T):
             if k in self._line_knots:
-                a_k, l_k, r_k = line_rows(Z[:, k], P_s[:, k], P_R, P_qbase, P_local, P_anchor, P_dir, P_e1)
+                a_k, l_k, r_k, *J_k = line_rows(Z[:, k], P_s[:, k], P_R, P_qbase, P_local, P_anchor, P_dir, P_e1)
                 g_along.append(a_k)
                 g_lat.append(l_k)
                 lat_res.append(r_k)
+                for out, J in zip((J_along, J_lat, J_res), J_k, strict=True):
+                    out.append(at_knot(J, k))
             if k in self._slot_knots:
-                g_slots.append(slot_rows(Z[:, k], P_R, P_qbase, *P_wit[k]))
+                w_k, Jw_k = slot_rows(Z[:, k], P_R, P_qbase, *P_wit[k])
+                g_slots.append(w_k)
+                J_slots.append(at_knot(Jw_k, k))
         lat_cost = ca.sumsqr(ca.vertcat(*lat_res)) if lat_res else 0  # [mm^2]
         scale = ca.DM([1.0 / s.wrist_length] * 3 + [2.0] * 3 + [1.0] * nv)
         Zs = Z * ca.repmat(scale, 1, T)  # wrist in units of wrist_length and ~radians, like the joints
@@ -292,20 +303,31 @@ class ApproachProblem(ApproachSchedule):
             + s.w_wrist * wrist_dev
         )
         # the same objective as residuals, f = ||r||^2 (the SQP's Gauss-Newton model)
-        residual = ca.vertcat(
-            np.sqrt(s.w_smooth) * ca.vec(dZ),
-            np.sqrt(s.w_acc) * ca.vec(ddZ),
-            np.sqrt(s.w_lateral) * ca.vertcat(*lat_res) if lat_res else ca.SX(0, 1),
+        res_head = ca.vertcat(np.sqrt(s.w_smooth) * ca.vec(dZ), np.sqrt(s.w_acc) * ca.vec(ddZ))  # affine in x
+        res_lat = np.sqrt(s.w_lateral) * ca.vertcat(*lat_res) if lat_res else ca.SX(0, 1)
+        res_tail = ca.vertcat(  # affine in x
             np.sqrt(s.w_open) * (Z[6:, 0] - P_qopen),
             np.sqrt(s.w_wrist) * ca.vec(Zs[0:3, :] - ca.repmat(P_t / s.wrist_length, 1, T)),
             np.sqrt(s.w_wrist) * ca.vec(Zs[3:6, :]),
         )
-        dQ = Z[6:, 1:] - Z[6:, :-1]
+        residual = ca.vertcat(res_head, res_lat, res_tail)
+        dQ = ca.reshape(Z[6:, 1:] - Z[6:, :-1], -1, 1)
         g_along, g_lat, g_slots = ca.vertcat(*g_along), ca.vertcat(*g_lat), ca.vertcat(*g_slots)
         self.n_along, self.n_lat, self.n_slot_rows = g_along.numel(), g_lat.numel(), g_slots.numel()
-        g = ca.vertcat(g_along, g_lat, g_slots, ca.reshape(dQ, -1, 1))
+        g = ca.vertcat(g_along, g_lat, g_slots, dQ)
+        # the Jacobians from the knots' blocks (the affine rows by automatic differentiation, cheap on
+        # their small graphs) instead of differentiating the whole 12-knot graph
+        derivatives = {
+            "jac_g": ca.vertcat(*J_along, *J_lat, *J_slots, ca.jacobian(dQ, x)),
+            "jac_residual": ca.vertcat(
+                ca.jacobian(res_head, x),
+                np.sqrt(s.w_lateral) * ca.vertcat(*J_res) if J_res else ca.SX(0, nz * T),
+                ca.jacobian(res_tail, x),
+            ),
+        }
         # rows in millimetres (lateral rows mm^2): the conditioning the approach rounds were tuned with
-        self.nlp = NLP("approach", x, P.vector(), f, g, row_unit=MM, residual=residual)
+        self.nlp = NLP("approach", x, P.vector(), f, g, row_unit=MM, residual=residual, derivatives=derivatives,
+                       derivatives_form="approach knot blocks 1")
         self.solver = _approach_solver(self.nlp, s.solver)
         self._fallback: NLPSolver | None = None  # built on first need
         self.nz, self.nx = nz, nz * T

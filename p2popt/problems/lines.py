@@ -35,6 +35,15 @@ __all__ = [
     "tip_pose",
 ]
 
+try:  # NumPy's inverse kernel (LAPACK gesv with B = I): np.linalg.inv and solve(A, I) call it
+    from numpy.linalg import _umath_linalg
+
+    def _inverse(a: np.ndarray) -> np.ndarray:
+        """``a^-1`` for a float ``(m, m)`` matrix that is not singular (no checks)."""
+        return _umath_linalg.inv(a, signature="d->d")
+except ImportError:  # a NumPy without that module: the public function (the same kernel)
+    _inverse = np.linalg.inv
+
 #: Shortest squeeze, as a fraction of ``squeeze``: keeps the squeeze strictly monotone when the grasp
 #: is already deep.
 SQUEEZE_FLOOR = 0.125
@@ -156,9 +165,15 @@ class _FlatEvaluator:
 
 
 def damped_pinv(J: np.ndarray, damping: float) -> np.ndarray:
-    """Damped pseudo-inverse ``J^T (J J^T + lambda^2 I)^-1`` ``(n, m)`` of ``J`` ``(m, n)``."""
+    """Damped pseudo-inverse ``J^T (J J^T + lambda^2 I)^-1`` ``(n, m)`` of ``J`` ``(m, n)``.
+
+    The inverse is LAPACK's ``gesv`` with the identity as right-hand side (NumPy's ``inv`` kernel, which
+    is ``solve(A, I)``'s, bit for bit), called without ``np.linalg``'s per-call argument checks (~60 us,
+    most of a 3 x 3 inverse): ``J J^T + lambda^2 I`` is symmetric positive definite for ``lambda > 0``,
+    so never singular.
+    """
     m = J.shape[0]
-    return J.T @ np.linalg.solve(J @ J.T + damping**2 * np.eye(m), np.eye(m))
+    return J.T @ _inverse(J @ J.T + damping**2 * np.eye(m))
 
 
 def parallel_motion(
