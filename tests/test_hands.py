@@ -187,3 +187,50 @@ def test_hulls_come_from_the_disk_cache_bit_for_bit_and_a_changed_input_is_compu
     for a, b, c in zip(cold.shapes, warm.shapes, fresh.shapes, strict=True):
         assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.faces, b.faces)
         assert np.array_equal(a.vertices, c.vertices) and np.array_equal(a.faces, c.faces)
+
+
+def _shape_fields(hand):
+    return [(s.name, s.link, s.frame_id, s.kind, s.finger, s.link_T_shape, s.size, s.vertices, s.faces)
+            for s in hand.shapes]
+
+
+def _same_shapes(a, b) -> bool:
+    return all(
+        x[:5] == y[:5] and all(np.array_equal(u, v) and u.dtype == v.dtype for u, v in zip(x[5:], y[5:], strict=True))
+        for x, y in zip(_shape_fields(a), _shape_fields(b), strict=True)
+    ) and len(a.shapes) == len(b.shapes)
+
+
+def test_collision_shapes_come_from_the_disk_cache_bit_for_bit_and_a_changed_mesh_is_built(tmp_path, monkeypatch):
+    """`hands.shape_cache`: a hand loaded with a warm cache skips Pinocchio's collision geometry and has
+    the cold load's shapes bit for bit; a changed collision mesh or URDF builds them again."""
+    import shutil
+
+    import p2popt.hands.loader as loader
+
+    src = loader.BUILTIN_HANDS["xhand"].parent
+    hand_dir = tmp_path / "xhand"
+    shutil.copytree(src, hand_dir)
+    monkeypatch.setenv("P2POPT_CACHE_DIR", str(tmp_path / "cache"))
+    cold = load_hand(hand_dir / "xhand.yaml")
+    assert len(list((tmp_path / "cache" / "shapes").glob("*.npz"))) == 1
+    with monkeypatch.context() as m:
+        def no_geometry(*a, **k):
+            raise AssertionError("built instead of read from the cache")
+
+        m.setattr(loader.pin, "buildGeomFromUrdf", no_geometry)
+        warm = load_hand(hand_dir / "xhand.yaml")
+    assert _same_shapes(cold, warm)
+    # a collision mesh moved by 1 mm: built again, and the shape moves with it
+    mesh = sorted((hand_dir / "meshes").glob("finger_link2*.obj"))[0]
+    lines = mesh.read_text().splitlines()
+    moved = [f"v {float(p[1]) + 1e-3} {p[2]} {p[3]}" if (p := ln.split()) and p[0] == "v" else ln for ln in lines]
+    mesh.write_text("\n".join(moved) + "\n")
+    changed = load_hand(hand_dir / "xhand.yaml")
+    assert len(list((tmp_path / "cache" / "shapes").glob("*.npz"))) == 2
+    assert not _same_shapes(cold, changed)
+    fresh_dir = tmp_path / "fresh"
+    monkeypatch.setenv("P2POPT_CACHE_DIR", str(fresh_dir))  # an empty cache builds the same shapes
+    assert _same_shapes(changed, load_hand(hand_dir / "xhand.yaml"))
+    (next((fresh_dir / "shapes").glob("*.npz"))).write_bytes(b"torn")  # a torn entry: built and written again
+    assert _same_shapes(changed, load_hand(hand_dir / "xhand.yaml"))

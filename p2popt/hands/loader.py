@@ -14,6 +14,7 @@ import pinocchio as pin
 import yaml
 
 from p2popt.errors import FrameNotFoundError, HandError
+from p2popt.hands import shape_cache
 from p2popt.hands.model import DEFAULT_ACTUATORS, FINGER_ORDER, Actuators, CollisionShape, Finger, Hand, _is_mimic
 from p2popt.hands.sources import is_mjcf, model_files
 from p2popt.hands.sources import shape_geometry as _shape_geometry
@@ -346,29 +347,79 @@ def _number(key: str, x: object) -> float:
 def _collision_shapes(
     model: pin.Model, urdf_path: Path, package_dirs: list[Path], fingers: dict[str, Finger], actuated: dict
 ) -> list[CollisionShape]:
+    """The hand's collision shapes (Pinocchio's collision geometry of the URDF, each shape's kind, size
+    and convex hull), from the disk cache when it holds them for these files
+    (:mod:`p2popt.hands.shape_cache`), each assigned to the finger whose joint moves it (else ``palm``).
+    """
+    mesh_files = _collision_mesh_files(urdf_path, package_dirs)
+    key = shape_cache.shapes_key(urdf_path, package_dirs, mesh_files) if mesh_files is not None else None
+    records = shape_cache.load_shapes(key) if key is not None else None
+    if records is None:
+        records, used = _build_shapes(model, urdf_path, package_dirs)
+        if key is not None and used <= set(mesh_files):  # the cache key covers every file the shapes read
+            shape_cache.store_shapes(key, records)
+    joint_finger = {}
+    for f in fingers.values():
+        for jn in f.joints:
+            joint_finger[actuated[jn]] = f.name
+    shapes = []
+    for r in records:
+        finger = "palm"
+        j = r.parent_joint
+        while j > 1:
+            if j in joint_finger:
+                finger = joint_finger[j]
+                break
+            j = model.parents[j]
+        shapes.append(CollisionShape(
+            name=r.name, link=r.link, frame_id=r.frame_id, link_T_shape=r.link_T_shape, kind=r.kind, size=r.size,
+            vertices=r.vertices, faces=r.faces, finger=finger,
+        ))  # fmt: skip
+    return shapes
+
+
+def _build_shapes(
+    model: pin.Model, urdf_path: Path, package_dirs: list[Path]
+) -> tuple[list[shape_cache.ShapeRecord], set[Path]]:
+    """The shapes of Pinocchio's collision geometry of the URDF, and the mesh files they were read from."""
     try:
         geom = pin.buildGeomFromUrdf(
             model, str(urdf_path), pin.GeometryType.COLLISION, package_dirs=[str(p) for p in package_dirs]
         )
     except (RuntimeError, ValueError, OSError) as exc:
         raise HandError(f"cannot load collision geometry of '{urdf_path}': {exc}") from exc
-    joint_finger = {}
-    for f in fingers.values():
-        for jn in f.joints:
-            joint_finger[actuated[jn]] = f.name
-    shapes = []
+    records, used = [], set()
     for go in geom.geometryObjects:
-        jid = go.parentJoint
-        finger = "palm"
-        j = jid
-        while j > 1:
-            if j in joint_finger:
-                finger = joint_finger[j]
-                break
-            j = model.parents[j]
         kind, size, verts = _shape_geometry(go)
-        shapes.append(CollisionShape.from_geometry(model, go, finger, kind, size, verts))
-    return shapes
+        if kind == "convex":
+            used.add(Path(go.meshPath).resolve())
+        shape = CollisionShape.from_geometry(model, go, "palm", kind, size, verts)
+        records.append(shape_cache.ShapeRecord(
+            shape.name, shape.link, shape.frame_id, int(go.parentJoint), shape.link_T_shape, shape.kind, shape.size,
+            shape.vertices, shape.faces,
+        ))  # fmt: skip
+    return records, used
+
+
+def _collision_mesh_files(urdf_path: Path, package_dirs: list[Path]) -> list[Path] | None:
+    """The files of the URDF's ``<collision>`` meshes, in order, resolved as :func:`resolve_mesh_uri`
+    resolves them; ``None`` when the URDF cannot be read or a mesh does not resolve (then nothing is
+    cached: Pinocchio's own error or resolution decides).
+    """
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.parse(urdf_path).getroot()
+    except (ET.ParseError, OSError):
+        return None
+    out = []
+    for col in root.iter("collision"):
+        for mesh in col.iter("mesh"):
+            path = resolve_mesh_uri(mesh.get("filename", ""), urdf_path.parent, tuple(package_dirs))
+            if path is None:
+                return None
+            out.append(path)
+    return out
 
 
 def resolve_mesh_uri(filename: str, urdf_dir: Path, package_dirs: tuple[Path | str, ...] = ()) -> Path | None:
