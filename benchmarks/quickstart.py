@@ -11,9 +11,10 @@ examples/objects/nut.obj`` does (the CLI's own ``main``, default settings: xhand
 with the CPU time (this process and its finished children, i.e. the forked workers) and the wall time
 read around its stages: ``import`` (interpreter start-up and the CLI's imports), ``load`` (hand and
 object, with the imports they pull in: trimesh, pinocchio...), ``build`` (the precision problem),
-``solve`` (16 starts; with workers also the approach problem's build, which this process does while they
-solve), ``squeeze`` (both force squeezes) and ``trajectories`` (the approach solves, and the approach
-problem's build where it was not made during the solve), and ``total``; the parent also reads each
+``solve`` (16 starts), ``squeeze`` (both force squeezes) and ``trajectories`` (the approach solves, and
+the approach problem's build where it was not made before: with workers a forked trajectory service builds
+it from the load on, while this process builds and solves, and computes the trajectories; a child's CPU is
+counted once it has ended, so the service's falls in ``trajectories``), and ``total``; the parent also reads each
 child's user + system CPU and wall time. With ``--baseline`` the command runs alternately from this tree
 and from another source tree (each process gets that tree first on ``PYTHONPATH``), so both see the same
 machine load; printed: medians per tree (CPU seconds per stage, then wall seconds per stage), the

@@ -215,6 +215,40 @@ def test_forked_starts_and_trajectories_give_the_in_process_result(hands, withou
     assert without_timings(with_squeeze(squeezed, hand, obj, 0.1)) == without_timings(expected)
 
 
+def test_trajectory_service_gives_the_in_process_trajectories_and_reports_failures(hands, without_timings):
+    """`TrajectoryService`: a forked process builds the approach problem while this one solves, then
+    attaches the trajectories (on its own workers) with the in-process result (timings aside), reporting
+    each grasp once; a service closed unused ends; a failure there is raised here with its message."""
+    import os
+    from dataclasses import replace
+
+    from p2popt.objects import load_object
+    from p2popt.problems.precise import PreciseGraspProblem
+    from p2popt.problems.trajectories import TrajectoryService, attach_trajectories
+
+    hand, obj = hands("xhand"), load_object("m4-nut")
+    problem = PreciseGraspProblem(hand, obj)
+    with TrajectoryService("precise", hand, obj, table=problem.table, workers=2) as service:
+        result = problem.solve(starts=4, seed=1)  # while the service builds
+        done = []
+        served = service.attach(result, 2, progress=lambda start, ok: done.append((start, ok)))
+    here = attach_trajectories(result, hand, obj, max_grasps=2)
+    assert len(here.extra["trajectories"]) == 2
+    assert without_timings(served) == without_timings(here)
+    assert sorted(done) == sorted((int(k), t["success"]) for k, t in here.extra["trajectories"].items())
+    unused = TrajectoryService("precise", hand, obj, table=problem.table)
+    pid = unused._pid
+    unused.close()
+    with pytest.raises(ChildProcessError):
+        os.waitpid(pid, os.WNOHANG)  # ended and reaped
+    best = result.valid[0]
+    broken = replace(result, grasps=(replace(best, contacts=()), *result.grasps[1:]))  # nothing to track
+    with TrajectoryService("precise", hand, obj, table=problem.table) as service, pytest.raises(
+        RuntimeError, match="trajectory service failed: .*no thumb contact"
+    ):
+        service.attach(broken, 1)
+
+
 def test_solve_forks_workers_by_default_only_with_a_core_to_spare():
     """Without --workers: two workers when the load average leaves the cores nearly free, else one (forked
     workers only cost CPU on a busy machine); one CPU: one."""

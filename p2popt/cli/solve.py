@@ -59,8 +59,18 @@ def solve_precise_cmd(
     table = table or arm is not None
     h, obj = load_inputs(hand, hand_config, object_, scale, table, design=design, rep=rep)
     ah = arm_hand_or_none(arm, base, mount, h, obj)
+    workers = resolved_workers(workers)
+    with trajectory_service("precise", h, obj, ah, workers) as service:
+        _solve_precise(rep, h, obj, ah, service, design, phys, phys_weight, starts, seed, out, table, validate, mass,
+                       show_viewer, html_path, workers, contacts=contacts, mu=mu, rounds=rounds, hessian=hessian,
+                       solver=solver)
+
+
+def _solve_precise(rep, h, obj, ah, service, design, phys, phys_weight, starts, seed, out, table, validate, mass,
+                   show_viewer, html_path, workers, **options):
+    """The precise command after loading: build the problem (with ``E_phys`` when asked) and :func:`run_solve`."""
     with rep.task("build precise problem") as t:
-        options = dict(contacts_per_finger=contacts, mu=mu, rounds=rounds, hessian=hessian, solver=solver)
+        options = dict(contacts_per_finger=options.pop("contacts"), **options)
         if phys:
             import numpy as np
 
@@ -78,7 +88,7 @@ def solve_precise_cmd(
         else:
             problem = build_grasp_problem("precise", h, obj, arm_hand=ah, **options)
     run_solve(rep, "precise", problem, h, obj, starts, seed, out, table, validate, mass, show_viewer, html_path,
-              t.elapsed, arm_hand=ah, workers=workers)
+              t.elapsed, arm_hand=ah, workers=workers, service=service)
 
 
 @solve.command("power")
@@ -120,6 +130,30 @@ def arm_hand_or_none(arm, base, mount, hand, obj):
     return ah
 
 
+def resolved_workers(workers: int | None) -> int:
+    """``--workers``, or without it the command's default (:func:`p2popt.cli.options.default_workers`)."""
+    from p2popt.cli.options import default_workers
+
+    return default_workers() if workers is None else int(workers)
+
+
+def trajectory_service(name: str, hand, obj, arm_hand, workers: int):
+    """A :class:`~p2popt.problems.trajectories.TrajectoryService` building the approach problem of a free
+    hand's pinch trajectories while this process builds and solves (``workers > 1`` on a platform that
+    forks), else a context that gives ``None`` (the approach problem is then built during the solve or
+    with the trajectories).
+    """
+    import contextlib
+
+    from p2popt.parallel import can_fork
+
+    if workers <= 1 or arm_hand is not None or get_problem(name, kind="grasp").tracks != "pinch" or not can_fork():
+        return contextlib.nullcontext()
+    from p2popt.problems.trajectories import TrajectoryService
+
+    return TrajectoryService(name, hand, obj, table=obj.on_table, workers=workers)
+
+
 def build_grasp_problem(name: str, hand, obj, arm_hand=None, **options):
     """The registered grasp problem ``name`` with its default settings changed by ``options``
     (:func:`~p2popt.problems.settings.with_options` names: ``rounds``, ``hessian``, ``solver``...); with
@@ -138,15 +172,18 @@ def build_grasp_problem(name: str, hand, obj, arm_hand=None, **options):
 
 
 def run_solve(rep, name, problem, hand, obj, starts, seed, out, table, validate, mass, show_viewer, html_path,
-              build_s: float = 0.0, arm_hand=None, workers: int | None = 1):
+              build_s: float = 0.0, arm_hand=None, workers: int | None = 1, service=None):
     """Solve (progress: starts done, valid so far), attach trajectories, validate when asked, report.
 
     With ``workers > 1`` the starts are solved in forked processes (:func:`solve_forked`) while this one
-    builds the approach problem of a precision grasp's trajectories, which then run on the workers too.
+    builds the approach problem of a precision grasp's trajectories, which then run on the workers too;
+    with a ``service`` (:func:`trajectory_service`, started before the build) that process builds it and
+    computes the trajectories instead.
     """
-    from p2popt.cli.options import default_workers
-
-    workers = default_workers() if workers is None else workers
+    workers = resolved_workers(workers)
+    if service is not None and not (service.hand is hand and service.obj is obj and service.table == problem.table):
+        service.close()  # built for another world: the trajectories are made here
+        service = None
     timings = {"build_s": build_s}
     approach: list = []  # built while the workers solve the starts
     # on an arm every valid grasp gets its motion (the arm executes it); a free hand: the best three
@@ -157,7 +194,7 @@ def run_solve(rep, name, problem, hand, obj, starts, seed, out, table, validate,
 
         approach.append(approach_problem_for(name, hand, obj, table=problem.table))
 
-    pinch = arm_hand is None and get_problem(name, kind="grasp").tracks == "pinch"
+    pinch = arm_hand is None and get_problem(name, kind="grasp").tracks == "pinch" and service is None
     with rep.task(f"solve {name}", total=starts, unit="starts") as t:
         result = solve_forked(problem, starts, seed, workers, progress=lambda k, g: t.advance(valid=int(g.valid)),
                               meanwhile=build_approach if pinch else None,
@@ -170,7 +207,7 @@ def run_solve(rep, name, problem, hand, obj, starts, seed, out, table, validate,
     if n_traj is None:
         n_traj = len(result.valid)
     result = with_squeeze(with_trajectories(result, hand, obj, rep, max_grasps=n_traj, workers=workers,
-                                            approach=approach), hand, obj, mass)
+                                            approach=approach, service=service), hand, obj, mass)
     timings["trajectories_s"] = rep.elapsed - t0
     if arm_hand is not None:
         t0 = rep.elapsed
@@ -218,10 +255,11 @@ def squeeze_record(grasp, hand, obj, mass: float):
 
 
 def with_trajectories(result, hand, obj, rep, max_grasps: int = TRAJECTORY_GRASPS, workers: int = 1,
-                      approach=()):
+                      approach=(), service=None):
     """Attach the approach trajectories (open -> pre-grasp -> grasp -> squeeze) of the best valid grasps,
     with a progress line (grasps done, trajectories found); on ``workers`` forked processes, with the
-    approach problems already built in ``approach`` (:func:`p2popt.problems.trajectories.attach_trajectories`).
+    approach problems already built in ``approach`` (:func:`p2popt.problems.trajectories.attach_trajectories`),
+    or by a ``service`` (:class:`~p2popt.problems.trajectories.TrajectoryService`: the same result).
     """
     from p2popt.problems.trajectories import attach_trajectories
 
@@ -229,6 +267,8 @@ def with_trajectories(result, hand, obj, rep, max_grasps: int = TRAJECTORY_GRASP
     if n == 0:
         return result
     with rep.task("approach trajectories", total=n, unit="grasps") as t:
+        if service is not None:
+            return service.attach(result, max_grasps, progress=lambda start, ok: t.advance(ok=int(ok)))
         result = attach_trajectories(
             result, hand, obj, max_grasps=max_grasps, progress=lambda g, res: t.advance(ok=int(res.success)),
             workers=workers, approach=approach,

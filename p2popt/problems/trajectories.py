@@ -4,6 +4,10 @@ grasps get (from its registry entry), and :func:`attach_trajectories`, the step 
 
 from __future__ import annotations
 
+import os
+import pickle
+import signal
+import struct
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, replace
 
@@ -20,7 +24,7 @@ from p2popt.problems.approach_settings import ApproachResult, ApproachSettings, 
 from p2popt.problems.lines import normal_tracks, pinch_tracks
 from p2popt.results import Grasp, SolveResult
 
-__all__ = ["approach_problem_for", "attach_trajectories", "tracks_for"]
+__all__ = ["TrajectoryService", "approach_problem_for", "attach_trajectories", "tracks_for"]
 
 #: Validity bound of a power grasp's (and its trajectory's) penetration [m].
 POWER_PENETRATION_MAX = tol.POWER_PENETRATION_MAX
@@ -180,3 +184,159 @@ def _fits(
     return (problem.hand is hand and problem.obj is obj and problem.table == table
             and problem.tracked_fingers == fingers and problem.moving_fingers == moving
             and problem.settings == settings)
+
+
+class TrajectoryService:
+    """Approach trajectories from a forked process that builds their approach problem while this one
+    goes on: a solve command starts it right after loading the hand and object, so the approach problem
+    (~0.3 CPU-s) is built on the other core while this process builds and solves the grasp problem.
+
+    The process builds :func:`approach_problem_for` of ``problem`` (``table``), then waits for one
+    result: :meth:`attach` sends it and returns :func:`attach_trajectories` of it, computed there with
+    ``workers`` (that process forks the workers, which inherit the built approach problem, and solves
+    its own share), the same result as attaching them here (a trajectory depends only on its grasp and
+    the approach problem). :meth:`close` ends the process (used or not); a service is a context manager.
+    The process ignores Ctrl-C and runs one native thread; a failure there is raised here by
+    :meth:`attach` as ``RuntimeError`` with its message.
+
+    Args:
+        problem: the registered grasp problem whose grasps get the trajectories (``precise``).
+        hand: the hand of the solve.
+        obj: the object of the solve.
+        table: whether the approach's collision world has the table (the grasp problem's ``table``).
+        workers: processes of the trajectories (see :func:`attach_trajectories`).
+
+    Raises:
+        BadInputError: this platform cannot fork.
+    """
+
+    def __init__(self, problem: str, hand: Hand, obj: GraspObject, table: bool, workers: int = 2) -> None:
+        from p2popt.parallel import can_fork
+
+        if not can_fork():
+            raise BadInputError("a trajectory service needs forked processes (Linux)")
+        self.problem, self.hand, self.obj, self.table = problem, hand, obj, bool(table)
+        req_r, self._req_w = os.pipe()
+        self._res_r, res_w = os.pipe()
+        self._pid = os.fork()
+        if self._pid == 0:  # the service: never returns into the caller's code
+            code = 0
+            try:
+                os.close(self._req_w)
+                os.close(self._res_r)
+                self._serve(req_r, res_w, workers)
+            except BaseException:  # noqa: BLE001 - reported through the pipe where possible
+                code = 1
+            finally:
+                os._exit(code)
+        os.close(req_r)
+        os.close(res_w)
+        self._buffer = bytearray()
+
+    # ------------------------------------------------------------------ the forked process
+    def _serve(self, req_r: int, res_w: int, workers: int) -> None:
+        """Build the approach problem, wait for a request, answer it (in the forked process)."""
+        import traceback
+
+        from p2popt.parallel import limit_threads
+
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        limit_threads(1)
+
+        def send(message: tuple) -> None:
+            data = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
+            view = memoryview(struct.pack("<Q", len(data)) + data)
+            while view:
+                view = view[os.write(res_w, view):]
+
+        try:
+            approach = approach_problem_for(self.problem, self.hand, self.obj, table=self.table)
+            request = _read_message(req_r, bytearray())
+            if request is None:  # closed unused
+                return
+            result, max_grasps = request
+            out = attach_trajectories(
+                result, self.hand, self.obj, max_grasps=max_grasps, workers=workers, approach=[approach],
+                progress=lambda g, res: send(("progress", g.start, bool(res.success))),
+            )
+            send(("done", out))
+        except Exception:  # noqa: BLE001 - reported to the caller, which raises
+            send(("error", traceback.format_exc().strip().splitlines()[-1]))
+
+    # ------------------------------------------------------------------ the caller's side
+    def attach(
+        self, result: SolveResult, max_grasps: int | None = None, progress: Callable[[int, bool], None] | None = None
+    ) -> SolveResult:
+        """:func:`attach_trajectories` of ``result`` (a solve of this service's hand and object) computed by
+        the service; ``progress(start, found)`` as each grasp's trajectory is done. One call per service.
+
+        Raises:
+            RuntimeError: the service failed (its message) or ended without an answer.
+        """
+        if self._pid is None:
+            raise RuntimeError("the trajectory service was closed")
+        data = pickle.dumps((result, max_grasps), protocol=pickle.HIGHEST_PROTOCOL)
+        view = memoryview(struct.pack("<Q", len(data)) + data)
+        try:
+            while view:
+                view = view[os.write(self._req_w, view):]
+        except OSError:  # it has ended: its end of the pipe is closed
+            view = None
+        while view is not None:
+            message = _read_message(self._res_r, self._buffer)
+            if message is None:
+                break
+            kind, *rest = message
+            if kind == "progress":
+                if progress is not None:
+                    progress(*rest)
+                continue
+            self.close(answered=True)
+            if kind == "done":
+                return rest[0]
+            raise RuntimeError(f"the trajectory service failed: {rest[0]}")
+        self.close()
+        raise RuntimeError("the trajectory service ended without an answer")
+
+    def close(self, answered: bool = False) -> None:
+        """End the service and reap it: an unused one is told to stop and, still building, killed (nobody
+        waits for it any more); one that ``answered`` is ending by itself.
+        """
+        if self._pid is None:
+            return
+        pid, self._pid = self._pid, None
+        if not answered:
+            try:
+                os.write(self._req_w, struct.pack("<Q", 0))  # an empty request: stop
+            except OSError:  # it has already ended
+                pass
+        os.close(self._req_w)
+        os.close(self._res_r)
+        try:
+            if not answered and os.waitpid(pid, os.WNOHANG)[0] == 0:
+                os.kill(pid, signal.SIGKILL)
+            os.waitpid(pid, 0)
+        except ChildProcessError:  # reaped already
+            pass
+
+    def __enter__(self) -> TrajectoryService:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _read_message(fd: int, buffer: bytearray):
+    """The next length-prefixed pickled message from ``fd`` (``buffer`` keeps bytes read past it);
+    ``None`` at the end of the stream or for an empty message.
+    """
+    while len(buffer) < 8 or len(buffer) < 8 + struct.unpack("<Q", buffer[:8])[0]:
+        chunk = os.read(fd, 1 << 16)
+        if not chunk:
+            return None
+        buffer += chunk
+    size = struct.unpack("<Q", buffer[:8])[0]
+    data = bytes(buffer[8:8 + size])
+    del buffer[:8 + size]
+    return pickle.loads(data) if size else None
+
