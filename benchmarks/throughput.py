@@ -65,8 +65,6 @@ import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
-import numpy as np
-
 PRECISE = ["m4-nut", "pen", "aa-battery", "toast", "asparagus"]
 POWER = ["cube-40mm", "sphere-60mm", "cylinder-30x80mm"]
 TARGETS = {"precise": 50.0, "power": 10.0}
@@ -263,6 +261,8 @@ def run(js: JobSet, t_start: float) -> dict:
     grasps = [g for r in results for g in r.grasps]
     n_valid = sum(g.valid for g in grasps)
     attempts = [t for r in results for t in (r.extra.get("trajectories") or {}).values()]
+    import numpy as np  # here, not at the top: the child's "interpreter" phase is then the interpreter's alone
+
     ms = np.array([g.solve_time * 1e3 for g in grasps]) if grasps else np.array([np.nan])
     iters = np.array([g.iterations for g in grasps]) if grasps else np.array([np.nan])
     per_object = {}

@@ -92,13 +92,18 @@ class BatchJob:
         object.__setattr__(self, "settings", norm)
         if self.starts is None:
             object.__setattr__(self, "starts", spec.default_starts)
-        self.problem_settings()  # raises BadInputError naming a bad option
-
-    def problem_settings(self):
-        """The problem's settings: its defaults with :attr:`settings` applied."""
         from p2popt.problems.settings import with_options
 
-        return with_options(get_problem(self.problem).settings_class()(), solver=self.solver, **dict(self.settings))
+        # made once (it raises BadInputError naming a bad option): a batch reads them for every job's build key and
+        # iteration budget (~1 ms each time, in the parent before any worker runs)
+        made = with_options(get_problem(self.problem).settings_class()(), solver=self.solver, **dict(self.settings))
+        object.__setattr__(self, "_problem_settings", made)
+
+    def problem_settings(self):
+        """The problem's settings: its defaults with :attr:`settings` applied (a frozen dataclass, made when the
+        job is made).
+        """
+        return self._problem_settings
 
     @property
     def key(self) -> str:
