@@ -331,6 +331,25 @@ def test_starts_on_faces_longer_than_the_tip_use_the_flush_pads(hands):
     assert all(nut.guess(k, 0).pads_thumb == (0,) for k in range(8))
 
 
+def test_a_pinch_axis_the_hand_cannot_open_across_is_drawn_again(hands):
+    """The 180 mm asparagus is longer than the XHand opens (169 mm): starts whose first drawn pinch axis runs
+    along it (their first draw, remade here, is that wide) pinch it across instead, the aperture short of
+    the largest; the pen (140 mm) is pinched along its axis when drawn so."""
+    hand = hands("xhand")
+    asparagus = _pinch_starts(hand, load_object("asparagus"), True)
+    for seed, start in ((2, 3), (29, 4)):
+        u, _ = asparagus._sample_axis(np.random.default_rng([seed, start]))
+        proj = np.asarray(load_object("asparagus").mesh.vertices) @ u
+        assert np.ptp(proj) + asparagus.clearance > asparagus.max_aperture
+        g = asparagus.guess(start, seed)
+        pts = [hand.pad_points_world(g.world_T_wrist, g.q, f, [0])[0][0] for f in ("thumb", "index")]
+        assert np.linalg.norm(pts[1] - pts[0]) < 0.5 * asparagus.max_aperture
+    pen = _pinch_starts(hand, load_object("pen"), True)
+    g = pen.guess(1, 0)  # drawn along the axis (the end caps)
+    pts = [hand.pad_points_world(g.world_T_wrist, g.q, f, [0])[0][0] for f in ("thumb", "index")]
+    assert np.linalg.norm(pts[1] - pts[0]) > 0.14
+
+
 @pytest.mark.slow
 def test_toast_starts_end_valid(hands):
     """The toast's first six starts (seed 0) all failed before the start placement and the flush pads

@@ -2,7 +2,9 @@
 
 The thumb and index interpolate between the hand's ``pinch`` and ``open`` postures; along that
 interpolation the pads' positions, normals and aperture are tabulated once in the wrist frame.
-A start draws a pinch axis ``u`` (a hull face normal, by area), opens the aperture to the object's
+A start draws a pinch axis ``u`` (a hull face normal, by area; drawn again, up to :data:`AXIS_DRAWS`
+draws, while the object is wider along it than the hand's largest aperture less the clearance: such a
+pinch cannot close, e.g. along a 180 mm asparagus with the XHand's 169 mm), opens the aperture to the object's
 width along ``u`` plus a clearance, and places the wrist so that the pad midpoint sits on the
 object's centre along ``u``, rolled about ``u`` (randomly when free; with a table among the rolls
 that keep the hand highest).
@@ -41,6 +43,7 @@ from p2popt.hands.model import Hand
 from p2popt.objects import GraspObject
 
 __all__ = [
+    "AXIS_DRAWS",
     "FLUSH_NORMAL_ANGLE",
     "START_DEPTH",
     "START_PENETRATION",
@@ -55,6 +58,9 @@ __all__ = [
     "tip_width",
 ]
 
+#: Pinch axes a start draws at most while the object is wider along the drawn one than the hand opens
+#: (the last one is kept when every draw is: the object is then too wide to pinch).
+AXIS_DRAWS = 8
 #: Deepest hand-object penetration [m] (FCL) of a start taken as it is drawn.
 START_PENETRATION = 5e-3
 #: Rolls about the pinch axis tried for a start that penetrates, the pinch at the centre (evenly
@@ -164,6 +170,12 @@ class PinchStarts:
         u, face = self._sample_axis(rng)
         proj = verts @ u
         width = float(proj.max() - proj.min())
+        for _ in range(AXIS_DRAWS - 1):  # an axis the hand cannot open across is drawn again
+            if self.max_aperture >= width + self.clearance:
+                break
+            u, face = self._sample_axis(rng)
+            proj = verts @ u
+            width = float(proj.max() - proj.min())
         ok = np.nonzero(self.apertures >= width + self.clearance)[0]
         li = int(ok[0]) if len(ok) else int(np.argmax(self.apertures))
         q = self._lam_q[li].copy()
