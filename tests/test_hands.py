@@ -234,3 +234,8 @@ def test_collision_shapes_come_from_the_disk_cache_bit_for_bit_and_a_changed_mes
     assert _same_shapes(changed, load_hand(hand_dir / "xhand.yaml"))
     (next((fresh_dir / "shapes").glob("*.npz"))).write_bytes(b"torn")  # a torn entry: built and written again
     assert _same_shapes(changed, load_hand(hand_dir / "xhand.yaml"))
+    shutil.copytree(hand_dir, tmp_path / "elsewhere")  # the same files in another folder: the same entry
+    with monkeypatch.context() as m:
+        m.setattr(loader.pin, "buildGeomFromUrdf", no_geometry)
+        assert _same_shapes(changed, load_hand(tmp_path / "elsewhere" / "xhand.yaml"))
+    assert len(list((fresh_dir / "shapes").glob("*.npz"))) == 1

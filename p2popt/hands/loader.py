@@ -352,7 +352,7 @@ def _collision_shapes(
     (:mod:`p2popt.hands.shape_cache`), each assigned to the finger whose joint moves it (else ``palm``).
     """
     mesh_files = _collision_mesh_files(urdf_path, package_dirs)
-    key = shape_cache.shapes_key(urdf_path, package_dirs, mesh_files) if mesh_files is not None else None
+    key = shape_cache.shapes_key(urdf_path, mesh_files) if mesh_files is not None else None
     records = shape_cache.load_shapes(key) if key is not None else None
     if records is None:
         records, used = _build_shapes(model, urdf_path, package_dirs)

@@ -7,10 +7,11 @@ loading, the same every time for the same files. The shapes the loader makes fro
 frame, parent joint, placement ``link_T_shape`` ``(4, 4)``, kind, size [m], hull vertices ``(m, 3)``
 [m] and faces ``(f, 3)``) are kept in ``$P2POPT_CACHE_DIR/shapes`` (else ``$XDG_CACHE_HOME/p2popt/shapes``,
 ``~/.cache/p2popt/shapes``) under a hash of everything they are made from: the URDF's bytes, the
-package folders, the bytes of every collision mesh the URDF names (resolved as
-:func:`p2popt.hands.loader.resolve_mesh_uri` resolves it) and the pinocchio, trimesh, numpy and scipy
-versions. A changed URDF, mesh or library therefore builds them again; the stored arrays are the
-computed ones, so a cached hand's shapes are the built ones bit for bit. A cache that cannot be read
+bytes of every collision mesh the URDF names (resolved as :func:`p2popt.hands.loader.resolve_mesh_uri`
+resolves it; a shape read from another file is not cached) and the pinocchio, trimesh, numpy and scipy
+versions (not the files' paths: the same files elsewhere are the same shapes). A changed URDF, mesh or
+library therefore builds them again; the stored arrays are the computed ones, so a cached hand's shapes
+are the built ones bit for bit. A cache that cannot be read
 or written (no folder, a torn or foreign file) only costs the build. Which finger moves a shape is not
 stored: the loader assigns it from the parent joint and the configuration each time.
 """
@@ -66,10 +67,11 @@ def shapes_cache_dir() -> Path:
     return hull_cache_dir().parent / "shapes"
 
 
-def shapes_key(urdf_path: Path, package_dirs: Sequence[Path], mesh_files: Sequence[Path]) -> str:
-    """The cache key of a URDF's collision shapes: a hash of the URDF's bytes, the package folders,
-    every collision mesh file's path and bytes (``mesh_files``, in the URDF's order) and the library
-    versions the shapes depend on.
+def shapes_key(urdf_path: Path, mesh_files: Sequence[Path]) -> str:
+    """The cache key of a URDF's collision shapes: a hash of the URDF's bytes, the bytes of every
+    collision mesh file it resolves to (``mesh_files``, in the URDF's order) and the library versions the
+    shapes depend on. Not the paths: the same files in another folder (a design's covered hand written to a
+    temporary folder each time) are the same shapes.
     """
     import pinocchio
     import scipy
@@ -81,11 +83,10 @@ def shapes_key(urdf_path: Path, package_dirs: Sequence[Path], mesh_files: Sequen
         f"scipy {scipy.__version__}|".encode()
     )
     h.update(Path(urdf_path).read_bytes())
-    for d in package_dirs:
-        h.update(f"|dir {d}".encode())
     for m in mesh_files:
-        h.update(f"|mesh {m}|".encode())
-        h.update(Path(m).read_bytes())
+        data = Path(m).read_bytes()
+        h.update(f"|mesh {len(data)}|".encode())
+        h.update(data)
     return h.hexdigest()[:40]
 
 
