@@ -764,19 +764,24 @@ def _prebuild_one(key: tuple, compile_: bool, later: list | None = None) -> None
 
 
 def _built_by_worker(todo: Sequence[BatchJob], pending: Sequence[tuple], builds: dict[tuple, bool], workers: int,
-                     key_of: dict[BatchJob, tuple]) -> tuple | None:
+                     key_of: dict[BatchJob, tuple], ranges: dict[BatchJob, list]) -> tuple | None:
     """The build key of the problem a process batch's first worker builds itself (:data:`FIRST_BUILD_IN_WORKER`),
     or ``None`` (this process builds every problem): the first of ``pending`` (the problems this process would
     build, in order) when other problems are left for this process to build meanwhile, no compile is asked for it
-    (a background compile needs the problem built here), its jobs come first in ``todo`` and they hold at most
-    ``1 / workers`` of the batch's starts (one worker solves them in about its share of the time, so the others,
-    forked once the other problems are built, are not left without tasks they can run).
+    (a background compile needs the problem built here), its jobs come first in ``todo``, each is one task
+    (``ranges``, :func:`chunk_plan`: a split job's chunks stay open to every worker; measured on the issue's power
+    set, three split jobs, keeping the first one's chunks on one worker cost ~0.9 CPU-s more in the workers in six
+    alternated runs, more than the build it moves) and they hold at most ``1 / workers`` of the batch's starts (one
+    worker solves them in about its share of the time, so the others, forked once the other problems are built,
+    are not left without tasks they can run).
     """
     if not (OVERLAP_BUILDS and FIRST_BUILD_IN_WORKER) or workers < 2 or len(pending) < 2 or builds[pending[0]]:
         return None
     first = pending[0]
     mine = [j for j in todo if key_of[j] == first]
-    if list(todo[:len(mine)]) != mine or workers * sum(int(j.starts) for j in mine) > sum(int(j.starts) for j in todo):
+    if list(todo[:len(mine)]) != mine or any(len(ranges[j]) > 1 for j in mine):
+        return None
+    if workers * sum(int(j.starts) for j in mine) > sum(int(j.starts) for j in todo):
         return None
     return first
 
@@ -1105,7 +1110,7 @@ def _run_processes(
     # replacement starts while it finishes instead of after), and the pools of retired workers, joined at the end
     draining: list[_Slot] = []
     retired: list = []
-    own = _built_by_worker(todo, pending, builds, n, key_of) if early else None  # built by the first worker
+    own = _built_by_worker(todo, pending, builds, n, key_of, ranges) if early else None  # built by the first worker
     owner: list = [None]  # the pool of the worker that builds `own` (while it runs, `own`'s tasks go to it alone)
     if own is not None:
         pending.remove(own)

@@ -681,6 +681,8 @@ def test_a_retiring_worker_is_replaced_while_it_finishes_its_last_task(tmp_path,
         return real_pool(n, **kw)
 
     monkeypatch.setattr(parallel, "worker_pool", pool)
+    # the first worker builds the first problem (its jobs are split here, which the rule itself leaves alone)
+    monkeypatch.setattr(batch, "_built_by_worker", lambda todo, pending, *args: pending[0])
     batch._built.cache_clear()
     summary = run_batch(jobs, tmp_path / "split", workers=2, chunk_starts=1)
     ends = [json.loads(x) for x in marks.read_text().splitlines()]
@@ -696,16 +698,17 @@ def test_a_retiring_worker_is_replaced_while_it_finishes_its_last_task(tmp_path,
 
 def test_the_first_worker_builds_the_first_problem_only_when_the_others_keep_this_process_busy():
     """:func:`batch._built_by_worker`: the first worker builds the first job's problem when this process has other
-    problems to build meanwhile, no compile is asked for it, its jobs come first and hold at most 1 / workers of
-    the starts; else ``None`` (this process builds it)."""
+    problems to build meanwhile, no compile is asked for it, its jobs come first, are whole tasks and hold at most
+    1 / workers of the starts; else ``None`` (this process builds it)."""
     a = plan("precise", ["xhand"], OBJECTS[:1], [0, 1], starts=2, trajectories=False)
     b = plan("precise", ["xhand"], OBJECTS[1:], [0, 1, 2], starts=2, trajectories=False)
 
-    def first(todo, workers=2, compile_=False):
+    def first(todo, workers=2, compile_=False, split=False):
         key_of = {j: batch._build_key(j) for j in todo}
         pending = list(dict.fromkeys(key_of[j] for j in todo))
         builds = {k: compile_ and k == pending[0] for k in pending}
-        return batch._built_by_worker(todo, pending, builds, workers, key_of)
+        ranges = {j: [(0, 1), (1, 2)] if split else [(0, 2)] for j in todo}
+        return batch._built_by_worker(todo, pending, builds, workers, key_of, ranges)
 
     assert first(a + b) == batch._build_key(a[0])  # 4 of 10 starts, first
     assert first(a + b, workers=3) is None  # more than a third of the starts
@@ -713,6 +716,7 @@ def test_the_first_worker_builds_the_first_problem_only_when_the_others_keep_thi
     assert first([a[0], *b, a[1]]) is None  # its jobs are not all first
     assert first(a + b, compile_=True) is None  # its copy is compiled from the problem built here
     assert first(a) is None  # nothing else for this process to build
+    assert first(a + b, split=True) is None  # its jobs' chunks stay open to every worker
     assert first(b[:1] + a) == batch._build_key(b[0])  # 2 of 6 starts
 
 
