@@ -47,7 +47,11 @@ def cpu():  # this process and its finished children (the forked workers of --wo
     return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
 T, W = {}, {}
 T0 = time.perf_counter() - time.process_time()  # about the process start
+import os
 import p2popt.cli as C
+BLAS = getattr(C.base, "BLAS_THREADS_VARIABLE", None)
+if BLAS and BLAS not in os.environ:  # as the tree's main sets it before NumPy's import (p2popt.cli.solve's)
+    os.environ[BLAS] = "1"
 import p2popt.cli.solve as S
 T["import"], W["import"] = cpu(), time.perf_counter() - T0
 

@@ -308,6 +308,12 @@ def run_fresh(js: JobSet, cache_dir: str | None = None) -> dict:
     spec = json.dumps(asdict(js))
     t0 = time.perf_counter()
     env = dict(os.environ, **({"P2POPT_CACHE_DIR": cache_dir} if cache_dir else {}))
+    try:  # the command line's process loads OpenBLAS with one thread (p2popt.cli.base.main sets the variable)
+        from p2popt.cli.base import BLAS_THREADS_VARIABLE
+
+        env.setdefault(BLAS_THREADS_VARIABLE, "1")
+    except ImportError:  # a tree whose command line does not
+        pass
     proc = subprocess.run([sys.executable, __file__, "--one", spec, repr(time.time())], capture_output=True, text=True,
                           check=False, env=env)
     wall = time.perf_counter() - t0

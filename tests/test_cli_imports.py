@@ -23,7 +23,8 @@ NOT_ON_THE_SOLVE_PATH = ("mujoco", "meshcat", "numba", "dask", "distributed", "t
 #: Imported by trimesh / SciPy at their import, used by no command: the command line defers them
 #: (p2popt.cli.deferred), so they must stay unimported for real.
 DEFERRED_ON_THE_SOLVE_PATH = ("numpy.f2py", "numpy.testing", "scipy.ndimage", "charset_normalizer",
-                              "scipy.spatial.transform", "scipy.linalg._decomp_interpolative", "scipy.fft")
+                              "scipy.spatial.transform", "scipy.linalg._decomp_interpolative", "scipy.fft",
+                              "PIL.Image", "PIL.ImageChops", "PIL.ImageDraw", "networkx", "rtree")
 
 # the command's BLAS threads are read when it runs (p2popt.cli.base._run, inside main's limit)
 _RECORD = r"""
@@ -90,6 +91,86 @@ out["real"] = [Rotation is rotation.Rotation, is_loaded("scipy.spatial.transform
 out["quat"] = Rotation.from_rotvec([0.0, 0.0, 1.0]).as_quat().round(6).tolist()
 print(json.dumps(out))
 """
+
+# names trimesh's base binds from deferred modules (networkx.Graph, rtree.index.Index) lent to its import;
+# the batch's modules and both problems' plans leave every deferred module unimported; each is real from
+# its first use (argv[1] "other": a trimesh version not checked, whose import imports them as usual)
+LENT_CHILD = r"""
+import json, sys
+import numpy as np
+from p2popt.cli import deferred
+from p2popt.cli.deferred import DEFERRED, DeferredName, defer, is_loaded
+if sys.argv[1] == "other":
+    deferred.LENT_VERSIONS = {"trimesh": ("0.0.0",)}
+defer()
+finder_in = any(type(f).__name__ == "_LendingFinder" for f in sys.meta_path)
+import trimesh
+import p2popt.cli.batch
+from p2popt.batch import plan
+plan("precise", ["xhand"], ["m4-nut"], [0], starts=2, trajectories=False, solver="sqp", settings=())
+plan("power", ["allegro"], ["cube-40mm"], [0], starts=2, trajectories=False, solver="sqp", settings=())
+out = {"finder": [finder_in, any(type(f).__name__ == "_LendingFinder" for f in sys.meta_path)],
+       "loaded": sorted(n for n in DEFERRED if is_loaded(n)),
+       "placeholders": [isinstance(trimesh.base.Graph, DeferredName), isinstance(trimesh.base.Index, DeferredName)],
+       "loader_restored": type(trimesh.base.__loader__).__name__}
+box = trimesh.creation.box()
+graph = box.vertex_adjacency_graph  # networkx
+import networkx
+out["graph"] = [type(graph) is networkx.Graph, graph.number_of_nodes(), graph.number_of_edges(),
+                trimesh.base.Graph is networkx.Graph]
+flipped = box.copy()
+flipped.faces[0] = flipped.faces[0][::-1]
+before = bool(flipped.is_winding_consistent)
+trimesh.repair.fix_winding(flipped)  # networkx's breadth-first search over the face adjacency
+out["winding"] = [before, bool(flipped.is_winding_consistent)]
+out["contains"] = box.contains([[0.0, 0.0, 0.0], [2.0, 0.0, 0.0]]).tolist()  # rtree's triangle tree
+import rtree.index
+out["index"] = [trimesh.base.Index is rtree.index.Index, isinstance(box.triangles_tree, rtree.index.Index),
+                is_loaded("rtree.index")]
+import rtree
+out["rtree"] = [bool(rtree.__version__), is_loaded("rtree"), sys.modules["rtree"].index is sys.modules["rtree.index"]]
+from PIL import Image
+out["image"] = list(Image.fromarray(np.zeros((2, 3), dtype=np.uint8)).size)
+print(json.dumps(out))
+"""
+
+
+def _check_lent_report(report: dict) -> None:
+    """What every run of LENT_CHILD shows: the real modules and objects from their first use."""
+    assert report["finder"] == [True, False]  # the finder leaves sys.meta_path once it has lent
+    assert report["loader_restored"] == "SourceFileLoader"
+    assert report["graph"] == [True, 8, 18, True]
+    assert report["winding"] == [False, True]
+    assert report["contains"] == [True, False]
+    assert report["index"] == [True, True, True] and report["rtree"] == [True, True, True]
+    assert report["image"] == [3, 2]
+
+
+def test_trimeshs_annotation_names_are_lent_and_the_deferred_modules_load_on_use(tmp_path):
+    """trimesh 5.2.5's base binds networkx.Graph and rtree.index.Index as annotations only: with the
+    command line's deferred modules its import gets placeholders (p2popt.cli.deferred.DeferredName) and the
+    batch's modules and both problems' plans import none of networkx, rtree, Pillow's Image modules; the
+    first use of each (a vertex graph, a winding repair, point containment, rtree's version, an image)
+    imports the real module and gives the real objects, trimesh's names included."""
+    import trimesh
+
+    from p2popt.cli.deferred import LENT_VERSIONS
+
+    if trimesh.__version__ not in LENT_VERSIONS["trimesh"]:
+        pytest.skip(f"trimesh {trimesh.__version__}: its import imports networkx and rtree")
+    report = _child(LENT_CHILD, "checked", cwd=tmp_path)
+    _check_lent_report(report)
+    assert report["loaded"] == [] and report["placeholders"] == [True, True]
+
+
+@pytest.mark.slow
+def test_a_trimesh_version_not_checked_imports_what_it_binds(tmp_path):
+    """With a trimesh version not in LENT_VERSIONS nothing is lent: trimesh's base imports networkx and
+    rtree.index at its import (rtree's package stays deferred) and binds the real names."""
+    report = _child(LENT_CHILD, "other", cwd=tmp_path)
+    _check_lent_report(report)
+    assert report["placeholders"] == [False, False] and report["loaded"] == ["networkx", "rtree.index"]
+
 
 # the command line's process end (p2popt.cli.base.end_process): atexit handlers run, output flushed; a
 # non-daemon thread still running is waited for (the ordinary exit)

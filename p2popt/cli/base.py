@@ -35,6 +35,11 @@ COMMAND_MODULES = {
 }  # fmt: skip
 
 
+#: The environment variable giving OpenBLAS' thread count when its library loads (NumPy's and SciPy's
+#: builds read it): :func:`main` sets it to 1 before the command line's process imports NumPy.
+BLAS_THREADS_VARIABLE = "OPENBLAS_NUM_THREADS"
+
+
 class _LazyGroup(click.Group):
     """The top-level group: imports a command's module (:data:`COMMAND_MODULES`) on first use."""
 
@@ -74,23 +79,35 @@ def main(argv: list[str] | None = None) -> int:
     import sys
     import warnings
 
-    import numpy  # noqa: F401  (loads OpenBLAS, so that the limit below reaches it)
-    from threadpoolctl import threadpool_limits
+    # OpenBLAS starts its threads when its library is loaded (NumPy's and SciPy's each load one), and a
+    # thread started spins a while: with the variable set before NumPy's import, neither starts any
+    # (the imports' CPU 1.09 -> 0.95 s, the batch's parent). Set only for a process that has not
+    # imported NumPy (its own command line) and where it is not set already; removed after the command.
+    blas_variable = "numpy" not in sys.modules and BLAS_THREADS_VARIABLE not in os.environ
+    if blas_variable:
+        os.environ[BLAS_THREADS_VARIABLE] = "1"
+    try:
+        import numpy  # noqa: F401  (loads OpenBLAS, so that the limit below reaches it)
+        from threadpoolctl import threadpool_limits
 
-    from p2popt.cli.deferred import defer, skip_scipy_doc_notes
+        from p2popt.cli.deferred import defer, skip_scipy_doc_notes
 
-    args = list(sys.argv[1:] if argv is None else argv)
-    defer()  # modules the libraries import and no command uses: imported only if something asks
-    skip_scipy_doc_notes()  # SciPy's docstring notes, rendered at its import, which no command reads
-    # one BLAS thread while the command runs (restored after it, for callers of main() in-process): the
-    # commands work on small dense matrices (QPs of a few hundred rows), where OpenBLAS' threads only
-    # spin on shared cores (measured: the quickstart 5.9, 5.2 -> 4.4, 4.4 CPU s at load ~12, the same
-    # result file); batch and design workers already run one thread each. threadpoolctl limits the
-    # libraries loaded when it is entered: NumPy is imported first (the commands import it lazily).
-    # Warnings print as one line each.
-    with threadpool_limits(limits=1, user_api="blas"), warnings.catch_warnings():
-        warnings.showwarning = _one_line_warning
-        code = _run(args)
+        args = list(sys.argv[1:] if argv is None else argv)
+        defer()  # modules the libraries import and no command uses: imported only if something asks
+        skip_scipy_doc_notes()  # SciPy's docstring notes, rendered at its import, which no command reads
+        # one BLAS thread while the command runs (restored after it, for callers of main() in-process): the
+        # commands work on small dense matrices (QPs of a few hundred rows), where OpenBLAS' threads only
+        # spin on shared cores (measured: the quickstart 5.9, 5.2 -> 4.4, 4.4 CPU s at load ~12, the same
+        # result file); batch and design workers already run one thread each. threadpoolctl limits the
+        # libraries loaded when it is entered: NumPy is imported first (the commands import it lazily;
+        # SciPy's OpenBLAS, loaded later, reads the variable above).
+        # Warnings print as one line each.
+        with threadpool_limits(limits=1, user_api="blas"), warnings.catch_warnings():
+            warnings.showwarning = _one_line_warning
+            code = _run(args)
+    finally:
+        if blas_variable:
+            os.environ.pop(BLAS_THREADS_VARIABLE, None)
     if argv is None:
         end_process(code)
     return code
