@@ -24,7 +24,8 @@ NOT_ON_THE_SOLVE_PATH = ("mujoco", "meshcat", "numba", "dask", "distributed", "t
 #: (p2popt.cli.deferred), so they must stay unimported for real.
 DEFERRED_ON_THE_SOLVE_PATH = ("numpy.f2py", "numpy.testing", "scipy.ndimage", "charset_normalizer",
                               "scipy.spatial.transform", "scipy.linalg._decomp_interpolative", "scipy.fft",
-                              "PIL.Image", "PIL.ImageChops", "PIL.ImageDraw", "networkx", "rtree")
+                              "PIL.Image", "PIL.ImageChops", "PIL.ImageDraw", "lxml.etree", "numpy.polynomial",
+                              "networkx", "rtree")
 
 # the command's BLAS threads are read when it runs (p2popt.cli.base._run, inside main's limit)
 _RECORD = r"""
@@ -131,6 +132,9 @@ import rtree
 out["rtree"] = [bool(rtree.__version__), is_loaded("rtree"), sys.modules["rtree"].index is sys.modules["rtree.index"]]
 from PIL import Image
 out["image"] = list(Image.fromarray(np.zeros((2, 3), dtype=np.uint8)).size)
+from lxml import etree
+out["xml"] = etree.fromstring("<a><b/></a>")[0].tag
+out["polynomial"] = np.polynomial.Polynomial([1.0, 2.0])(3.0)
 print(json.dumps(out))
 """
 
@@ -143,15 +147,16 @@ def _check_lent_report(report: dict) -> None:
     assert report["winding"] == [False, True]
     assert report["contains"] == [True, False]
     assert report["index"] == [True, True, True] and report["rtree"] == [True, True, True]
-    assert report["image"] == [3, 2]
+    assert report["image"] == [3, 2] and report["xml"] == "b" and report["polynomial"] == 7.0
 
 
 def test_trimeshs_annotation_names_are_lent_and_the_deferred_modules_load_on_use(tmp_path):
     """trimesh 5.2.5's base binds networkx.Graph and rtree.index.Index as annotations only: with the
     command line's deferred modules its import gets placeholders (p2popt.cli.deferred.DeferredName) and the
-    batch's modules and both problems' plans import none of networkx, rtree, Pillow's Image modules; the
-    first use of each (a vertex graph, a winding repair, point containment, rtree's version, an image)
-    imports the real module and gives the real objects, trimesh's names included."""
+    batch's modules and both problems' plans import none of networkx, rtree, Pillow's Image modules,
+    lxml.etree, numpy.polynomial; the first use of each (a vertex graph, a winding repair, point
+    containment, rtree's version, an image, an XML parse, a polynomial) imports the real module and gives
+    the real objects, trimesh's names included."""
     import trimesh
 
     from p2popt.cli.deferred import LENT_VERSIONS

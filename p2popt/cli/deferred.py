@@ -33,13 +33,15 @@ from collections.abc import Iterable
 #: ``scipy.fft``; SciPy's linear programming imports it for a redundancy removal that the commands'
 #: LPs, on HiGHS, never run), Pillow's ``Image``, ``ImageChops`` and ``ImageDraw`` (trimesh binds them at
 #: its import for textures and 2-D rasters; ``ImageDraw`` reads ``Image.core`` at its own import: ~0.04
-#: CPU s) and networkx (~0.2 CPU s) and rtree (its library search runs ``ldconfig`` and a compiler in
-#: subprocesses, ~0.1 s), whose names trimesh's ``base`` binds (:data:`LENT_NAMES`). trimesh uses
-#: networkx to repair a mesh's face winding and rtree for point containment and nearest faces: where a
-#: command asks that of a mesh, the module is imported then.
+#: CPU s), ``lxml.etree`` (trimesh's SVG and URDF readers bind it: ~0.01 CPU s), ``numpy.polynomial``
+#: (SciPy's clone of NumPy's namespace asks for it: ~0.005 CPU s), networkx (~0.2 CPU s) and rtree (its
+#: library search runs ``ldconfig`` and a compiler in subprocesses, ~0.1 s), whose names trimesh's
+#: ``base`` binds (:data:`LENT_NAMES`). trimesh uses networkx to repair a mesh's face winding and rtree
+#: for point containment and nearest faces: where a command asks that of a mesh, the module is
+#: imported then.
 DEFERRED = ("numpy.f2py", "numpy.testing", "scipy.ndimage", "scipy.spatial.transform",
-            "scipy.linalg._decomp_interpolative", "PIL.Image", "PIL.ImageChops", "PIL.ImageDraw", "networkx",
-            "rtree", "rtree.index")
+            "scipy.linalg._decomp_interpolative", "PIL.Image", "PIL.ImageChops", "PIL.ImageDraw", "lxml.etree",
+            "numpy.polynomial", "networkx", "rtree", "rtree.index")
 
 #: Of :data:`DEFERRED`, the submodules their own parent package imports at its import: they are
 #: looked up without importing the parent (which would import them for real); the parent's import
