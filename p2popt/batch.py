@@ -690,7 +690,7 @@ def _prebuild_plan(todo: Sequence[BatchJob]) -> dict[tuple, bool]:
     for job in todo[:1]:
         spec = get_problem(job.problem, kind="grasp")
         if spec.squeeze:
-            from scipy.optimize import linprog  # noqa: F401
+            from scipy.optimize._highspy import _core  # noqa: F401  (the squeeze's HiGHS: p2popt.forces)
 
             import p2popt.forces  # noqa: F401
         if job.trajectories and spec.tracks is not None:

@@ -12,7 +12,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.optimize import nnls
+
+try:  # the function from its own module: scipy.optimize's package imports all of scipy.optimize (~0.1 CPU s),
+    # which the command line defers (p2popt.cli.deferred); the package's nnls is this same function
+    from scipy.optimize._nnls import nnls
+except ImportError:  # a SciPy that keeps it elsewhere
+    from scipy.optimize import nnls
 
 
 def skew(v: np.ndarray) -> np.ndarray:

@@ -25,7 +25,8 @@ NOT_ON_THE_SOLVE_PATH = ("mujoco", "meshcat", "numba", "dask", "distributed", "t
 DEFERRED_ON_THE_SOLVE_PATH = ("numpy.f2py", "numpy.testing", "scipy.ndimage", "charset_normalizer",
                               "scipy.spatial.transform", "scipy.linalg._decomp_interpolative", "scipy.fft",
                               "PIL.Image", "PIL.ImageChops", "PIL.ImageDraw", "lxml.etree", "numpy.polynomial",
-                              "networkx", "rtree")
+                              "networkx", "rtree", "scipy.optimize._optimize",
+                              "scipy.optimize._linprog")
 
 # the command's BLAS threads are read when it runs (p2popt.cli.base._run, inside main's limit)
 _RECORD = r"""
@@ -135,6 +136,13 @@ out["image"] = list(Image.fromarray(np.zeros((2, 3), dtype=np.uint8)).size)
 from lxml import etree
 out["xml"] = etree.fromstring("<a><b/></a>")[0].tag
 out["polynomial"] = np.polynomial.Polynomial([1.0, 2.0])(3.0)
+import p2popt.grasp
+sphere = trimesh.creation.icosphere(subdivisions=2, radius=0.5)
+center, radius, error = trimesh.nsphere.fit_nsphere(sphere.vertices + 1.0)  # scipy.optimize.leastsq
+import scipy.optimize
+out["optimize"] = [bool(np.allclose(center, 1.0) and abs(radius - 0.5) < 1e-9), is_loaded("scipy.optimize"),
+                   trimesh.nsphere.leastsq is scipy.optimize.leastsq, p2popt.grasp.nnls is scipy.optimize.nnls,
+                   scipy.optimize.nnls(np.eye(2), np.array([1.0, -1.0]))[0].tolist()]
 print(json.dumps(out))
 """
 
@@ -148,6 +156,7 @@ def _check_lent_report(report: dict) -> None:
     assert report["contains"] == [True, False]
     assert report["index"] == [True, True, True] and report["rtree"] == [True, True, True]
     assert report["image"] == [3, 2] and report["xml"] == "b" and report["polynomial"] == 7.0
+    assert report["optimize"] == [True, True, True, True, [1.0, 0.0]]
 
 
 def test_trimeshs_annotation_names_are_lent_and_the_deferred_modules_load_on_use(tmp_path):
@@ -155,8 +164,9 @@ def test_trimeshs_annotation_names_are_lent_and_the_deferred_modules_load_on_use
     command line's deferred modules its import gets placeholders (p2popt.cli.deferred.DeferredName) and the
     batch's modules and both problems' plans import none of networkx, rtree, Pillow's Image modules,
     lxml.etree, numpy.polynomial; the first use of each (a vertex graph, a winding repair, point
-    containment, rtree's version, an image, an XML parse, a polynomial) imports the real module and gives
-    the real objects, trimesh's names included."""
+    containment, rtree's version, an image, an XML parse, a polynomial, a sphere fit by scipy.optimize's
+    leastsq) imports the real module and gives the real objects, trimesh's names included; p2popt's nnls
+    is scipy.optimize's, imported from its own module."""
     import trimesh
 
     from p2popt.cli.deferred import LENT_VERSIONS
@@ -170,11 +180,13 @@ def test_trimeshs_annotation_names_are_lent_and_the_deferred_modules_load_on_use
 
 @pytest.mark.slow
 def test_a_trimesh_version_not_checked_imports_what_it_binds(tmp_path):
-    """With a trimesh version not in LENT_VERSIONS nothing is lent: trimesh's base imports networkx and
-    rtree.index at its import (rtree's package stays deferred) and binds the real names."""
+    """With a trimesh version not in LENT_VERSIONS nothing is lent: trimesh's base and nsphere import
+    networkx, rtree.index and scipy.optimize at their import (rtree's package stays deferred) and bind the
+    real names."""
     report = _child(LENT_CHILD, "other", cwd=tmp_path)
     _check_lent_report(report)
-    assert report["placeholders"] == [False, False] and report["loaded"] == ["networkx", "rtree.index"]
+    assert report["placeholders"] == [False, False]
+    assert report["loaded"] == ["networkx", "rtree.index", "scipy.optimize"]
 
 
 # the command line's process end (p2popt.cli.base.end_process): atexit handlers run, output flushed; a

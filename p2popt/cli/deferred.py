@@ -36,12 +36,14 @@ from collections.abc import Iterable
 #: CPU s), ``lxml.etree`` (trimesh's SVG and URDF readers bind it: ~0.01 CPU s), ``numpy.polynomial``
 #: (SciPy's clone of NumPy's namespace asks for it: ~0.005 CPU s), networkx (~0.2 CPU s) and rtree (its
 #: library search runs ``ldconfig`` and a compiler in subprocesses, ~0.1 s), whose names trimesh's
-#: ``base`` binds (:data:`LENT_NAMES`). trimesh uses networkx to repair a mesh's face winding and rtree
+#: ``base`` binds (:data:`LENT_NAMES`), and ``scipy.optimize``'s package (~0.1 CPU s with
+#: ``scipy.sparse.linalg``: trimesh's ``nsphere`` binds ``leastsq``; p2popt imports the submodules it
+#: uses, ``_nnls`` and ``_highspy``). trimesh uses networkx to repair a mesh's face winding and rtree
 #: for point containment and nearest faces: where a command asks that of a mesh, the module is
 #: imported then.
 DEFERRED = ("numpy.f2py", "numpy.testing", "scipy.ndimage", "scipy.spatial.transform",
             "scipy.linalg._decomp_interpolative", "PIL.Image", "PIL.ImageChops", "PIL.ImageDraw", "lxml.etree",
-            "numpy.polynomial", "networkx", "rtree", "rtree.index")
+            "numpy.polynomial", "networkx", "rtree", "rtree.index", "scipy.optimize")
 
 #: Of :data:`DEFERRED`, the submodules their own parent package imports at its import: they are
 #: looked up without importing the parent (which would import them for real); the parent's import
@@ -51,15 +53,16 @@ IMPORTED_BY_THEIR_PARENT = frozenset({"scipy.spatial.transform", "scipy.linalg._
                                       "rtree.index"})
 
 #: Per importing module, the names it binds at its import from a deferred module (``{importer: {module:
-#: names}}``) and uses as annotations only: while the importer is imported those names are lent
-#: (:class:`DeferredName`), where its distribution is a version this was checked against
-#: (:data:`LENT_VERSIONS`; with any other its import asks the stand-ins for the real names, which
-#: imports the modules as usual). trimesh 5.2.5's ``base``: ``Graph`` annotates
-#: ``Trimesh.vertex_adjacency_graph``, ``Index`` ``triangles_tree`` and ``face_adjacency_tree``; the other
-#: trimesh modules bind the module itself (``import networkx as nx``) or import it in the functions
-#: that use it (``rtree``).
+#: names}}``) and uses only as annotations or by calling them in its functions: while the importer is
+#: imported those names are lent (:class:`DeferredName`, whose call imports the module), where its
+#: distribution is a version this was checked against (:data:`LENT_VERSIONS`; with any other its import
+#: asks the stand-ins for the real names, which imports the modules as usual). trimesh 5.2.5's ``base``:
+#: ``Graph`` annotates ``Trimesh.vertex_adjacency_graph``, ``Index`` ``triangles_tree`` and
+#: ``face_adjacency_tree``; its ``nsphere``: ``fit_nsphere`` calls ``leastsq``. The other trimesh modules
+#: bind the module itself (``import networkx as nx``) or import it in the functions that use it.
 LENT_NAMES: dict[str, dict[str, tuple[str, ...]]] = {
     "trimesh.base": {"networkx": ("Graph",), "rtree.index": ("Index",)},
+    "trimesh.nsphere": {"scipy.optimize": ("leastsq",)},
 }
 
 #: The distribution of each importer of :data:`LENT_NAMES` (by its top-level package) and its versions checked.

@@ -49,7 +49,7 @@ import numpy as np
 from p2popt import tol
 from p2popt.collision import CollisionWorld, deepest_self_penetration, power_self_pairs, validity_self_pairs
 from p2popt.errors import BadInputError, HandError
-from p2popt.grasp import e_precise, hull_epsilon, primitive_wrenches, wrench_residual
+from p2popt.grasp import e_precise, hull_epsilon, nnls, primitive_wrenches, wrench_residual
 from p2popt.hands.model import Hand
 from p2popt.kinematics import CasadiKinematics
 from p2popt.objects import GraspObject
@@ -765,8 +765,6 @@ def closure_refuted(W: np.ndarray, bound: float) -> bool:
     h = u @ W
     if h.max() < lim or -h.min() < lim:
         return True
-    from scipy.optimize import nnls
-
     rho = 1e3
     lam = nnls(np.vstack([W, np.full((1, n), rho)]), np.concatenate([np.zeros(6), [rho]]))[0]
     total = float(lam.sum())
