@@ -185,3 +185,39 @@ def test_fill_is_the_per_witness_formula_bit_for_bit(hands):
         called = rows.fill(frames, 0.5, lambda w, b=bound: b(w))
         assert all(np.array_equal(a, b) for a, b in zip(called, (plain, selfv, lb), strict=True))
     assert kinds == {"self", "table", "object"}
+
+
+def test_power_palm_face_rows_are_the_vertex_face_gaps(hands):
+    """The power NLP's palm face rows, evaluated by the NLP at a start's configuration with the parameters of
+    that configuration, are the gaps of the object's vertices nearest the palm box outside its face planes (each
+    vertex's largest ``|y_k| - h_k`` in the box frame), computed here from Pinocchio's frame pose, and every such
+    gap is at most the vertex's exact distance to the box (a lower bound: the rows keep the box off them)."""
+    from p2popt.problems.power import PowerGraspProblem
+
+    hand, obj = hands("allegro"), load_object("cube-40mm")
+    pb = PowerGraspProblem(hand, obj)
+    k = pb.settings.palm_face_rows
+    assert k > 0 and pb.witness_rows.n_face == k * len(obj.pieces)
+    g_fn = ca.Function("g", [pb.nlp.x, pb.nlp.p], [pb.nlp.g])
+    (palm,) = hand.shapes_of(["palm"])
+    sh = hand.shapes[palm]
+    compared = 0
+    for start in range(3):
+        guess = pb.initial_guess(start, 0)
+        T, q = guess.world_T_wrist, guess.q
+        frames = hand.frame_poses(T, q)
+        pb.world.set_frame_poses(frames)
+        values, lb = pb._values(T[:3, :3], q, frames)
+        x0 = np.concatenate([T[:3, 3], np.zeros(3), q, np.zeros(pb.n_contacts)])
+        g = np.asarray(g_fn(x0, pb._params.pack(values))).ravel()
+        face = g[-k:][np.isfinite(lb[-k:])] / pb.nlp.row_unit
+        S = frames[sh.frame_id] @ sh.link_T_shape
+        y = (np.asarray(obj.pieces[0].vertices) - S[:3, 3]) @ S[:3, :3]
+        out = np.abs(y) - 0.5 * sh.size
+        gaps = out.max(axis=1)
+        exact = np.where(gaps > 0, np.linalg.norm(np.maximum(out, 0.0), axis=1), gaps)
+        assert np.all(gaps <= exact + 1e-12)
+        near = np.sort(gaps)[:k]
+        assert np.allclose(np.sort(face), near[near <= pb.settings.margins.activation], atol=1e-9)
+        compared += len(face)
+    assert compared >= 6

@@ -139,6 +139,9 @@ class PowerSettings:
             further (a joint at its limit cannot): with the starts across an elongated object's axis, 0.05
             rad gave 162 instead of 153 of 192 benchmark starts (seeds 0-3) valid after the squeeze, 169
             instead of 156 on seeds 4-7 (0.1 rad: fewer on the cylinder, the wrap needs the range).
+        palm_face_rows: rows per object piece of the piece's vertices nearest the palm box's faces against
+            those face planes, turning with the palm (:class:`~p2popt.problems.witness.WitnessRows`' face
+            rows); 0: the palm's nearest point only.
         solver: NLP solver options (:data:`POWER_SOLVER`).
         derivatives: how the SQP's first derivatives are formed: ``ad`` (CasADi's automatic
             differentiation over the variables) or ``chain`` (the chain rule through the frames' motion,
@@ -168,6 +171,7 @@ class PowerSettings:
     closing: str = "aimed"
     snap: float = 5e-3
     joint_margin: float = 0.05
+    palm_face_rows: int = 8
     solver: SolverOptions = POWER_SOLVER
     derivatives: str = "ad"
     trust: TrustRegion = TrustRegion(translation=8e-3, rotation=0.15, joint=0.3)
@@ -200,6 +204,7 @@ class PowerSettings:
         check_choice(o, "derivatives", self.derivatives, ("ad", "chain"))
         check_number(o, "snap", self.snap, 0.0, 0.05, unit="m")
         check_number(o, "joint_margin", self.joint_margin, 0.0, 0.5, unit="rad")
+        check_int(o, "palm_face_rows", self.palm_face_rows, 0)
         for name, kind in (
             ("solver", SolverOptions), ("trust", TrustRegion), ("margins", Margins), ("surface", SurfaceModel)
         ):
@@ -289,7 +294,10 @@ class PowerGraspProblem(PowerStarts):
         hand = self.hand
         nqf = hand.nq_fingers
         self.n_planes = min(s.surface.max_planes, max(len(b) for _, b in self.planes))
-        self.witness_rows = WitnessRows(hand, self.world, range(len(hand.shapes)), unit=MM)
+        faces = {i: s.palm_face_rows for i in self._palm_shapes if hand.shapes[i].kind == "box"}
+        self.witness_rows = WitnessRows(
+            hand, self.world, range(len(hand.shapes)), unit=MM, face_slots=faces if s.palm_face_rows else None
+        )
         world = self.world
         shared = _shared_nlp(hand, s, self.n_planes, world.n_pieces, world.table, tuple(world.self_pairs))
         if not shared:
@@ -341,6 +349,9 @@ class PowerGraspProblem(PowerStarts):
             Rf, pf = placements[fid]
             return ca.mtimes(R, ca.mtimes(Rf, v) + pf) + t
 
+        def world_vector(fid: int, v) -> ca.SX:
+            return ca.mtimes(R, ca.mtimes(placements[fid][0], v))
+
         motion = None
         if s.derivatives == "chain":
             try:
@@ -351,11 +362,13 @@ class PowerGraspProblem(PowerStarts):
         if motion is None:
             f, contact_rows, residual = self._energy(s, R, placements, world_point, q, w, slack, P_qref,
                                                      P_origin, P_L2, P_rL, P_A, P_b)
-            g_slots = self.witness_rows.rows(*P_wit, world_point)
+            g_slots = self.witness_rows.rows(*P_wit, world_point, face_vector=world_vector)
         else:
             f, contact_rows, residual, J = self._energy_chain(s, R, placements, world_point, motion, x, q, w, slack,
                                                               P_qref, P_origin, P_L2, P_rL, P_A, P_b)
-            g_slots, jac_slots = self.witness_rows.rows_and_jacobian(*P_wit, world_point, motion.point)
+            g_slots, jac_slots = self.witness_rows.rows_and_jacobian(
+                *P_wit, world_point, motion.point, face_vector=world_vector, direction_jacobian=motion.direction
+            )
             n2 = 2 * n_c
             derivatives = {
                 "grad_f": J[0, :].T,

@@ -10,11 +10,20 @@ and ``n^T (p_a(x) - p_b(x))`` between two hand shapes (both link-local); it equa
 at the iterate where the witness was taken (sequential convexification, as in
 :mod:`p2popt.problems.precise`). Every (shape, body) pair has a fixed slot, so the NLP is built once
 and a round only changes parameters and bounds; slots without a witness get a ``-inf`` bound.
+
+**Face rows of a box.** A box shape given ``face_slots`` (``K``) also has, per object piece, ``K`` rows of
+the piece's vertices nearest its faces against the face planes, which turn with the link: for a vertex
+``u`` (world, fixed) and the box face ``{y : m^T y = d}`` (link frame, ``m`` outward) that ``u`` is farthest
+outside of at the round's configuration, the row ``(R_l(x) m)^T (u - o_l(x)) - d`` with ``(R_l, o_l)`` the
+link's world pose. Each row is a lower bound of the vertex's distance to the box (a face plane that a point
+is outside of separates it from the box; for a vertex inside, minus its depth), and it sees what the
+nearest point's single row does not: a rotation of the box about its witness point tilts a face into the
+piece's other vertices.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import casadi as ca
 import numpy as np
@@ -34,12 +43,31 @@ class WitnessRows:
         world: its collision world (object pieces, table, self pairs).
         shapes: hand shapes with object / table slots.
         unit: row units per metre (1 for metres, 1000 for millimetres).
+        face_slots: per box shape index, how many face rows it has per object piece (module docstring),
+            after the plain and the self rows.
     """
 
-    def __init__(self, hand: Hand, world: CollisionWorld, shapes: Sequence[int], unit: float = 1.0) -> None:
+    def __init__(
+        self,
+        hand: Hand,
+        world: CollisionWorld,
+        shapes: Sequence[int],
+        unit: float = 1.0,
+        face_slots: Mapping[int, int] | None = None,
+    ) -> None:
         self.hand = hand
         self.unit = float(unit)
         self.world = world
+        # face rows: (shape, piece, its columns after the plain slots' in the plain block)
+        self.faces: list[tuple[int, int, range]] = []
+        n_face = 0
+        for i, k in (face_slots or {}).items():
+            if hand.shapes[i].kind != "box":
+                raise ValueError(f"face rows need a box shape, not {hand.shapes[i].kind} ({hand.shapes[i].name})")
+            for j in range(world.n_pieces):
+                self.faces.append((i, j, range(n_face, n_face + int(k))))
+                n_face += int(k)
+        self.n_face = n_face
         self.plain: dict[tuple[int, str], int] = {}
         for i in shapes:
             for j in range(world.n_pieces):
@@ -47,7 +75,7 @@ class WitnessRows:
             if world.table:
                 self.plain[(i, TABLE)] = len(self.plain)
         self.pairs = {pair: k for k, pair in enumerate(world.self_pairs)}
-        self.n_rows = len(self.plain) + len(self.pairs)
+        self.n_rows = len(self.plain) + len(self.pairs) + self.n_face
         self._frame_of = [s.frame_id for s in hand.shapes]  # each shape's model frame
 
     def parameters(self, add: Callable[[str, int, int], ca.SX], tag: str = "") -> tuple[ca.SX, ca.SX]:
@@ -55,7 +83,10 @@ class WitnessRows:
         point, normal and ``n^T w`` per object/table slot and ``(9, n_self)`` two link points and a
         normal per self pair.
         """
-        return add(f"slots{tag}", 7, max(len(self.plain), 1)), add(f"self{tag}", 9, max(len(self.pairs), 1))
+        return (
+            add(f"slots{tag}", 7, max(len(self.plain) + self.n_face, 1)),
+            add(f"self{tag}", 9, max(len(self.pairs), 1)),
+        )
 
     def rows(
         self,
@@ -63,6 +94,7 @@ class WitnessRows:
         P_self: ca.SX,
         world_point: Callable[[int, ca.SX], ca.SX],
         world_vector: Callable[[int, ca.SX], ca.SX] | None = None,
+        face_vector: Callable[[int, ca.SX], ca.SX] | None = None,
     ) -> list[ca.SX]:
         """The rows (``unit`` per metre), given ``world_point(frame_id, v_local)`` of the NLP's configuration.
 
@@ -71,7 +103,8 @@ class WitnessRows:
         ``self_normals_local``) and turn with it: ``(R_b n_b)^T (p_a(x) - p_b(x))``, the same value at the
         configuration of the witness, whose first-order change then includes the plane's rotation with
         the link (two links closing on each other: a world-fixed normal misjudges it by the angle the
-        links turn through).
+        links turn through). ``face_vector`` (the same map) turns the face rows' normals (required with face
+        rows).
         """
         shapes = self.hand.shapes
         out = []
@@ -84,6 +117,16 @@ class WitnessRows:
             if world_vector is not None:
                 nrm = world_vector(shapes[b].frame_id, nrm)
             out.append(ca.dot(nrm, gap) * self.unit)
+        if self.faces:
+            if face_vector is None:
+                raise ValueError("face rows need face_vector")
+            n_plain = len(self.plain)
+            for i, _, cols in self.faces:
+                fid = shapes[i].frame_id
+                origin = world_point(fid, ca.DM.zeros(3))
+                for c in cols:
+                    u, m, d = P_plain[0:3, n_plain + c], P_plain[3:6, n_plain + c], P_plain[6, n_plain + c]
+                    out.append((ca.dot(face_vector(fid, m), u - origin) - d) * self.unit)
         return out
 
     def rows_and_jacobian(
@@ -92,10 +135,15 @@ class WitnessRows:
         P_self: ca.SX,
         world_point: Callable[[int, ca.SX], ca.SX],
         point_jacobian: Callable[[int, ca.SX, ca.SX], ca.SX],
+        face_vector: Callable[[int, ca.SX], ca.SX] | None = None,
+        direction_jacobian: Callable[[int, ca.SX, ca.SX], ca.SX] | None = None,
     ) -> tuple[list[ca.SX], list[ca.SX]]:
         """:meth:`rows` (the same expressions) and their Jacobian rows ``(1, n_x)``, given
         ``point_jacobian(frame_id, a (1, 3), P (3, 1))`` = ``a dP/dx`` for a point ``P`` fixed on that frame
-        (:meth:`~p2popt.problems.motion.FrameMotion.point`).
+        (:meth:`~p2popt.problems.motion.FrameMotion.point`); with face rows also ``face_vector`` (as in
+        :meth:`rows`) and ``direction_jacobian(frame_id, a (1, 3), n (3, 1))`` = ``a dn/dx`` for a direction
+        ``n`` fixed on that frame (:meth:`~p2popt.problems.motion.FrameMotion.direction`): a face row
+        ``N^T (u - o) - d`` changes by ``(u - o)^T dN/dx - N^T do/dx``.
         """
         shapes = self.hand.shapes
         rows, jac = [], []
@@ -111,6 +159,21 @@ class WitnessRows:
             pa, pb = world_point(fa, va), world_point(fb, vb)
             rows.append(ca.dot(nrm, pa - pb) * self.unit)
             jac.append(point_jacobian(fa, self.unit * nrm.T, pa) - point_jacobian(fb, self.unit * nrm.T, pb))
+        if self.faces:
+            if face_vector is None or direction_jacobian is None:
+                raise ValueError("face rows need face_vector and direction_jacobian")
+            n_plain = len(self.plain)
+            for i, _, cols in self.faces:
+                fid = shapes[i].frame_id
+                origin = world_point(fid, ca.DM.zeros(3))
+                for c in cols:
+                    u, m, d = P_plain[0:3, n_plain + c], P_plain[3:6, n_plain + c], P_plain[6, n_plain + c]
+                    N = face_vector(fid, m)
+                    rows.append((ca.dot(N, u - origin) - d) * self.unit)
+                    jac.append(
+                        direction_jacobian(fid, self.unit * (u - origin).T, N)
+                        - point_jacobian(fid, self.unit * N.T, origin)
+                    )
         return rows, jac
 
     def fill(
@@ -134,7 +197,7 @@ class WitnessRows:
             ``(plain (7, n_plain), self (9, n_self), lower bounds (n_rows,))``.
         """
         n_plain = len(self.plain)
-        plain = np.zeros((7, max(n_plain, 1)))
+        plain = np.zeros((7, max(n_plain + self.n_face, 1)))
         selfv = np.zeros((9, max(len(self.pairs), 1)))
         lb = np.full(self.n_rows, -np.inf)
         margins = getattr(bound, "margins", None)  # margin_bound's (object, table, self): no call per witness
@@ -174,6 +237,8 @@ class WitnessRows:
                 o_point.append(w.p_other)
             rows.append(c)
             bounds.append(bound(w) if margins is None else margins[0 if other != TABLE else 1])
+        if self.faces:
+            self._fill_faces(frames, activation, bound, plain, lb)
         if not rows:
             return plain, selfv, lb
         # link-local points v = R^T (p - t) of the frames' world poses (R, t), every point at once:
@@ -201,6 +266,46 @@ class WitnessRows:
             selfv[6:9, s_col] = nrm.T
         lb[rows] = bounds
         return plain, selfv, lb
+
+
+    def _fill_faces(
+        self, frames: Sequence[np.ndarray], activation: float, bound: Callable[[Witness], float], plain: np.ndarray,
+        lb: np.ndarray,
+    ) -> None:
+        """The face rows' columns and lower bounds (module docstring): the ``K`` vertices of the piece with the
+        smallest face gap, those within ``activation``, each with its farthest-outside face and the bound of the
+        object's witnesses.
+        """
+        n_plain, n_self = len(self.plain), len(self.pairs)
+        margins = getattr(bound, "margins", None)
+        shapes = self.hand.shapes
+        for i, j, cols in self.faces:
+            sh = shapes[i]
+            F = frames[sh.frame_id]
+            S = F @ sh.link_T_shape
+            half = 0.5 * np.asarray(sh.size, dtype=float)
+            V = self.world._piece_vertices[j]
+            loc = (V - S[:3, 3]) @ S[:3, :3]  # (n, 3) in the box frame
+            gaps6 = np.concatenate([loc - half, -loc - half], axis=1)  # outside each of the 6 face planes
+            face = np.argmax(gaps6, axis=1)
+            gap = gaps6[np.arange(len(V)), face]
+            order = np.argsort(gap, kind="stable")[: len(cols)]
+            Rls, tls = sh.link_T_shape[:3, :3], sh.link_T_shape[:3, 3]
+            for c, n in zip(cols, order, strict=False):
+                if gap[n] > activation:
+                    break
+                axis, sign = int(face[n]) % 3, (1.0 if face[n] < 3 else -1.0)
+                m = sign * Rls[:, axis]  # the face's outward normal in the link frame
+                col = n_plain + c
+                plain[0:3, col] = V[n]
+                plain[3:6, col] = m
+                plain[6, col] = float(m @ tls) + half[axis]
+                other = f"object:{j}"
+                if margins is not None:
+                    lb[n_plain + n_self + c] = margins[0]
+                else:
+                    normal = -(F[:3, :3] @ m)
+                    lb[n_plain + n_self + c] = bound(Witness(i, other, float(gap[n]), V[n], V[n], normal))
 
 
 def margin_bound(object_margin: float, table_margin: float, self_margin: float) -> Callable[[Witness], float]:
