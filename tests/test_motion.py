@@ -44,12 +44,20 @@ def test_the_smooth_distances_closed_form_jacobian_is_automatic_differentiations
             assert _relative_error(got[2], ref[2]) < 1e-10
 
 
-@pytest.mark.parametrize("obj", ["cube-40mm", pytest.param("sphere-60mm", marks=pytest.mark.slow)])
-def test_the_power_nlps_derivatives_are_automatic_differentiations_with_fewer_operations(obj: str) -> None:
+@pytest.mark.parametrize(
+    ("obj", "face_rows"),
+    [("cube-40mm", 0), ("cube-40mm", 8), pytest.param("sphere-60mm", 0, marks=pytest.mark.slow)],
+)
+def test_the_power_nlps_derivatives_are_automatic_differentiations_with_fewer_operations(
+    obj: str, face_rows: int
+) -> None:
     """The power NLP's given ``grad_f``, ``jac_g`` and ``jac_residual`` (the chain rule through the frames'
-    motion) equal CasADi's AD of its ``f``, ``g`` and ``residual`` to round-off at random configurations,
-    wrist rotations and parameters, and the SQP's derivative function is less than half as large."""
-    problem = PowerGraspProblem(load_hand("allegro"), load_object(obj), PowerSettings(derivatives="chain"))
+    motion; with the palm's face rows too) equal CasADi's AD of its ``f``, ``g`` and ``residual`` to round-off
+    at random configurations, wrist rotations and parameters, and the SQP's derivative function is less than
+    half as large."""
+    settings = PowerSettings(derivatives="chain", palm_face_rows=face_rows)
+    problem = PowerGraspProblem(load_hand("allegro"), load_object(obj), settings)
+    assert problem.witness_rows.n_face == face_rows
     nlp, solver = problem.nlp, problem.solver
     x, p = nlp.x, nlp.p
     given = nlp.derivatives

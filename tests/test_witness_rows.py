@@ -192,12 +192,13 @@ def test_power_palm_face_rows_are_the_vertex_face_gaps(hands):
     that configuration, are the gaps of the object's vertices nearest the palm box outside its face planes (each
     vertex's largest ``|y_k| - h_k`` in the box frame), computed here from Pinocchio's frame pose, and every such
     gap is at most the vertex's exact distance to the box (a lower bound: the rows keep the box off them)."""
-    from p2popt.problems.power import PowerGraspProblem
+    from p2popt.problems.power import PowerGraspProblem, PowerSettings
 
     hand, obj = hands("allegro"), load_object("cube-40mm")
-    pb = PowerGraspProblem(hand, obj)
-    k = pb.settings.palm_face_rows
-    assert k > 0 and pb.witness_rows.n_face == k * len(obj.pieces)
+    k = 8
+    pb = PowerGraspProblem(hand, obj, PowerSettings(palm_face_rows=k))
+    assert pb.witness_rows.n_face == k * len(obj.pieces)
+    assert PowerGraspProblem(hand, obj).witness_rows.n_face == 0  # the default: the palm's nearest point only
     g_fn = ca.Function("g", [pb.nlp.x, pb.nlp.p], [pb.nlp.g])
     (palm,) = hand.shapes_of(["palm"])
     sh = hand.shapes[palm]

@@ -141,7 +141,8 @@ class PowerSettings:
             instead of 156 on seeds 4-7 (0.1 rad: fewer on the cylinder, the wrap needs the range).
         palm_face_rows: rows per object piece of the piece's vertices nearest the palm box's faces against
             those face planes, turning with the palm (:class:`~p2popt.problems.witness.WitnessRows`' face
-            rows); 0: the palm's nearest point only.
+            rows); 0 (default): the palm's nearest point only. 8 halves the rejected rounds (11-13 % less CPU
+            per start) but more cylinder grasps fail the squeeze (docs/throughput.md, "the palm's face rows").
         solver: NLP solver options (:data:`POWER_SOLVER`).
         derivatives: how the SQP's first derivatives are formed: ``ad`` (CasADi's automatic
             differentiation over the variables) or ``chain`` (the chain rule through the frames' motion,
@@ -171,7 +172,7 @@ class PowerSettings:
     closing: str = "aimed"
     snap: float = 5e-3
     joint_margin: float = 0.05
-    palm_face_rows: int = 8
+    palm_face_rows: int = 0
     solver: SolverOptions = POWER_SOLVER
     derivatives: str = "ad"
     trust: TrustRegion = TrustRegion(translation=8e-3, rotation=0.15, joint=0.3)
