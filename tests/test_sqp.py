@@ -284,6 +284,23 @@ def test_pinned_variable_multiplier_after_an_elastic_step():
     assert abs(outs[0].lam_x[1]) > 0.1
 
 
+def test_elastic_limit_ends_a_call_whose_linearisations_stay_inconsistent():
+    """``elastic_limit``: rows ``x0 >= 1`` and ``x0 <= -1`` are inconsistent at every iterate, so every step is
+    elastic; the call ends after that many iterations as ``Inconsistent_Linearization`` (not a success),
+    without the limit at ``max_iter``; a consistent problem is not affected (the same iterates)."""
+    x = ca.SX.sym("x", 2)
+    nlp = {"x": x, "f": ca.sumsqr(x - ca.DM([0.3, -0.2])), "g": ca.vertcat(x[0], x[0])}
+    bad = dict(x0=[0.0, 0.0], lbg=[1.0, -np.inf], ubg=[np.inf, -1.0])
+    limited = SqpSolver(nlp, SqpSettings(max_iter=20, elastic_limit=2)).solve(**bad)
+    free = SqpSolver(nlp, SqpSettings(max_iter=20)).solve(**bad)
+    assert (limited.status, limited.iterations, limited.success) == ("Inconsistent_Linearization", 2, False)
+    assert free.status == "Maximum_Iterations_Exceeded" and free.iterations == 20
+    good = dict(x0=[0.0, 0.0], lbg=[0.5, -np.inf], ubg=[np.inf, 1.0])
+    a = SqpSolver(nlp, SqpSettings(max_iter=20, elastic_limit=2)).solve(**good)
+    b = SqpSolver(nlp, SqpSettings(max_iter=20)).solve(**good)
+    assert a.success and a.status == b.status and a.iterations == b.iterations and np.array_equal(a.x, b.x)
+
+
 def test_compiled_function_bad_cache_warns_and_a_broken_copy_is_rebuilt(tmp_path):
     """A cache folder that cannot be made, and a cached library that does not load (a truncated
     write), give one-line warnings and the virtual machine (``None``); with ``build`` the broken copy

@@ -107,6 +107,11 @@ class _State:
     tracked: tuple[TrackedPoint, ...]
 
 
+#: Elastic SQP iterations in a row that end an approach round (its witness rows are refreshed and the
+#: squeeze ends re-aimed before the next): the linearised rows were inconsistent at every one of them.
+ELASTIC_LIMIT = 2
+
+
 def _approach_solver(nlp: NLP, options: SolverOptions) -> NLPSolver:
     """The approach NLP's solver: IPOPT as the options say, or the SQP as the options say (the default's
     Gauss-Newton model made positive definite by a diagonal shift,
@@ -118,7 +123,8 @@ def _approach_solver(nlp: NLP, options: SolverOptions) -> NLPSolver:
         return make_solver(nlp, options)
     from p2popt.problems.sqp import SqpSolver, sqp_settings
 
-    settings = replace(sqp_settings(options, nlp.row_unit), eliminate_fixed=True, warm_qp=True)
+    settings = replace(sqp_settings(options, nlp.row_unit), eliminate_fixed=True, warm_qp=True,
+                       elastic_limit=ELASTIC_LIMIT)
     return SqpSolver(nlp, settings)
 
 

@@ -133,6 +133,10 @@ class SqpSettings:
             their bound multipliers from stationarity): a smaller QP when knots are pinned.
         warm_qp: start each DAQP solve from the previous QP's active set of the same kind (plain or
             elastic) within one call (DAQP's ``dual_start``).
+        elastic_limit: end the call (status ``Inconsistent_Linearization``, not a success) after this
+            many iterations in a row whose linearised rows were inconsistent (elastic steps, taken), at
+            the next iterate once its tests have run: for a caller that linearises some rows itself
+            between calls (witness rows) and would rather do so again than crawl on stale ones (0: never).
         compile: the derivative function through a C-compiled copy (:func:`compiled_function`):
             ``no`` (CasADi's virtual machine), ``cached`` (a copy already in the disk cache, else
             the virtual machine) or ``yes`` (compile it when the cache has none; seconds, once
@@ -159,6 +163,7 @@ class SqpSettings:
     projection: str = "eigen"
     eliminate_fixed: bool = False
     warm_qp: bool = False
+    elastic_limit: int = 0
     compile: str = "no"
 
     def __post_init__(self) -> None:
@@ -749,6 +754,7 @@ class SqpSolver:
 
         nu = 1.0
         stalled, crawling, it, status, kkt = 0, 0, 0, "Maximum_Iterations_Exceeded", None
+        elastic_run = 0  # iterations in a row with an elastic step
         try:
             merit, fresh = None, False  # fresh: the derivative buffers hold the values at x
             ft, gtr, viol_rows_t, viol_t = 0.0, zero_g, zero_g, 0.0  # a trial's f, g and violation
@@ -794,6 +800,9 @@ class SqpSolver:
                         break
                 if it >= s.max_iter:
                     break
+                if s.elastic_limit and elastic_run >= s.elastic_limit:  # the last steps were elastic
+                    status = "Inconsistent_Linearization"
+                    break
                 # ---- QP subproblem with the convexified Lagrangian Hessian
                 if self.gauss_newton:
                     J = hess_out.copy()  # C-ordered, as the product below has always been formed
@@ -829,6 +838,7 @@ class SqpSolver:
                     qp, Hs, grad_f if D is None or qp is not None else grad_f * D, Cs, r, lo, hi, blo, bhi, D,
                     bounds, warm, "plain",
                 )  # fmt: skip
+                elastic_run = 0 if solved else elastic_run + 1
                 if not solved:
                     # inconsistent linearisation: a row that d = 0 violates is relaxed to the part
                     # between d = 0 and its bound, with the L1 penalty of its violation as a linear
