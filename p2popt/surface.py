@@ -168,10 +168,11 @@ def select_planes(
         ``A (count, 3)``, ``b (count,)``.
     """
     best, best_val = 0, np.inf
-    for j, (A, b) in enumerate(planes):
-        v = float(np.max(A @ x - b))
-        if v < best_val:
-            best, best_val = j, v
+    if len(planes) > 1:  # one piece (a convex object): it is the nearest
+        for j, (A, b) in enumerate(planes):
+            v = float(np.max(A @ x - b))
+            if v < best_val:
+                best, best_val = j, v
     A, b = planes[best]
     d = A @ x - b
     order = np.argsort(-d)[:count]

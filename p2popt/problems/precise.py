@@ -287,6 +287,7 @@ class PreciseGraspProblem:
         self._params, self._terms_f, self.nlp, self.solver, self.n_slots, self.n_contacts = built
         self.nx = self.nlp.n_x
         self.np = self._params.size
+        self._pad_layouts: dict[tuple[tuple[int, ...], tuple[int, ...]], _PadLayout] = {}
         lower, upper = hand.lower[self.var_idx], hand.upper[self.var_idx]
         c = self.origin
         reach = 0.5
@@ -403,11 +404,9 @@ class PreciseGraspProblem:
     # ------------------------------------------------------------------ solving
     def _params_at(self, state: _State, guess: StartGuess, frames: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         """Parameter vector and witness lower bounds [m] at a state (the world must be at ``frames``)."""
-        s, hand = self.settings, self.hand
-        pads = np.vstack([hand.thumb.pads[list(guess.pads_thumb)], hand.index.pads[list(guess.pads_index)]]).T
-        padn = np.vstack(
-            [hand.thumb.pad_normals[list(guess.pads_thumb)], hand.index.pad_normals[list(guess.pads_index)]]
-        ).T
+        s = self.settings
+        layout = self._pad_layout(guess)
+        pads, padn = layout.pads, layout.normals
         values = {
             "R0": state.R0,
             "q_base": self.q_base,
@@ -418,14 +417,34 @@ class PreciseGraspProblem:
             "pads": pads,
             "pad_normals": padn,
         }
-        for k in range(pads.shape[1]):
-            fid = hand.thumb.tip_frame_id if k < len(guess.pads_thumb) else hand.index.tip_frame_id
+        for k, fid in enumerate(layout.frame_ids):
             xk = frames[fid][:3, :3] @ pads[:, k] + frames[fid][:3, 3]
             values[f"A{k}"], values[f"b{k}"] = select_planes(self.planes, xk, self.n_planes)
         m = s.margins
         bound = margin_bound(m.object, m.table, m.self_collision)
         values["slots"], values["self"], lb = self.witness_rows.fill(frames, m.activation, bound)
         return self._params.pack(values), lb
+
+    def _pad_layout(self, guess: StartGuess) -> _PadLayout:
+        """The pad arrays of a start's pad choice (:class:`_PadLayout`), made once per choice."""
+        key = (guess.pads_thumb, guess.pads_index)
+        layout = self._pad_layouts.get(key)
+        if layout is None:
+            hand = self.hand
+            thumb, index = hand.thumb.pads[list(key[0])], hand.index.pads[list(key[1])]
+            layout = _PadLayout(
+                pads=np.vstack([thumb, index]).T,
+                normals=np.vstack(
+                    [hand.thumb.pad_normals[list(key[0])], hand.index.pad_normals[list(key[1])]]
+                ).T,
+                frame_ids=(hand.thumb.tip_frame_id,) * len(key[0]) + (hand.index.tip_frame_id,) * len(key[1]),
+                thumb=thumb,
+                index=index,
+            )
+            for a in (layout.pads, layout.normals, thumb, index):
+                a.setflags(write=False)
+            self._pad_layouts[key] = layout
+        return layout
 
     def _frames(self, state: _State) -> list[np.ndarray | None]:
         """World poses ``(4, 4)`` at a state of the model frames the rounds read (the hand shapes' and the
@@ -527,6 +546,25 @@ class PreciseGraspProblem:
         return msg
 
 
+@dataclass(frozen=True, eq=False)
+class _PadLayout:
+    """The arrays of one pad choice (the thumb's and the index's pads of a start), read-only.
+
+    Attributes:
+        pads: ``(3, n)`` pad points in their tip frames [m], the thumb's first (the NLP's ``pads`` block).
+        normals: ``(3, n)`` their outward pad normals in the tip frames (the ``pad_normals`` block).
+        frame_ids: each pad's tip frame (model frame index).
+        thumb: ``(n_thumb, 3)`` the thumb's pad points in its tip frame [m].
+        index: ``(n_index, 3)`` the index's pad points in its tip frame [m].
+    """
+
+    pads: np.ndarray
+    normals: np.ndarray
+    frame_ids: tuple[int, ...]
+    thumb: np.ndarray
+    index: np.ndarray
+
+
 class _Hooks:
     """The round loop's hooks (:func:`~p2popt.problems.rounds.run_rounds`) of one start of ``problem``
     from ``guess``.
@@ -607,14 +645,10 @@ def _evaluate(
     hand, obj, mu = problem.hand, problem.obj, problem.settings.mu
     if frames is None:
         frames = hand.frame_poses(world_T_wrist, q)  # one forward kinematics for all checks
-
-    def pads(finger: str, which: tuple[int, ...]) -> np.ndarray:
-        f = hand.fingers[finger]
-        T = frames[f.tip_frame_id]
-        return f.pads[list(which)] @ T[:3, :3].T + T[:3, 3]
-
-    pts_t = pads("thumb", guess.pads_thumb)
-    pts_i = pads("index", guess.pads_index)
+    layout = problem._pad_layout(guess)
+    Tt, Ti = frames[hand.thumb.tip_frame_id], frames[hand.index.tip_frame_id]
+    pts_t = layout.thumb @ Tt[:3, :3].T + Tt[:3, 3]  # the pads in the world
+    pts_i = layout.index @ Ti[:3, :3].T + Ti[:3, 3]
     pts = np.vstack([pts_t, pts_i])
     _, sd, n_out = obj.closest(pts)
     n_in = -np.asarray(n_out)
@@ -633,7 +667,8 @@ def _evaluate(
         for j in range(len(pts))
     )
     cone = float(np.arctan(mu))
-    off_surface = float(np.max(np.abs(sd))) > tol.CONTACT_DISTANCE_MAX
+    max_distance = float(np.max(np.abs(sd)))
+    off_surface = max_distance > tol.CONTACT_DISTANCE_MAX
     skip = lazy and (off_surface or max(a_t, a_i) > cone)
     if skip:
         pen = {"object": np.nan, "table": np.nan, "self": np.nan}
@@ -643,7 +678,7 @@ def _evaluate(
     metrics = GraspMetrics(
         e_precise=e,
         wrench_residual=wr,
-        max_contact_distance=float(np.max(np.abs(sd))),
+        max_contact_distance=max_distance,
         penetration_object=pen["object"],
         penetration_table=pen["table"],
         penetration_self=pen["self"],
