@@ -453,30 +453,42 @@ def _min_grip(A: np.ndarray, D: np.ndarray, b: np.ndarray, s: float, mdl: _Model
     primal infeasible at points HiGHS and a direct check show feasible, so the design is an LP.)
     """
     nv = A.shape[1]
-    k = nv // 4
+    na = len(A)
+    frame, c, lb, ub = _grip_lp(na, nv, float(torsion))
+    A_ub = frame.copy()  # [[A, 0], [I, -I], [-I, -I]]
+    A_ub[:na, :nv] = A
+    b_ub = np.concatenate([b - s * D, np.zeros(2 * nv)])
+    E = np.vstack([mdl.G, mdl.tor_eq]) if len(mdl.tor_eq) else mdl.G
+    A_eq = np.hstack([E, np.zeros((len(E), nv))])
+    x = _highs_lp(c, A_ub, b_ub, A_eq, lb, ub)
+    if x is None or nv // 4 == 0:
+        return None
+    return np.asarray(x[:nv], dtype=float)
+
+
+@functools.lru_cache(maxsize=32)
+def _grip_lp(na: int, nv: int, torsion: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The parts of :func:`_min_grip`'s LP that depend only on its size, made once per size (read-only): the
+    inequality matrix ``(na + 2 nv, 2 nv)`` with the rows ``|y_j| <= u_j`` (``[[0, 0], [I, -I], [-I, -I]]``;
+    the first ``na`` rows take ``A``), the costs ``(2 nv,)`` (1 per normal force, 0.01 per tangential and
+    ``0.01 / torsion`` per torsional magnitude ``u_j``) and the bounds ``(2 nv,)`` (``y`` free, ``u >= 0``).
+    """
     w = np.zeros(nv)
     w[0::4] = 1.0
     pen = np.zeros(nv)
     pen[1::4] = pen[2::4] = 0.01
     pen[3::4] = 0.01 / torsion if torsion > 0 else 0.0
-    # |y_j| <= u_j for the penalised components
-    na = len(A)
-    A_ub = np.zeros((na + 2 * nv, 2 * nv))  # [[A, 0], [I, -I], [-I, -I]]
-    A_ub[:na, :nv] = A
+    frame = np.zeros((na + 2 * nv, 2 * nv))
     diag = np.arange(nv)
-    A_ub[na + diag, diag] = 1.0
-    A_ub[na + diag, nv + diag] = -1.0
-    A_ub[na + nv + diag, diag] = -1.0
-    A_ub[na + nv + diag, nv + diag] = -1.0
-    b_ub = np.concatenate([b - s * D, np.zeros(2 * nv)])
-    E = np.vstack([mdl.G, mdl.tor_eq]) if len(mdl.tor_eq) else mdl.G
-    A_eq = np.hstack([E, np.zeros((len(E), nv))])
-    c = np.concatenate([w, pen])
+    frame[na + diag, diag] = 1.0
+    frame[na + diag, nv + diag] = -1.0
+    frame[na + nv + diag, diag] = -1.0
+    frame[na + nv + diag, nv + diag] = -1.0
     lb = np.concatenate([np.full(nv, -np.inf), np.zeros(nv)])
-    x = _highs_lp(c, A_ub, b_ub, A_eq, lb, np.full(2 * nv, np.inf))
-    if x is None or k == 0:
-        return None
-    return np.asarray(x[:nv], dtype=float)
+    parts = (frame, np.concatenate([w, pen]), lb, np.full(2 * nv, np.inf))
+    for a in parts:
+        a.setflags(write=False)
+    return parts
 
 
 #: The HiGHS instance the LPs of one squeeze (or of every grasp of one :func:`attach_squeeze`) share,
@@ -567,12 +579,13 @@ def _highs_lp(
     x = np.array(sol.col_value, dtype=float)
     act = np.array(sol.row_value, dtype=float)
     tol = math.sqrt(1e-9) * 10
-    fun = highs.getInfo().objective_function_value
-    if np.isnan(x).any() or np.isnan(act).any() or math.isnan(fun):
+    if math.isnan(highs.getInfo().objective_function_value):
         return None
-    if np.any(x < lb - tol) or np.any(x > ub + tol):
+    # linprog's checks (no NaN; bounds, slacks and equality residuals within tol) as comparisons that hold:
+    # a NaN fails each of them, so this rejects exactly the points those checks reject
+    if not ((x >= lb - tol).all() and (x <= ub + tol).all()):
         return None
-    if np.any(rhs[:n_ub] - act[:n_ub] < -tol) or np.any(np.abs(act[n_ub:]) > tol):
+    if not ((rhs[:n_ub] - act[:n_ub] >= -tol).all() and (np.abs(act[n_ub:]) <= tol).all()):
         return None
     return x
 

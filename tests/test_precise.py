@@ -144,10 +144,11 @@ def test_gripper_with_pads_across_the_wrist_origin():
 
 def test_lazy_round_check_gives_the_same_verdicts(hands):
     """The rounds' check skips FCL only where the contact checks already fail: the verdict, the
-    reasons besides penetration and E_precise equal the full check's, and every returned grasp
-    carries the full record (:func:`evaluate_grasp` on its configuration).
+    reasons besides penetration and E_precise equal the full check's; the record it leaves out (wrench
+    residual, normals' angle, contacts) is made for the round kept and is the full check's, and every
+    returned grasp carries the full record (:func:`evaluate_grasp` on its configuration).
     """
-    from p2popt.problems.precise import _evaluate, evaluate_grasp
+    from p2popt.problems.precise import _completed, _evaluate, evaluate_grasp
 
     hand = hands("xhand")
     problem = PreciseGraspProblem(hand, load_object("m4-nut"))
@@ -167,13 +168,18 @@ def test_lazy_round_check_gives_the_same_verdicts(hands):
             q = np.array(g.q) + rng.normal(scale=30 * scale, size=len(g.q))
             a, b = _evaluate(problem, T, q, guess, lazy=True), evaluate_grasp(problem, T, q, guess)
             assert a.valid == b.valid and a.metrics.e_precise == b.metrics.e_precise
-            assert a.contacts == b.contacts
+            assert a.contacts == () and np.isnan(a.metrics.wrench_residual) and np.isnan(a.metrics.normals_angle)
+            c = _completed(problem, a)
+            assert c.contacts == b.contacts and len(b.contacts) == 2
+            assert c.metrics.wrench_residual == b.metrics.wrench_residual
+            assert c.metrics.normals_angle == b.metrics.normals_angle
             if a.figures.get("penetration") == "skipped":
                 skipped += 1
                 assert not b.valid and np.isnan(a.metrics.penetration_object)
                 assert a.reasons == tuple(r for r in b.reasons if "penetration" not in r)
+                assert c.figures == {"penetration": "skipped"}
             else:
-                assert a.metrics == b.metrics and a.reasons == b.reasons
+                assert c.metrics == b.metrics and c.reasons == b.reasons and c.figures == b.figures == {}
     assert skipped > 0
 
 

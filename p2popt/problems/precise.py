@@ -490,6 +490,8 @@ class PreciseGraspProblem:
         ev = out.evaluation
         if ev.figures.get("penetration") == "skipped":
             ev = _evaluate(self, T, q_full, guess, self._frames(out.state))
+        else:  # the round's check, its record made
+            ev = _completed(self, ev)
         return Grasp(
             start=start,
             valid=ev.valid,
@@ -637,10 +639,14 @@ def _evaluate(
     frames: list[np.ndarray] | None = None,
     lazy: bool = False,
 ) -> Evaluation:
-    """:func:`evaluate_grasp` with the frame poses of ``(world_T_wrist, q)`` when known; ``lazy``
-    leaves out the FCL penetration queries when the contact-distance or antipodal check already
-    fails (the verdict is then invalid either way and ``E_precise`` is unaffected): such a record
-    has NaN penetrations, no penetration reasons and ``figures["penetration"] == "skipped"``.
+    """:func:`evaluate_grasp` with the frame poses of ``(world_T_wrist, q)`` when known.
+
+    ``lazy`` (a round's check) leaves out what the verdict, the rank (``E_precise``) and the stop rules do
+    not read: the FCL penetration queries when the contact-distance or antipodal check already fails (the
+    verdict is then invalid either way; such a record has NaN penetrations, no penetration reasons and
+    ``figures["penetration"] == "skipped"``), and, of every round, the wrench residual, the normals' angle
+    and the contact records (NaN and empty; :func:`_completed` makes them for the round kept, from the same
+    arrays, so its record is the full check's).
     """
     hand, obj, mu = problem.hand, problem.obj, problem.settings.mu
     if frames is None:
@@ -654,18 +660,12 @@ def _evaluate(
     n_in = -np.asarray(n_out)
     k = len(pts_t)
     e = e_precise(pts, n_in, problem.origin)
-    wr = wrench_residual(pts, n_in, problem.origin)
     if len(pts) == 2:  # one contact per finger: the means are the rows themselves, bit for bit (x / 1 = x)
         nt, ni, mt, mi = n_in[0], n_in[1], pts[0], pts[1]
     else:
         nt, ni, mt, mi = n_in[:k].mean(axis=0), n_in[k:].mean(axis=0), pts_t.mean(axis=0), pts_i.mean(axis=0)
     a_t, a_i = antipodal_angles(mt, nt, mi, ni)
-    pad_ids = guess.pads_thumb + guess.pads_index
-    pts_l, n_l, sd_l = pts.tolist(), n_in.tolist(), sd.tolist()  # Python floats, the same values
-    contacts = tuple(
-        Contact("thumb" if j < k else "index", int(pad_ids[j]), tuple(pts_l[j]), tuple(n_l[j]), sd_l[j])
-        for j in range(len(pts))
-    )
+    pending = _Pending(pts, n_in, sd, nt, ni, k, guess.pads_thumb + guess.pads_index)
     cone = float(np.arctan(mu))
     max_distance = float(np.max(np.abs(sd)))
     off_surface = max_distance > tol.CONTACT_DISTANCE_MAX
@@ -677,14 +677,14 @@ def _evaluate(
         pen = problem.check_world.penetration()
     metrics = GraspMetrics(
         e_precise=e,
-        wrench_residual=wr,
+        wrench_residual=np.nan,
         max_contact_distance=max_distance,
         penetration_object=pen["object"],
         penetration_table=pen["table"],
         penetration_self=pen["self"],
         antipodal_angle_thumb=a_t,
         antipodal_angle_index=a_i,
-        normals_angle=normals_angle(nt, ni),
+        normals_angle=np.nan,
     )
     reasons = []
     lim = tol.PENETRATION_MAX
@@ -699,7 +699,53 @@ def _evaluate(
     if max(a_t, a_i) > cone:
         reasons.append(f"not antipodal ({np.degrees(max(a_t, a_i)):.1f} deg > {np.degrees(cone):.1f} deg)")
     figures = {"penetration": "skipped"} if skip else {}
-    return Evaluation(not reasons, tuple(reasons), contacts, metrics, figures)
+    ev = Evaluation(not reasons, tuple(reasons), (), metrics, figures)
+    if lazy:
+        return replace(ev, figures={**figures, _PENDING: pending})
+    return _completed(problem, ev, pending)
+
+
+#: The key of a round check's figures (:func:`_evaluate` with ``lazy``) that holds what its record needs.
+_PENDING = "pending record"
+
+
+@dataclass(frozen=True, eq=False)
+class _Pending:
+    """What a check's record is made from (:func:`_completed`): the pads' world points ``(k, 3)`` [m], the
+    inward normals ``(k, 3)`` and signed distances ``(k,)`` [m] at their closest mesh points, the mean inward
+    normals of the thumb's and the index's contacts ``(3,)``, the thumb's contact count and every contact's pad.
+    """
+
+    points: np.ndarray
+    normals: np.ndarray
+    distances: np.ndarray
+    thumb_normal: np.ndarray
+    index_normal: np.ndarray
+    n_thumb: int
+    pad_ids: tuple[int, ...]
+
+
+def _completed(problem: PreciseGraspProblem, ev: Evaluation, pending: _Pending | None = None) -> Evaluation:
+    """The check ``ev`` with its record made (the wrench residual, the normals' angle, the contacts) from
+    ``pending`` (default: the one a round check keeps in its figures); a check without one is returned as is.
+    """
+    if pending is None:
+        pending = ev.figures.get(_PENDING)
+        if pending is None:
+            return ev
+    pts, n_in, k, pad_ids = pending.points, pending.normals, pending.n_thumb, pending.pad_ids
+    pts_l, n_l, sd_l = pts.tolist(), n_in.tolist(), pending.distances.tolist()  # Python floats, the same values
+    contacts = tuple(
+        Contact("thumb" if j < k else "index", int(pad_ids[j]), tuple(pts_l[j]), tuple(n_l[j]), sd_l[j])
+        for j in range(len(pts))
+    )
+    metrics = replace(
+        ev.metrics,
+        wrench_residual=wrench_residual(pts, n_in, problem.origin),
+        normals_angle=normals_angle(pending.thumb_normal, pending.index_normal),
+    )
+    figures = {key: v for key, v in ev.figures.items() if key != _PENDING}
+    return replace(ev, contacts=contacts, metrics=metrics, figures=figures)
 
 
 def solve_precise(
