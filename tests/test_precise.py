@@ -144,10 +144,11 @@ def test_gripper_with_pads_across_the_wrist_origin():
 
 def test_lazy_round_check_gives_the_same_verdicts(hands):
     """The rounds' check skips FCL only where the contact checks already fail: the verdict, the
-    reasons besides penetration and E_precise equal the full check's, and every returned grasp
-    carries the full record (:func:`evaluate_grasp` on its configuration).
+    reasons besides penetration and E_precise equal the full check's; the record it leaves out (wrench
+    residual, normals' angle, contacts) is made for the round kept and is the full check's, and every
+    returned grasp carries the full record (:func:`evaluate_grasp` on its configuration).
     """
-    from p2popt.problems.precise import _evaluate, evaluate_grasp
+    from p2popt.problems.precise import _completed, _evaluate, evaluate_grasp
 
     hand = hands("xhand")
     problem = PreciseGraspProblem(hand, load_object("m4-nut"))
@@ -167,13 +168,18 @@ def test_lazy_round_check_gives_the_same_verdicts(hands):
             q = np.array(g.q) + rng.normal(scale=30 * scale, size=len(g.q))
             a, b = _evaluate(problem, T, q, guess, lazy=True), evaluate_grasp(problem, T, q, guess)
             assert a.valid == b.valid and a.metrics.e_precise == b.metrics.e_precise
-            assert a.contacts == b.contacts
+            assert a.contacts == () and np.isnan(a.metrics.wrench_residual) and np.isnan(a.metrics.normals_angle)
+            c = _completed(problem, a)
+            assert c.contacts == b.contacts and len(b.contacts) == 2
+            assert c.metrics.wrench_residual == b.metrics.wrench_residual
+            assert c.metrics.normals_angle == b.metrics.normals_angle
             if a.figures.get("penetration") == "skipped":
                 skipped += 1
                 assert not b.valid and np.isnan(a.metrics.penetration_object)
                 assert a.reasons == tuple(r for r in b.reasons if "penetration" not in r)
+                assert c.figures == {"penetration": "skipped"}
             else:
-                assert a.metrics == b.metrics and a.reasons == b.reasons
+                assert c.metrics == b.metrics and c.reasons == b.reasons and c.figures == b.figures == {}
     assert skipped > 0
 
 
@@ -329,6 +335,25 @@ def test_starts_on_faces_longer_than_the_tip_use_the_flush_pads(hands):
     assert seen == {True, False}
     nut = _pinch_starts(hand, load_object("m4-nut"), True)
     assert all(nut.guess(k, 0).pads_thumb == (0,) for k in range(8))
+
+
+def test_a_pinch_axis_the_hand_cannot_open_across_is_drawn_again(hands):
+    """The 180 mm asparagus is longer than the XHand opens (169 mm): starts whose first drawn pinch axis runs
+    along it (their first draw, remade here, is that wide) pinch it across instead, the aperture short of
+    the largest; the pen (140 mm) is pinched along its axis when drawn so."""
+    hand = hands("xhand")
+    asparagus = _pinch_starts(hand, load_object("asparagus"), True)
+    for seed, start in ((2, 3), (29, 4)):
+        u, _ = asparagus._sample_axis(np.random.default_rng([seed, start]))
+        proj = np.asarray(load_object("asparagus").mesh.vertices) @ u
+        assert np.ptp(proj) + asparagus.clearance > asparagus.max_aperture
+        g = asparagus.guess(start, seed)
+        pts = [hand.pad_points_world(g.world_T_wrist, g.q, f, [0])[0][0] for f in ("thumb", "index")]
+        assert np.linalg.norm(pts[1] - pts[0]) < 0.5 * asparagus.max_aperture
+    pen = _pinch_starts(hand, load_object("pen"), True)
+    g = pen.guess(1, 0)  # drawn along the axis (the end caps)
+    pts = [hand.pad_points_world(g.world_T_wrist, g.q, f, [0])[0][0] for f in ("thumb", "index")]
+    assert np.linalg.norm(pts[1] - pts[0]) > 0.14
 
 
 @pytest.mark.slow
