@@ -42,7 +42,8 @@ def grasp_map(points: np.ndarray, origin: np.ndarray | None = None) -> np.ndarra
 def e_precise(points: np.ndarray, normals_inward: np.ndarray, origin: np.ndarray | None = None) -> float:
     """``E_precise = ||G c||_2`` [-, mixes force (unitless) and torque (m) rows, as in the paper]."""
     c = np.asarray(normals_inward, dtype=float).reshape(-1)
-    return float(np.linalg.norm(grasp_map(points, origin) @ c))
+    v = grasp_map(points, origin) @ c
+    return math.sqrt(v.dot(v))  # what np.linalg.norm computes for a vector
 
 
 def wrench_residual(
@@ -73,7 +74,8 @@ def wrench_residual(
     b = np.zeros(7)
     b[6] = weight * k
     f, _ = nnls(A, b)
-    return float(np.linalg.norm(W @ f))
+    v = W @ f
+    return math.sqrt(v.dot(v))  # what np.linalg.norm computes for a vector
 
 
 def antipodal_angles(

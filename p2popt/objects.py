@@ -389,7 +389,7 @@ class GraspObject:
             BadInputError: ``points`` is not a finite (k, 3) array.
         """
         query = np.asarray(points, dtype=float)
-        if query.ndim != 2 or query.shape[1] != 3 or not np.all(np.isfinite(query)):
+        if query.ndim != 2 or query.shape[1] != 3 or not np.isfinite(query).all():
             raise BadInputError(f"closest() needs a finite (k, 3) array of points, got shape {query.shape}")
         if len(query) == 0:
             return np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3))
@@ -404,8 +404,8 @@ class GraspObject:
             # whose nearest point is on an edge or vertex, or within 1 um of the surface, take the
             # winding number (a closed, consistently oriented mesh) or else trimesh's ray test.
             inside = side < 0.0
-            unsure = np.any(bary <= 1e-6, axis=1) | (np.abs(side) <= 1e-6) | (not smooth.is_volume)
-            if np.any(unsure):
+            unsure = (bary <= 1e-6).any(axis=1) | (np.abs(side) <= 1e-6) | (not smooth.is_volume)
+            if unsure.any():
                 if smooth.is_volume:
                     inside[unsure] = winding_inside(self._mesh_triangles, query[unsure])
                 else:
@@ -431,7 +431,8 @@ class GraspObject:
     def _interpolated_normals(self, face_id: np.ndarray, bary: np.ndarray) -> np.ndarray:
         q = self._smooth_query
         n = np.einsum("ij,ijk->ik", bary, q.vertex_normals[q.faces[face_id]])
-        return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-15)
+        # sqrt(sum of squares) per row: what np.linalg.norm(n, axis=1) computes, without its wrapper
+        return n / np.maximum(np.sqrt(np.add.reduce(n * n, axis=1, keepdims=True)), 1e-15)
 
     def surface_normals(self, surface_points: np.ndarray, face_id: np.ndarray) -> np.ndarray:
         """Crease-aware interpolated outward normals ``(k, 3)`` at points on faces ``face_id``

@@ -58,6 +58,10 @@ __all__ = [
     "tip_width",
 ]
 
+#: ``np.eye(4)`` (read-only; copied where a pose is filled in).
+_EYE4 = np.eye(4)
+_EYE4.setflags(write=False)
+
 #: Pinch axes a start draws at most while the object is wider along the drawn one than the hand opens
 #: (the last one is kept when every draw is: the object is then too wide to pinch).
 AXIS_DRAWS = 8
@@ -344,7 +348,7 @@ class PinchStarts:
         dst = np.empty((3, 3))
         dst[:, 0], dst[:, 1] = u, v
         dst[:, 2] = (u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0])
-        T = np.eye(4)
+        T = _EYE4.copy()
         T[:3, :3] = dst @ src.T
         T[:3, 3] = centre - T[:3, :3] @ mid
         return T

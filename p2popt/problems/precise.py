@@ -462,7 +462,7 @@ class PreciseGraspProblem:
         """Wrist pose ``(4, 4)`` and full finger vector of a state."""
         q_full = self.q_base.copy()
         q_full[self.var_idx] = state.qv
-        T = np.eye(4)
+        T = _EYE4.copy()
         T[:3, :3], T[:3, 3] = state.R0, state.t
         return T, q_full
 
@@ -704,6 +704,10 @@ def _evaluate(
         return replace(ev, figures={**figures, _PENDING: pending})
     return _completed(problem, ev, pending)
 
+
+#: ``np.eye(4)`` (read-only; copied where a pose is filled in).
+_EYE4 = np.eye(4)
+_EYE4.setflags(write=False)
 
 #: The key of a round check's figures (:func:`_evaluate` with ``lazy``) that holds what its record needs.
 _PENDING = "pending record"
