@@ -262,11 +262,20 @@ def contact_jacobians(
         r = np.asarray(c.point, dtype=float) - data.oMf[fid].translation
         Jv[i] = J[:3] - _skew(r) @ J[3:]
         Jw[i] = J[3:]
-        mask = np.zeros(nq, dtype=bool)
-        mask[np.asarray(finger.q_indices, dtype=int)] = True
-        Jv[i][:, ~mask] = 0.0  # only the contact's own finger pushes it
-        Jw[i][:, ~mask] = 0.0
+        others = _other_joints(hand, c.finger)
+        Jv[i][:, others] = 0.0  # only the contact's own finger pushes it
+        Jw[i][:, others] = 0.0
     return Jv, Jw
+
+
+@functools.lru_cache(maxsize=64)
+def _other_joints(hand: Hand, finger: str) -> np.ndarray:
+    """``(nq_fingers,)`` bool, read-only: the finger joints not of ``finger`` (made once per hand and finger)."""
+    mask = np.zeros(hand.nq_fingers, dtype=bool)
+    mask[np.asarray(hand.fingers[finger].q_indices, dtype=int)] = True
+    others = ~mask
+    others.setflags(write=False)
+    return others
 
 
 @functools.lru_cache(maxsize=16)
@@ -579,7 +588,7 @@ def _highs_lp(
     x = np.array(sol.col_value, dtype=float)
     act = np.array(sol.row_value, dtype=float)
     tol = math.sqrt(1e-9) * 10
-    if math.isnan(highs.getInfo().objective_function_value):
+    if math.isnan(highs.getObjectiveValue()):  # the info's objective_function_value
         return None
     # linprog's checks (no NaN; bounds, slacks and equality residuals within tol) as comparisons that hold:
     # a NaN fails each of them, so this rejects exactly the points those checks reject
