@@ -287,6 +287,7 @@ class PreciseGraspProblem:
         self._params, self._terms_f, self.nlp, self.solver, self.n_slots, self.n_contacts = built
         self.nx = self.nlp.n_x
         self.np = self._params.size
+        self._pad_layouts: dict[tuple[tuple[int, ...], tuple[int, ...]], _PadLayout] = {}
         lower, upper = hand.lower[self.var_idx], hand.upper[self.var_idx]
         c = self.origin
         reach = 0.5
@@ -403,11 +404,9 @@ class PreciseGraspProblem:
     # ------------------------------------------------------------------ solving
     def _params_at(self, state: _State, guess: StartGuess, frames: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         """Parameter vector and witness lower bounds [m] at a state (the world must be at ``frames``)."""
-        s, hand = self.settings, self.hand
-        pads = np.vstack([hand.thumb.pads[list(guess.pads_thumb)], hand.index.pads[list(guess.pads_index)]]).T
-        padn = np.vstack(
-            [hand.thumb.pad_normals[list(guess.pads_thumb)], hand.index.pad_normals[list(guess.pads_index)]]
-        ).T
+        s = self.settings
+        layout = self._pad_layout(guess)
+        pads, padn = layout.pads, layout.normals
         values = {
             "R0": state.R0,
             "q_base": self.q_base,
@@ -418,14 +417,34 @@ class PreciseGraspProblem:
             "pads": pads,
             "pad_normals": padn,
         }
-        for k in range(pads.shape[1]):
-            fid = hand.thumb.tip_frame_id if k < len(guess.pads_thumb) else hand.index.tip_frame_id
+        for k, fid in enumerate(layout.frame_ids):
             xk = frames[fid][:3, :3] @ pads[:, k] + frames[fid][:3, 3]
             values[f"A{k}"], values[f"b{k}"] = select_planes(self.planes, xk, self.n_planes)
         m = s.margins
         bound = margin_bound(m.object, m.table, m.self_collision)
         values["slots"], values["self"], lb = self.witness_rows.fill(frames, m.activation, bound)
         return self._params.pack(values), lb
+
+    def _pad_layout(self, guess: StartGuess) -> _PadLayout:
+        """The pad arrays of a start's pad choice (:class:`_PadLayout`), made once per choice."""
+        key = (guess.pads_thumb, guess.pads_index)
+        layout = self._pad_layouts.get(key)
+        if layout is None:
+            hand = self.hand
+            thumb, index = hand.thumb.pads[list(key[0])], hand.index.pads[list(key[1])]
+            layout = _PadLayout(
+                pads=np.vstack([thumb, index]).T,
+                normals=np.vstack(
+                    [hand.thumb.pad_normals[list(key[0])], hand.index.pad_normals[list(key[1])]]
+                ).T,
+                frame_ids=(hand.thumb.tip_frame_id,) * len(key[0]) + (hand.index.tip_frame_id,) * len(key[1]),
+                thumb=thumb,
+                index=index,
+            )
+            for a in (layout.pads, layout.normals, thumb, index):
+                a.setflags(write=False)
+            self._pad_layouts[key] = layout
+        return layout
 
     def _frames(self, state: _State) -> list[np.ndarray | None]:
         """World poses ``(4, 4)`` at a state of the model frames the rounds read (the hand shapes' and the
@@ -443,7 +462,7 @@ class PreciseGraspProblem:
         """Wrist pose ``(4, 4)`` and full finger vector of a state."""
         q_full = self.q_base.copy()
         q_full[self.var_idx] = state.qv
-        T = np.eye(4)
+        T = _EYE4.copy()
         T[:3, :3], T[:3, 3] = state.R0, state.t
         return T, q_full
 
@@ -471,6 +490,8 @@ class PreciseGraspProblem:
         ev = out.evaluation
         if ev.figures.get("penetration") == "skipped":
             ev = _evaluate(self, T, q_full, guess, self._frames(out.state))
+        else:  # the round's check, its record made
+            ev = _completed(self, ev)
         return Grasp(
             start=start,
             valid=ev.valid,
@@ -525,6 +546,25 @@ class PreciseGraspProblem:
                     "below its pad: the rounded fingertip cannot touch the side faces without entering the table"
                 )
         return msg
+
+
+@dataclass(frozen=True, eq=False)
+class _PadLayout:
+    """The arrays of one pad choice (the thumb's and the index's pads of a start), read-only.
+
+    Attributes:
+        pads: ``(3, n)`` pad points in their tip frames [m], the thumb's first (the NLP's ``pads`` block).
+        normals: ``(3, n)`` their outward pad normals in the tip frames (the ``pad_normals`` block).
+        frame_ids: each pad's tip frame (model frame index).
+        thumb: ``(n_thumb, 3)`` the thumb's pad points in its tip frame [m].
+        index: ``(n_index, 3)`` the index's pad points in its tip frame [m].
+    """
+
+    pads: np.ndarray
+    normals: np.ndarray
+    frame_ids: tuple[int, ...]
+    thumb: np.ndarray
+    index: np.ndarray
 
 
 class _Hooks:
@@ -599,41 +639,36 @@ def _evaluate(
     frames: list[np.ndarray] | None = None,
     lazy: bool = False,
 ) -> Evaluation:
-    """:func:`evaluate_grasp` with the frame poses of ``(world_T_wrist, q)`` when known; ``lazy``
-    leaves out the FCL penetration queries when the contact-distance or antipodal check already
-    fails (the verdict is then invalid either way and ``E_precise`` is unaffected): such a record
-    has NaN penetrations, no penetration reasons and ``figures["penetration"] == "skipped"``.
+    """:func:`evaluate_grasp` with the frame poses of ``(world_T_wrist, q)`` when known.
+
+    ``lazy`` (a round's check) leaves out what the verdict, the rank (``E_precise``) and the stop rules do
+    not read: the FCL penetration queries when the contact-distance or antipodal check already fails (the
+    verdict is then invalid either way; such a record has NaN penetrations, no penetration reasons and
+    ``figures["penetration"] == "skipped"``), and, of every round, the wrench residual, the normals' angle
+    and the contact records (NaN and empty; :func:`_completed` makes them for the round kept, from the same
+    arrays, so its record is the full check's).
     """
     hand, obj, mu = problem.hand, problem.obj, problem.settings.mu
     if frames is None:
         frames = hand.frame_poses(world_T_wrist, q)  # one forward kinematics for all checks
-
-    def pads(finger: str, which: tuple[int, ...]) -> np.ndarray:
-        f = hand.fingers[finger]
-        T = frames[f.tip_frame_id]
-        return f.pads[list(which)] @ T[:3, :3].T + T[:3, 3]
-
-    pts_t = pads("thumb", guess.pads_thumb)
-    pts_i = pads("index", guess.pads_index)
+    layout = problem._pad_layout(guess)
+    Tt, Ti = frames[hand.thumb.tip_frame_id], frames[hand.index.tip_frame_id]
+    pts_t = layout.thumb @ Tt[:3, :3].T + Tt[:3, 3]  # the pads in the world
+    pts_i = layout.index @ Ti[:3, :3].T + Ti[:3, 3]
     pts = np.vstack([pts_t, pts_i])
     _, sd, n_out = obj.closest(pts)
     n_in = -np.asarray(n_out)
     k = len(pts_t)
     e = e_precise(pts, n_in, problem.origin)
-    wr = wrench_residual(pts, n_in, problem.origin)
     if len(pts) == 2:  # one contact per finger: the means are the rows themselves, bit for bit (x / 1 = x)
         nt, ni, mt, mi = n_in[0], n_in[1], pts[0], pts[1]
     else:
         nt, ni, mt, mi = n_in[:k].mean(axis=0), n_in[k:].mean(axis=0), pts_t.mean(axis=0), pts_i.mean(axis=0)
     a_t, a_i = antipodal_angles(mt, nt, mi, ni)
-    pad_ids = guess.pads_thumb + guess.pads_index
-    pts_l, n_l, sd_l = pts.tolist(), n_in.tolist(), sd.tolist()  # Python floats, the same values
-    contacts = tuple(
-        Contact("thumb" if j < k else "index", int(pad_ids[j]), tuple(pts_l[j]), tuple(n_l[j]), sd_l[j])
-        for j in range(len(pts))
-    )
+    pending = _Pending(pts, n_in, sd, nt, ni, k, guess.pads_thumb + guess.pads_index)
     cone = float(np.arctan(mu))
-    off_surface = float(np.max(np.abs(sd))) > tol.CONTACT_DISTANCE_MAX
+    max_distance = float(np.max(np.abs(sd)))
+    off_surface = max_distance > tol.CONTACT_DISTANCE_MAX
     skip = lazy and (off_surface or max(a_t, a_i) > cone)
     if skip:
         pen = {"object": np.nan, "table": np.nan, "self": np.nan}
@@ -642,14 +677,14 @@ def _evaluate(
         pen = problem.check_world.penetration()
     metrics = GraspMetrics(
         e_precise=e,
-        wrench_residual=wr,
-        max_contact_distance=float(np.max(np.abs(sd))),
+        wrench_residual=np.nan,
+        max_contact_distance=max_distance,
         penetration_object=pen["object"],
         penetration_table=pen["table"],
         penetration_self=pen["self"],
         antipodal_angle_thumb=a_t,
         antipodal_angle_index=a_i,
-        normals_angle=normals_angle(nt, ni),
+        normals_angle=np.nan,
     )
     reasons = []
     lim = tol.PENETRATION_MAX
@@ -664,7 +699,57 @@ def _evaluate(
     if max(a_t, a_i) > cone:
         reasons.append(f"not antipodal ({np.degrees(max(a_t, a_i)):.1f} deg > {np.degrees(cone):.1f} deg)")
     figures = {"penetration": "skipped"} if skip else {}
-    return Evaluation(not reasons, tuple(reasons), contacts, metrics, figures)
+    ev = Evaluation(not reasons, tuple(reasons), (), metrics, figures)
+    if lazy:
+        return replace(ev, figures={**figures, _PENDING: pending})
+    return _completed(problem, ev, pending)
+
+
+#: ``np.eye(4)`` (read-only; copied where a pose is filled in).
+_EYE4 = np.eye(4)
+_EYE4.setflags(write=False)
+
+#: The key of a round check's figures (:func:`_evaluate` with ``lazy``) that holds what its record needs.
+_PENDING = "pending record"
+
+
+@dataclass(frozen=True, eq=False)
+class _Pending:
+    """What a check's record is made from (:func:`_completed`): the pads' world points ``(k, 3)`` [m], the
+    inward normals ``(k, 3)`` and signed distances ``(k,)`` [m] at their closest mesh points, the mean inward
+    normals of the thumb's and the index's contacts ``(3,)``, the thumb's contact count and every contact's pad.
+    """
+
+    points: np.ndarray
+    normals: np.ndarray
+    distances: np.ndarray
+    thumb_normal: np.ndarray
+    index_normal: np.ndarray
+    n_thumb: int
+    pad_ids: tuple[int, ...]
+
+
+def _completed(problem: PreciseGraspProblem, ev: Evaluation, pending: _Pending | None = None) -> Evaluation:
+    """The check ``ev`` with its record made (the wrench residual, the normals' angle, the contacts) from
+    ``pending`` (default: the one a round check keeps in its figures); a check without one is returned as is.
+    """
+    if pending is None:
+        pending = ev.figures.get(_PENDING)
+        if pending is None:
+            return ev
+    pts, n_in, k, pad_ids = pending.points, pending.normals, pending.n_thumb, pending.pad_ids
+    pts_l, n_l, sd_l = pts.tolist(), n_in.tolist(), pending.distances.tolist()  # Python floats, the same values
+    contacts = tuple(
+        Contact("thumb" if j < k else "index", int(pad_ids[j]), tuple(pts_l[j]), tuple(n_l[j]), sd_l[j])
+        for j in range(len(pts))
+    )
+    metrics = replace(
+        ev.metrics,
+        wrench_residual=wrench_residual(pts, n_in, problem.origin),
+        normals_angle=normals_angle(pending.thumb_normal, pending.index_normal),
+    )
+    figures = {key: v for key, v in ev.figures.items() if key != _PENDING}
+    return replace(ev, contacts=contacts, metrics=metrics, figures=figures)
 
 
 def solve_precise(
