@@ -350,6 +350,27 @@ def test_a_pinch_axis_the_hand_cannot_open_across_is_drawn_again(hands):
     assert np.linalg.norm(pts[1] - pts[0]) > 0.14
 
 
+def test_a_start_invalid_by_penetration_alone_is_backed_out(hands, monkeypatch):
+    """Toast seed 5 start 12 ends its rounds with the thumb's tip link 0.99 mm inside a face (the rounds swap
+    the tilted link's corners) and its contacts on the surface, antipodal: the back-out moves the thumb
+    (and the index, if inside) to 0.4 mm and the same full check passes; a fresh FCL world and the real mesh
+    agree. Without it the record is the rounds' invalid one; the wrist is the same in both."""
+    from p2popt.problems import precise
+
+    hand, obj = hands("xhand"), load_object("toast")
+    pb = PreciseGraspProblem(hand, obj)
+    g = pb.solve_start(12, 5)
+    assert g.valid, g.reason
+    pen, sd = _independent_check(hand, obj, g, table=False)
+    assert pen["object"] <= tol.PENETRATION_MAX and np.all(np.abs(sd) <= tol.CONTACT_DISTANCE_MAX)
+    assert pen["object"] == pytest.approx(precise.BACK_OUT_DEPTH, abs=0.05e-3)
+    monkeypatch.setattr(precise, "_penetration_only", lambda ev: False)
+    raw = pb.solve_start(12, 5)
+    assert not raw.valid and raw.reason.startswith("object penetration")
+    assert raw.wrist_position == g.wrist_position and raw.q != g.q
+    assert raw.metrics.penetration_object > tol.PENETRATION_MAX
+
+
 @pytest.mark.slow
 def test_toast_starts_end_valid(hands):
     """The toast's first six starts (seed 0) all failed before the start placement and the flush pads

@@ -471,6 +471,10 @@ class PreciseGraspProblem:
         ev = out.evaluation
         if ev.figures.get("penetration") == "skipped":
             ev = _evaluate(self, T, q_full, guess, self._frames(out.state))
+        if _penetration_only(ev) and not self.hand.arm_q_indices:
+            backed = _backed_out(self, T, q_full, guess, ev)
+            if backed is not None:
+                q_full, ev = backed
         return Grasp(
             start=start,
             valid=ev.valid,
@@ -569,6 +573,73 @@ def _hopeless(m: GraspMetrics, mu: float) -> bool:
     """A start whose contacts are > 5 mm off the surface or > 2 friction-cone angles from antipodal."""
     cone = float(np.arctan(mu))
     return m.max_contact_distance > 5e-3 or max(m.antipodal_angle_thumb, m.antipodal_angle_index) > 2 * cone
+
+
+#: Depth [m] a fingertip that penetrates the object is backed out to by :func:`_backed_out` (the check
+#: allows ``tol.PENETRATION_MAX``, 0.5 mm).
+BACK_OUT_DEPTH = 0.4e-3
+#: Back-out steps at most (each linearises every penetrating finger again).
+BACK_OUT_STEPS = 2
+
+
+def _penetration_only(ev: Evaluation) -> bool:
+    """An invalid check whose every reason is the object's penetration (contacts on the surface, antipodal)."""
+    return not ev.valid and all(r.startswith("object penetration") for r in ev.reasons)
+
+
+def _backed_out(
+    problem: PreciseGraspProblem, world_T_wrist: np.ndarray, q: np.ndarray, guess: StartGuess, ev: Evaluation
+) -> tuple[np.ndarray, Evaluation] | None:
+    """A start's kept state that fails the check by the object's penetration alone, with each penetrating
+    finger backed out, when that makes it valid: ``(q (nq_fingers,), evaluation)``, else ``None``.
+
+    The rounds' witness rows hold one point of each link: on a flat face a tip link that the pinch's
+    kinematics tilt (XHand on the 12 mm toast: 7-16 degrees) dips another corner in, and the rounds swap
+    corners (0.5-1.9 mm from round to round) with the pads within the contact band. Here each finger ``f``
+    (thumb, index) whose shapes enter the object by ``d_f > BACK_OUT_DEPTH`` (FCL) moves its joints by the
+    least-norm ``dq_f = J_f^+ (d_f - BACK_OUT_DEPTH) n_f``, ``J_f`` ``(3, k)`` [m/rad] the Jacobian of its
+    (first) pad point and ``n_f`` its contact's outward normal (the mean one of its contacts), up to
+    :data:`BACK_OUT_STEPS` times; the wrist and the other joints stay. The result is the same full check's
+    (:func:`_evaluate`): a contact moved beyond ``tol.CONTACT_DISTANCE_MAX`` or a tip that stays inside
+    leaves the start invalid.
+    """
+    hand = problem.hand
+    pads = {"thumb": guess.pads_thumb[0], "index": guess.pads_index[0]}
+    n_out = {f: -np.mean([c.normal for c in ev.contacts if c.finger == f], axis=0) for f in pads}
+    q = q.copy()
+    for _ in range(BACK_OUT_STEPS):
+        frames = hand.frame_poses(world_T_wrist, q)
+        problem.check_world.set_frame_poses(frames, key=frames)
+        moved = False
+        for f, pad in pads.items():
+            depth = -problem.check_world.min_distance(hand.shapes_of([f]), activation=0.0, table=False)
+            if depth <= BACK_OUT_DEPTH:
+                continue
+            finger = hand.fingers[f]
+            J = _pad_jacobian(hand, world_T_wrist, q, finger, pad)
+            q[finger.q_indices] += np.linalg.pinv(J) @ (n_out[f] * (depth - BACK_OUT_DEPTH))
+            moved = True
+        if not moved:
+            break
+        q = hand.clip(q)
+    out = _evaluate(problem, world_T_wrist, q, guess)
+    return (q, out) if out.valid else None
+
+
+def _pad_jacobian(hand: Hand, world_T_wrist: np.ndarray, q: np.ndarray, finger, pad: int) -> np.ndarray:
+    """Jacobian ``(3, k)`` [m/rad] of the world position of ``finger``'s pad ``pad`` with respect to its ``k``
+    joints: ``J_v - [p - o]_x J_w`` of the tip frame's Jacobian in world-aligned axes (Pinocchio), ``p`` the
+    pad point and ``o`` the frame's origin.
+    """
+    import pinocchio as pin
+
+    data = hand.model.createData()
+    fid = int(finger.tip_frame_id)
+    J = pin.computeFrameJacobian(hand.model, data, hand.q_model(world_T_wrist, q), fid,
+                                 pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:, 6:]
+    r = data.oMf[fid].rotation @ finger.pads[pad]  # p - o
+    cols = J[:, np.asarray(finger.q_indices)]
+    return cols[:3] - np.cross(r, cols[3:].T).T
 
 
 def _rank(g: Grasp) -> tuple:
