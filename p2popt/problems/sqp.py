@@ -712,6 +712,10 @@ class SqpSolver:
             free = None  # nothing pinned: the full QP
         fixed = None if free is None else ~free
         n_free = nx if free is None else int(free.sum())
+        # the pinned variables' indices: Hessian blocks gathered by two takes (copies of the same entries;
+        # a boolean np.ix_ gather of the 144 x 144 approach Hessian cost ~4x more)
+        i_free = None if free is None else np.flatnonzero(free)
+        i_fixed = None if free is None else np.flatnonzero(fixed)
         qp = self._qp_for(n_free, len(rows))  # proxsuite's persistent QP; None with DAQP
         warm: dict | None = {} if s.warm_qp else None
         # variables scaled to their box (the trust region): a well-conditioned QP for proxsuite
@@ -812,7 +816,7 @@ class SqpSolver:
                 if free is None:
                     Hf, Cf, grad_f = hess, C, grad
                 else:
-                    Hf, Cf, grad_f = hess[np.ix_(free, free)], C[:, free], grad[free]
+                    Hf, Cf, grad_f = hess.take(i_free, 0).take(i_free, 1), C[:, free], grad[free]
                 Hs = self._convexified(Hf, D, self.gauss_newton)  # once: the elastic re-solve uses it too
                 blo = bhi = None
                 if qp is None:  # DAQP: the variables' part of its bounds, shared by both QPs below
@@ -857,7 +861,8 @@ class SqpSolver:
                 else:  # pinned variables: their bound multipliers close stationarity
                     d, lamx_qp = np.zeros(nx), np.zeros(nx)
                     d[free], lamx_qp[free] = d_f, lamx_f
-                    lamx_qp[fixed] = -(hess[np.ix_(fixed, free)] @ d_f + cost[fixed] + C[:, fixed].T @ lam_qp)
+                    lamx_qp[fixed] = -(hess.take(i_fixed, 0).take(i_free, 1) @ d_f + cost[fixed]
+                                       + C[:, fixed].T @ lam_qp)
                 it += 1
                 if not math.isfinite(d @ zero_x):
                     if kkt is None:
