@@ -65,8 +65,6 @@ import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
-import numpy as np
-
 PRECISE = ["m4-nut", "pen", "aa-battery", "toast", "asparagus"]
 POWER = ["cube-40mm", "sphere-60mm", "cylinder-30x80mm"]
 TARGETS = {"precise": 50.0, "power": 10.0}
@@ -263,6 +261,8 @@ def run(js: JobSet, t_start: float) -> dict:
     grasps = [g for r in results for g in r.grasps]
     n_valid = sum(g.valid for g in grasps)
     attempts = [t for r in results for t in (r.extra.get("trajectories") or {}).values()]
+    import numpy as np  # here, not at the top: the child's "interpreter" phase is then the interpreter's alone
+
     ms = np.array([g.solve_time * 1e3 for g in grasps]) if grasps else np.array([np.nan])
     iters = np.array([g.iterations for g in grasps]) if grasps else np.array([np.nan])
     per_object = {}
@@ -310,6 +310,12 @@ def run_fresh(js: JobSet, cache_dir: str | None = None) -> dict:
     spec = json.dumps(asdict(js))
     t0 = time.perf_counter()
     env = dict(os.environ, **({"P2POPT_CACHE_DIR": cache_dir} if cache_dir else {}))
+    try:  # the command line's process loads OpenBLAS with one thread (p2popt.cli.base.main sets the variable)
+        from p2popt.cli.base import BLAS_THREADS_VARIABLE
+
+        env.setdefault(BLAS_THREADS_VARIABLE, "1")
+    except ImportError:  # a tree whose command line does not
+        pass
     proc = subprocess.run([sys.executable, __file__, "--one", spec, repr(time.time())], capture_output=True, text=True,
                           check=False, env=env)
     wall = time.perf_counter() - t0
