@@ -144,10 +144,11 @@ def test_gripper_with_pads_across_the_wrist_origin():
 
 def test_lazy_round_check_gives_the_same_verdicts(hands):
     """The rounds' check skips FCL only where the contact checks already fail: the verdict, the
-    reasons besides penetration and E_precise equal the full check's, and every returned grasp
-    carries the full record (:func:`evaluate_grasp` on its configuration).
+    reasons besides penetration and E_precise equal the full check's; the record it leaves out (wrench
+    residual, normals' angle, contacts) is made for the round kept and is the full check's, and every
+    returned grasp carries the full record (:func:`evaluate_grasp` on its configuration).
     """
-    from p2popt.problems.precise import _evaluate, evaluate_grasp
+    from p2popt.problems.precise import _completed, _evaluate, evaluate_grasp
 
     hand = hands("xhand")
     problem = PreciseGraspProblem(hand, load_object("m4-nut"))
@@ -167,13 +168,18 @@ def test_lazy_round_check_gives_the_same_verdicts(hands):
             q = np.array(g.q) + rng.normal(scale=30 * scale, size=len(g.q))
             a, b = _evaluate(problem, T, q, guess, lazy=True), evaluate_grasp(problem, T, q, guess)
             assert a.valid == b.valid and a.metrics.e_precise == b.metrics.e_precise
-            assert a.contacts == b.contacts
+            assert a.contacts == () and np.isnan(a.metrics.wrench_residual) and np.isnan(a.metrics.normals_angle)
+            c = _completed(problem, a)
+            assert c.contacts == b.contacts and len(b.contacts) == 2
+            assert c.metrics.wrench_residual == b.metrics.wrench_residual
+            assert c.metrics.normals_angle == b.metrics.normals_angle
             if a.figures.get("penetration") == "skipped":
                 skipped += 1
                 assert not b.valid and np.isnan(a.metrics.penetration_object)
                 assert a.reasons == tuple(r for r in b.reasons if "penetration" not in r)
+                assert c.figures == {"penetration": "skipped"}
             else:
-                assert a.metrics == b.metrics and a.reasons == b.reasons
+                assert c.metrics == b.metrics and c.reasons == b.reasons and c.figures == b.figures == {}
     assert skipped > 0
 
 
@@ -348,6 +354,27 @@ def test_a_pinch_axis_the_hand_cannot_open_across_is_drawn_again(hands):
     g = pen.guess(1, 0)  # drawn along the axis (the end caps)
     pts = [hand.pad_points_world(g.world_T_wrist, g.q, f, [0])[0][0] for f in ("thumb", "index")]
     assert np.linalg.norm(pts[1] - pts[0]) > 0.14
+
+
+def test_a_start_invalid_by_penetration_alone_is_backed_out(hands, monkeypatch):
+    """Toast seed 5 start 12 ends its rounds with the thumb's tip link 0.99 mm inside a face (the rounds swap
+    the tilted link's corners) and its contacts on the surface, antipodal: the back-out moves the thumb
+    (and the index, if inside) to 0.4 mm and the same full check passes; a fresh FCL world and the real mesh
+    agree. Without it the record is the rounds' invalid one; the wrist is the same in both."""
+    from p2popt.problems import precise
+
+    hand, obj = hands("xhand"), load_object("toast")
+    pb = PreciseGraspProblem(hand, obj)
+    g = pb.solve_start(12, 5)
+    assert g.valid, g.reason
+    pen, sd = _independent_check(hand, obj, g, table=False)
+    assert pen["object"] <= tol.PENETRATION_MAX and np.all(np.abs(sd) <= tol.CONTACT_DISTANCE_MAX)
+    assert pen["object"] == pytest.approx(precise.BACK_OUT_DEPTH, abs=0.05e-3)
+    monkeypatch.setattr(precise, "_penetration_only", lambda ev: False)
+    raw = pb.solve_start(12, 5)
+    assert not raw.valid and raw.reason.startswith("object penetration")
+    assert raw.wrist_position == g.wrist_position and raw.q != g.q
+    assert raw.metrics.penetration_object > tol.PENETRATION_MAX
 
 
 @pytest.mark.slow

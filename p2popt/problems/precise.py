@@ -287,6 +287,7 @@ class PreciseGraspProblem:
         self._params, self._terms_f, self.nlp, self.solver, self.n_slots, self.n_contacts = built
         self.nx = self.nlp.n_x
         self.np = self._params.size
+        self._pad_layouts: dict[tuple[tuple[int, ...], tuple[int, ...]], _PadLayout] = {}
         lower, upper = hand.lower[self.var_idx], hand.upper[self.var_idx]
         c = self.origin
         reach = 0.5
@@ -403,11 +404,9 @@ class PreciseGraspProblem:
     # ------------------------------------------------------------------ solving
     def _params_at(self, state: _State, guess: StartGuess, frames: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         """Parameter vector and witness lower bounds [m] at a state (the world must be at ``frames``)."""
-        s, hand = self.settings, self.hand
-        pads = np.vstack([hand.thumb.pads[list(guess.pads_thumb)], hand.index.pads[list(guess.pads_index)]]).T
-        padn = np.vstack(
-            [hand.thumb.pad_normals[list(guess.pads_thumb)], hand.index.pad_normals[list(guess.pads_index)]]
-        ).T
+        s = self.settings
+        layout = self._pad_layout(guess)
+        pads, padn = layout.pads, layout.normals
         values = {
             "R0": state.R0,
             "q_base": self.q_base,
@@ -418,14 +417,34 @@ class PreciseGraspProblem:
             "pads": pads,
             "pad_normals": padn,
         }
-        for k in range(pads.shape[1]):
-            fid = hand.thumb.tip_frame_id if k < len(guess.pads_thumb) else hand.index.tip_frame_id
+        for k, fid in enumerate(layout.frame_ids):
             xk = frames[fid][:3, :3] @ pads[:, k] + frames[fid][:3, 3]
             values[f"A{k}"], values[f"b{k}"] = select_planes(self.planes, xk, self.n_planes)
         m = s.margins
         bound = margin_bound(m.object, m.table, m.self_collision)
         values["slots"], values["self"], lb = self.witness_rows.fill(frames, m.activation, bound)
         return self._params.pack(values), lb
+
+    def _pad_layout(self, guess: StartGuess) -> _PadLayout:
+        """The pad arrays of a start's pad choice (:class:`_PadLayout`), made once per choice."""
+        key = (guess.pads_thumb, guess.pads_index)
+        layout = self._pad_layouts.get(key)
+        if layout is None:
+            hand = self.hand
+            thumb, index = hand.thumb.pads[list(key[0])], hand.index.pads[list(key[1])]
+            layout = _PadLayout(
+                pads=np.vstack([thumb, index]).T,
+                normals=np.vstack(
+                    [hand.thumb.pad_normals[list(key[0])], hand.index.pad_normals[list(key[1])]]
+                ).T,
+                frame_ids=(hand.thumb.tip_frame_id,) * len(key[0]) + (hand.index.tip_frame_id,) * len(key[1]),
+                thumb=thumb,
+                index=index,
+            )
+            for a in (layout.pads, layout.normals, thumb, index):
+                a.setflags(write=False)
+            self._pad_layouts[key] = layout
+        return layout
 
     def _frames(self, state: _State) -> list[np.ndarray | None]:
         """World poses ``(4, 4)`` at a state of the model frames the rounds read (the hand shapes' and the
@@ -443,7 +462,7 @@ class PreciseGraspProblem:
         """Wrist pose ``(4, 4)`` and full finger vector of a state."""
         q_full = self.q_base.copy()
         q_full[self.var_idx] = state.qv
-        T = np.eye(4)
+        T = _EYE4.copy()
         T[:3, :3], T[:3, 3] = state.R0, state.t
         return T, q_full
 
@@ -471,6 +490,12 @@ class PreciseGraspProblem:
         ev = out.evaluation
         if ev.figures.get("penetration") == "skipped":
             ev = _evaluate(self, T, q_full, guess, self._frames(out.state))
+        else:  # the round's check, its record made
+            ev = _completed(self, ev)
+        if _penetration_only(ev) and not self.hand.arm_q_indices:
+            backed = _backed_out(self, T, q_full, guess, ev)
+            if backed is not None:
+                q_full, ev = backed
         return Grasp(
             start=start,
             valid=ev.valid,
@@ -527,6 +552,25 @@ class PreciseGraspProblem:
         return msg
 
 
+@dataclass(frozen=True, eq=False)
+class _PadLayout:
+    """The arrays of one pad choice (the thumb's and the index's pads of a start), read-only.
+
+    Attributes:
+        pads: ``(3, n)`` pad points in their tip frames [m], the thumb's first (the NLP's ``pads`` block).
+        normals: ``(3, n)`` their outward pad normals in the tip frames (the ``pad_normals`` block).
+        frame_ids: each pad's tip frame (model frame index).
+        thumb: ``(n_thumb, 3)`` the thumb's pad points in its tip frame [m].
+        index: ``(n_index, 3)`` the index's pad points in its tip frame [m].
+    """
+
+    pads: np.ndarray
+    normals: np.ndarray
+    frame_ids: tuple[int, ...]
+    thumb: np.ndarray
+    index: np.ndarray
+
+
 class _Hooks:
     """The round loop's hooks (:func:`~p2popt.problems.rounds.run_rounds`) of one start of ``problem``
     from ``guess``.
@@ -571,6 +615,73 @@ def _hopeless(m: GraspMetrics, mu: float) -> bool:
     return m.max_contact_distance > 5e-3 or max(m.antipodal_angle_thumb, m.antipodal_angle_index) > 2 * cone
 
 
+#: Depth [m] a fingertip that penetrates the object is backed out to by :func:`_backed_out` (the check
+#: allows ``tol.PENETRATION_MAX``, 0.5 mm).
+BACK_OUT_DEPTH = 0.4e-3
+#: Back-out steps at most (each linearises every penetrating finger again).
+BACK_OUT_STEPS = 2
+
+
+def _penetration_only(ev: Evaluation) -> bool:
+    """An invalid check whose every reason is the object's penetration (contacts on the surface, antipodal)."""
+    return not ev.valid and all(r.startswith("object penetration") for r in ev.reasons)
+
+
+def _backed_out(
+    problem: PreciseGraspProblem, world_T_wrist: np.ndarray, q: np.ndarray, guess: StartGuess, ev: Evaluation
+) -> tuple[np.ndarray, Evaluation] | None:
+    """A start's kept state that fails the check by the object's penetration alone, with each penetrating
+    finger backed out, when that makes it valid: ``(q (nq_fingers,), evaluation)``, else ``None``.
+
+    The rounds' witness rows hold one point of each link: on a flat face a tip link that the pinch's
+    kinematics tilt (XHand on the 12 mm toast: 7-16 degrees) dips another corner in, and the rounds swap
+    corners (0.5-1.9 mm from round to round) with the pads within the contact band. Here each finger ``f``
+    (thumb, index) whose shapes enter the object by ``d_f > BACK_OUT_DEPTH`` (FCL) moves its joints by the
+    least-norm ``dq_f = J_f^+ (d_f - BACK_OUT_DEPTH) n_f``, ``J_f`` ``(3, k)`` [m/rad] the Jacobian of its
+    (first) pad point and ``n_f`` its contact's outward normal (the mean one of its contacts), up to
+    :data:`BACK_OUT_STEPS` times; the wrist and the other joints stay. The result is the same full check's
+    (:func:`_evaluate`): a contact moved beyond ``tol.CONTACT_DISTANCE_MAX`` or a tip that stays inside
+    leaves the start invalid.
+    """
+    hand = problem.hand
+    pads = {"thumb": guess.pads_thumb[0], "index": guess.pads_index[0]}
+    n_out = {f: -np.mean([c.normal for c in ev.contacts if c.finger == f], axis=0) for f in pads}
+    q = q.copy()
+    for _ in range(BACK_OUT_STEPS):
+        frames = hand.frame_poses(world_T_wrist, q)
+        problem.check_world.set_frame_poses(frames, key=frames)
+        moved = False
+        for f, pad in pads.items():
+            depth = -problem.check_world.min_distance(hand.shapes_of([f]), activation=0.0, table=False)
+            if depth <= BACK_OUT_DEPTH:
+                continue
+            finger = hand.fingers[f]
+            J = _pad_jacobian(hand, world_T_wrist, q, finger, pad)
+            q[finger.q_indices] += np.linalg.pinv(J) @ (n_out[f] * (depth - BACK_OUT_DEPTH))
+            moved = True
+        if not moved:
+            break
+        q = hand.clip(q)
+    out = _evaluate(problem, world_T_wrist, q, guess)
+    return (q, out) if out.valid else None
+
+
+def _pad_jacobian(hand: Hand, world_T_wrist: np.ndarray, q: np.ndarray, finger, pad: int) -> np.ndarray:
+    """Jacobian ``(3, k)`` [m/rad] of the world position of ``finger``'s pad ``pad`` with respect to its ``k``
+    joints: ``J_v - [p - o]_x J_w`` of the tip frame's Jacobian in world-aligned axes (Pinocchio), ``p`` the
+    pad point and ``o`` the frame's origin.
+    """
+    import pinocchio as pin
+
+    data = hand.model.createData()
+    fid = int(finger.tip_frame_id)
+    J = pin.computeFrameJacobian(hand.model, data, hand.q_model(world_T_wrist, q), fid,
+                                 pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:, 6:]
+    r = data.oMf[fid].rotation @ finger.pads[pad]  # p - o
+    cols = J[:, np.asarray(finger.q_indices)]
+    return cols[:3] - np.cross(r, cols[3:].T).T
+
+
 def _rank(g: Grasp) -> tuple:
     m = g.metrics
     return (not g.valid, m.e_precise if np.isfinite(m.e_precise) else np.inf, g.start)
@@ -599,41 +710,36 @@ def _evaluate(
     frames: list[np.ndarray] | None = None,
     lazy: bool = False,
 ) -> Evaluation:
-    """:func:`evaluate_grasp` with the frame poses of ``(world_T_wrist, q)`` when known; ``lazy``
-    leaves out the FCL penetration queries when the contact-distance or antipodal check already
-    fails (the verdict is then invalid either way and ``E_precise`` is unaffected): such a record
-    has NaN penetrations, no penetration reasons and ``figures["penetration"] == "skipped"``.
+    """:func:`evaluate_grasp` with the frame poses of ``(world_T_wrist, q)`` when known.
+
+    ``lazy`` (a round's check) leaves out what the verdict, the rank (``E_precise``) and the stop rules do
+    not read: the FCL penetration queries when the contact-distance or antipodal check already fails (the
+    verdict is then invalid either way; such a record has NaN penetrations, no penetration reasons and
+    ``figures["penetration"] == "skipped"``), and, of every round, the wrench residual, the normals' angle
+    and the contact records (NaN and empty; :func:`_completed` makes them for the round kept, from the same
+    arrays, so its record is the full check's).
     """
     hand, obj, mu = problem.hand, problem.obj, problem.settings.mu
     if frames is None:
         frames = hand.frame_poses(world_T_wrist, q)  # one forward kinematics for all checks
-
-    def pads(finger: str, which: tuple[int, ...]) -> np.ndarray:
-        f = hand.fingers[finger]
-        T = frames[f.tip_frame_id]
-        return f.pads[list(which)] @ T[:3, :3].T + T[:3, 3]
-
-    pts_t = pads("thumb", guess.pads_thumb)
-    pts_i = pads("index", guess.pads_index)
+    layout = problem._pad_layout(guess)
+    Tt, Ti = frames[hand.thumb.tip_frame_id], frames[hand.index.tip_frame_id]
+    pts_t = layout.thumb @ Tt[:3, :3].T + Tt[:3, 3]  # the pads in the world
+    pts_i = layout.index @ Ti[:3, :3].T + Ti[:3, 3]
     pts = np.vstack([pts_t, pts_i])
     _, sd, n_out = obj.closest(pts)
     n_in = -np.asarray(n_out)
     k = len(pts_t)
     e = e_precise(pts, n_in, problem.origin)
-    wr = wrench_residual(pts, n_in, problem.origin)
     if len(pts) == 2:  # one contact per finger: the means are the rows themselves, bit for bit (x / 1 = x)
         nt, ni, mt, mi = n_in[0], n_in[1], pts[0], pts[1]
     else:
         nt, ni, mt, mi = n_in[:k].mean(axis=0), n_in[k:].mean(axis=0), pts_t.mean(axis=0), pts_i.mean(axis=0)
     a_t, a_i = antipodal_angles(mt, nt, mi, ni)
-    pad_ids = guess.pads_thumb + guess.pads_index
-    pts_l, n_l, sd_l = pts.tolist(), n_in.tolist(), sd.tolist()  # Python floats, the same values
-    contacts = tuple(
-        Contact("thumb" if j < k else "index", int(pad_ids[j]), tuple(pts_l[j]), tuple(n_l[j]), sd_l[j])
-        for j in range(len(pts))
-    )
+    pending = _Pending(pts, n_in, sd, nt, ni, k, guess.pads_thumb + guess.pads_index)
     cone = float(np.arctan(mu))
-    off_surface = float(np.max(np.abs(sd))) > tol.CONTACT_DISTANCE_MAX
+    max_distance = float(np.max(np.abs(sd)))
+    off_surface = max_distance > tol.CONTACT_DISTANCE_MAX
     skip = lazy and (off_surface or max(a_t, a_i) > cone)
     if skip:
         pen = {"object": np.nan, "table": np.nan, "self": np.nan}
@@ -642,14 +748,14 @@ def _evaluate(
         pen = problem.check_world.penetration()
     metrics = GraspMetrics(
         e_precise=e,
-        wrench_residual=wr,
-        max_contact_distance=float(np.max(np.abs(sd))),
+        wrench_residual=np.nan,
+        max_contact_distance=max_distance,
         penetration_object=pen["object"],
         penetration_table=pen["table"],
         penetration_self=pen["self"],
         antipodal_angle_thumb=a_t,
         antipodal_angle_index=a_i,
-        normals_angle=normals_angle(nt, ni),
+        normals_angle=np.nan,
     )
     reasons = []
     lim = tol.PENETRATION_MAX
@@ -664,7 +770,57 @@ def _evaluate(
     if max(a_t, a_i) > cone:
         reasons.append(f"not antipodal ({np.degrees(max(a_t, a_i)):.1f} deg > {np.degrees(cone):.1f} deg)")
     figures = {"penetration": "skipped"} if skip else {}
-    return Evaluation(not reasons, tuple(reasons), contacts, metrics, figures)
+    ev = Evaluation(not reasons, tuple(reasons), (), metrics, figures)
+    if lazy:
+        return replace(ev, figures={**figures, _PENDING: pending})
+    return _completed(problem, ev, pending)
+
+
+#: ``np.eye(4)`` (read-only; copied where a pose is filled in).
+_EYE4 = np.eye(4)
+_EYE4.setflags(write=False)
+
+#: The key of a round check's figures (:func:`_evaluate` with ``lazy``) that holds what its record needs.
+_PENDING = "pending record"
+
+
+@dataclass(frozen=True, eq=False)
+class _Pending:
+    """What a check's record is made from (:func:`_completed`): the pads' world points ``(k, 3)`` [m], the
+    inward normals ``(k, 3)`` and signed distances ``(k,)`` [m] at their closest mesh points, the mean inward
+    normals of the thumb's and the index's contacts ``(3,)``, the thumb's contact count and every contact's pad.
+    """
+
+    points: np.ndarray
+    normals: np.ndarray
+    distances: np.ndarray
+    thumb_normal: np.ndarray
+    index_normal: np.ndarray
+    n_thumb: int
+    pad_ids: tuple[int, ...]
+
+
+def _completed(problem: PreciseGraspProblem, ev: Evaluation, pending: _Pending | None = None) -> Evaluation:
+    """The check ``ev`` with its record made (the wrench residual, the normals' angle, the contacts) from
+    ``pending`` (default: the one a round check keeps in its figures); a check without one is returned as is.
+    """
+    if pending is None:
+        pending = ev.figures.get(_PENDING)
+        if pending is None:
+            return ev
+    pts, n_in, k, pad_ids = pending.points, pending.normals, pending.n_thumb, pending.pad_ids
+    pts_l, n_l, sd_l = pts.tolist(), n_in.tolist(), pending.distances.tolist()  # Python floats, the same values
+    contacts = tuple(
+        Contact("thumb" if j < k else "index", int(pad_ids[j]), tuple(pts_l[j]), tuple(n_l[j]), sd_l[j])
+        for j in range(len(pts))
+    )
+    metrics = replace(
+        ev.metrics,
+        wrench_residual=wrench_residual(pts, n_in, problem.origin),
+        normals_angle=normals_angle(pending.thumb_normal, pending.index_normal),
+    )
+    figures = {key: v for key, v in ev.figures.items() if key != _PENDING}
+    return replace(ev, contacts=contacts, metrics=metrics, figures=figures)
 
 
 def solve_precise(
