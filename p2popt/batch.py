@@ -163,7 +163,8 @@ class BatchSummary:
             the other backends. ``idle_worker_seconds / (workers * seconds)`` is the share of the
             workers left idle by the scheduling (not by other load on the machine).
         setup_seconds: with worker processes, the wall time [s] before the first worker was forked
-            (checking the result files, the imports the jobs need, the first problem's build; with
+            (checking the result files, the imports the jobs need, the first job's hand and, unless the first
+            worker builds it, :data:`FIRST_BUILD_IN_WORKER`, the first problem's build; with
             :data:`OVERLAP_BUILDS` off, every build), during which no worker runs; ``None`` otherwise.
         setup_cpu_seconds: this process's CPU time [s] over the same span.
     """
