@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -26,7 +27,7 @@ DEFERRED_ON_THE_SOLVE_PATH = ("numpy.f2py", "numpy.testing", "scipy.ndimage", "c
                               "scipy.spatial.transform", "scipy.linalg._decomp_interpolative", "scipy.fft",
                               "PIL.Image", "PIL.ImageChops", "PIL.ImageDraw", "lxml.etree", "numpy.polynomial",
                               "networkx", "rtree", "scipy.optimize._optimize",
-                              "scipy.optimize._linprog")
+                              "scipy.optimize._linprog", "scipy.special")
 
 # the command's BLAS threads are read when it runs (p2popt.cli.base._run, inside main's limit)
 _RECORD = r"""
@@ -103,7 +104,7 @@ import numpy as np
 from p2popt.cli import deferred
 from p2popt.cli.deferred import DEFERRED, DeferredName, defer, is_loaded
 if sys.argv[1] == "other":
-    deferred.LENT_VERSIONS = {"trimesh": ("0.0.0",)}
+    deferred.LENT_VERSIONS = {"trimesh": ("0.0.0",), "scipy": ("0.0.0",)}
 defer()
 finder_in = any(type(f).__name__ == "_LendingFinder" for f in sys.meta_path)
 import trimesh
@@ -143,6 +144,11 @@ import scipy.optimize
 out["optimize"] = [bool(np.allclose(center, 1.0) and abs(radius - 0.5) < 1e-9), is_loaded("scipy.optimize"),
                    trimesh.nsphere.leastsq is scipy.optimize.leastsq, p2popt.grasp.nnls is scipy.optimize.nnls,
                    scipy.optimize.nnls(np.eye(2), np.array([1.0, -1.0]))[0].tolist()]
+import scipy.spatial.distance
+js = scipy.spatial.distance.jensenshannon([0.25, 0.75], [0.75, 0.25])  # scipy.special.rel_entr
+import scipy.special
+out["special"] = [round(float(js), 12), scipy.spatial.distance.rel_entr is scipy.special.rel_entr,
+                  is_loaded("scipy.special")]
 print(json.dumps(out))
 """
 
@@ -157,22 +163,26 @@ def _check_lent_report(report: dict) -> None:
     assert report["index"] == [True, True, True] and report["rtree"] == [True, True, True]
     assert report["image"] == [3, 2] and report["xml"] == "b" and report["polynomial"] == 7.0
     assert report["optimize"] == [True, True, True, True, [1.0, 0.0]]
+    js = math.sqrt(0.25 * math.log(0.5) + 0.75 * math.log(1.5))  # both halves' Kullback-Leibler to the mean
+    assert report["special"] == [round(js, 12), True, True]
 
 
 def test_trimeshs_annotation_names_are_lent_and_the_deferred_modules_load_on_use(tmp_path):
-    """trimesh 5.2.5's base binds networkx.Graph and rtree.index.Index as annotations only: with the
-    command line's deferred modules its import gets placeholders (p2popt.cli.deferred.DeferredName) and the
-    batch's modules and both problems' plans import none of networkx, rtree, Pillow's Image modules,
-    lxml.etree, numpy.polynomial; the first use of each (a vertex graph, a winding repair, point
-    containment, rtree's version, an image, an XML parse, a polynomial, a sphere fit by scipy.optimize's
-    leastsq) imports the real module and gives the real objects, trimesh's names included; p2popt's nnls
-    is scipy.optimize's, imported from its own module."""
+    """trimesh 5.2.5's base binds networkx.Graph and rtree.index.Index as annotations only (its nsphere
+    scipy.optimize.leastsq, SciPy's spatial distances scipy.special.rel_entr, both called in functions):
+    with the command line's deferred modules their imports get placeholders
+    (p2popt.cli.deferred.DeferredName), and the batch's modules and both problems' plans import none of
+    networkx, rtree, Pillow's Image modules, lxml.etree, numpy.polynomial, scipy.optimize, scipy.special;
+    the first use of each (a vertex graph, a winding repair, point containment, rtree's version, an image,
+    an XML parse, a polynomial, a sphere fit, a Jensen-Shannon distance) imports the real module and gives
+    the real objects, the lent names included; p2popt's nnls is scipy.optimize's, from its own module."""
+    import scipy
     import trimesh
 
     from p2popt.cli.deferred import LENT_VERSIONS
 
-    if trimesh.__version__ not in LENT_VERSIONS["trimesh"]:
-        pytest.skip(f"trimesh {trimesh.__version__}: its import imports networkx and rtree")
+    if trimesh.__version__ not in LENT_VERSIONS["trimesh"] or scipy.__version__ not in LENT_VERSIONS["scipy"]:
+        pytest.skip(f"trimesh {trimesh.__version__}, SciPy {scipy.__version__}: their imports import what they bind")
     report = _child(LENT_CHILD, "checked", cwd=tmp_path)
     _check_lent_report(report)
     assert report["loaded"] == [] and report["placeholders"] == [True, True]
@@ -180,13 +190,13 @@ def test_trimeshs_annotation_names_are_lent_and_the_deferred_modules_load_on_use
 
 @pytest.mark.slow
 def test_a_trimesh_version_not_checked_imports_what_it_binds(tmp_path):
-    """With a trimesh version not in LENT_VERSIONS nothing is lent: trimesh's base and nsphere import
-    networkx, rtree.index and scipy.optimize at their import (rtree's package stays deferred) and bind the
-    real names."""
+    """With trimesh and SciPy versions not in LENT_VERSIONS nothing is lent: trimesh's base and nsphere and
+    SciPy's spatial distances import networkx, rtree.index, scipy.optimize and scipy.special at their
+    import (rtree's package stays deferred) and bind the real names."""
     report = _child(LENT_CHILD, "other", cwd=tmp_path)
     _check_lent_report(report)
     assert report["placeholders"] == [False, False]
-    assert report["loaded"] == ["networkx", "rtree.index", "scipy.optimize"]
+    assert report["loaded"] == ["networkx", "rtree.index", "scipy.optimize", "scipy.special"]
 
 
 # the command line's process end (p2popt.cli.base.end_process): atexit handlers run, output flushed; a

@@ -38,12 +38,13 @@ from collections.abc import Iterable
 #: library search runs ``ldconfig`` and a compiler in subprocesses, ~0.1 s), whose names trimesh's
 #: ``base`` binds (:data:`LENT_NAMES`), and ``scipy.optimize``'s package (~0.1 CPU s with
 #: ``scipy.sparse.linalg``: trimesh's ``nsphere`` binds ``leastsq``; p2popt imports the submodules it
-#: uses, ``_nnls`` and ``_highspy``). trimesh uses networkx to repair a mesh's face winding and rtree
+#: uses, ``_nnls`` and ``_highspy``), ``scipy.special`` (~0.05 CPU s: ``scipy.spatial.distance`` binds
+#: ``rel_entr``). trimesh uses networkx to repair a mesh's face winding and rtree
 #: for point containment and nearest faces: where a command asks that of a mesh, the module is
 #: imported then.
 DEFERRED = ("numpy.f2py", "numpy.testing", "scipy.ndimage", "scipy.spatial.transform",
             "scipy.linalg._decomp_interpolative", "PIL.Image", "PIL.ImageChops", "PIL.ImageDraw", "lxml.etree",
-            "numpy.polynomial", "networkx", "rtree", "rtree.index", "scipy.optimize")
+            "numpy.polynomial", "networkx", "rtree", "rtree.index", "scipy.optimize", "scipy.special")
 
 #: Of :data:`DEFERRED`, the submodules their own parent package imports at its import: they are
 #: looked up without importing the parent (which would import them for real); the parent's import
@@ -59,14 +60,17 @@ IMPORTED_BY_THEIR_PARENT = frozenset({"scipy.spatial.transform", "scipy.linalg._
 #: asks the stand-ins for the real names, which imports the modules as usual). trimesh 5.2.5's ``base``:
 #: ``Graph`` annotates ``Trimesh.vertex_adjacency_graph``, ``Index`` ``triangles_tree`` and
 #: ``face_adjacency_tree``; its ``nsphere``: ``fit_nsphere`` calls ``leastsq``. The other trimesh modules
-#: bind the module itself (``import networkx as nx``) or import it in the functions that use it.
+#: bind the module itself (``import networkx as nx``) or import it in the functions that use it. SciPy
+#: 1.17.1's ``scipy.spatial.distance``: ``jensenshannon`` calls ``rel_entr`` (``scipy.spatial`` imports the
+#: module at its own import, and with it all of ``scipy.special``).
 LENT_NAMES: dict[str, dict[str, tuple[str, ...]]] = {
     "trimesh.base": {"networkx": ("Graph",), "rtree.index": ("Index",)},
     "trimesh.nsphere": {"scipy.optimize": ("leastsq",)},
+    "scipy.spatial.distance": {"scipy.special": ("rel_entr",)},
 }
 
 #: The distribution of each importer of :data:`LENT_NAMES` (by its top-level package) and its versions checked.
-LENT_VERSIONS: dict[str, tuple[str, ...]] = {"trimesh": ("5.2.5",)}
+LENT_VERSIONS: dict[str, tuple[str, ...]] = {"trimesh": ("5.2.5",), "scipy": ("1.17.1",)}
 
 
 class DeferredModule(types.ModuleType):
