@@ -23,7 +23,7 @@ piece's other vertices.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 
 import casadi as ca
 import numpy as np
@@ -120,14 +120,27 @@ class WitnessRows:
         if self.faces:
             if face_vector is None:
                 raise ValueError("face rows need face_vector")
-            n_plain = len(self.plain)
-            for i, _, cols in self.faces:
-                fid = shapes[i].frame_id
-                origin = world_point(fid, ca.DM.zeros(3))
-                for c in cols:
-                    u, m, d = P_plain[0:3, n_plain + c], P_plain[3:6, n_plain + c], P_plain[6, n_plain + c]
-                    out.append((ca.dot(face_vector(fid, m), u - origin) - d) * self.unit)
+            for _, origin, u, normal, d in self._face_terms(P_plain, world_point, face_vector):
+                out.append((ca.dot(normal, u - origin) - d) * self.unit)
         return out
+
+    def _face_terms(
+        self,
+        P_plain: ca.SX,
+        world_point: Callable[[int, ca.SX], ca.SX],
+        face_vector: Callable[[int, ca.SX], ca.SX],
+    ) -> Iterator[tuple[int, ca.SX, ca.SX, ca.SX, ca.SX]]:
+        """Per face row, in the rows' order: ``(frame id, the frame's origin o (3, 1) [m], the object
+        vertex u (3, 1) [m], the face's normal N (3, 1) turned with the frame, the offset d [m])``; the row
+        is ``N^T (u - o) - d``.
+        """
+        shapes, n_plain = self.hand.shapes, len(self.plain)
+        for i, _, cols in self.faces:
+            fid = shapes[i].frame_id
+            origin = world_point(fid, ca.DM.zeros(3))
+            for c in cols:
+                u, m, d = P_plain[0:3, n_plain + c], P_plain[3:6, n_plain + c], P_plain[6, n_plain + c]
+                yield fid, origin, u, face_vector(fid, m), d
 
     def rows_and_jacobian(
         self,
@@ -162,18 +175,12 @@ class WitnessRows:
         if self.faces:
             if face_vector is None or direction_jacobian is None:
                 raise ValueError("face rows need face_vector and direction_jacobian")
-            n_plain = len(self.plain)
-            for i, _, cols in self.faces:
-                fid = shapes[i].frame_id
-                origin = world_point(fid, ca.DM.zeros(3))
-                for c in cols:
-                    u, m, d = P_plain[0:3, n_plain + c], P_plain[3:6, n_plain + c], P_plain[6, n_plain + c]
-                    N = face_vector(fid, m)
-                    rows.append((ca.dot(N, u - origin) - d) * self.unit)
-                    jac.append(
-                        direction_jacobian(fid, self.unit * (u - origin).T, N)
-                        - point_jacobian(fid, self.unit * N.T, origin)
-                    )
+            for fid, origin, u, N, d in self._face_terms(P_plain, world_point, face_vector):
+                rows.append((ca.dot(N, u - origin) - d) * self.unit)
+                jac.append(
+                    direction_jacobian(fid, self.unit * (u - origin).T, N)
+                    - point_jacobian(fid, self.unit * N.T, origin)
+                )
         return rows, jac
 
     def fill(
