@@ -86,13 +86,18 @@ def main(argv: list[str] | None = None) -> int:
     blas_variable = "numpy" not in sys.modules and BLAS_THREADS_VARIABLE not in os.environ
     if blas_variable:
         os.environ[BLAS_THREADS_VARIABLE] = "1"
+    args = list(sys.argv[1:] if argv is None else argv)
+    precompiler = None
     try:
+        if args and args[0] in COMMAND_MODULES:  # the command's p2popt modules compiled on the other core
+            from p2popt.cli.precompile import start
+
+            precompiler = start(f"p2popt.cli.{COMMAND_MODULES[args[0]]}")
         import numpy  # noqa: F401  (loads OpenBLAS, so that the limit below reaches it)
         from threadpoolctl import threadpool_limits
 
         from p2popt.cli.deferred import defer, skip_scipy_doc_notes
 
-        args = list(sys.argv[1:] if argv is None else argv)
         defer()  # modules the libraries import and no command uses: imported only if something asks
         skip_scipy_doc_notes()  # SciPy's docstring notes, rendered at its import, which no command reads
         # one BLAS thread while the command runs (restored after it, for callers of main() in-process): the
@@ -106,6 +111,8 @@ def main(argv: list[str] | None = None) -> int:
             warnings.showwarning = _one_line_warning
             code = _run(args)
     finally:
+        if precompiler is not None:
+            precompiler.stop()
         if blas_variable:
             os.environ.pop(BLAS_THREADS_VARIABLE, None)
     if argv is None:
