@@ -4,6 +4,7 @@ Usage::
 
     python benchmarks/quickstart.py                          # this tree, 3 runs
     python benchmarks/quickstart.py --runs 5 --baseline ../p2popt-before   # interleaved with another tree
+    python benchmarks/quickstart.py --runs 5 --baseline ../p2popt-before --workers 2   # both on two workers
 
 Each run is a fresh ``python`` process doing what ``p2popt solve precise --object
 examples/objects/nut.obj`` does (the CLI's own ``main``, default settings: xhand, 16 starts on
@@ -145,6 +146,9 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=3, help="processes per tree (medians are printed)")
     ap.add_argument("--baseline", default=None, help="another source tree (a checkout of p2popt) run alternately")
     ap.add_argument("--json", default=None, help="write every run's figures here")
+    ap.add_argument("--workers", type=int, default=None,
+                    help="run every tree with --workers N (without it the command picks 2 only while the load "
+                    "average leaves a core idle, which back-to-back runs themselves soon do not)")
     ap.add_argument("--one-worker", action="store_true",
                     help="also run this tree with --workers 1 (its starts and trajectories in one process)")
     ap.add_argument("--two-workers", action="store_true",
@@ -154,7 +158,7 @@ def main() -> None:
     trees = {"this": ROOT}
     if args.baseline:
         trees = {"baseline": Path(args.baseline).resolve(), "this": ROOT}
-    extra = {name: () for name in trees}
+    extra = {name: () if args.workers is None else ("--workers", str(args.workers)) for name in trees}
     if args.one_worker:
         trees["this --workers 1"], extra["this --workers 1"] = ROOT, ("--workers", "1")
     if args.two_workers:

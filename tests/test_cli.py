@@ -257,3 +257,27 @@ def test_solve_forks_workers_by_default_only_with_a_core_to_spare():
     assert default_workers(cpus=2, load=0.3) == 2 and default_workers(cpus=8, load=6.5) == 2
     assert default_workers(cpus=2, load=1.0) == 1 and default_workers(cpus=1, load=0.0) == 1
     assert default_workers(cpus=2, load=0.5) == 2 and default_workers() in (1, 2)
+    # the cores free during the command's start-up decide when measured (the load average then does not)
+    assert default_workers(cpus=2, load=1.0, idle=0.9) == 2 and default_workers(cpus=2, load=0.0, idle=0.3) == 1
+    assert default_workers(cpus=1, idle=1.0) == 1
+
+
+def test_idle_cores_are_the_idle_waiting_and_niced_share_of_the_cores_time(tmp_path, monkeypatch):
+    """cpu_sample / idle_cores read /proc/stat's first line (clock ticks): over a span the cores' idle, I/O
+    wait and niced time over all their time, times the cores; too short a span or no file: None."""
+    import os
+    import time
+
+    from p2popt.cli import options
+
+    hz = os.sysconf("SC_CLK_TCK")
+    stat = tmp_path / "stat"
+    stat.write_text("cpu  100 50 30 800 20 0 0 0 0 0\ncpu0 1 2 3 4 5 6 7 8 9 10\n")
+    since = options.cpu_sample(str(stat))
+    assert since[:2] == (pytest.approx(870 / hz), pytest.approx(1000 / hz))
+    # 200 more ticks: user 120 (this process), nice 30, idle 50 -> 80 of 200 available
+    stat.write_text("cpu  220 80 30 850 20 0 0 0 0 0\n")
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    assert options.idle_cores((since[0], since[1], since[2] - 1.0), str(stat)) == pytest.approx(2 * 80 / 200)
+    assert options.idle_cores(since, str(stat)) is None or time.monotonic() - since[2] >= options.IDLE_SPAN_MIN
+    assert options.idle_cores(None, str(stat)) is None and options.cpu_sample(str(tmp_path / "none")) is None

@@ -87,6 +87,9 @@ def main(argv: list[str] | None = None) -> int:
     if blas_variable:
         os.environ[BLAS_THREADS_VARIABLE] = "1"
     args = list(sys.argv[1:] if argv is None else argv)
+    from p2popt.cli.options import cpu_sample
+
+    sample = cpu_sample()  # the cores' idle time from here on decides the default workers
     precompiler = None
     try:
         if args and args[0] in COMMAND_MODULES:  # the command's p2popt modules compiled on the other core
@@ -109,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
         # Warnings print as one line each.
         with threadpool_limits(limits=1, user_api="blas"), warnings.catch_warnings():
             warnings.showwarning = _one_line_warning
-            code = _run(args)
+            code = _run(args, sample)
     finally:
         if precompiler is not None:
             precompiler.stop()
@@ -158,9 +161,15 @@ def _one_line_warning(message, category, filename, lineno, file=None, line=None)
     Console(stderr=True, highlight=False, soft_wrap=True).print(f"[yellow]warning:[/yellow] {text}")
 
 
-def _run(args: list[str]) -> int:
-    """Run the command line ``args``; every failure becomes a one-line error and an exit code."""
-    state: dict = {}  # per run: did the command take --json, was its document written
+def _run(args: list[str], sample: tuple[float, float, float] | None = None) -> int:
+    """Run the command line ``args``; every failure becomes a one-line error and an exit code. ``sample``:
+    the cores' time when the process started (:func:`p2popt.cli.options.cpu_sample`; default: now).
+    """
+    from p2popt.cli.options import cpu_sample
+
+    # per run: did the command take --json, was its document written; the cores' time at the start (the
+    # default workers: p2popt.cli.solve.resolved_workers)
+    state: dict = {"cpu_sample": cpu_sample() if sample is None else sample}
     try:
         cli.main(args=args, prog_name="p2popt", standalone_mode=False, obj=state)
     except click.exceptions.Exit as exc:

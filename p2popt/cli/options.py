@@ -217,24 +217,73 @@ solver_option = click.option(
 workers_option = click.option(
     "--workers", default=None, type=click.IntRange(1, 4096),
     help="Processes solving the starts and the approach trajectories (forked; 1: this process only). "
-    "Default: 2 when the machine is nearly idle (1-minute load average at most CPUs - 1.5), else 1. "
+    "Default: 2 when half a core was free besides this process's while it started (else, without that "
+    "figure, when the 1-minute load average is at most CPUs - 1.5), else 1. "
     "The result is the same with any number.",
 )
 
 
-def default_workers(cpus: int | None = None, load: float | None = None) -> int:
-    """``--workers`` when not given: ``min(2, CPUs)`` when the 1-minute load average leaves both cores
-    of the pair free (``load <= CPUs - 1.5``), else 1. Forked workers only pay off on free cores: measured
-    on this 2-core machine at load 2.8-12, they added their start-up and copy-on-write CPU (~0.4-0.5 s for
-    the quickstart) and gained no wall time (docs/throughput.md, "Startup").
+#: ``/proc/stat``: the cores' time, in clock ticks since boot (Linux).
+PROC_STAT = "/proc/stat"
+
+#: Shortest span of :func:`idle_cores` [s] that decides the default workers (shorter: the load average).
+IDLE_SPAN_MIN = 0.1
+
+
+def cpu_sample(path: str = PROC_STAT) -> tuple[float, float, float] | None:
+    """``(available, total, wall)`` now: the seconds every core spent idle, waiting for I/O or running niced
+    processes (time a process at normal priority could have had: a niced process yields to it), the
+    seconds of every core in all, from the first line of ``/proc/stat`` (clock ticks), and
+    ``time.monotonic()``; ``None`` where it cannot be read (not Linux).
+    """
+    import time
+
+    try:
+        with open(path, "rb") as f:
+            fields = f.readline().split()
+    except OSError:
+        return None
+    if len(fields) < 6 or fields[0] != b"cpu":
+        return None
+    ticks = [int(x) for x in fields[1:]]
+    hz = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+    # user nice system idle iowait irq softirq steal (guest time is counted in user already)
+    available = ticks[1] + ticks[3] + ticks[4]
+    return available / hz, sum(ticks[:8]) / hz, time.monotonic()
+
+
+def idle_cores(since: tuple[float, float, float] | None, path: str = PROC_STAT) -> float | None:
+    """Cores available on average since the :func:`cpu_sample` ``since``: ``cores x`` the share of the
+    cores' time idle, waiting or niced over the span (this process's own use counts busy); ``None`` without
+    a sample, or over less than :data:`IDLE_SPAN_MIN` seconds (too few clock ticks to tell).
+    """
+    now = cpu_sample(path)
+    if since is None or now is None or now[2] - since[2] < IDLE_SPAN_MIN or now[1] <= since[1]:
+        return None
+    cores = os.cpu_count() or 1
+    return cores * (now[0] - since[0]) / (now[1] - since[1])
+
+
+def default_workers(cpus: int | None = None, load: float | None = None, idle: float | None = None) -> int:
+    """``--workers`` when not given: ``min(2, CPUs)`` when at least half a core is free besides the one this
+    process runs on, else 1. ``idle`` (:func:`idle_cores` over the command's start-up, as the command line
+    measures it) decides when given: cores free while this process imported and loaded; else the 1-minute
+    load average leaves that room (``load <= CPUs - 1.5``), which counts recent runs of the command itself
+    (back to back, they alone keep it near 1 on an otherwise idle machine). Forked workers only pay off on
+    free cores: measured on this 2-core machine at load 2.8-12, they added their start-up and copy-on-write
+    CPU (~0.4-0.5 s for the quickstart) and gained no wall time (docs/throughput.md, "Startup").
     """
     cpus = (os.cpu_count() or 1) if cpus is None else cpus
+    if cpus <= 1:
+        return 1
+    if idle is not None:
+        return min(2, cpus) if idle >= 0.5 else 1
     if load is None:
         try:
             load = os.getloadavg()[0]
         except (OSError, AttributeError):  # no load average on this platform: use the cores
             load = 0.0
-    return min(2, cpus) if cpus > 1 and load <= cpus - 1.5 else 1
+    return min(2, cpus) if load <= cpus - 1.5 else 1
 
 
 def solve_options(mu_check: str, rounds: int, starts: int = 16):

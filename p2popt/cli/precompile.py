@@ -21,9 +21,11 @@ from __future__ import annotations
 import marshal
 import os
 import re
+import select
 import signal
 import struct
 import sys
+import time
 from collections.abc import Callable, Iterator
 from importlib.machinery import (
     BYTECODE_SUFFIXES,
@@ -50,6 +52,13 @@ _IMPORT = re.compile(
 
 #: A registry entry naming a p2popt module (``"p2popt.x:Name"``, imported when the entry is used).
 _ENTRY = re.compile(r"[\"'](p2popt(?:\.\w+)+):\w+[\"']")
+
+#: Niceness the helper adds to its own: it runs on idle cycles and yields to everything else.
+NICE = 19
+
+#: Longest wait for the module the helper is compiling when the import needs it [s] (it takes ~2-20 ms;
+#: starved by other processes, the importer compiles it itself after this).
+WAIT_S = 0.05
 
 # a record on the pipe: kind (b"B" begun compiling, b"C" code), path length, code length, source hash
 _HEADER = struct.Struct("<cIQ8s")
@@ -161,6 +170,7 @@ class Precompiler:
             try:
                 os.close(read)
                 signal.signal(signal.SIGINT, signal.SIG_IGN)
+                os.nice(NICE)  # idle cycles only: on busy cores the importer compiles what it needs itself
                 _compile_all(module, write)
             except BaseException:  # noqa: BLE001 - the importer compiles what it does not get
                 code = 1
@@ -211,8 +221,11 @@ class Precompiler:
     def code(self, data: bytes, path: str):
         """The code object of source ``data`` at ``path`` from the helper, or ``None`` (compile it)."""
         self._drain()
-        while path == self.current and self._read(block=True):  # it is compiling this one: wait for it
-            pass
+        deadline = time.perf_counter() + WAIT_S
+        while path == self.current:  # it is compiling this one: wait for it (a while)
+            left = deadline - time.perf_counter()
+            if left <= 0 or not select.select([self._fd], [], [], left)[0] or not self._read(block=False):
+                break
         got = self.codes.get(path)
         if got is None or got[0] != source_hash(data):
             return None
@@ -290,15 +303,10 @@ class PrecompiledLoader(SourceFileLoader):
 def start(module: str) -> Precompiler | None:
     """A :class:`Precompiler` of p2popt module ``module`` (a command's) and what it imports, installed; or
     ``None`` where it would not pay: bytecode is written (the imports read caches), the platform does not
-    fork (Linux only, as :func:`p2popt.parallel.can_fork`), or the machine has no idle core (1-minute load
-    average above ``CPUs - 1.5``, as for the default workers).
+    fork (Linux only, as :func:`p2popt.parallel.can_fork`) or has one core. The helper runs at the lowest
+    priority (:data:`NICE`), so on busy cores it takes little from other processes (and gives little).
     """
-    if not sys.dont_write_bytecode or not sys.platform.startswith("linux"):  # forks as p2popt.parallel does
-        return None
-    try:
-        if os.getloadavg()[0] > (os.cpu_count() or 1) - 1.5:
-            return None
-    except OSError:
+    if not sys.dont_write_bytecode or not sys.platform.startswith("linux") or (os.cpu_count() or 1) < 2:
         return None
     pre = Precompiler(module)
     pre.install()

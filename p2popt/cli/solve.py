@@ -131,10 +131,17 @@ def arm_hand_or_none(arm, base, mount, hand, obj):
 
 
 def resolved_workers(workers: int | None) -> int:
-    """``--workers``, or without it the command's default (:func:`p2popt.cli.options.default_workers`)."""
-    from p2popt.cli.options import default_workers
+    """``--workers``, or without it the command's default (:func:`p2popt.cli.options.default_workers`, from the
+    cores free since the command line's start where :func:`p2popt.cli.base.main` sampled them).
+    """
+    if workers is not None:
+        return int(workers)
+    from p2popt.cli.options import default_workers, idle_cores
 
-    return default_workers() if workers is None else int(workers)
+    ctx = click.get_current_context(silent=True)
+    state = ctx.find_root().obj if ctx is not None else None
+    since = state.get("cpu_sample") if isinstance(state, dict) else None
+    return default_workers(idle=idle_cores(since))
 
 
 def trajectory_service(name: str, hand, obj, arm_hand, workers: int):
