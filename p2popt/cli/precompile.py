@@ -3,17 +3,18 @@
 Where Python writes no bytecode cache (``PYTHONDONTWRITEBYTECODE``, ``sys.dont_write_bytecode``) and
 p2popt's modules have none (a source tree), every command compiles the ~40 modules it imports from
 source: ~0.15 CPU-s of the quickstart's ~1.7 s, on its serial path. :func:`start` forks a helper process
-at the start of the command (before NumPy's import): it compiles the command's modules in the order the
-command is likely to import them (:func:`module_order`: its module's imports, depth first, as they appear
-in the sources) and sends each code object (``marshal``) through a pipe with the hash of the source bytes
-it compiled (:func:`importlib.util.source_hash`). This process's imports of p2popt modules go through a
-source loader (:class:`PrecompiledLoader`, by a path hook for p2popt's folders) that takes a module's
-code from the helper when the hash of the source it read is the one the helper compiled, waits for the
-one the helper is compiling at that moment, and compiles any other itself: the same code objects (the
-helper runs the same interpreter, ``compile(source, path, "exec", dont_inherit=True)`` as the import
-system does), nothing written to disk. Processes forked later (workers) keep the code already received
-and compile the rest themselves; they never read the pipe. :meth:`Precompiler.stop` ends the helper and
-removes the path hook (the command line does it when the command returns).
+at the start of the command (before NumPy's import), at the lowest priority (it runs on idle cycles): it
+compiles the command's modules in the order the command is likely to import them (:func:`module_order`:
+its module's imports, depth first, as they appear in the sources, then what its functions import) and
+sends each code object (``marshal``) through a pipe with the hash of the source bytes it compiled
+(:func:`importlib.util.source_hash`). This process's imports of p2popt modules go through a source loader
+(:class:`PrecompiledLoader`, by a path hook for p2popt's folders) that takes a module's code from the
+helper when the hash of the source it read is the one the helper compiled, waits (at most :data:`WAIT_S`)
+for the one the helper is compiling at that moment, and compiles any other itself: the same code objects
+(the helper runs the same interpreter, ``compile(source, path, "exec", dont_inherit=True)`` as the import
+system does), nothing written to disk. Processes forked later (workers) keep the code received by their
+fork and compile the rest themselves; they never read the pipe. :meth:`Precompiler.stop` ends the helper
+and removes the path hook (the command line does it when the command returns).
 """
 
 from __future__ import annotations
@@ -220,12 +221,13 @@ class Precompiler:
 
     def code(self, data: bytes, path: str):
         """The code object of source ``data`` at ``path`` from the helper, or ``None`` (compile it)."""
-        self._drain()
-        deadline = time.perf_counter() + WAIT_S
-        while path == self.current:  # it is compiling this one: wait for it (a while)
-            left = deadline - time.perf_counter()
-            if left <= 0 or not select.select([self._fd], [], [], left)[0] or not self._read(block=False):
-                break
+        if os.getpid() == self.owner and self._pid is not None:  # a forked process only keeps what it got
+            self._drain()
+            deadline = time.perf_counter() + WAIT_S
+            while path == self.current:  # the helper is compiling this one: wait for it (a while)
+                left = deadline - time.perf_counter()
+                if left <= 0 or not select.select([self._fd], [], [], left)[0] or not self._read(block=False):
+                    break
         got = self.codes.get(path)
         if got is None or got[0] != source_hash(data):
             return None
