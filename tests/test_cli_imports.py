@@ -36,9 +36,9 @@ from threadpoolctl import threadpool_info
 import p2popt.cli.base as base
 seen = {}
 _run = base._run
-def _recorded(args):
+def _recorded(args, *rest):
     seen["blas_threads"] = [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
-    return _run(args)
+    return _run(args, *rest)
 base._run = _recorded
 def loaded():
     from p2popt.cli.deferred import DeferredModule
