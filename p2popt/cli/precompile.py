@@ -61,6 +61,9 @@ NICE = 19
 #: starved by other processes, the importer compiles it itself after this).
 WAIT_S = 0.05
 
+#: Longest wait of the helper on a full pipe [s]: it then ends (the importer no longer reads it).
+PATIENCE_S = 2.0
+
 # a record on the pipe: kind (b"B" begun compiling, b"C" code), path length, code length, source hash
 _HEADER = struct.Struct("<cIQ8s")
 
@@ -128,21 +131,36 @@ def module_order(name: str) -> Iterator[Path]:
         yield from visit(mod)
 
 
+def _send(fd: int, data: bytes) -> bool:
+    """Write ``data`` whole to the helper's non-blocking pipe end; ``False`` when it stayed full for
+    :data:`PATIENCE_S` (the importer no longer reads it).
+    """
+    view = memoryview(data)
+    while view:
+        try:
+            view = view[os.write(fd, view):]
+        except BlockingIOError:
+            if not select.select([], [fd], [], PATIENCE_S)[1]:
+                return False
+    return True
+
+
 def _compile_all(module: str, fd: int) -> None:
     """The helper's work: compile the sources of :func:`module_order` not imported yet and without a cache
-    (the import reads that instead) as the import system does, writing their records.
+    (the import reads that instead) as the import system does, writing their records; it ends early when
+    nobody reads them.
     """
     loaded = {getattr(m, "__file__", None) for m in list(sys.modules.values())}
     for path in module_order(module):
         if str(path) in loaded or os.path.exists(cache_from_source(str(path))):
             continue
         key = str(path).encode()
-        os.write(fd, _HEADER.pack(b"B", len(key), 0, b"\0" * 8) + key)
+        if not _send(fd, _HEADER.pack(b"B", len(key), 0, b"\0" * 8) + key):
+            return
         data = path.read_bytes()
         code = marshal.dumps(compile(data, str(path), "exec", dont_inherit=True))
-        view = memoryview(_HEADER.pack(b"C", len(key), len(code), source_hash(data)) + key + code)
-        while view:
-            view = view[os.write(fd, view):]
+        if not _send(fd, _HEADER.pack(b"C", len(key), len(code), source_hash(data)) + key + code):
+            return
 
 
 class Precompiler:
@@ -172,6 +190,7 @@ class Precompiler:
                 os.close(read)
                 signal.signal(signal.SIGINT, signal.SIG_IGN)
                 os.nice(NICE)  # idle cycles only: on busy cores the importer compiles what it needs itself
+                os.set_blocking(write, False)
                 _compile_all(module, write)
             except BaseException:  # noqa: BLE001 - the importer compiles what it does not get
                 code = 1
