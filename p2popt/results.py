@@ -6,10 +6,11 @@ solver status and the reason), never ``None``. Quaternions in records and JSON a
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -184,10 +185,10 @@ class SolveResult:
         return v[0] if v else None
 
     def to_dict(self) -> dict:
-        """JSON-ready dictionary (floats, lists, strings)."""
-        d = asdict(self)
-        d = {"format": FORMAT, **d}
-        return _jsonable(d)
+        """JSON-ready dictionary (floats, lists, strings): ``dataclasses.asdict`` then :func:`_jsonable`, in
+        one pass (:func:`_jsonable` takes the dataclasses itself, without ``asdict``'s deep copies).
+        """
+        return {"format": FORMAT, **_jsonable(self)}
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write the result as JSON; returns the path. The file is written next to ``path`` and renamed
@@ -297,7 +298,24 @@ def _grasp_from(g: dict) -> Grasp:
     )
 
 
+@functools.cache
+def _field_names(cls: type) -> tuple[str, ...]:
+    """The fields of dataclass ``cls`` (what ``dataclasses.asdict`` walks), in order."""
+    return tuple(f.name for f in fields(cls))
+
+
 def _jsonable(x: Any) -> Any:
+    """``x`` with dataclass instances as dictionaries of their fields (as ``dataclasses.asdict``), tuples
+    and arrays as lists, NumPy scalars as Python ones, non-finite floats as ``None``, paths as strings and
+    dictionary keys as strings: what ``json.dumps`` writes.
+    """
+    cls = type(x)
+    if cls is str or cls is int or cls is bool or x is None:
+        return x
+    if cls is float:
+        return x if math.isfinite(x) else None
+    if hasattr(cls, "__dataclass_fields__"):  # a dataclass instance (dataclasses.asdict's test)
+        return {name: _jsonable(getattr(x, name)) for name in _field_names(cls)}
     if isinstance(x, dict):
         return {str(k): _jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
