@@ -86,13 +86,21 @@ def main(argv: list[str] | None = None) -> int:
     blas_variable = "numpy" not in sys.modules and BLAS_THREADS_VARIABLE not in os.environ
     if blas_variable:
         os.environ[BLAS_THREADS_VARIABLE] = "1"
+    args = list(sys.argv[1:] if argv is None else argv)
+    from p2popt.cli.options import cpu_sample
+
+    sample = cpu_sample()  # the cores' idle time from here on decides the default workers
+    precompiler = None
     try:
+        if args and args[0] in COMMAND_MODULES:  # the command's p2popt modules compiled on the other core
+            from p2popt.cli.precompile import start
+
+            precompiler = start(f"p2popt.cli.{COMMAND_MODULES[args[0]]}")
         import numpy  # noqa: F401  (loads OpenBLAS, so that the limit below reaches it)
         from threadpoolctl import threadpool_limits
 
         from p2popt.cli.deferred import defer, skip_scipy_doc_notes
 
-        args = list(sys.argv[1:] if argv is None else argv)
         defer()  # modules the libraries import and no command uses: imported only if something asks
         skip_scipy_doc_notes()  # SciPy's docstring notes, rendered at its import, which no command reads
         # one BLAS thread while the command runs (restored after it, for callers of main() in-process): the
@@ -104,8 +112,10 @@ def main(argv: list[str] | None = None) -> int:
         # Warnings print as one line each.
         with threadpool_limits(limits=1, user_api="blas"), warnings.catch_warnings():
             warnings.showwarning = _one_line_warning
-            code = _run(args)
+            code = _run(args, sample)
     finally:
+        if precompiler is not None:
+            precompiler.stop()
         if blas_variable:
             os.environ.pop(BLAS_THREADS_VARIABLE, None)
     if argv is None:
@@ -151,9 +161,15 @@ def _one_line_warning(message, category, filename, lineno, file=None, line=None)
     Console(stderr=True, highlight=False, soft_wrap=True).print(f"[yellow]warning:[/yellow] {text}")
 
 
-def _run(args: list[str]) -> int:
-    """Run the command line ``args``; every failure becomes a one-line error and an exit code."""
-    state: dict = {}  # per run: did the command take --json, was its document written
+def _run(args: list[str], sample: tuple[float, float, float] | None = None) -> int:
+    """Run the command line ``args``; every failure becomes a one-line error and an exit code. ``sample``:
+    the cores' time when the process started (:func:`p2popt.cli.options.cpu_sample`; default: now).
+    """
+    from p2popt.cli.options import cpu_sample
+
+    # per run: did the command take --json, was its document written; the cores' time at the start (the
+    # default workers: p2popt.cli.solve.resolved_workers)
+    state: dict = {"cpu_sample": cpu_sample() if sample is None else sample}
     try:
         cli.main(args=args, prog_name="p2popt", standalone_mode=False, obj=state)
     except click.exceptions.Exit as exc:
