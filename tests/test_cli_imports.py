@@ -134,8 +134,11 @@ import rtree
 out["rtree"] = [bool(rtree.__version__), is_loaded("rtree"), sys.modules["rtree"].index is sys.modules["rtree.index"]]
 from PIL import Image
 out["image"] = list(Image.fromarray(np.zeros((2, 3), dtype=np.uint8)).size)
-from lxml import etree
-out["xml"] = etree.fromstring("<a><b/></a>")[0].tag
+import importlib.util
+out["lxml"] = importlib.util.find_spec("lxml") is not None  # trimesh's optional XML reader
+if out["lxml"]:
+    from lxml import etree
+    out["xml"] = etree.fromstring("<a><b/></a>")[0].tag
 out["polynomial"] = np.polynomial.Polynomial([1.0, 2.0])(3.0)
 import p2popt.grasp
 sphere = trimesh.creation.icosphere(subdivisions=2, radius=0.5)
@@ -161,7 +164,8 @@ def _check_lent_report(report: dict) -> None:
     assert report["winding"] == [False, True]
     assert report["contains"] == [True, False]
     assert report["index"] == [True, True, True] and report["rtree"] == [True, True, True]
-    assert report["image"] == [3, 2] and report["xml"] == "b" and report["polynomial"] == 7.0
+    assert report["image"] == [3, 2] and report["polynomial"] == 7.0
+    assert report.get("xml") == ("b" if report["lxml"] else None)  # lxml is optional (not a p2popt dependency)
     assert report["optimize"] == [True, True, True, True, [1.0, 0.0]]
     js = math.sqrt(0.25 * math.log(0.5) + 0.75 * math.log(1.5))  # both halves' Kullback-Leibler to the mean
     assert report["special"] == [round(js, 12), True, True]
