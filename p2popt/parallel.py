@@ -37,6 +37,7 @@ __all__ = [
     "fork_each",
     "fork_map",
     "limit_threads",
+    "send_message",
     "worker_pool",
 ]
 
@@ -230,6 +231,21 @@ def fork_map(
         yield from pool.imap_unordered(_call, items)
 
 
+def send_message(fd: int, message: Any) -> None:
+    """Write ``message`` to the pipe ``fd`` as one record: its pickle's length (8 bytes, little-endian
+    unsigned) then the pickle, written whole (``os.write`` may take a part of it at a time). An empty record
+    (a length of 0) is what a reader takes for "no message": send that as ``struct.pack("<Q", 0)``.
+    """
+    import os
+    import pickle
+    import struct
+
+    data = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
+    view = memoryview(struct.pack("<Q", len(data)) + data)
+    while view:
+        view = view[os.write(fd, view):]
+
+
 def fork_each(
     func: Callable[[Any, Any], Any],
     state: Any,
@@ -280,10 +296,7 @@ def fork_each(
                             out = (i, True, func(state, items[i]))
                         except Exception:  # noqa: BLE001 - reported to the parent, which raises
                             out = (i, False, traceback.format_exc().strip().splitlines()[-1])
-                        data = pickle.dumps(out, protocol=pickle.HIGHEST_PROTOCOL)
-                        view = memoryview(struct.pack("<Q", len(data)) + data)
-                        while view:
-                            view = view[os.write(res_w, view):]
+                        send_message(res_w, out)
                 except BaseException:  # noqa: BLE001 - a child never returns into the parent's code
                     code = 1
                 finally:

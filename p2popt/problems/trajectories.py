@@ -238,16 +238,13 @@ class TrajectoryService:
         """Build the approach problem, wait for a request, answer it (in the forked process)."""
         import traceback
 
-        from p2popt.parallel import limit_threads
+        from p2popt.parallel import limit_threads, send_message
 
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         limit_threads(1)
 
         def send(message: tuple) -> None:
-            data = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
-            view = memoryview(struct.pack("<Q", len(data)) + data)
-            while view:
-                view = view[os.write(res_w, view):]
+            send_message(res_w, message)
 
         try:
             approach = approach_problem_for(self.problem, self.hand, self.obj, table=self.table)
@@ -275,14 +272,14 @@ class TrajectoryService:
         """
         if self._pid is None:
             raise RuntimeError("the trajectory service was closed")
-        data = pickle.dumps((result, max_grasps), protocol=pickle.HIGHEST_PROTOCOL)
-        view = memoryview(struct.pack("<Q", len(data)) + data)
+        from p2popt.parallel import send_message
+
         try:
-            while view:
-                view = view[os.write(self._req_w, view):]
+            send_message(self._req_w, (result, max_grasps))
+            sent = True
         except OSError:  # it has ended: its end of the pipe is closed
-            view = None
-        while view is not None:
+            sent = False
+        while sent:
             message = _read_message(self._res_r, self._buffer)
             if message is None:
                 break
