@@ -236,8 +236,7 @@ class CollisionWorld:
         self._link_T_shape = np.array([s.link_T_shape for s in hand.shapes]).reshape(-1, 4, 4)
         self._pieces = [fcl.CollisionObject(convex_geometry(v, f), fcl.Transform()) for v, f in pieces]
         self._piece_ids = {id(o) for o in self._pieces}
-        self._sphere_ids = {id(o) for o, s in zip(self._shape_objs, hand.shapes, strict=True) if s.kind == "sphere"}
-        #: radius [m] of each sphere shape's FCL object, by the object's ``id``
+        #: radius [m] of each sphere shape's FCL object, by the object's ``id`` (its keys: the sphere shapes)
         self._sphere_radius = {
             id(o): float(s.size[0]) for o, s in zip(self._shape_objs, hand.shapes, strict=True) if s.kind == "sphere"
         }
@@ -561,7 +560,7 @@ class CollisionWorld:
     ) -> tuple[float, np.ndarray, np.ndarray]:
         res = fcl.DistanceResult()
         # the result's nearest points are float64 arrays it made for this call (not copied again)
-        if id(b) in self._sphere_ids:
+        if id(b) in self._sphere_radius:
             if id(a) in self._piece_ids:
                 # python-fcl 0.7's signed distance of a convex piece to a sphere, in that order, can crash
                 # the process (a segfault: an Allegro tip sphere 0.2 mm into the rim of a 30 mm cylinder's
